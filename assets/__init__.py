@@ -1,0 +1,1 @@
+"""Dagster layer: thin assets over ``pipeline``; the single ``Definitions`` is in ``assets.definitions``."""

@@ -1,0 +1,35 @@
+"""The single ``Definitions`` of the project; ``workspace.yaml`` and ``dagster dev`` load it.
+
+Resources are chosen here once, from the environment (``assets.settings``): ``DATA_ROOT``, ``PRESET``,
+``TORCH_DEVICE``.
+"""
+
+from __future__ import annotations
+
+import dagster as dg
+
+from assets import clustering, evaluation, ingest, landing, training
+from assets import settings as env
+from assets.automation import build_automation
+from assets.jobs import build_jobs
+from resources.lake import DataLakeResource, SettingsResource, TorchDeviceResource
+
+STAGE_MODULES = (landing, ingest, clustering, training, evaluation)
+
+ALL_ASSETS = list(dg.load_assets_from_modules(list(STAGE_MODULES)))
+ALL_CHECKS = list(dg.load_asset_checks_from_modules(list(STAGE_MODULES)))
+JOBS = build_jobs(ALL_ASSETS)
+SCHEDULES, SENSORS = build_automation(JOBS)
+
+defs = dg.Definitions(
+    assets=ALL_ASSETS,
+    asset_checks=ALL_CHECKS,
+    jobs=JOBS,
+    schedules=SCHEDULES,
+    sensors=SENSORS,
+    resources={
+        "lake": DataLakeResource(root=env.data_root()),
+        "settings": SettingsResource(preset=env.preset()),
+        "device": TorchDeviceResource(device=env.torch_device()),
+    },
+)

@@ -1,0 +1,45 @@
+"""Jobs, one per partitions definition (a Dagster asset job can hold only one; dagster-notes §1.5).
+
+Stage order for a headless run (``python -m assets.run_pipeline``): ingest_job (monthly range) →
+clustering_job → cluster_training_job (one run per cluster key) → one_policy_job → evaluation_job.
+"""
+
+from __future__ import annotations
+
+import dagster as dg
+
+from assets.partitions import CLUSTERS, MONTHS
+
+IN_PROCESS = {"execution": {"config": {"in_process": {}}}}
+
+STAGE_JOBS = ("ingest_job", "clustering_job", "cluster_training_job", "one_policy_job", "evaluation_job")
+
+
+def _keys(assets: list[dg.AssetsDefinition], groups: set[str], partitions) -> list[dg.AssetKey]:
+    keys = []
+    for a in assets:
+        for key in a.keys:
+            if a.group_names_by_key.get(key) in groups and a.partitions_def == partitions:
+                keys.append(key)
+    return keys
+
+
+def build_jobs(assets: list[dg.AssetsDefinition]) -> list[object]:
+    """Jobs selected by group and partitions definition (empty stages get no job)."""
+    specs = {
+        "ingest_job": (_keys(assets, {"landing", "ingest"}, MONTHS), "Monthly ingest, cleaning, 5 s resampling "
+                       "and weather enrichment for one month or a range in one run (paper §5.1)."),
+        "clustering_job": (_keys(assets, {"clustering"}, None), "Train/test split, nDTW distances, Ward clustering "
+                           "and the METAR cluster classifier (paper §4.1–4.2); registers cluster partitions."),
+        "cluster_training_job": (_keys(assets, {"training"}, CLUSTERS), "BC warm start + GAIL per cluster "
+                                 "(MultPolicies, paper §4.3); one run per cluster partition."),
+        "one_policy_job": (_keys(assets, {"training"}, None), "BC + GAIL over all training flights with the "
+                           "METAR features in the state (OnePolicy, paper §5.1)."),
+        "evaluation_job": (_keys(assets, {"evaluation"}, None), "Prediction runs, metrics and the report with "
+                           "the paper's Tables 1–2 (paper §5.2)."),
+    }
+    return [
+        dg.define_asset_job(name, selection=dg.AssetSelection.assets(*keys), description=desc)
+        for name, (keys, desc) in specs.items()
+        if keys
+    ]

@@ -1,0 +1,32 @@
+"""Deployment settings read once from the environment, for ``assets/definitions.py`` only.
+
+``DATA_ROOT`` (default ``./data``), ``PRESET`` (``paper`` | ``quick`` | ``ci``), ``TORCH_DEVICE`` (``auto``).
+Assets never read the environment; they receive resources.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from pipeline.lake import DataLake
+
+DEFAULT_FIRST_MONTH = "2016-04"
+
+
+def data_root() -> str:
+    return str(Path(os.environ.get("DATA_ROOT", "data")).expanduser().resolve())
+
+
+def preset() -> str:
+    return os.environ.get("PRESET", "paper")
+
+
+def torch_device() -> str:
+    return os.environ.get("TORCH_DEVICE", "auto")
+
+
+def first_landing_month() -> str:
+    """The first month with landing files, which starts the monthly partitions."""
+    months = DataLake(data_root()).landing_months()
+    return months[0] if months else os.environ.get("FIRST_MONTH", DEFAULT_FIRST_MONTH)

@@ -1,0 +1,121 @@
+"""The data-lake contract (docs/architecture.md): where users drop files and where the pipeline writes.
+
+``DATA_ROOT/landing`` is only ever read; everything written goes under ``DATA_ROOT/warehouse``.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+RADAR_SUFFIXES = (".parquet", ".csv", ".csv.gz")
+GRIB_SUFFIXES = (".grib2", ".grb2", ".grib", ".grb")
+_MONTH_RE = re.compile(r"^\d{4}-(0[1-9]|1[0-2])$")
+
+
+class LakeError(FileNotFoundError):
+    """The data lake (or a required part of it) is missing; the message names the path."""
+
+
+def month_of_partition_key(key: str) -> str:
+    """Dagster monthly partition key ``YYYY-MM-DD`` → lake month ``YYYY-MM``."""
+    if _MONTH_RE.match(key):
+        return key
+    if len(key) == 10 and _MONTH_RE.match(key[:7]) and key[7] == "-":
+        return key[:7]
+    raise ValueError(f"not a monthly partition key: {key!r}")
+
+
+def partition_key_of_month(month: str) -> str:
+    """Lake month ``YYYY-MM`` → Dagster monthly partition key ``YYYY-MM-01``."""
+    if not _MONTH_RE.match(month):
+        raise ValueError(f"not a month (YYYY-MM): {month!r}")
+    return f"{month}-01"
+
+
+def _has_suffix(p: Path, suffixes: tuple[str, ...]) -> bool:
+    name = p.name.lower()
+    return p.is_file() and any(name.endswith(s) for s in suffixes)
+
+
+@dataclass(frozen=True)
+class DataLake:
+    root: Path
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "root", Path(self.root).expanduser().resolve())
+
+    # ---- landing (read-only) -------------------------------------------------------------------
+    @property
+    def landing(self) -> Path:
+        return self.root / "landing"
+
+    @property
+    def metar_dir(self) -> Path:
+        return self.landing / "metar"
+
+    def radar_dir(self, month: str) -> Path:
+        return self.landing / "radar" / month
+
+    def gfs_dir(self, month: str) -> Path:
+        return self.landing / "gfs" / month
+
+    def radar_files(self, month: str) -> list[Path]:
+        d = self.radar_dir(month)
+        return sorted(p for p in d.iterdir() if _has_suffix(p, RADAR_SUFFIXES)) if d.is_dir() else []
+
+    def gfs_files(self, month: str) -> list[Path]:
+        d = self.gfs_dir(month)
+        return sorted(p for p in d.iterdir() if _has_suffix(p, GRIB_SUFFIXES)) if d.is_dir() else []
+
+    def metar_files(self) -> list[Path]:
+        d = self.metar_dir
+        return sorted(p for p in d.iterdir() if _has_suffix(p, (".csv", ".csv.gz", ".txt"))) if d.is_dir() else []
+
+    def landing_months(self) -> list[str]:
+        """Months (``YYYY-MM``) that have a radar or GFS folder with at least one file."""
+        months: set[str] = set()
+        for kind in ("radar", "gfs"):
+            base = self.landing / kind
+            if base.is_dir():
+                months |= {p.name for p in base.iterdir() if p.is_dir() and _MONTH_RE.match(p.name)}
+        return sorted(m for m in months if self.radar_files(m) or self.gfs_files(m))
+
+    def is_month_complete(self, month: str) -> bool:
+        """Radar, GRIB and at least one METAR archive are present for the month."""
+        return bool(self.radar_files(month)) and bool(self.gfs_files(month)) and bool(self.metar_files())
+
+    def landing_is_empty(self) -> bool:
+        return not self.landing.is_dir() or not any(p.is_file() for p in self.landing.rglob("*"))
+
+    # ---- configuration -------------------------------------------------------------------------
+    @property
+    def routes_path(self) -> Path:
+        return self.root / "routes.yaml"
+
+    # ---- truth sidecar (synthetic world only; the pipeline never reads it) ---------------------
+    @property
+    def truth(self) -> Path:
+        return self.root / "truth"
+
+    # ---- warehouse (everything the pipeline writes) --------------------------------------------
+    @property
+    def warehouse(self) -> Path:
+        return self.root / "warehouse"
+
+    def asset_dir(self, asset: str) -> Path:
+        return self.warehouse / asset
+
+    def table_path(self, asset: str, key: str, ext: str = "parquet") -> Path:
+        return self.asset_dir(asset) / f"{key}.{ext}"
+
+    def model_dir(self, asset: str, key: str) -> Path:
+        return self.warehouse / "models" / asset / key
+
+    def report_dir(self) -> Path:
+        return self.warehouse / "reports"
+
+    def ensure_root(self) -> None:
+        if not self.root.is_dir():
+            raise LakeError(f"DATA_ROOT {self.root} does not exist (create it or set DATA_ROOT)")

@@ -1,0 +1,48 @@
+"""The data lake, the preset and the torch device, chosen once in ``assets/definitions.py``."""
+
+from __future__ import annotations
+
+import dagster as dg
+
+from pipeline.config import RouteConfig, load_routes
+from pipeline.lake import DataLake
+
+PRESETS = ("paper", "quick", "ci")
+
+
+class DataLakeResource(dg.ConfigurableResource):
+    """``DATA_ROOT``: landing zone (read-only), routes.yaml and warehouse (docs/architecture.md)."""
+
+    root: str
+
+    def lake(self) -> DataLake:
+        lake = DataLake(self.root)
+        lake.ensure_root()
+        return lake
+
+    def routes(self) -> list[RouteConfig]:
+        return load_routes(self.lake().routes_path)
+
+
+class SettingsResource(dg.ConfigurableResource):
+    """Run-wide settings: the algorithm preset (``paper`` full run, ``quick``, ``ci`` tiny)."""
+
+    preset: str = "paper"
+
+    def checked_preset(self) -> str:
+        if self.preset not in PRESETS:
+            raise ValueError(f"unknown PRESET {self.preset!r}; choose one of {PRESETS}")
+        return self.preset
+
+
+class TorchDeviceResource(dg.ConfigurableResource):
+    """Where torch training runs: ``auto`` picks CUDA when present, else CPU."""
+
+    device: str = "auto"
+
+    def torch_device(self) -> str:
+        if self.device != "auto":
+            return self.device
+        import torch
+
+        return "cuda" if torch.cuda.is_available() else "cpu"
