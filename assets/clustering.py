@@ -1,0 +1,1 @@
+"""Assets of the clustering stage (see docs/architecture.md)."""

@@ -1,0 +1,1 @@
+"""Assets of the evaluation stage (see docs/architecture.md)."""

@@ -1,0 +1,1 @@
+"""Assets of the ingest stage (see docs/architecture.md)."""

@@ -1,0 +1,1 @@
+"""Assets of the training stage (see docs/architecture.md)."""
