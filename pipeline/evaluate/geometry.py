@@ -1,0 +1,64 @@
+"""Geodesic helpers shared by the metrics and the DTW matcher (WGS84, pyproj).
+
+East/north components are expressed in metres with the ellipsoid's local radii of curvature, which is
+exact to first order in the separation (error < 0.1 % below 50 km); distances and azimuths are
+geodesic (``pyproj.Geod.inv``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pyproj import Geod, Transformer
+
+GEOD = Geod(ellps="WGS84")
+_A_M = 6378137.0
+_E2 = 6.69437999014e-3
+
+
+def east_north_m(lon_p, lat_p, lon_t, lat_t) -> tuple[np.ndarray, np.ndarray]:
+    """Offset of p from t (east, north) in metres, using the WGS84 radii at the mean latitude."""
+    lat_mid = np.radians((np.asarray(lat_p) + np.asarray(lat_t)) / 2.0)
+    s2 = np.sin(lat_mid) ** 2
+    r_prime_vertical = _A_M / np.sqrt(1.0 - _E2 * s2)
+    r_meridian = _A_M * (1.0 - _E2) / (1.0 - _E2 * s2) ** 1.5
+    dlon = (np.asarray(lon_p) - np.asarray(lon_t) + 180.0) % 360.0 - 180.0
+    east = np.radians(dlon) * r_prime_vertical * np.cos(lat_mid)
+    north = np.radians(np.asarray(lat_p) - np.asarray(lat_t)) * r_meridian
+    return east, north
+
+
+def course_deg(lon_deg, lat_deg, starts=None) -> np.ndarray:
+    """Course (clockwise from north) at every point: the geodesic azimuth to the next point.
+
+    ``starts`` (offsets of the first point of each track, default one track) lets one call handle many
+    concatenated tracks. The last point of a track takes its previous course; points where the track does
+    not move take the course of the last moving step before them (the first moving step after them for
+    leading stationary points). A track that never moves gets course 0.
+    """
+    lon = np.asarray(lon_deg, dtype=float)
+    lat = np.asarray(lat_deg, dtype=float)
+    n = len(lon)
+    if n == 0:
+        return np.zeros(0)
+    starts = np.array([0] if starts is None else starts, dtype=np.int64)
+    seg_start = np.repeat(starts, np.diff(np.append(starts, n)))
+    if n < 2:
+        return np.zeros(n)
+    az, _, dist = GEOD.inv(lon[:-1], lat[:-1], lon[1:], lat[1:])
+    az = np.append(np.asarray(az, dtype=float), 0.0)
+    last_of_track = np.zeros(n, dtype=bool)
+    last_of_track[np.append(starts[1:] - 1, n - 1)] = True
+    moving = np.append(np.asarray(dist) > 1e-6, False) & ~last_of_track
+    pos = np.arange(n)
+    before = np.maximum.accumulate(np.where(moving, pos, -1))
+    after = np.minimum.accumulate(np.where(moving, pos, n)[::-1])[::-1]
+    seg_end = np.append(starts[1:], n)[np.searchsorted(starts, pos, side="right") - 1]
+    use = np.where(before >= seg_start, before, np.where(after < seg_end, after, -1))
+    return np.where(use >= 0, az[np.clip(use, 0, n - 1)], 0.0)
+
+
+def local_projection(lon0_deg: float, lat0_deg: float) -> Transformer:
+    """Azimuthal equidistant projection centred on (lon0, lat0): metres, scale error < 0.05 % within 400 km."""
+    return Transformer.from_crs(
+        "EPSG:4326", f"+proj=aeqd +lat_0={lat0_deg} +lon_0={lon0_deg} +ellps=WGS84 +units=m", always_xy=True
+    )
