@@ -1,0 +1,39 @@
+# Two commands on a fresh machine (Python 3.11 + the package registries):
+#   make demo   # main job on the built-in synthetic world (PRESET=paper|quick|ci, DATA_ROOT=...)
+#   make test   # the test suite
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV := .venv
+BIN := $(VENV)/bin
+DATA_ROOT ?= $(CURDIR)/data
+PRESET ?= paper
+DAGSTER_HOME ?= $(CURDIR)/.dagster_home
+export DATA_ROOT PRESET DAGSTER_HOME
+
+.PHONY: install demo test ui lint bench clean-demo
+
+$(BIN)/.installed: pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip setuptools wheel
+	$(BIN)/pip install --quiet -e '.[dev]'
+	touch $@
+
+install: $(BIN)/.installed
+
+demo: install
+	$(BIN)/python -m assets.run_pipeline --data-root "$(DATA_ROOT)" --preset "$(PRESET)" --dagster-home "$(DAGSTER_HOME)"
+
+test: install
+	$(BIN)/python -m pytest -q
+
+ui: install
+	mkdir -p "$(DAGSTER_HOME)" && touch "$(DAGSTER_HOME)/dagster.yaml"
+	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/dagster dev
+
+lint: install
+	$(BIN)/ruff check pipeline assets resources tests bench
+
+bench: install
+	for f in bench/*.py; do echo "== $$f"; $(BIN)/python $$f || exit 1; done
+
+clean-demo:
+	rm -rf "$(DATA_ROOT)/warehouse" "$(DAGSTER_HOME)"

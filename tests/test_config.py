@@ -1,0 +1,77 @@
+"""routes.yaml and DATA_ROOT: defaults, and one clear error per bad configuration."""
+
+import pytest
+
+from pipeline.config import ConfigError, default_routes_yaml, load_routes, route_by_name
+from pipeline.lake import DataLake, LakeError, month_of_partition_key, partition_key_of_month
+from resources.lake import DataLakeResource, SettingsResource
+
+
+def write(tmp_path, text):
+    p = tmp_path / "routes.yaml"
+    p.write_text(text)
+    return p
+
+
+def test_default_routes_are_the_papers(tmp_path):
+    (route,) = load_routes(write(tmp_path, default_routes_yaml()))
+    assert route.name == "LEBL-LEMD"
+    assert route.origin.icao == "LEBL" and route.destination.icao == "LEMD"
+    # coordinates come from the airport database, not typed in
+    assert abs(route.destination.lat_deg - 40.49) < 0.05 and abs(route.destination.lon_deg + 3.57) < 0.05
+    assert (route.bbox.lon_min, route.bbox.lon_max, route.bbox.lat_min, route.bbox.lat_max) == (
+        -3.7038, 2.9504, 39.9864, 41.4)
+    assert route.arrival_radius_m == 5000.0 and route.dt_s == 5.0
+    assert route.bbox.contains(route.destination.lon_deg, route.destination.lat_deg)
+    assert route_by_name([route], "LEBL-LEMD") is route
+
+
+def test_origin_any(tmp_path):
+    (route,) = load_routes(write(tmp_path, "routes:\n  - {name: ANY-LEMD, origin: any, destination: lemd}\n"))
+    assert route.origin is None and route.origin_icao == "any" and route.destination.icao == "LEMD"
+
+
+@pytest.mark.parametrize(
+    "text, fragment",
+    [
+        ("routes:\n  - {origin: LEBL, destination: XXXX}\n", "unknown ICAO airport code 'XXXX'"),
+        ("routes:\n  - {origin: LEBL}\n", "missing required key 'destination'"),
+        ("routes: [\n", "cannot read routes file"),
+        ("just text\n", "top-level 'routes:' list"),
+        ("routes:\n  - {origin: LEBL, destination: LEMD, dt: 5}\n", "unknown key(s) ['dt']"),
+        ("routes:\n  - {origin: LEBL, destination: LEMD, dt_s: -5}\n", "must be positive"),
+        ("routes:\n  - {name: 'A,B', origin: LEBL, destination: LEMD}\n", "must not contain commas"),
+    ],
+)
+def test_bad_routes_name_file_and_problem(tmp_path, text, fragment):
+    path = write(tmp_path, text)
+    with pytest.raises(ConfigError) as exc:
+        load_routes(path)
+    assert str(path) in str(exc.value) and fragment in str(exc.value)
+
+
+def test_missing_routes_file(tmp_path):
+    with pytest.raises(ConfigError, match="routes file not found"):
+        load_routes(tmp_path / "routes.yaml")
+
+
+def test_missing_data_root(tmp_path):
+    with pytest.raises(LakeError, match="does not exist"):
+        DataLakeResource(root=str(tmp_path / "nope")).lake()
+
+
+def test_unknown_preset():
+    with pytest.raises(ValueError, match="unknown PRESET 'fast'"):
+        SettingsResource(preset="fast").checked_preset()
+
+
+def test_partition_key_round_trip(tmp_path):
+    assert month_of_partition_key("2016-04-01") == "2016-04" == month_of_partition_key(partition_key_of_month("2016-04"))
+    with pytest.raises(ValueError):
+        partition_key_of_month("2016-13")
+    lake = DataLake(tmp_path)
+    (lake.radar_dir("2016-04")).mkdir(parents=True)
+    (lake.radar_dir("2016-04") / "a.parquet").write_bytes(b"x")
+    (lake.gfs_dir("2016-05")).mkdir(parents=True)  # empty month folder is not a landing month
+    assert lake.landing_months() == ["2016-04"]
+    assert not lake.is_month_complete("2016-04")
