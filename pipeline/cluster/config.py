@@ -1,0 +1,110 @@
+"""Configuration of the clustering stage (paper §4.1–4.2, §5.1): one frozen dataclass, named presets."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+POSITION_FEATURES: tuple[str, ...] = ("lon_deg", "lat_deg", "alt_m")
+NOAA_FEATURES: tuple[str, ...] = ("sp_pa", "r_pct", "t_k", "gust_mps", "u_mps", "v_mps")
+METAR_FEATURES: tuple[str, ...] = (
+    "metar_wind_dir_deg",
+    "metar_wind_speed_kt",
+    "metar_altimeter_inhg",
+    "metar_visibility_mi",
+    "metar_gust_kt",
+)
+
+# The paper's random-forest optimum (§5.1): 20 trees, depth 20, 1 per leaf, 2 to split, bootstrap.
+PAPER_RF_PARAMS: dict[str, object] = {
+    "n_estimators": 20,
+    "max_depth": 20,
+    "min_samples_leaf": 1,
+    "min_samples_split": 2,
+    "bootstrap": True,
+}
+
+
+@dataclass(frozen=True)
+class ClusterConfig:
+    """Train/test split, nDTW distances, Ward clustering and the future-trajectory classifier."""
+
+    test_size: int = 50
+    """Held-out test flights per route at the first split (paper §5.1: 50 of 528)."""
+    seed: int = 0
+    """Seed of the flight-id hash (split) and of every random generator in this stage."""
+    k_max: int = 8
+    """Largest number of clusters tried; K is the silhouette maximiser over 2…k_max (paper §4.1)."""
+    dtw_features: tuple[str, ...] = POSITION_FEATURES
+    """Per-point columns that enter the DTW, each standardised (position by default; NOAA features allowed)."""
+    dtw_stride: int = 4
+    """Keep every n-th point for the DTW only (5 s → 20 s); bench/clustering.py measures the ARI vs 1."""
+    dtw_window_frac: float | None = None
+    """Sakoe–Chiba band as a fraction of the longer series (None = unconstrained, as in the paper)."""
+    dtw_parallel: bool = True
+    """Use dtaidistance's OpenMP C implementation in parallel."""
+    approach_window_s: float = 300.0
+    """Final-approach course of a medoid is measured over its last this-many seconds (label order)."""
+    rf_default_params: dict = field(default_factory=lambda: dict(PAPER_RF_PARAMS))
+    """Random-forest hyper-parameters used as default (paper optimum); always in the grid, first."""
+    rf_grid: dict = field(
+        default_factory=lambda: {
+            "n_estimators": [10, 20, 50],
+            "max_depth": [5, 10, 20, None],
+            "min_samples_leaf": [1, 2, 4],
+            "min_samples_split": [2, 5],
+            "bootstrap": [True, False],
+        }
+    )
+    """Grid of the 5-fold cross-validated search (scikit-learn parameter names)."""
+    cv_folds: int = 5
+    """Folds of the grid search (paper: 5)."""
+    n_accuracy_repeats: int = 100
+    """Repeated random splits for the accuracy mean ± std (paper: 100 → 0.976 ± 0.0094)."""
+    accuracy_test_fraction: float = 50 / 528
+    """Test fraction of each repeated split (the paper's 50 of 528)."""
+    min_train_flights_per_cluster: int = 10
+    """Quality gate: every cluster needs at least this many training flights to train a policy."""
+    min_classifier_accuracy: float = 0.8
+    """Quality gate: the classifier's mean repeated-split accuracy must exceed this floor."""
+
+    def __post_init__(self) -> None:
+        if self.test_size < 1:
+            raise ValueError(f"test_size must be ≥ 1, got {self.test_size}")
+        if self.k_max < 2:
+            raise ValueError(f"k_max must be ≥ 2, got {self.k_max}")
+        if self.dtw_stride < 1:
+            raise ValueError(f"dtw_stride must be ≥ 1, got {self.dtw_stride}")
+        if not self.dtw_features:
+            raise ValueError("dtw_features must name at least one per-point column")
+        if self.dtw_window_frac is not None and not 0 < self.dtw_window_frac <= 1:
+            raise ValueError(f"dtw_window_frac must be in (0, 1], got {self.dtw_window_frac}")
+        if self.cv_folds < 2:
+            raise ValueError(f"cv_folds must be ≥ 2, got {self.cv_folds}")
+
+    @classmethod
+    def from_preset(cls, name: str) -> ClusterConfig:
+        """``paper`` (defaults), ``quick`` (smaller grid and repeats), ``ci`` (tiny worlds, seconds)."""
+        if name == "paper":
+            return cls()
+        small_grid = {
+            "n_estimators": [10, 20],
+            "max_depth": [5, 20],
+            "min_samples_leaf": [1],
+            "min_samples_split": [2],
+            "bootstrap": [True],
+        }
+        if name == "quick":
+            return replace(cls(), rf_grid=small_grid, n_accuracy_repeats=30)
+        if name == "ci":
+            return replace(
+                cls(),
+                test_size=4,
+                k_max=4,
+                rf_grid=small_grid,
+                cv_folds=3,
+                n_accuracy_repeats=10,
+                accuracy_test_fraction=0.25,
+                min_train_flights_per_cluster=2,
+                min_classifier_accuracy=0.5,
+            )
+        raise ValueError(f"unknown preset {name!r} (expected 'paper', 'quick' or 'ci')")
