@@ -1,16 +1,44 @@
-"""Retraining when a new month lands: a landing sensor and a monthly schedule (issue 8)."""
+"""Retraining when a new month lands (issue 8): landing sensor, monthly schedule, automation conditions.
 
+The chain, with no manual step once ``dagster-daemon`` (or ``dagster dev``) runs:
+
+1. ``new_month_sensor`` (or ``monthly_ingest_schedule`` on the 2nd of each month) sees a *complete* month
+   in the landing zone (radar, GRIB2 and METAR) and launches ``ingest_job`` for that month partition.
+2. Automation conditions carry it on: the unpartitioned clustering assets re-run when any month of their
+   upstream is updated (``eager`` without the "all months present" clause — most calendar months have no
+   data, dagster-notes §3.3), every cluster partition of the training assets re-trains when the clusters
+   change (new clusters included; vanished ones are deleted by ``trajectory_clusters``), then the report.
+3. ``automation_condition_sensor`` evaluates those conditions every 30 s.
+"""
 
 import json
+from datetime import datetime, timedelta
 
 import dagster as dg
 
 from assets.partitions import MONTHS
-from pipeline.lake import month_of_partition_key, partition_key_of_month
+from pipeline.lake import partition_key_of_month
 from resources.lake import DataLakeResource
 
+ALL_MONTHS_EAGER = dg.AutomationCondition.eager().without(~dg.AutomationCondition.any_deps_missing())
+"""Unpartitioned assets downstream of monthly ones: run when any upstream month was updated."""
+EAGER = dg.AutomationCondition.eager()
 
-def _new_month_sensor(job: object) -> dg.SensorDefinition:
+
+def condition_for(spec: dg.AssetSpec) -> dg.AutomationCondition | None:
+    """Monthly assets are started by the sensor/schedule (one run per month); the rest follow eagerly."""
+    if spec.group_name in ("landing", "ingest"):
+        return spec.automation_condition
+    if spec.partitions_def is None:
+        return ALL_MONTHS_EAGER
+    return EAGER
+
+
+def apply_automation_conditions(assets: list) -> list:
+    return list(dg.map_asset_specs(lambda s: s.replace_attributes(automation_condition=condition_for(s)), assets))
+
+
+def _new_month_sensor(job) -> dg.SensorDefinition:
     @dg.sensor(
         name="new_month_sensor",
         job=job,
@@ -24,15 +52,33 @@ def _new_month_sensor(job: object) -> dg.SensorDefinition:
         seen = set(json.loads(context.cursor)) if context.cursor else set()
         ready = [m for m in dl.landing_months() if m not in seen and dl.is_month_complete(m)]
         if not ready:
-            return dg.SkipReason(f"no new complete month in {dl.landing} (seen: {sorted(seen)})")
+            return dg.SkipReason(f"no new complete month in {dl.landing} (already requested: {sorted(seen)})")
         return dg.SensorResult(
-            run_requests=[
-                dg.RunRequest(partition_key=partition_key_of_month(m), run_key=f"ingest-{m}") for m in ready
-            ],
+            run_requests=[dg.RunRequest(partition_key=partition_key_of_month(m), run_key=f"ingest-{m}") for m in ready],
             cursor=json.dumps(sorted(seen | set(ready))),
         )
 
     return new_month_sensor
+
+
+def _monthly_schedule(job) -> dg.ScheduleDefinition:
+    @dg.schedule(
+        name="monthly_ingest_schedule",
+        job=job,
+        cron_schedule="0 3 2 * *",
+        execution_timezone="UTC",
+        description="On the 2nd of each month at 03:00 UTC, ingest the month that just ended if it is complete "
+        "in the landing zone (otherwise skip and say what is missing).",
+    )
+    def monthly_ingest_schedule(context: dg.ScheduleEvaluationContext, lake: DataLakeResource):
+        now: datetime = context.scheduled_execution_time
+        month = (now.replace(day=1) - timedelta(days=1)).strftime("%Y-%m")
+        dl = lake.lake()
+        if not dl.is_month_complete(month):
+            return dg.SkipReason(f"month {month} is not complete in {dl.landing} (need radar, GRIB2 and METAR)")
+        return dg.RunRequest(partition_key=partition_key_of_month(month), run_key=f"ingest-{month}")
+
+    return monthly_ingest_schedule
 
 
 def build_automation(jobs) -> tuple[list, list]:
@@ -40,11 +86,19 @@ def build_automation(jobs) -> tuple[list, list]:
     schedules, sensors = [], []
     ingest = by_name.get("ingest_job")
     if ingest is not None:
-        schedules.append(
-            dg.build_schedule_from_partitioned_job(ingest, day_of_month=2, hour_of_day=3, name="monthly_ingest_schedule")
-        )
+        schedules.append(_monthly_schedule(ingest))
         sensors.append(_new_month_sensor(ingest))
+    sensors.append(
+        dg.AutomationConditionSensorDefinition(
+            "automation_condition_sensor",
+            target=dg.AssetSelection.all(),
+            default_status=dg.DefaultSensorStatus.RUNNING,
+            minimum_interval_seconds=30,
+            description="Evaluates the assets' automation conditions: re-cluster, re-train and re-report after a "
+            "new month is ingested.",
+        )
+    )
     return schedules, sensors
 
 
-__all__ = ["MONTHS", "build_automation", "month_of_partition_key"]
+__all__ = ["ALL_MONTHS_EAGER", "EAGER", "MONTHS", "apply_automation_conditions", "build_automation"]

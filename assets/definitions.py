@@ -10,13 +10,13 @@ import dagster as dg
 
 from assets import clustering, evaluation, ingest, landing, training
 from assets import settings as env
-from assets.automation import build_automation
+from assets.automation import apply_automation_conditions, build_automation
 from assets.jobs import build_jobs
 from resources.lake import DataLakeResource, SettingsResource, TorchDeviceResource
 
 STAGE_MODULES = (landing, ingest, clustering, training, evaluation)
 
-ALL_ASSETS = list(dg.load_assets_from_modules(list(STAGE_MODULES)))
+ALL_ASSETS = apply_automation_conditions(list(dg.load_assets_from_modules(list(STAGE_MODULES))))
 ALL_CHECKS = list(dg.load_asset_checks_from_modules(list(STAGE_MODULES)))
 JOBS = build_jobs(ALL_ASSETS)
 SCHEDULES, SENSORS = build_automation(JOBS)

@@ -1,0 +1,59 @@
+"""The landing sensor and the monthly schedule, driven without a daemon."""
+
+from datetime import datetime, timezone
+
+import dagster as dg
+
+from assets.definitions import defs
+from pipeline.lake import DataLake
+from resources.lake import DataLakeResource
+
+
+def drop_month(lake: DataLake, month: str, parts=("radar", "gfs", "metar")) -> None:
+    if "radar" in parts:
+        lake.radar_dir(month).mkdir(parents=True, exist_ok=True)
+        (lake.radar_dir(month) / "states.parquet").write_bytes(b"x")
+    if "gfs" in parts:
+        lake.gfs_dir(month).mkdir(parents=True, exist_ok=True)
+        (lake.gfs_dir(month) / f"gfs_4_{month.replace('-', '')}01_0000_000.grb2").write_bytes(b"x")
+    if "metar" in parts:
+        lake.metar_dir.mkdir(parents=True, exist_ok=True)
+        (lake.metar_dir / "LEMD.csv").write_text("station,valid,metar\n")
+
+
+def evaluate_sensor(tmp_path, cursor=None):
+    sensor = defs.resolve_sensor_def("new_month_sensor")
+    with dg.build_sensor_context(cursor=cursor, resources={"lake": DataLakeResource(root=str(tmp_path))},
+                                 definitions=defs) as ctx:
+        return sensor.evaluate_tick(ctx)
+
+
+def test_sensor_requests_only_complete_new_months(tmp_path):
+    lake = DataLake(tmp_path)
+    drop_month(lake, "2016-04")
+    drop_month(lake, "2016-05", parts=("radar",))  # incomplete: no GRIB yet
+    result = evaluate_sensor(tmp_path)
+    assert [r.partition_key for r in result.run_requests] == ["2016-04-01"]
+    assert result.cursor == '["2016-04"]'
+
+    again = evaluate_sensor(tmp_path, cursor=result.cursor)
+    assert not again.run_requests and "no new complete month" in again.skip_message
+
+    drop_month(lake, "2016-05", parts=("gfs",))
+    third = evaluate_sensor(tmp_path, cursor=result.cursor)
+    assert [r.partition_key for r in third.run_requests] == ["2016-05-01"]
+    assert third.run_requests[0].run_key == "ingest-2016-05"
+
+
+def test_schedule_ingests_the_month_that_just_ended(tmp_path):
+    lake = DataLake(tmp_path)
+    schedule = defs.resolve_schedule_def("monthly_ingest_schedule")
+    when = datetime(2016, 5, 2, 3, tzinfo=timezone.utc)
+    resources = {"lake": DataLakeResource(root=str(tmp_path))}
+    with dg.build_schedule_context(scheduled_execution_time=when, resources=resources, repository_def=defs.get_repository_def()) as ctx:
+        skipped = schedule.evaluate_tick(ctx)
+    assert not skipped.run_requests and "2016-04 is not complete" in skipped.skip_message
+    drop_month(lake, "2016-04")
+    with dg.build_schedule_context(scheduled_execution_time=when, resources=resources, repository_def=defs.get_repository_def()) as ctx:
+        data = schedule.evaluate_tick(ctx)
+    assert [r.partition_key for r in data.run_requests] == ["2016-04-01"]
