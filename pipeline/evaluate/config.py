@@ -1,0 +1,81 @@
+"""Configuration of the evaluation stage (paper §5.1 protocol): one frozen dataclass and its presets."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+MULT_POLICIES = "MultPolicies"
+"""The pipeline: the classifier picks the cluster, that cluster's GAIL policy predicts (paper §5.1 (a))."""
+ONE_POLICY = "OnePolicy"
+"""One GAIL policy for all flights, with the five METAR features as extra inputs (paper §5.1 (b))."""
+MULT_POLICIES_BC = "MultPolicies-BC"
+"""Baseline: the cluster policies' behavioural-cloning warm start (no GAIL), cluster picked by the classifier."""
+ONE_POLICY_BC = "OnePolicy-BC"
+"""Baseline: OnePolicy's behavioural-cloning warm start."""
+MULT_POLICIES_TRUE_CLUSTER = "MultPolicies-TrueCluster"
+"""Baseline: MultPolicies with the flight's true cluster (removes the classification error)."""
+MEDOID = "Medoid"
+"""Baseline: the predicted cluster's medoid trajectory from its point nearest the start state, shifted to
+start exactly there and re-timed from the start time (deterministic: one run)."""
+
+ALL_SETTINGS: tuple[str, ...] = (
+    MULT_POLICIES, ONE_POLICY, MULT_POLICIES_BC, ONE_POLICY_BC, MULT_POLICIES_TRUE_CLUSTER, MEDOID,
+)
+STOCHASTIC_SETTINGS = frozenset(ALL_SETTINGS) - {MEDOID}
+
+
+@dataclass(frozen=True)
+class EvaluationConfig:
+    """Prediction runs and accuracy measures of paper §5.1–5.2."""
+
+    start_fractions: tuple[float, ...] = (0.0, 0.2, 0.5, 0.7)
+    """M: the start state is the actual state M × flight duration after t0 (paper: 0, 0.2, 0.5, 0.7)."""
+    n_runs: int = 20
+    """Stochastic rollouts per test flight, M and setting (paper: 20 independent experiments)."""
+    max_test_flights: int | None = None
+    """Cap on test flights per route (None = every test flight; the paper had 50)."""
+    settings: tuple[str, ...] = ALL_SETTINGS
+    """Settings to run; MultPolicies and OnePolicy are the paper's, the rest are baselines."""
+    max_steps: int | None = None
+    """Rollout step cap (None = the policy's own ``max_points`` − 1, paper: 1000-point trajectories)."""
+    course: str = "predicted"
+    """Course for ATE/CTE: 'predicted' (the paper: parallel to the predicted trajectory) or 'actual'."""
+    dtw_window_steps: int | None = None
+    """Sakoe–Chiba band of the DTW matching (None = unconstrained, as in the paper)."""
+    rollout_batch_starts: int = 1000
+    """Start states per batched rollout call (× n_runs trajectories in flight at once)."""
+    n_sample_maps: int = 4
+    """Test flights drawn in the report's predicted-vs-actual maps."""
+    seed: int = 0
+    """Seed of the rollout generators (each setting × route derives its own stream from it)."""
+
+    def __post_init__(self) -> None:
+        if not self.start_fractions or any(not 0.0 <= m < 1.0 for m in self.start_fractions):
+            raise ValueError(f"EvaluationConfig.start_fractions must be in [0, 1), got {self.start_fractions}")
+        if self.n_runs < 1:
+            raise ValueError(f"EvaluationConfig.n_runs must be ≥ 1, got {self.n_runs}")
+        unknown = set(self.settings) - set(ALL_SETTINGS)
+        if unknown or not self.settings:
+            raise ValueError(f"EvaluationConfig.settings: unknown {sorted(unknown)}; choose from {ALL_SETTINGS}")
+        if self.course not in ("predicted", "actual"):
+            raise ValueError(f"EvaluationConfig.course must be 'predicted' or 'actual', got {self.course!r}")
+        object.__setattr__(self, "start_fractions", tuple(float(m) for m in self.start_fractions))
+        object.__setattr__(self, "settings", tuple(self.settings))
+
+    @classmethod
+    def from_preset(cls, name: str, **overrides) -> EvaluationConfig:
+        """``paper`` (every test flight, 20 runs), ``quick`` (50 flights, 10 runs) or ``ci`` (tiny)."""
+        if name not in PRESETS:
+            raise ValueError(f"unknown evaluation preset {name!r}; choose one of {sorted(PRESETS)}")
+        return dataclasses.replace(PRESETS[name], **overrides)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+PRESETS: dict[str, EvaluationConfig] = {
+    "paper": EvaluationConfig(),
+    "quick": EvaluationConfig(n_runs=10, max_test_flights=50),
+    "ci": EvaluationConfig(n_runs=3, max_test_flights=6, n_sample_maps=2),
+}

@@ -1,0 +1,160 @@
+"""The evaluation report (paper §5.2): Tables 1–2 beside the paper's numbers, box plots, maps and
+plain statements of where we stand against the paper and the baselines, as Markdown and HTML."""
+
+from __future__ import annotations
+
+import base64
+import html
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from pipeline.evaluate import plots, tables
+from pipeline.evaluate.config import (
+    MEDOID, MULT_POLICIES, MULT_POLICIES_BC, MULT_POLICIES_TRUE_CLUSTER, ONE_POLICY, ONE_POLICY_BC,
+)
+from pipeline.evaluate.paper import PAPER_TABLE1_RMSE_M
+
+DEFINITIONS_MD = """\
+**Measures** (docs/evaluation.md). Each predicted point after the start state is matched to a point of the
+actual trajectory after the same start state by DTW (3-D distance in metres, unconstrained). RMSE Long/Lat
+are the east/north offsets in metres, Alt the altitude offset, 3D the 3-D distance; each is an RMSE over
+one run's points, then averaged over runs. ATE/CTE (Gong & McNally 2004, geodesic, relative to the
+predicted course): ATE > 0 = prediction ahead, CTE > 0 = prediction right of the actual point; V > 0 =
+prediction above. Table 2 shows the signed per-run means averaged over runs, like the paper; ETA is the
+mean absolute error of (start time + Δt × predicted points) against the actual arrival, in seconds.
+"""
+
+
+@dataclass
+class EvaluationReport:
+    markdown: str
+    html: str
+    images: dict[str, bytes] = field(default_factory=dict)
+    summary: pd.DataFrame | None = None
+    table1: pd.DataFrame | None = None
+    table2: pd.DataFrame | None = None
+    findings: list[str] = field(default_factory=list)
+
+    def write(self, out_dir: str | Path) -> Path:
+        """Write report.md, report.html (self-contained) and the PNGs; return the HTML path."""
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        for name, png in self.images.items():
+            (out / name).write_bytes(png)
+        (out / "report.md").write_text(self.markdown)
+        (out / "report.html").write_text(self.html)
+        if self.summary is not None:
+            self.summary.to_csv(out / "summary.csv", index=False)
+        return out / "report.html"
+
+
+def _mean(summary: pd.DataFrame, setting: str, m: float, col: str) -> float:
+    hit = summary[(summary["setting"] == setting) & np.isclose(summary["M"], m)]
+    return float(hit[col].iloc[0]) if len(hit) else float("nan")
+
+
+def findings(summary: pd.DataFrame) -> list[str]:
+    """Plain statements computed from the numbers: which setting wins, and by how much, at each M."""
+    out: list[str] = []
+    ms = sorted(summary["M"].unique())
+
+    def compare(a: str, b: str, claim: str) -> None:
+        pairs = [(m, _mean(summary, a, m, "rmse_3d_m"), _mean(summary, b, m, "rmse_3d_m")) for m in ms]
+        pairs = [(m, x, y) for m, x, y in pairs if np.isfinite(x) and np.isfinite(y)]
+        if not pairs:
+            return
+        wins = [m for m, x, y in pairs if x < y]
+        detail = ", ".join(f"M={m:g}: {x:.0f} vs {y:.0f} m" for m, x, y in pairs)
+        verdict = "at every M" if len(wins) == len(pairs) else (
+            "at no M" if not wins else f"only at M ∈ {{{', '.join(f'{m:g}' for m in wins)}}}")
+        out.append(f"{claim} {verdict} (3-D RMSE {a} vs {b}: {detail}).")
+
+    compare(MULT_POLICIES, ONE_POLICY, "MultPolicies has a lower 3-D RMSE than OnePolicy")
+    compare(MULT_POLICIES, MULT_POLICIES_BC, "GAIL beats its BC warm start (cluster policies)")
+    compare(ONE_POLICY, ONE_POLICY_BC, "GAIL beats its BC warm start (one policy)")
+    compare(MULT_POLICIES_TRUE_CLUSTER, MULT_POLICIES, "Knowing the true cluster lowers the error")
+    compare(MULT_POLICIES, MEDOID, "MultPolicies beats the predicted cluster's medoid trajectory")
+    for setting in (ONE_POLICY, MULT_POLICIES):
+        ratios = []
+        for m in ms:
+            ours = _mean(summary, setting, m, "rmse_3d_m")
+            paper = PAPER_TABLE1_RMSE_M.get(setting, {}).get(m)
+            if paper is not None and np.isfinite(ours):
+                ratios.append(f"M={m:g}: {ours / paper[3]:.2f}×")
+        if ratios:
+            out.append(f"{setting} 3-D RMSE relative to the paper's Table 1: {', '.join(ratios)} "
+                       "(below 1 = lower error than the paper; note our data are synthetic).")
+    reach = summary[["setting", "M", "reached"]]
+    low = reach[reach["reached"] < 0.95]
+    if len(low):
+        out.append("Runs that did not reach the destination (their ETA counts the truncated length): "
+                   + ", ".join(f"{r.setting} M={r.M:g}: {100 * (1 - r.reached):.0f} %" for r in low.itertuples()) + ".")
+    return out
+
+
+def _img_md(name: str, alt: str) -> str:
+    return f"![{alt}]({name})\n"
+
+
+def _img_html(png: bytes, alt: str) -> str:
+    return f"<img alt='{html.escape(alt)}' src='data:image/png;base64,{base64.b64encode(png).decode()}'/>"
+
+
+def build_report(
+    metrics: pd.DataFrame,
+    *,
+    sample_maps: dict[str, bytes] | None = None,
+    cluster_map: bytes | None = None,
+    title: str = "Trajectory prediction: evaluation (paper §5.2)",
+    notes: list[str] | None = None,
+) -> EvaluationReport:
+    """Assemble the report from the per-run metrics (and optional pre-drawn maps)."""
+    summary = tables.summarise(metrics)
+    t1, t2 = tables.paper_table(summary, 1), tables.paper_table(summary, 2)
+    ext = tables.extended_table(summary)
+    settings_present = tuple(s for s in tables.PAPER_SETTINGS if s in set(metrics["setting"]))
+    all_settings = tuple(dict.fromkeys(metrics["setting"]))
+    images: dict[str, bytes] = {}
+    for m in sorted(metrics["M"].unique()):
+        images[f"boxplots_M{m:g}.png"] = plots.box_plots_png(metrics, m, settings_present or all_settings[:2])
+    images["settings_rmse_3d.png"] = plots.settings_comparison_png(metrics, "rmse_3d_m", all_settings)
+    images["settings_eta_abs.png"] = plots.settings_comparison_png(metrics, "eta_abs_error_s", all_settings)
+    if cluster_map is not None:
+        images["cluster_map.png"] = cluster_map
+    for name, png in (sample_maps or {}).items():
+        images[name] = png
+    found = findings(summary)
+    t1_title = "Table 1. RMSE (metres) for all cases — ours vs the paper"
+    t2_title = "Table 2. ATE, CTE & V (metres, signed means) and ETA error (s, mean absolute) — ours vs the paper"
+    counts = f"{int(summary['n_flights'].max())} test flights, {int(summary['n_experiments'].max())} experiments per setting and M"
+    md = [f"# {title}", "", counts, "", DEFINITIONS_MD, "## Where we stand", ""]
+    md += [f"- {f}" for f in found] + [f"- {n}" for n in (notes or [])] + [""]
+    md += [tables.table_markdown(t1, t1_title), "", tables.table_markdown(t2, t2_title), ""]
+    md += ["## All settings (baselines included)", "", tables.frame_markdown(ext), ""]
+    md += ["## Box plots", ""] + [_img_md(n, n) for n in images if n.startswith(("boxplots", "settings"))]
+    if cluster_map is not None:
+        md += ["## Clusters", "", _img_md("cluster_map.png", "cluster map")]
+    if sample_maps:
+        md += ["## Sample predictions", ""] + [_img_md(n, n) for n in sample_maps]
+    page = [
+        "<!doctype html><html><head><meta charset='utf-8'><title>", html.escape(title), "</title><style>",
+        "body{font-family:sans-serif;max-width:1200px;margin:auto} table{border-collapse:collapse;margin:1em 0}"
+        " td,th{border:1px solid #999;padding:2px 6px;text-align:right} tr.paper td{color:#666;font-style:italic}"
+        " caption{font-weight:bold;text-align:left} img{max-width:100%}",
+        "</style></head><body>", f"<h1>{html.escape(title)}</h1><p>{html.escape(counts)}</p>",
+        "<p>", html.escape(DEFINITIONS_MD.replace("**", "")), "</p><h2>Where we stand</h2><ul>",
+        "".join(f"<li>{html.escape(f)}</li>" for f in found + list(notes or [])), "</ul>",
+        tables.table_html(t1, t1_title), tables.table_html(t2, t2_title),
+        "<h2>All settings (baselines included)</h2>", ext.reset_index().to_html(index=False, float_format="%.1f"),
+        "<h2>Box plots</h2>",
+    ]
+    page += [_img_html(png, n) for n, png in images.items() if n.startswith(("boxplots", "settings"))]
+    if cluster_map is not None:
+        page += ["<h2>Clusters</h2>", _img_html(cluster_map, "cluster map")]
+    if sample_maps:
+        page += ["<h2>Sample predictions</h2>"] + [_img_html(p, n) for n, p in sample_maps.items()]
+    page.append("</body></html>")
+    return EvaluationReport("\n".join(md), "".join(page), images, summary, t1, t2, found)

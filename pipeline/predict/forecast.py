@@ -1,0 +1,99 @@
+"""From N stochastic rollouts of one flight to a forecast with its spread (issue 9).
+
+Runs that have arrived stay at their last point, so at every step the N runs are "where the N
+possible aircraft are at that time". Per step: the median position (component-wise), the 10/90 %
+cross-track corridor about the median track (offsets of the runs perpendicular to its course), the
+10/90 % altitude band; the median track stops at the median arrival step. ETA = start + Δt × steps
+(paper §4), given as median and 10/90 % over the runs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+from pyproj import Geod
+
+from pipeline.evaluate.geometry import course_deg, east_north_m
+
+GEOD = Geod(ellps="WGS84")
+QUANTILES = (0.1, 0.9)
+
+
+@dataclass(frozen=True)
+class Forecast:
+    """One flight's prediction: the per-step table, the cluster and the ETA distribution."""
+
+    route: str
+    setting: str
+    cluster_key: str | None
+    cluster_probability: float | None
+    cluster_probabilities: dict[str, float]
+    start_time_s: float
+    dt_s: float
+    steps: pd.DataFrame
+    """step, time_s, lon_deg, lat_deg, alt_m, alt_p10_m, alt_p90_m, cross_p10_m, cross_p90_m,
+    left_lon_deg, left_lat_deg, right_lon_deg, right_lat_deg, n_flying."""
+    eta_s: dict[str, float]
+    """median, p10, p90 (epoch s) and reached_fraction."""
+    runs: pd.DataFrame = field(repr=False)
+    """run, step, time_s, lon_deg, lat_deg, alt_m of every rollout (unpadded)."""
+    weather: dict[str, float] = field(default_factory=dict)
+
+
+def runs_table(positions: np.ndarray, lengths: np.ndarray, start_time_s: float, dt_s: float) -> pd.DataFrame:
+    """Long table of rollouts ``positions[r, 0..lengths[r]]`` (lon, lat, alt) with their times."""
+    rows = []
+    for r, n in enumerate(np.asarray(lengths, dtype=int)):
+        steps = np.arange(n + 1)
+        p = positions[r, : n + 1]
+        rows.append(pd.DataFrame({"run": r, "step": steps, "time_s": start_time_s + dt_s * steps,
+                                  "lon_deg": p[:, 0], "lat_deg": p[:, 1], "alt_m": p[:, 2]}))
+    return pd.concat(rows, ignore_index=True)
+
+
+def summarise_runs(
+    positions: np.ndarray, lengths: np.ndarray, reached: np.ndarray, *, start_time_s: float, dt_s: float,
+    route: str, setting: str, cluster_key: str | None = None, cluster_probabilities: dict[str, float] | None = None,
+    weather: dict[str, float] | None = None,
+) -> Forecast:
+    """Median track, corridor, altitude band and ETA of one flight's runs (``positions`` [N, T+1, 3])."""
+    positions = np.asarray(positions, dtype=float)
+    lengths = np.asarray(lengths, dtype=int)
+    n_runs = len(lengths)
+    if positions.ndim != 3 or positions.shape[0] != n_runs or positions.shape[2] != 3 or n_runs == 0:
+        raise ValueError(f"summarise_runs: positions {positions.shape} do not match {n_runs} run lengths")
+    t_max = int(lengths.max())
+    # hold arrived runs at their last point
+    step_idx = np.minimum(np.arange(t_max + 1)[None, :], lengths[:, None])
+    held = np.take_along_axis(positions[:, : t_max + 1], step_idx[:, :, None], axis=1)  # [N, t_max+1, 3]
+    n_steps = int(np.round(np.median(lengths)))
+    med = np.median(held[:, : n_steps + 1], axis=0)
+    psi = course_deg(med[:, 0], med[:, 1])
+    # cross-track offsets of every run about the median point (positive = right of the median course)
+    east, north = east_north_m(held[:, : n_steps + 1, 0], held[:, : n_steps + 1, 1], med[None, :, 0], med[None, :, 1])
+    rad = np.radians(psi)[None, :]
+    cross = east * np.cos(rad) - north * np.sin(rad)
+    c_lo, c_hi = np.quantile(cross, QUANTILES, axis=0)
+    a_lo, a_hi = np.quantile(held[:, : n_steps + 1, 2], QUANTILES, axis=0)
+    right_lon, right_lat, _ = GEOD.fwd(med[:, 0], med[:, 1], psi + 90.0, c_hi)
+    left_lon, left_lat, _ = GEOD.fwd(med[:, 0], med[:, 1], psi + 90.0, c_lo)  # c_lo ≤ 0 usually: a left offset
+    steps = np.arange(n_steps + 1)
+    table = pd.DataFrame({
+        "step": steps, "time_s": start_time_s + dt_s * steps,
+        "lon_deg": med[:, 0], "lat_deg": med[:, 1], "alt_m": med[:, 2],
+        "alt_p10_m": a_lo, "alt_p90_m": a_hi, "cross_p10_m": c_lo, "cross_p90_m": c_hi,
+        "left_lon_deg": left_lon, "left_lat_deg": left_lat, "right_lon_deg": right_lon, "right_lat_deg": right_lat,
+        "n_flying": (lengths[:, None] >= np.maximum(steps, 1)[None, :]).sum(axis=0),
+    })
+    eta = start_time_s + dt_s * lengths
+    probs = dict(cluster_probabilities or {})
+    return Forecast(
+        route=route, setting=setting, cluster_key=cluster_key,
+        cluster_probability=probs.get(cluster_key) if cluster_key is not None else None,
+        cluster_probabilities=probs, start_time_s=float(start_time_s), dt_s=float(dt_s), steps=table,
+        eta_s={"median": float(np.median(eta)), "p10": float(np.quantile(eta, 0.1)),
+               "p90": float(np.quantile(eta, 0.9)), "reached_fraction": float(np.mean(reached))},
+        runs=runs_table(positions, lengths, start_time_s, dt_s), weather=dict(weather or {}),
+    )
