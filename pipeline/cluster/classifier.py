@@ -156,7 +156,7 @@ def train_cluster_classifier(
             f"cv_folds={config.cv_folds} flights each"
         )
     # GRID SEARCH: the paper's optimum is candidate 0, so it wins ties (paper §5.1).
-    grid = [{k: [v] for k, v in config.rf_default_params.items()}, config.rf_grid]
+    grid = [{k: [v] for k, v in config.rf_default_params.items()}] + ([config.rf_grid] if config.rf_grid else [])
     search = GridSearchCV(
         RandomForestClassifier(random_state=config.seed),
         grid,
