@@ -1,0 +1,157 @@
+"""The vectorised trajectory environment (paper §3, §5.1), all on tensors.
+
+Transition: position += action (Δlon, Δlat, Δalt) per Δt, deterministic (§3 (c)); then the six NOAA
+features are looked up again in the month's weather cube (``TorchWeather``). Episodes end, checked after
+every transition, when the new point is within the arrival radius of the destination (``REACHED``), outside
+the bounding box (``LEFT_BOX``), or the trajectory has ``max_points`` points (``TRUNCATED``, paper: 1000).
+``TrajectoryEnv`` steps thousands of episodes together and replaces finished ones in place with a fresh
+start: a random point (not the last) of a random training trajectory (§5.1).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from pipeline.config import RouteConfig
+from pipeline.gail.expert import ExpertSet
+from pipeline.gail.weather_torch import TorchWeather
+
+EARTH_RADIUS_M = 6_371_008.8
+RUNNING, REACHED, LEFT_BOX, TRUNCATED = 0, 1, 2, 3
+OUTCOME_NAMES = {RUNNING: "running", REACHED: "reached", LEFT_BOX: "left_box", TRUNCATED: "truncated"}
+
+
+def haversine_m(lon1, lat1, lon2, lat2) -> torch.Tensor:
+    """Great-circle distance in metres (tensors in degrees)."""
+    p1, p2 = torch.deg2rad(lat1), torch.deg2rad(lat2)
+    dphi = p2 - p1
+    dlmb = torch.deg2rad(lon2 - lon1)
+    a = torch.sin(dphi / 2) ** 2 + torch.cos(p1) * torch.cos(p2) * torch.sin(dlmb / 2) ** 2
+    return 2 * EARTH_RADIUS_M * torch.asin(torch.sqrt(torch.clamp(a, 0.0, 1.0)))
+
+
+def outcome_after_step(route: RouteConfig, lon: torch.Tensor, lat: torch.Tensor, n_points: torch.Tensor,
+                       max_points: int) -> torch.Tensor:
+    """Outcome code of each episode whose newest point is (lon, lat) and which now has ``n_points`` points.
+
+    Priority when several hold at once: reached, then left the box, then truncated.
+    """
+    dest = route.destination
+    d_m = haversine_m(lon, lat, torch.full_like(lon, dest.lon_deg), torch.full_like(lat, dest.lat_deg))
+    reached = d_m <= route.arrival_radius_m
+    left = ~route.bbox.contains(lon, lat)
+    trunc = n_points >= max_points
+    out = torch.full(lon.shape, RUNNING, dtype=torch.int8, device=lon.device)
+    out = torch.where(trunc, torch.tensor(TRUNCATED, dtype=torch.int8, device=lon.device), out)
+    out = torch.where(left, torch.tensor(LEFT_BOX, dtype=torch.int8, device=lon.device), out)
+    return torch.where(reached, torch.tensor(REACHED, dtype=torch.int8, device=lon.device), out)
+
+
+def build_obs(lon, lat, alt, elapsed_s, noaa: torch.Tensor, metar: torch.Tensor | None) -> torch.Tensor:
+    """Raw observation [N, obs_dim] float32 in ``pipeline.gail.expert.obs_names`` order."""
+    parts = [torch.stack([lon, lat, alt, elapsed_s], dim=1).to(torch.float32), noaa.to(torch.float32)]
+    if metar is not None:
+        parts.append(metar.to(torch.float32))
+    return torch.cat(parts, dim=1)
+
+
+@dataclass
+class EnvState:
+    """Per-episode state; positions and times are float64 (epoch seconds and degrees need it)."""
+
+    lon: torch.Tensor
+    lat: torch.Tensor
+    alt: torch.Tensor
+    time_s: torch.Tensor
+    elapsed_s: torch.Tensor
+    n_points: torch.Tensor
+    metar: torch.Tensor | None
+    obs: torch.Tensor
+
+    def tensors(self) -> dict[str, torch.Tensor]:
+        return {k: v for k, v in self.__dict__.items() if v is not None}
+
+
+@dataclass
+class StepResult:
+    outcome: torch.Tensor
+    """int8 outcome of each episode after this transition (``RUNNING`` if it goes on)."""
+    final_obs: torch.Tensor
+    """[N, obs_dim] observation at the new point, before any reset (for bootstrapping)."""
+    final_progress: torch.Tensor
+    """Points so far / max_points at the new point, before any reset."""
+
+
+class TrajectoryEnv:
+    """``n_envs`` episodes stepped together on ``weather.device``; finished ones restart in place."""
+
+    def __init__(self, expert: ExpertSet, weather: TorchWeather, route: RouteConfig, n_envs: int,
+                 max_points: int, uses_metar: bool, generator: torch.Generator):
+        self.device = weather.device
+        self.weather, self.route = weather, route
+        self.n_envs, self.max_points, self.uses_metar = n_envs, max_points, uses_metar
+        self.generator = generator
+        dev = dict(device=self.device)
+        f64 = dict(dtype=torch.float64, **dev)
+        self._offsets = torch.as_tensor(expert.offsets, dtype=torch.long, **dev)
+        self._pts = {k: torch.as_tensor(getattr(expert, k), **f64)
+                     for k in ("lon_deg", "lat_deg", "alt_m", "time_s", "elapsed_s")}
+        self._metar = torch.as_tensor(expert.metar, dtype=torch.float32, **dev)
+        self.state = self._starts(n_envs)
+
+    # ---- starts --------------------------------------------------------------------------------
+    def _starts(self, n: int) -> EnvState:
+        """``n`` fresh episodes: a random non-final point of a random training trajectory (§5.1)."""
+        gen_dev = self.generator.device
+        f = torch.randint(0, self._offsets.numel() - 1, (n,), generator=self.generator, device=gen_dev).to(self.device)
+        n_pairs = self._offsets[f + 1] - self._offsets[f] - 1
+        u = torch.rand(n, generator=self.generator, device=gen_dev, dtype=torch.float64).to(self.device)
+        k = torch.clamp((u * n_pairs).long(), max=n_pairs - 1)
+        idx = self._offsets[f] + k
+        p = {name: v[idx] for name, v in self._pts.items()}
+        metar = self._metar[f] if self.uses_metar else None
+        noaa = self.weather.sample(p["lon_deg"], p["lat_deg"], p["alt_m"], p["time_s"])
+        obs = build_obs(p["lon_deg"], p["lat_deg"], p["alt_m"], p["elapsed_s"], noaa, metar)
+        return EnvState(p["lon_deg"], p["lat_deg"], p["alt_m"], p["time_s"], p["elapsed_s"],
+                        torch.ones(n, dtype=torch.long, device=self.device), metar, obs)
+
+    @property
+    def progress(self) -> torch.Tensor:
+        return self.state.n_points.to(torch.float32) / self.max_points
+
+    # ---- transition ----------------------------------------------------------------------------
+    def step(self, act_raw: torch.Tensor) -> StepResult:
+        """Apply raw actions [N, 3]; finished episodes are replaced by fresh starts."""
+        s = self.state
+        a = act_raw.to(torch.float64)
+        lon, lat, alt = s.lon + a[:, 0], s.lat + a[:, 1], s.alt + a[:, 2]
+        time_s, elapsed_s = s.time_s + self.route.dt_s, s.elapsed_s + self.route.dt_s
+        n_points = s.n_points + 1
+        noaa = self.weather.sample(lon, lat, alt, time_s)
+        obs = build_obs(lon, lat, alt, elapsed_s, noaa, s.metar)
+        outcome = outcome_after_step(self.route, lon, lat, n_points, self.max_points)
+        result = StepResult(outcome, obs, n_points.to(torch.float32) / self.max_points)
+        self.state = EnvState(lon, lat, alt, time_s, elapsed_s, n_points, s.metar, obs)
+        done = outcome != RUNNING
+        n_done = int(done.sum())
+        if n_done:
+            fresh = self._starts(n_done)
+            idx = torch.nonzero(done).squeeze(1)
+            for name, t in self.state.tensors().items():
+                t = t.clone()
+                t[idx] = getattr(fresh, name)
+                setattr(self.state, name, t)
+        return result
+
+    # ---- checkpointing -------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        return {k: v.cpu() for k, v in self.state.tensors().items()}
+
+    def load_state_dict(self, d: dict[str, torch.Tensor]) -> None:
+        if d["lon"].shape[0] != self.n_envs:
+            raise ValueError(f"checkpointed env has {d['lon'].shape[0]} episodes, config has {self.n_envs}")
+        kw = {k: v.to(self.device) for k, v in d.items()}
+        kw.setdefault("metar", None)
+        self.state = EnvState(**kw)

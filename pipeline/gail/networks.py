@@ -1,0 +1,137 @@
+"""Policy G, discriminator D and value critic as in the paper (§5.1): MLPs with two tanh layers of 100.
+
+All inputs are normalised with statistics of the expert data (Ho & Ermon's ``obsnorm_mode=expertdata``);
+the statistics live in buffers, so they travel with the ``state_dict``. Actions are handled in normalised
+units ``a_n = (a - mean) / std`` of the expert actions; the policy's fixed log std is in those units.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+
+class Normaliser(nn.Module):
+    """``(x - mean) / std`` with expert statistics; a constant feature gets std 1."""
+
+    def __init__(self, dim: int):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("std", torch.ones(dim))
+
+    @torch.no_grad()
+    def fit(self, x: torch.Tensor) -> Normaliser:
+        x = x.to(torch.float64)
+        self.mean.copy_(x.mean(0).to(self.mean.dtype))
+        std = x.std(0)
+        self.std.copy_(torch.where(std > 1e-8 * (1 + x.abs().mean(0)), std, torch.ones_like(std)).to(self.std.dtype))
+        return self
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.mean) / self.std
+
+    def inverse(self, x_n: torch.Tensor) -> torch.Tensor:
+        return x_n * self.std + self.mean
+
+
+def mlp(n_in: int, hidden: tuple[int, ...], n_out: int, generator: torch.Generator | None = None) -> nn.Sequential:
+    """tanh MLP; with a generator the weights are drawn from it (U(±1/√fan_in), like torch's default)."""
+    layers: list[nn.Module] = []
+    for h in hidden:
+        layers += [nn.Linear(n_in, h), nn.Tanh()]
+        n_in = h
+    layers.append(nn.Linear(n_in, n_out))
+    net = nn.Sequential(*layers)
+    if generator is not None:
+        with torch.no_grad():
+            for layer in net:
+                if isinstance(layer, nn.Linear):
+                    bound = 1.0 / math.sqrt(layer.in_features)
+                    for p in (layer.weight, layer.bias):
+                        p.copy_(torch.rand(p.shape, generator=generator) * 2 * bound - bound)
+    return net
+
+
+class GaussianPolicy(nn.Module):
+    """G: state → mean of a Gaussian over normalised (Δlon, Δlat, Δalt) per Δt, fixed log std (§5.1).
+
+    ``obs_names`` is the observation layout (raw units, in order); ``uses_metar`` is True for OnePolicy,
+    whose observation adds the five destination METAR features.
+    """
+
+    def __init__(self, obs_names: tuple[str, ...], hidden: tuple[int, ...] = (100, 100), log_std: float = 0.9,
+                 generator: torch.Generator | None = None):
+        super().__init__()
+        self.obs_names = tuple(obs_names)
+        self.uses_metar = any(n.startswith("metar_") for n in self.obs_names)
+        self.hidden = tuple(hidden)
+        self.obs_norm = Normaliser(len(obs_names))
+        self.act_norm = Normaliser(3)
+        self.net = mlp(len(obs_names), self.hidden, 3, generator)
+        self.register_buffer("log_std", torch.tensor(float(log_std)))
+
+    @property
+    def obs_dim(self) -> int:
+        return len(self.obs_names)
+
+    def mean_n(self, obs: torch.Tensor) -> torch.Tensor:
+        """Mean action in normalised units for raw observations [N, obs_dim]."""
+        return self.net(self.obs_norm(obs))
+
+    def log_prob_n(self, obs: torch.Tensor, act_n: torch.Tensor) -> torch.Tensor:
+        """Log density of normalised actions (the TRPO likelihood ratio uses it)."""
+        mu = self.mean_n(obs)
+        var = torch.exp(2 * self.log_std)
+        return (-0.5 * (act_n - mu) ** 2 / var - self.log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor, generator: torch.Generator | None = None,
+            deterministic: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """Sample (or take the mean); returns (raw action [N, 3], normalised action [N, 3])."""
+        a_n = self.mean_n(obs)
+        if not deterministic:
+            noise = torch.randn(a_n.shape, generator=generator, device=a_n.device, dtype=a_n.dtype)
+            a_n = a_n + torch.exp(self.log_std) * noise
+        return self.act_norm.inverse(a_n), a_n
+
+
+class Discriminator(nn.Module):
+    """D(s, a) as a logit. Sign convention in the name: ``logit_expert_is_high``.
+
+    The paper's D is the probability that a pair comes from the *policy* (§4.3: pushed to 0 on expert
+    pairs, to 1 on policy pairs), i.e. ``D_paper = sigmoid(-logit_expert_is_high)``.
+    """
+
+    def __init__(self, obs_dim: int, hidden: tuple[int, ...] = (100, 100), generator: torch.Generator | None = None):
+        super().__init__()
+        self.obs_norm = Normaliser(obs_dim)
+        self.net = mlp(obs_dim + 3, tuple(hidden), 1, generator)
+
+    def logit_expert_is_high(self, obs: torch.Tensor, act_n: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([self.obs_norm(obs), act_n], dim=-1)).squeeze(-1)
+
+
+class ValueCritic(nn.Module):
+    """V(s, progress): the separate critic for GAE (§4.3). ``progress`` = points so far / max points.
+
+    The time-to-truncation input keeps V well defined under the 1000-point cut (Ho & Ermon's time-aware
+    value function, notes §2.3 (d)).
+    """
+
+    def __init__(self, obs_dim: int, hidden: tuple[int, ...] = (100, 100), generator: torch.Generator | None = None):
+        super().__init__()
+        self.obs_norm = Normaliser(obs_dim)
+        self.net = mlp(obs_dim + 1, tuple(hidden), 1, generator)
+        # Return scale, fixed from the first batch: Adam moves weights by ~lr, not the output's units.
+        self.register_buffer("ret_mean", torch.zeros(()))
+        self.register_buffer("ret_std", torch.ones(()))
+
+    def forward(self, obs: torch.Tensor, progress: torch.Tensor) -> torch.Tensor:
+        """Value in standardised return units."""
+        return self.net(torch.cat([self.obs_norm(obs), progress.unsqueeze(-1)], dim=-1)).squeeze(-1)
+
+    def value(self, obs: torch.Tensor, progress: torch.Tensor) -> torch.Tensor:
+        """Value in reward units."""
+        return self.forward(obs, progress) * self.ret_std + self.ret_mean

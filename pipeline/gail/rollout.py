@@ -1,0 +1,100 @@
+"""Batched policy rollouts for prediction and evaluation (paper §5.1: "uses G to generate roll-outs").
+
+Every (start, run) pair is one episode; all step together on the weather's device until each has reached
+the destination, left the box or has ``max_steps`` points (start included; paper: 1000). Same transition,
+weather look-up and termination rules as the training environment (``pipeline.gail.env``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from pipeline.config import RouteConfig
+from pipeline.gail.env import LEFT_BOX, OUTCOME_NAMES, REACHED, RUNNING, TRUNCATED, build_obs, outcome_after_step
+from pipeline.gail.networks import GaussianPolicy
+from pipeline.gail.weather_torch import TorchWeather
+
+__all__ = ["StartBatch", "RolloutResult", "rollout", "REACHED", "LEFT_BOX", "TRUNCATED", "OUTCOME_NAMES"]
+
+
+@dataclass(frozen=True)
+class StartBatch:
+    """N initial states. ``time_s`` is absolute epoch seconds (for the weather), ``elapsed_s`` the seconds
+    since the flight's first point (the state's t, §3); ``metar`` [N, 5] for OnePolicy, else None."""
+
+    lon_deg: np.ndarray
+    lat_deg: np.ndarray
+    alt_m: np.ndarray
+    time_s: np.ndarray
+    elapsed_s: np.ndarray
+    metar: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return int(np.asarray(self.lon_deg).reshape(-1).shape[0])
+
+
+@dataclass(frozen=True)
+class RolloutResult:
+    positions: np.ndarray
+    """[N·n_runs, T_max+1, 3] (lon_deg, lat_deg, alt_m); NaN after each episode's end. Row i·n_runs + r."""
+    lengths: np.ndarray
+    """[N·n_runs] number of valid points, start included."""
+    outcome: np.ndarray
+    """[N·n_runs] int8: ``REACHED`` (1), ``LEFT_BOX`` (2) or ``TRUNCATED`` (3); names in ``OUTCOME_NAMES``."""
+    time_s: np.ndarray
+    """[N·n_runs] absolute start time of each row (the time of point k is time_s + k·Δt)."""
+
+    @property
+    def reached(self) -> np.ndarray:
+        return self.outcome == REACHED
+
+
+@torch.no_grad()
+def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, start: StartBatch, n_runs: int,
+            generator: torch.Generator, max_steps: int = 1000, deterministic: bool = False) -> RolloutResult:
+    """Roll ``policy`` out ``n_runs`` times from each start; see ``RolloutResult`` for the layout.
+
+    ``generator`` must live on ``weather.device`` (it draws the policy's Gaussian noise).
+    """
+    dev = weather.device
+    n = len(start)
+    if policy.uses_metar and start.metar is None:
+        raise ValueError("this policy uses the five destination METAR features: pass StartBatch.metar [N, 5]")
+    policy = policy.to(dev)
+
+    def rep(a, dtype=torch.float64):
+        return torch.as_tensor(np.asarray(a), dtype=dtype, device=dev).reshape(n, -1).repeat_interleave(n_runs, 0)
+
+    lon, lat, alt = rep(start.lon_deg)[:, 0], rep(start.lat_deg)[:, 0], rep(start.alt_m)[:, 0]
+    time_s, elapsed = rep(start.time_s)[:, 0], rep(start.elapsed_s)[:, 0]
+    metar = rep(start.metar, torch.float32) if policy.uses_metar else None
+    m = n * n_runs
+    t0 = time_s.clone()
+    traj = [torch.stack([lon, lat, alt], 1)]
+    outcome = torch.full((m,), RUNNING, dtype=torch.int8, device=dev)
+    lengths = torch.ones(m, dtype=torch.long, device=dev)
+    obs = build_obs(lon, lat, alt, elapsed, weather.sample(lon, lat, alt, time_s), metar)
+    for k in range(1, max_steps):
+        alive = outcome == RUNNING
+        if not bool(alive.any()):
+            break
+        act_raw, _ = policy.act(obs, generator, deterministic)
+        a = act_raw.to(torch.float64)
+        lon, lat, alt = lon + a[:, 0], lat + a[:, 1], alt + a[:, 2]
+        time_s, elapsed = time_s + route.dt_s, elapsed + route.dt_s
+        obs = build_obs(lon, lat, alt, elapsed, weather.sample(lon, lat, alt, time_s), metar)
+        pos = torch.stack([lon, lat, alt], 1)
+        traj.append(torch.where(alive.unsqueeze(1), pos, torch.full_like(pos, float("nan"))))
+        lengths = lengths + alive.long()
+        new = outcome_after_step(route, lon, lat, torch.full_like(lengths, k + 1), max_steps)
+        outcome = torch.where(alive, new, outcome)
+    outcome = torch.where(outcome == RUNNING, torch.tensor(TRUNCATED, dtype=torch.int8, device=dev), outcome)
+    return RolloutResult(
+        positions=torch.stack(traj, 1).cpu().numpy(),
+        lengths=lengths.cpu().numpy(),
+        outcome=outcome.cpu().numpy(),
+        time_s=t0.cpu().numpy(),
+    )

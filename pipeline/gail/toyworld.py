@@ -1,0 +1,94 @@
+"""A small generated world for the GAIL tests and benchmark: a weather cube, a route and expert flights.
+
+The expert is a known state-feedback law (steer toward the destination with a latitude-dependent turn, push
+by the u wind, descend toward a distance-dependent glide altitude), so imitation quality can be measured
+against held-out expert trajectories. This is not the project's synthetic world (``pipeline.synth``); it
+only exists so the trainer can be built and tested without ingest.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from pipeline.airports import Airport
+from pipeline.config import BoundingBox, RouteConfig
+from pipeline.gail.expert import METAR_FEATURES
+from pipeline.weather.cube import NOAA_FEATURES, WeatherCube
+
+T0_S = 1_459_468_800.0  # 2016-04-01 00:00 UTC, the paper's month
+DEST_LON, DEST_LAT = -0.8, 40.5
+SPEED_DEG = 0.01
+"""Ground speed in degrees per Δt (≈ 170 m/s at 5 s)."""
+
+
+def toy_route(dt_s: float = 5.0) -> RouteConfig:
+    dest = Airport("TOYD", "toy destination", DEST_LAT, DEST_LON, 600.0)
+    return RouteConfig("TOY-TOYD", None, dest, BoundingBox(-1.5, 1.5, 39.6, 41.4), 5000.0, dt_s, 30000.0)
+
+
+def toy_cube(days: float = 2.0, rng: np.random.Generator | None = None) -> WeatherCube:
+    """Smooth fields on a 0.25° grid, 8 levels, 6-hourly; optional random ripples."""
+    rng = rng or np.random.default_rng(0)
+    time_s = T0_S + np.arange(0.0, days * 86400.0 + 1, 6 * 3600.0)
+    level = np.array([150.0, 200, 250, 300, 400, 500, 700, 850, 925, 1000])
+    lat = np.arange(39.0, 42.01, 0.25)
+    lon = np.arange(-2.0, 2.01, 0.25)
+    T, L, Y, X = np.meshgrid(np.arange(time_s.size), level, lat, lon, indexing="ij")
+    ripple = rng.normal(0, 1, (time_s.size, 1, lat.size, lon.size))
+    iso = {
+        "t_k": 216.0 + 72.0 * (L / 1000.0) + 1.5 * np.sin(Y - 40) + 0.5 * ripple,
+        "r_pct": np.clip(50 + 30 * np.sin(X * 1.3 + T * 0.4) + 5 * ripple, 0, 100),
+        "u_mps": 8.0 + 25.0 * (1 - L / 1000.0) + 4 * np.cos(Y * 2 + T * 0.3) + ripple,
+        "v_mps": 3.0 * np.sin(X * 2 - T * 0.2) + ripple,
+    }
+    t2, y2, x2 = np.meshgrid(np.arange(time_s.size), lat, lon, indexing="ij")
+    sfc = {
+        "sp_pa": 101325.0 - 3000 * np.cos(y2 - 40.5) + 200 * np.sin(x2 + t2 * 0.3),
+        "gust_mps": 6 + 3 * np.sin(x2 * 3 + t2),
+    }
+    return WeatherCube(time_s, level, lat, lon, {k: v.astype(np.float32) for k, v in iso.items()},
+                       {k: v.astype(np.float32) for k, v in sfc.items()})
+
+
+def expert_action(lon, lat, alt, u_mps):
+    """The toy expert's (Δlon, Δlat, Δalt) per Δt at a state (numpy, vectorised)."""
+    dx, dy = DEST_LON - lon, DEST_LAT - lat
+    dist = np.hypot(dx, dy) + 1e-9
+    turn = 0.6 * np.clip((lat - DEST_LAT) / 0.5, -1, 1) * np.clip(dist - 0.2, 0, 1)
+    c, s = np.cos(turn), np.sin(turn)
+    hx, hy = (c * dx - s * dy) / dist, (s * dx + c * dy) / dist
+    step = np.minimum(SPEED_DEG, dist)
+    glide_alt = 600.0 + 7000.0 * np.clip(dist, 0, 1.3)
+    return step * hx + 2e-5 * u_mps, step * hy, np.clip(0.04 * (glide_alt - alt), -40, 25)
+
+
+def toy_flights(cube: WeatherCube, n_flights: int, rng: np.random.Generator, max_points: int = 600) -> pd.DataFrame:
+    """Enriched-trajectory rows (docs/architecture.md columns) of ``n_flights`` expert flights."""
+    route = toy_route()
+    rows = []
+    for f in range(n_flights):
+        lon, lat = 1.0 + rng.uniform(-0.15, 0.15), rng.uniform(39.9, 41.1)
+        alt = rng.uniform(8500, 10500)
+        t0 = T0_S + rng.uniform(0, 86400.0)
+        metar = [rng.uniform(0, 360), rng.uniform(0, 25), rng.uniform(29.6, 30.3), 6.21, 0.0]
+        pts = []
+        for k in range(max_points):
+            t = t0 + k * route.dt_s
+            pts.append((k, t, lon, lat, alt))
+            d_m = 6_371_008.8 * np.deg2rad(np.hypot((lon - DEST_LON) * np.cos(np.deg2rad(lat)), lat - DEST_LAT))
+            if d_m <= route.arrival_radius_m * 0.8:
+                break
+            u = cube.sample(lon, lat, alt, t)["u_mps"]
+            a = expert_action(lon, lat, alt, float(u))
+            lon, lat, alt = lon + float(a[0]), lat + float(a[1]), alt + float(a[2])
+        p = np.array(pts)
+        feats = cube.sample(p[:, 2], p[:, 3], p[:, 4], p[:, 1])
+        df = pd.DataFrame({"flight_id": f"toy{f:04d}", "route": route.name, "step": p[:, 0].astype(np.int32),
+                           "time_s": p[:, 1], "lon_deg": p[:, 2], "lat_deg": p[:, 3], "alt_m": p[:, 4]})
+        for k in NOAA_FEATURES:
+            df[k] = feats[k]
+        for k, v in zip(METAR_FEATURES, metar, strict=True):
+            df[k] = v
+        rows.append(df)
+    return pd.concat(rows, ignore_index=True)

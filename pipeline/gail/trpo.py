@@ -1,0 +1,128 @@
+"""TRPO policy step (paper §4.3; Schulman et al. 2015, Appendix C) for the fixed-std Gaussian policy.
+
+Natural gradient by conjugate gradient on damped Fisher-vector products, step scaled to the KL bound δ, then a
+backtracking line search that accepts only when the mean KL is within δ *and* the surrogate improves by at
+least a fraction of its linear prediction; otherwise the parameters are restored (the pitfalls of
+modular_rl #29 and tianshou #1287 in the notes). With a fixed log std σ the KL between two policies is
+Σ (μ_old − μ)² / 2σ², so the Fisher matrix is Jᵀ J / σ² with J = ∂μ/∂θ: one forward-mode JVP and one
+reverse-mode VJP per product, on a random subsample of the batch (Ho & Ermon use 10 %).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+from torch.func import functional_call, jvp
+from torch.nn.utils import parameters_to_vector, vector_to_parameters
+
+from pipeline.gail.networks import GaussianPolicy
+
+
+def conjugate_gradient(avp: Callable[[torch.Tensor], torch.Tensor], b: torch.Tensor, iters: int,
+                       residual_tol: float = 1e-10) -> torch.Tensor:
+    """Approximately solve A x = b for symmetric positive-definite A given only x ↦ A x."""
+    x = torch.zeros_like(b)
+    r = b.clone()
+    p = b.clone()
+    rr = r @ r
+    for _ in range(iters):
+        if rr <= residual_tol:
+            break
+        ap = avp(p)
+        alpha = rr / (p @ ap + 1e-12)
+        x = x + alpha * p
+        r = r - alpha * ap
+        rr_new = r @ r
+        p = r + (rr_new / rr) * p
+        rr = rr_new
+    return x
+
+
+def mean_kl(policy: GaussianPolicy, obs_n: torch.Tensor, old_mean_n: torch.Tensor) -> torch.Tensor:
+    """Mean KL(π_old ‖ π) over states, from normalised inputs (fixed, shared std)."""
+    mu = policy.net(obs_n)
+    return ((old_mean_n - mu) ** 2).sum(-1).mean() / (2 * torch.exp(2 * policy.log_std))
+
+
+def _fisher_vector_product(policy: GaussianPolicy, obs_n: torch.Tensor, damping: float):
+    names = [n for n, _ in policy.net.named_parameters()]
+    params = [p.detach() for _, p in policy.net.named_parameters()]
+    shapes = [p.shape for p in params]
+    sizes = [p.numel() for p in params]
+    inv_var = float(torch.exp(-2 * policy.log_std))
+    mu = policy.net(obs_n)  # graph kept for the VJPs
+    n = obs_n.shape[0]
+
+    def mu_of(*ps):
+        return functional_call(policy.net, dict(zip(names, ps, strict=True)), (obs_n,))
+
+    def fvp(v: torch.Tensor) -> torch.Tensor:
+        tangents = tuple(t.reshape(s) for t, s in zip(torch.split(v, sizes), shapes, strict=True))
+        _, jv = jvp(mu_of, tuple(params), tangents)
+        g = torch.autograd.grad(mu, list(policy.net.parameters()), grad_outputs=jv * (inv_var / n),
+                                retain_graph=True)
+        return torch.cat([x.reshape(-1) for x in g]) + damping * v
+
+    return fvp
+
+
+def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, advantages: torch.Tensor, *,
+              max_kl: float, cg_iters: int, cg_damping: float, fvp_subsample: float,
+              line_search_steps: int, shrink: float, accept_ratio: float,
+              generator: torch.Generator | None = None) -> dict[str, float]:
+    """One KL-constrained natural-gradient step on the surrogate E[π/π_old · A] (maximised).
+
+    Returns stats: ``kl``, ``surrogate_gain``, ``expected_gain``, ``step_fraction`` (0 when reverted),
+    ``line_search_ok`` (1/0).
+    """
+    params = list(policy.net.parameters())
+    with torch.no_grad():
+        obs_n = policy.obs_norm(obs)
+        old_mean = policy.net(obs_n)
+        var = torch.exp(2 * policy.log_std)
+        old_logp = (-0.5 * (act_n - old_mean) ** 2 / var).sum(-1)
+
+    def surrogate() -> torch.Tensor:
+        mu = policy.net(obs_n)
+        logp = (-0.5 * (act_n - mu) ** 2 / var).sum(-1)
+        return (torch.exp(logp - old_logp) * advantages).mean()
+
+    # ---- gradient of the surrogate ----
+    surr0 = surrogate()
+    g = torch.cat([x.reshape(-1) for x in torch.autograd.grad(surr0, params)])
+    surr0 = float(surr0)
+    theta0 = parameters_to_vector(params).detach().clone()
+    reverted = {"kl": 0.0, "surrogate_gain": 0.0, "expected_gain": 0.0, "step_fraction": 0.0, "line_search_ok": 0.0}
+    if not torch.isfinite(g).all() or float(g.abs().max()) < 1e-10:
+        return reverted
+
+    # ---- natural gradient direction by CG on the Fisher matrix ----
+    n = obs_n.shape[0]
+    m = max(1, int(round(fvp_subsample * n)))
+    if m < n:
+        sub = torch.randperm(n, generator=generator, device=generator.device if generator else "cpu")[:m]
+        obs_sub = obs_n[sub.to(obs_n.device)]
+    else:
+        obs_sub = obs_n
+    fvp = _fisher_vector_product(policy, obs_sub, cg_damping)
+    step_dir = conjugate_gradient(fvp, g, cg_iters)
+    shs = float(step_dir @ fvp(step_dir))
+    if not (shs > 0 and torch.isfinite(step_dir).all()):
+        return reverted
+    full_step = step_dir * (2 * max_kl / shs) ** 0.5
+    expected = float(g @ full_step)
+
+    # ---- backtracking line search; revert on failure ----
+    frac = 1.0
+    with torch.no_grad():
+        for _ in range(line_search_steps):
+            vector_to_parameters(theta0 + frac * full_step, params)
+            kl = float(mean_kl(policy, obs_n, old_mean))
+            gain = float(surrogate()) - surr0
+            if kl <= max_kl and gain > 0 and gain > accept_ratio * frac * expected:
+                return {"kl": kl, "surrogate_gain": gain, "expected_gain": expected, "step_fraction": frac,
+                        "line_search_ok": 1.0}
+            frac *= shrink
+        vector_to_parameters(theta0, params)
+    return reverted | {"expected_gain": expected}
