@@ -1,0 +1,238 @@
+"""Prediction runs of paper §5.1: every test flight × M × setting, ``n_runs`` stochastic rollouts each.
+
+Start state at M: the actual point k = round(M × (n − 1)) of the test flight (its state M × flight
+duration after t0), with its absolute time, elapsed time k·Δt and, for OnePolicy, the forecast METAR.
+All starts that share a policy are rolled out in one batched call (``pipeline.gail.rollout``).
+The actual trajectory compared against is the flight's points after k; the predicted points are the
+rollout's points after the start.
+"""
+
+from __future__ import annotations
+
+import zlib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+import torch
+
+from pipeline.config import RouteConfig
+from pipeline.evaluate.config import (
+    MEDOID, MULT_POLICIES, MULT_POLICIES_BC, MULT_POLICIES_TRUE_CLUSTER, ONE_POLICY, ONE_POLICY_BC,
+    STOCHASTIC_SETTINGS, EvaluationConfig,
+)
+from pipeline.evaluate.metrics import score_predictions
+from pipeline.gail.rollout import StartBatch, rollout
+
+PREDICTION_COLUMNS = ("setting", "route", "flight_id", "M", "run", "step", "time_s", "lon_deg", "lat_deg", "alt_m")
+
+
+class EvaluationInputError(ValueError):
+    """Test flights, clusters or policies that cannot be evaluated; the message names them."""
+
+
+@dataclass(frozen=True)
+class RouteTestSet:
+    """The test flights of one route: trajectories plus the per-flight cluster and forecast weather.
+
+    ``flights`` columns: flight_id, true_cluster, predicted_cluster, and the five ``metar_*`` forecast
+    features (destination METAR in force at t0 + the classifier's mean training duration, paper §5.1).
+    """
+
+    route: RouteConfig
+    trajectories: pd.DataFrame
+    flights: pd.DataFrame
+
+
+@dataclass(frozen=True)
+class PolicyBank:
+    """Policies by key: cluster key for the cluster policies, route name for OnePolicy."""
+
+    cluster: Mapping[str, object] = field(default_factory=dict)
+    cluster_bc: Mapping[str, object] = field(default_factory=dict)
+    one: Mapping[str, object] = field(default_factory=dict)
+    one_bc: Mapping[str, object] = field(default_factory=dict)
+    medoids: Mapping[str, np.ndarray] = field(default_factory=dict)
+    """Cluster key → medoid trajectory (n, 3) lon_deg, lat_deg, alt_m."""
+
+
+# setting → (bank attribute, flights column holding the key; None = the route name)
+_POLICY_OF = {
+    MULT_POLICIES: ("cluster", "predicted_cluster"),
+    MULT_POLICIES_TRUE_CLUSTER: ("cluster", "true_cluster"),
+    MULT_POLICIES_BC: ("cluster_bc", "predicted_cluster"),
+    ONE_POLICY: ("one", None),
+    ONE_POLICY_BC: ("one_bc", None),
+    MEDOID: ("medoids", "predicted_cluster"),
+}
+METAR_COLUMNS = ("metar_wind_dir_deg", "metar_wind_speed_kt", "metar_altimeter_inhg", "metar_visibility_mi",
+                 "metar_gust_kt")
+
+
+@dataclass(frozen=True)
+class Starts:
+    """One row per (flight, M): the start state and the actual future after it."""
+
+    table: pd.DataFrame
+    """flight_id, M, k, lon_deg, lat_deg, alt_m, time_s, elapsed_s, arrival_time_s, + flights columns."""
+    future: list[np.ndarray]
+    """Actual points after the start, (m, 3) each, in table order."""
+
+
+def build_starts(test: RouteTestSet, start_fractions) -> Starts:
+    """Start states at every M for every test flight (paper §5.1)."""
+    traj = test.trajectories.sort_values(["flight_id", "step"], kind="stable")
+    info = test.flights.set_index("flight_id")
+    rows, future = [], []
+    for fid, f in traj.groupby("flight_id", sort=True):
+        if fid not in info.index:
+            continue
+        xyz = f[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float)
+        t = f["time_s"].to_numpy(dtype=float)
+        if len(xyz) < 3 or not np.isfinite(xyz).all():
+            raise EvaluationInputError(f"test flight {fid}: {len(xyz)} points or NaN positions; cannot evaluate")
+        for m in start_fractions:
+            k = int(round(m * (len(xyz) - 1)))
+            k = min(k, len(xyz) - 2)
+            rows.append({"flight_id": fid, "M": float(m), "k": k, "lon_deg": xyz[k, 0], "lat_deg": xyz[k, 1],
+                         "alt_m": xyz[k, 2], "time_s": t[k], "elapsed_s": t[k] - t[0], "arrival_time_s": t[-1]})
+            future.append(xyz[k + 1:])
+    missing = sorted(set(info.index) - set(traj["flight_id"]))
+    if missing:
+        raise EvaluationInputError(f"route {test.route.name}: test flights without trajectories, e.g. {missing[:5]}")
+    table = pd.DataFrame(rows).merge(test.flights, on="flight_id", how="left")
+    return Starts(table, future)
+
+
+def _seed(base: int, *parts: str) -> int:
+    return (base * 1_000_003 + zlib.crc32("/".join(parts).encode())) % (2**63 - 1)
+
+
+def _medoid_prediction(medoid: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """The medoid's points after its point nearest (3-D, metres, locally) to the start state."""
+    lat0 = np.radians(start[1])
+    dx = (medoid[:, 0] - start[0]) * 111_320.0 * np.cos(lat0)
+    dy = (medoid[:, 1] - start[1]) * 110_540.0
+    dz = medoid[:, 2] - start[2]
+    j = int(np.argmin(dx**2 + dy**2 + dz**2))
+    rest = medoid[j + 1:]
+    return rest if len(rest) else medoid[-1:]
+
+
+@dataclass
+class SettingResult:
+    setting: str
+    predictions: pd.DataFrame
+    metrics: pd.DataFrame
+
+
+def run_setting(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, weather, config: EvaluationConfig,
+                device: str = "cpu") -> SettingResult:
+    """Roll out one setting for every start (batched per policy) and score every run."""
+    attr, key_col = _POLICY_OF[setting]
+    source = getattr(bank, attr)
+    table = starts.table
+    keys = table[key_col].astype(str).to_numpy() if key_col else np.full(len(table), test.route.name)
+    missing = sorted(set(keys) - set(source))
+    if missing:
+        raise EvaluationInputError(f"{setting}: no {attr} model for {missing} (route {test.route.name})")
+    n_runs = config.n_runs if setting in STOCHASTIC_SETTINGS else 1
+    pred_tracks: list[np.ndarray | None] = [None] * (len(table) * n_runs)
+    reached = np.zeros(len(table) * n_runs, dtype=bool)
+    for key in sorted(set(keys)):
+        rows = np.flatnonzero(keys == key)
+        if setting == MEDOID:
+            for i in rows:
+                start = table.loc[i, ["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float)
+                pred_tracks[i] = _medoid_prediction(np.asarray(source[key], dtype=float), start)
+                reached[i] = True
+            continue
+        policy = source[key]
+        max_steps = config.max_steps or int(getattr(policy, "meta", {}).get("max_points", 1000))
+        gen = torch.Generator(device=device).manual_seed(_seed(config.seed, setting, key))
+        for b0 in range(0, len(rows), config.rollout_batch_starts):
+            batch = rows[b0:b0 + config.rollout_batch_starts]
+            sub = table.iloc[batch]
+            metar = sub[list(METAR_COLUMNS)].to_numpy(dtype=float) if policy.uses_metar else None
+            sb = StartBatch(sub["lon_deg"].to_numpy(), sub["lat_deg"].to_numpy(), sub["alt_m"].to_numpy(),
+                            sub["time_s"].to_numpy(), sub["elapsed_s"].to_numpy(), metar)
+            res = rollout(policy, weather, test.route, sb, n_runs, gen, max_steps=max_steps)
+            for local, i in enumerate(batch):
+                for r in range(n_runs):
+                    row = local * n_runs + r
+                    n = int(res.lengths[row])
+                    pred_tracks[i * n_runs + r] = res.positions[row, 1:n]
+                    reached[i * n_runs + r] = bool(res.reached[row])
+    start_rows = np.repeat(np.arange(len(table)), n_runs)
+    runs = np.tile(np.arange(n_runs), len(table))
+    too_short = [k for k, p in enumerate(pred_tracks) if p is None or len(p) == 0]
+    if too_short:
+        raise EvaluationInputError(f"{setting}: {len(too_short)} runs produced no point after the start")
+    scored = score_predictions(
+        pred_tracks, starts.future, start_rows, table["time_s"].to_numpy()[start_rows],
+        table["arrival_time_s"].to_numpy(), test.route.dt_s, course=config.course,
+        window_steps=config.dtw_window_steps,
+    )
+    meta = pd.DataFrame({
+        "setting": setting, "route": test.route.name, "flight_id": table["flight_id"].to_numpy()[start_rows],
+        "M": table["M"].to_numpy()[start_rows], "run": runs, "cluster_key": keys[start_rows],
+        "true_cluster": table["true_cluster"].to_numpy()[start_rows], "reached": reached,
+    })
+    metrics = pd.concat([meta, scored], axis=1)
+    predictions = _predictions_table(setting, test.route.name, table, start_rows, runs, pred_tracks, test.route.dt_s)
+    return SettingResult(setting, predictions, metrics)
+
+
+def _predictions_table(setting, route, table, start_rows, runs, tracks, dt_s) -> pd.DataFrame:
+    """Long table of every run, the start state as step 0 followed by the predicted points."""
+    counts = np.array([len(p) + 1 for p in tracks])
+    starts_xyz = table[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float)[start_rows]
+    xyz = np.concatenate([np.vstack([s[None, :], p]) for s, p in zip(starts_xyz, tracks, strict=True)])
+    step = np.concatenate([np.arange(c) for c in counts]).astype(np.int32)
+    rep = np.repeat(np.arange(len(tracks)), counts)
+    t0 = table["time_s"].to_numpy(dtype=float)[start_rows][rep]
+    return pd.DataFrame({
+        "setting": pd.Categorical([setting] * len(step)),
+        "route": pd.Categorical([route] * len(step)),
+        "flight_id": pd.Categorical(table["flight_id"].to_numpy()[start_rows][rep]),
+        "M": table["M"].to_numpy(dtype=np.float32)[start_rows][rep],
+        "run": runs[rep].astype(np.int16),
+        "step": step,
+        "time_s": t0 + dt_s * step,
+        "lon_deg": xyz[:, 0], "lat_deg": xyz[:, 1], "alt_m": xyz[:, 2],
+    })
+
+
+def available_settings(bank: PolicyBank, wanted) -> tuple[list[str], dict[str, str]]:
+    """Settings that have models, and the reason each other wanted setting is skipped."""
+    ok, skipped = [], {}
+    for s in wanted:
+        attr, _ = _POLICY_OF[s]
+        if getattr(bank, attr):
+            ok.append(s)
+        else:
+            skipped[s] = f"no {attr} models in the warehouse"
+    return ok, skipped
+
+
+def run_evaluation(tests: list[RouteTestSet], bank: PolicyBank, weather, config: EvaluationConfig,
+                   device: str = "cpu", on_progress: Callable[[dict], None] | None = None):
+    """Every route × setting; returns (predictions, metrics, skipped settings with reasons)."""
+    settings, skipped = available_settings(bank, config.settings)
+    preds, mets = [], []
+    for test in tests:
+        starts = build_starts(test, config.start_fractions)
+        for s in settings:
+            res = run_setting(s, test, starts, bank, weather, config, device)
+            preds.append(res.predictions)
+            mets.append(res.metrics)
+            if on_progress:
+                on_progress({"route": test.route.name, "setting": s, "runs": len(res.metrics),
+                             "rmse_3d_m": float(res.metrics["rmse_3d_m"].mean())})
+    if not mets:
+        raise EvaluationInputError(f"nothing to evaluate: settings {config.settings} skipped: {skipped}")
+    predictions = pd.concat(preds, ignore_index=True)
+    for c in ("setting", "route", "flight_id"):
+        predictions[c] = predictions[c].astype("category")
+    return predictions, pd.concat(mets, ignore_index=True), skipped

@@ -1,0 +1,91 @@
+"""Prediction runs: batched rollouts of real (behaviour-cloned) policies on the GAIL toy world."""
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from pipeline.evaluate.config import (
+    ALL_SETTINGS, MEDOID, MULT_POLICIES, MULT_POLICIES_TRUE_CLUSTER, ONE_POLICY, EvaluationConfig,
+)
+from pipeline.evaluate.runs import METAR_COLUMNS, EvaluationInputError, PolicyBank, RouteTestSet, run_evaluation
+from pipeline.gail.bc import behaviour_clone, new_policy
+from pipeline.gail.config import GailConfig
+from pipeline.gail.expert import expert_from_enriched
+from pipeline.gail.toyworld import toy_cube, toy_flights, toy_route
+from pipeline.gail.weather_torch import TorchWeather
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def world():
+    cube = toy_cube()
+    flights = toy_flights(cube, 14, np.random.default_rng(11))
+    first = flights.groupby("flight_id").first()
+    cluster = np.where(first["lat_deg"] > 40.5, "TOY-TOYD-c0", "TOY-TOYD-c1")  # north / south starts
+    labels = pd.DataFrame({"flight_id": first.index, "true_cluster": cluster})
+    test_ids = list(labels.groupby("true_cluster")["flight_id"].first())  # one test flight per cluster
+    train = flights[~flights["flight_id"].isin(test_ids)]
+    cfg = GailConfig.from_preset("ci", bc_epochs=15)
+    bank = {}
+    for key in ("TOY-TOYD-c0", "TOY-TOYD-c1"):
+        ids = labels.loc[(labels["true_cluster"] == key) & ~labels["flight_id"].isin(test_ids), "flight_id"]
+        bank[key], _ = behaviour_clone(expert_from_enriched(train, ids), cfg, uses_metar=False, seed=1)
+    one, _ = behaviour_clone(expert_from_enriched(train), cfg, uses_metar=True, seed=2)
+    untrained = new_policy(expert_from_enriched(train), True, cfg, seed=3)
+    medoids = {k: train[train["flight_id"] == labels.loc[labels["true_cluster"] == k, "flight_id"].iloc[-1]][
+        ["lon_deg", "lat_deg", "alt_m"]].to_numpy() for k in bank}
+    info = labels[labels["flight_id"].isin(test_ids)].copy()
+    info["predicted_cluster"] = info["true_cluster"].to_numpy()[::-1]  # a classifier that is always wrong
+    metar = flights.groupby("flight_id")[list(METAR_COLUMNS)].first()
+    info = info.join(metar, on="flight_id")
+    test = RouteTestSet(toy_route(), flights[flights["flight_id"].isin(test_ids)], info)
+    return {"weather": TorchWeather(cube), "test": test, "cluster": bank, "one": one, "untrained": untrained,
+            "medoids": medoids}
+
+
+def evaluate(world, seed=0, settings=ALL_SETTINGS, one=None):
+    bank = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": one or world["one"]}, medoids=world["medoids"])
+    cfg = EvaluationConfig(n_runs=3, start_fractions=(0.0, 0.5), settings=settings, seed=seed, max_steps=400)
+    return run_evaluation([world["test"]], bank, world["weather"], cfg)
+
+
+def test_runs_layout_start_states_and_scores(world):
+    preds, metrics, skipped = evaluate(world)
+    assert set(skipped) == {"MultPolicies-BC", "OnePolicy-BC"}
+    per = metrics.groupby("setting").size()
+    assert per[MULT_POLICIES] == 2 * 2 * 3 and per[MEDOID] == 2 * 2 * 1
+    assert np.isfinite(metrics["rmse_3d_m"]).all() and (metrics["n_pred_points"] > 0).all()
+    # step 0 of every run is the actual state at k = round(M (n - 1))
+    traj = world["test"].trajectories
+    for (fid, m), g in preds[(preds["setting"] == ONE_POLICY) & (preds["step"] == 0)].groupby(["flight_id", "M"], observed=True):
+        f = traj[traj["flight_id"] == fid].sort_values("step")
+        k = int(round(m * (len(f) - 1)))
+        assert np.allclose(g[["lon_deg", "lat_deg", "alt_m"]].to_numpy(), f[["lon_deg", "lat_deg", "alt_m"]].to_numpy()[k])
+    # predictions and metrics agree on the number of points of each run
+    n = preds[preds["step"] > 0].groupby(["setting", "flight_id", "M", "run"], observed=True).size()
+    m = metrics.set_index(["setting", "flight_id", "M", "run"])["n_pred_points"]
+    assert (n.reindex(m.index) == m).all()
+    # the true-cluster setting uses the true cluster, MultPolicies the (here always wrong) predicted one
+    tc = metrics[metrics["setting"] == MULT_POLICIES_TRUE_CLUSTER]
+    assert (tc["cluster_key"] == tc["true_cluster"]).all()
+    mp = metrics[metrics["setting"] == MULT_POLICIES]
+    assert (mp["cluster_key"] != mp["true_cluster"]).all()
+
+
+def test_same_seed_same_runs_and_trained_beats_untrained(world):
+    _, a, _ = evaluate(world, seed=5, settings=(ONE_POLICY,))
+    _, b, _ = evaluate(world, seed=5, settings=(ONE_POLICY,))
+    _, c, _ = evaluate(world, seed=6, settings=(ONE_POLICY,))
+    pd.testing.assert_frame_equal(a, b)
+    assert not np.allclose(a["rmse_3d_m"], c["rmse_3d_m"])
+    _, u, _ = evaluate(world, seed=5, settings=(ONE_POLICY,), one=world["untrained"])
+    assert a["rmse_3d_m"].mean() < u["rmse_3d_m"].mean()
+
+
+def test_missing_cluster_policy_is_a_clear_error(world):
+    bank = PolicyBank(cluster={"TOY-TOYD-c0": world["cluster"]["TOY-TOYD-c0"]})
+    cfg = EvaluationConfig(n_runs=1, settings=(MULT_POLICIES,))
+    with pytest.raises(EvaluationInputError, match="TOY-TOYD-c1"):
+        run_evaluation([world["test"]], bank, world["weather"], cfg)
