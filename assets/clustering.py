@@ -1,1 +1,214 @@
-"""Assets of the clustering stage (see docs/architecture.md)."""
+"""Assets of the clustering stage (paper §4.1–4.2): split, nDTW distances, clusters, classifier.
+
+Unpartitioned; each reads every month of ``enriched_trajectories`` (``AllPartitionMapping``).
+``trajectory_clusters`` keeps the dynamic partitions ``clusters`` equal to the current cluster keys.
+"""
+
+
+import base64
+import time
+
+import dagster as dg
+import pandas as pd
+
+from assets.partitions import CLUSTERS
+from pipeline.cluster import io
+from pipeline.cluster.classifier import train_cluster_classifier
+from pipeline.cluster.clustering import cluster_trajectories
+from pipeline.cluster.config import METAR_FEATURES, ClusterConfig
+from pipeline.cluster.distances import compute_route_distances
+from pipeline.cluster.plot import cluster_map_png
+from pipeline.cluster.split import update_split
+from pipeline.config import load_routes
+from resources.lake import DataLakeResource, SettingsResource
+
+ALL_MONTHS_OF_ENRICHED = dg.AssetDep("enriched_trajectories", partition_mapping=dg.AllPartitionMapping())
+FLIGHT_COLUMNS = ["flight_id", "route", "duration_s", *METAR_FEATURES]
+
+
+def _config(settings: SettingsResource) -> ClusterConfig:
+    return ClusterConfig.from_preset(settings.checked_preset())
+
+
+def _png_md(png: bytes, alt: str) -> dg.MetadataValue:
+    return dg.MetadataValue.md(f"![{alt}](data:image/png;base64,{base64.b64encode(png).decode()})")
+
+
+@dg.asset(
+    group_name="clustering",
+    code_version="1",
+    deps=[ALL_MONTHS_OF_ENRICHED],
+    description="Held-out test flights per route (paper §5.1: 50 of 528), drawn by a seeded hash of the flight "
+    "id so that a new month never moves an old flight between train and test.",
+)
+def train_test_split(lake: DataLakeResource, settings: SettingsResource) -> dg.MaterializeResult:
+    dl, config = lake.lake(), _config(settings)
+    flights = io.read_monthly(dl, io.ENRICHED_FLIGHTS, columns=["flight_id", "route"])
+    previous = io.read_split(dl) if io.split_path(dl).is_file() else None
+    table, meta = update_split(
+        flights, test_size=config.test_size, seed=config.seed, previous=previous,
+        previous_meta=io.read_split_meta(dl),
+    )
+    path = io.write_split(dl, table, meta)
+    counts = table.groupby(["route", "split"]).size().unstack(fill_value=0).reset_index()
+    return dg.MaterializeResult(
+        metadata={
+            "n_flights": dg.MetadataValue.int(len(table)),
+            "n_test": dg.MetadataValue.int(int((table["split"] == "test").sum())),
+            "reused_previous_split": dg.MetadataValue.bool(meta["reused_previous"]),
+            "per_route": dg.MetadataValue.md(counts.to_markdown(index=False)),
+            "path": dg.MetadataValue.path(str(path)),
+        }
+    )
+
+
+@dg.asset(
+    group_name="clustering",
+    code_version="1",
+    deps=[ALL_MONTHS_OF_ENRICHED],
+    description="Normalised DTW (paper §4.1, DTW/sqrt(d·max(|Ti|,|Tj|))) between all flights of each route on "
+    "standardised features, dtaidistance C/OpenMP; incremental: a new month computes only its new pairs.",
+)
+def trajectory_distances(
+    context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource
+) -> dg.MaterializeResult:
+    dl, config = lake.lake(), _config(settings)
+    points = io.read_monthly(dl, io.ENRICHED_TRAJECTORIES, columns=["flight_id", "route", "step", *config.dtw_features])
+    per_route = {}
+    for route, group in points.groupby("route", sort=True):
+        t0 = time.perf_counter()
+        dist, stats = compute_route_distances(group, str(route), config, io.read_distances_if_any(dl, str(route)))
+        dist.save(io.distances_path(dl, str(route)))
+        per_route[str(route)] = {**stats, "seconds": round(time.perf_counter() - t0, 2)}
+        context.log.info(f"{route}: {per_route[str(route)]}")
+    return dg.MaterializeResult(
+        metadata={
+            "n_pairs_computed": dg.MetadataValue.int(sum(r["n_pairs_computed"] for r in per_route.values())),
+            "n_pairs_reused": dg.MetadataValue.int(sum(r["n_pairs_reused"] for r in per_route.values())),
+            "per_route": dg.MetadataValue.json(per_route),
+            "settings": dg.MetadataValue.json({"features": list(config.dtw_features), "stride": config.dtw_stride,
+                                               "window_frac": config.dtw_window_frac}),
+        }
+    )
+
+
+def _sync_cluster_partitions(context: dg.AssetExecutionContext, keys: list[str]) -> tuple[list[str], list[str]]:
+    existing = set(context.instance.get_dynamic_partitions(CLUSTERS.name))
+    added = [k for k in keys if k not in existing]
+    removed = sorted(existing - set(keys))
+    if added:
+        context.instance.add_dynamic_partitions(CLUSTERS.name, added)
+    for key in removed:
+        context.instance.delete_dynamic_partition(CLUSTERS.name, key)
+    return added, removed
+
+
+@dg.asset(
+    group_name="clustering",
+    code_version="1",
+    deps=[trajectory_distances, train_test_split, ALL_MONTHS_OF_ENRICHED],
+    description="Ward agglomerative clusters of the nDTW matrix with K chosen by maximum silhouette (paper §4.1), "
+    "over train and test flights; labels ordered by the medoid's final-approach course. Registers the keys "
+    "'{route}-c{k}' as dynamic partitions 'clusters' and removes vanished ones.",
+)
+def trajectory_clusters(
+    context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource
+) -> dg.MaterializeResult:
+    dl, config = lake.lake(), _config(settings)
+    points = io.read_monthly(dl, io.ENRICHED_TRAJECTORIES, columns=["flight_id", "route", "step", "time_s",
+                                                                   "lon_deg", "lat_deg"])
+    distances = {str(r): io.read_distances(dl, str(r)) for r in sorted(points["route"].unique())}
+    table, summary = cluster_trajectories(distances, points, config)
+    path = io.write_clusters(dl, table, summary)
+    bboxes = {r.name: r.bbox for r in load_routes(dl.routes_path)} if dl.routes_path.is_file() else {}
+    maps = {}
+    for route in summary:
+        box = bboxes.get(route)
+        png = cluster_map_png(
+            points[points["route"] == route], table[table["route"] == route], title=f"{route}: K={summary[route]['k']}",
+            bbox=None if box is None else (box.lon_min, box.lon_max, box.lat_min, box.lat_max),
+        )
+        io.cluster_map_path(dl, route).write_bytes(png)
+        maps[f"map_{route}"] = _png_md(png, f"clusters of {route}")
+    keys = [k for r in sorted(summary) for k in summary[r]["sizes"]]  # route, then c0, c1, … (range order)
+    added, removed = _sync_cluster_partitions(context, keys)
+    context.log.info(f"cluster partitions added {added}, removed {removed}")
+    return dg.MaterializeResult(
+        metadata={
+            "k": dg.MetadataValue.json({r: s["k"] for r, s in summary.items()}),
+            "cluster_sizes": dg.MetadataValue.json({k: v for s in summary.values() for k, v in s["sizes"].items()}),
+            "silhouette_by_k": dg.MetadataValue.json({r: s["silhouette_by_k"] for r, s in summary.items()}),
+            "medoid_ids": dg.MetadataValue.json({k: v for s in summary.values() for k, v in s["medoid_ids"].items()}),
+            "partitions_added": dg.MetadataValue.json(added),
+            "partitions_removed": dg.MetadataValue.json(removed),
+            "path": dg.MetadataValue.path(str(path)),
+            **maps,
+        }
+    )
+
+
+@dg.asset(
+    group_name="clustering",
+    code_version="1",
+    deps=[trajectory_clusters, train_test_split, ALL_MONTHS_OF_ENRICHED],
+    description="Random forest predicting a flight's cluster from the destination's five METAR features at "
+    "arrival (paper §4.2), 5-fold grid search with the paper's optimum as default, accuracy over repeated "
+    "random splits; one skops model + JSON per route under warehouse/models/cluster_classifier/.",
+)
+def cluster_classifier(context: dg.AssetExecutionContext, lake: DataLakeResource,
+                       settings: SettingsResource) -> dg.MaterializeResult:
+    dl, config = lake.lake(), _config(settings)
+    flights = io.read_monthly(dl, io.ENRICHED_FLIGHTS, columns=FLIGHT_COLUMNS)
+    clusters, split = io.read_clusters(dl), io.read_split(dl)
+    rows = []
+    for route, route_clusters in clusters.groupby("route", sort=True):
+        clf = train_cluster_classifier(flights[flights["route"] == route], route_clusters, split, config)
+        clf.save(io.classifier_dir(dl, str(route)))
+        rows.append({"route": route, **clf.metrics, **{f"param_{k}": v for k, v in clf.params.items()}})
+        context.log.info(f"{route}: accuracy {clf.metrics['accuracy_mean']:.3f} ± {clf.metrics['accuracy_std']:.4f}")
+    table = pd.DataFrame(rows)
+    return dg.MaterializeResult(
+        metadata={
+            "accuracy_mean": dg.MetadataValue.float(float(table["accuracy_mean"].min())),
+            "accuracy": dg.MetadataValue.md(
+                "\n".join(f"- {r.route}: {r.accuracy_mean:.3f} ± {r.accuracy_std:.4f} "
+                          f"({r.n_accuracy_repeats} splits; paper 0.976 ± 0.0094)" for r in table.itertuples())
+            ),
+            "per_route": dg.MetadataValue.md(table.to_markdown(index=False)),
+        }
+    )
+
+
+# ---- quality gates (blocking; issue 8 item 3) ----------------------------------------------------
+@dg.asset_check(asset=trajectory_clusters, blocking=True,
+                description="Every cluster has at least min_train_flights_per_cluster training flights.")
+def clusters_have_enough_training_flights(lake: DataLakeResource, settings: SettingsResource) -> dg.AssetCheckResult:
+    dl, config = lake.lake(), _config(settings)
+    clusters = io.read_clusters(dl).merge(io.read_split(dl), on=["flight_id", "route"], how="left")
+    train = clusters[clusters["split"] == "train"].groupby("cluster_key").size()
+    counts = train.reindex(sorted(clusters["cluster_key"].unique()), fill_value=0)
+    short = {k: int(v) for k, v in counts.items() if v < config.min_train_flights_per_cluster}
+    return dg.AssetCheckResult(
+        passed=not short,
+        description=None if not short else f"clusters below {config.min_train_flights_per_cluster} training "
+        f"flights: {short}",
+        metadata={"train_flights_per_cluster": dg.MetadataValue.json({k: int(v) for k, v in counts.items()}),
+                  "minimum": dg.MetadataValue.int(config.min_train_flights_per_cluster)},
+    )
+
+
+@dg.asset_check(asset=cluster_classifier, blocking=True,
+                description="Mean repeated-split accuracy of every route's classifier exceeds min_classifier_accuracy.")
+def classifier_accuracy_above_floor(lake: DataLakeResource, settings: SettingsResource) -> dg.AssetCheckResult:
+    from pipeline.cluster.classifier import load_classifier
+
+    dl, config = lake.lake(), _config(settings)
+    routes = sorted(io.read_clusters(dl)["route"].unique())
+    acc = {r: load_classifier(io.classifier_dir(dl, r)).metrics["accuracy_mean"] for r in routes}
+    low = {r: a for r, a in acc.items() if not a > config.min_classifier_accuracy}
+    return dg.AssetCheckResult(
+        passed=not low,
+        description=None if not low else f"accuracy not above {config.min_classifier_accuracy}: {low}",
+        metadata={"accuracy_mean": dg.MetadataValue.json(acc),
+                  "floor": dg.MetadataValue.float(config.min_classifier_accuracy)},
+    )

@@ -104,7 +104,7 @@ class ClusterConfig:
                 cv_folds=3,
                 n_accuracy_repeats=10,
                 accuracy_test_fraction=0.25,
-                min_train_flights_per_cluster=2,
+                min_train_flights_per_cluster=3,
                 min_classifier_accuracy=0.5,
             )
         raise ValueError(f"unknown preset {name!r} (expected 'paper', 'quick' or 'ci')")

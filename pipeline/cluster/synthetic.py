@@ -44,15 +44,19 @@ def two_family_flights(
     mean_points: int = 700,
     t0_s: float = 1_459_468_800.0,
     fix_noise_deg: float = 0.04,
+    first_index: int = 0,
+    family_1_share: float = 0.5,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Return ``(points, flights)`` in the enriched contract layout; ``flights.family`` is the truth.
 
-    Flights alternate families in random order; lengths vary by ±10 %.
+    ``round(family_1_share · n_flights)`` flights are of family 1, in random order; lengths vary by ±10 %;
+    ids are ``{route}-{first_index + i:05d}`` and departures fall within 24 days after ``t0_s``.
     """
-    families = rng.permutation(np.arange(n_flights) % 2)
+    n_1 = int(round(family_1_share * n_flights))
+    families = rng.permutation(np.r_[np.zeros(n_flights - n_1, int), np.ones(n_1, int)])
     point_frames, flight_rows = [], []
     for i, fam in enumerate(families):
-        fid = f"{route}-{i:05d}"
+        fid = f"{route}-{first_index + i:05d}"
         n = int(mean_points * rng.uniform(0.9, 1.1))
         fix = np.array(_FAMILY_FIX_LON_LAT[int(fam)]) + rng.normal(0, fix_noise_deg, 2)
         mid = np.array([-0.5, 41.0]) + rng.normal(0, 0.05, 2)

@@ -105,7 +105,7 @@ def test_untrusted_type_is_refused(labelled, tmp_path):
     meta = json.loads((model_dir / "classifier.json").read_text())
     meta["skops_sha256"] = hashlib.sha256((model_dir / "model.skops").read_bytes()).hexdigest()
     (model_dir / "classifier.json").write_text(json.dumps(meta))
-    with pytest.raises(ClassifierError, match=r"untrusted types \['posix.system'\]"):
+    with pytest.raises(ClassifierError, match=r"untrusted types \['(posix|nt)\.system'\]"):
         load_classifier(model_dir)
 
 

@@ -1,0 +1,87 @@
+"""The clustering assets on a generated lake: files, dynamic partitions, a new month, blocking gates."""
+
+import dagster as dg
+import numpy as np
+import pandas as pd
+
+from assets.clustering import (
+    classifier_accuracy_above_floor,
+    cluster_classifier,
+    clusters_have_enough_training_flights,
+    train_test_split,
+    trajectory_clusters,
+    trajectory_distances,
+)
+from assets.partitions import CLUSTERS
+from pipeline.cluster import io
+from pipeline.cluster.classifier import load_classifier
+from pipeline.cluster.synthetic import two_family_flights
+from pipeline.lake import DataLake
+from resources.lake import DataLakeResource, SettingsResource
+
+ASSETS = [train_test_split, trajectory_distances, trajectory_clusters, cluster_classifier]
+CHECKS = [clusters_have_enough_training_flights, classifier_accuracy_above_floor]
+
+
+def _write_month(lake: DataLake, month: str, n: int, first_index: int, seed: int, family_1_share=0.5):
+    t0 = pd.Timestamp(f"{month}-01", tz="UTC").timestamp()
+    points, flights = two_family_flights(n, np.random.default_rng(seed), mean_points=60, dt_s=60.0, t0_s=t0,
+                                         first_index=first_index, family_1_share=family_1_share)
+    for asset, table in (("enriched_trajectories", points), ("enriched_flights", flights.assign(month=month))):
+        path = lake.table_path(asset, month)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        table.to_parquet(path, index=False)
+    return flights
+
+
+def _run(root, instance):
+    return dg.materialize(
+        ASSETS + CHECKS,
+        instance=instance,
+        resources={"lake": DataLakeResource(root=str(root)), "settings": SettingsResource(preset="ci")},
+        raise_on_error=False,
+    )
+
+
+def test_clustering_assets_end_to_end_and_new_month(tmp_path):
+    lake = DataLake(tmp_path)
+    flights = _write_month(lake, "2016-04", 30, 0, seed=1)
+    with dg.DagsterInstance.ephemeral() as instance:
+        result = _run(tmp_path, instance)
+        assert result.success
+        assert all(e.passed for e in result.get_asset_check_evaluations())
+        keys = instance.get_dynamic_partitions(CLUSTERS.name)
+        assert keys == ["LEBL-LEMD-c0", "LEBL-LEMD-c1"]
+        clusters = io.read_clusters(lake)
+        family = flights.set_index("flight_id").loc[clusters["flight_id"], "family"].to_numpy()
+        assert (pd.crosstab(clusters["cluster_key"].to_numpy(), family).to_numpy() > 0).sum() == 2  # pure
+        assert set(io.read_medoids(lake)) == set(keys)
+        assert io.cluster_map_path(lake, "LEBL-LEMD").read_bytes()[:4] == b"\x89PNG"
+        md = result.asset_materializations_for_node("trajectory_clusters")[0].metadata
+        assert md["k"].value == {"LEBL-LEMD": 2} and "data:image/png;base64," in md["map_LEBL-LEMD"].value
+        clf = load_classifier(io.classifier_dir(lake, "LEBL-LEMD"))
+        assert clf.cluster_keys == tuple(keys)
+        split_before = io.read_split(lake)
+
+        _write_month(lake, "2016-05", 10, 1000, seed=2)
+        instance.add_dynamic_partitions(CLUSTERS.name, ["LEBL-LEMD-c7"])  # stale key from an older clustering
+        result = _run(tmp_path, instance)
+        assert result.success
+        md = result.asset_materializations_for_node("trajectory_distances")[0].metadata
+        assert md["n_pairs_reused"].value == 30 * 29 // 2 and md["n_pairs_computed"].value == 40 * 39 // 2 - 435
+        split_after = io.read_split(lake)
+        merged = split_before.merge(split_after, on="flight_id", suffixes=("_a", "_b"))
+        assert len(merged) == 30 and (merged["split_a"] == merged["split_b"]).all()
+        assert instance.get_dynamic_partitions(CLUSTERS.name) == ["LEBL-LEMD-c0", "LEBL-LEMD-c1"]
+
+
+def test_small_cluster_gate_blocks_the_classifier(tmp_path):
+    lake = DataLake(tmp_path)
+    _write_month(lake, "2016-04", 30, 0, seed=3, family_1_share=3 / 30)  # 3 flights in one family
+    with dg.DagsterInstance.ephemeral() as instance:
+        result = _run(tmp_path, instance)
+    assert not result.success
+    evals = {e.check_name: e for e in result.get_asset_check_evaluations()}
+    gate = evals["clusters_have_enough_training_flights"]
+    assert not gate.passed and "clusters below 3 training flights" in gate.description
+    assert not result.asset_materializations_for_node("cluster_classifier")
