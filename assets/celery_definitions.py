@@ -1,0 +1,35 @@
+"""The same assets and jobs, executed by ``dagster-celery`` workers over a Redis broker (issue 8, scale-out).
+
+    export CELERY_BROKER_URL=redis://127.0.0.1:6379/0 CELERY_BACKEND_URL=redis://127.0.0.1:6379/1
+    dagster-celery worker start -A dagster_celery.app -y assets/run_config/celery_worker.yaml -q dagster   # CPU
+    dagster-celery worker start -A dagster_celery.app -y assets/run_config/celery_worker.yaml -q gpu       # GPU box
+    dagster job execute -m assets.celery_definitions -j ingest_job --tags '{"dagster/partition": "2016-04-01"}'
+
+Steps go to the ``dagster`` queue; training steps carry the op tag ``dagster-celery/queue: gpu`` and go to
+the ``gpu`` queue, served by workers on GPU machines. Workers need the same DAGSTER_HOME storage and DATA_ROOT.
+"""
+
+import dagster as dg
+from dagster_celery import celery_executor
+
+from assets import definitions as local
+
+CELERY_EXECUTOR = celery_executor.configured(
+    {"broker": {"env": "CELERY_BROKER_URL"}, "backend": {"env": "CELERY_BACKEND_URL"}},
+    name="celery_redis",
+)
+
+landing_inventory_job = dg.define_asset_job(
+    "landing_inventory_job", selection=dg.AssetSelection.assets("landing_inventory"),
+    description="Smallest partitioned job: the landing inventory of one month (used to check the workers).",
+)
+
+defs = dg.Definitions(
+    assets=local.ALL_ASSETS,
+    asset_checks=local.ALL_CHECKS,
+    jobs=[*local.JOBS, landing_inventory_job],
+    schedules=local.SCHEDULES,
+    sensors=local.SENSORS,
+    resources=local.defs.resources,
+    executor=CELERY_EXECUTOR,
+)
