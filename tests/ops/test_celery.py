@@ -15,7 +15,9 @@ from pipeline.lake import DataLake
 
 ROOT = Path(__file__).resolve().parents[2]
 REDIS = shutil.which("redis-server")
-pytestmark = pytest.mark.skipif(REDIS is None, reason="redis-server not installed (.ci/run installs it)")
+# Outside CI a machine without Redis skips this test; in CI (.ci/run installs Redis) a missing server fails it.
+pytestmark = pytest.mark.skipif(REDIS is None and not os.environ.get("CI"),
+                                reason="redis-server not installed (apt-get install redis-server; .ci/run does)")
 
 
 def free_port() -> int:
