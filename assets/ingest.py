@@ -1,1 +1,225 @@
-"""Assets of the ingest stage (see docs/architecture.md)."""
+"""Assets of the ingest stage (paper §5.1 data preparation; docs/architecture.md tables).
+
+Monthly partitions with a single-run backfill policy: each asset loops over ``context.partition_keys``,
+writes its own per-month files through the ``DataLake`` and returns ``MaterializeResult`` (dagster-notes
+§2.1). Bodies load inputs, call one ``pipeline.ingest`` function, write, and attach metadata.
+"""
+
+
+import base64
+from collections import Counter
+
+import dagster as dg
+import pandas as pd
+
+from assets.landing import landing_inventory
+from assets.partitions import MONTHS
+from pipeline.config import load_routes
+from pipeline.ingest.clean import clean_flights
+from pipeline.ingest.config import IngestConfig
+from pipeline.ingest.enrich import enrich_trajectories
+from pipeline.ingest.flights import select_route_flights
+from pipeline.ingest.grib import build_weather_cube, routes_area
+from pipeline.ingest.metar_reports import read_month_metar
+from pipeline.ingest.plots import trajectories_map_png
+from pipeline.ingest.quality import check_enriched, check_trajectories
+from pipeline.ingest.radar import read_radar_files
+from pipeline.ingest.resample import resample_flights
+from pipeline.lake import DataLake, month_of_partition_key
+from pipeline.weather.cube import WeatherCube
+from resources.lake import DataLakeResource, SettingsResource
+
+GROUP = "ingest"
+SINGLE_RUN = dg.BackfillPolicy.single_run()
+TRAJECTORY_GATE = "canonical_schema_and_exact_dt"
+ENRICHED_GATE = "no_missing_weather_features"
+
+
+def _cfg(settings: SettingsResource) -> IngestConfig:
+    return IngestConfig.from_preset(settings.checked_preset())
+
+
+def _months(context: dg.AssetExecutionContext) -> list[str]:
+    return [month_of_partition_key(k) for k in context.partition_keys]
+
+
+def _write(df: pd.DataFrame, dl: DataLake, asset: str, key: str) -> None:
+    path = dl.table_path(asset, key)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    df.to_parquet(tmp, index=False)
+    tmp.replace(path)
+
+
+def _read(dl: DataLake, asset: str, key: str) -> pd.DataFrame:
+    path = dl.table_path(asset, key)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} not found: materialise {asset} for {key} first")
+    return pd.read_parquet(path)
+
+
+def _reasons(counts: Counter, unit: str) -> dg.MetadataValue:
+    rows = sorted(((k, int(v)) for k, v in counts.items() if v), key=lambda kv: -kv[1])
+    return dg.MetadataValue.table(
+        records=[dg.TableRecord({"reason": k, unit: v}) for k, v in rows],
+        schema=dg.TableSchema(columns=[dg.TableColumn("reason", "string"), dg.TableColumn(unit, "int")]),
+    )
+
+
+@dg.asset(
+    partitions_def=MONTHS, group_name=GROUP, backfill_policy=SINGLE_RUN, code_version="1", deps=[landing_inventory],
+    description="The month's radar files (OpenSky state vectors or traffic layout; Parquet/CSV) in one canonical "
+    "schema with SI units, validated, exact duplicates dropped; every rejected row counted by reason.",
+)
+def surveillance_points(context: dg.AssetExecutionContext, lake: DataLakeResource,
+                        settings: SettingsResource) -> dg.MaterializeResult:
+    dl, cfg = lake.lake(), _cfg(settings)
+    rows_in, rows_out, reasons, files = 0, 0, Counter(), []
+    for month in _months(context):
+        read = read_radar_files(dl.radar_files(month), cfg, where=str(dl.radar_dir(month)))
+        _write(read.points, dl, "surveillance_points", month)
+        rows_in, rows_out = rows_in + read.rows_in, rows_out + len(read.points)
+        reasons.update(read.rejections)
+        files += [{"month": month, **f} for f in read.files]
+        context.log.info(f"{month}: {read.rows_in} rows in, {len(read.points)} kept, rejected {dict(read.rejections)}")
+    return dg.MaterializeResult(metadata={
+        "rows_in": rows_in, "rows_out": rows_out, "rejections": _reasons(reasons, "rows"),
+        "files": dg.MetadataValue.json(files)})
+
+
+@dg.asset(
+    partitions_def=MONTHS, group_name=GROUP, backfill_policy=SINGLE_RUN, code_version="1", deps=[surveillance_points],
+    description="Points split into flights (gaps, callsign changes, on-ground runs), departure/arrival airports, "
+    "and the flights of each configured route; incomplete and inconsistent flights dropped with their reason "
+    "(paper §5.1). Writes the per-flight summary (YYYY-MM.parquet) and the kept flights' points "
+    "(YYYY-MM.points.parquet).",
+)
+def flights(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource) -> dg.MaterializeResult:
+    dl, cfg = lake.lake(), _cfg(settings)
+    routes = load_routes(dl.routes_path)
+    n_in, n_kept, reasons, per_route = 0, 0, Counter(), Counter()
+    for month in _months(context):
+        sel = select_route_flights(_read(dl, "surveillance_points", month), routes, cfg)
+        _write(sel.summary, dl, "flights", month)
+        _write(sel.points, dl, "flights", f"{month}.points")
+        kept = sel.summary[sel.summary["status"] == "kept"]
+        n_in, n_kept = n_in + len(sel.summary), n_kept + len(kept)
+        reasons.update(sel.rejections)
+        per_route.update(kept["route"].tolist())
+    return dg.MaterializeResult(metadata={
+        "flights_in": n_in, "flights_kept": n_kept, "rejections": _reasons(reasons, "flights"),
+        "kept_per_route": dg.MetadataValue.json(dict(per_route))})
+
+
+@dg.asset(
+    partitions_def=MONTHS, group_name=GROUP, backfill_policy=SINGLE_RUN, code_version="1", deps=[flights],
+    check_specs=[dg.AssetCheckSpec(TRAJECTORY_GATE, asset="trajectories", blocking=True,
+                                   description="Canonical columns/dtypes and time_s = t0 + step·Δt exactly.")],
+    description="Kept flights cleaned (altitude spikes, stale positions, position spikes) and resampled onto an "
+    "exact Δt grid assuming constant velocity between points (paper §5.1). alt_m is barometric altitude.",
+)
+def trajectories(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource):
+    dl, cfg = lake.lake(), _cfg(settings)
+    routes = load_routes(dl.routes_path)
+    dt_by_route = {r.name: r.dt_s for r in routes}
+    pts_in, rows_out, reasons, gate, last = 0, 0, Counter(), {}, None
+    for month in _months(context):
+        pts = _read(dl, "flights", f"{month}.points")
+        cleaned, r = clean_flights(pts, cfg)
+        traj = resample_flights(cleaned, dt_by_route)
+        _write(traj, dl, "trajectories", month)
+        pts_in, rows_out = pts_in + len(pts), rows_out + len(traj)
+        reasons.update(r)
+        gate[month] = check_trajectories(traj, dt_by_route, cfg.dt_tolerance_s)
+        last = (month, traj)
+    png = base64.b64encode(trajectories_map_png(last[1], routes, f"trajectories {last[0]}")).decode()
+    yield dg.MaterializeResult(metadata={
+        "points_in": pts_in, "rows_out": rows_out, "flights": int(sum(g[1].get("flights", 0) for g in gate.values())),
+        "points_removed": _reasons(reasons, "points"),
+        "map": dg.MetadataValue.md(f"![trajectories {last[0]}](data:image/png;base64,{png})")})
+    yield dg.AssetCheckResult(check_name=TRAJECTORY_GATE, passed=all(g[0] for g in gate.values()),
+                              metadata={"months": dg.MetadataValue.json({m: g[1] for m, g in gate.items()})})
+
+
+@dg.asset(
+    partitions_def=MONTHS, group_name=GROUP, backfill_policy=SINGLE_RUN, code_version="1", deps=[landing_inventory],
+    description="Every METAR of every station whose archive time falls in the month (IEM or Ogimet CSV), parsed "
+    "with python-metar (strict, then lenient) using month/year from the archive; unparseable reports listed.",
+)
+def metar_observations(context: dg.AssetExecutionContext, lake: DataLakeResource) -> dg.MaterializeResult:
+    dl = lake.lake()
+    rows_in, counts, bad, stations = 0, Counter(), [], Counter()
+    for month in _months(context):
+        parsed = read_month_metar(dl.metar_files(), month)
+        _write(parsed.observations, dl, "metar_observations", month)
+        rows_in += parsed.rows_in
+        counts.update(parsed.counts)
+        bad += parsed.unparseable
+        stations.update(parsed.observations["station"].tolist())
+    return dg.MaterializeResult(metadata={
+        "reports_in": rows_in, "reports_out": int(counts["strict"] + counts["lenient"]),
+        "parse_modes": _reasons(counts, "reports"), "reports_per_station": dg.MetadataValue.json(dict(stations)),
+        "unparseable": dg.MetadataValue.json(bad[:200])})
+
+
+@dg.asset(
+    partitions_def=MONTHS, group_name=GROUP, backfill_policy=SINGLE_RUN, code_version="1", deps=[landing_inventory],
+    description="The month's GFS GRIB2 files (cfgrib per level type, no index files) cut to the routes' area and "
+    "stacked into a WeatherCube: t, r, u, v on pressure levels and sp, gust on the surface (paper §5.1).",
+)
+def gfs_fields(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource) -> dg.MaterializeResult:
+    dl, cfg = lake.lake(), _cfg(settings)
+    area = routes_area([r.bbox for r in load_routes(dl.routes_path)], cfg.grid_margin_deg)
+    summary = {}
+    for month in _months(context):
+        built = build_weather_cube(dl.gfs_files(month), area, cfg.regrid_step_deg, where=str(dl.gfs_dir(month)))
+        built.cube.save(dl.table_path("gfs_fields", month, "nc"))
+        c = built.cube
+        summary[month] = {"files": len(built.files), **dict(built.counts),
+                          "shape_t_level_lat_lon": [c.time_s.size, c.level_hpa.size, c.lat_deg.size, c.lon_deg.size]}
+    return dg.MaterializeResult(metadata={
+        "months": dg.MetadataValue.json(summary), "area": dg.MetadataValue.json(area.__dict__)})
+
+
+def _cube_with_neighbours(dl: DataLake, month: str) -> WeatherCube:
+    """The month's cube, joined with the next month's when present (flights landing after the last GRIB time)."""
+    cube = WeatherCube.load(dl.table_path("gfs_fields", month, "nc"))
+    nxt = (pd.Period(month, "M") + 1).strftime("%Y-%m")
+    path = dl.table_path("gfs_fields", nxt, "nc")
+    return WeatherCube.concat([cube, WeatherCube.load(path)]) if path.is_file() else cube
+
+
+def _metar_with_previous(dl: DataLake, month: str) -> pd.DataFrame:
+    """The month's reports plus the previous month's (a flight early on day 1 uses the last report of the month before)."""
+    obs = [_read(dl, "metar_observations", month)]
+    prev = dl.table_path("metar_observations", (pd.Period(month, "M") - 1).strftime("%Y-%m"))
+    if prev.is_file():
+        obs.insert(0, pd.read_parquet(prev))
+    return pd.concat(obs, ignore_index=True)
+
+
+@dg.asset(
+    partitions_def=MONTHS, group_name=GROUP, backfill_policy=SINGLE_RUN, code_version="1",
+    deps=[trajectories, metar_observations, gfs_fields],
+    check_specs=[dg.AssetCheckSpec(ENRICHED_GATE, asset="enriched_trajectories", blocking=True,
+                                   description="No missing NOAA or METAR feature (threshold in IngestConfig).")],
+    description="Every Δt point with the six NOAA/GFS features at its position, pressure level and time, and the "
+    "five destination METAR features at arrival (paper §5.1). Also writes enriched_flights (one row per flight).",
+)
+def enriched_trajectories(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource):
+    dl, cfg = lake.lake(), _cfg(settings)
+    routes = load_routes(dl.routes_path)
+    rows, n_flights, gate = 0, 0, {}
+    for month in _months(context):
+        traj = _read(dl, "trajectories", month)
+        enriched, per_flight = enrich_trajectories(traj, _cube_with_neighbours(dl, month),
+                                                   _metar_with_previous(dl, month), routes, month, cfg.metar_max_age_s)
+        _write(enriched, dl, "enriched_trajectories", month)
+        _write(per_flight, dl, "enriched_flights", month)
+        rows, n_flights = rows + len(enriched), n_flights + len(per_flight)
+        gate[month] = check_enriched(enriched, cfg.max_missing_weather_fraction)
+    yield dg.MaterializeResult(metadata={
+        "rows": rows, "flights": n_flights, "weather_lookups": rows,
+        "vrb_flights": int(per_flight["metar_wind_is_vrb"].sum()) if len(per_flight) else 0})
+    yield dg.AssetCheckResult(check_name=ENRICHED_GATE, passed=all(g[0] for g in gate.values()),
+                              metadata={"months": dg.MetadataValue.json({m: g[1] for m, g in gate.items()})})

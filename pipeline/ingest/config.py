@@ -1,0 +1,61 @@
+"""Frozen configuration of the ingest stage (paper §5.1 data preparation), with named presets."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+
+@dataclass(frozen=True)
+class IngestConfig:
+    """Thresholds for reading, splitting, cleaning, resampling and enriching surveillance data."""
+
+    # ---- validation of raw points ----
+    alt_min_m: float = -600.0
+    """Lowest plausible barometric altitude (negative on high-QNH days near sea level)."""
+    alt_max_m: float = 16000.0
+    """Highest plausible barometric altitude (airliners stay below FL450 ≈ 13.7 km)."""
+    gs_max_mps: float = 450.0
+    """Highest plausible reported ground speed."""
+
+    # ---- flight splitting (paper §5.1 "cleaning") ----
+    max_gap_s: float = 600.0
+    """A time gap longer than this within one aircraft starts a new flight."""
+    min_ground_s: float = 30.0
+    """An on-ground run at least this long separates two flights (shorter runs are onground flicker)."""
+    min_points: int = 10
+    """Flights with fewer airborne points are dropped (reason ``too_few_points``)."""
+    max_speed_mps: float = 350.0
+    """Implied speeds above this (≈680 kt) are not flown by airliners."""
+    inconsistent_jump_m: float = 5000.0
+    """A flight is inconsistent if it covers more than this at an implied speed above ``max_speed_mps``
+    (smaller jumps are stale-position artefacts, removed by cleaning)."""
+
+    # ---- cleaning ----
+    spike_alt_m: float = 300.0
+    """A point whose altitude departs this much (≈1000 ft) from the running median is a spike."""
+    spike_window_points: int = 7
+    """Centred running-median window for altitude spikes (odd)."""
+    smooth_window_points: int = 7
+    """Centred local-quadratic smoothing window for positions/altitude before resampling (odd; 0 or 1 off).
+    A local quadratic fit reproduces constant-velocity and constant-acceleration motion exactly."""
+
+    # ---- weather ----
+    grid_margin_deg: float = 1.0
+    """Margin around the union of the routes' bounding boxes kept in the GFS cube."""
+    regrid_step_deg: float = 0.25
+    """Step of the regular lat/lon grid onto which projected (e.g. Lambert) grids are regridded."""
+    metar_max_age_s: float = 3 * 3600.0
+    """The destination report used for a flight is at most this old at arrival."""
+
+    # ---- quality gates (issue 8 item 3) ----
+    dt_tolerance_s: float = 1e-6
+    """Allowed deviation of trajectory time stamps from t0 + step·Δt in the blocking check."""
+    max_missing_weather_fraction: float = 0.0
+    """Largest allowed fraction of non-finite weather features in enriched trajectories."""
+
+    @classmethod
+    def from_preset(cls, name: str) -> IngestConfig:
+        """``paper`` (defaults), ``quick`` and ``ci``: ingest has no expensive knobs, so all agree."""
+        if name not in ("paper", "quick", "ci"):
+            raise ValueError(f"unknown preset {name!r}; expected paper, quick or ci")
+        return replace(cls())

@@ -1,0 +1,256 @@
+"""GFS GRIB2 files → the per-month ``WeatherCube`` (docs/architecture.md), paper §5.1's six NOAA features.
+
+Files are opened with cfgrib, one dataset per level type (``filter_by_keys``: ``isobaricInhPa`` for
+``t r u v``, ``surface``/``instant`` for ``sp gust``) and ``indexpath=""`` so that no index file is ever
+written next to the read-only landing data. Longitudes are normalised to −180…180 and the grid is cut to the
+routes' area plus a margin. Regular lat/lon grids (global 0–360° GFS or regional) are used as they are;
+projected grids with 2-D latitude/longitude (e.g. NAM on a Lambert grid) are regridded linearly (Delaunay
+triangulation of the source points) onto a regular lat/lon grid covering the area.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.config import BoundingBox
+from pipeline.weather.cube import WeatherCube
+
+ISOBARIC_VARS = {"t": "t_k", "r": "r_pct", "u": "u_mps", "v": "v_mps"}
+SURFACE_VARS = {"sp": "sp_pa", "gust": "gust_mps"}
+
+
+class GribFileError(ValueError):
+    """A GRIB file that is corrupt, truncated or lacks a required field; the message names the file."""
+
+
+def check_grib_framing(path: Path) -> int:
+    """Walk the file's GRIB messages (``GRIB`` … ``7777``) and return their number; raise on truncation."""
+    size = os.path.getsize(path)
+    n, offset = 0, 0
+    with open(path, "rb") as fh:
+        while offset < size:
+            fh.seek(offset)
+            head = fh.read(16)
+            if len(head) < 8 or head[:4] != b"GRIB":
+                if n and not head.strip(b"\x00"):
+                    break  # trailing zero padding
+                raise GribFileError(f"{path}: not a GRIB message at byte {offset} (corrupt file?)"
+                                    if n else f"{path}: not a GRIB file (no 'GRIB' header)")
+            edition = head[7]
+            if edition == 2:
+                if len(head) < 16:
+                    raise GribFileError(f"{path}: truncated GRIB message #{n + 1} at byte {offset}")
+                length = int.from_bytes(head[8:16], "big")
+            elif edition == 1:
+                length = int.from_bytes(head[4:7], "big")
+            else:
+                raise GribFileError(f"{path}: GRIB message #{n + 1} at byte {offset} has unknown edition {edition}")
+            if length < 16 or offset + length > size:
+                raise GribFileError(
+                    f"{path}: truncated GRIB message #{n + 1} at byte {offset}: needs {length} bytes, "
+                    f"file has {size - offset}")
+            fh.seek(offset + length - 4)
+            if fh.read(4) != b"7777":
+                raise GribFileError(f"{path}: GRIB message #{n + 1} at byte {offset} does not end with '7777'")
+            n += 1
+            offset += length
+    if n == 0:
+        raise GribFileError(f"{path}: empty GRIB file")
+    return n
+
+
+@dataclass
+class GribFields:
+    """One file's fields on its native grid, for each valid time in the file."""
+
+    time_s: np.ndarray
+    level_hpa: np.ndarray
+    lat: np.ndarray
+    """1-D (regular) or 2-D (projected) latitudes."""
+    lon: np.ndarray
+    isobaric: dict[str, np.ndarray]
+    """cube name → [time, level, *grid]."""
+    surface: dict[str, np.ndarray]
+    """cube name → [time, *grid]."""
+
+
+def _open(path: Path, keys: dict):
+    import xarray as xr
+
+    try:
+        return xr.open_dataset(path, engine="cfgrib", decode_timedelta=True,
+                               backend_kwargs={"filter_by_keys": keys, "indexpath": ""})
+    except Exception as exc:  # cfgrib/eccodes raise many types; name the file and the filter
+        raise GribFileError(f"{path}: cfgrib cannot open the {keys} fields: {type(exc).__name__}: {exc}") from None
+
+
+def _time_major(da, spatial: tuple[str, ...]):
+    """Array with one leading 'valid time' axis (stacking cfgrib's time/step dims) and its epoch seconds."""
+    extra = [d for d in da.dims if d not in spatial]
+    if extra:
+        da = da.stack(_vt=extra).transpose("_vt", *spatial)
+        vt = da["valid_time"].values
+    else:
+        vt = np.atleast_1d(da["valid_time"].values)
+        da = da.expand_dims("_vt")
+    return np.asarray(da.values, dtype=np.float32), vt.astype("datetime64[ns]").astype("int64") / 1e9
+
+
+def read_gfs_file(path: Path) -> GribFields:
+    path = Path(path)
+    check_grib_framing(path)
+    pl = _open(path, {"typeOfLevel": "isobaricInhPa"})
+    sf = _open(path, {"typeOfLevel": "surface", "stepType": "instant"})
+    try:
+        ref = pl[next(iter(pl.data_vars))] if pl.data_vars else None
+        for ds, names, kind in ((pl, ISOBARIC_VARS, "isobaricInhPa"), (sf, SURFACE_VARS, "surface")):
+            missing = [n for n in names if n not in ds.data_vars]
+            if missing:
+                raise GribFileError(f"{path}: missing {kind} field(s) {missing}; present: {sorted(ds.data_vars)}")
+        ref = pl["t"]
+        grid_dims = tuple(d for d in ref.dims if d in ("latitude", "longitude", "y", "x", "values"))
+        if "values" in grid_dims:
+            raise GribFileError(f"{path}: unstructured/reduced grids are not supported (dims {ref.dims})")
+        lat, lon = pl["latitude"].values, pl["longitude"].values
+        levels = np.atleast_1d(pl["isobaricInhPa"].values).astype(np.float64)
+        iso, times = {}, None
+        for short, name in ISOBARIC_VARS.items():
+            da = pl[short]
+            if "isobaricInhPa" not in da.dims:
+                da = da.expand_dims("isobaricInhPa")
+            arr, t = _time_major(da, ("isobaricInhPa", *grid_dims))
+            iso[name], times = arr, t if times is None else times
+        surf = {}
+        for short, name in SURFACE_VARS.items():
+            arr, t = _time_major(sf[short], grid_dims)
+            if not np.array_equal(t, times):
+                raise GribFileError(f"{path}: surface field {short!r} valid times differ from the isobaric ones")
+            surf[name] = arr
+    finally:
+        pl.close()
+        sf.close()
+    return GribFields(times, levels, np.asarray(lat, np.float64), np.asarray(lon, np.float64), iso, surf)
+
+
+def _bracket(coord: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """Indices of ascending ``coord`` covering [lo, hi] including the grid points just outside it."""
+    i0 = max(int(np.searchsorted(coord, lo, side="right")) - 1, 0)
+    i1 = min(int(np.searchsorted(coord, hi, side="left")), coord.size - 1)
+    return np.arange(i0, i1 + 1)
+
+
+def _cut_regular(f: GribFields, area: BoundingBox, path: Path):
+    lon = ((f.lon + 180.0) % 360.0) - 180.0
+    lon_order = np.argsort(lon, kind="stable")
+    lat_order = np.argsort(f.lat, kind="stable")
+    lon_s, lat_s = lon[lon_order], f.lat[lat_order]
+    ix = lon_order[_bracket(lon_s, area.lon_min, area.lon_max)]
+    iy = lat_order[_bracket(lat_s, area.lat_min, area.lat_max)]
+    lat_c, lon_c = f.lat[iy], lon[ix]
+    if lat_c.min() > area.lat_min or lat_c.max() < area.lat_max or lon_c.min() > area.lon_min or lon_c.max() < area.lon_max:
+        raise GribFileError(
+            f"{path}: grid (lat {f.lat.min()}…{f.lat.max()}, lon {lon.min()}…{lon.max()}) does not cover the "
+            f"routes' area {area}")
+    iso = {k: v[:, :, iy][:, :, :, ix] for k, v in f.isobaric.items()}
+    surf = {k: v[:, iy][:, :, ix] for k, v in f.surface.items()}
+    return lat_c, lon_c, iso, surf
+
+
+def target_grid(area: BoundingBox, step_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """Regular lat/lon grid (multiples of ``step_deg``) enclosing ``area``."""
+    lat = np.arange(np.floor(area.lat_min / step_deg), np.ceil(area.lat_max / step_deg) + 1) * step_deg
+    lon = np.arange(np.floor(area.lon_min / step_deg), np.ceil(area.lon_max / step_deg) + 1) * step_deg
+    return lat, lon
+
+
+def _regrid_projected(f: GribFields, area: BoundingBox, step_deg: float, path: Path, cache: dict):
+    from scipy.interpolate import LinearNDInterpolator
+    from scipy.spatial import Delaunay
+
+    lat_t, lon_t = target_grid(area, step_deg)
+    lon = ((f.lon + 180.0) % 360.0) - 180.0
+    key = (f.lat.shape, float(f.lat.sum()), float(lon.sum()), step_deg, area)
+    if key not in cache:
+        pad = 3 * step_deg + 1.0
+        sel = np.flatnonzero(((lon >= area.lon_min - pad) & (lon <= area.lon_max + pad) & (f.lat >= area.lat_min - pad)
+                              & (f.lat <= area.lat_max + pad)).ravel())
+        if sel.size < 3:
+            raise GribFileError(f"{path}: projected grid has no points around the routes' area {area}")
+        tri = Delaunay(np.column_stack([lon.ravel()[sel], f.lat.ravel()[sel]]))
+        gx, gy = np.meshgrid(lon_t, lat_t)
+        inside = tri.find_simplex(np.column_stack([gx.ravel(), gy.ravel()])) >= 0
+        if not inside.all():
+            raise GribFileError(f"{path}: projected grid does not cover the routes' area {area} "
+                                f"({int((~inside).sum())} target points outside)")
+        cache[key] = (tri, sel, gx, gy)
+    tri, sel, gx, gy = cache[key]
+
+    def regrid(arr: np.ndarray) -> np.ndarray:
+        lead = arr.shape[:-2]
+        vals = arr.reshape(-1, arr.shape[-2] * arr.shape[-1])[:, sel].T  # [points, fields]
+        out = LinearNDInterpolator(tri, vals)(gx, gy)  # [lat, lon, fields]
+        return np.moveaxis(out, -1, 0).reshape(*lead, lat_t.size, lon_t.size).astype(np.float32)
+
+    iso = {k: regrid(v) for k, v in f.isobaric.items()}
+    surf = {k: regrid(v) for k, v in f.surface.items()}
+    return lat_t, lon_t, iso, surf
+
+
+@dataclass
+class CubeBuild:
+    cube: WeatherCube
+    files: list[dict]
+    counts: Counter
+
+
+def build_weather_cube(paths: list[Path], area: BoundingBox, step_deg: float = 0.25, where: str = "") -> CubeBuild:
+    """Read every GRIB file, cut/regrid to ``area`` and stack by valid time into one ``WeatherCube``."""
+    if not paths:
+        raise GribFileError(f"no GRIB files (*.grib2, *.grb2) in {where or 'the given list'}")
+    counts: Counter = Counter()
+    files, slabs, grid, levels, cache = [], [], None, None, {}
+    for path in sorted(Path(p) for p in paths):
+        f = read_gfs_file(path)
+        if f.lat.ndim == 1:
+            lat, lon, iso, surf = _cut_regular(f, area, path)
+        else:
+            lat, lon, iso, surf = _regrid_projected(f, area, step_deg, path, cache)
+        lat_order, lev_order = np.argsort(lat), np.argsort(f.level_hpa)
+        lat, lev = lat[lat_order], f.level_hpa[lev_order]
+        iso = {k: v[:, lev_order][:, :, lat_order] for k, v in iso.items()}
+        surf = {k: v[:, lat_order] for k, v in surf.items()}
+        if grid is None:
+            grid, levels = (lat, lon), lev
+        elif not (np.allclose(grid[0], lat) and np.allclose(grid[1], lon)):
+            raise GribFileError(f"{path}: grid differs from the month's first file ({files[0]['file']})")
+        elif not np.array_equal(levels, lev):
+            common = np.intersect1d(levels, lev)
+            raise GribFileError(f"{path}: pressure levels {lev.tolist()} differ from the month's first file "
+                                f"({levels.tolist()}; common: {common.tolist()})")
+        files.append({"file": path.name, "times": len(f.time_s), "grid": "regular" if f.lat.ndim == 1 else "projected"})
+        slabs.append((f.time_s, iso, surf))
+    t = np.concatenate([s[0] for s in slabs])
+    order = np.argsort(t, kind="stable")
+    _, first = np.unique(t[order], return_index=True)
+    keep = order[first]
+    counts["duplicate_valid_time"] = int(t.size - keep.size)
+    counts["valid_times"] = int(keep.size)
+    iso = {k: np.concatenate([s[1][k] for s in slabs])[keep] for k in ISOBARIC_VARS.values()}
+    surf = {k: np.concatenate([s[2][k] for s in slabs])[keep] for k in SURFACE_VARS.values()}
+    for name, arr in {**iso, **surf}.items():
+        if not np.isfinite(arr).all():
+            raise GribFileError(f"{where or 'GRIB files'}: field {name} has {int((~np.isfinite(arr)).sum())} missing "
+                                f"values inside the routes' area")
+    cube = WeatherCube(time_s=t[keep], level_hpa=levels, lat_deg=grid[0], lon_deg=grid[1], isobaric=iso, surface=surf)
+    return CubeBuild(cube, files, counts)
+
+
+def routes_area(bboxes: list[BoundingBox], margin_deg: float) -> BoundingBox:
+    """Union of the routes' bounding boxes, padded."""
+    return BoundingBox(min(b.lon_min for b in bboxes), max(b.lon_max for b in bboxes),
+                       min(b.lat_min for b in bboxes), max(b.lat_max for b in bboxes)).padded(margin_deg)
