@@ -1,1 +1,97 @@
-"""Assets of the evaluation stage (see docs/architecture.md)."""
+"""Assets of the evaluation stage (paper §5.1–5.2): prediction runs, per-run metrics, the report.
+
+``predictions`` and ``prediction_metrics`` come from one call (the rollouts and their DTW scoring run
+together); ``evaluation_report`` renders Tables 1–2 beside the paper's numbers, box plots and maps.
+"""
+
+
+import base64
+import time
+
+import dagster as dg
+import pandas as pd
+
+from pipeline.config import load_routes
+from pipeline.evaluate.config import EvaluationConfig
+from pipeline.evaluate.inputs import load_test_sets
+from pipeline.evaluate.stage import evaluate_lake, report_for_lake
+from pipeline.evaluate.tables import table_markdown
+from resources.lake import DataLakeResource, SettingsResource, TorchDeviceResource
+
+PREDICTIONS = "predictions"
+PREDICTION_METRICS = "prediction_metrics"
+EVALUATION_UPSTREAM = [
+    dg.AssetDep("cluster_policy", partition_mapping=dg.AllPartitionMapping()),
+    "one_policy", "cluster_classifier", "trajectory_clusters", "train_test_split",
+]
+
+
+def _config(settings: SettingsResource) -> EvaluationConfig:
+    return EvaluationConfig.from_preset(settings.checked_preset())
+
+
+def _png_md(png: bytes, alt: str) -> dg.MetadataValue:
+    return dg.MetadataValue.md(f"![{alt}](data:image/png;base64,{base64.b64encode(png).decode()})")
+
+
+@dg.multi_asset(
+    specs=[
+        dg.AssetSpec(PREDICTIONS, group_name="evaluation", code_version="1", deps=EVALUATION_UPSTREAM,
+                     description="Rollouts for every test flight, M ∈ {0, 0.2, 0.5, 0.7} and setting (MultPolicies, "
+                     "OnePolicy and baselines), n_runs each (paper §5.1): setting, route, flight_id, M, run, step, "
+                     "time_s, lon_deg, lat_deg, alt_m."),
+        dg.AssetSpec(PREDICTION_METRICS, group_name="evaluation", code_version="1", deps=EVALUATION_UPSTREAM,
+                     description="One row per flight × M × run × setting: DTW-matched RMSE (lon, lat, alt, 3D), "
+                     "ATE/CTE/V signed and absolute means, ETA error (docs/evaluation.md)."),
+    ],
+)
+def prediction_runs(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource,
+                    device: TorchDeviceResource):
+    dl, config = lake.lake(), _config(settings)
+    t0 = time.perf_counter()
+    preds, metrics, skipped, _ = evaluate_lake(
+        dl, load_routes(dl.routes_path), config, device.torch_device(),
+        on_progress=lambda d: context.log.info(f"evaluation progress {d}"))
+    paths = {}
+    for name, table in ((PREDICTIONS, preds), (PREDICTION_METRICS, metrics)):
+        path = dl.table_path(name, name)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        table.to_parquet(path, index=False)
+        paths[name] = path
+    per_setting = metrics.groupby(["setting", "M"])["rmse_3d_m"].agg(["count", "mean"]).reset_index()
+    yield dg.MaterializeResult(asset_key=PREDICTIONS, metadata={
+        "rows": dg.MetadataValue.int(len(preds)), "path": dg.MetadataValue.path(str(paths[PREDICTIONS])),
+        "skipped_settings": dg.MetadataValue.json(skipped), "seconds": dg.MetadataValue.float(time.perf_counter() - t0),
+    })
+    yield dg.MaterializeResult(asset_key=PREDICTION_METRICS, metadata={
+        "rows": dg.MetadataValue.int(len(metrics)), "path": dg.MetadataValue.path(str(paths[PREDICTION_METRICS])),
+        "rmse_3d_m_by_setting": dg.MetadataValue.md(per_setting.to_markdown(index=False)),
+    })
+
+
+@dg.asset(
+    group_name="evaluation",
+    code_version="1",
+    deps=[PREDICTIONS, PREDICTION_METRICS],
+    description="HTML + Markdown report: the paper's Tables 1–2 with its numbers beside ours, box plots per "
+    "measure and M, the cluster map, sample predicted-vs-actual maps with the spread of the runs, and plain "
+    "statements of where we stand against the paper and the baselines.",
+)
+def evaluation_report(lake: DataLakeResource, settings: SettingsResource) -> dg.MaterializeResult:
+    dl, config = lake.lake(), _config(settings)
+    preds = pd.read_parquet(dl.table_path(PREDICTIONS, PREDICTIONS))
+    metrics = pd.read_parquet(dl.table_path(PREDICTION_METRICS, PREDICTION_METRICS))
+    inputs = load_test_sets(dl, load_routes(dl.routes_path), config.max_test_flights)
+    skipped = {s: "not in prediction_metrics" for s in config.settings if s not in set(metrics["setting"])}
+    report = report_for_lake(preds, metrics, skipped, inputs, config)
+    html_path = report.write(dl.report_dir() / "evaluation")
+    meta = {
+        "report_html": dg.MetadataValue.path(str(html_path)),
+        "report_md": dg.MetadataValue.path(str(html_path.with_name("report.md"))),
+        "table_1": dg.MetadataValue.md(table_markdown(report.table1, "Table 1. RMSE (m)")),
+        "table_2": dg.MetadataValue.md(table_markdown(report.table2, "Table 2. ATE, CTE, V (m), ETA (s)")),
+        "findings": dg.MetadataValue.md("\n".join(f"- {f}" for f in report.findings)),
+    }
+    for name, png in report.images.items():
+        meta[name.removesuffix(".png")] = _png_md(png, name)
+    return dg.MaterializeResult(metadata=meta)

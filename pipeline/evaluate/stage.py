@@ -1,0 +1,63 @@
+"""The evaluation stage end to end on a data lake: inputs → prediction runs → metrics → report."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import pandas as pd
+
+from pipeline.config import RouteConfig
+from pipeline.evaluate import plots
+from pipeline.evaluate.config import MULT_POLICIES, EvaluationConfig
+from pipeline.evaluate.inputs import LakeInputs, load_policy_bank, load_test_sets, load_weather, medoid_tracks
+from pipeline.evaluate.report import EvaluationReport, build_report
+from pipeline.evaluate.runs import run_evaluation
+from pipeline.lake import DataLake
+
+
+def evaluate_lake(lake: DataLake, routes: list[RouteConfig], config: EvaluationConfig, device: str = "cpu",
+                  on_progress: Callable[[dict], None] | None = None):
+    """Run every setting on every test flight; returns (predictions, metrics, skipped, inputs)."""
+    from pipeline.gail.weather_torch import TorchWeather
+
+    inputs = load_test_sets(lake, routes, config.max_test_flights)
+    keys = sorted(inputs.clusters["cluster_key"].unique())
+    bank = load_policy_bank(lake, routes, keys, medoid_tracks(inputs.trajectories, inputs.clusters), device)
+    weather = TorchWeather(load_weather(lake, inputs.months), device)
+    preds, metrics, skipped = run_evaluation(inputs.tests, bank, weather, config, device, on_progress)
+    return preds, metrics, skipped, inputs
+
+
+def sample_maps(predictions: pd.DataFrame, inputs: LakeInputs, n_flights: int, m: float = 0.0) -> dict[str, bytes]:
+    """Predicted (all runs) vs actual for the first ``n_flights`` test flights, MultPolicies at M=m."""
+    setting = MULT_POLICIES if MULT_POLICIES in set(predictions["setting"]) else str(predictions["setting"].iloc[0])
+    out = {}
+    for test in inputs.tests:
+        for fid in sorted(test.flights["flight_id"])[:n_flights]:
+            runs = predictions[(predictions["setting"] == setting) & (predictions["flight_id"] == fid)
+                               & np.isclose(predictions["M"], m)]
+            if runs.empty:
+                continue
+            actual = test.trajectories[test.trajectories["flight_id"] == fid].sort_values("step")
+            actual = actual[actual["time_s"] >= runs["time_s"].min() - 1e-6]
+            row = test.flights.set_index("flight_id").loc[fid]
+            title = (f"{fid} ({test.route.name}), {setting}, M={m:g}: true {row['true_cluster']}, "
+                     f"predicted {row['predicted_cluster']}, {runs['run'].nunique()} runs")
+            out[f"sample_{fid}_M{m:g}.png"] = plots.sample_map_png(actual, runs, title)
+    return out
+
+
+def report_for_lake(predictions: pd.DataFrame, metrics: pd.DataFrame, skipped: dict[str, str], inputs: LakeInputs,
+                    config: EvaluationConfig) -> EvaluationReport:
+    """The report with the cluster map, sample maps and notes on skipped settings and the classifier."""
+    train_ids = set(inputs.clusters["flight_id"])
+    cmap = plots.cluster_map_png(inputs.trajectories[inputs.trajectories["flight_id"].isin(train_ids)],
+                                 inputs.clusters, inputs.tests[0].route.bbox)
+    notes = [f"Setting {s} not run: {why}." for s, why in skipped.items()]
+    for test in inputs.tests:
+        acc = float((test.flights["predicted_cluster"] == test.flights["true_cluster"]).mean())
+        notes.append(f"{test.route.name}: classifier picked the true cluster for {100 * acc:.0f} % of the "
+                     f"{len(test.flights)} test flights (paper: 97.6 % mean accuracy).")
+    return build_report(metrics, sample_maps=sample_maps(predictions, inputs, config.n_sample_maps),
+                        cluster_map=cmap, notes=notes)
