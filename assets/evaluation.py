@@ -20,10 +20,21 @@ from resources.lake import DataLakeResource, SettingsResource, TorchDeviceResour
 
 PREDICTIONS = "predictions"
 PREDICTION_METRICS = "prediction_metrics"
-EVALUATION_UPSTREAM = [
-    dg.AssetDep("cluster_policy", partition_mapping=dg.AllPartitionMapping()),
-    "one_policy", "cluster_classifier", "trajectory_clusters", "train_test_split",
-]
+
+
+def _training_deps() -> list[dg.AssetDep]:
+    """Every policy asset of the training stage (GAIL and BC, any partitioning), all partitions."""
+    from assets import training
+
+    deps = []
+    for a in dg.load_assets_from_modules([training]):
+        for key in getattr(a, "keys", []):
+            mapping = dg.AllPartitionMapping() if a.partitions_def is not None else None
+            deps.append(dg.AssetDep(key, partition_mapping=mapping))
+    return deps
+
+
+EVALUATION_UPSTREAM = [*_training_deps(), "cluster_classifier", "trajectory_clusters", "train_test_split"]
 
 
 def _config(settings: SettingsResource) -> EvaluationConfig:
