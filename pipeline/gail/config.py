@@ -61,6 +61,8 @@ class GailConfig:
     """Policy pairs (and as many expert pairs) per D epoch; 0 = the whole batch."""
     d_minibatch_size: int = 4000
     """Policy pairs per D minibatch (each paired with as many expert pairs)."""
+    d_warmup_iterations: int = 10
+    """First iterations that train only D and the critic, so the BC warm start is not moved by a random D."""
     reward_clip: float = 5.0
     """|logit| bound of the per-step reward (see ``pipeline.gail.reward``)."""
 

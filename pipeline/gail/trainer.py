@@ -198,10 +198,13 @@ def train_gail(expert: ExpertSet, weather: TorchWeather, route: RouteConfig, pol
         # ---- TRPO policy step (lines 8-9) ----
         adv_f = adv.reshape(-1)
         adv_f = (adv_f - adv_f.mean()) / (adv_f.std() + 1e-8)
-        trpo = trpo_step(policy, obs_f, act_f, adv_f, max_kl=cfg.max_kl, cg_iters=cfg.cg_iters,
-                         cg_damping=cfg.cg_damping, fvp_subsample=cfg.fvp_subsample,
-                         line_search_steps=cfg.line_search_steps, shrink=cfg.line_search_shrink,
-                         accept_ratio=cfg.line_search_accept_ratio, generator=gen)
+        if it < cfg.d_warmup_iterations:
+            trpo = {"kl": 0.0, "surrogate_gain": 0.0, "line_search_ok": float("nan")}
+        else:
+            trpo = trpo_step(policy, obs_f, act_f, adv_f, max_kl=cfg.max_kl, cg_iters=cfg.cg_iters,
+                             cg_damping=cfg.cg_damping, fvp_subsample=cfg.fvp_subsample,
+                             line_search_steps=cfg.line_search_steps, shrink=cfg.line_search_shrink,
+                             accept_ratio=cfg.line_search_accept_ratio, generator=gen)
         t_end = time.perf_counter()
 
         # ---- METRICS ----

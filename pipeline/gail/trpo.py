@@ -91,7 +91,7 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
     # ---- gradient of the surrogate ----
     surr0 = surrogate()
     g = torch.cat([x.reshape(-1) for x in torch.autograd.grad(surr0, params)])
-    surr0 = float(surr0)
+    surr0 = float(surr0.detach())
     theta0 = parameters_to_vector(params).detach().clone()
     reverted = {"kl": 0.0, "surrogate_gain": 0.0, "expected_gain": 0.0, "step_fraction": 0.0, "line_search_ok": 0.0}
     if not torch.isfinite(g).all() or float(g.abs().max()) < 1e-10:

@@ -1,0 +1,60 @@
+import numpy as np
+import pytest
+import torch
+
+from pipeline.gail.bc import new_policy
+from pipeline.gail.config import GailConfig
+from pipeline.gail.trainer import CHECKPOINT_NAME, train_gail
+
+
+class _Killed(Exception):
+    pass
+
+
+def _cfg(**kw):
+    return GailConfig.from_preset("ci", n_envs=32, samples_per_iteration=320, checkpoint_every=2, d_warmup_iterations=1,
+                                  **kw)
+
+
+def test_training_runs_and_records_metrics(expert, weather, route):
+    cfg = _cfg()
+    pol = new_policy(expert, False, cfg, seed=0)
+    seen = []
+    res = train_gail(expert, weather, route, pol, cfg, seed=3, on_progress=seen.append, n_iterations=3)
+    assert [r["iteration"] for r in res.history] == [1, 2, 3] and len(seen) == 3
+    for key in ("disc/acc_expert", "disc/acc_policy", "policy/kl", "policy/surrogate_gain",
+                "episodes/mean_length", "episodes/reached_fraction", "time/samples_per_s"):
+        assert key in res.history[-1]
+    assert res.history[0]["policy/kl"] == 0.0  # D warm-up iteration: no policy step
+    assert all(r["policy/kl"] <= cfg.max_kl * (1 + 1e-6) for r in res.history)
+    assert res.samples_per_s > 0
+    # the BC policy passed in is not modified
+    for a, b in zip(pol.state_dict().values(), new_policy(expert, False, cfg, seed=0).state_dict().values(), strict=True):
+        assert torch.equal(a, b)
+
+
+def test_killed_training_resumes_from_checkpoint(tmp_path, expert, weather, route):
+    cfg = _cfg()
+    pol = new_policy(expert, True, cfg, seed=0)
+    full = train_gail(expert, weather, route, pol, cfg, seed=5, n_iterations=5)
+
+    def kill_at_3(row):
+        if row["iteration"] == 3:
+            raise _Killed
+
+    with pytest.raises(_Killed):
+        train_gail(expert, weather, route, pol, cfg, seed=5, n_iterations=5, checkpoint_dir=tmp_path,
+                   on_progress=kill_at_3)
+    assert (tmp_path / CHECKPOINT_NAME).is_file()
+    resumed = train_gail(expert, weather, route, pol, cfg, seed=5, n_iterations=5, checkpoint_dir=tmp_path)
+    assert resumed.resumed_from == 2  # last checkpoint before the kill
+    assert [r["iteration"] for r in resumed.history] == [1, 2, 3, 4, 5]
+    # exactly the uninterrupted run
+    for a, b in zip(full.history, resumed.history, strict=True):
+        for k in ("disc/loss", "policy/kl", "reward/mean", "episodes/finished"):
+            assert a[k] == pytest.approx(b[k], rel=1e-5, abs=1e-7), k
+    for (k, a), b in zip(full.policy.state_dict().items(), resumed.policy.state_dict().values(), strict=True):
+        np.testing.assert_allclose(a.numpy(), b.numpy(), rtol=1e-5, atol=1e-6, err_msg=k)
+    # a different config does not reuse the checkpoint
+    other = train_gail(expert, weather, route, pol, _cfg(d_lr=5e-4), seed=5, n_iterations=1, checkpoint_dir=tmp_path)
+    assert other.resumed_from is None

@@ -1,0 +1,80 @@
+import copy
+
+import pytest
+import torch
+from torch.nn.utils import parameters_to_vector
+
+from pipeline.gail.gae import gae_advantages
+from pipeline.gail.networks import GaussianPolicy
+from pipeline.gail.trpo import conjugate_gradient, mean_kl, trpo_step
+
+
+def test_conjugate_gradient_solves_spd():
+    g = torch.Generator().manual_seed(0)
+    m = torch.randn(30, 30, generator=g, dtype=torch.float64)
+    a = m @ m.T + 0.5 * torch.eye(30, dtype=torch.float64)
+    b = torch.randn(30, generator=g, dtype=torch.float64)
+    x = conjugate_gradient(lambda v: a @ v, b, iters=60, residual_tol=1e-20)
+    torch.testing.assert_close(x, torch.linalg.solve(a, b), rtol=1e-8, atol=1e-8)
+
+
+def _policy_and_batch(seed=0, n=512):
+    g = torch.Generator().manual_seed(seed)
+    pol = GaussianPolicy(tuple(f"x{i}" for i in range(4)), (16, 16), log_std=-0.5, generator=g)
+    obs = torch.randn(n, 4, generator=g)
+    act_n, _ = pol.mean_n(obs).detach(), None
+    act_n = act_n + torch.exp(pol.log_std) * torch.randn(n, 3, generator=g)
+    adv = obs[:, 0] * 2.0 - obs[:, 1]  # a direction the policy can follow
+    adv = (adv - adv.mean()) / adv.std()
+    return pol, obs, act_n, adv
+
+
+TRPO_KW = dict(cg_iters=10, cg_damping=0.1, fvp_subsample=0.5, line_search_steps=10, shrink=0.5, accept_ratio=0.1)
+
+
+@pytest.mark.parametrize("max_kl", [1e-3, 1e-2, 5e-2])
+def test_trpo_step_stays_within_kl_bound_and_improves(max_kl):
+    pol, obs, act_n, adv = _policy_and_batch()
+    old = copy.deepcopy(pol)
+    stats = trpo_step(pol, obs, act_n, adv, max_kl=max_kl, generator=torch.Generator().manual_seed(1), **TRPO_KW)
+    assert stats["line_search_ok"] == 1.0
+    assert stats["surrogate_gain"] > 0
+    with torch.no_grad():
+        kl = float(mean_kl(pol, pol.obs_norm(obs), old.mean_n(obs)))
+    assert 0 < kl <= max_kl * (1 + 1e-6)
+    assert kl == pytest.approx(stats["kl"], rel=1e-5)
+
+
+def test_failed_line_search_leaves_parameters_unchanged():
+    pol, obs, act_n, adv = _policy_and_batch()
+    before = parameters_to_vector(pol.parameters()).detach().clone()
+    # An improvement ratio no step can meet forces every backtracking step to fail.
+    kw = dict(TRPO_KW, accept_ratio=1e9)
+    stats = trpo_step(pol, obs, act_n, adv, max_kl=0.01, generator=torch.Generator().manual_seed(1), **kw)
+    assert stats["line_search_ok"] == 0.0 and stats["step_fraction"] == 0.0
+    assert torch.equal(parameters_to_vector(pol.parameters()).detach(), before)
+
+
+def test_gae_hand_computed_with_truncated_and_terminated_episodes():
+    """Two envs, 3 steps. Env 0: runs, is truncated at t=1 (bootstrap), a new episode runs at t=2.
+    Env 1: terminates at t=0 (no bootstrap), then runs to the segment end (bootstrap)."""
+    g, lam = 0.9, 0.5
+    r = torch.tensor([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]])
+    v = torch.tensor([[10.0, 20.0], [11.0, 21.0], [12.0, 22.0]])
+    nv = torch.tensor([[11.0, 99.0], [7.0, 22.0], [13.0, 23.0]])  # env1 t=0: value of its terminal state (unused)
+    term = torch.tensor([[0, 1], [0, 0], [0, 0]], dtype=torch.bool)
+    done = torch.tensor([[0, 1], [1, 0], [0, 0]], dtype=torch.bool)
+    adv, ret = gae_advantages(r, v, nv, term, done, g, lam)
+    # env 0
+    d02 = 5 + g * 13 - 12
+    d01 = 3 + g * 7 - 11          # truncated: bootstrapped with V(final state) = 7, trace cut
+    d00 = 1 + g * 11 - 10
+    a0 = [d00 + g * lam * d01, d01, d02]
+    # env 1
+    d10 = 2 - 20                  # terminated: no bootstrap
+    d12 = 6 + g * 23 - 22
+    d11 = 4 + g * 22 - 21
+    a1 = [d10, d11 + g * lam * d12, d12]
+    expect = torch.tensor([a0, a1]).T
+    torch.testing.assert_close(adv, expect)
+    torch.testing.assert_close(ret, expect + v)
