@@ -1,0 +1,96 @@
+"""``python -m pipeline.predict``: predict one flight and write GeoJSON / KML / CSV (and a PNG with --plot).
+
+Examples::
+
+    python -m pipeline.predict --route LEBL-LEMD --takeoff 2016-04-12T10:00Z \\
+        --metar "LEMD 121100Z 19012KT 9999 FEW030 15/05 Q1015" --out predictions/flight --plot
+    python -m pipeline.predict --route LEBL-LEMD --time 2016-04-12T10:20Z --lon -1.2 --lat 40.9 --alt-m 9500 \\
+        --features 190,12,29.97,6.21,0 --runs 50 --out predictions/tactical
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+import pandas as pd
+
+from pipeline.config import ConfigError
+from pipeline.evaluate.config import MULT_POLICIES, ONE_POLICY
+from pipeline.predict.api import PredictionError, StartState, predict_flight
+from pipeline.predict.export import write_outputs
+from pipeline.predict.weather import WeatherInputError
+
+
+def _time_s(text: str) -> float:
+    try:
+        ts = pd.Timestamp(text)
+    except ValueError:
+        raise PredictionError(f"cannot read time {text!r} (use ISO 8601, e.g. 2016-04-12T10:00Z)") from None
+    ts = ts.tz_localize("UTC") if ts.tzinfo is None else ts.tz_convert("UTC")
+    return ts.value / 1e9
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m pipeline.predict", description=__doc__.split("\n\n")[0])
+    p.add_argument("--data-root", default=os.environ.get("DATA_ROOT", "data"), help="data lake root (DATA_ROOT)")
+    p.add_argument("--route", required=True, help="route name from routes.yaml, e.g. LEBL-LEMD")
+    when = p.add_mutually_exclusive_group(required=True)
+    when.add_argument("--takeoff", help="pre-tactical: take-off time (UTC, ISO 8601)")
+    when.add_argument("--time", help="tactical: time of the current state (UTC, ISO 8601)")
+    p.add_argument("--lon", type=float, help="tactical: current longitude (deg)")
+    p.add_argument("--lat", type=float, help="tactical: current latitude (deg)")
+    p.add_argument("--alt-m", type=float, help="tactical: current pressure altitude (m)")
+    p.add_argument("--elapsed-s", type=float, help="tactical: seconds since take-off (default: from the medoid)")
+    wx = p.add_mutually_exclusive_group(required=True)
+    wx.add_argument("--metar", help="destination forecast as a METAR/TAF-like string")
+    wx.add_argument("--features", help="five numbers: wind_dir_deg,wind_speed_kt,altimeter_inhg,visibility_mi,gust_kt")
+    p.add_argument("--setting", choices=(MULT_POLICIES, ONE_POLICY), default=MULT_POLICIES)
+    p.add_argument("--runs", type=int, default=20, help="stochastic rollouts (default 20)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--out", default="prediction", help="output prefix (writes PREFIX.geojson/.kml/.csv)")
+    p.add_argument("--formats", default="geojson,kml,csv")
+    p.add_argument("--plot", action="store_true", help="also write PREFIX.png")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    try:
+        if args.time is not None:
+            if None in (args.lon, args.lat, args.alt_m):
+                raise PredictionError("a tactical start (--time) needs --lon, --lat and --alt-m")
+            start = StartState(_time_s(args.time), args.lon, args.lat, args.alt_m, args.elapsed_s)
+        else:
+            start = StartState(_time_s(args.takeoff))
+        if args.features is not None:
+            try:
+                weather = [float(x) for x in args.features.split(",")]
+            except ValueError:
+                raise WeatherInputError(f"--features {args.features!r}: expected five comma-separated numbers") from None
+        else:
+            weather = args.metar
+        fc = predict_flight(args.data_root, args.route, start, weather, n_runs=args.runs, seed=args.seed,
+                            setting=args.setting, device=args.device)
+        from pipeline.config import load_routes, route_by_name
+        from pipeline.lake import DataLake
+
+        route = route_by_name(load_routes(DataLake(args.data_root).routes_path), args.route)
+        paths = write_outputs(fc, args.out, tuple(f.strip() for f in args.formats.split(",") if f.strip()),
+                              plot=args.plot, bbox=route.bbox, destination=route.destination)
+    except (PredictionError, WeatherInputError, ConfigError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    eta = pd.Timestamp(fc.eta_s["median"], unit="s", tz="UTC")
+    spread = fc.eta_s["p90"] - fc.eta_s["p10"]
+    print(f"{fc.route} {fc.setting}: cluster {fc.cluster_key} (p = {fc.cluster_probability:.2f}), "
+          f"ETA {eta:%Y-%m-%d %H:%M:%S} UTC (10–90 % spread {spread:.0f} s, {fc.eta_s['reached_fraction']:.0%} reached)")
+    for kind, path in paths.items():
+        print(f"  {kind}: {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

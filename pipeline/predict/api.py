@@ -1,0 +1,134 @@
+"""Predict one new flight from the latest models in the warehouse (issue 9; paper §4, Figure 2 pipeline).
+
+Start state: pre-tactical (take-off time; position = the origin airport, elapsed 0) or tactical
+(current lon/lat/alt and time; elapsed time since take-off given, or else read off the predicted
+cluster's medoid at its point nearest the start). The destination's forecast weather (a METAR/TAF-like
+string or the five features) feeds the classifier (MultPolicies) or the policy itself (OnePolicy).
+The month's ``gfs_fields`` cube supplies the en-route weather (times past its end are clamped).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+import torch
+
+from pipeline.cluster.classifier import ClassifierError, load_classifier
+from pipeline.cluster.io import classifier_dir, read_clusters, read_monthly
+from pipeline.config import ConfigError, load_routes, route_by_name
+from pipeline.evaluate.config import MULT_POLICIES, ONE_POLICY
+from pipeline.evaluate.inputs import CLUSTER_POLICY_ASSET, ONE_POLICY_ASSET
+from pipeline.lake import DataLake, LakeError
+from pipeline.predict.forecast import Forecast, summarise_runs
+from pipeline.predict.weather import features_from_report, features_from_values
+from pipeline.weather.cube import WeatherCube
+
+
+class PredictionError(ValueError):
+    """A prediction request that cannot be served; the message says what to change."""
+
+
+@dataclass(frozen=True)
+class StartState:
+    """Where the prediction starts. ``lon_deg``/``lat_deg``/``alt_m`` None = pre-tactical (take-off)."""
+
+    time_s: float
+    lon_deg: float | None = None
+    lat_deg: float | None = None
+    alt_m: float | None = None
+    elapsed_s: float | None = None
+
+    @property
+    def tactical(self) -> bool:
+        return self.lon_deg is not None
+
+
+def _load_models(lake: DataLake, route, setting: str, features: dict, device: str):
+    from pipeline.gail.policy_io import load_policy
+
+    try:
+        clf = load_classifier(classifier_dir(lake, route.name))
+    except ClassifierError as exc:
+        raise PredictionError(f"missing models: {exc}") from None
+    proba = clf.predict_proba(pd.DataFrame([features]))
+    probs = {k: float(v) for k, v in proba.iloc[0].items()}
+    key = max(probs, key=probs.get)
+    model_dir = lake.model_dir(CLUSTER_POLICY_ASSET, key) if setting == MULT_POLICIES else \
+        lake.model_dir(ONE_POLICY_ASSET, route.name)
+    try:
+        policy = load_policy(model_dir, device)
+    except FileNotFoundError as exc:
+        raise PredictionError(f"missing models: {exc}") from None
+    return clf, key, probs, policy
+
+
+def _medoid(lake: DataLake, key: str) -> pd.DataFrame | None:
+    try:
+        clusters = read_clusters(lake)
+        fid = clusters.loc[clusters["is_medoid"] & (clusters["cluster_key"] == key), "flight_id"]
+        if fid.empty:
+            return None
+        traj = read_monthly(lake, "enriched_trajectories", ["flight_id", "time_s", "lon_deg", "lat_deg", "alt_m"])
+    except LakeError:
+        return None
+    f = traj[traj["flight_id"] == fid.iloc[0]].sort_values("time_s")
+    return f if len(f) else None
+
+
+def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_runs: int = 20, seed: int = 0,
+                   setting: str = MULT_POLICIES, device: str = "cpu", max_steps: int | None = None) -> Forecast:
+    """N stochastic rollouts of the chosen setting; returns the median track, spread, cluster and ETA."""
+    from pipeline.gail.rollout import StartBatch, rollout
+    from pipeline.gail.weather_torch import TorchWeather
+
+    lake = DataLake(data_root)
+    if setting not in (MULT_POLICIES, ONE_POLICY):
+        raise PredictionError(f"setting must be {MULT_POLICIES} or {ONE_POLICY}, got {setting!r}")
+    if n_runs < 1:
+        raise PredictionError(f"n_runs must be ≥ 1, got {n_runs}")
+    try:
+        route = route_by_name(load_routes(lake.routes_path), route_name)
+    except ConfigError as exc:
+        raise PredictionError(str(exc)) from None
+    if start.tactical:
+        if start.lat_deg is None or start.alt_m is None:
+            raise PredictionError("a tactical start needs lon, lat and altitude")
+        if not bool(route.bbox.contains(start.lon_deg, start.lat_deg)):
+            b = route.bbox
+            raise PredictionError(f"start ({start.lon_deg:.4f}, {start.lat_deg:.4f}) is outside route {route.name}'s "
+                                  f"bounding box lon [{b.lon_min}, {b.lon_max}] lat [{b.lat_min}, {b.lat_max}]")
+    elif route.origin is None:
+        raise PredictionError(f"route {route.name} has origin 'any': give a tactical start (position and altitude)")
+    features = features_from_report(weather, start.time_s) if isinstance(weather, str) else features_from_values(weather)
+    clf, key, probs, policy = _load_models(lake, route, setting, features, device)
+    medoid = _medoid(lake, key)
+    if start.tactical:
+        lon, lat, alt = float(start.lon_deg), float(start.lat_deg), float(start.alt_m)
+        elapsed = start.elapsed_s
+        if elapsed is None and medoid is not None:
+            d2 = ((medoid["lon_deg"] - lon) * np.cos(np.radians(lat))) ** 2 + (medoid["lat_deg"] - lat) ** 2
+            j = int(np.argmin(d2.to_numpy()))
+            elapsed = float(medoid["time_s"].iloc[j] - medoid["time_s"].iloc[0])
+        elapsed = 0.0 if elapsed is None else float(elapsed)
+    else:
+        lon, lat, alt, elapsed = route.origin.lon_deg, route.origin.lat_deg, route.origin.elevation_m, 0.0
+        if medoid is not None:  # the training flights start airborne: use the medoid's first point
+            lon, lat, alt = (float(medoid[c].iloc[0]) for c in ("lon_deg", "lat_deg", "alt_m"))
+    month = pd.Timestamp(start.time_s, unit="s", tz="UTC").strftime("%Y-%m")
+    cube_path = lake.table_path("gfs_fields", month, ext="nc")
+    if not cube_path.is_file():
+        available = sorted(p.stem for p in lake.asset_dir("gfs_fields").glob("????-??.nc"))
+        raise PredictionError(f"no weather cube {cube_path} for {month} (available: {available}); "
+                              "materialise gfs_fields for that month")
+    tw = TorchWeather(WeatherCube.load(cube_path), device)
+    metar = np.array([[features[c] for c in clf.feature_names]]) if policy.uses_metar else None
+    batch = StartBatch(np.array([lon]), np.array([lat]), np.array([alt]), np.array([start.time_s]),
+                       np.array([elapsed]), metar)
+    gen = torch.Generator(device=device).manual_seed(int(seed))
+    steps = max_steps or int(policy.meta.get("max_points", 1000))
+    res = rollout(policy, tw, route, batch, n_runs, gen, max_steps=steps)
+    return summarise_runs(res.positions, res.lengths - 1, res.reached, start_time_s=start.time_s, dt_s=route.dt_s,
+                          route=route.name, setting=setting, cluster_key=key, cluster_probabilities=probs,
+                          weather=features)
