@@ -169,10 +169,11 @@ def metar_observations(context: dg.AssetExecutionContext, lake: DataLakeResource
 )
 def gfs_fields(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource) -> dg.MaterializeResult:
     dl, cfg = lake.lake(), _cfg(settings)
-    area = routes_area([r.bbox for r in load_routes(dl.routes_path)], cfg.grid_margin_deg)
+    area = routes_area([r.bbox for r in load_routes(dl.routes_path)])
     summary = {}
     for month in _months(context):
-        built = build_weather_cube(dl.gfs_files(month), area, cfg.regrid_step_deg, where=str(dl.gfs_dir(month)))
+        built = build_weather_cube(dl.gfs_files(month), area, cfg.regrid_step_deg, where=str(dl.gfs_dir(month)),
+                                   margin_deg=cfg.grid_margin_deg)
         built.cube.save(dl.table_path("gfs_fields", month, "nc"))
         c = built.cube
         summary[month] = {"files": len(built.files), **dict(built.counts),

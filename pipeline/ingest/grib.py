@@ -22,6 +22,9 @@ from pipeline.weather.cube import WeatherCube
 
 ISOBARIC_VARS = {"t": "t_k", "r": "r_pct", "u": "u_mps", "v": "v_mps"}
 SURFACE_VARS = {"sp": "sp_pa", "gust": "gust_mps"}
+PLAUSIBLE = {"t_k": (150.0, 350.0), "r_pct": (-1.0, 110.0), "u_mps": (-150.0, 150.0), "v_mps": (-150.0, 150.0),
+             "sp_pa": (30000.0, 110000.0), "gust_mps": (-0.5, 100.0)}
+"""Physical ranges: GRIB has no checksum, so damaged data sections are caught by their values."""
 
 
 class GribFileError(ValueError):
@@ -57,11 +60,31 @@ def check_grib_framing(path: Path) -> int:
             fh.seek(offset + length - 4)
             if fh.read(4) != b"7777":
                 raise GribFileError(f"{path}: GRIB message #{n + 1} at byte {offset} does not end with '7777'")
+            if edition == 2:
+                _check_grib2_sections(fh, path, n + 1, offset, length)
             n += 1
             offset += length
     if n == 0:
         raise GribFileError(f"{path}: empty GRIB file")
     return n
+
+
+def _check_grib2_sections(fh, path: Path, number: int, offset: int, length: int) -> None:
+    """Section lengths must chain from section 1 to the end marker: eccodes can crash on damaged ones."""
+    pos, end, last = offset + 16, offset + length - 4, 0
+    while pos < end:
+        fh.seek(pos)
+        head = fh.read(5)
+        sec_len, sec_num = int.from_bytes(head[:4], "big"), head[4]
+        if len(head) < 5 or sec_len < 5 or pos + sec_len > end or not (1 <= sec_num <= 7):
+            raise GribFileError(f"{path}: GRIB message #{number} at byte {offset} has a damaged section at byte "
+                                f"{pos} (length {sec_len}, number {sec_num})")
+        if sec_num < last and sec_num not in (2, 3, 4):  # sections 2-7 may repeat for several fields
+            raise GribFileError(f"{path}: GRIB message #{number} at byte {offset}: section {sec_num} out of order")
+        last = sec_num
+        pos += sec_len
+    if pos != end:
+        raise GribFileError(f"{path}: GRIB message #{number} at byte {offset}: sections do not reach the end marker")
 
 
 @dataclass
@@ -144,13 +167,14 @@ def _bracket(coord: np.ndarray, lo: float, hi: float) -> np.ndarray:
     return np.arange(i0, i1 + 1)
 
 
-def _cut_regular(f: GribFields, area: BoundingBox, path: Path):
+def _cut_regular(f: GribFields, area: BoundingBox, margin_deg: float, path: Path):
     lon = ((f.lon + 180.0) % 360.0) - 180.0
     lon_order = np.argsort(lon, kind="stable")
     lat_order = np.argsort(f.lat, kind="stable")
     lon_s, lat_s = lon[lon_order], f.lat[lat_order]
-    ix = lon_order[_bracket(lon_s, area.lon_min, area.lon_max)]
-    iy = lat_order[_bracket(lat_s, area.lat_min, area.lat_max)]
+    cut = area.padded(margin_deg)
+    ix = lon_order[_bracket(lon_s, cut.lon_min, cut.lon_max)]
+    iy = lat_order[_bracket(lat_s, cut.lat_min, cut.lat_max)]
     lat_c, lon_c = f.lat[iy], lon[ix]
     if lat_c.min() > area.lat_min or lat_c.max() < area.lat_max or lon_c.min() > area.lon_min or lon_c.max() < area.lon_max:
         raise GribFileError(
@@ -168,27 +192,48 @@ def target_grid(area: BoundingBox, step_deg: float) -> tuple[np.ndarray, np.ndar
     return lat, lon
 
 
-def _regrid_projected(f: GribFields, area: BoundingBox, step_deg: float, path: Path, cache: dict):
+def _trim_to_inside(inside: np.ndarray, lat_t: np.ndarray, lon_t: np.ndarray, area: BoundingBox):
+    """Shrink the target grid from its edges until every point lies inside the source grid, without cutting
+    into ``area``; None if that is impossible."""
+    r0, r1, c0, c1 = 0, lat_t.size - 1, 0, lon_t.size - 1
+    while r0 <= r1 and c0 <= c1 and not inside[r0:r1 + 1, c0:c1 + 1].all():
+        sub = inside[r0:r1 + 1, c0:c1 + 1]
+        edges = {"s": (~sub[0]).sum(), "n": (~sub[-1]).sum(), "w": (~sub[:, 0]).sum(), "e": (~sub[:, -1]).sum()}
+        can = {"s": lat_t[r0 + 1] <= area.lat_min, "n": lat_t[r1 - 1] >= area.lat_max,
+               "w": lon_t[c0 + 1] <= area.lon_min, "e": lon_t[c1 - 1] >= area.lon_max}
+        options = [e for e in edges if edges[e] and can[e]]
+        if not options:
+            return None
+        edge = max(options, key=lambda e: edges[e])
+        r0, r1, c0, c1 = r0 + (edge == "s"), r1 - (edge == "n"), c0 + (edge == "w"), c1 - (edge == "e")
+    return r0, r1, c0, c1
+
+
+def _regrid_projected(f: GribFields, area: BoundingBox, margin_deg: float, step_deg: float, path: Path, cache: dict):
     from scipy.interpolate import LinearNDInterpolator
     from scipy.spatial import Delaunay
 
-    lat_t, lon_t = target_grid(area, step_deg)
+    cut = area.padded(margin_deg)
+    lat_t, lon_t = target_grid(cut, step_deg)
     lon = ((f.lon + 180.0) % 360.0) - 180.0
-    key = (f.lat.shape, float(f.lat.sum()), float(lon.sum()), step_deg, area)
+    key = (f.lat.shape, float(f.lat.sum()), float(lon.sum()), step_deg, cut)
     if key not in cache:
-        pad = 3 * step_deg + 1.0
-        sel = np.flatnonzero(((lon >= area.lon_min - pad) & (lon <= area.lon_max + pad) & (f.lat >= area.lat_min - pad)
-                              & (f.lat <= area.lat_max + pad)).ravel())
+        pad = 3 * step_deg
+        sel = np.flatnonzero(((lon >= cut.lon_min - pad) & (lon <= cut.lon_max + pad) & (f.lat >= cut.lat_min - pad)
+                              & (f.lat <= cut.lat_max + pad)).ravel())
         if sel.size < 3:
             raise GribFileError(f"{path}: projected grid has no points around the routes' area {area}")
         tri = Delaunay(np.column_stack([lon.ravel()[sel], f.lat.ravel()[sel]]))
         gx, gy = np.meshgrid(lon_t, lat_t)
-        inside = tri.find_simplex(np.column_stack([gx.ravel(), gy.ravel()])) >= 0
-        if not inside.all():
+        inside = (tri.find_simplex(np.column_stack([gx.ravel(), gy.ravel()])) >= 0).reshape(gx.shape)
+        box = _trim_to_inside(inside, lat_t, lon_t, area)
+        if box is None:
             raise GribFileError(f"{path}: projected grid does not cover the routes' area {area} "
-                                f"({int((~inside).sum())} target points outside)")
-        cache[key] = (tri, sel, gx, gy)
-    tri, sel, gx, gy = cache[key]
+                                f"({int((~inside).sum())} of {inside.size} target points outside)")
+        r0, r1, c0, c1 = box
+        lat_t, lon_t = lat_t[r0:r1 + 1], lon_t[c0:c1 + 1]
+        cache[key] = (tri, sel, gx[r0:r1 + 1, c0:c1 + 1], gy[r0:r1 + 1, c0:c1 + 1], lat_t, lon_t)
+    tri, sel, gx, gy, lat_t, lon_t = cache[key]
 
     def regrid(arr: np.ndarray) -> np.ndarray:
         lead = arr.shape[:-2]
@@ -208,8 +253,10 @@ class CubeBuild:
     counts: Counter
 
 
-def build_weather_cube(paths: list[Path], area: BoundingBox, step_deg: float = 0.25, where: str = "") -> CubeBuild:
-    """Read every GRIB file, cut/regrid to ``area`` and stack by valid time into one ``WeatherCube``."""
+def build_weather_cube(paths: list[Path], area: BoundingBox, step_deg: float = 0.25, where: str = "",
+                       margin_deg: float = 1.0) -> CubeBuild:
+    """Read every GRIB file, cut/regrid to ``area`` padded by ``margin_deg`` (as far as the grid reaches; the
+    unpadded area must be covered) and stack by valid time into one ``WeatherCube``."""
     if not paths:
         raise GribFileError(f"no GRIB files (*.grib2, *.grb2) in {where or 'the given list'}")
     counts: Counter = Counter()
@@ -217,9 +264,9 @@ def build_weather_cube(paths: list[Path], area: BoundingBox, step_deg: float = 0
     for path in sorted(Path(p) for p in paths):
         f = read_gfs_file(path)
         if f.lat.ndim == 1:
-            lat, lon, iso, surf = _cut_regular(f, area, path)
+            lat, lon, iso, surf = _cut_regular(f, area, margin_deg, path)
         else:
-            lat, lon, iso, surf = _regrid_projected(f, area, step_deg, path, cache)
+            lat, lon, iso, surf = _regrid_projected(f, area, margin_deg, step_deg, path, cache)
         lat_order, lev_order = np.argsort(lat), np.argsort(f.level_hpa)
         lat, lev = lat[lat_order], f.level_hpa[lev_order]
         iso = {k: v[:, lev_order][:, :, lat_order] for k, v in iso.items()}
@@ -232,6 +279,12 @@ def build_weather_cube(paths: list[Path], area: BoundingBox, step_deg: float = 0
             common = np.intersect1d(levels, lev)
             raise GribFileError(f"{path}: pressure levels {lev.tolist()} differ from the month's first file "
                                 f"({levels.tolist()}; common: {common.tolist()})")
+        for name, arr in {**iso, **surf}.items():
+            lo, hi = PLAUSIBLE[name]
+            bad = np.isfinite(arr) & ((arr < lo) | (arr > hi))
+            if bad.any():
+                raise GribFileError(f"{path}: {int(bad.sum())} values of {name} outside the physical range "
+                                    f"[{lo}, {hi}] (e.g. {float(arr[bad][0]):.6g}); damaged file or wrong units?")
         files.append({"file": path.name, "times": len(f.time_s), "grid": "regular" if f.lat.ndim == 1 else "projected"})
         slabs.append((f.time_s, iso, surf))
     t = np.concatenate([s[0] for s in slabs])
@@ -250,7 +303,7 @@ def build_weather_cube(paths: list[Path], area: BoundingBox, step_deg: float = 0
     return CubeBuild(cube, files, counts)
 
 
-def routes_area(bboxes: list[BoundingBox], margin_deg: float) -> BoundingBox:
-    """Union of the routes' bounding boxes, padded."""
+def routes_area(bboxes: list[BoundingBox]) -> BoundingBox:
+    """Union of the routes' bounding boxes."""
     return BoundingBox(min(b.lon_min for b in bboxes), max(b.lon_max for b in bboxes),
-                       min(b.lat_min for b in bboxes), max(b.lat_max for b in bboxes)).padded(margin_deg)
+                       min(b.lat_min for b in bboxes), max(b.lat_max for b in bboxes))

@@ -39,11 +39,19 @@ def lebl_lemd_track(icao24="34510a", callsign="IBE1234", t_start_s=T_APRIL + 360
 
 def analytic(lon, lat, level_hpa, hours, k=0.0):
     """A field linear in lon, lat, level and time."""
-    return 250.0 + k + 1.5 * lon + 2.0 * lat + 0.03 * level_hpa + 0.25 * hours
+    return 200.0 + k + 0.1 * lon + 1.0 * lat + 0.05 * level_hpa + 0.25 * hours
 
 
-def analytic_surface(lon, lat, hours, k=0.0):
-    return 95000.0 + k + 40.0 * lon - 30.0 * lat + 10.0 * hours
+def analytic_surface(lon, lat, hours):
+    return 95000.0 + 40.0 * lon - 30.0 * lat + 10.0 * hours
+
+
+def analytic_gust(lon, lat, hours):
+    return 10.0 + 0.02 * lon + 0.2 * lat + 0.1 * hours
+
+
+ISOBARIC_OFFSETS = {"t": 0.0, "r": -230.0, "u": -270.0, "v": -275.0}
+"""Offsets that put r (%), u and v (m/s) of the analytic field in plausible ranges."""
 
 
 def write_analytic_gfs(folder: Path, hours=(0, 6, 12), lats=None, lons=None, day=datetime(2016, 4, 1)) -> list[Path]:
@@ -54,9 +62,8 @@ def write_analytic_gfs(folder: Path, hours=(0, 6, 12), lats=None, lons=None, day
     for h in hours:
         lev, la, lo = np.meshgrid(LEVELS_HPA, lats, lons, indexing="ij")
         hours_since = h
-        iso = {name: analytic(lo, la, lev, hours_since, k) for name, k in
-               (("t", 0.0), ("r", -200.0), ("u", -240.0), ("v", -250.0))}
-        sf = {"sp": analytic_surface(lo[0], la[0], hours_since), "gust": analytic_surface(lo[0], la[0], hours_since, -94990.0)}
+        iso = {name: analytic(lo, la, lev, hours_since, k) for name, k in ISOBARIC_OFFSETS.items()}
+        sf = {"sp": analytic_surface(lo[0], la[0], hours_since), "gust": analytic_gust(lo[0], la[0], hours_since)}
         paths.append(write_gfs_grib2(folder / f"gfs_4_{day:%Y%m%d}_{h:02d}00_000.grb2", reference_time=day.replace(hour=h),
                                      step_h=0, lats_deg=lats, lons_deg=lons, levels_hpa=LEVELS_HPA, isobaric=iso,
                                      surface=sf, bits_per_value=24))
