@@ -1,0 +1,58 @@
+"""Command line: ``python -m pipeline.synth --start 2016-04 --months 1 --flights 528 --seed 7 --out DATA_ROOT``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from pipeline.synth.spec import WorldSpec
+from pipeline.synth.world import generate_world
+
+
+def main(argv: list[str] | None = None) -> int:
+    d = WorldSpec()
+    ap = argparse.ArgumentParser(
+        prog="python -m pipeline.synth",
+        description="Generate the synthetic LEBL→LEMD data world into DATA_ROOT: landing/radar (OpenSky parquet, one "
+                    "day in the traffic layout), landing/metar (IEM CSV), landing/gfs (GFS GRIB2), truth/ and a default "
+                    "routes.yaml if none exists. Defaults reproduce the paper's month (April 2016, 528 flights).",
+    )
+    ap.add_argument("--out", type=Path, default=Path("data"), help="DATA_ROOT to write into (default: ./data)")
+    ap.add_argument("--start", default=d.start, help=f"first month YYYY-MM (default {d.start})")
+    ap.add_argument("--months", type=int, default=d.months, help=f"number of months (default {d.months})")
+    ap.add_argument("--flights", type=int, default=d.flights,
+                    help=f"LEBL→LEMD flights per month, or in the --days window (default {d.flights})")
+    ap.add_argument("--seed", type=int, default=d.seed, help=f"master seed; same seed = identical files (default {d.seed})")
+    ap.add_argument("--days", type=int, default=None, help="only the first N days of --start (default: whole months)")
+    ap.add_argument("--other-per-day", type=float, default=d.other_per_day,
+                    help=f"other traffic per day in the feed (default {d.other_per_day})")
+    ap.add_argument("--adsb-fraction", type=float, default=d.adsb_fraction,
+                    help=f"share of flights delivered ADS-B-like at 1 Hz, rest radar-like 4-12 s (default {d.adsb_fraction})")
+    ap.add_argument("--traffic-layout-day", type=int, default=d.traffic_layout_day,
+                    help=f"day of month whose radar file uses the traffic layout (ft, kt, ft/min); 0 = none "
+                         f"(default {d.traffic_layout_day})")
+    ap.add_argument("--tiny", action="store_true",
+                    help="the tiny test world (3 days, 40 LEBL→LEMD flights); only --seed and --out apply")
+    ap.add_argument("--force", action="store_true", help="write even if DATA_ROOT/landing already has files")
+    a = ap.parse_args(argv)
+    if a.tiny:
+        spec = WorldSpec.tiny(seed=a.seed)
+    else:
+        spec = WorldSpec(start=a.start, months=a.months, flights=a.flights, seed=a.seed, days=a.days,
+                         other_per_day=a.other_per_day, adsb_fraction=a.adsb_fraction,
+                         traffic_layout_day=a.traffic_layout_day or None)
+    landing = a.out / "landing"
+    if landing.is_dir() and any(p.is_file() for p in landing.rglob("*")) and not a.force:
+        print(f"{landing} already holds files; landing data is never overwritten (use --force, or another --out)",
+              file=sys.stderr)
+        return 2
+    summary = generate_world(a.out, spec, on_progress=lambda p: print(f"[synth] {p['stage']}: {p['seconds']:.2f} s",
+                                                                      flush=True))
+    print(json.dumps(summary, indent=2, sort_keys=True))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

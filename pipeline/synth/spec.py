@@ -1,0 +1,78 @@
+"""What world to generate: the period, the traffic volume and the seed (``WorldSpec``)."""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+
+@dataclass(frozen=True)
+class WorldSpec:
+    """One synthetic world. The defaults reproduce the paper's month (§5.1: April 2016, 528 LEBL→LEMD flights)."""
+
+    start: str = "2016-04"
+    """First month, ``YYYY-MM``."""
+    months: int = 1
+    """Number of consecutive months."""
+    flights: int = 528
+    """LEBL→LEMD flights per month (or in the whole window when ``days`` is set)."""
+    seed: int = 7
+    """Master seed; every random stream is derived from it, so the same seed gives byte-identical files."""
+    days: int | None = None
+    """Only the first ``days`` days of ``start`` (a small world for tests); ``None`` = whole months."""
+    other_per_day: float = 16.0
+    """Other traffic in the same feed per day: other destinations/origins, overflights, LEMD→LEBL."""
+    adsb_fraction: float = 0.3
+    """Share of flights delivered ADS-B-like at 1 Hz; the rest are radar-like (4–12 s)."""
+    traffic_layout_day: int | None = 2
+    """Day of month (1-based) whose radar file is written in the ``traffic`` layout (ft, kt, ft/min); None = none."""
+
+    def __post_init__(self) -> None:
+        try:
+            pd.Period(self.start, freq="M")
+        except Exception as exc:  # noqa: BLE001 - re-raised with context
+            raise ValueError(f"WorldSpec.start must be YYYY-MM, got {self.start!r}") from exc
+        if self.months < 1:
+            raise ValueError("WorldSpec.months must be >= 1")
+        if self.flights < 1:
+            raise ValueError("WorldSpec.flights must be >= 1")
+        if self.days is not None and not 1 <= self.days <= 28 * self.months:
+            raise ValueError(f"WorldSpec.days must be in 1..{28 * self.months}, got {self.days}")
+
+    @classmethod
+    def tiny(cls, seed: int = 0) -> WorldSpec:
+        """Three days, 40 LEBL→LEMD flights plus other traffic: generates in a few seconds (tests, ``--tiny``)."""
+        return cls(start="2016-04", months=1, flights=40, seed=seed, days=3, other_per_day=10.0)
+
+    # ---- derived period ------------------------------------------------------------------------
+    @property
+    def start_s(self) -> float:
+        return float(pd.Timestamp(f"{self.start}-01", tz="UTC").timestamp())
+
+    @property
+    def end_s(self) -> float:
+        start = pd.Timestamp(f"{self.start}-01", tz="UTC")
+        end = start + pd.Timedelta(days=self.days) if self.days is not None else start + pd.DateOffset(months=self.months)
+        return float(end.timestamp())
+
+    @property
+    def n_days(self) -> int:
+        return int(round((self.end_s - self.start_s) / 86400.0))
+
+    @property
+    def month_keys(self) -> list[str]:
+        p0 = pd.Period(self.start, freq="M")
+        n = 1 if self.days is not None else self.months
+        return [str(p0 + i) for i in range(n)]
+
+    @property
+    def total_flights(self) -> int:
+        return self.flights if self.days is not None else self.flights * self.months
+
+
+def rng_for(seed: int, stream: str) -> np.random.Generator:
+    """An independent, reproducible random stream per named purpose (adding a stream never shifts another)."""
+    return np.random.default_rng(np.random.SeedSequence([int(seed), zlib.crc32(stream.encode())]))
