@@ -1,1 +1,144 @@
-"""Assets of the training stage (see docs/architecture.md)."""
+"""Assets of the training stage (paper §4.3, §5.1): BC warm starts and GAIL policies.
+
+``bc_cluster_policy`` → ``cluster_policy`` per cluster (dynamic partitions ``clusters``, MultPolicies) and
+``bc_one_policy`` → ``one_policy`` per route over all training flights with the METAR inputs (OnePolicy).
+Models go to ``warehouse/models/<asset>/<key>/policy.{pt,json}`` (``pipeline.gail.policy_io``); GAIL
+checkpoints to ``.../checkpoints`` so a retried or relaunched run resumes. Seeds derive from the key.
+"""
+
+
+import base64
+
+import dagster as dg
+
+from assets.partitions import CLUSTERS
+from pipeline.gail.config import GailConfig
+from pipeline.gail.curves import training_curves_png
+from pipeline.gail.data import load_training_data, route_of_cluster, seed_of_key
+from pipeline.gail.policy_io import load_policy, save_policy
+from pipeline.gail.train import policy_health, train_bc_policy, train_gail_policy
+from resources.lake import DataLakeResource, SettingsResource, TorchDeviceResource
+
+RETRY = dg.RetryPolicy(max_retries=2, delay=10, backoff=dg.Backoff.EXPONENTIAL)
+POOL = "gpu"
+"""Concurrency pool of training steps (``dagster instance concurrency set gpu 1``)."""
+MONTHLY_DEPS = [dg.AssetDep(k, partition_mapping=dg.AllPartitionMapping())
+                for k in ("gfs_fields", "enriched_trajectories")]
+CLUSTER_DEPS = ["trajectory_clusters", "train_test_split", *MONTHLY_DEPS]
+
+
+def _png_md(png: bytes, alt: str) -> dg.MetadataValue:
+    return dg.MetadataValue.md(f"![{alt}](data:image/png;base64,{base64.b64encode(png).decode()})")
+
+
+def _logger(context, every: str):
+    def log(row: dict) -> None:
+        context.log.info(f"{every}: " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
+                                                  for k, v in row.items() if not k.startswith("time/") or k == "time/samples_per_s"))
+    return log
+
+
+def _bc(context, lake, settings, device, asset: str, key: str, route: str, cluster_key: str | None, metar: bool):
+    dl = lake.lake()
+    cfg = GailConfig.from_preset(settings.checked_preset())
+    data = load_training_data(dl, lake.routes(), route, cluster_key)
+    policy, report = train_bc_policy(data, cfg, metar, seed_of_key(key), device.torch_device(), _logger(context, key))
+    path = save_policy(policy, dl.model_dir(asset, key), {"route": route, "key": key, "preset": settings.preset,
+                                                          "bc": report.to_dict(), "n_flights": data.expert.n_flights})
+    return dg.MaterializeResult(metadata={
+        "val_mse_normalised": dg.MetadataValue.float(report.val_mse_n),
+        "fold_val_mse_normalised": dg.MetadataValue.json(list(report.fold_val_mse_n)),
+        "val_rmse_dlon_dlat_dalt": dg.MetadataValue.json(list(report.val_rmse_raw)),
+        "n_flights": dg.MetadataValue.int(data.expert.n_flights), "n_pairs": dg.MetadataValue.int(report.n_pairs),
+        "path": dg.MetadataValue.path(str(path)),
+    })
+
+
+def _gail(context, lake, settings, device, bc_asset: str, asset: str, key: str, route: str, cluster_key: str | None):
+    dl = lake.lake()
+    cfg = GailConfig.from_preset(settings.checked_preset())
+    data = load_training_data(dl, lake.routes(), route, cluster_key)
+    dev = device.torch_device()
+    bc = load_policy(dl.model_dir(bc_asset, key), dev)
+    res = train_gail_policy(data, bc, cfg, seed_of_key(key), dev, checkpoint_dir=dl.model_dir(asset, key) / "checkpoints",
+                            on_progress=_logger(context, key))
+    last = res.history[-1]
+    path = save_policy(res.policy, dl.model_dir(asset, key), {"route": route, "key": key, "preset": settings.preset,
+                                                              "iterations": len(res.history), "final": last})
+    return dg.MaterializeResult(metadata={
+        "training_curves": _png_md(training_curves_png(res.history, key), f"{asset} {key}"),
+        "samples_per_s": dg.MetadataValue.float(float(res.samples_per_s)),
+        "iterations": dg.MetadataValue.int(len(res.history)),
+        "resumed_from": dg.MetadataValue.int(res.resumed_from or 0),
+        "disc_acc_expert": dg.MetadataValue.float(float(last["disc/acc_expert"])),
+        "disc_acc_policy": dg.MetadataValue.float(float(last["disc/acc_policy"])),
+        "reached_fraction": dg.MetadataValue.float(float(last["episodes/reached_fraction"])),
+        "device": dg.MetadataValue.text(str(dev)),
+        "path": dg.MetadataValue.path(str(path)),
+    })
+
+
+@dg.asset(group_name="training", code_version="1", partitions_def=CLUSTERS, deps=CLUSTER_DEPS, pool=POOL,
+          retry_policy=RETRY, description="Behavioural-cloning policy per cluster (paper §4.3: MSE, Adam, 100 epochs, "
+          "10-fold CV), the warm start of cluster_policy.")
+def bc_cluster_policy(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource,
+                      device: TorchDeviceResource) -> dg.MaterializeResult:
+    key = context.partition_key
+    return _bc(context, lake, settings, device, "bc_cluster_policy", key, route_of_cluster(lake.lake(), key), key, False)
+
+
+@dg.asset(group_name="training", code_version="1", partitions_def=CLUSTERS, deps=["bc_cluster_policy", *CLUSTER_DEPS],
+          pool=POOL, retry_policy=RETRY, description="GAIL policy per cluster (paper Algorithm 1, MultPolicies): TRPO "
+          "generator, discriminator, GAE critic; resumes from its checkpoint.")
+def cluster_policy(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource,
+                   device: TorchDeviceResource) -> dg.MaterializeResult:
+    key = context.partition_key
+    return _gail(context, lake, settings, device, "bc_cluster_policy", "cluster_policy", key,
+                 route_of_cluster(lake.lake(), key), key)
+
+
+@dg.asset(group_name="training", code_version="1", deps=["train_test_split", *MONTHLY_DEPS],
+          pool=POOL, retry_policy=RETRY, description="Behavioural-cloning OnePolicy per route (all training flights, "
+          "five destination METAR features added to the state).")
+def bc_one_policy(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource,
+                  device: TorchDeviceResource) -> dg.MaterializeResult:
+    results = [_bc(context, lake, settings, device, "bc_one_policy", r.name, r.name, None, True) for r in lake.routes()]
+    return results[0] if len(results) == 1 else dg.MaterializeResult(
+        metadata={"routes": dg.MetadataValue.json([r.name for r in lake.routes()])})
+
+
+@dg.asset(group_name="training", code_version="1", deps=["bc_one_policy", "train_test_split", *MONTHLY_DEPS],
+          pool=POOL, retry_policy=RETRY, description="GAIL OnePolicy per route (paper §5.1 footnote): one policy over "
+          "all training flights, with METAR inputs.")
+def one_policy(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource,
+               device: TorchDeviceResource) -> dg.MaterializeResult:
+    results = [_gail(context, lake, settings, device, "bc_one_policy", "one_policy", r.name, r.name, None)
+               for r in lake.routes()]
+    return results[0] if len(results) == 1 else dg.MaterializeResult(
+        metadata={"routes": dg.MetadataValue.json([r.name for r in lake.routes()])})
+
+
+def _health(lake, settings, device, asset: str, key: str, route: str, cluster_key: str | None) -> dg.AssetCheckResult:
+    dl = lake.lake()
+    cfg = GailConfig.from_preset(settings.checked_preset())
+    data = load_training_data(dl, lake.routes(), route, cluster_key)
+    dev = device.torch_device()
+    h = policy_health(load_policy(dl.model_dir(asset, key), dev), data, cfg, seed_of_key(key), dev)
+    return dg.AssetCheckResult(passed=h["passed"], metadata={k: v for k, v in h.items() if k != "passed"})
+
+
+@dg.asset_check(asset=cluster_policy, blocking=True, partitions_def=CLUSTERS,
+                description="Parameters finite and most deterministic rollouts reach the destination (issue 8, item 3).")
+def cluster_policy_reaches_destination(context: dg.AssetCheckExecutionContext, lake: DataLakeResource,
+                                       settings: SettingsResource, device: TorchDeviceResource) -> dg.AssetCheckResult:
+    key = context.partition_key
+    return _health(lake, settings, device, "cluster_policy", key, route_of_cluster(lake.lake(), key), key)
+
+
+@dg.asset_check(asset=one_policy, blocking=True,
+                description="Parameters finite and most deterministic rollouts reach the destination (issue 8, item 3).")
+def one_policy_reaches_destination(lake: DataLakeResource, settings: SettingsResource,
+                                   device: TorchDeviceResource) -> dg.AssetCheckResult:
+    results = [_health(lake, settings, device, "one_policy", r.name, r.name, None) for r in lake.routes()]
+    return dg.AssetCheckResult(passed=all(r.passed for r in results),
+                               metadata={"routes": [r.metadata for r in results][0] if len(results) == 1 else len(results)})

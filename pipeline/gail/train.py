@@ -1,0 +1,52 @@
+"""One call per asset: BC warm start, GAIL from it, and the post-training checks (paper §4.3, §5.1)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from pipeline.gail.bc import BcReport, behaviour_clone
+from pipeline.gail.config import GailConfig
+from pipeline.gail.data import TrainingData, first_points
+from pipeline.gail.networks import GaussianPolicy
+from pipeline.gail.rollout import StartBatch, rollout
+from pipeline.gail.trainer import GailResult, train_gail
+from pipeline.gail.weather_torch import TorchWeather
+
+
+def train_bc_policy(data: TrainingData, cfg: GailConfig, uses_metar: bool, seed: int, device="cpu",
+                    on_progress: Callable[[dict], None] | None = None) -> tuple[GaussianPolicy, BcReport]:
+    """BC with k-fold CV on the training flights; the warm start of GAIL."""
+    return behaviour_clone(data.expert, cfg, uses_metar, seed, device, on_progress)
+
+
+def train_gail_policy(data: TrainingData, bc_policy: GaussianPolicy, cfg: GailConfig, seed: int, device="cpu", *,
+                      checkpoint_dir: str | Path | None = None, on_progress: Callable[[dict], None] | None = None,
+                      progress_bar: bool = False) -> GailResult:
+    """GAIL (Algorithm 1) from the BC policy, resumable from ``checkpoint_dir``."""
+    weather = TorchWeather(data.cube, device=device)
+    return train_gail(data.expert, weather, data.route, bc_policy, cfg, seed, checkpoint_dir=checkpoint_dir,
+                      on_progress=on_progress, progress_bar=progress_bar)
+
+
+def policy_health(policy: GaussianPolicy, data: TrainingData, cfg: GailConfig, seed: int, device="cpu") -> dict:
+    """Finite parameters, and the fraction of deterministic rollouts from flights' first points that reach
+    the destination (issue 8, item 3). ``passed`` compares it with ``cfg.min_reach_fraction``."""
+    finite = all(bool(torch.isfinite(t).all()) for t in policy.state_dict().values())
+    ex = data.expert
+    idx = first_points(ex, cfg.check_rollouts, np.random.default_rng(seed))
+    f = np.searchsorted(ex.offsets, idx, side="right") - 1
+    start = StartBatch(ex.lon_deg[idx], ex.lat_deg[idx], ex.alt_m[idx], ex.time_s[idx], ex.elapsed_s[idx],
+                       ex.metar[f] if policy.uses_metar else None)
+    weather = TorchWeather(data.cube, device=device)
+    res = rollout(policy, weather, data.route, start, 1, torch.Generator(device=device).manual_seed(seed),
+                  max_steps=cfg.max_points, deterministic=True)
+    reach = float(res.reached.mean())
+    positions_finite = bool(np.isfinite(res.positions[:, 0]).all())
+    return {"finite": finite and positions_finite, "reach_fraction": reach,
+            "threshold": cfg.min_reach_fraction, "n_rollouts": int(len(idx)),
+            "mean_length": float(res.lengths.mean()),
+            "passed": bool(finite and positions_finite and reach >= cfg.min_reach_fraction)}
