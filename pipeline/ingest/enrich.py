@@ -36,10 +36,22 @@ class FlightWeatherCoverageError(EnrichmentError, WeatherCoverageError):
         self.flight_ids = flight_ids
 
 
+def _outside_cube(cube: WeatherCube, lon, lat, alt, t) -> np.ndarray:
+    def out(x, c):
+        return ~np.isfinite(x) | (x < c[0]) | (x > c[-1])
+
+    return out(lon, cube.lon_deg) | out(lat, cube.lat_deg) | out(t, cube.time_s) | ~np.isfinite(alt)
+
+
 def sample_noaa_features(traj: pd.DataFrame, cube: WeatherCube) -> dict[str, np.ndarray]:
     """The six NOAA features at every trajectory point; raises naming the flights the cube does not cover."""
     args = (traj["lon_deg"].to_numpy(), traj["lat_deg"].to_numpy(), traj["alt_m"].to_numpy(), traj["time_s"].to_numpy())
     try:
+        outside = _outside_cube(cube, *args)
+        if outside.any():  # checked here too: a cube with a single valid time does not flag times itself
+            raise WeatherCoverageError(f"{int(outside.sum())} of {outside.size} points outside the cube (time "
+                                       f"{cube.time_s[0]:.0f}…{cube.time_s[-1]:.0f} s, lat {cube.lat_deg[0]}…"
+                                       f"{cube.lat_deg[-1]}, lon {cube.lon_deg[0]}…{cube.lon_deg[-1]})", outside)
         return cube.sample(*args)
     except WeatherCoverageError as exc:
         bad = np.asarray(exc.bad_mask).ravel() if exc.bad_mask is not None else np.ones(len(traj), dtype=bool)
