@@ -20,6 +20,10 @@ class IngestConfig:
     # ---- flight splitting (paper §5.1 "cleaning") ----
     max_gap_s: float = 600.0
     """A time gap longer than this within one aircraft starts a new flight."""
+    callsign_split_gap_s: float = 120.0
+    """A callsign change splits a flight only across a time gap at least this long: an aircraft tracked
+    continuously in the air cannot start a new flight, and transponders often keep the previous flight's
+    callsign for the first minutes after take-off. The flight takes its last callsign."""
     min_ground_s: float = 30.0
     """An on-ground run at least this long separates two flights (shorter runs are onground flicker)."""
     min_points: int = 10

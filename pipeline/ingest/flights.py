@@ -3,8 +3,8 @@ incomplete trajectories starting or finishing away from any of the airports, as 
 inconsistent behavior (e.g. covering a significant distance within an unreasonably small amount of time)").
 
 A flight is a run of one aircraft's airborne points with no gap longer than ``max_gap_s``, no callsign change
-and no on-ground run of at least ``min_ground_s`` (shorter on-ground runs are onground flicker and are simply
-dropped). A flight belongs to at most one route: routes with a named origin are tried before "any" routes.
+across a gap of ``callsign_split_gap_s`` or more, and no on-ground run of at least ``min_ground_s`` (shorter
+on-ground runs are onground flicker and are simply dropped). A flight is named by its last callsign. A flight belongs to at most one route: routes with a named origin are tried before "any" routes.
 A kept flight's points start at its first point inside the route's bounding box.
 """
 
@@ -53,10 +53,15 @@ def segment_flights(points: pd.DataFrame, cfg: IngestConfig) -> pd.DataFrame:
 
     brk = new_aircraft.copy()
     if len(t) > 1:
-        brk[1:] |= (cs.to_numpy()[1:] != cs.to_numpy()[:-1]) | (np.diff(t) > cfg.max_gap_s)
+        gap = np.diff(t)
+        cs_change = cs.to_numpy()[1:] != cs.to_numpy()[:-1]
+        brk[1:] |= (cs_change & (gap >= cfg.callsign_split_gap_s)) | (gap > cfg.max_gap_s)
         brk[1:] |= long_ground[1:] != long_ground[:-1]
     p["segment"] = np.cumsum(brk) - 1
-    return p.loc[~ground].reset_index(drop=True)
+    p = p.loc[~ground].reset_index(drop=True)
+    # The callsign at arrival names the flight (an early one may be the previous flight's).
+    p["callsign"] = p.groupby("segment", sort=False)["callsign"].transform("last").to_numpy()
+    return p
 
 
 def _flight_ids(icao: np.ndarray, callsign: np.ndarray, t0: np.ndarray) -> np.ndarray:

@@ -9,6 +9,10 @@ Layouts are detected from the column names of each file:
   ``groundspeed`` (kt), ``track`` (°), ``vertical_rate`` (ft/min), ``callsign``, ``onground``.
 
 Numeric epoch times above 1e11 are taken as milliseconds (traffic's JSON export), otherwise seconds.
+When the file carries the time of the last position message (OpenSky ``lastposupdate``, traffic
+``last_position``), ``time_s`` is that time: the row's position was measured then, not at the state-vector
+time (up to ~1 s earlier at 1 Hz, i.e. up to ~250 m along track), and a stale repeated position then shows up
+as a repeated time (reason ``duplicate_time``).
 Landing files are only opened for reading.
 """
 
@@ -56,7 +60,7 @@ OPENSKY = Layout(
     "opensky",
     {"time_s": "time", "icao24": "icao24", "lat_deg": "lat", "lon_deg": "lon", "alt_baro_m": "baroaltitude",
      "alt_geo_m": "geoaltitude", "gs_mps": "velocity", "track_deg": "heading", "vrate_mps": "vertrate",
-     "callsign": "callsign", "on_ground": "onground"},
+     "callsign": "callsign", "on_ground": "onground", "pos_time_s": "lastposupdate"},
     ("time_s", "icao24", "lat_deg", "lon_deg", "alt_baro_m"),
     {},
 )
@@ -64,7 +68,7 @@ TRAFFIC = Layout(
     "traffic",
     {"time_s": "timestamp", "icao24": "icao24", "lat_deg": "latitude", "lon_deg": "longitude",
      "alt_baro_m": "altitude", "alt_geo_m": "geoaltitude", "gs_mps": "groundspeed", "track_deg": "track",
-     "vrate_mps": "vertical_rate", "callsign": "callsign", "on_ground": "onground"},
+     "vrate_mps": "vertical_rate", "callsign": "callsign", "on_ground": "onground", "pos_time_s": "last_position"},
     ("time_s", "icao24", "lat_deg", "lon_deg", "alt_baro_m"),
     {"alt_baro_m": FT_TO_M, "alt_geo_m": FT_TO_M, "gs_mps": KT_TO_MPS, "vrate_mps": FPM_TO_MPS},
 )
@@ -160,6 +164,9 @@ def to_canonical(raw: pd.DataFrame, layout: Layout, path: Path, cfg: IngestConfi
 
     out["time_s"], bad = _epoch_seconds(raw[src["time_s"]])
     unparseable |= bad
+    if src["pos_time_s"] in raw:
+        pos_t, _ = _epoch_seconds(raw[src["pos_time_s"]])
+        out["time_s"] = np.where(np.isfinite(pos_t), pos_t, out["time_s"])
     for col in ("icao24", "callsign"):
         if src[col] in raw:
             s = raw[src[col]]

@@ -23,7 +23,7 @@ def canonical(df: pd.DataFrame) -> pd.DataFrame:
 
 def test_gaps_callsign_changes_and_ground_runs_split_flights():
     a = lebl_lemd_track(icao24="aaaaaa", callsign="IBE1")
-    b = lebl_lemd_track(icao24="aaaaaa", callsign="IBE2", t_start_s=a["time"].iloc[-1] + 60)  # callsign change
+    b = lebl_lemd_track(icao24="aaaaaa", callsign="IBE2", t_start_s=a["time"].iloc[-1] + 300)  # callsign change
     c = lebl_lemd_track(icao24="aaaaaa", callsign="IBE2", t_start_s=b["time"].iloc[-1] + 3600)  # long gap
     # A 2-minute taxi before flight d, and onground flicker (two isolated points) inside it.
     taxi = linear_track("aaaaaa", "IBE2", c["time"].iloc[-1] + 300, LEBL.lon_deg, LEBL.lat_deg, LEBL.lon_deg + 0.01,
@@ -37,10 +37,12 @@ def test_gaps_callsign_changes_and_ground_runs_split_flights():
     assert len(seg) == len(a) + len(b) + len(c) + len(d) - 2
 
 
-def test_empty_callsigns_do_not_split_a_flight():
+def test_empty_callsigns_and_airborne_callsign_updates_do_not_split_a_flight():
     a = lebl_lemd_track(icao24="bbbbbb", callsign="VLG7")
     a.loc[10:20, "callsign"] = None
-    assert segment_flights(canonical(a), CFG)["segment"].nunique() == 1
+    a.loc[:60, "callsign"] = "VLG6    "  # the previous flight's callsign kept for 4 minutes after take-off
+    seg = segment_flights(canonical(a), CFG)
+    assert seg["segment"].nunique() == 1 and set(seg["callsign"]) == {"VLG7"}
 
 
 def test_route_selection_keeps_complete_lebl_lemd_flights_only():
