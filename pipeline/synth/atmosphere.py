@@ -158,22 +158,34 @@ class SynopticWeather:
         return np.interp(t, self._knots, series)
 
     def _systems(self, x, y, t):
-        """Pressure (hPa) of the moving systems and its gradient (hPa/km)."""
+        """Pressure (hPa) of the moving systems and its gradient (hPa/km).
+
+        A system is skipped where its life envelope is below 1e-4 (|t - t_c| > 3 lifetimes).
+        """
         x, y, t = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float), np.asarray(t, float))
-        p = np.zeros(x.shape)
-        gx = np.zeros(x.shape)
-        gy = np.zeros(x.shape)
+        shape = x.shape
+        x, y, t = x.ravel(), y.ravel(), t.ravel()
+        p = np.zeros(x.size)
+        gx = np.zeros(x.size)
+        gy = np.zeros(x.size)
         for i in range(self._sys_tc.size):
             dt = t - self._sys_tc[i]
-            cx = self._sys_x0[i] + self._sys_vx[i] * dt
-            cy = self._sys_y0[i] + self._sys_vy[i] * dt
-            env = self._sys_amp[i] * np.exp(-((dt / self._sys_life[i]) ** 2))
-            dx, dy = x - cx, y - cy
-            g = env * np.exp(-(dx * dx + dy * dy) / (2 * self._sys_sig[i] ** 2))
-            p += g
-            gx -= g * dx / self._sys_sig[i] ** 2
-            gy -= g * dy / self._sys_sig[i] ** 2
-        return p, gx, gy
+            act = np.flatnonzero(np.abs(dt) < 3.0 * self._sys_life[i])
+            if act.size == 0:
+                continue
+            full = act.size == x.size
+            dti = dt if full else dt[act]
+            xi = x if full else x[act]
+            yi = y if full else y[act]
+            env = self._sys_amp[i] * np.exp(-((dti / self._sys_life[i]) ** 2))
+            dx = xi - (self._sys_x0[i] + self._sys_vx[i] * dti)
+            dy = yi - (self._sys_y0[i] + self._sys_vy[i] * dti)
+            inv2 = 1.0 / self._sys_sig[i] ** 2
+            g = env * np.exp(-(dx * dx + dy * dy) * (0.5 * inv2))
+            p[act] += g
+            gx[act] -= g * dx * inv2
+            gy[act] -= g * dy * inv2
+        return p.reshape(shape), gx.reshape(shape), gy.reshape(shape)
 
     def mslp_and_geostrophic(self, lon, lat, t):
         x, y = to_xy(lon, lat)
@@ -221,6 +233,23 @@ class SynopticWeather:
         lon, lat, p_hpa, t = np.broadcast_arrays(*(np.asarray(a, float) for a in (lon, lat, p_hpa, t)))
         mslp, ug, vg = self.mslp_and_geostrophic(lon, lat, t)
         sp_hpa = mslp * (1.0 - 0.0065 * terrain_m(lon, lat) / 288.15) ** 5.2559
+        u, v = self._wind(lon, lat, p_hpa, t, mslp, ug, vg)
+        return dict(u_mps=u, v_mps=v, t_k=self._temperature(lon, lat, p_hpa, t, sp_hpa),
+                    r_pct=self._rh(lon, lat, p_hpa, t, sp_hpa))
+
+    def at_altitude(self, lon, lat, alt_msl_m, t):
+        """What an aircraft at geometric altitude ``alt_msl_m`` feels: ``p_hpa`` and ``u_mps, v_mps``.
+
+        The same field as :meth:`isobaric` (evaluated at the static pressure of the point), computed once.
+        """
+        lon, lat, alt, t = np.broadcast_arrays(*(np.asarray(a, float) for a in (lon, lat, alt_msl_m, t)))
+        mslp, ug, vg = self.mslp_and_geostrophic(lon, lat, t)
+        p_hpa = mslp * np.clip(1.0 - alt / 44330.8, 1e-6, None) ** 5.2559
+        u, v = self._wind(lon, lat, p_hpa, t, mslp, ug, vg)
+        return dict(p_hpa=p_hpa, u_mps=u, v_mps=v)
+
+    def _wind(self, lon, lat, p_hpa, t, mslp, ug, vg):
+        sp_hpa = mslp * (1.0 - 0.0065 * terrain_m(lon, lat) / 288.15) ** 5.2559
         us, vs = _rot(FRICTION_FACTOR * ug, FRICTION_FACTOR * vg, FRICTION_BACKING_DEG)
         shape = np.where(p_hpa >= 250.0, np.clip((1000.0 - p_hpa) / 750.0, 0.0, 1.0) ** 1.3,
                          np.clip(1.0 - (250.0 - p_hpa) / 300.0, 0.3, 1.0))
@@ -228,10 +257,7 @@ class SynopticWeather:
         ju = self._at(self._jet_u, t) * shape * lat_shape
         jv = self._at(self._jet_v, t) * shape * lat_shape
         bl = np.clip((sp_hpa - p_hpa) / 120.0, 0.0, 1.0)
-        u = (1 - bl) * us + bl * (ug + ju)
-        v = (1 - bl) * vs + bl * (vg + jv)
-        return dict(u_mps=u, v_mps=v, t_k=self._temperature(lon, lat, p_hpa, t, sp_hpa),
-                    r_pct=self._rh(lon, lat, p_hpa, t, sp_hpa))
+        return (1 - bl) * us + bl * (ug + ju), (1 - bl) * vs + bl * (vg + jv)
 
     def pressure_hpa_at(self, lon, lat, alt_msl_m, t):
         """Static pressure (hPa) at a geometric altitude above MSL: the ISA shape on the local sea-level pressure."""

@@ -191,7 +191,7 @@ class Truth:
     """Start index of each flight (len n_flights + 1)."""
 
 
-def fly(geoms: list[Geometry], weather: SynopticWeather, iterations: int = 2) -> Truth:
+def fly(geoms: list[Geometry], weather: SynopticWeather, iterations: int = 1) -> Truth:
     """Integrate time along every path at once: dt = ds / ground speed, with the wind at the point and time."""
     sizes = np.array([g.s_km.size for g in geoms])
     offsets = np.r_[0, np.cumsum(sizes)]
@@ -213,8 +213,8 @@ def fly(geoms: list[Geometry], weather: SynopticWeather, iterations: int = 2) ->
         dt = np.where(first, 0.0, ds_m / np.maximum(vmid, 3.0))
         c = np.cumsum(dt)
         t = t0 + c - np.repeat(c[offsets[:-1]], sizes)
-        p_hpa, _ = weather.pressure_hpa_at(lon, lat, alt_m, t)
-        w = weather.isobaric(lon, lat, p_hpa, t)
+        w = weather.at_altitude(lon, lat, alt_m, t)
+        p_hpa = w["p_hpa"]
         along = w["u_mps"] * np.sin(chi) + w["v_mps"] * np.cos(chi)
         cross = w["u_mps"] * np.cos(chi) - w["v_mps"] * np.sin(chi)
         gs = np.where(on_ground, gspd, along + np.sqrt(np.maximum(tas**2 - cross**2, 1.0)))

@@ -41,7 +41,7 @@ def _sample_times(rng, t, dist_term_km, adsb: bool, t_first: float, t_last: floa
     p0, p1 = np.interp([t_first, t_last], t, phase)
     k = np.arange(np.ceil(p0), np.floor(p1) + 1.0)
     exact = np.interp(k + rng.uniform(-0.08, 0.08, k.size), phase, t)
-    ts, idx = np.unique(np.round(exact), return_index=True)
+    ts, idx = np.unique(np.ceil(exact), return_index=True)  # state-vector second at or after the plot
     return ts, exact[idx]
 
 

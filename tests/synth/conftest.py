@@ -1,0 +1,41 @@
+"""One tiny synthetic world per test session (3 days, 40 LEBL→LEMD flights + other traffic, a few seconds)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from pipeline.synth import WorldSpec, generate_world
+
+TINY_SEED = 0
+
+
+@pytest.fixture(scope="session")
+def tiny_world(tmp_path_factory) -> tuple[Path, dict]:
+    root = tmp_path_factory.mktemp("synth_tiny")
+    summary = generate_world(root, WorldSpec.tiny(seed=TINY_SEED))
+    return root, summary
+
+
+@pytest.fixture(scope="session")
+def tiny_root(tiny_world) -> Path:
+    return tiny_world[0]
+
+
+@pytest.fixture(scope="session")
+def truth_flights(tiny_root) -> pd.DataFrame:
+    return pd.read_parquet(tiny_root / "truth" / "flights.parquet")
+
+
+@pytest.fixture(scope="session")
+def truth_traj(tiny_root) -> pd.DataFrame:
+    return pd.read_parquet(tiny_root / "truth" / "trajectories" / "2016-04.parquet")
+
+
+@pytest.fixture(scope="session")
+def radar(tiny_root) -> pd.DataFrame:
+    """All OpenSky-layout radar rows (the traffic-layout day excluded)."""
+    files = sorted((tiny_root / "landing" / "radar" / "2016-04").glob("states_*.parquet"))
+    return pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)
