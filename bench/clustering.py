@@ -1,0 +1,80 @@
+"""Benchmark: nDTW distances + Ward/silhouette clustering for a paper-scale month (528 flights, 5 s).
+
+Baseline in the same process: one plain ``dtaidistance`` distance-matrix call (C, OpenMP) on the
+full-resolution standardised series. The pipeline's configured path (``ClusterConfig`` paper preset:
+every ``dtw_stride``-th point) is timed end to end, and its clusters are compared with the clusters of
+the full-resolution matrix by the adjusted Rand index (target ≥ 0.99), and with the hidden family.
+
+    .venv/bin/python bench/clustering.py                 # 528 flights, ~700 points, strides 4 (+ 2, 3)
+    .venv/bin/python bench/clustering.py --n-flights 120 # quicker look
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import replace
+
+import numpy as np
+from dtaidistance import dtw_ndim
+from sklearn.metrics import adjusted_rand_score
+
+from pipeline.cluster.clustering import cluster_route
+from pipeline.cluster.config import ClusterConfig
+from pipeline.cluster.distances import DistanceMatrix, compute_route_distances, route_series
+from pipeline.cluster.synthetic import two_family_flights
+
+ROUTE = "LEBL-LEMD"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n-flights", type=int, default=528)
+    ap.add_argument("--mean-points", type=int, default=700, help="points per flight at 5 s (~58 min)")
+    ap.add_argument("--fix-noise-deg", type=float, default=0.08, help="spread of each family's entry fix")
+    ap.add_argument("--extra-strides", type=int, nargs="*", default=[2, 3])
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+
+    points, flights = two_family_flights(args.n_flights, np.random.default_rng(args.seed),
+                                         mean_points=args.mean_points, fix_noise_deg=args.fix_noise_deg)
+    config = ClusterConfig()
+    n_pts = flights["n_points"]
+    print(f"{args.n_flights} flights, {n_pts.mean():.0f} points each on average ({n_pts.min()}–{n_pts.max()}), "
+          f"features {config.dtw_features}")
+
+    # ---- baseline: one plain dtaidistance call on the full-resolution standardised series ----------
+    ids, raw = route_series(points, config.dtw_features)
+    stacked = np.concatenate(raw)
+    mean, std = stacked.mean(axis=0), stacked.std(axis=0)
+    full = [np.ascontiguousarray((s - mean) / std) for s in raw]
+    t = time.perf_counter()
+    dtw_full = np.asarray(dtw_ndim.distance_matrix_fast(full, ndim=full[0].shape[1], parallel=True))
+    t_base = time.perf_counter() - t
+    lengths = np.array([len(s) for s in full], float)
+    ndtw_full = dtw_full / np.sqrt(len(mean) * np.maximum(lengths[:, None], lengths[None, :]))
+    np.fill_diagonal(ndtw_full, 0.0)
+    full_dm = DistanceMatrix(ROUTE, ids, ndtw_full, np.array([""] * len(ids)), mean, std, {})
+    full_clusters = cluster_route(full_dm, points, config)
+    print(f"baseline  full resolution, plain distance_matrix_fast: {t_base:7.1f} s  "
+          f"(K={full_clusters.k}, sizes {list(full_clusters.sizes().values())})")
+
+    truth = flights.set_index("flight_id").loc[ids, "family"].to_numpy()
+    for stride in [config.dtw_stride, *[s for s in args.extra_strides if s != config.dtw_stride]]:
+        cfg = replace(config, dtw_stride=stride)
+        t = time.perf_counter()
+        dist, _ = compute_route_distances(points, ROUTE, cfg)
+        t_dist = time.perf_counter() - t
+        result = cluster_route(dist, points, cfg)
+        t_total = time.perf_counter() - t
+        ari = adjusted_rand_score(full_clusters.labels, result.labels)
+        ari_truth = adjusted_rand_score(truth, result.labels)
+        tag = "pipeline" if stride == config.dtw_stride else "variant "
+        print(f"{tag}  stride {stride} ({5 * stride:>2d} s): distances {t_dist:6.1f} s + clustering "
+              f"{t_total - t_dist:4.1f} s = {t_total:6.1f} s  speed-up ×{t_base / t_total:5.1f}  "
+              f"K={result.k}  ARI vs full-res {ari:.4f}  ARI vs hidden family {ari_truth:.4f}  "
+              f"max |ΔnDTW| {np.abs(dist.ndtw - ndtw_full).max():.4f}")
+
+
+if __name__ == "__main__":
+    main()
