@@ -1,0 +1,36 @@
+"""ClusterConfig presets carry the paper's values; invalid settings are refused."""
+
+import pytest
+
+from pipeline.cluster.config import PAPER_RF_PARAMS, POSITION_FEATURES, ClusterConfig
+
+
+def test_paper_preset_is_the_paper():
+    c = ClusterConfig.from_preset("paper")
+    assert c == ClusterConfig()
+    assert c.test_size == 50 and c.cv_folds == 5 and c.n_accuracy_repeats == 100
+    assert c.rf_default_params == PAPER_RF_PARAMS == {
+        "n_estimators": 20, "max_depth": 20, "min_samples_leaf": 1, "min_samples_split": 2, "bootstrap": True}
+    assert c.dtw_features == POSITION_FEATURES and c.dtw_window_frac is None
+    for name, values in c.rf_grid.items():  # the optimum is also a point of the full grid
+        assert PAPER_RF_PARAMS[name] in values
+
+
+@pytest.mark.parametrize("name", ["quick", "ci"])
+def test_smaller_presets(name):
+    c = ClusterConfig.from_preset(name)
+    assert c.n_accuracy_repeats < 100 and c.rf_default_params == PAPER_RF_PARAMS
+
+
+@pytest.mark.parametrize(
+    "kwargs", [{"test_size": 0}, {"k_max": 1}, {"dtw_stride": 0}, {"dtw_features": ()}, {"dtw_window_frac": 0.0},
+               {"cv_folds": 1}]
+)
+def test_invalid_settings(kwargs):
+    with pytest.raises(ValueError):
+        ClusterConfig(**kwargs)
+
+
+def test_unknown_preset():
+    with pytest.raises(ValueError, match="unknown preset 'fast'"):
+        ClusterConfig.from_preset("fast")
