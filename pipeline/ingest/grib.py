@@ -1,8 +1,9 @@
 """GFS GRIB2 files → the per-month ``WeatherCube`` (docs/architecture.md), paper §5.1's six NOAA features.
 
 Files are opened with cfgrib, one dataset per level type (``filter_by_keys``: ``isobaricInhPa`` for
-``t r u v``, ``surface``/``instant`` for ``sp gust``) and ``indexpath=""`` so that no index file is ever
-written next to the read-only landing data. Longitudes are normalised to −180…180 and the grid is cut to the
+``t r u v``, ``surface``/``instant`` for ``sp gust``). No index file is ever written next to the read-only
+landing data: ``indexpath=""`` by default, or an index in a private temporary directory (``index_dir``) so
+that the second level type reuses the first scan of the file. Longitudes are normalised to −180…180 and the grid is cut to the
 routes' area plus a margin. Regular lat/lon grids (global 0–360° GFS or regional) are used as they are;
 projected grids with 2-D latitude/longitude (e.g. NAM on a Lambert grid) are regridded linearly (Delaunay
 triangulation of the source points) onto a regular lat/lon grid covering the area.
@@ -11,6 +12,7 @@ triangulation of the source points) onto a regular lat/lon grid covering the are
 from __future__ import annotations
 
 import os
+import tempfile
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -102,12 +104,16 @@ class GribFields:
     """cube name → [time, *grid]."""
 
 
-def _open(path: Path, keys: dict):
+def _open(path: Path, keys: dict, index_dir: str | None):
     import xarray as xr
 
+    indexpath = ""
+    if index_dir:
+        safe = path.name.replace("{", "{{").replace("}", "}}")
+        indexpath = os.path.join(index_dir, f"{safe}.{{short_hash}}.idx")
     try:
         return xr.open_dataset(path, engine="cfgrib", decode_timedelta=True,
-                               backend_kwargs={"filter_by_keys": keys, "indexpath": ""})
+                               backend_kwargs={"filter_by_keys": keys, "indexpath": indexpath})
     except Exception as exc:  # cfgrib/eccodes raise many types; name the file and the filter
         raise GribFileError(f"{path}: cfgrib cannot open the {keys} fields: {type(exc).__name__}: {exc}") from None
 
@@ -124,11 +130,12 @@ def _time_major(da, spatial: tuple[str, ...]):
     return np.asarray(da.values, dtype=np.float32), vt.astype("datetime64[ns]").astype("int64") / 1e9
 
 
-def read_gfs_file(path: Path) -> GribFields:
+def read_gfs_file(path: Path, index_dir: str | None = None) -> GribFields:
+    """The six fields of one file on its native grid (``index_dir``: where cfgrib may keep its index)."""
     path = Path(path)
     check_grib_framing(path)
-    pl = _open(path, {"typeOfLevel": "isobaricInhPa"})
-    sf = _open(path, {"typeOfLevel": "surface", "stepType": "instant"})
+    pl = _open(path, {"typeOfLevel": "isobaricInhPa"}, index_dir)
+    sf = _open(path, {"typeOfLevel": "surface", "stepType": "instant"}, index_dir)
     try:
         ref = pl[next(iter(pl.data_vars))] if pl.data_vars else None
         for ds, names, kind in ((pl, ISOBARIC_VARS, "isobaricInhPa"), (sf, SURFACE_VARS, "surface")):
@@ -253,6 +260,12 @@ class CubeBuild:
     counts: Counter
 
 
+def _read_all(paths: list[Path]):
+    """Decode the files; cfgrib keeps its index in a private temporary directory, never next to the data."""
+    with tempfile.TemporaryDirectory(prefix="cfgrib-index-") as index_dir:
+        yield from (read_gfs_file(p, index_dir) for p in paths)
+
+
 def build_weather_cube(paths: list[Path], area: BoundingBox, step_deg: float = 0.25, where: str = "",
                        margin_deg: float = 1.0) -> CubeBuild:
     """Read every GRIB file, cut/regrid to ``area`` padded by ``margin_deg`` (as far as the grid reaches; the
@@ -261,8 +274,8 @@ def build_weather_cube(paths: list[Path], area: BoundingBox, step_deg: float = 0
         raise GribFileError(f"no GRIB files (*.grib2, *.grb2) in {where or 'the given list'}")
     counts: Counter = Counter()
     files, slabs, grid, levels, cache = [], [], None, None, {}
-    for path in sorted(Path(p) for p in paths):
-        f = read_gfs_file(path)
+    paths = sorted(Path(p) for p in paths)
+    for path, f in zip(paths, _read_all(paths), strict=True):
         if f.lat.ndim == 1:
             lat, lon, iso, surf = _cut_regular(f, area, margin_deg, path)
         else:
