@@ -65,11 +65,11 @@ def test_metar_iem_csv_header_and_parse_rates(tiny_root, station):
     assert header == list(IEM_COLUMNS)
     truth = pd.read_parquet(tiny_root / "truth" / "metar_reports.parquet")
     truth = truth[truth["station"] == station]
-    defect = {pd.Timestamp(t, unit="s").strftime("%Y-%m-%d %H:%M"): d for t, d in zip(truth["valid_time_s"], truth["defect"])}
+    defect = {pd.Timestamp(t, unit="s").strftime("%Y-%m-%d %H:%M"): d for t, d in zip(truth["valid_time_s"], truth["defect"], strict=False)}
     n_routine = n_ok = 0
     malformed_rejected = malformed = 0
     for r in rows:
-        rec = dict(zip(header, r))
+        rec = dict(zip(header, r, strict=False))
         assert "," not in rec["metar"]
         v = pd.Timestamp(rec["valid"])
         kind = defect[rec["valid"]]
