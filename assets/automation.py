@@ -8,7 +8,7 @@ The chain, with no manual step once ``dagster-daemon`` (or ``dagster dev``) runs
    upstream is updated (``eager`` without the "all months present" clause — most calendar months have no
    data, dagster-notes §3.3), every cluster partition of the training assets re-trains when the clusters
    change (new clusters included; vanished ones are deleted by ``trajectory_clusters``), then the report.
-3. ``automation_condition_sensor`` evaluates those conditions every 30 s.
+3. ``automation_condition_sensor`` evaluates those conditions every 30 s (``SENSOR_INTERVAL_S``).
 """
 
 import json
@@ -17,11 +17,13 @@ from datetime import datetime, timedelta
 import dagster as dg
 
 from assets.partitions import MONTHS
-from pipeline.lake import partition_key_of_month
+from assets.settings import sensor_interval_s
+from pipeline.lake import month_of_partition_key, partition_key_of_month
 from resources.lake import DataLakeResource
 
 ALL_MONTHS_EAGER = dg.AutomationCondition.eager().without(~dg.AutomationCondition.any_deps_missing())
-"""Unpartitioned assets downstream of monthly ones: run when any upstream month was updated."""
+"""Clustering assets (unpartitioned, over all months): run when any upstream month was updated, although
+most calendar months have no data."""
 EAGER = dg.AutomationCondition.eager()
 
 
@@ -29,7 +31,7 @@ def condition_for(spec: dg.AssetSpec) -> dg.AutomationCondition | None:
     """Monthly assets are started by the sensor/schedule (one run per month); the rest follow eagerly."""
     if spec.group_name in ("landing", "ingest"):
         return spec.automation_condition
-    if spec.partitions_def is None:
+    if spec.group_name == "clustering":
         return ALL_MONTHS_EAGER
     return EAGER
 
@@ -42,14 +44,18 @@ def _new_month_sensor(job) -> dg.SensorDefinition:
     @dg.sensor(
         name="new_month_sensor",
         job=job,
-        minimum_interval_seconds=30,
+        minimum_interval_seconds=sensor_interval_s(),
         default_status=dg.DefaultSensorStatus.RUNNING,
         description="Starts the monthly ingest when a complete month (radar, GRIB2 and METAR) appears in the "
         "landing zone. The cursor remembers which months were already requested.",
     )
     def new_month_sensor(context: dg.SensorEvaluationContext, lake: DataLakeResource):
         dl = lake.lake()
-        seen = set(json.loads(context.cursor)) if context.cursor else set()
+        if context.cursor:
+            seen = set(json.loads(context.cursor))
+        else:  # first tick: months already ingested (e.g. by a headless run) need no new run
+            done = context.instance.get_materialized_partitions(dg.AssetKey("landing_inventory"))
+            seen = {month_of_partition_key(k) for k in done}
         ready = [m for m in dl.landing_months() if m not in seen and dl.is_month_complete(m)]
         if not ready:
             return dg.SkipReason(f"no new complete month in {dl.landing} (already requested: {sorted(seen)})")
@@ -93,7 +99,7 @@ def build_automation(jobs) -> tuple[list, list]:
             "automation_condition_sensor",
             target=dg.AssetSelection.all(),
             default_status=dg.DefaultSensorStatus.RUNNING,
-            minimum_interval_seconds=30,
+            minimum_interval_seconds=sensor_interval_s(),
             description="Evaluates the assets' automation conditions: re-cluster, re-train and re-report after a "
             "new month is ingested.",
         )

@@ -27,6 +27,8 @@ defs = dg.Definitions(
     jobs=JOBS,
     schedules=SCHEDULES,
     sensors=SENSORS,
+    # One heavy step at a time on a small machine; assets/celery_definitions.py scales out instead.
+    executor=dg.in_process_executor,
     resources={
         "lake": DataLakeResource(root=env.data_root()),
         "settings": SettingsResource(preset=env.preset()),

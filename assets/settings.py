@@ -1,6 +1,7 @@
 """Deployment settings read once from the environment, for ``assets/definitions.py`` only.
 
-``DATA_ROOT`` (default ``./data``), ``PRESET`` (``paper`` | ``quick`` | ``ci``), ``TORCH_DEVICE`` (``auto``).
+``DATA_ROOT`` (default ``./data``), ``PRESET`` (``paper`` | ``quick`` | ``ci``), ``TORCH_DEVICE`` (``auto``),
+``SENSOR_INTERVAL_S`` (30), ``FIRST_MONTH`` (first partition when the landing zone is empty, ``2016-04``).
 Assets never read the environment; they receive resources.
 """
 
@@ -30,3 +31,8 @@ def first_landing_month() -> str:
     """The first month with landing files, which starts the monthly partitions."""
     months = DataLake(data_root()).landing_months()
     return months[0] if months else os.environ.get("FIRST_MONTH", DEFAULT_FIRST_MONTH)
+
+
+def sensor_interval_s() -> int:
+    """Minimum seconds between sensor ticks (``SENSOR_INTERVAL_S``, default 30)."""
+    return int(os.environ.get("SENSOR_INTERVAL_S", "30"))

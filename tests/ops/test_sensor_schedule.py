@@ -21,9 +21,10 @@ def drop_month(lake: DataLake, month: str, parts=("radar", "gfs", "metar")) -> N
         (lake.metar_dir / "LEMD.csv").write_text("station,valid,metar\n")
 
 
-def evaluate_sensor(tmp_path, cursor=None):
+def evaluate_sensor(tmp_path, cursor=None, instance=None):
     sensor = defs.resolve_sensor_def("new_month_sensor")
-    with dg.build_sensor_context(cursor=cursor, resources={"lake": DataLakeResource(root=str(tmp_path))},
+    instance = instance or dg.DagsterInstance.ephemeral()
+    with dg.build_sensor_context(instance=instance, cursor=cursor, resources={"lake": DataLakeResource(root=str(tmp_path))},
                                  definitions=defs) as ctx:
         return sensor.evaluate_tick(ctx)
 
@@ -57,3 +58,19 @@ def test_schedule_ingests_the_month_that_just_ended(tmp_path):
     with dg.build_schedule_context(scheduled_execution_time=when, resources=resources, repository_def=defs.get_repository_def()) as ctx:
         data = schedule.evaluate_tick(ctx)
     assert [r.partition_key for r in data.run_requests] == ["2016-04-01"]
+
+
+def test_sensor_first_tick_skips_months_already_ingested(tmp_path):
+    from assets.landing import landing_inventory
+    from resources.lake import DataLakeResource as Lake
+
+    lake = DataLake(tmp_path)
+    drop_month(lake, "2016-04")
+    instance = dg.DagsterInstance.ephemeral()
+    assert dg.materialize([landing_inventory], partition_key="2016-04-01", instance=instance,
+                          resources={"lake": Lake(root=str(tmp_path))}).success
+    first = evaluate_sensor(tmp_path, instance=instance)
+    assert not first.run_requests
+    drop_month(lake, "2016-05")
+    second = evaluate_sensor(tmp_path, instance=instance)
+    assert [r.partition_key for r in second.run_requests] == ["2016-05-01"]
