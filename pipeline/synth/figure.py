@@ -34,8 +34,8 @@ def plot_day(data_root: Path, day: str, out: Path) -> Path:
     traj = pd.read_parquet(truth / "trajectories" / f"{month}.parquet")
     traj = traj[traj["flight_id"].isin(sel["flight_id"])]
     fig, ax = plt.subplots(figsize=(11, 6.2), dpi=110)
-    kind = dict(zip(sel["flight_id"], sel["kind"]))
-    cfg = dict(zip(sel["flight_id"], sel["config"]))
+    kind = dict(zip(sel["flight_id"], sel["kind"], strict=False))
+    cfg = dict(zip(sel["flight_id"], sel["config"], strict=False))
     for fid, g in traj.groupby("flight_id", sort=True):
         if kind[fid] == "lebl_lemd":
             ax.plot(g["lon_deg"], g["lat_deg"], color=COLOURS[cfg[fid]], lw=0.9, alpha=0.8, zorder=3)

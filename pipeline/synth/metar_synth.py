@@ -142,7 +142,13 @@ def make_reports(rng: np.random.Generator, w: SynopticWeather, station: str, sta
     dr, vr = dir_speed(sf_r["u_mps"], sf_r["v_mps"])
     dp, vp = dir_speed(sf_p["u_mps"], sf_p["v_mps"])
     turn = np.abs((dp - dr + 180.0) % 360.0 - 180.0)
-    speci_t = probe[(turn >= 60.0) & (np.maximum(vr, vp) / KT >= 10.0)] + rng.integers(-8, 9, size=1) * 60.0
+    # SPECI criteria (simplified Annex 3): a marked wind shift or speed change, onset/end of precipitation,
+    # plus a small base rate for the other criteria (cloud, visibility) this field does not model
+    shift = (turn >= 45.0) & (np.maximum(vr, vp) / KT >= 8.0)
+    speed_change = np.abs(vp - vr) / KT >= 5.0
+    precip_change = (sf_r["wet"] > 0.55) != (sf_p["wet"] > 0.55)
+    speci = shift | speed_change | precip_change | (rng.random(probe.size) < 0.01)
+    speci_t = probe[speci] + rng.integers(-8, 9, size=int(speci.sum())) * 60.0
     times = np.r_[routine, speci_t]
     is_speci = np.r_[np.zeros(routine.size, bool), np.ones(speci_t.size, bool)]
     order = np.argsort(times, kind="stable")

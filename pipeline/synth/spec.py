@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import zlib
 from dataclasses import dataclass
 
@@ -31,10 +32,8 @@ class WorldSpec:
     """Day of month (1-based) whose radar file is written in the ``traffic`` layout (ft, kt, ft/min); None = none."""
 
     def __post_init__(self) -> None:
-        try:
-            pd.Period(self.start, freq="M")
-        except Exception as exc:  # noqa: BLE001 - re-raised with context
-            raise ValueError(f"WorldSpec.start must be YYYY-MM, got {self.start!r}") from exc
+        if not re.fullmatch(r"\d{4}-(0[1-9]|1[0-2])", str(self.start)):
+            raise ValueError(f"WorldSpec.start must be YYYY-MM, got {self.start!r}")
         if self.months < 1:
             raise ValueError("WorldSpec.months must be >= 1")
         if self.flights < 1:

@@ -39,3 +39,12 @@ def radar(tiny_root) -> pd.DataFrame:
     """All OpenSky-layout radar rows (the traffic-layout day excluded)."""
     files = sorted((tiny_root / "landing" / "radar" / "2016-04").glob("states_*.parquet"))
     return pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)
+
+
+@pytest.fixture(scope="session")
+def feed_times(tiny_root, radar) -> pd.DataFrame:
+    """(icao24, time) of every delivered row, both layouts."""
+    t = pd.read_parquet(tiny_root / "landing" / "radar" / "2016-04" / "traffic_2016-04-02.parquet",
+                        columns=["icao24", "timestamp"])
+    t = pd.DataFrame({"icao24": t["icao24"], "time": t["timestamp"].astype("int64") // 1000})
+    return pd.concat([radar[["icao24", "time"]], t], ignore_index=True)
