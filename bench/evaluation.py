@@ -71,7 +71,7 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=20)
     ap.add_argument("--baseline-flights", type=int, default=2)
     args = ap.parse_args()
-    torch.set_num_threads(2)
+    torch.set_num_threads(1)  # same for batched and baseline (see EvaluationConfig.torch_threads)
     t = time.perf_counter()
     test, bank, weather = build_world(args.flights, 30)
     print(f"world + BC policies built in {time.perf_counter() - t:.1f} s; "

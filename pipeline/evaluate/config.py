@@ -45,6 +45,9 @@ class EvaluationConfig:
     """Sakoe–Chiba band of the DTW matching (None = unconstrained, as in the paper)."""
     rollout_batch_starts: int = 1000
     """Start states per batched rollout call (× n_runs trajectories in flight at once)."""
+    torch_threads: int | None = 1
+    """Torch CPU threads while rolling out (None = leave as is). Small batched MLP steps run ~6× faster on one
+    thread than on two contended ones (bench/evaluation.py); restored afterwards."""
     n_sample_maps: int = 4
     """Test flights drawn in the report's predicted-vs-actual maps."""
     seed: int = 0

@@ -221,6 +221,22 @@ def run_evaluation(tests: list[RouteTestSet], bank: PolicyBank, weather, config:
     """Every route × setting; returns (predictions, metrics, skipped settings with reasons)."""
     settings, skipped = available_settings(bank, config.settings)
     preds, mets = [], []
+    threads_before = torch.get_num_threads()
+    if config.torch_threads is not None and device == "cpu":
+        torch.set_num_threads(config.torch_threads)
+    try:
+        _run_all(tests, settings, bank, weather, config, device, on_progress, preds, mets)
+    finally:
+        torch.set_num_threads(threads_before)
+    if not mets:
+        raise EvaluationInputError(f"nothing to evaluate: settings {config.settings} skipped: {skipped}")
+    predictions = pd.concat(preds, ignore_index=True)
+    for c in ("setting", "route", "flight_id"):
+        predictions[c] = predictions[c].astype("category")
+    return predictions, pd.concat(mets, ignore_index=True), skipped
+
+
+def _run_all(tests, settings, bank, weather, config, device, on_progress, preds, mets) -> None:
     for test in tests:
         starts = build_starts(test, config.start_fractions)
         for s in settings:
@@ -230,9 +246,3 @@ def run_evaluation(tests: list[RouteTestSet], bank: PolicyBank, weather, config:
             if on_progress:
                 on_progress({"route": test.route.name, "setting": s, "runs": len(res.metrics),
                              "rmse_3d_m": float(res.metrics["rmse_3d_m"].mean())})
-    if not mets:
-        raise EvaluationInputError(f"nothing to evaluate: settings {config.settings} skipped: {skipped}")
-    predictions = pd.concat(preds, ignore_index=True)
-    for c in ("setting", "route", "flight_id"):
-        predictions[c] = predictions[c].astype("category")
-    return predictions, pd.concat(mets, ignore_index=True), skipped
