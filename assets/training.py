@@ -118,13 +118,12 @@ def one_policy(context: dg.AssetExecutionContext, lake: DataLakeResource, settin
         metadata={"routes": dg.MetadataValue.json([r.name for r in lake.routes()])})
 
 
-def _health(lake, settings, device, asset: str, key: str, route: str, cluster_key: str | None) -> dg.AssetCheckResult:
+def _health(lake, settings, device, asset: str, key: str, route: str, cluster_key: str | None) -> dict:
     dl = lake.lake()
     cfg = GailConfig.from_preset(settings.checked_preset())
     data = load_training_data(dl, lake.routes(), route, cluster_key)
     dev = device.torch_device()
-    h = policy_health(load_policy(dl.model_dir(asset, key), dev), data, cfg, seed_of_key(key), dev)
-    return dg.AssetCheckResult(passed=h["passed"], metadata={k: v for k, v in h.items() if k != "passed"})
+    return policy_health(load_policy(dl.model_dir(asset, key), dev), data, cfg, seed_of_key(key), dev)
 
 
 @dg.asset_check(asset=cluster_policy, blocking=True, partitions_def=CLUSTERS,
@@ -132,13 +131,15 @@ def _health(lake, settings, device, asset: str, key: str, route: str, cluster_ke
 def cluster_policy_reaches_destination(context: dg.AssetCheckExecutionContext, lake: DataLakeResource,
                                        settings: SettingsResource, device: TorchDeviceResource) -> dg.AssetCheckResult:
     key = context.partition_key
-    return _health(lake, settings, device, "cluster_policy", key, route_of_cluster(lake.lake(), key), key)
+    h = _health(lake, settings, device, "cluster_policy", key, route_of_cluster(lake.lake(), key), key)
+    return dg.AssetCheckResult(passed=h["passed"], metadata={k: v for k, v in h.items() if k != "passed"})
 
 
 @dg.asset_check(asset=one_policy, blocking=True,
                 description="Parameters finite and most deterministic rollouts reach the destination (issue 8, item 3).")
 def one_policy_reaches_destination(lake: DataLakeResource, settings: SettingsResource,
                                    device: TorchDeviceResource) -> dg.AssetCheckResult:
-    results = [_health(lake, settings, device, "one_policy", r.name, r.name, None) for r in lake.routes()]
-    return dg.AssetCheckResult(passed=all(r.passed for r in results),
-                               metadata={"routes": [r.metadata for r in results][0] if len(results) == 1 else len(results)})
+    health = {r.name: _health(lake, settings, device, "one_policy", r.name, r.name, None) for r in lake.routes()}
+    return dg.AssetCheckResult(passed=all(h["passed"] for h in health.values()),
+                               metadata={"reach_fraction": min(h["reach_fraction"] for h in health.values()),
+                                         "per_route": dg.MetadataValue.json(health)})

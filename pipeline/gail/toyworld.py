@@ -17,23 +17,32 @@ from pipeline.gail.expert import METAR_FEATURES
 from pipeline.weather.cube import NOAA_FEATURES, WeatherCube
 
 T0_S = 1_459_468_800.0  # 2016-04-01 00:00 UTC, the paper's month
-DEST_LON, DEST_LAT = -0.8, 40.5
+TOY_DEST = Airport("TOYD", "toy destination", 40.5, -0.8, 600.0)
 SPEED_DEG = 0.01
 """Ground speed in degrees per Δt (≈ 170 m/s at 5 s)."""
 
 
-def toy_route(dt_s: float = 5.0) -> RouteConfig:
-    dest = Airport("TOYD", "toy destination", DEST_LAT, DEST_LON, 600.0)
-    return RouteConfig("TOY-TOYD", None, dest, BoundingBox(-1.5, 1.5, 39.6, 41.4), 5000.0, dt_s, 30000.0)
+def toy_route(destination: Airport = TOY_DEST, name: str = "TOY-TOYD", dt_s: float = 5.0) -> RouteConfig:
+    """Flights come from ~1.8° east of ``destination``; the box leaves 0.7° west and 0.9° north/south."""
+    lo, la = destination.lon_deg, destination.lat_deg
+    box = BoundingBox(lo - 0.7, lo + 2.3, la - 0.9, la + 0.9)
+    return RouteConfig(name, None, destination, box, 5000.0, dt_s, 30000.0)
 
 
-def toy_cube(days: float = 2.0, rng: np.random.Generator | None = None) -> WeatherCube:
-    """Smooth fields on a 0.25° grid, 8 levels, 6-hourly; optional random ripples."""
+def toy_bbox_yaml(route: RouteConfig) -> dict:
+    b = route.bbox
+    return {"lon_min": b.lon_min, "lon_max": b.lon_max, "lat_min": b.lat_min, "lat_max": b.lat_max}
+
+
+def toy_cube(route: RouteConfig | None = None, days: float = 2.0, rng: np.random.Generator | None = None) -> WeatherCube:
+    """Smooth fields on a 0.25° grid around the route, 10 levels, 6-hourly, with small random ripples."""
+    route = route or toy_route()
     rng = rng or np.random.default_rng(0)
+    lo, la = route.destination.lon_deg, route.destination.lat_deg
     time_s = T0_S + np.arange(0.0, days * 86400.0 + 1, 6 * 3600.0)
     level = np.array([150.0, 200, 250, 300, 400, 500, 700, 850, 925, 1000])
-    lat = np.arange(39.0, 42.01, 0.25)
-    lon = np.arange(-2.0, 2.01, 0.25)
+    lat = la - 1.5 + np.arange(0.0, 3.01, 0.25)
+    lon = lo - 1.2 + np.arange(0.0, 4.01, 0.25)
     T, L, Y, X = np.meshgrid(np.arange(time_s.size), level, lat, lon, indexing="ij")
     ripple = rng.normal(0, 1, (time_s.size, 1, lat.size, lon.size))
     iso = {
@@ -51,11 +60,11 @@ def toy_cube(days: float = 2.0, rng: np.random.Generator | None = None) -> Weath
                        {k: v.astype(np.float32) for k, v in sfc.items()})
 
 
-def expert_action(lon, lat, alt, u_mps):
+def expert_action(lon, lat, alt, u_mps, dest: Airport = TOY_DEST):
     """The toy expert's (Δlon, Δlat, Δalt) per Δt at a state (numpy, vectorised)."""
-    dx, dy = DEST_LON - lon, DEST_LAT - lat
+    dx, dy = dest.lon_deg - lon, dest.lat_deg - lat
     dist = np.hypot(dx, dy) + 1e-9
-    turn = 0.6 * np.clip((lat - DEST_LAT) / 0.5, -1, 1) * np.clip(dist - 0.2, 0, 1)
+    turn = 0.6 * np.clip((lat - dest.lat_deg) / 0.5, -1, 1) * np.clip(dist - 0.2, 0, 1)
     c, s = np.cos(turn), np.sin(turn)
     hx, hy = (c * dx - s * dy) / dist, (s * dx + c * dy) / dist
     step = np.minimum(SPEED_DEG, dist)
@@ -63,12 +72,14 @@ def expert_action(lon, lat, alt, u_mps):
     return step * hx + 2e-5 * u_mps, step * hy, np.clip(0.04 * (glide_alt - alt), -40, 25)
 
 
-def toy_flights(cube: WeatherCube, n_flights: int, rng: np.random.Generator, max_points: int = 600) -> pd.DataFrame:
+def toy_flights(cube: WeatherCube, n_flights: int, rng: np.random.Generator, max_points: int = 600,
+                route: RouteConfig | None = None) -> pd.DataFrame:
     """Enriched-trajectory rows (docs/architecture.md columns) of ``n_flights`` expert flights."""
-    route = toy_route()
+    route = route or toy_route()
+    dest = route.destination
     rows = []
     for f in range(n_flights):
-        lon, lat = 1.0 + rng.uniform(-0.15, 0.15), rng.uniform(39.9, 41.1)
+        lon, lat = dest.lon_deg + 1.8 + rng.uniform(-0.15, 0.15), dest.lat_deg + rng.uniform(-0.6, 0.6)
         alt = rng.uniform(8500, 10500)
         t0 = T0_S + rng.uniform(0, 86400.0)
         metar = [rng.uniform(0, 360), rng.uniform(0, 25), rng.uniform(29.6, 30.3), 6.21, 0.0]
@@ -76,11 +87,11 @@ def toy_flights(cube: WeatherCube, n_flights: int, rng: np.random.Generator, max
         for k in range(max_points):
             t = t0 + k * route.dt_s
             pts.append((k, t, lon, lat, alt))
-            d_m = 6_371_008.8 * np.deg2rad(np.hypot((lon - DEST_LON) * np.cos(np.deg2rad(lat)), lat - DEST_LAT))
+            d_m = 6_371_008.8 * np.deg2rad(np.hypot((lon - dest.lon_deg) * np.cos(np.deg2rad(lat)), lat - dest.lat_deg))
             if d_m <= route.arrival_radius_m * 0.8:
                 break
             u = cube.sample(lon, lat, alt, t)["u_mps"]
-            a = expert_action(lon, lat, alt, float(u))
+            a = expert_action(lon, lat, alt, float(u), dest)
             lon, lat, alt = lon + float(a[0]), lat + float(a[1]), alt + float(a[2])
         p = np.array(pts)
         feats = cube.sample(p[:, 2], p[:, 3], p[:, 4], p[:, 1])

@@ -1,0 +1,83 @@
+"""Asset invocation of the training stage on a small generated lake."""
+
+import dagster as dg
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+import yaml
+
+from assets.partitions import CLUSTERS
+from assets.training import bc_cluster_policy, bc_one_policy, cluster_policy, cluster_policy_reaches_destination, \
+    one_policy, one_policy_reaches_destination
+from pipeline.airports import airport
+from pipeline.gail.policy_io import load_policy
+from pipeline.gail.rollout import StartBatch, rollout
+from pipeline.gail.toyworld import toy_bbox_yaml, toy_cube, toy_flights, toy_route
+from pipeline.gail.weather_torch import TorchWeather
+from pipeline.lake import DataLake
+from pipeline.weather.cube import WeatherCube
+from resources.lake import DataLakeResource, SettingsResource, TorchDeviceResource
+
+
+@pytest.fixture(scope="module")
+def lake(tmp_path_factory):
+    root = tmp_path_factory.mktemp("lake")
+    route = toy_route(airport("LEMD"), name="LEBL-LEMD")
+    (root / "routes.yaml").write_text(yaml.safe_dump({"routes": [{
+        "name": "LEBL-LEMD", "origin": "LEBL", "destination": "LEMD", "bbox": toy_bbox_yaml(route),
+        "arrival_radius_km": 5.0, "dt_s": 5.0}]}))
+    cube = toy_cube(route)
+    df = toy_flights(cube, 14, np.random.default_rng(11), route=route)
+    dl = DataLake(root)
+    for asset, key, ext in (("enriched_trajectories", "2016-04", "parquet"), ("gfs_fields", "2016-04", "nc"),
+                            ("train_test_split", "split", "parquet"), ("trajectory_clusters", "clusters", "parquet")):
+        dl.table_path(asset, key, ext).parent.mkdir(parents=True, exist_ok=True)
+    df.to_parquet(dl.table_path("enriched_trajectories", "2016-04"))
+    cube.save(dl.table_path("gfs_fields", "2016-04", "nc"))
+    ids = sorted(df["flight_id"].unique())
+    pd.DataFrame({"flight_id": ids, "route": "LEBL-LEMD", "split": ["test"] * 2 + ["train"] * 12}).to_parquet(
+        dl.table_path("train_test_split", "split"))
+    pd.DataFrame({"flight_id": ids, "route": "LEBL-LEMD",
+                  "cluster_key": [f"LEBL-LEMD-c{i % 2}" for i in range(14)], "is_medoid": False}).to_parquet(
+        dl.table_path("trajectory_clusters", "clusters"))
+    return root
+
+
+def _resources(root):
+    return {"lake": DataLakeResource(root=str(root)), "settings": SettingsResource(preset="ci"),
+            "device": TorchDeviceResource(device="cpu")}
+
+
+def test_cluster_policy_assets_and_check(lake):
+    with dg.DagsterInstance.ephemeral() as instance:
+        instance.add_dynamic_partitions(CLUSTERS.name, ["LEBL-LEMD-c0", "LEBL-LEMD-c1"])
+        result = dg.materialize([bc_cluster_policy, cluster_policy, cluster_policy_reaches_destination],
+                                partition_key="LEBL-LEMD-c1", instance=instance, resources=_resources(lake))
+        assert result.success
+        evals = result.get_asset_check_evaluations()
+        assert len(evals) == 1 and "reach_fraction" in evals[0].metadata
+        mats = {e.materialization.asset_key.path[-1]: e.materialization.metadata
+                for e in result.get_asset_materialization_events()}
+        assert "training_curves" in mats["cluster_policy"] and "val_mse_normalised" in mats["bc_cluster_policy"]
+        assert mats["cluster_policy"]["samples_per_s"].value > 0
+    dl = DataLake(lake)
+    for asset in ("bc_cluster_policy", "cluster_policy"):
+        pol = load_policy(dl.model_dir(asset, "LEBL-LEMD-c1"))
+        assert not pol.uses_metar and pol.meta["key"] == "LEBL-LEMD-c1"
+    assert (dl.model_dir("cluster_policy", "LEBL-LEMD-c1") / "checkpoints" / "checkpoint.pt").is_file()
+
+
+def test_one_policy_assets_use_metar_and_roll_out(lake):
+    result = dg.materialize([bc_one_policy, one_policy, one_policy_reaches_destination], resources=_resources(lake))
+    assert result.success
+    dl = DataLake(lake)
+    pol = load_policy(dl.model_dir("one_policy", "LEBL-LEMD"))
+    assert pol.uses_metar
+    route = toy_route(airport("LEMD"), name="LEBL-LEMD")
+    w = TorchWeather.from_cubes([WeatherCube.load(dl.table_path("gfs_fields", "2016-04", "nc"))])
+    df = pd.read_parquet(dl.table_path("enriched_trajectories", "2016-04")).groupby("flight_id").head(1)
+    start = StartBatch(df.lon_deg.values, df.lat_deg.values, df.alt_m.values, df.time_s.values,
+                       np.zeros(len(df)), df.filter(like="metar_").values)
+    res = rollout(pol, w, route, start, 2, torch.Generator().manual_seed(0), max_steps=50)
+    assert res.positions.shape[0] == 2 * len(df)
