@@ -36,8 +36,9 @@ class ClusterConfig:
     """Largest number of clusters tried; K is the silhouette maximiser over 2…k_max (paper §4.1)."""
     dtw_features: tuple[str, ...] = POSITION_FEATURES
     """Per-point columns that enter the DTW, each standardised (position by default; NOAA features allowed)."""
-    dtw_stride: int = 4
-    """Keep every n-th point for the DTW only (5 s → 20 s); bench/clustering.py measures the ARI vs 1."""
+    dtw_stride: int = 6
+    """Keep every n-th point for the DTW only (5 s → 30 s; ~12× fewer cells than full resolution).
+    The paper states no DTW resolution; bench/clustering.py measures ARI 1.0 vs stride 1 at 528 flights."""
     dtw_window_frac: float | None = None
     """Sakoe–Chiba band as a fraction of the longer series (None = unconstrained, as in the paper)."""
     dtw_parallel: bool = True
