@@ -173,7 +173,7 @@ def gfs_fields(context: dg.AssetExecutionContext, lake: DataLakeResource, settin
     summary = {}
     for month in _months(context):
         built = build_weather_cube(dl.gfs_files(month), area, cfg.regrid_step_deg, where=str(dl.gfs_dir(month)),
-                                   margin_deg=cfg.grid_margin_deg)
+                                   margin_deg=cfg.grid_margin_deg, workers=cfg.grib_workers)
         built.cube.save(dl.table_path("gfs_fields", month, "nc"))
         c = built.cube
         summary[month] = {"files": len(built.files), **dict(built.counts),

@@ -48,6 +48,8 @@ class IngestConfig:
     """Margin around the union of the routes' bounding boxes kept in the GFS cube."""
     regrid_step_deg: float = 0.25
     """Step of the regular lat/lon grid onto which projected (e.g. Lambert) grids are regridded."""
+    grib_workers: int = 2
+    """Processes decoding GRIB files in parallel (eccodes decoding dominates the GFS asset's time)."""
     metar_max_age_s: float = 3 * 3600.0
     """The destination report used for a flight is at most this old at arrival."""
 

@@ -11,9 +11,11 @@ triangulation of the source points) onto a regular lat/lon grid covering the are
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import tempfile
 from collections import Counter
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -104,6 +106,12 @@ class GribFields:
     """cube name → [time, *grid]."""
 
 
+# Index keys cfgrib reads for every message but this reader never uses (attributes only): skipping them saves
+# about a quarter of the decoding time; the arrays are identical.
+_UNUSED_INDEX_KEYS = ["cfName", "cfVarName", "name", "units", "gridDefinitionDescription", "centreDescription",
+                      "md5GridSection", "missingValue", "totalNumber", "NV", "subCentre", "dataType", "stepUnits"]
+
+
 def _open(path: Path, keys: dict, index_dir: str | None):
     import xarray as xr
 
@@ -113,7 +121,8 @@ def _open(path: Path, keys: dict, index_dir: str | None):
         indexpath = os.path.join(index_dir, f"{safe}.{{short_hash}}.idx")
     try:
         return xr.open_dataset(path, engine="cfgrib", decode_timedelta=True,
-                               backend_kwargs={"filter_by_keys": keys, "indexpath": indexpath})
+                               backend_kwargs={"filter_by_keys": keys, "indexpath": indexpath,
+                                               "ignore_keys": _UNUSED_INDEX_KEYS})
     except Exception as exc:  # cfgrib/eccodes raise many types; name the file and the filter
         raise GribFileError(f"{path}: cfgrib cannot open the {keys} fields: {type(exc).__name__}: {exc}") from None
 
@@ -260,14 +269,19 @@ class CubeBuild:
     counts: Counter
 
 
-def _read_all(paths: list[Path]):
-    """Decode the files; cfgrib keeps its index in a private temporary directory, never next to the data."""
+def _read_all(paths: list[Path], workers: int):
+    """Decode the files (eccodes decoding dominates), in ``workers`` forked processes when more than one.
+    cfgrib keeps its index in a private temporary directory, never next to the data."""
     with tempfile.TemporaryDirectory(prefix="cfgrib-index-") as index_dir:
-        yield from (read_gfs_file(p, index_dir) for p in paths)
+        if workers <= 1 or len(paths) < 2 or "fork" not in multiprocessing.get_all_start_methods():
+            yield from (read_gfs_file(p, index_dir) for p in paths)
+            return
+        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork")) as pool:
+            yield from pool.map(read_gfs_file, paths, [index_dir] * len(paths), chunksize=8)
 
 
 def build_weather_cube(paths: list[Path], area: BoundingBox, step_deg: float = 0.25, where: str = "",
-                       margin_deg: float = 1.0) -> CubeBuild:
+                       margin_deg: float = 1.0, workers: int = 1) -> CubeBuild:
     """Read every GRIB file, cut/regrid to ``area`` padded by ``margin_deg`` (as far as the grid reaches; the
     unpadded area must be covered) and stack by valid time into one ``WeatherCube``."""
     if not paths:
@@ -275,7 +289,7 @@ def build_weather_cube(paths: list[Path], area: BoundingBox, step_deg: float = 0
     counts: Counter = Counter()
     files, slabs, grid, levels, cache = [], [], None, None, {}
     paths = sorted(Path(p) for p in paths)
-    for path, f in zip(paths, _read_all(paths), strict=True):
+    for path, f in zip(paths, _read_all(paths, workers), strict=True):
         if f.lat.ndim == 1:
             lat, lon, iso, surf = _cut_regular(f, area, margin_deg, path)
         else:

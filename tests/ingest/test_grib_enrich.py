@@ -93,6 +93,15 @@ def test_enrichment_reproduces_an_analytic_field_to_float_precision(gfs_cube, tm
     assert per_flight["duration_s"].tolist() == [399 * 5.0, 299 * 5.0]
 
 
+def test_parallel_decoding_gives_the_same_cube(gfs_cube):
+    par = build_weather_cube(gfs_cube_paths(), AREA, workers=2).cube
+    for k, v in gfs_cube.cube.isobaric.items():
+        assert np.array_equal(v, par.isobaric[k]), k
+    for k, v in gfs_cube.cube.surface.items():
+        assert np.array_equal(v, par.surface[k]), k
+    assert np.array_equal(par.time_s, gfs_cube.cube.time_s)
+
+
 def test_vrb_wind_is_zero_degrees_with_a_flag(gfs_cube):
     traj = _traj("f1", 100, T_APRIL + 3600.0)
     _, per_flight = enrich_trajectories(traj, gfs_cube.cube, _metar([T_APRIL + 3600.0], vrb=True, gust=12.0),
@@ -126,6 +135,8 @@ def test_truncated_and_corrupt_grib_files_name_the_file(tmp_path):
     trunc.write_bytes(data[: len(data) - 1000])
     with pytest.raises(GribFileError, match=r"truncated\.grb2: truncated GRIB message #\d+"):
         build_weather_cube([trunc], AREA)
+    with pytest.raises(GribFileError, match=r"truncated\.grb2: truncated"):  # also from a worker process
+        build_weather_cube([good, trunc], AREA, workers=2)
     junk = tmp_path / "junk.grb2"
     junk.write_bytes(b"<html>404 not found</html>" * 10)
     with pytest.raises(GribFileError, match=r"junk\.grb2: not a GRIB file"):
