@@ -33,24 +33,26 @@ def plot_day(data_root: Path, day: str, out: Path) -> Path:
     month = pd.Timestamp(day).strftime("%Y-%m")
     traj = pd.read_parquet(truth / "trajectories" / f"{month}.parquet")
     traj = traj[traj["flight_id"].isin(sel["flight_id"])]
-    fig, ax = plt.subplots(figsize=(11, 6.2), dpi=110)
-    kind = dict(zip(sel["flight_id"], sel["kind"], strict=False))
-    cfg = dict(zip(sel["flight_id"], sel["config"], strict=False))
+    fig, (ax, zoom) = plt.subplots(1, 2, figsize=(14, 5.6), dpi=110, gridspec_kw={"width_ratios": [2.1, 1]})
+    kind = dict(zip(sel["flight_id"], sel["kind"], strict=True))
+    cfg = dict(zip(sel["flight_id"], sel["config"], strict=True))
     for fid, g in traj.groupby("flight_id", sort=True):
-        if kind[fid] == "lebl_lemd":
-            ax.plot(g["lon_deg"], g["lat_deg"], color=COLOURS[cfg[fid]], lw=0.9, alpha=0.8, zorder=3)
-        else:
-            ax.plot(g["lon_deg"], g["lat_deg"], color="0.65", lw=0.6, alpha=0.7, zorder=2)
+        for a in (ax, zoom):
+            if kind[fid] == "lebl_lemd":
+                a.plot(g["lon_deg"], g["lat_deg"], color=COLOURS[cfg[fid]], lw=0.9, alpha=0.8, zorder=3)
+            else:
+                a.plot(g["lon_deg"], g["lat_deg"], color="0.65", lw=0.6, alpha=0.7, zorder=2)
     b = PAPER_BBOX
     ax.plot([b["lon_min"], b["lon_max"], b["lon_max"], b["lon_min"], b["lon_min"]],
             [b["lat_min"], b["lat_min"], b["lat_max"], b["lat_max"], b["lat_min"]], "r--", lw=1.0, label="paper box")
-    for name, (lat, lon) in (("LEMD", POINTS["LEMD_32R"]), ("LEBL", (41.2971, 2.0785))):
-        ax.plot(lon, lat, "k^", ms=9, zorder=5)
-        ax.annotate(name, (lon, lat), xytext=(6, 6), textcoords="offset points", fontsize=10, weight="bold")
-    for fix in ("RBO", "PDT", "CJN"):
-        lat, lon = POINTS[fix]
-        ax.plot(lon, lat, "kx", ms=5)
-        ax.annotate(fix, (lon, lat), xytext=(4, -10), textcoords="offset points", fontsize=7)
+    for a in (ax, zoom):
+        for name, (lat, lon) in (("LEMD", POINTS["LEMD_32R"]), ("LEBL", (41.2971, 2.0785))):
+            a.plot(lon, lat, "k^", ms=9, zorder=5)
+            a.annotate(name, (lon, lat), xytext=(6, 6), textcoords="offset points", fontsize=10, weight="bold")
+        for fix in ("RBO", "PDT", "CJN"):
+            lat, lon = POINTS[fix]
+            a.plot(lon, lat, "kx", ms=5, zorder=5)
+            a.annotate(fix, (lon, lat), xytext=(4, -10), textcoords="offset points", fontsize=7)
     core = sel[sel["kind"] == "lebl_lemd"]
     for c, col in COLOURS.items():
         ax.plot([], [], color=col, label=f"LEBL→LEMD {c} ({int((core['config'] == c).sum())})")
@@ -63,6 +65,11 @@ def plot_day(data_root: Path, day: str, out: Path) -> Path:
     ax.set_title(f"Synthetic world, {day}: noiseless tracks by LEMD arrival configuration")
     ax.legend(loc="lower right", fontsize=8)
     ax.grid(alpha=0.3)
+    zoom.set_xlim(-3.75, -2.85)
+    zoom.set_ylim(40.05, 41.0)
+    zoom.set_aspect(1.0 / np.cos(np.radians(40.5)))
+    zoom.set_title("Madrid terminal area (32R U-pattern / 18L straight-in)", fontsize=9)
+    zoom.grid(alpha=0.3)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()

@@ -114,9 +114,10 @@ def lemd_star(rng, config: str, hold: bool) -> tuple[list, list, int, int, tuple
         td = xy_of("LEMD_18L")
         fin = rng.uniform(17.0, 25.0)
         f = offset(td, rw["course"] + 180.0, fin)
-        mid = 0.5 * (pts[-1] + f) + rng.normal(0.0, 1.2, 2)
-        pts += [mid, f, td, offset(td, rw["course"], 1.6)]
-        radii += [TERMINAL_RADIUS_KM, TERMINAL_RADIUS_KM, 0.0, 0.0]
+        # intercept the 18L centreline from the north-east at ~30-45° (no 90° turn onto the final)
+        join = offset(f, rw["course"] + 180.0, rng.uniform(5.0, 9.0)) + np.array([rng.uniform(3.0, 6.0), 0.0])
+        pts += [join, f, td, offset(td, rw["course"], 1.6)]
+        radii += [TERMINAL_RADIUS_KM * 1.5, TERMINAL_RADIUS_KM * 1.5, 0.0, 0.0]
     else:
         rw = RUNWAYS["LEMD_32R"]
         td = xy_of("LEMD_32R")
