@@ -77,13 +77,15 @@ def gfs_grids(w: SynopticWeather, valid_s: float) -> tuple[dict, dict]:
 
 
 def gfs_cycles(start_s: float, end_s: float) -> list[tuple[float, int]]:
-    """(reference time, step h): cycles 00/06/12/18 with f000 and f003; the last cycle also f006 (→ end)."""
+    """(reference time, step h): cycles 00/06/12/18 with f000 and f003, and f006 for the last cycle of each
+    month (and of the window), so that every month folder covers its month up to the next 00Z."""
     out = []
     refs = np.arange(start_s, end_s, 6 * 3600.0)
     for r in refs:
         out += [(float(r), 0), (float(r), 3)]
-    if refs.size:
-        out.append((float(refs[-1]), 6))
+        nxt = r + 6 * 3600.0
+        if nxt >= end_s or datetime.fromtimestamp(nxt, tz=UTC).day == 1 and nxt % 86400.0 == 0:
+            out.append((float(r), 6))
     return out
 
 

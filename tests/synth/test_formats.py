@@ -131,3 +131,16 @@ def test_grib_files_open_with_cfgrib_per_level_type(tiny_root):
     assert gaps.max() <= 3.0 and all_valid[0] == pd.Timestamp("2016-04-01 00:00")
     assert all_valid[-1] == pd.Timestamp("2016-04-04 00:00")
     assert set(valid) <= set(all_valid)
+
+
+def test_gfs_cycles_cover_every_month_to_the_next_00z():
+    from pipeline.synth.spec import WorldSpec
+    from pipeline.synth.writers import gfs_cycles
+
+    spec = WorldSpec(start="2016-03", months=2)
+    cyc = gfs_cycles(spec.start_s, spec.end_s)
+    valid = sorted(r + 3600.0 * s for r, s in cyc)
+    assert np.all(np.diff(valid) <= 3 * 3600.0) and valid[0] == spec.start_s and valid[-1] == spec.end_s
+    six = [pd.Timestamp(r + 3600 * s, unit="s") for r, s in cyc if s == 6]
+    assert six == [pd.Timestamp("2016-04-01"), pd.Timestamp("2016-05-01")]
+    assert {s for _, s in cyc} == {0, 3, 6}
