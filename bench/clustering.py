@@ -7,6 +7,9 @@ the full-resolution matrix by the adjusted Rand index (target ≥ 0.99), and wit
 
     .venv/bin/python bench/clustering.py                 # 528 flights, ~700 points, strides 4 (+ 2, 3)
     .venv/bin/python bench/clustering.py --n-flights 120 # quicker look
+    .venv/bin/python bench/clustering.py --world DATA_ROOT # an ingested synthetic world (paper month):
+        # python -m pipeline.synth --out DATA_ROOT, then materialise the ingest assets for 2016-04
+        # (ingest_job); the hidden family is the world's LEMD configuration (truth/flights.parquet)
 """
 
 from __future__ import annotations
@@ -16,15 +19,42 @@ import time
 from dataclasses import replace
 
 import numpy as np
+import pandas as pd
 from dtaidistance import dtw_ndim
 from sklearn.metrics import adjusted_rand_score
 
+from pipeline.cluster import io
+from pipeline.cluster.classifier import train_cluster_classifier
 from pipeline.cluster.clustering import cluster_route
 from pipeline.cluster.config import ClusterConfig
 from pipeline.cluster.distances import DistanceMatrix, compute_route_distances, route_series
+from pipeline.cluster.split import split_train_test
 from pipeline.cluster.synthetic import two_family_flights
+from pipeline.lake import DataLake
 
 ROUTE = "LEBL-LEMD"
+
+
+def load_world(root: str) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Enriched points and flights of an ingested synthetic world; ``flights.family`` = LEMD configuration."""
+    lake = DataLake(root)
+    points = io.read_monthly(lake, io.ENRICHED_TRAJECTORIES)
+    points = points[points["route"] == ROUTE]
+    flights = io.read_monthly(lake, io.ENRICHED_FLIGHTS)
+    flights = flights[flights["route"] == ROUTE]
+    seg = io.read_monthly(lake, "flights", columns=["flight_id", "icao24", "t_first_s", "t_last_s"])
+    truth = pd.read_parquet(lake.truth / "flights.parquet", columns=["icao24", "config", "first_time_s",
+                                                                     "arrival_time_s"])
+    m = flights[["flight_id"]].merge(seg, on="flight_id").merge(truth, on="icao24")
+    m = m[(m["t_first_s"] <= m["arrival_time_s"] + 600) & (m["t_last_s"] >= m["first_time_s"] - 600)]
+    family = m.drop_duplicates("flight_id").set_index("flight_id")["config"].map({"North": 0, "South": 1})
+    flights = flights.assign(family=flights["flight_id"].map(family).fillna(-1).astype(int))
+    return points, flights
+
+
+def purity(labels: np.ndarray, truth: np.ndarray) -> float:
+    table = pd.crosstab(labels, truth)
+    return float(table.max(axis=1).sum() / table.to_numpy().sum())
 
 
 def main() -> None:
@@ -34,13 +64,17 @@ def main() -> None:
     ap.add_argument("--fix-noise-deg", type=float, default=0.08, help="spread of each family's entry fix")
     ap.add_argument("--extra-strides", type=int, nargs="*", default=[2, 3])
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--world", default=None, help="DATA_ROOT of an ingested synthetic world instead")
     args = ap.parse_args()
 
-    points, flights = two_family_flights(args.n_flights, np.random.default_rng(args.seed),
-                                         mean_points=args.mean_points, fix_noise_deg=args.fix_noise_deg)
+    if args.world:
+        points, flights = load_world(args.world)
+    else:
+        points, flights = two_family_flights(args.n_flights, np.random.default_rng(args.seed),
+                                             mean_points=args.mean_points, fix_noise_deg=args.fix_noise_deg)
     config = ClusterConfig()
     n_pts = flights["n_points"]
-    print(f"{args.n_flights} flights, {n_pts.mean():.0f} points each on average ({n_pts.min()}–{n_pts.max()}), "
+    print(f"{len(flights)} flights, {n_pts.mean():.0f} points each on average ({n_pts.min()}–{n_pts.max()}), "
           f"features {config.dtw_features}")
 
     # ---- baseline: one plain dtaidistance call on the full-resolution standardised series ----------
@@ -74,6 +108,22 @@ def main() -> None:
               f"{t_total - t_dist:4.1f} s = {t_total:6.1f} s  speed-up ×{t_base / t_total:5.1f}  "
               f"K={result.k}  ARI vs full-res {ari:.4f}  ARI vs hidden family {ari_truth:.4f}  "
               f"max |ΔnDTW| {np.abs(dist.ndtw - ndtw_full).max():.4f}")
+        if stride == config.dtw_stride:
+            pipeline_result = result
+
+    # ---- acceptance: K, purity vs the hidden family, classifier accuracy (paper preset) ------------
+    clusters = pipeline_result.table()
+    test_size = min(config.test_size, len(flights) // 10)  # the paper's 50 of 528; fewer for small runs
+    split, _ = split_train_test(flights, test_size=test_size, seed=config.seed)
+    t = time.perf_counter()
+    clf = train_cluster_classifier(flights, clusters, split, config)
+    m = clf.metrics
+    print(f"K={pipeline_result.k}  silhouette {({k: round(v, 3) for k, v in pipeline_result.silhouette_by_k.items()})}")
+    print(f"purity vs hidden family {purity(pipeline_result.labels, truth):.4f}  sizes {pipeline_result.sizes()}")
+    print(f"classifier: {m['n_grid_candidates']} grid candidates × {config.cv_folds} folds, best {clf.params}; "
+          f"accuracy {m['accuracy_mean']:.4f} ± {m['accuracy_std']:.4f} over {m['n_accuracy_repeats']} splits "
+          f"(paper 0.976 ± 0.0094), held-out test {m['heldout_test_accuracy']:.3f}  "
+          f"[{time.perf_counter() - t:.1f} s]")
 
 
 if __name__ == "__main__":

@@ -7,8 +7,8 @@ weather look-up after every transition, arrival/box/1000-point endings) with the
   parallel); samples/s counts everything — rollouts, discriminator, rewards, GAE, critic and the TRPO step
   (D warm-up off, so every timed iteration takes a TRPO step). The first iteration is a warm-up.
 * imitation: ``imitation.algorithms.adversarial.gail.GAIL`` with an sb3-contrib ``TRPO`` generator, the same
-  environment wrapped as a gymnasium env (one episode per env, ``DummyVecEnv`` of ``--n-gym-envs``), budget
-  ``--budget`` env steps (default one paper batch, 50,000).
+  environment as a gymnasium env (one episode per env, written in numpy because torch at N=1 is slower per
+  step; ``DummyVecEnv`` of ``--n-gym-envs``), budget ``--budget`` env steps (default one paper batch, 50,000).
 
     .venv/bin/python bench/gail_throughput.py [--iterations 6] [--budget 50000] [--skip-imitation]
 
@@ -25,7 +25,7 @@ import torch
 
 from pipeline.gail.bc import fit_bc, new_policy
 from pipeline.gail.config import GailConfig
-from pipeline.gail.env import RUNNING, TrajectoryEnv
+from pipeline.gail.env import EARTH_RADIUS_M
 from pipeline.gail.expert import expert_from_enriched
 from pipeline.gail.toyworld import toy_cube, toy_flights, toy_route
 from pipeline.gail.trainer import train_gail
@@ -45,8 +45,7 @@ def bench_ours(expert, weather, route, iterations: int) -> float:
            torch.Generator().manual_seed(0))
     res = train_gail(expert, weather, route, pol, cfg, seed=0, n_iterations=iterations)
     timed = res.history[1:]
-    wall = sum(r["samples_per_s"] ** -1 if False else cfg.steps_per_iteration * cfg.n_envs / r["time/samples_per_s"]
-               for r in timed)
+    wall = sum(cfg.steps_per_iteration * cfg.n_envs / r["time/samples_per_s"] for r in timed)
     sps = len(timed) * cfg.steps_per_iteration * cfg.n_envs / wall
     parts = {k: np.mean([r[k] for r in timed]) for k in timed[0] if k.startswith("time/") and k.endswith("_s")}
     print(f"ours: {sps:,.0f} samples/s over {len(timed)} timed iterations of {cfg.steps_per_iteration * cfg.n_envs:,}"
@@ -54,7 +53,7 @@ def bench_ours(expert, weather, route, iterations: int) -> float:
     return sps
 
 
-def bench_imitation(expert, weather, route, budget: int, n_envs: int) -> float:
+def bench_imitation(expert, weather_cube, route, budget: int, n_envs: int) -> float:
     import gymnasium as gym
     from imitation.algorithms.adversarial.gail import GAIL
     from imitation.data import types
@@ -68,26 +67,41 @@ def bench_imitation(expert, weather, route, budget: int, n_envs: int) -> float:
     obs_mean, obs_std = pol.obs_norm.mean.numpy(), pol.obs_norm.std.numpy()
     act_mean, act_std = pol.act_norm.mean.numpy(), pol.act_norm.std.numpy()
 
+    cube = weather_cube
+    dest = route.destination
+    ends = expert.offsets[1:] - 1
+
     class GymTrajectoryEnv(gym.Env):
-        """One episode of the same torch environment; normalised observations and actions."""
+        """The same environment for one episode, in numpy (cheaper per step than torch at N=1): same
+        random starts, transition, ``WeatherCube.sample(clamp=True)`` look-up and endings."""
 
         def __init__(self, seed):
-            self.env = TrajectoryEnv(expert, weather, route, 1, cfg.max_points, False, torch.Generator().manual_seed(seed))
+            self.rng = np.random.default_rng(seed)
             d = expert.observations(False).shape[1]
             self.observation_space = gym.spaces.Box(-np.inf, np.inf, (d,), np.float32)
             self.action_space = gym.spaces.Box(-10.0, 10.0, (3,), np.float32)
 
-        def _obs(self, o):
-            return ((o.numpy()[0] - obs_mean) / obs_std).astype(np.float32)
+        def _obs(self):
+            w = cube.sample_matrix(self.lon, self.lat, self.alt, self.t, clamp=True)[0]
+            raw = np.r_[self.lon, self.lat, self.alt, self.elapsed, w]
+            return ((raw - obs_mean) / obs_std).astype(np.float32)
 
         def reset(self, *, seed=None, options=None):
-            return self._obs(self.env.state.obs), {}
+            f = self.rng.integers(expert.n_flights)
+            i = expert.offsets[f] + self.rng.integers(ends[f] - expert.offsets[f])
+            self.lon, self.lat, self.alt = expert.lon_deg[i], expert.lat_deg[i], expert.alt_m[i]
+            self.t, self.elapsed, self.n = expert.time_s[i], expert.elapsed_s[i], 1
+            return self._obs(), {}
 
         def step(self, action):
-            raw = torch.as_tensor(np.asarray(action, np.float32) * act_std + act_mean).reshape(1, 3)
-            res = self.env.step(raw)
-            out = int(res.outcome[0])
-            return self._obs(res.final_obs), 0.0, out in (1, 2), out == 3, {}
+            a = np.asarray(action, np.float64) * act_std + act_mean
+            self.lon, self.lat, self.alt = self.lon + a[0], self.lat + a[1], self.alt + a[2]
+            self.t, self.elapsed, self.n = self.t + route.dt_s, self.elapsed + route.dt_s, self.n + 1
+            p1, p2 = np.deg2rad(self.lat), np.deg2rad(dest.lat_deg)
+            h = np.sin((p2 - p1) / 2) ** 2 + np.cos(p1) * np.cos(p2) * np.sin(np.deg2rad(dest.lon_deg - self.lon) / 2) ** 2
+            reached = 2 * EARTH_RADIUS_M * np.arcsin(np.sqrt(min(h, 1.0))) <= route.arrival_radius_m
+            left = not route.bbox.contains(self.lon, self.lat)
+            return self._obs(), 0.0, bool(reached or left), self.n >= cfg.max_points, {}
 
     venv = DummyVecEnv([lambda s=s: GymTrajectoryEnv(s) for s in range(n_envs)])
     obs = (expert.observations(False) - obs_mean) / obs_std
@@ -133,7 +147,7 @@ def main() -> None:
     ours = bench_ours(expert, weather, route, args.iterations)
     if args.skip_imitation:
         return
-    base = bench_imitation(expert, TorchWeather(cube), route, args.budget, args.n_gym_envs)
+    base = bench_imitation(expert, cube, route, args.budget, args.n_gym_envs)
     print(f"ratio ours / imitation: {ours / base:,.1f}x   (targets: >= 40x and >= 150,000 samples/s)")
 
 

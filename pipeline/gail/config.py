@@ -13,6 +13,13 @@ iteration count but uses ``d_epochs=1`` over ``d_samples_per_epoch`` = 20,000 po
 minibatches of 4,000 (5 Adam steps per iteration, 7,500 over a run): the discriminator sees every part of the
 state space each iteration without out-running the policy. Set ``d_epochs=100, d_samples_per_epoch=0`` for the
 literal reading (0 = the whole batch).
+
+Expert action noise: the demonstrations are (nearly) deterministic in the state, while the policy is a Gaussian
+with a *fixed* std. Without care D separates the two by the policy's noise alone, its accuracy climbs to 1
+whatever the policy's mean does, and the reward saturates (observed on the test world). With
+``d_expert_action_noise`` D sees expert actions plus the same N(0, σ²) (normalised units) the policy adds, so
+both sides carry identical noise, the pair distributions coincide exactly when the policy's mean equals the
+expert's action, and D's accuracy can return to chance (instance noise, matched to the policy).
 """
 
 from __future__ import annotations
@@ -61,6 +68,8 @@ class GailConfig:
     """Policy pairs (and as many expert pairs) per D epoch; 0 = the whole batch."""
     d_minibatch_size: int = 4000
     """Policy pairs per D minibatch (each paired with as many expert pairs)."""
+    d_expert_action_noise: bool = True
+    """Add the policy's own fixed Gaussian noise to expert actions shown to D (see the module docstring)."""
     d_warmup_iterations: int = 10
     """First iterations that train only D and the critic, so the BC warm start is not moved by a random D."""
     reward_clip: float = 5.0

@@ -13,7 +13,15 @@ import numpy as np
 import torch
 
 from pipeline.config import RouteConfig
-from pipeline.gail.env import LEFT_BOX, OUTCOME_NAMES, REACHED, RUNNING, TRUNCATED, build_obs, outcome_after_step
+from pipeline.gail.env import (
+    LEFT_BOX,
+    OUTCOME_NAMES,
+    REACHED,
+    RUNNING,
+    TRUNCATED,
+    build_obs,
+    outcome_after_step,
+)
 from pipeline.gail.networks import GaussianPolicy
 from pipeline.gail.weather_torch import TorchWeather
 

@@ -149,7 +149,10 @@ def train_gail(expert: ExpertSet, weather: TorchWeather, route: RouteConfig, pol
             for i in range(0, per_epoch, cfg.d_minibatch_size):
                 pi = perm[i:i + cfg.d_minibatch_size]
                 ei = torch.randint(0, n_exp, (pi.numel(),), generator=gen, device=device)
-                le = disc.logit_expert_is_high(exp_obs[ei], exp_act_n[ei])
+                ea = exp_act_n[ei]
+                if cfg.d_expert_action_noise:
+                    ea = ea + torch.exp(policy.log_std) * torch.randn(ea.shape, generator=gen, device=device)
+                le = disc.logit_expert_is_high(exp_obs[ei], ea)
                 lp = disc.logit_expert_is_high(obs_f[pi], act_f[pi])
                 loss = 0.5 * (F.binary_cross_entropy_with_logits(le, torch.ones_like(le))
                               + F.binary_cross_entropy_with_logits(lp, torch.zeros_like(lp)))

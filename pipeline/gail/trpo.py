@@ -4,8 +4,8 @@ Natural gradient by conjugate gradient on damped Fisher-vector products, step sc
 backtracking line search that accepts only when the mean KL is within δ *and* the surrogate improves by at
 least a fraction of its linear prediction; otherwise the parameters are restored (the pitfalls of
 modular_rl #29 and tianshou #1287 in the notes). With a fixed log std σ the KL between two policies is
-Σ (μ_old − μ)² / 2σ², so the Fisher matrix is Jᵀ J / σ² with J = ∂μ/∂θ: one forward-mode JVP and one
-reverse-mode VJP per product, on a random subsample of the batch (Ho & Ermon use 10 %).
+Σ (μ_old − μ)² / 2σ², so the Fisher matrix is Jᵀ J / σ² with J = ∂μ/∂θ: one tangent pass and one
+back-propagation per product, on a random subsample of the batch (Ho & Ermon use 10 %).
 """
 
 from __future__ import annotations
@@ -13,7 +13,8 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import torch
-from torch.func import functional_call, jvp
+import torch.nn.functional as F
+from torch import nn
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
 from pipeline.gail.networks import GaussianPolicy
@@ -45,24 +46,40 @@ def mean_kl(policy: GaussianPolicy, obs_n: torch.Tensor, old_mean_n: torch.Tenso
     return ((old_mean_n - mu) ** 2).sum(-1).mean() / (2 * torch.exp(2 * policy.log_std))
 
 
-def _fisher_vector_product(policy: GaussianPolicy, obs_n: torch.Tensor, damping: float):
-    names = [n for n, _ in policy.net.named_parameters()]
-    params = [p.detach() for _, p in policy.net.named_parameters()]
-    shapes = [p.shape for p in params]
-    sizes = [p.numel() for p in params]
-    inv_var = float(torch.exp(-2 * policy.log_std))
-    mu = policy.net(obs_n)  # graph kept for the VJPs
-    n = obs_n.shape[0]
+def fisher_vector_product(policy: GaussianPolicy, obs_n: torch.Tensor, damping: float):
+    """v ↦ (Jᵀ J / σ² n + damping·I) v for the tanh MLP ``policy.net`` at its current parameters.
 
-    def mu_of(*ps):
-        return functional_call(policy.net, dict(zip(names, ps, strict=True)), (obs_n,))
+    Forward-mode tangent then back-propagation by hand through the cached activations: four
+    hidden-width GEMMs per product (about four forward passes), no autograd graph.
+    """
+    linears = [m for m in policy.net if isinstance(m, nn.Linear)]
+    with torch.no_grad():
+        acts = [obs_n]
+        for lin in linears[:-1]:
+            acts.append(torch.tanh(F.linear(acts[-1], lin.weight, lin.bias)))
+        slopes = [1 - a * a for a in acts[1:]]
+    scale = float(torch.exp(-2 * policy.log_std)) / obs_n.shape[0]
+    sizes = [n for lin in linears for n in (lin.weight.numel(), lin.bias.numel())]
 
+    @torch.no_grad()
     def fvp(v: torch.Tensor) -> torch.Tensor:
-        tangents = tuple(t.reshape(s) for t, s in zip(torch.split(v, sizes), shapes, strict=True))
-        _, jv = jvp(mu_of, tuple(params), tangents)
-        g = torch.autograd.grad(mu, list(policy.net.parameters()), grad_outputs=jv * (inv_var / n),
-                                retain_graph=True)
-        return torch.cat([x.reshape(-1) for x in g]) + damping * v
+        parts = torch.split(v, sizes)
+        dws = [parts[2 * i].view_as(lin.weight) for i, lin in enumerate(linears)]
+        dbs = [parts[2 * i + 1] for i in range(len(linears))]
+        dh = None
+        for i, lin in enumerate(linears):  # tangent of the pre-activations
+            dz = torch.addmm(dbs[i], acts[i], dws[i].T)
+            if dh is not None:
+                dz = dz.addmm_(dh, lin.weight.T)
+            if i < len(linears) - 1:
+                dh = dz * slopes[i]
+        g = dz * scale
+        out: list[torch.Tensor] = []
+        for i in range(len(linears) - 1, -1, -1):  # Jᵀ of the output tangent
+            out = [(g.T @ acts[i]).reshape(-1), g.sum(0)] + out
+            if i > 0:
+                g = (g @ linears[i].weight) * slopes[i - 1]
+        return torch.cat(out) + damping * v
 
     return fvp
 
@@ -83,13 +100,12 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
         var = torch.exp(2 * policy.log_std)
         old_logp = (-0.5 * (act_n - old_mean) ** 2 / var).sum(-1)
 
-    def surrogate() -> torch.Tensor:
-        mu = policy.net(obs_n)
+    def surrogate(mu: torch.Tensor) -> torch.Tensor:
         logp = (-0.5 * (act_n - mu) ** 2 / var).sum(-1)
         return (torch.exp(logp - old_logp) * advantages).mean()
 
     # ---- gradient of the surrogate ----
-    surr0 = surrogate()
+    surr0 = surrogate(policy.net(obs_n))
     g = torch.cat([x.reshape(-1) for x in torch.autograd.grad(surr0, params)])
     surr0 = float(surr0.detach())
     theta0 = parameters_to_vector(params).detach().clone()
@@ -105,7 +121,7 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
         obs_sub = obs_n[sub.to(obs_n.device)]
     else:
         obs_sub = obs_n
-    fvp = _fisher_vector_product(policy, obs_sub, cg_damping)
+    fvp = fisher_vector_product(policy, obs_sub, cg_damping)
     step_dir = conjugate_gradient(fvp, g, cg_iters)
     shs = float(step_dir @ fvp(step_dir))
     if not (shs > 0 and torch.isfinite(step_dir).all()):
@@ -118,8 +134,9 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
     with torch.no_grad():
         for _ in range(line_search_steps):
             vector_to_parameters(theta0 + frac * full_step, params)
-            kl = float(mean_kl(policy, obs_n, old_mean))
-            gain = float(surrogate()) - surr0
+            mu = policy.net(obs_n)  # one forward gives both the KL and the surrogate
+            kl = float(((old_mean - mu) ** 2).sum(-1).mean() / (2 * var))
+            gain = float(surrogate(mu)) - surr0
             if kl <= max_kl and gain > 0 and gain > accept_ratio * frac * expected:
                 return {"kl": kl, "surrogate_gain": gain, "expected_gain": expected, "step_fraction": frac,
                         "line_search_ok": 1.0}

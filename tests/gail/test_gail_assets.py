@@ -8,8 +8,14 @@ import torch
 import yaml
 
 from assets.partitions import CLUSTERS
-from assets.training import bc_cluster_policy, bc_one_policy, cluster_policy, cluster_policy_reaches_destination, \
-    one_policy, one_policy_reaches_destination
+from assets.training import (
+    bc_cluster_policy,
+    bc_one_policy,
+    cluster_policy,
+    cluster_policy_reaches_destination,
+    one_policy,
+    one_policy_reaches_destination,
+)
 from pipeline.airports import airport
 from pipeline.gail.policy_io import load_policy
 from pipeline.gail.rollout import StartBatch, rollout

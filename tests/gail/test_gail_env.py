@@ -2,11 +2,19 @@ import numpy as np
 import pytest
 import torch
 
+from pipeline.gail.bc import new_policy
 from pipeline.gail.config import GailConfig
-from pipeline.gail.env import LEFT_BOX, REACHED, RUNNING, TRUNCATED, TrajectoryEnv, haversine_m, outcome_after_step
+from pipeline.gail.env import (
+    LEFT_BOX,
+    REACHED,
+    RUNNING,
+    TRUNCATED,
+    TrajectoryEnv,
+    haversine_m,
+    outcome_after_step,
+)
 from pipeline.gail.expert import ExpertDataError, expert_from_enriched, obs_names
 from pipeline.gail.policy_io import load_policy, save_policy
-from pipeline.gail.bc import new_policy
 from pipeline.gail.rollout import StartBatch, rollout
 from pipeline.weather.cube import NOAA_FEATURES
 

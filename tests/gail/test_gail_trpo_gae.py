@@ -78,3 +78,19 @@ def test_gae_hand_computed_with_truncated_and_terminated_episodes():
     expect = torch.tensor([a0, a1]).T
     torch.testing.assert_close(adv, expect)
     torch.testing.assert_close(ret, expect + v)
+
+
+def test_fisher_vector_product_equals_autograd_hessian_of_kl():
+    from pipeline.gail.trpo import fisher_vector_product
+
+    pol, obs, _, _ = _policy_and_batch(n=64)
+    obs_n = pol.obs_norm(obs)
+    with torch.no_grad():
+        old = pol.net(obs_n)
+    params = list(pol.net.parameters())
+    v = torch.randn(sum(p.numel() for p in params), generator=torch.Generator().manual_seed(2))
+    kl = mean_kl(pol, obs_n, old)
+    grads = torch.autograd.grad(kl, params, create_graph=True)
+    hv = torch.autograd.grad(torch.cat([g.reshape(-1) for g in grads]) @ v, params)
+    expect = torch.cat([h.reshape(-1) for h in hv]) + 0.1 * v
+    torch.testing.assert_close(fisher_vector_product(pol, obs_n, 0.1)(v), expect, rtol=1e-4, atol=1e-6)
