@@ -16,6 +16,7 @@ zone; default: a temporary directory).
 from __future__ import annotations
 
 import argparse
+import os
 import resource
 import tempfile
 import time
@@ -34,6 +35,12 @@ def _naive_resample(points: pd.DataFrame, dt_s: float) -> pd.DataFrame:
         r = g.reindex(g.index.union(grid)).interpolate("index").loc[grid]
         out.append(r.assign(flight_id=fid))
     return pd.concat(out)
+
+
+def _cpu_s() -> float:
+    """CPU seconds of this process and its (GRIB decoding) children: comparable across loaded machines."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def _stage_times(result) -> dict[str, float]:
@@ -74,10 +81,12 @@ def main() -> None:
     # ---- the six assets through Dagster ----------------------------------------------------------------
     assets = [landing_inventory, ingest.surveillance_points, ingest.flights, ingest.trajectories,
               ingest.metar_observations, ingest.gfs_fields, ingest.enriched_trajectories]
+    cpu0 = _cpu_s()
     t = time.perf_counter()
     result = dg.materialize(assets, partition_key=f"{month}-01", resources={
         "lake": DataLakeResource(root=str(root)), "settings": SettingsResource(preset="paper")})
     total = time.perf_counter() - t
+    cpu_assets = _cpu_s() - cpu0
     assert result.success
     steps = _stage_times(result)
     rss_assets = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -111,9 +120,9 @@ def main() -> None:
     t = time.perf_counter()
     enriched, _ = enrich_trajectories(traj, cube, obs, routes, month)
     t_enrich = time.perf_counter() - t
-    from pipeline.weather.isa import pressure_hpa_from_alt_m
-
     import xarray as xr
+
+    from pipeline.weather.isa import pressure_hpa_from_alt_m
 
     ds = cube.to_xarray()
     p = np.clip(pressure_hpa_from_alt_m(traj["alt_m"].to_numpy()), cube.level_hpa[0], cube.level_hpa[-1])
@@ -146,6 +155,8 @@ def main() -> None:
     for k, v in sorted(steps.items(), key=lambda kv: -kv[1]):
         print(f"  {k:24s} {v:7.2f} s")
     print(f"  {'total wall time':24s} {total:7.2f} s   (target ≤ 60 s)")
+    print(f"  {'total CPU time':24s} {cpu_assets:7.2f} s   (self + GRIB worker processes; load average now "
+          f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
     print(f"\npeak RSS: before {rss_before:,.0f} MiB, after the assets {rss_assets:,.0f} MiB, overall {rss_peak:,.0f} MiB"
           f" (target ≤ 2048 MiB)")
 

@@ -145,6 +145,17 @@ def _epoch_seconds(s: pd.Series) -> tuple[np.ndarray, np.ndarray]:
     return t, np.zeros(len(s), dtype=bool)
 
 
+def _clean_text(s: pd.Series, lower: bool) -> np.ndarray:
+    """Stripped (and lower-cased) text, "" where missing; done on the few distinct values, not every row."""
+    cat = s.astype("category")
+    cats = cat.cat.categories.astype(str).str.strip()
+    values = np.asarray(cats.str.lower() if lower else cats, dtype=object)
+    codes = cat.cat.codes.to_numpy()
+    if values.size == 0:
+        return np.full(len(s), "", dtype=object)
+    return np.where(codes >= 0, values[np.maximum(codes, 0)], "").astype(object)
+
+
 def _bool_column(s: pd.Series) -> tuple[np.ndarray, np.ndarray]:
     if pd.api.types.is_bool_dtype(s):
         return s.fillna(False).to_numpy(dtype=bool), np.zeros(len(s), dtype=bool)
@@ -168,12 +179,7 @@ def to_canonical(raw: pd.DataFrame, layout: Layout, path: Path, cfg: IngestConfi
         pos_t, _ = _epoch_seconds(raw[src["pos_time_s"]])
         out["time_s"] = np.where(np.isfinite(pos_t), pos_t, out["time_s"])
     for col in ("icao24", "callsign"):
-        if src[col] in raw:
-            s = raw[src[col]]
-            out[col] = np.where(s.isna(), "", s.astype(str).str.strip().str.lower() if col == "icao24"
-                                else s.astype(str).str.strip()).astype(object)
-        else:
-            out[col] = np.full(n, "", dtype=object)
+        out[col] = _clean_text(raw[src[col]], lower=col == "icao24") if src[col] in raw else np.full(n, "", dtype=object)
     for col in _NUMERIC:
         if src[col] in raw:
             s = raw[src[col]]
@@ -235,15 +241,22 @@ def read_radar_files(paths: list[Path], cfg: IngestConfig | None = None, where: 
         frames.append(df)
     points = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=CANONICAL_COLUMNS)
     points = points.sort_values(["icao24", "time_s"], kind="stable", ignore_index=True)
-    dup = points.duplicated(keep="first").to_numpy()
-    if dup.any():
-        reasons["exact_duplicate"] += int(dup.sum())
-        points = points.loc[~dup]
+    # Rows sharing (icao24, time_s) are adjacent now; only those can be duplicates of each other.
+    icao, t = points["icao24"].to_numpy(), points["time_s"].to_numpy()
+    same_as_prev = np.zeros(len(points), dtype=bool)
+    if len(points) > 1:
+        same_as_prev[1:] = (icao[1:] == icao[:-1]) & (t[1:] == t[:-1])
+    in_group = same_as_prev.copy()
+    in_group[:-1] |= same_as_prev[1:]
+    exact = np.zeros(len(points), dtype=bool)
+    if in_group.any():
+        exact[np.flatnonzero(in_group)] = points.loc[in_group].duplicated(keep="first").to_numpy()
     # Two different reports for one aircraft at one instant cannot both be right; keep the first.
-    dup_t = points.duplicated(subset=["icao24", "time_s"], keep="first").to_numpy()
-    if dup_t.any():
-        reasons["duplicate_time"] += int(dup_t.sum())
-        points = points.loc[~dup_t]
-    points = points.reset_index(drop=True)
+    conflicting = same_as_prev & ~exact
+    if exact.any():
+        reasons["exact_duplicate"] += int(exact.sum())
+    if conflicting.any():
+        reasons["duplicate_time"] += int(conflicting.sum())
+    points = points.loc[~same_as_prev].reset_index(drop=True)
     points["on_ground"] = points["on_ground"].astype(bool)
     return RadarRead(points=points, rows_in=rows_in, rejections=reasons, files=files)
