@@ -24,6 +24,10 @@ FLIGHT_POINT_COLUMNS = ("flight_id", "route", "icao24", "callsign", "time_s", "l
                         "gs_mps", "track_deg", "vrate_mps")
 
 
+SUMMARY_COLUMNS = ("flight_id", "icao24", "callsign", "t_first_s", "t_last_s", "n_points", "departure_icao",
+                   "arrival_icao", "route", "status")
+
+
 @dataclass
 class FlightSelection:
     points: pd.DataFrame
@@ -87,7 +91,8 @@ def select_route_flights(points: pd.DataFrame, routes: list[RouteConfig], cfg: I
     if seg.empty:
         empty = pd.DataFrame({c: pd.Series(dtype=object if c in ("flight_id", "route", "icao24", "callsign")
                                            else np.float64) for c in FLIGHT_POINT_COLUMNS})
-        return FlightSelection(empty, pd.DataFrame(columns=["flight_id", "status"]), reasons)
+        summary = pd.DataFrame({c: pd.Series(dtype=object) for c in SUMMARY_COLUMNS})
+        return FlightSelection(empty, summary, reasons)
     sid = seg["segment"].to_numpy()
     first = np.flatnonzero(group_starts(sid))
     last = np.append(first[1:] - 1, len(sid) - 1)
@@ -146,6 +151,7 @@ def select_route_flights(points: pd.DataFrame, routes: list[RouteConfig], cfg: I
     status[status == ""] = "kept"
     summary["route"] = route_of
     summary["status"] = status
+    summary = summary[list(SUMMARY_COLUMNS)]
     reasons.update(s for s in status if s != "kept")
 
     kept = np.flatnonzero(status == "kept")

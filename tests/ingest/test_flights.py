@@ -85,3 +85,10 @@ def test_any_origin_route_keeps_arrivals_that_cross_the_box_from_their_first_poi
     kept_pts = sel.points
     assert kept_pts["lat_deg"].max() <= 41.4  # starts at the first point inside the box
     assert np.isclose(kept_pts["lat_deg"].iloc[-1], LEMD.lat_deg)
+
+
+def test_no_airborne_points_gives_empty_tables_with_the_columns():
+    ground = lebl_lemd_track(icao24="00000c").assign(onground=True)
+    sel = select_route_flights(canonical(ground), [ROUTE], CFG)
+    assert sel.points.empty and sel.summary.empty
+    assert "status" in sel.summary and "route" in sel.summary and "alt_m" in sel.points

@@ -232,3 +232,12 @@ def test_projected_lambert_grid_is_regridded_onto_regular_lat_lon(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["nam.t00z.awphys00.tm00.grib2"]
     with pytest.raises(GribFileError, match="projected grid does not cover"):
         build_weather_cube([path], BoundingBox(-2.0, 12.0, 39.5, 41.5))
+
+
+def test_a_month_without_route_flights_gives_empty_enriched_tables(gfs_cube):
+    from pipeline.ingest.resample import resample_flights
+
+    empty = resample_flights(pd.DataFrame(columns=["flight_id", "route", "time_s", "lon_deg", "lat_deg", "alt_m"]), {})
+    enriched, per_flight = enrich_trajectories(empty, gfs_cube.cube, _metar([T_APRIL]), [ROUTE], "2016-04")
+    assert enriched.empty and per_flight.empty
+    assert "t_k" in enriched and "metar_gust_kt" in enriched and "metar_wind_is_vrb" in per_flight
