@@ -20,7 +20,6 @@ from pathlib import Path
 from pipeline.lake import DataLake, partition_key_of_month
 
 DEFINITIONS_MODULE = "assets.definitions"
-RUN_CONFIG = Path(__file__).with_name("run_config") / "in_process.yaml"
 
 
 def ensure_dagster_home(path: Path) -> Path:
@@ -44,7 +43,7 @@ def generate_default_world(data_root: Path, preset: str) -> None:
 
 
 def dagster_job(job: str, env: dict, tags: dict | None = None) -> None:
-    cmd = ["dagster", "job", "execute", "-m", DEFINITIONS_MODULE, "-j", job, "-c", str(RUN_CONFIG)]
+    cmd = ["dagster", "job", "execute", "-m", DEFINITIONS_MODULE, "-j", job]  # in-process executor (definitions)
     if tags:
         cmd += ["--tags", json.dumps(tags)]
     t0 = time.monotonic()

@@ -70,46 +70,60 @@ def write_gfs_grib2(
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
 
-    def message(fout, sample, codes, level_type, level, values2d):
+    # One template per level type with the grid, centre, times and packing set once; every message is a
+    # clone of it (building each message from the eccodes sample dominated the synthetic world's run time).
+    templates = {}
+    for sample, level_type in (("regular_ll_sfc_grib2", "surface"), ("regular_ll_pl_grib2", "isobaricInhPa")):
+        h = ec.codes_grib_new_from_samples(sample)
+        _set_grid(ec, h, lats, lons)
+        for key, value in (
+            ("centre", "kwbc"),
+            ("generatingProcessIdentifier", 96),
+            ("dataDate", int(reference_time.strftime("%Y%m%d"))),
+            ("dataTime", int(reference_time.strftime("%H%M"))),
+            ("significanceOfReferenceTime", 1),
+            ("typeOfGeneratingProcess", 2),
+            ("indicatorOfUnitOfTimeRange", 1),
+            ("forecastTime", int(step_h)),
+            ("typeOfLevel", level_type),
+            ("packingType", "grid_simple"),
+            ("bitsPerValue", int(bits_per_value)),
+        ):
+            ec.codes_set(h, key, value)
+        templates[level_type] = h
+
+    def message(fout, codes, level_type, level, values2d):
         if values2d.shape != (lats.size, lons.size):
             raise ValueError(f"field shape {values2d.shape} != (lat {lats.size}, lon {lons.size})")
-        h = ec.codes_grib_new_from_samples(sample)
+        h = ec.codes_clone(templates[level_type])
         try:
-            _set_grid(ec, h, lats, lons)
-            ec.codes_set(h, "centre", "kwbc")
-            ec.codes_set(h, "generatingProcessIdentifier", 96)
-            ec.codes_set(h, "dataDate", int(reference_time.strftime("%Y%m%d")))
-            ec.codes_set(h, "dataTime", int(reference_time.strftime("%H%M")))
-            ec.codes_set(h, "significanceOfReferenceTime", 1)
-            ec.codes_set(h, "typeOfGeneratingProcess", 2)
-            ec.codes_set(h, "indicatorOfUnitOfTimeRange", 1)
-            ec.codes_set(h, "forecastTime", int(step_h))
             disc, cat, num = codes
             ec.codes_set(h, "discipline", disc)
             ec.codes_set(h, "parameterCategory", cat)
             ec.codes_set(h, "parameterNumber", num)
-            ec.codes_set(h, "typeOfLevel", level_type)
             if level is not None:
                 ec.codes_set(h, "level", int(level))
-            ec.codes_set(h, "packingType", "grid_simple")
-            ec.codes_set(h, "bitsPerValue", int(bits_per_value))
             ec.codes_set_values(h, np.asarray(values2d, dtype=np.float64).ravel())  # north row first
             ec.codes_write(h, fout)
         finally:
             ec.codes_release(h)
 
     tmp = path.with_suffix(path.suffix + ".tmp")
-    with open(tmp, "wb") as fout:
-        for name in ("sp", "gust"):
-            if name in surface:
-                message(fout, "regular_ll_sfc_grib2", SURFACE_CODES[name], "surface", None, np.asarray(surface[name]))
-        for name in ("t", "r", "u", "v"):
-            if name not in isobaric:
-                continue
-            field3d = np.asarray(isobaric[name])
-            if field3d.shape[0] != levels.size:
-                raise ValueError(f"isobaric {name!r} has {field3d.shape[0]} levels, expected {levels.size}")
-            for k, lev in enumerate(levels):
-                message(fout, "regular_ll_pl_grib2", ISOBARIC_CODES[name], "isobaricInhPa", lev, field3d[k])
+    try:
+        with open(tmp, "wb") as fout:
+            for name in ("sp", "gust"):
+                if name in surface:
+                    message(fout, SURFACE_CODES[name], "surface", None, np.asarray(surface[name]))
+            for name in ("t", "r", "u", "v"):
+                if name not in isobaric:
+                    continue
+                field3d = np.asarray(isobaric[name])
+                if field3d.shape[0] != levels.size:
+                    raise ValueError(f"isobaric {name!r} has {field3d.shape[0]} levels, expected {levels.size}")
+                for k, lev in enumerate(levels):
+                    message(fout, ISOBARIC_CODES[name], "isobaricInhPa", lev, field3d[k])
+    finally:
+        for h in templates.values():
+            ec.codes_release(h)
     tmp.replace(path)
     return path
