@@ -5,7 +5,7 @@ full-resolution standardised series. The pipeline's configured path (``ClusterCo
 every ``dtw_stride``-th point) is timed end to end, and its clusters are compared with the clusters of
 the full-resolution matrix by the adjusted Rand index (target ≥ 0.99), and with the hidden family.
 
-    .venv/bin/python bench/clustering.py                 # 528 flights, ~700 points, strides 4 (+ 2, 3)
+    .venv/bin/python bench/clustering.py                 # 528 flights, ~700 points, stride 6 (+ 2, 3)
     .venv/bin/python bench/clustering.py --n-flights 120 # quicker look
     .venv/bin/python bench/clustering.py --world DATA_ROOT # an ingested synthetic world (paper month):
         # python -m pipeline.synth --out DATA_ROOT, then materialise the ingest assets for 2016-04
