@@ -224,6 +224,7 @@ def train_gail(expert: ExpertSet, weather: TorchWeather, route: RouteConfig, pol
             "policy/kl": trpo["kl"],
             "policy/surrogate_gain": trpo["surrogate_gain"],
             "policy/line_search_ok": trpo["line_search_ok"],
+            "policy/step_fraction": trpo.get("step_fraction", 0.0),
             "critic/loss": sum(v_losses) / max(len(v_losses), 1),
             "reward/mean": float(rewards.mean()),
             "episodes/finished": n_done,

@@ -94,18 +94,18 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
     ``line_search_ok`` (1/0).
     """
     params = list(policy.net.parameters())
-    with torch.no_grad():
-        obs_n = policy.obs_norm(obs)
-        old_mean = policy.net(obs_n)
-        var = torch.exp(2 * policy.log_std)
-        old_logp = (-0.5 * (act_n - old_mean) ** 2 / var).sum(-1)
+    obs_n = policy.obs_norm(obs).detach()
+    mu0 = policy.net(obs_n)  # one forward serves as π_old and as the graph of the surrogate's gradient
+    old_mean = mu0.detach()
+    var = torch.exp(2 * policy.log_std).detach()
+    old_logp = (-0.5 * (act_n - old_mean) ** 2 / var).sum(-1)
 
     def surrogate(mu: torch.Tensor) -> torch.Tensor:
         logp = (-0.5 * (act_n - mu) ** 2 / var).sum(-1)
         return (torch.exp(logp - old_logp) * advantages).mean()
 
     # ---- gradient of the surrogate ----
-    surr0 = surrogate(policy.net(obs_n))
+    surr0 = surrogate(mu0)
     g = torch.cat([x.reshape(-1) for x in torch.autograd.grad(surr0, params)])
     surr0 = float(surr0.detach())
     theta0 = parameters_to_vector(params).detach().clone()
