@@ -162,21 +162,30 @@ def metar_observations(context: dg.AssetExecutionContext, lake: DataLakeResource
         "unparseable": dg.MetadataValue.json(bad[:200])})
 
 
+class GfsFieldsConfig(dg.Config):
+    """Run configuration of ``gfs_fields``."""
+
+    grib_reader: str = ""
+    """``cfgrib`` or ``eccodes`` (fast direct decoding of regular lat/lon GRIB2); empty: the preset's choice."""
+
+
 @dg.asset(
     partitions_def=MONTHS, group_name=GROUP, backfill_policy=SINGLE_RUN, code_version="1", deps=[landing_inventory],
     description="The month's GFS GRIB2 files (cfgrib per level type, no index files) cut to the routes' area and "
     "stacked into a WeatherCube: t, r, u, v on pressure levels and sp, gust on the surface (paper §5.1).",
 )
-def gfs_fields(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource) -> dg.MaterializeResult:
+def gfs_fields(context: dg.AssetExecutionContext, config: GfsFieldsConfig, lake: DataLakeResource,
+               settings: SettingsResource) -> dg.MaterializeResult:
     dl, cfg = lake.lake(), _cfg(settings)
+    reader = config.grib_reader or cfg.grib_reader
     area = routes_area([r.bbox for r in load_routes(dl.routes_path)])
     summary = {}
     for month in _months(context):
         built = build_weather_cube(dl.gfs_files(month), area, cfg.regrid_step_deg, where=str(dl.gfs_dir(month)),
-                                   margin_deg=cfg.grid_margin_deg, workers=cfg.grib_workers)
+                                   margin_deg=cfg.grid_margin_deg, workers=cfg.grib_workers, reader=reader)
         built.cube.save(dl.table_path("gfs_fields", month, "nc"))
         c = built.cube
-        summary[month] = {"files": len(built.files), **dict(built.counts),
+        summary[month] = {"files": len(built.files), "reader": reader, **dict(built.counts),
                           "shape_t_level_lat_lon": [c.time_s.size, c.level_hpa.size, c.lat_deg.size, c.lon_deg.size]}
     return dg.MaterializeResult(metadata={
         "months": dg.MetadataValue.json(summary), "area": dg.MetadataValue.json(area.__dict__)})

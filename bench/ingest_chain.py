@@ -81,14 +81,15 @@ def main() -> None:
     # ---- the six assets through Dagster ----------------------------------------------------------------
     assets = [landing_inventory, ingest.surveillance_points, ingest.flights, ingest.trajectories,
               ingest.metar_observations, ingest.gfs_fields, ingest.enriched_trajectories]
-    cpu0 = _cpu_s()
-    t = time.perf_counter()
-    result = dg.materialize(assets, partition_key=f"{month}-01", resources={
-        "lake": DataLakeResource(root=str(root)), "settings": SettingsResource(preset="paper")})
-    total = time.perf_counter() - t
-    cpu_assets = _cpu_s() - cpu0
-    assert result.success
-    steps = _stage_times(result)
+    runs = {}
+    for reader in ("cfgrib", "eccodes"):
+        cpu0 = _cpu_s()
+        t = time.perf_counter()
+        result = dg.materialize(assets, partition_key=f"{month}-01", resources={
+            "lake": DataLakeResource(root=str(root)), "settings": SettingsResource(preset="paper")},
+            run_config={"ops": {"gfs_fields": {"config": {"grib_reader": reader}}}})
+        assert result.success
+        runs[reader] = (time.perf_counter() - t, _cpu_s() - cpu0, _stage_times(result))
     rss_assets = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
     # ---- read + split + clean + resample vs baselines ----------------------------------------------------
@@ -151,12 +152,14 @@ def main() -> None:
     print(f"enrich          {t_enrich:7.2f} s   = {n / t_enrich:,.0f} look-ups/s (6 features each + METAR)")
     print(f"xarray.interp   {t_xr:7.2f} s   = {n / t_xr:,.0f} look-ups/s   speed-up {t_xr / t_enrich:5.1f}x"
           f"   max |Δt_k| = {max_diff:.2e} K")
-    print("\n== six assets through dagster.materialize (one month) ==")
-    for k, v in sorted(steps.items(), key=lambda kv: -kv[1]):
-        print(f"  {k:24s} {v:7.2f} s")
-    print(f"  {'total wall time':24s} {total:7.2f} s   (target ≤ 60 s)")
-    print(f"  {'total CPU time':24s} {cpu_assets:7.2f} s   (self + GRIB worker processes; load average now "
-          f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
+    print("\n== six assets through dagster.materialize (one month), gfs_fields with cfgrib | eccodes reader ==")
+    (tot_a, cpu_a, st_a), (tot_b, cpu_b, st_b) = runs["cfgrib"], runs["eccodes"]
+    for k in sorted(st_a, key=lambda k: -st_a[k]):
+        print(f"  {k:24s} {st_a[k]:7.2f} s | {st_b.get(k, float('nan')):7.2f} s")
+    print(f"  {'total wall time':24s} {tot_a:7.2f} s | {tot_b:7.2f} s   (target ≤ 60 s; eccodes/cfgrib "
+          f"{tot_b / tot_a:.2f})")
+    print(f"  {'total CPU time':24s} {cpu_a:7.2f} s | {cpu_b:7.2f} s   (self + GRIB worker processes; load average "
+          f"now {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
     print(f"\npeak RSS: before {rss_before:,.0f} MiB, after the assets {rss_assets:,.0f} MiB, overall {rss_peak:,.0f} MiB"
           f" (target ≤ 2048 MiB)")
 

@@ -50,6 +50,9 @@ class IngestConfig:
     """Step of the regular lat/lon grid onto which projected (e.g. Lambert) grids are regridded."""
     grib_workers: int = 2
     """Processes decoding GRIB files in parallel (eccodes decoding dominates the GFS asset's time)."""
+    grib_reader: str = "cfgrib"
+    """``cfgrib`` (filter_by_keys per level type) or ``eccodes``: direct decoding of regular lat/lon GRIB2 by
+    integer codes, ~6× faster, identical arrays (tested), other grids still through cfgrib."""
     metar_max_age_s: float = 3 * 3600.0
     """The destination report used for a flight is at most this old at arrival."""
 

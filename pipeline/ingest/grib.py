@@ -269,19 +269,35 @@ class CubeBuild:
     counts: Counter
 
 
-def _read_all(paths: list[Path], workers: int):
+GRIB_READERS = ("cfgrib", "eccodes")
+
+
+def _read_one(path: Path, index_dir: str, reader: str) -> GribFields:
+    if reader == "eccodes":
+        from pipeline.ingest.grib_eccodes import NotRegularLatLon, read_gfs_file_eccodes
+
+        try:
+            return read_gfs_file_eccodes(path)
+        except NotRegularLatLon:
+            pass  # projected grids, GRIB1 …: the general cfgrib path
+    return read_gfs_file(path, index_dir)
+
+
+def _read_all(paths: list[Path], workers: int, reader: str):
     """Decode the files (eccodes decoding dominates), in ``workers`` forked processes when more than one.
     cfgrib keeps its index in a private temporary directory, never next to the data."""
+    if reader not in GRIB_READERS:
+        raise ValueError(f"unknown GRIB reader {reader!r}; choose one of {GRIB_READERS}")
     with tempfile.TemporaryDirectory(prefix="cfgrib-index-") as index_dir:
         if workers <= 1 or len(paths) < 2 or "fork" not in multiprocessing.get_all_start_methods():
-            yield from (read_gfs_file(p, index_dir) for p in paths)
+            yield from (_read_one(p, index_dir, reader) for p in paths)
             return
         with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork")) as pool:
-            yield from pool.map(read_gfs_file, paths, [index_dir] * len(paths), chunksize=8)
+            yield from pool.map(_read_one, paths, [index_dir] * len(paths), [reader] * len(paths), chunksize=8)
 
 
 def build_weather_cube(paths: list[Path], area: BoundingBox, step_deg: float = 0.25, where: str = "",
-                       margin_deg: float = 1.0, workers: int = 1) -> CubeBuild:
+                       margin_deg: float = 1.0, workers: int = 1, reader: str = "cfgrib") -> CubeBuild:
     """Read every GRIB file, cut/regrid to ``area`` padded by ``margin_deg`` (as far as the grid reaches; the
     unpadded area must be covered) and stack by valid time into one ``WeatherCube``."""
     if not paths:
@@ -289,7 +305,7 @@ def build_weather_cube(paths: list[Path], area: BoundingBox, step_deg: float = 0
     counts: Counter = Counter()
     files, slabs, grid, levels, cache = [], [], None, None, {}
     paths = sorted(Path(p) for p in paths)
-    for path, f in zip(paths, _read_all(paths, workers), strict=True):
+    for path, f in zip(paths, _read_all(paths, workers, reader), strict=True):
         if f.lat.ndim == 1:
             lat, lon, iso, surf = _cut_regular(f, area, margin_deg, path)
         else:

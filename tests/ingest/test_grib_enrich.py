@@ -102,6 +102,24 @@ def test_parallel_decoding_gives_the_same_cube(gfs_cube):
     assert np.array_equal(par.time_s, gfs_cube.cube.time_s)
 
 
+@pytest.mark.parametrize("workers", [1, 2])
+def test_the_eccodes_reader_gives_the_same_cube_as_cfgrib(gfs_cube, tmp_path, workers):
+    fast = build_weather_cube(gfs_cube_paths(), AREA, workers=workers, reader="eccodes").cube
+    for k, v in gfs_cube.cube.isobaric.items():
+        assert np.array_equal(v, fast.isobaric[k]), k
+    for k, v in gfs_cube.cube.surface.items():
+        assert np.array_equal(v, fast.surface[k]), k
+    for c in ("time_s", "level_hpa", "lat_deg", "lon_deg"):
+        assert np.array_equal(getattr(fast, c), getattr(gfs_cube.cube, c)), c
+    # Projected grids fall back to cfgrib; broken files give the same errors.
+    lam = _write_lambert(tmp_path / "nam.grib2")
+    assert build_weather_cube([lam], BoundingBox(-2.0, 2.0, 39.5, 41.5), reader="eccodes").files[0]["grid"] == "projected"
+    trunc = tmp_path / "truncated.grb2"
+    trunc.write_bytes(gfs_cube_paths()[0].read_bytes()[:-500])
+    with pytest.raises(GribFileError, match=r"truncated\.grb2: truncated"):
+        build_weather_cube([trunc], AREA, reader="eccodes")
+
+
 def test_vrb_wind_is_zero_degrees_with_a_flag(gfs_cube):
     traj = _traj("f1", 100, T_APRIL + 3600.0)
     _, per_flight = enrich_trajectories(traj, gfs_cube.cube, _metar([T_APRIL + 3600.0], vrb=True, gust=12.0),
@@ -162,6 +180,8 @@ def test_global_0_360_grid_is_normalised(tmp_path):
     lons = np.arange(0.0, 360.0, 2.0)
     (path,) = write_analytic_gfs(tmp_path, hours=(0,), lats=lats, lons=lons)
     cube = build_weather_cube([path], AREA).cube
+    fast = build_weather_cube([path], AREA, reader="eccodes").cube
+    assert np.array_equal(fast.lon_deg, cube.lon_deg) and np.array_equal(fast.isobaric["t_k"], cube.isobaric["t_k"])
     assert cube.lon_deg[0] < 0 < cube.lon_deg[-1] and np.all(np.diff(cube.lon_deg) == 2.0)
     # The analytic field was written against the 0…360 longitudes: west of Greenwich it is lon + 360.
     lon_written = np.where(cube.lon_deg < 0, cube.lon_deg + 360.0, cube.lon_deg)
