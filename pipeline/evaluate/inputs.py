@@ -24,15 +24,16 @@ from pipeline.weather.cube import WeatherCube
 
 CLUSTER_POLICY_ASSET = "cluster_policy"
 ONE_POLICY_ASSET = "one_policy"
-BC_SUFFIX = "_bc"
-"""BC warm starts live in ``models/<asset>_bc/<key>/`` or, failing that, ``models/<asset>/<key>/bc/``."""
+BC_PREFIX = "bc_"
+"""BC warm starts are the training stage's ``bc_cluster_policy`` / ``bc_one_policy`` assets:
+``models/bc_<asset>/<key>/``."""
 METAR_MAX_AGE_S = 3 * 3600.0
 
 
 def _policy_dirs(lake: DataLake, asset: str, key: str, bc: bool) -> list[Path]:
     if not bc:
         return [lake.model_dir(asset, key)]
-    return [lake.model_dir(asset + BC_SUFFIX, key), lake.model_dir(asset, key) / "bc"]
+    return [lake.model_dir(BC_PREFIX + asset, key)]
 
 
 def _load_if_any(dirs: list[Path], device: str):

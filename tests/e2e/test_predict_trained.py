@@ -1,0 +1,72 @@
+"""Issue 9 on a trained lake: a tactical prediction from a test flight's own state follows its cluster."""
+
+import json
+
+import numpy as np
+import pandas as pd
+
+from pipeline.cluster.io import read_clusters, read_split
+from pipeline.lake import DataLake
+from pipeline.predict.__main__ import main as predict_main
+from pipeline.predict.api import StartState, predict_flight
+
+FEATURES = ["metar_wind_dir_deg", "metar_wind_speed_kt", "metar_altimeter_inhg", "metar_visibility_mi", "metar_gust_kt"]
+
+
+def _tables(lake: DataLake):
+    points = pd.concat(pd.read_parquet(p) for p in sorted((lake.asset_dir("enriched_trajectories")).glob("*.parquet")))
+    flights = pd.concat(pd.read_parquet(p) for p in sorted((lake.asset_dir("enriched_flights")).glob("*.parquet")))
+    return points, flights.set_index("flight_id")
+
+
+def _mean_dist_m(track: pd.DataFrame, ref: pd.DataFrame) -> float:
+    """Mean distance from each predicted point to the nearest point of a reference track (local metres)."""
+    lat0 = np.radians(40.5)
+    a = np.c_[track["lon_deg"].to_numpy() * np.cos(lat0), track["lat_deg"].to_numpy()] * 111_195.0
+    b = np.c_[ref["lon_deg"].to_numpy() * np.cos(lat0), ref["lat_deg"].to_numpy()] * 111_195.0
+    d = np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(-1)).min(axis=1)
+    return float(d.mean())
+
+
+def test_tactical_prediction_follows_the_flights_cluster(trained_lake):
+    lake = DataLake(trained_lake.data_root)
+    points, flights = _tables(lake)
+    clusters = read_clusters(lake).set_index("flight_id")
+    split = read_split(lake)
+    medoids = {c: points[points["flight_id"] == fid] for fid, c in clusters[clusters["is_medoid"]]["cluster_key"].items()}
+    tests = split.loc[split["split"] == "test", "flight_id"].tolist()
+    assert tests
+    followed = 0
+    for fid in tests:
+        track = points[points["flight_id"] == fid].sort_values("step")
+        k = len(track) // 2
+        state = track.iloc[k]
+        start = StartState(time_s=float(state["time_s"]), lon_deg=float(state["lon_deg"]),
+                           lat_deg=float(state["lat_deg"]), alt_m=float(state["alt_m"]),
+                           elapsed_s=float(state["time_s"] - track["time_s"].iloc[0]))
+        features = flights.loc[fid, FEATURES].astype(float).tolist()
+        fc = predict_flight(lake.root, "LEBL-LEMD", start, features, n_runs=8, seed=3)
+        true_key = clusters.loc[fid, "cluster_key"]
+        assert fc.cluster_key == true_key  # the classifier on the flight's own METAR picks its cluster
+        assert 0.5 <= fc.cluster_probability <= 1.0
+        own = medoids[true_key][medoids[true_key]["time_s"] - medoids[true_key]["time_s"].iloc[0] >= start.elapsed_s * 0.5]
+        other = [m for c, m in medoids.items() if c != true_key]
+        d_own = _mean_dist_m(fc.steps, own)
+        d_other = min(_mean_dist_m(fc.steps, m) for m in other)
+        followed += d_own < d_other
+    assert followed >= max(1, int(np.ceil(0.75 * len(tests)))), f"followed its cluster in {followed}/{len(tests)}"
+
+
+def test_same_seed_same_output_and_cli_files(trained_lake, tmp_path):
+    lake = DataLake(trained_lake.data_root)
+    args = ["--data-root", str(lake.root), "--route", "LEBL-LEMD", "--takeoff", "2016-04-02T10:00Z",
+            "--metar", "LEMD 021100Z 33008KT 9999 FEW030 15/05 Q1018 NOSIG", "--runs", "6", "--seed", "5", "--plot"]
+    assert predict_main([*args, "--out", str(tmp_path / "a")]) == 0
+    assert predict_main([*args, "--out", str(tmp_path / "b")]) == 0
+    for ext in ("geojson", "kml", "csv"):
+        assert (tmp_path / f"a.{ext}").read_bytes() == (tmp_path / f"b.{ext}").read_bytes(), ext
+    assert (tmp_path / "a.png").stat().st_size > 10_000
+    gj = json.loads((tmp_path / "a.geojson").read_text())
+    assert gj["type"] == "FeatureCollection" and gj["features"]
+    kinds = {f["geometry"]["type"] for f in gj["features"]}
+    assert "LineString" in kinds
