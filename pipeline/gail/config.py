@@ -162,6 +162,6 @@ PRESETS: dict[str, GailConfig] = {
         hidden_sizes=(32, 32), bc_epochs=5, bc_folds=2, bc_batch_size=256, max_points=200, n_envs=64,
         samples_per_iteration=640, n_iterations=3, d_samples_per_epoch=0, d_minibatch_size=320,
         vf_samples_per_epoch=0, vf_minibatch_size=320, cg_iters=5, fvp_subsample=0.5, checkpoint_every=1,
-        log_every=1, min_reach_fraction=0.0, check_rollouts=16,
+        log_every=1, min_reach_fraction=0.0, check_rollouts=16, d_warmup_iterations=1,
     ),
 }
