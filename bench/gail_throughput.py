@@ -10,7 +10,7 @@ weather look-up after every transition, arrival/box/1000-point endings) with the
   environment as a gymnasium env (one episode per env, written in numpy because torch at N=1 is slower per
   step; ``DummyVecEnv`` of ``--n-gym-envs``), budget ``--budget`` env steps (default one paper batch, 50,000).
 
-    .venv/bin/python bench/gail_throughput.py [--iterations 6] [--budget 50000] [--skip-imitation]
+    .venv/bin/python bench/gail_throughput.py [--iterations 6] [--budget 50000] [--threads 1] [--skip-imitation]
 
 Requires the ``bench`` extra (imitation, stable-baselines3, sb3-contrib, gymnasium) for the baseline.
 """
@@ -135,7 +135,8 @@ def main() -> None:
     ap.add_argument("--budget", type=int, default=50_000)
     ap.add_argument("--n-gym-envs", type=int, default=8)
     ap.add_argument("--flights", type=int, default=60)
-    ap.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch's default)")
+    ap.add_argument("--threads", type=int, default=1,
+                    help="torch threads (0 = torch's default); on a shared 2-core machine 1 is several times faster")
     ap.add_argument("--skip-imitation", action="store_true")
     args = ap.parse_args()
     if args.threads:
