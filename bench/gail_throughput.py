@@ -47,7 +47,8 @@ def bench_ours(expert, weather, route, iterations: int) -> float:
     timed = res.history[1:]
     wall = sum(cfg.steps_per_iteration * cfg.n_envs / r["time/samples_per_s"] for r in timed)
     sps = len(timed) * cfg.steps_per_iteration * cfg.n_envs / wall
-    parts = {k: np.mean([r[k] for r in timed]) for k in timed[0] if k.startswith("time/") and k.endswith("_s")}
+    parts = {k: float(np.mean([r[k] for r in timed])) for k in timed[0]
+             if k.startswith("time/") and k.endswith("_s") and k != "time/samples_per_s"}
     print(f"ours: {sps:,.0f} samples/s over {len(timed)} timed iterations of {cfg.steps_per_iteration * cfg.n_envs:,}"
           f" pairs; mean seconds per phase {({k: round(v, 4) for k, v in parts.items()})}")
     return sps
