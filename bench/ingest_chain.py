@@ -18,6 +18,8 @@ from __future__ import annotations
 import argparse
 import os
 import resource
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -66,15 +68,17 @@ def main() -> None:
     from pipeline.ingest.radar import read_radar_files
     from pipeline.ingest.resample import resample_flights
     from pipeline.lake import DataLake
-    from pipeline.synth import WorldSpec, generate_world
     from pipeline.weather.cube import WeatherCube
     from resources.lake import DataLakeResource, SettingsResource
 
     dl = DataLake(root)
     month = "2016-04"
     if not dl.radar_files(month):
+        # In a child process, so that the peak memory below is the ingest chain's alone.
         t = time.perf_counter()
-        generate_world(root, WorldSpec())
+        code = ("import sys; from pathlib import Path; from pipeline.synth import WorldSpec, generate_world; "
+                "generate_world(Path(sys.argv[1]), WorldSpec())")
+        subprocess.run([sys.executable, "-c", code, str(root)], check=True)
         print(f"generated the paper-scale world in {time.perf_counter() - t:.1f} s under {root}")
     rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
