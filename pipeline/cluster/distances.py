@@ -166,7 +166,6 @@ def compute_route_distances(
     m = int(keep.sum())
     scaled = [np.ascontiguousarray(((raw_series[i] - mean) / std)[:: config.dtw_stride]) for i in order]
     n = len(ids)
-    ndtw = np.empty((n, n))
     if m < n:
         fresh = ndtw_block(scaled, window_frac=config.dtw_window_frac, parallel=config.dtw_parallel, first_new=m)
     else:
