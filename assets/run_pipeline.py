@@ -20,6 +20,7 @@ from pathlib import Path
 from pipeline.lake import DataLake, partition_key_of_month
 
 DEFINITIONS_MODULE = "assets.definitions"
+STAGES = ("ingest", "clustering", "cluster_training", "one_policy", "evaluation")
 
 
 def ensure_dagster_home(path: Path) -> Path:
@@ -78,7 +79,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--preset", default=os.environ.get("PRESET", "paper"), choices=["paper", "quick", "ci"])
     ap.add_argument("--dagster-home", default=os.environ.get("DAGSTER_HOME", ".dagster_home"),
                     help="persistent Dagster instance folder (default ./.dagster_home)")
+    ap.add_argument("--stages", default=",".join(STAGES),
+                    help=f"comma-separated subset of {','.join(STAGES)} (default: all, in order)")
     args = ap.parse_args(argv)
+    stages = [x.strip() for x in args.stages.split(",") if x.strip()]
+    unknown = set(stages) - set(STAGES)
+    if unknown:
+        ap.error(f"unknown stage(s) {sorted(unknown)}; choose from {STAGES}")
 
     data_root = Path(args.data_root).expanduser().resolve()
     dagster_home = ensure_dagster_home(Path(args.dagster_home).expanduser().resolve())
@@ -93,6 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     jobs = defined_jobs(env)
     t0 = time.monotonic()
 
+    jobs = {j for j in jobs if j.removesuffix("_job") in stages}
     if "ingest_job" in jobs:
         dagster_job("ingest_job", env, {
             "dagster/asset_partition_range_start": partition_key_of_month(months[0]),

@@ -38,8 +38,8 @@ class WeatherCoverageError(ValueError):
 def _axis_weights(coord: np.ndarray, x: np.ndarray, name: str, clamp: bool):
     """Index of the left neighbour and linear weight of the right one along one ascending axis."""
     n = coord.shape[0]
-    if n == 1:
-        return np.zeros(x.shape, dtype=np.int64), np.zeros(x.shape), np.zeros(x.shape, dtype=bool)
+    if n == 1:  # a single coordinate covers exactly that value
+        return np.zeros(x.shape, dtype=np.int64), np.zeros(x.shape), ~np.isfinite(x) | (x != coord[0])
     outside = (x < coord[0]) | (x > coord[-1]) | ~np.isfinite(x)
     xc = np.clip(np.where(np.isfinite(x), x, coord[0]), coord[0], coord[-1])
     i0 = np.clip(np.searchsorted(coord, xc, side="right") - 1, 0, n - 2)

@@ -115,3 +115,11 @@ def test_grib2_writer_uses_ncep_codes(tmp_path):
         assert set(sf.data_vars) == {"sp", "gust"}
         assert sf["sp"].attrs["GRIB_paramId"] == 134 and sf["gust"].attrs["GRIB_paramId"] == 260065
     assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]  # no index file written
+
+
+def test_single_valid_time_covers_only_that_time(cube):
+    one = WeatherCube(cube.time_s[:1], cube.level_hpa, cube.lat_deg, cube.lon_deg,
+                      {k: v[:1] for k, v in cube.isobaric.items()}, {k: v[:1] for k, v in cube.surface.items()})
+    assert one.sample([0.0], [40.0], [1000.0], [0.0])["t_k"].shape == (1,)
+    with pytest.raises(WeatherCoverageError):
+        one.sample([0.0], [40.0], [1000.0], [60.0])
