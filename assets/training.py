@@ -21,6 +21,12 @@ from resources.lake import DataLakeResource, SettingsResource, TorchDeviceResour
 
 RETRY = dg.RetryPolicy(max_retries=2, delay=10, backoff=dg.Backoff.EXPONENTIAL)
 POOL = "gpu"
+GPU_OP_TAGS = {
+    # dagster-celery: training steps go to the queue served by GPU workers (assets/celery_definitions.py)
+    "dagster-celery/queue": "gpu",
+    # dagster-k8s executor: each training step's pod asks for one GPU
+    "dagster-k8s/config": {"container_config": {"resources": {"limits": {"nvidia.com/gpu": "1"}}}},
+}
 """Concurrency pool of training steps (``dagster instance concurrency set gpu 1``)."""
 MONTHLY_DEPS = [dg.AssetDep(k, partition_mapping=dg.AllPartitionMapping())
                 for k in ("gfs_fields", "enriched_trajectories")]
@@ -78,7 +84,7 @@ def _gail(context, lake, settings, device, bc_asset: str, asset: str, key: str, 
     })
 
 
-@dg.asset(group_name="training", code_version="1", partitions_def=CLUSTERS, deps=CLUSTER_DEPS, pool=POOL,
+@dg.asset(group_name="training", code_version="1", partitions_def=CLUSTERS, deps=CLUSTER_DEPS, pool=POOL, op_tags=GPU_OP_TAGS,
           retry_policy=RETRY, description="Behavioural-cloning policy per cluster (paper §4.3: MSE, Adam, 100 epochs, "
           "10-fold CV), the warm start of cluster_policy.")
 def bc_cluster_policy(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource,
@@ -88,7 +94,7 @@ def bc_cluster_policy(context: dg.AssetExecutionContext, lake: DataLakeResource,
 
 
 @dg.asset(group_name="training", code_version="1", partitions_def=CLUSTERS, deps=["bc_cluster_policy", *CLUSTER_DEPS],
-          pool=POOL, retry_policy=RETRY, description="GAIL policy per cluster (paper Algorithm 1, MultPolicies): TRPO "
+          pool=POOL, op_tags=GPU_OP_TAGS, retry_policy=RETRY, description="GAIL policy per cluster (paper Algorithm 1, MultPolicies): TRPO "
           "generator, discriminator, GAE critic; resumes from its checkpoint.")
 def cluster_policy(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource,
                    device: TorchDeviceResource) -> dg.MaterializeResult:
@@ -98,7 +104,7 @@ def cluster_policy(context: dg.AssetExecutionContext, lake: DataLakeResource, se
 
 
 @dg.asset(group_name="training", code_version="1", deps=["train_test_split", *MONTHLY_DEPS],
-          pool=POOL, retry_policy=RETRY, description="Behavioural-cloning OnePolicy per route (all training flights, "
+          pool=POOL, op_tags=GPU_OP_TAGS, retry_policy=RETRY, description="Behavioural-cloning OnePolicy per route (all training flights, "
           "five destination METAR features added to the state).")
 def bc_one_policy(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource,
                   device: TorchDeviceResource) -> dg.MaterializeResult:
@@ -108,7 +114,7 @@ def bc_one_policy(context: dg.AssetExecutionContext, lake: DataLakeResource, set
 
 
 @dg.asset(group_name="training", code_version="1", deps=["bc_one_policy", "train_test_split", *MONTHLY_DEPS],
-          pool=POOL, retry_policy=RETRY, description="GAIL OnePolicy per route (paper §5.1 footnote): one policy over "
+          pool=POOL, op_tags=GPU_OP_TAGS, retry_policy=RETRY, description="GAIL OnePolicy per route (paper §5.1 footnote): one policy over "
           "all training flights, with METAR inputs.")
 def one_policy(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource,
                device: TorchDeviceResource) -> dg.MaterializeResult:

@@ -77,3 +77,22 @@ def test_partitioned_job_through_celery_worker(tmp_path):
                     proc.wait(timeout=20)
                 except subprocess.TimeoutExpired:
                     proc.kill()
+
+
+def test_training_steps_are_routed_to_the_gpu_queue():
+    from assets.celery_definitions import defs
+
+    graph = defs.get_repository_def().asset_graph
+    queues = {k.to_user_string(): graph.get(k).assets_def.op.tags.get("dagster-celery/queue", "dagster")
+              for k in graph.get_all_asset_keys()}
+    training = {k for k in queues if graph.get(dg_key(k)).group_name == "training"}
+    assert training and all(queues[k] == "gpu" for k in training)
+    assert all(q == "dagster" for k, q in queues.items() if k not in training)
+    limits = graph.get(dg_key("cluster_policy")).assets_def.op.tags["dagster-k8s/config"]
+    assert limits["container_config"]["resources"]["limits"]["nvidia.com/gpu"] == "1"
+
+
+def dg_key(name: str):
+    import dagster as dg
+
+    return dg.AssetKey(name)
