@@ -88,7 +88,10 @@ def test_training_steps_are_routed_to_the_gpu_queue():
     training = {k for k in queues if graph.get(dg_key(k)).group_name == "training"}
     assert training and all(queues[k] == "gpu" for k in training)
     assert all(q == "dagster" for k, q in queues.items() if k not in training)
+    import json
+
     limits = graph.get(dg_key("cluster_policy")).assets_def.op.tags["dagster-k8s/config"]
+    limits = json.loads(limits) if isinstance(limits, str) else limits
     assert limits["container_config"]["resources"]["limits"]["nvidia.com/gpu"] == "1"
 
 
