@@ -21,19 +21,29 @@ from assets.settings import sensor_interval_s
 from pipeline.lake import month_of_partition_key, partition_key_of_month
 from resources.lake import DataLakeResource
 
-ALL_MONTHS_EAGER = dg.AutomationCondition.eager().without(~dg.AutomationCondition.any_deps_missing())
-"""Clustering assets (unpartitioned, over all months): run when any upstream month was updated, although
-most calendar months have no data."""
-EAGER = dg.AutomationCondition.eager()
+MONTHLY = dg.AssetSelection.groups("landing", "ingest")
+"""Monthly-partitioned assets: most calendar months have no data, so their missing partitions never block."""
+
+ALL_MONTHS_EAGER = dg.AutomationCondition.eager().without(
+    ~dg.AutomationCondition.any_deps_missing()
+) & ~dg.AutomationCondition.any_deps_missing().ignore(MONTHLY)
+"""Clustering assets (unpartitioned, over all months): run when any upstream month was updated; the
+clustering chain itself (split → distances → clusters → classifier) runs as one run."""
+
+AFTER_UPSTREAM_SETTLES = ALL_MONTHS_EAGER & ~dg.AutomationCondition.any_deps_match(
+    dg.AutomationCondition.will_be_requested()
+)
+"""Training and evaluation: like ALL_MONTHS_EAGER, but wait while an upstream asset is about to run, so the
+report is rebuilt once, after every cluster policy has been retrained (new clusters included)."""
 
 
 def condition_for(spec: dg.AssetSpec) -> dg.AutomationCondition | None:
-    """Monthly assets are started by the sensor/schedule (one run per month); the rest follow eagerly."""
+    """Monthly assets are started by the sensor/schedule (one run per month); the rest follow automatically."""
     if spec.group_name in ("landing", "ingest"):
         return spec.automation_condition
     if spec.group_name == "clustering":
         return ALL_MONTHS_EAGER
-    return EAGER
+    return AFTER_UPSTREAM_SETTLES
 
 
 def apply_automation_conditions(assets: list) -> list:
@@ -107,4 +117,4 @@ def build_automation(jobs) -> tuple[list, list]:
     return schedules, sensors
 
 
-__all__ = ["ALL_MONTHS_EAGER", "EAGER", "MONTHS", "apply_automation_conditions", "build_automation"]
+__all__ = ["AFTER_UPSTREAM_SETTLES", "ALL_MONTHS_EAGER", "MONTHS", "apply_automation_conditions", "build_automation"]
