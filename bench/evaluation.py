@@ -16,7 +16,14 @@ import pandas as pd
 import torch
 
 from pipeline.evaluate.config import ALL_SETTINGS, EvaluationConfig
-from pipeline.evaluate.runs import METAR_COLUMNS, PolicyBank, RouteTestSet, build_starts, run_evaluation, run_setting
+from pipeline.evaluate.runs import (
+    METAR_COLUMNS,
+    PolicyBank,
+    RouteTestSet,
+    build_starts,
+    run_evaluation,
+    run_setting,
+)
 from pipeline.gail.bc import behaviour_clone
 from pipeline.gail.config import GailConfig
 from pipeline.gail.expert import expert_from_enriched

@@ -98,7 +98,7 @@ def cluster_map_png(trajectories: pd.DataFrame, clusters: pd.DataFrame, bbox=Non
     for ci, key in enumerate(keys):
         colour = _COLOURS[ci % len(_COLOURS)]
         sub = merged[merged["cluster_key"] == key]
-        for fid, f in sub.groupby("flight_id", sort=False):
+        for _fid, f in sub.groupby("flight_id", sort=False):
             medoid = bool(f["is_medoid"].iloc[0])
             ax.plot(f["lon_deg"], f["lat_deg"], color="black" if medoid else colour,
                     lw=2.0 if medoid else 0.4, alpha=1.0 if medoid else 0.35, zorder=3 if medoid else 1)

@@ -13,7 +13,12 @@ import pandas as pd
 
 from pipeline.evaluate import plots, tables
 from pipeline.evaluate.config import (
-    MEDOID, MULT_POLICIES, MULT_POLICIES_BC, MULT_POLICIES_TRUE_CLUSTER, ONE_POLICY, ONE_POLICY_BC,
+    MEDOID,
+    MULT_POLICIES,
+    MULT_POLICIES_BC,
+    MULT_POLICIES_TRUE_CLUSTER,
+    ONE_POLICY,
+    ONE_POLICY_BC,
 )
 from pipeline.evaluate.paper import PAPER_TABLE1_RMSE_M
 

@@ -19,8 +19,14 @@ import torch
 
 from pipeline.config import RouteConfig
 from pipeline.evaluate.config import (
-    MEDOID, MULT_POLICIES, MULT_POLICIES_BC, MULT_POLICIES_TRUE_CLUSTER, ONE_POLICY, ONE_POLICY_BC,
-    STOCHASTIC_SETTINGS, EvaluationConfig,
+    MEDOID,
+    MULT_POLICIES,
+    MULT_POLICIES_BC,
+    MULT_POLICIES_TRUE_CLUSTER,
+    ONE_POLICY,
+    ONE_POLICY_BC,
+    STOCHASTIC_SETTINGS,
+    EvaluationConfig,
 )
 from pipeline.evaluate.metrics import score_predictions
 from pipeline.gail.rollout import StartBatch, rollout

@@ -7,7 +7,7 @@ Used by the synthetic world and by tests that need an analytic field in a real G
 
 from __future__ import annotations
 
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -66,7 +66,7 @@ def write_gfs_grib2(
     if lons.size > 1 and not np.all(np.diff(lons) > 0):
         raise ValueError("lons_deg must run west to east")
     if reference_time.tzinfo is not None:
-        reference_time = reference_time.astimezone(timezone.utc).replace(tzinfo=None)
+        reference_time = reference_time.astimezone(UTC).replace(tzinfo=None)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
 

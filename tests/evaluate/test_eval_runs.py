@@ -6,9 +6,20 @@ import pytest
 import torch
 
 from pipeline.evaluate.config import (
-    ALL_SETTINGS, MEDOID, MULT_POLICIES, MULT_POLICIES_TRUE_CLUSTER, ONE_POLICY, EvaluationConfig,
+    ALL_SETTINGS,
+    MEDOID,
+    MULT_POLICIES,
+    MULT_POLICIES_TRUE_CLUSTER,
+    ONE_POLICY,
+    EvaluationConfig,
 )
-from pipeline.evaluate.runs import METAR_COLUMNS, EvaluationInputError, PolicyBank, RouteTestSet, run_evaluation
+from pipeline.evaluate.runs import (
+    METAR_COLUMNS,
+    EvaluationInputError,
+    PolicyBank,
+    RouteTestSet,
+    run_evaluation,
+)
 from pipeline.gail.bc import behaviour_clone, new_policy
 from pipeline.gail.config import GailConfig
 from pipeline.gail.expert import expert_from_enriched

@@ -1,6 +1,6 @@
 """The landing sensor and the monthly schedule, driven without a daemon."""
 
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 
 import dagster as dg
 
@@ -49,7 +49,7 @@ def test_sensor_requests_only_complete_new_months(tmp_path):
 def test_schedule_ingests_the_month_that_just_ended(tmp_path):
     lake = DataLake(tmp_path)
     schedule = defs.resolve_schedule_def("monthly_ingest_schedule")
-    when = datetime(2016, 5, 2, 3, tzinfo=timezone.utc)
+    when = datetime(2016, 5, 2, 3, tzinfo=UTC)
     resources = {"lake": DataLakeResource(root=str(tmp_path))}
     with dg.build_schedule_context(scheduled_execution_time=when, resources=resources, repository_def=defs.get_repository_def()) as ctx:
         skipped = schedule.evaluate_tick(ctx)
