@@ -20,6 +20,27 @@ whatever the policy's mean does, and the reward saturates (observed on the test 
 ``d_expert_action_noise`` D sees expert actions plus the same N(0, σ²) (normalised units) the policy adds, so
 both sides carry identical noise, the pair distributions coincide exactly when the policy's mean equals the
 expert's action, and D's accuracy can return to chance (instance noise, matched to the policy).
+
+Long runs (the drift of a plain GAIL after ~50–80 iterations; measured with ``bench/gail_learning_curve.py``
+on the paper-scale synthetic lake). Three causes, three remedies:
+
+* **The trust region is wide at the paper's σ.** With a fixed std σ the KL is Σ Δμ² / 2σ², so a bound δ lets
+  the mean action move by up to σ·√(2δ) (RMS over states). Ho & Ermon's δ = 0.01 was set for learned stds
+  well below 1; at the paper's log std 0.9 (σ = 2.46 expert standard deviations) it allows 0.35 expert
+  standard deviations *per iteration*, and TRPO takes that full step every iteration whatever the
+  signal-to-noise of the advantages. ``max_kl = 0.001`` bounds it at 0.11.
+* **The critic's scale was fixed from the first batch**, whose episodes have barely started; the box-exit
+  values arrive later and are ~100× larger, so the critic fitted targets hundreds of its standard deviations
+  away and its advantages were noise. Now the scale follows the returns with the values preserved
+  (Pop-Art; ``vf_retarget``).
+* **Nothing anchors the policy to the demonstrations once BC is done.** When D's reward is nearly flat the
+  TRPO step follows noise, and 1500 such steps random-walk away from the expert. ``bc_anchor_weight`` adds
+  the expert log-likelihood to the TRPO surrogate (DAPG, Rajeswaran et al. 2018; GAIL+BC, Jena et al. 2020):
+  zero gradient at the BC optimum, a restoring force when the policy leaves the expert's actions on the
+  expert's states, while the adversarial term still corrects the states BC never saw (compounding error).
+  On cluster c0 of the lake (``quick``, 150 iterations, stochastic rollouts at M = 0 and 0.5): plain GAIL
+  went from BC's 23 km 3-D RMSE to 38 km after 25 iterations and 50–210 km later; with the three remedies it
+  fell steadily to 15 km.
 """
 
 from __future__ import annotations
@@ -88,10 +109,15 @@ class GailConfig:
     """Transitions per critic epoch (0 = the whole batch)."""
     vf_minibatch_size: int = 5000
     """Critic minibatch size."""
+    vf_retarget: bool = True
+    """Let the critic's return standardisation follow the λ-returns each iteration, values preserved (Pop-Art;
+    ``ValueCritic.retarget``). False = keep the first batch's scale."""
+    vf_retarget_momentum: float = 0.5
+    """Weight of the previous return statistics in the running update."""
 
     # ---- TRPO (Schulman et al. 2015, App. C) ----
-    max_kl: float = 0.01
-    """KL bound δ of the trust region."""
+    max_kl: float = 0.001
+    """KL bound δ of the trust region (see the module docstring: 0.001 rather than Ho & Ermon's 0.01)."""
     cg_iters: int = 10
     """Conjugate-gradient iterations on Fisher-vector products."""
     cg_damping: float = 0.1
@@ -104,6 +130,11 @@ class GailConfig:
     """Step shrink factor per backtracking step."""
     line_search_accept_ratio: float = 0.1
     """Accept when the surrogate improves by this fraction of its linear prediction."""
+    bc_anchor_weight: float = 1.0
+    """Weight of the expert log-likelihood added to the TRPO surrogate (DAPG; see ``trpo_step`` and the module
+    docstring); 0 = plain GAIL."""
+    bc_anchor_samples: int = 10_000
+    """Expert pairs drawn per iteration for that term."""
 
     # ---- bookkeeping ----
     checkpoint_every: int = 25

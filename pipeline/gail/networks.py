@@ -124,7 +124,9 @@ class ValueCritic(nn.Module):
         super().__init__()
         self.obs_norm = Normaliser(obs_dim)
         self.net = mlp(obs_dim + 1, tuple(hidden), 1, generator)
-        # Return scale, fixed from the first batch: Adam moves weights by ~lr, not the output's units.
+        # Return scale: Adam moves weights by ~lr, not the output's units, so the net predicts standardised
+        # returns. The scale follows the returns (``retarget``), because the first batch is not representative:
+        # its episodes have barely started, none has left the box yet, and the box-exit value is ~100× larger.
         self.register_buffer("ret_mean", torch.zeros(()))
         self.register_buffer("ret_std", torch.ones(()))
 
@@ -135,3 +137,16 @@ class ValueCritic(nn.Module):
     def value(self, obs: torch.Tensor, progress: torch.Tensor) -> torch.Tensor:
         """Value in reward units."""
         return self.forward(obs, progress) * self.ret_std + self.ret_mean
+
+    @torch.no_grad()
+    def retarget(self, mean: float, std: float) -> None:
+        """Move the return standardisation to (mean, std) *preserving* ``value`` exactly (Pop-Art, van Hasselt
+        et al. 2016): the output layer is rescaled so that every state's value in reward units is unchanged.
+        A critic whose scale is fixed from an unrepresentative first batch fits targets hundreds of standard
+        deviations away (observed: loss ~10³), and its advantages are then noise."""
+        last = self.net[-1]
+        old_mean, old_std = float(self.ret_mean), float(self.ret_std)
+        last.weight.mul_(old_std / std)
+        last.bias.copy_((old_std * last.bias + old_mean - mean) / std)
+        self.ret_mean.fill_(mean)
+        self.ret_std.fill_(std)

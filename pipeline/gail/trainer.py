@@ -177,9 +177,15 @@ def train_gail(expert: ExpertSet, weather: TorchWeather, route: RouteConfig, pol
             terminated = (out_buf == REACHED) | left
             done = out_buf != RUNNING
             adv, ret = gae_advantages(rewards, values, next_values, terminated, done, cfg.gamma, cfg.gae_lambda)
+            # the critic's return scale follows the λ-returns, its values preserved (Pop-Art)
+            m_ret, s_ret = float(ret.mean()), max(float(ret.std()), 1.0)
             if it == 0 and resumed_from is None:
-                critic_net.ret_mean.fill_(float(ret.mean()))
-                critic_net.ret_std.fill_(max(float(ret.std()), 1.0))
+                critic_net.ret_mean.fill_(m_ret)
+                critic_net.ret_std.fill_(s_ret)
+            elif cfg.vf_retarget:
+                b = cfg.vf_retarget_momentum
+                critic_net.retarget(b * float(critic_net.ret_mean) + (1 - b) * m_ret,
+                                    b * float(critic_net.ret_std) + (1 - b) * s_ret)
         t_gae = time.perf_counter()
 
         # ---- CRITIC: Adam on the MSE to the λ-returns ----
@@ -204,10 +210,14 @@ def train_gail(expert: ExpertSet, weather: TorchWeather, route: RouteConfig, pol
         if it < cfg.d_warmup_iterations:
             trpo = {"kl": 0.0, "surrogate_gain": 0.0, "line_search_ok": float("nan")}
         else:
+            anchor = None
+            if cfg.bc_anchor_weight > 0:
+                ai = torch.randint(0, n_exp, (min(cfg.bc_anchor_samples, n_exp),), generator=gen, device=device)
+                anchor = (exp_obs[ai], exp_act_n[ai], cfg.bc_anchor_weight)
             trpo = trpo_step(policy, obs_f, act_f, adv_f, max_kl=cfg.max_kl, cg_iters=cfg.cg_iters,
                              cg_damping=cfg.cg_damping, fvp_subsample=cfg.fvp_subsample,
                              line_search_steps=cfg.line_search_steps, shrink=cfg.line_search_shrink,
-                             accept_ratio=cfg.line_search_accept_ratio, generator=gen)
+                             accept_ratio=cfg.line_search_accept_ratio, generator=gen, anchor=anchor)
         t_end = time.perf_counter()
 
         # ---- METRICS ----

@@ -87,9 +87,17 @@ def fisher_vector_product(policy: GaussianPolicy, obs_n: torch.Tensor, damping: 
 def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, advantages: torch.Tensor, *,
               max_kl: float, cg_iters: int, cg_damping: float, fvp_subsample: float,
               line_search_steps: int, shrink: float, accept_ratio: float,
-              generator: torch.Generator | None = None) -> dict[str, float]:
+              generator: torch.Generator | None = None,
+              anchor: tuple[torch.Tensor, torch.Tensor, float] | None = None) -> dict[str, float]:
     """One KL-constrained natural-gradient step on the surrogate E[π/π_old · A] (maximised).
 
+    ``anchor = (expert_obs, expert_act_n, w)`` adds w · E_expert[log π(a_E | s_E)] to the surrogate: the
+    demonstration-augmented policy gradient of DAPG (Rajeswaran et al. 2018) and of GAIL+BC (Jena et al.
+    2020). With advantages standardised, w is the weight of one expert pair's log-likelihood relative to a
+    one-standard-deviation advantage. Its gradient vanishes at the BC optimum, so it does not hold GAIL back
+    where the expert's own actions are already reproduced; it pulls back when the adversarial signal moves
+    the policy away from them on the expert's states — the slow drift of a long run, where D's reward is
+    nearly flat and the standardised advantages are mostly noise that TRPO would follow with full δ steps.
     Returns stats: ``kl``, ``surrogate_gain``, ``expected_gain``, ``step_fraction`` (0 when reverted),
     ``line_search_ok`` (1/0).
     """
@@ -100,12 +108,18 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
     var = torch.exp(2 * policy.log_std).detach()
     old_logp = (-0.5 * (act_n - old_mean) ** 2 / var).sum(-1)
 
-    def surrogate(mu: torch.Tensor) -> torch.Tensor:
+    if anchor is not None:
+        a_obs_n, a_act_n, a_w = policy.obs_norm(anchor[0]).detach(), anchor[1], float(anchor[2])
+
+    def surrogate(mu: torch.Tensor, mu_anchor: torch.Tensor | None = None) -> torch.Tensor:
         logp = (-0.5 * (act_n - mu) ** 2 / var).sum(-1)
-        return (torch.exp(logp - old_logp) * advantages).mean()
+        surr = (torch.exp(logp - old_logp) * advantages).mean()
+        if mu_anchor is not None:
+            surr = surr + a_w * (-0.5 * (a_act_n - mu_anchor) ** 2 / var).sum(-1).mean()
+        return surr
 
     # ---- gradient of the surrogate ----
-    surr0 = surrogate(mu0)
+    surr0 = surrogate(mu0, policy.net(a_obs_n) if anchor is not None else None)
     g = torch.cat([x.reshape(-1) for x in torch.autograd.grad(surr0, params)])
     surr0 = float(surr0.detach())
     theta0 = parameters_to_vector(params).detach().clone()
@@ -136,7 +150,7 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
             vector_to_parameters(theta0 + frac * full_step, params)
             mu = policy.net(obs_n)  # one forward gives both the KL and the surrogate
             kl = float(((old_mean - mu) ** 2).sum(-1).mean() / (2 * var))
-            gain = float(surrogate(mu)) - surr0
+            gain = float(surrogate(mu, policy.net(a_obs_n) if anchor is not None else None)) - surr0
             if kl <= max_kl and gain > 0 and gain > accept_ratio * frac * expected:
                 return {"kl": kl, "surrogate_gain": gain, "expected_gain": expected, "step_fraction": frac,
                         "line_search_ok": 1.0}
