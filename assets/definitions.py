@@ -30,7 +30,7 @@ defs = dg.Definitions(
     # One heavy step at a time on a small machine; assets/celery_definitions.py scales out instead.
     executor=dg.in_process_executor,
     resources={
-        "lake": DataLakeResource(root=env.data_root()),
+        "lake": DataLakeResource(root=env.data_root(), training_window_months=env.training_window_months()),
         "settings": SettingsResource(preset=env.preset()),
         "device": TorchDeviceResource(device=env.torch_device()),
     },

@@ -1,7 +1,7 @@
 """Deployment settings read once from the environment, for ``assets/definitions.py`` only.
 
 ``DATA_ROOT`` (default ``./data``), ``PRESET`` (``paper`` | ``quick`` | ``ci``), ``TORCH_DEVICE`` (``auto``),
-``SENSOR_INTERVAL_S`` (30), ``FIRST_MONTH`` (first partition when the landing zone is empty, ``2016-04``).
+``SENSOR_INTERVAL_S`` (30), ``TRAINING_WINDOW_MONTHS`` (0 = all), ``FIRST_MONTH`` (first partition when the landing zone is empty, ``2016-04``).
 Assets never read the environment; they receive resources.
 """
 
@@ -36,3 +36,8 @@ def first_landing_month() -> str:
 def sensor_interval_s() -> int:
     """Minimum seconds between sensor ticks (``SENSOR_INTERVAL_S``, default 30)."""
     return int(os.environ.get("SENSOR_INTERVAL_S", "30"))
+
+
+def training_window_months() -> int:
+    """``TRAINING_WINDOW_MONTHS``: 0 (default) = train on every month, N = the last N months."""
+    return int(os.environ.get("TRAINING_WINDOW_MONTHS", "0"))

@@ -42,9 +42,14 @@ def _has_suffix(p: Path, suffixes: tuple[str, ...]) -> bool:
 @dataclass(frozen=True)
 class DataLake:
     root: Path
+    training_window_months: int = 0
+    """Months of warehouse data the model stages (clustering, training, evaluation) read: 0 = every month
+    present, N = the last N months present (retraining on a sliding window)."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "root", Path(self.root).expanduser().resolve())
+        if int(self.training_window_months) < 0:
+            raise ValueError(f"training_window_months must be >= 0 (0 = all months), got {self.training_window_months}")
 
     # ---- landing (read-only) -------------------------------------------------------------------
     @property
@@ -109,6 +114,13 @@ class DataLake:
 
     def table_path(self, asset: str, key: str, ext: str = "parquet") -> Path:
         return self.asset_dir(asset) / f"{key}.{ext}"
+
+    def monthly_tables(self, asset: str, ext: str = "parquet") -> list[Path]:
+        """The asset's per-month files ``YYYY-MM.<ext>`` inside the training window, oldest first."""
+        files = sorted(self.asset_dir(asset).glob(f"????-??.{ext}"))
+        files = [f for f in files if _MONTH_RE.match(f.name[:7])]
+        n = int(self.training_window_months)
+        return files[-n:] if n else files
 
     def model_dir(self, asset: str, key: str) -> Path:
         return self.warehouse / "models" / asset / key

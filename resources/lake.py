@@ -14,9 +14,11 @@ class DataLakeResource(dg.ConfigurableResource):
     """``DATA_ROOT``: landing zone (read-only), routes.yaml and warehouse (docs/architecture.md)."""
 
     root: str
+    training_window_months: int = 0
+    """0 = model stages read every month; N = only the last N months (``TRAINING_WINDOW_MONTHS``)."""
 
     def lake(self) -> DataLake:
-        lake = DataLake(self.root)
+        lake = DataLake(self.root, self.training_window_months)
         lake.ensure_root()
         return lake
 

@@ -75,3 +75,16 @@ def test_partition_key_round_trip(tmp_path):
     (lake.gfs_dir("2016-05")).mkdir(parents=True)  # empty month folder is not a landing month
     assert lake.landing_months() == ["2016-04"]
     assert not lake.is_month_complete("2016-04")
+
+
+def test_training_window_selects_the_last_months(tmp_path):
+    for month in ("2016-03", "2016-04", "2016-05"):
+        p = DataLake(tmp_path).table_path("enriched_trajectories", month)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_bytes(b"x")
+    (p.parent / "notes.parquet").write_bytes(b"x")  # not a month file
+    assert [f.stem for f in DataLake(tmp_path).monthly_tables("enriched_trajectories")] == ["2016-03", "2016-04", "2016-05"]
+    window = DataLakeResource(root=str(tmp_path), training_window_months=2).lake()
+    assert [f.stem for f in window.monthly_tables("enriched_trajectories")] == ["2016-04", "2016-05"]
+    with pytest.raises(ValueError, match="training_window_months"):
+        DataLake(tmp_path, -1)

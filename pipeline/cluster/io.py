@@ -28,8 +28,8 @@ def _require(path: Path, producer: str) -> Path:
 
 
 def read_monthly(lake: DataLake, asset: str, columns: list[str] | None = None) -> pd.DataFrame:
-    """All months of a monthly table (``warehouse/<asset>/YYYY-MM.parquet``), concatenated."""
-    files = sorted(lake.asset_dir(asset).glob("????-??.parquet"))
+    """The months of a monthly table (``warehouse/<asset>/YYYY-MM.parquet``) in the lake's training window."""
+    files = lake.monthly_tables(asset)
     if not files:
         raise LakeError(f"{lake.asset_dir(asset)}: no monthly parquet files (materialise {asset} first)")
     return pd.concat([pd.read_parquet(f, columns=columns) for f in files], ignore_index=True)

@@ -111,7 +111,7 @@ def load_test_sets(lake: DataLake, routes: list[RouteConfig], max_test_flights: 
         tests.append(RouteTestSet(route, traj[traj["flight_id"].isin(ids)], info))
     if not tests:
         raise LakeError(f"{lake.warehouse}: no test flights with clusters for routes {[r.name for r in routes]}")
-    months = sorted({p.stem for p in lake.asset_dir("enriched_trajectories").glob("????-??.parquet")})
+    months = sorted({p.stem for p in lake.monthly_tables("enriched_trajectories")})
     return LakeInputs(tests, traj, clusters, months, accuracy)
 
 

@@ -69,7 +69,7 @@ def route_of_cluster(lake: DataLake, cluster_key: str) -> str:
 def load_training_data(lake: DataLake, routes: list[RouteConfig], route: str, cluster_key: str | None) -> TrainingData:
     """Demonstrations of the chosen flights and the weather cubes of the months they fly in."""
     ids = training_flight_ids(lake, route, cluster_key)
-    files = sorted(lake.asset_dir(ENRICHED_TRAJECTORIES).glob("????-??.parquet"))
+    files = lake.monthly_tables(ENRICHED_TRAJECTORIES)
     if not files:
         raise LakeError(f"{lake.asset_dir(ENRICHED_TRAJECTORIES)}: no monthly files (materialise it first)")
     parts = [pd.read_parquet(f, filters=[("flight_id", "in", ids)]) for f in files]
