@@ -185,7 +185,7 @@ class GailConfig:
 PRESETS: dict[str, GailConfig] = {
     "paper": GailConfig(),
     "quick": GailConfig(
-        bc_epochs=30, bc_folds=5, n_envs=1000, samples_per_iteration=20_000, n_iterations=150,
+        bc_epochs=30, bc_folds=5, n_envs=1000, samples_per_iteration=20_000, n_iterations=300,
         d_samples_per_epoch=10_000, d_minibatch_size=2500, vf_samples_per_epoch=10_000, vf_minibatch_size=2500,
         checkpoint_every=25, log_every=10, check_rollouts=100,
     ),

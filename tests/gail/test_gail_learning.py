@@ -19,7 +19,7 @@ from pipeline.gail.weather_torch import TorchWeather
 
 CFG = GailConfig.from_preset(
     "ci", hidden_sizes=(64, 64), log_std=-1.5, bc_epochs=3, bc_folds=2, max_points=400, n_envs=256,
-    samples_per_iteration=2560, n_iterations=60, d_warmup_iterations=10, d_epochs=3, d_samples_per_epoch=0,
+    samples_per_iteration=2560, n_iterations=90, d_warmup_iterations=10, d_epochs=3, d_samples_per_epoch=0,
     d_minibatch_size=1280, vf_epochs=2, vf_samples_per_epoch=0, vf_minibatch_size=1280, cg_iters=10,
     fvp_subsample=0.25, gamma=0.99, gae_lambda=0.95, max_kl=0.01,
 )
@@ -70,15 +70,23 @@ def fresh_discriminator_accuracy(policy, expert, weather, route, seed=0) -> floa
 
 
 @pytest.mark.slow
-def test_gail_from_bc_beats_bc_and_fools_the_discriminator_more():
+def test_gail_from_bc_beats_bc_and_fools_the_discriminator_more(tmp_path):
+    """Beats BC at a third, two thirds and the end of the run, and the end is not worse than the middle
+    (the drift of a long plain-GAIL run fails this: it beat BC early, then got worse)."""
     cube = toy_cube()
     ex = expert_from_enriched(toy_flights(cube, 50, np.random.default_rng(1)))
     train, test = ex.subset(np.arange(35)), ex.subset(np.arange(35, 50))
     weather, route = TorchWeather(cube), toy_route()
     bc, report = behaviour_clone(train, CFG, False, seed=0)
-    res = train_gail(train, weather, route, bc, CFG, seed=0)
-    dtw_bc, dtw_gail = mean_dtw(bc, test, weather, route), mean_dtw(res.policy, test, weather, route)
-    assert dtw_gail < 0.95 * dtw_bc, (dtw_bc, dtw_gail)
+    dtw_bc = mean_dtw(bc, test, weather, route)
+    curve = []
+    for stop in (CFG.n_iterations // 3, 2 * CFG.n_iterations // 3, CFG.n_iterations):  # one run, resumed
+        res = train_gail(train, weather, route, bc, CFG, seed=0, checkpoint_dir=tmp_path, n_iterations=stop)
+        curve.append(mean_dtw(res.policy, test, weather, route))
+    print(f"DTW bc {dtw_bc:.6f} gail at 1/3, 2/3, end: {curve}")
+    assert all(d < 0.95 * dtw_bc for d in curve), (dtw_bc, curve)
+    assert curve[-1] <= 1.05 * curve[1], (dtw_bc, curve)
+    dtw_gail = curve[-1]
     acc_bc = fresh_discriminator_accuracy(bc, train, weather, route)
     acc_gail = fresh_discriminator_accuracy(res.policy, train, weather, route)
     print(f"DTW bc {dtw_bc:.6f} gail {dtw_gail:.6f}; fresh-D accuracy bc {acc_bc:.3f} gail {acc_gail:.3f}")
