@@ -93,7 +93,7 @@ def bc_cluster_policy(context: dg.AssetExecutionContext, lake: DataLakeResource,
     return _bc(context, lake, settings, device, "bc_cluster_policy", key, route_of_cluster(lake.lake(), key), key, False)
 
 
-@dg.asset(group_name="training", code_version="1", partitions_def=CLUSTERS, deps=["bc_cluster_policy", *CLUSTER_DEPS],
+@dg.asset(group_name="training", code_version="2", partitions_def=CLUSTERS, deps=["bc_cluster_policy", *CLUSTER_DEPS],
           pool=POOL, op_tags=GPU_OP_TAGS, retry_policy=RETRY, description="GAIL policy per cluster (paper Algorithm 1, MultPolicies): TRPO "
           "generator, discriminator, GAE critic; resumes from its checkpoint.")
 def cluster_policy(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource,
@@ -113,7 +113,7 @@ def bc_one_policy(context: dg.AssetExecutionContext, lake: DataLakeResource, set
         metadata={"routes": dg.MetadataValue.json([r.name for r in lake.routes()])})
 
 
-@dg.asset(group_name="training", code_version="1", deps=["bc_one_policy", "train_test_split", *MONTHLY_DEPS],
+@dg.asset(group_name="training", code_version="2", deps=["bc_one_policy", "train_test_split", *MONTHLY_DEPS],
           pool=POOL, op_tags=GPU_OP_TAGS, retry_policy=RETRY, description="GAIL OnePolicy per route (paper §5.1 footnote): one policy over "
           "all training flights, with METAR inputs.")
 def one_policy(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource,
