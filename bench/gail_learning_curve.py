@@ -91,7 +91,7 @@ def main(argv=None) -> None:
             res = train_gail(data.expert, weather, data.route, bc, cfg, seed, checkpoint_dir=ck, n_iterations=stop)
             h = res.history[-a.every:]
             s = score(res.policy)
-            mean = lambda k: float(np.nanmean([r[k] for r in h]))  # noqa: E731
+            mean = lambda k, h=h: float(np.nanmean([r[k] for r in h]))  # noqa: E731
             print(f"it={stop} " + " ".join(f"{k}={v:.0f}" if k.startswith("rmse") else f"{k}={v:.2f}"
                                            for k, v in s.items())
                   + f" | accE={mean('disc/acc_expert'):.2f} accP={mean('disc/acc_policy'):.2f}"
