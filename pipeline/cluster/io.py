@@ -40,12 +40,16 @@ def split_path(lake: DataLake) -> Path:
     return lake.table_path(SPLIT_ASSET, "split")
 
 
-def write_split(lake: DataLake, table: pd.DataFrame, meta: dict) -> Path:
-    path = split_path(lake)
+def _write_table_with_sidecar(path: Path, table: pd.DataFrame, columns: list[str], meta: dict) -> Path:
+    """``path`` (Parquet, the contract's columns) and ``path.json`` (its metadata)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    table[SPLIT_COLUMNS].to_parquet(path, index=False)
+    table[columns].to_parquet(path, index=False)
     path.with_suffix(".json").write_text(json.dumps(meta, indent=2, sort_keys=True))
     return path
+
+
+def write_split(lake: DataLake, table: pd.DataFrame, meta: dict) -> Path:
+    return _write_table_with_sidecar(split_path(lake), table, SPLIT_COLUMNS, meta)
 
 
 def read_split(lake: DataLake) -> pd.DataFrame:
@@ -82,11 +86,7 @@ def cluster_map_path(lake: DataLake, route: str) -> Path:
 
 
 def write_clusters(lake: DataLake, table: pd.DataFrame, summary: dict) -> Path:
-    path = clusters_path(lake)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    table[CLUSTER_COLUMNS].to_parquet(path, index=False)
-    path.with_suffix(".json").write_text(json.dumps(summary, indent=2, sort_keys=True))
-    return path
+    return _write_table_with_sidecar(clusters_path(lake), table, CLUSTER_COLUMNS, summary)
 
 
 def read_clusters(lake: DataLake) -> pd.DataFrame:
