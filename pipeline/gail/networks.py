@@ -54,6 +54,20 @@ def mlp(n_in: int, hidden: tuple[int, ...], n_out: int, generator: torch.Generat
     return net
 
 
+def mlp_activations(net: nn.Sequential, obs_n: torch.Tensor) -> list[torch.Tensor]:
+    """Inputs of every linear layer of the tanh MLP ``net`` followed by its output: ``[obs_n, h1, …, μ]``.
+
+    Computed without autograd, the same values as ``net(obs_n)``; the GAIL rollout keeps them so that the
+    TRPO step needs no forward pass at θ_old (``pipeline.gail.trpo``)."""
+    linears = [m for m in net if isinstance(m, nn.Linear)]
+    with torch.no_grad():
+        acts = [obs_n]
+        for lin in linears[:-1]:
+            acts.append(torch.tanh(torch.nn.functional.linear(acts[-1], lin.weight, lin.bias)))
+        acts.append(torch.nn.functional.linear(acts[-1], linears[-1].weight, linears[-1].bias))
+    return acts
+
+
 class GaussianPolicy(nn.Module):
     """G: state → mean of a Gaussian over normalised (Δlon, Δlat, Δalt) per Δt, fixed log std (§5.1).
 
@@ -95,6 +109,15 @@ class GaussianPolicy(nn.Module):
             noise = torch.randn(a_n.shape, generator=generator, device=a_n.device, dtype=a_n.dtype)
             a_n = a_n + torch.exp(self.log_std) * noise
         return self.act_norm.inverse(a_n), a_n
+
+    @torch.no_grad()
+    def act_with_activations(self, obs: torch.Tensor, generator: torch.Generator | None = None
+                             ) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
+        """``act`` (stochastic, the same random draws) that also returns ``mlp_activations`` of the mean."""
+        acts = mlp_activations(self.net, self.obs_norm(obs))
+        noise = torch.randn(acts[-1].shape, generator=generator, device=obs.device, dtype=acts[-1].dtype)
+        a_n = acts[-1] + torch.exp(self.log_std) * noise
+        return self.act_norm.inverse(a_n), a_n, acts
 
 
 class Discriminator(nn.Module):

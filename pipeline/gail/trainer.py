@@ -125,10 +125,15 @@ def train_gail(expert: ExpertSet, weather: TorchWeather, route: RouteConfig, pol
         out_buf = torch.empty(T, N, dtype=torch.int8, device=device)
         npts_buf = torch.empty(T, N, device=device)
         finals = []
+        pol_acts: list[torch.Tensor] = []  # the policy's layer activations, reused by the TRPO step
         for t in range(T):
             obs_buf[t] = env.state.obs
             prog_buf[t] = env.progress
-            act_raw, act_n = policy.act(env.state.obs, gen)
+            act_raw, act_n, acts_t = policy.act_with_activations(env.state.obs, gen)
+            if not pol_acts:
+                pol_acts = [torch.empty(T, N, a.shape[-1], device=device) for a in acts_t]
+            for buf, a in zip(pol_acts, acts_t):
+                buf[t] = a
             act_buf[t] = act_n
             res = env.step(act_raw)
             out_buf[t] = res.outcome
@@ -217,7 +222,8 @@ def train_gail(expert: ExpertSet, weather: TorchWeather, route: RouteConfig, pol
             trpo = trpo_step(policy, obs_f, act_f, adv_f, max_kl=cfg.max_kl, cg_iters=cfg.cg_iters,
                              cg_damping=cfg.cg_damping, fvp_subsample=cfg.fvp_subsample,
                              line_search_steps=cfg.line_search_steps, shrink=cfg.line_search_shrink,
-                             accept_ratio=cfg.line_search_accept_ratio, generator=gen, anchor=anchor)
+                             accept_ratio=cfg.line_search_accept_ratio, generator=gen, anchor=anchor,
+                             acts=[a.reshape(T * N, -1) for a in pol_acts])
         t_end = time.perf_counter()
 
         # ---- METRICS ----

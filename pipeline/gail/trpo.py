@@ -17,7 +17,7 @@ import torch.nn.functional as F
 from torch import nn
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
-from pipeline.gail.networks import GaussianPolicy
+from pipeline.gail.networks import GaussianPolicy, mlp_activations
 
 
 def conjugate_gradient(avp: Callable[[torch.Tensor], torch.Tensor], b: torch.Tensor, iters: int,
@@ -46,18 +46,42 @@ def mean_kl(policy: GaussianPolicy, obs_n: torch.Tensor, old_mean_n: torch.Tenso
     return ((old_mean_n - mu) ** 2).sum(-1).mean() / (2 * torch.exp(2 * policy.log_std))
 
 
-def fisher_vector_product(policy: GaussianPolicy, obs_n: torch.Tensor, damping: float):
+def _linears(net: nn.Sequential) -> list[nn.Linear]:
+    return [m for m in net if isinstance(m, nn.Linear)]
+
+
+def _tanh_slope(h: torch.Tensor) -> torch.Tensor:
+    """1 − h² (the derivative of tanh at its output h), in one allocation."""
+    return (h * h).neg_().add_(1)
+
+
+@torch.no_grad()
+def _vjp(linears: list[nn.Linear], acts: list[torch.Tensor], slopes: list[torch.Tensor], g: torch.Tensor
+         ) -> torch.Tensor:
+    """Jᵀ g: back-propagation by hand of the output cotangent ``g`` [n, out] to the flat parameter vector
+    (the order of ``net.parameters()``), through the cached layer inputs ``acts`` and tanh slopes."""
+    out: list[torch.Tensor] = []
+    for i in range(len(linears) - 1, -1, -1):
+        out = [(g.T @ acts[i]).reshape(-1), g.sum(0)] + out
+        if i > 0:
+            g = (g @ linears[i].weight) * slopes[i - 1]
+    return torch.cat(out)
+
+
+def fisher_vector_product(policy: GaussianPolicy, obs_n: torch.Tensor, damping: float,
+                          acts: list[torch.Tensor] | None = None):
     """v ↦ (Jᵀ J / σ² n + damping·I) v for the tanh MLP ``policy.net`` at its current parameters.
 
     Forward-mode tangent then back-propagation by hand through the cached activations: four
-    hidden-width GEMMs per product (about four forward passes), no autograd graph.
+    hidden-width GEMMs per product (about four forward passes), no autograd graph. ``acts`` (from
+    ``mlp_activations`` at these parameters and inputs) saves the forward pass.
     """
-    linears = [m for m in policy.net if isinstance(m, nn.Linear)]
+    linears = _linears(policy.net)
+    if acts is None:
+        acts = mlp_activations(policy.net, obs_n)
+    acts = acts[:len(linears)]
     with torch.no_grad():
-        acts = [obs_n]
-        for lin in linears[:-1]:
-            acts.append(torch.tanh(F.linear(acts[-1], lin.weight, lin.bias)))
-        slopes = [1 - a * a for a in acts[1:]]
+        slopes = [_tanh_slope(a) for a in acts[1:]]
     scale = float(torch.exp(-2 * policy.log_std)) / obs_n.shape[0]
     sizes = [n for lin in linears for n in (lin.weight.numel(), lin.bias.numel())]
 
@@ -73,13 +97,7 @@ def fisher_vector_product(policy: GaussianPolicy, obs_n: torch.Tensor, damping: 
                 dz = dz.addmm_(dh, lin.weight.T)
             if i < len(linears) - 1:
                 dh = dz * slopes[i]
-        g = dz * scale
-        out: list[torch.Tensor] = []
-        for i in range(len(linears) - 1, -1, -1):  # Jᵀ of the output tangent
-            out = [(g.T @ acts[i]).reshape(-1), g.sum(0)] + out
-            if i > 0:
-                g = (g @ linears[i].weight) * slopes[i - 1]
-        return torch.cat(out) + damping * v
+        return _vjp(linears, acts, slopes, dz * scale) + damping * v
 
     return fvp
 
@@ -88,7 +106,8 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
               max_kl: float, cg_iters: int, cg_damping: float, fvp_subsample: float,
               line_search_steps: int, shrink: float, accept_ratio: float,
               generator: torch.Generator | None = None,
-              anchor: tuple[torch.Tensor, torch.Tensor, float] | None = None) -> dict[str, float]:
+              anchor: tuple[torch.Tensor, torch.Tensor, float] | None = None,
+              acts: list[torch.Tensor] | None = None) -> dict[str, float]:
     """One KL-constrained natural-gradient step on the surrogate E[π/π_old · A] (maximised).
 
     ``anchor = (expert_obs, expert_act_n, w)`` adds w · E_expert[log π(a_E | s_E)] to the surrogate: the
@@ -98,13 +117,18 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
     where the expert's own actions are already reproduced; it pulls back when the adversarial signal moves
     the policy away from them on the expert's states — the slow drift of a long run, where D's reward is
     nearly flat and the standardised advantages are mostly noise that TRPO would follow with full δ steps.
+    ``acts`` = ``mlp_activations(policy.net, policy.obs_norm(obs))`` at the current parameters when the caller
+    kept them (the rollout does); otherwise they are computed here. The surrogate's gradient at θ_old is
+    exact and analytic: there the ratio is 1, so ∇ = Jᵀ (A · (a − μ) / σ²) / n, one back-propagation by
+    hand through those activations, no autograd graph and no second forward pass.
     Returns stats: ``kl``, ``surrogate_gain``, ``expected_gain``, ``step_fraction`` (0 when reverted),
     ``line_search_ok`` (1/0).
     """
     params = list(policy.net.parameters())
-    obs_n = policy.obs_norm(obs).detach()
-    mu0 = policy.net(obs_n)  # one forward serves as π_old and as the graph of the surrogate's gradient
-    old_mean = mu0.detach()
+    linears = _linears(policy.net)
+    if acts is None:
+        acts = mlp_activations(policy.net, policy.obs_norm(obs))
+    obs_n, old_mean = acts[0], acts[-1]
     var = torch.exp(2 * policy.log_std).detach()
     old_logp = (-0.5 * (act_n - old_mean) ** 2 / var).sum(-1)
 
@@ -118,10 +142,17 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
             surr = surr + a_w * (-0.5 * (a_act_n - mu_anchor) ** 2 / var).sum(-1).mean()
         return surr
 
-    # ---- gradient of the surrogate ----
-    surr0 = surrogate(mu0, policy.net(a_obs_n) if anchor is not None else None)
-    g = torch.cat([x.reshape(-1) for x in torch.autograd.grad(surr0, params)])
-    surr0 = float(surr0.detach())
+    # ---- gradient of the surrogate at θ_old (ratio 1): Jᵀ of ∂surrogate/∂μ ----
+    with torch.no_grad():
+        slopes = [_tanh_slope(a) for a in acts[1:-1]]
+        g = _vjp(linears, acts, slopes, advantages.unsqueeze(-1) * (act_n - old_mean) / (var * obs_n.shape[0]))
+        mu_anchor0 = None
+        if anchor is not None:
+            a_acts = mlp_activations(policy.net, a_obs_n)
+            mu_anchor0 = a_acts[-1]
+            a_slopes = [_tanh_slope(a) for a in a_acts[1:-1]]
+            g = g + _vjp(linears, a_acts, a_slopes, a_w * (a_act_n - mu_anchor0) / (var * a_obs_n.shape[0]))
+        surr0 = float(surrogate(old_mean, mu_anchor0))
     theta0 = parameters_to_vector(params).detach().clone()
     reverted = {"kl": 0.0, "surrogate_gain": 0.0, "expected_gain": 0.0, "step_fraction": 0.0, "line_search_ok": 0.0}
     if not torch.isfinite(g).all() or float(g.abs().max()) < 1e-10:
@@ -132,10 +163,11 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
     m = max(1, int(round(fvp_subsample * n)))
     if m < n:
         sub = torch.randperm(n, generator=generator, device=generator.device if generator else "cpu")[:m]
-        obs_sub = obs_n[sub.to(obs_n.device)]
+        sub = sub.to(obs_n.device)
+        acts_sub = [a[sub] for a in acts[:-1]]
     else:
-        obs_sub = obs_n
-    fvp = fisher_vector_product(policy, obs_sub, cg_damping)
+        acts_sub = acts[:-1]
+    fvp = fisher_vector_product(policy, acts_sub[0], cg_damping, acts=acts_sub)
     step_dir = conjugate_gradient(fvp, g, cg_iters)
     shs = float(step_dir @ fvp(step_dir))
     if not (shs > 0 and torch.isfinite(step_dir).all()):

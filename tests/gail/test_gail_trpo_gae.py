@@ -94,3 +94,29 @@ def test_fisher_vector_product_equals_autograd_hessian_of_kl():
     hv = torch.autograd.grad(torch.cat([g.reshape(-1) for g in grads]) @ v, params)
     expect = torch.cat([h.reshape(-1) for h in hv]) + 0.1 * v
     torch.testing.assert_close(fisher_vector_product(pol, obs_n, 0.1)(v), expect, rtol=1e-4, atol=1e-6)
+
+
+def test_analytic_surrogate_gradient_equals_autograd_and_rollout_activations_change_nothing():
+    from pipeline.gail.networks import mlp_activations
+    from pipeline.gail.trpo import _linears, _tanh_slope, _vjp
+
+    pol, obs, act_n, adv = _policy_and_batch(seed=3)
+    pol = pol.double()
+    obs, act_n, adv = obs.double(), act_n.double(), adv.double()
+    var = torch.exp(2 * pol.log_std)
+    mu = pol.mean_n(obs)
+    old_logp = (-0.5 * (act_n - mu.detach()) ** 2 / var).sum(-1)
+    surr = (torch.exp((-0.5 * (act_n - mu) ** 2 / var).sum(-1) - old_logp) * adv).mean()
+    g_auto = torch.cat([p.reshape(-1) for p in torch.autograd.grad(surr, list(pol.net.parameters()))])
+    acts = mlp_activations(pol.net, pol.obs_norm(obs))
+    torch.testing.assert_close(acts[-1], mu.detach(), rtol=0, atol=1e-12)
+    g_hand = _vjp(_linears(pol.net), acts, [_tanh_slope(a) for a in acts[1:-1]],
+                  adv.unsqueeze(-1) * (act_n - acts[-1]) / (var * obs.shape[0]))
+    torch.testing.assert_close(g_hand, g_auto, rtol=1e-9, atol=1e-12)
+
+    twin = copy.deepcopy(pol)
+    s1 = trpo_step(pol, obs, act_n, adv, max_kl=1e-2, generator=torch.Generator().manual_seed(1), **TRPO_KW)
+    s2 = trpo_step(twin, obs, act_n, adv, max_kl=1e-2, generator=torch.Generator().manual_seed(1), acts=acts,
+                   **TRPO_KW)
+    assert s1 == s2 and s1["line_search_ok"] == 1.0
+    torch.testing.assert_close(parameters_to_vector(pol.parameters()), parameters_to_vector(twin.parameters()))
