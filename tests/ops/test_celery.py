@@ -56,16 +56,21 @@ def test_partitioned_job_through_celery_worker(tmp_path):
     worker = None
     try:
         wait_port(port, 20)
+        worker_log = tmp_path / "worker.log"
         worker = subprocess.Popen(
-            ["dagster-celery", "worker", "start", "-A", "dagster_celery.app", "-n", "test-worker@%h",
-             "-y", str(ROOT / "assets/run_config/celery_worker.yaml"), "-q", "dagster,gpu", "-l", "warning"],
-            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+            ["dagster-celery", "worker", "start", "-A", "dagster_celery.app", "-n", f"test-worker-{port}",
+             "-y", str(ROOT / "assets/run_config/celery_worker.yaml"), "-q", "dagster,gpu", "-l", "info"],
+            cwd=ROOT, env=env, stdout=open(worker_log, "w"), stderr=subprocess.STDOUT)
+        deadline = time.monotonic() + 120
+        while " ready." not in worker_log.read_text():  # the worker is consuming the queues
+            assert worker.poll() is None and time.monotonic() < deadline, worker_log.read_text()[-3000:]
+            time.sleep(0.5)
         run = subprocess.run(
             ["dagster", "job", "execute", "-m", "assets.celery_definitions", "-j", "landing_inventory_job",
              "--tags", '{"dagster/partition": "2016-04-01"}'],
             cwd=ROOT, env=env, capture_output=True, text=True, timeout=240)
         log = run.stdout + run.stderr
-        assert run.returncode == 0, log[-4000:]
+        assert run.returncode == 0, log[-3000:] + "\n--- worker ---\n" + worker_log.read_text()[-3000:]
         assert "celery" in log.lower()  # the step was submitted through the celery executor
         table = pd.read_parquet(lake.table_path("landing_inventory", "2016-04"))
         assert sorted(table["kind"]) == ["gfs", "metar", "radar"]
