@@ -21,6 +21,7 @@ import torch
 import torch.nn.functional as F
 
 from pipeline.config import RouteConfig
+from pipeline.gail.allocator import retain_freed_memory
 from pipeline.gail.config import GailConfig
 from pipeline.gail.env import LEFT_BOX, REACHED, RUNNING, TRUNCATED, TrajectoryEnv
 from pipeline.gail.expert import ExpertSet
@@ -67,6 +68,8 @@ def train_gail(expert: ExpertSet, weather: TorchWeather, route: RouteConfig, pol
     from tqdm.auto import tqdm
 
     device = weather.device
+    if device.type == "cpu":
+        retain_freed_memory()  # reuse freed 20 MB activations instead of page-faulting fresh ones (~13 %)
     total_iters = cfg.n_iterations if n_iterations is None else n_iterations
     gen = torch.Generator(device=device).manual_seed(seed)
     init_gen = torch.Generator().manual_seed(seed + 1)
