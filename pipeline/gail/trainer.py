@@ -244,6 +244,7 @@ def train_gail(expert: ExpertSet, weather: TorchWeather, route: RouteConfig, pol
             "policy/surrogate_gain": trpo["surrogate_gain"],
             "policy/line_search_ok": trpo["line_search_ok"],
             "policy/step_fraction": trpo.get("step_fraction", 0.0),
+            "policy/cg_rel_residual": trpo.get("cg_rel_residual", float("nan")),
             "critic/loss": sum(v_losses) / max(len(v_losses), 1),
             "reward/mean": float(rewards.mean()),
             "episodes/finished": n_done,

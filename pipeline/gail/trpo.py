@@ -122,7 +122,8 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
     exact and analytic: there the ratio is 1, so ∇ = Jᵀ (A · (a − μ) / σ²) / n, one back-propagation by
     hand through those activations, no autograd graph and no second forward pass.
     Returns stats: ``kl``, ``surrogate_gain``, ``expected_gain``, ``step_fraction`` (0 when reverted),
-    ``line_search_ok`` (1/0).
+    ``line_search_ok`` (1/0), ``cg_rel_residual`` (‖g − F x‖ / ‖g‖ of the CG solution; absent when the step
+    stopped before CG).
     """
     params = list(policy.net.parameters())
     linears = _linears(policy.net)
@@ -169,9 +170,12 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
         acts_sub = acts[:-1]
     fvp = fisher_vector_product(policy, acts_sub[0], cg_damping, acts=acts_sub)
     step_dir = conjugate_gradient(fvp, g, cg_iters)
-    shs = float(step_dir @ fvp(step_dir))
+    f_step = fvp(step_dir)
+    shs = float(step_dir @ f_step)
     if not (shs > 0 and torch.isfinite(step_dir).all()):
         return reverted
+    # ‖g − F x‖ / ‖g‖ after cg_iters: how far CG is from the exact natural gradient (free: F x is needed anyway)
+    reverted["cg_rel_residual"] = float(torch.linalg.vector_norm(g - f_step) / torch.linalg.vector_norm(g))
     full_step = step_dir * (2 * max_kl / shs) ** 0.5
     expected = float(g @ full_step)
 
@@ -185,7 +189,7 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
             gain = float(surrogate(mu, policy.net(a_obs_n) if anchor is not None else None)) - surr0
             if kl <= max_kl and gain > 0 and gain > accept_ratio * frac * expected:
                 return {"kl": kl, "surrogate_gain": gain, "expected_gain": expected, "step_fraction": frac,
-                        "line_search_ok": 1.0}
+                        "line_search_ok": 1.0, "cg_rel_residual": reverted["cg_rel_residual"]}
             frac *= shrink
         vector_to_parameters(theta0, params)
     return reverted | {"expected_gain": expected}
