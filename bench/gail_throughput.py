@@ -137,7 +137,9 @@ def main() -> None:
     ap.add_argument("--n-gym-envs", type=int, default=8)
     ap.add_argument("--flights", type=int, default=60)
     ap.add_argument("--threads", type=int, default=1,
-                    help="torch threads (0 = torch's default); on a shared 2-core machine 1 is several times faster")
+                    help="torch threads (0 = torch's default). On the 2-core box, idle: 2 threads ~1.6x faster than 1 "
+                         "(~178k vs ~107k samples/s); with another process busy on a core, 2 spinning OpenMP threads "
+                         "collapse to 5-20k while 1 thread keeps ~100k (OMP_WAIT_POLICY=PASSIVE: 2 threads ~ 1)")
     ap.add_argument("--skip-imitation", action="store_true")
     args = ap.parse_args()
     if args.threads:
