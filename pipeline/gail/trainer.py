@@ -135,7 +135,7 @@ def train_gail(expert: ExpertSet, weather: TorchWeather, route: RouteConfig, pol
             act_raw, act_n, acts_t = policy.act_with_activations(env.state.obs, gen)
             if not pol_acts:
                 pol_acts = [torch.empty(T, N, a.shape[-1], device=device) for a in acts_t]
-            for buf, a in zip(pol_acts, acts_t):
+            for buf, a in zip(pol_acts, acts_t, strict=True):
                 buf[t] = a
             act_buf[t] = act_n
             res = env.step(act_raw)
