@@ -31,7 +31,7 @@ defs = dg.Definitions(
     executor=dg.in_process_executor,
     resources={
         "lake": DataLakeResource(root=env.data_root(), training_window_months=env.training_window_months()),
-        "settings": SettingsResource(preset=env.preset()),
+        "settings": SettingsResource(preset=env.preset(), training_seed=env.training_seed()),
         "device": TorchDeviceResource(device=env.torch_device()),
     },
 )

@@ -15,7 +15,7 @@ from pipeline.config import load_routes
 from pipeline.evaluate.config import EvaluationConfig
 from pipeline.evaluate.inputs import load_test_sets
 from pipeline.evaluate.stage import evaluate_lake, report_for_lake
-from pipeline.evaluate.tables import table_markdown
+from pipeline.evaluate.tables import frame_markdown, table_markdown
 from resources.lake import DataLakeResource, SettingsResource, TorchDeviceResource
 
 PREDICTIONS = "predictions"
@@ -47,11 +47,11 @@ def _png_md(png: bytes, alt: str) -> dg.MetadataValue:
 
 @dg.multi_asset(
     specs=[
-        dg.AssetSpec(PREDICTIONS, group_name="evaluation", code_version="1", deps=EVALUATION_UPSTREAM,
+        dg.AssetSpec(PREDICTIONS, group_name="evaluation", code_version="2", deps=EVALUATION_UPSTREAM,
                      description="Rollouts for every test flight, M ∈ {0, 0.2, 0.5, 0.7} and setting (MultPolicies, "
                      "OnePolicy and baselines), n_runs each (paper §5.1): setting, route, flight_id, M, run, step, "
                      "time_s, lon_deg, lat_deg, alt_m."),
-        dg.AssetSpec(PREDICTION_METRICS, group_name="evaluation", code_version="1", deps=EVALUATION_UPSTREAM,
+        dg.AssetSpec(PREDICTION_METRICS, group_name="evaluation", code_version="2", deps=EVALUATION_UPSTREAM,
                      description="One row per flight × M × run × setting: DTW-matched RMSE (lon, lat, alt, 3D), "
                      "ATE/CTE/V signed and absolute means, ETA error (docs/evaluation.md)."),
     ],
@@ -82,7 +82,7 @@ def prediction_runs(context: dg.AssetExecutionContext, lake: DataLakeResource, s
 
 @dg.asset(
     group_name="evaluation",
-    code_version="1",
+    code_version="2",
     deps=[PREDICTIONS, PREDICTION_METRICS],
     description="HTML + Markdown report: the paper's Tables 1–2 with its numbers beside ours, box plots per "
     "measure and M, the cluster map, sample predicted-vs-actual maps with the spread of the runs, and plain "
@@ -103,6 +103,10 @@ def evaluation_report(lake: DataLakeResource, settings: SettingsResource) -> dg.
         "table_2": dg.MetadataValue.md(table_markdown(report.table2, "Table 2. ATE, CTE, V (m), ETA (s)")),
         "findings": dg.MetadataValue.md("\n".join(f"- {f}" for f in report.findings)),
     }
+    if report.comparisons is not None and len(report.comparisons):
+        meta["paired_comparisons"] = dg.MetadataValue.md(frame_markdown(report.comparisons.set_index(["a", "b"]), 0))
+    if report.by_cluster is not None:
+        meta["rmse_3d_by_true_cluster"] = dg.MetadataValue.md(frame_markdown(report.by_cluster, 0))
     for name, png in report.images.items():
         meta[name.removesuffix(".png")] = _png_md(png, name)
     return dg.MaterializeResult(metadata=meta)

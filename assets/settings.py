@@ -1,7 +1,8 @@
 """Deployment settings read once from the environment, for ``assets/definitions.py`` only.
 
 ``DATA_ROOT`` (default ``./data``), ``PRESET`` (``paper`` | ``quick`` | ``ci``), ``TORCH_DEVICE`` (``auto``),
-``SENSOR_INTERVAL_S`` (30), ``TRAINING_WINDOW_MONTHS`` (0 = all), ``FIRST_MONTH`` (first partition when the landing zone is empty, ``2016-04``).
+``SENSOR_INTERVAL_S`` (30), ``TRAINING_WINDOW_MONTHS`` (0 = all), ``FIRST_MONTH`` (first partition when the landing zone is empty, ``2016-04``),
+``TRAINING_SEED`` (0; N > 0 trains an independent replicate of every policy).
 Assets never read the environment; they receive resources.
 """
 
@@ -41,3 +42,15 @@ def sensor_interval_s() -> int:
 def training_window_months() -> int:
     """``TRAINING_WINDOW_MONTHS``: 0 (default) = train on every month, N = the last N months."""
     return int(os.environ.get("TRAINING_WINDOW_MONTHS", "0"))
+
+
+def training_seed() -> int:
+    """``TRAINING_SEED``: 0 (default) = the default training seeds, N > 0 = replicate N (independent seeds)."""
+    raw = os.environ.get("TRAINING_SEED", "0")
+    try:
+        value = int(raw)
+    except ValueError:
+        raise ValueError(f"TRAINING_SEED must be a non-negative integer, got {raw!r}") from None
+    if value < 0:
+        raise ValueError(f"TRAINING_SEED must be a non-negative integer, got {raw!r}")
+    return value

@@ -48,8 +48,10 @@ def _bc(context, lake, settings, device, asset: str, key: str, route: str, clust
     dl = lake.lake()
     cfg = GailConfig.from_preset(settings.checked_preset())
     data = load_training_data(dl, lake.routes(), route, cluster_key)
-    policy, report = train_bc_policy(data, cfg, metar, seed_of_key(key), device.torch_device(), _logger(context, key))
+    seed = seed_of_key(key, settings.training_seed)
+    policy, report = train_bc_policy(data, cfg, metar, seed, device.torch_device(), _logger(context, key))
     path = save_policy(policy, dl.model_dir(asset, key), {"route": route, "key": key, "preset": settings.preset,
+                                                          "training_seed": settings.training_seed, "seed": seed,
                                                           "bc": report.to_dict(), "n_flights": data.expert.n_flights})
     return dg.MaterializeResult(metadata={
         "val_mse_normalised": dg.MetadataValue.float(report.val_mse_n),
@@ -66,10 +68,12 @@ def _gail(context, lake, settings, device, bc_asset: str, asset: str, key: str, 
     data = load_training_data(dl, lake.routes(), route, cluster_key)
     dev = device.torch_device()
     bc = load_policy(dl.model_dir(bc_asset, key), dev)
-    res = train_gail_policy(data, bc, cfg, seed_of_key(key), dev, checkpoint_dir=dl.model_dir(asset, key) / "checkpoints",
+    seed = seed_of_key(key, settings.training_seed)
+    res = train_gail_policy(data, bc, cfg, seed, dev, checkpoint_dir=dl.model_dir(asset, key) / "checkpoints",
                             on_progress=_logger(context, key))
     last = res.history[-1]
     path = save_policy(res.policy, dl.model_dir(asset, key), {"route": route, "key": key, "preset": settings.preset,
+                                                              "training_seed": settings.training_seed, "seed": seed,
                                                               "iterations": len(res.history), "final": last})
     return dg.MaterializeResult(metadata={
         "training_curves": _png_md(training_curves_png(res.history, key), f"{asset} {key}"),
@@ -129,7 +133,8 @@ def _health(lake, settings, device, asset: str, key: str, route: str, cluster_ke
     cfg = GailConfig.from_preset(settings.checked_preset())
     data = load_training_data(dl, lake.routes(), route, cluster_key)
     dev = device.torch_device()
-    return policy_health(load_policy(dl.model_dir(asset, key), dev), data, cfg, seed_of_key(key), dev)
+    seed = seed_of_key(key, settings.training_seed)
+    return policy_health(load_policy(dl.model_dir(asset, key), dev), data, cfg, seed, dev)
 
 
 @dg.asset_check(asset=cluster_policy, blocking=True, partitions_def=CLUSTERS,

@@ -30,6 +30,8 @@ class SettingsResource(dg.ConfigurableResource):
     """Run-wide settings: the algorithm preset (``paper`` full run, ``quick``, ``ci`` tiny)."""
 
     preset: str = "paper"
+    training_seed: int = 0
+    """Training replicate (``TRAINING_SEED``): 0 = the default seeds; N > 0 = an independent seed per policy."""
 
     def checked_preset(self) -> str:
         if self.preset not in PRESETS:

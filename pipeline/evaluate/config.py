@@ -19,10 +19,19 @@ MEDOID = "Medoid"
 """Baseline: the predicted cluster's medoid trajectory from its point nearest the start state, shifted to
 start exactly there and re-timed from the start time (deterministic: one run)."""
 
+MULT_POLICIES_MEAN = "MultPolicies-MeanAction"
+"""Diagnostic: MultPolicies rolled out with the mean action (no sampling; one run). The paper samples every
+step from N(mean, e^0.9) in normalised units; this separates what the policy learned from that fixed noise."""
+ONE_POLICY_MEAN = "OnePolicy-MeanAction"
+"""Diagnostic: OnePolicy rolled out with the mean action (one run)."""
+
 ALL_SETTINGS: tuple[str, ...] = (
     MULT_POLICIES, ONE_POLICY, MULT_POLICIES_BC, ONE_POLICY_BC, MULT_POLICIES_TRUE_CLUSTER, MEDOID,
+    MULT_POLICIES_MEAN, ONE_POLICY_MEAN,
 )
-STOCHASTIC_SETTINGS = frozenset(ALL_SETTINGS) - {MEDOID}
+DETERMINISTIC_SETTINGS = frozenset({MEDOID, MULT_POLICIES_MEAN, ONE_POLICY_MEAN})
+"""Settings with one run per start: the medoid and the mean-action rollouts."""
+STOCHASTIC_SETTINGS = frozenset(ALL_SETTINGS) - DETERMINISTIC_SETTINGS
 
 
 @dataclass(frozen=True)

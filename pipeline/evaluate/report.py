@@ -11,14 +11,16 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from pipeline.evaluate import plots, tables
+from pipeline.evaluate import plots, stats, tables
 from pipeline.evaluate.config import (
     MEDOID,
     MULT_POLICIES,
     MULT_POLICIES_BC,
+    MULT_POLICIES_MEAN,
     MULT_POLICIES_TRUE_CLUSTER,
     ONE_POLICY,
     ONE_POLICY_BC,
+    ONE_POLICY_MEAN,
 )
 from pipeline.evaluate.paper import PAPER_TABLE1_RMSE_M
 
@@ -42,6 +44,9 @@ class EvaluationReport:
     table1: pd.DataFrame | None = None
     table2: pd.DataFrame | None = None
     findings: list[str] = field(default_factory=list)
+    comparisons: pd.DataFrame | None = None
+    """Paired-bootstrap comparisons (``stats.comparison_table``) behind the findings."""
+    by_cluster: pd.DataFrame | None = None
 
     def write(self, out_dir: str | Path) -> Path:
         """Write report.md, report.html (self-contained) and the PNGs; return the HTML path."""
@@ -53,6 +58,10 @@ class EvaluationReport:
         (out / "report.html").write_text(self.html)
         if self.summary is not None:
             self.summary.to_csv(out / "summary.csv", index=False)
+        if self.comparisons is not None:
+            self.comparisons.to_csv(out / "comparisons.csv", index=False)
+        if self.by_cluster is not None:
+            self.by_cluster.reset_index().to_csv(out / "by_true_cluster.csv", index=False)
         return out / "report.html"
 
 
@@ -61,27 +70,54 @@ def _mean(summary: pd.DataFrame, setting: str, m: float, col: str) -> float:
     return float(hit[col].iloc[0]) if len(hit) else float("nan")
 
 
-def findings(summary: pd.DataFrame) -> list[str]:
-    """Plain statements computed from the numbers: which setting wins, and by how much, at each M."""
+COMPARISONS: tuple[tuple[str, str, str], ...] = (
+    (MULT_POLICIES, ONE_POLICY, "MultPolicies has a lower 3-D RMSE than OnePolicy"),
+    (MULT_POLICIES, MULT_POLICIES_BC, "GAIL beats its BC warm start (cluster policies)"),
+    (ONE_POLICY, ONE_POLICY_BC, "GAIL beats its BC warm start (one policy)"),
+    (MULT_POLICIES_TRUE_CLUSTER, MULT_POLICIES, "Knowing the true cluster lowers the error"),
+    (MULT_POLICIES, MEDOID, "MultPolicies beats the predicted cluster's medoid trajectory"),
+    (MULT_POLICIES_MEAN, MULT_POLICIES, "Without the fixed exploration noise (mean action) MultPolicies' error is lower"),
+    (MULT_POLICIES_MEAN, ONE_POLICY_MEAN, "With the mean action MultPolicies has a lower 3-D RMSE than OnePolicy"),
+    (MULT_POLICIES_MEAN, MEDOID, "With the mean action MultPolicies beats the medoid"),
+)
+"""(a, b, claim): the claim is that a's 3-D RMSE is below b's; each is tested per M by a paired bootstrap."""
+
+
+def _ms(values) -> str:
+    return "{" + ", ".join(f"{m:g}" for m in values) + "}"
+
+
+def findings(summary: pd.DataFrame, metrics: pd.DataFrame | None = None) -> list[str]:
+    """Plain statements computed from the numbers: which setting wins, and by how much, at each M.
+
+    With the per-run ``metrics`` a win needs the 95 % paired-bootstrap interval over flights to exclude zero
+    (``pipeline.evaluate.stats``); without them the means alone decide."""
     out: list[str] = []
     ms = sorted(summary["M"].unique())
 
     def compare(a: str, b: str, claim: str) -> None:
-        pairs = [(m, _mean(summary, a, m, "rmse_3d_m"), _mean(summary, b, m, "rmse_3d_m")) for m in ms]
-        pairs = [(m, x, y) for m, x, y in pairs if np.isfinite(x) and np.isfinite(y)]
-        if not pairs:
+        rows = []
+        for m in ms:
+            x, y = _mean(summary, a, m, "rmse_3d_m"), _mean(summary, b, m, "rmse_3d_m")
+            if not (np.isfinite(x) and np.isfinite(y)):
+                continue
+            r = stats.paired_difference(metrics, a, b, m) if metrics is not None else None
+            verdict = r.verdict if r is not None else (stats.LOWER if x < y else stats.HIGHER)
+            ci = f", difference {r.diff:+.0f} m [95 % CI {r.ci_low:+.0f}, {r.ci_high:+.0f}]" if r else ""
+            rows.append((m, verdict, f"M={m:g}: {x:.0f} vs {y:.0f} m{ci}"))
+        if not rows:
             return
-        wins = [m for m, x, y in pairs if x < y]
-        detail = ", ".join(f"M={m:g}: {x:.0f} vs {y:.0f} m" for m, x, y in pairs)
-        verdict = "at every M" if len(wins) == len(pairs) else (
-            "at no M" if not wins else f"only at M ∈ {{{', '.join(f'{m:g}' for m in wins)}}}")
+        wins = [m for m, v, _ in rows if v == stats.LOWER]
+        ties = [m for m, v, _ in rows if v == stats.TIE]
+        verdict = "at every M" if len(wins) == len(rows) else (
+            "at no M" if not wins else f"only at M ∈ {_ms(wins)}")
+        if ties:
+            verdict += f"; indistinguishable at M ∈ {_ms(ties)}"
+        detail = "; ".join(d for _, _, d in rows)
         out.append(f"{claim} {verdict} (3-D RMSE {a} vs {b}: {detail}).")
 
-    compare(MULT_POLICIES, ONE_POLICY, "MultPolicies has a lower 3-D RMSE than OnePolicy")
-    compare(MULT_POLICIES, MULT_POLICIES_BC, "GAIL beats its BC warm start (cluster policies)")
-    compare(ONE_POLICY, ONE_POLICY_BC, "GAIL beats its BC warm start (one policy)")
-    compare(MULT_POLICIES_TRUE_CLUSTER, MULT_POLICIES, "Knowing the true cluster lowers the error")
-    compare(MULT_POLICIES, MEDOID, "MultPolicies beats the predicted cluster's medoid trajectory")
+    for a, b, claim in COMPARISONS:
+        compare(a, b, claim)
     for setting in (ONE_POLICY, MULT_POLICIES):
         ratios = []
         for m in ms:
@@ -131,7 +167,11 @@ def build_report(
         images["cluster_map.png"] = cluster_map
     for name, png in (sample_maps or {}).items():
         images[name] = png
-    found = findings(summary)
+    found = findings(summary, metrics)
+    comparisons = stats.comparison_table(metrics, [(a, b) for a, b, _ in COMPARISONS])
+    by_cluster = tables.by_true_cluster(metrics) if "true_cluster" in metrics.columns else None
+    cmp_title = ("Paired comparisons: mean over test flights of (a − b) 3-D RMSE, each flight's mean over its runs; "
+                 "95 % bootstrap interval over flights (2,000 resamples)")
     t1_title = "Table 1. RMSE (metres) for all cases — ours vs the paper"
     t2_title = "Table 2. ATE, CTE & V (metres, signed means) and ETA error (s, mean absolute) — ours vs the paper"
     counts = f"{int(summary['n_flights'].max())} test flights, {int(summary['n_experiments'].max())} experiments per setting and M"
@@ -139,6 +179,10 @@ def build_report(
     md += [f"- {f}" for f in found] + [f"- {n}" for n in (notes or [])] + [""]
     md += [tables.table_markdown(t1, t1_title), "", tables.table_markdown(t2, t2_title), ""]
     md += ["## All settings (baselines included)", "", tables.frame_markdown(ext), ""]
+    if len(comparisons):
+        md += ["## How sure: paired comparisons", "", cmp_title, "", tables.frame_markdown(comparisons.set_index(["a", "b"]), 0), ""]
+    if by_cluster is not None:
+        md += ["## By true cluster (3-D RMSE, m)", "", tables.frame_markdown(by_cluster, 0), ""]
     md += ["## Box plots", ""] + [_img_md(n, n) for n in images if n.startswith(("boxplots", "settings"))]
     if cluster_map is not None:
         md += ["## Clusters", "", _img_md("cluster_map.png", "cluster map")]
@@ -154,12 +198,18 @@ def build_report(
         "".join(f"<li>{html.escape(f)}</li>" for f in found + list(notes or [])), "</ul>",
         tables.table_html(t1, t1_title), tables.table_html(t2, t2_title),
         "<h2>All settings (baselines included)</h2>", ext.reset_index().to_html(index=False, float_format="%.1f"),
-        "<h2>Box plots</h2>",
     ]
+    if len(comparisons):
+        page += ["<h2>How sure: paired comparisons</h2>", f"<p>{html.escape(cmp_title)}</p>",
+                 comparisons.to_html(index=False, float_format="%.0f", formatters={"M": "{:g}".format})]
+    if by_cluster is not None:
+        page += ["<h2>By true cluster (3-D RMSE, m)</h2>", by_cluster.reset_index().to_html(index=False, float_format="%.0f",
+                                                                                     formatters={"M": "{:g}".format})]
+    page.append("<h2>Box plots</h2>")
     page += [_img_html(png, n) for n, png in images.items() if n.startswith(("boxplots", "settings"))]
     if cluster_map is not None:
         page += ["<h2>Clusters</h2>", _img_html(cluster_map, "cluster map")]
     if sample_maps:
         page += ["<h2>Sample predictions</h2>"] + [_img_html(p, n) for n, p in sample_maps.items()]
     page.append("</body></html>")
-    return EvaluationReport("\n".join(md), "".join(page), images, summary, t1, t2, found)
+    return EvaluationReport("\n".join(md), "".join(page), images, summary, t1, t2, found, comparisons, by_cluster)

@@ -22,9 +22,11 @@ from pipeline.evaluate.config import (
     MEDOID,
     MULT_POLICIES,
     MULT_POLICIES_BC,
+    MULT_POLICIES_MEAN,
     MULT_POLICIES_TRUE_CLUSTER,
     ONE_POLICY,
     ONE_POLICY_BC,
+    ONE_POLICY_MEAN,
     STOCHASTIC_SETTINGS,
     EvaluationConfig,
 )
@@ -71,7 +73,10 @@ _POLICY_OF = {
     ONE_POLICY: ("one", None),
     ONE_POLICY_BC: ("one_bc", None),
     MEDOID: ("medoids", "predicted_cluster"),
+    MULT_POLICIES_MEAN: ("cluster", "predicted_cluster"),
+    ONE_POLICY_MEAN: ("one", None),
 }
+_MEAN_ACTION = frozenset({MULT_POLICIES_MEAN, ONE_POLICY_MEAN})
 METAR_COLUMNS = ("metar_wind_dir_deg", "metar_wind_speed_kt", "metar_altimeter_inhg", "metar_visibility_mi",
                  "metar_gust_kt")
 
@@ -163,7 +168,8 @@ def run_setting(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBa
             metar = sub[list(METAR_COLUMNS)].to_numpy(dtype=float) if policy.uses_metar else None
             sb = StartBatch(sub["lon_deg"].to_numpy(), sub["lat_deg"].to_numpy(), sub["alt_m"].to_numpy(),
                             sub["time_s"].to_numpy(), sub["elapsed_s"].to_numpy(), metar)
-            res = rollout(policy, weather, test.route, sb, n_runs, gen, max_steps=max_steps)
+            res = rollout(policy, weather, test.route, sb, n_runs, gen, max_steps=max_steps,
+                          deterministic=setting in _MEAN_ACTION)
             for local, i in enumerate(batch):
                 for r in range(n_runs):
                     row = local * n_runs + r

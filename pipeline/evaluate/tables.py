@@ -113,6 +113,21 @@ def frame_markdown(df: pd.DataFrame, ndigits: int = 1) -> str:
     flat = df.reset_index()
     lines = ["| " + " | ".join(map(str, flat.columns)) + " |", "|" + "---|" * len(flat.columns)]
     for _, row in flat.iterrows():
-        cells = [f"{v:.{ndigits}f}" if isinstance(v, float) else str(v) for v in row]
+        cells = [_fmt_m(v) if name == "M" else f"{v:.{ndigits}f}" if isinstance(v, float) else str(v)
+                 for name, v in row.items()]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def by_true_cluster(metrics: pd.DataFrame, column: str = "rmse_3d_m") -> pd.DataFrame:
+    """Mean ``column`` per (true cluster, M) × setting, with the number of test flights per true cluster.
+
+    Shows which behavioural mode carries a difference between settings (e.g. MultPolicies winning on one
+    cluster and losing on another)."""
+    if "true_cluster" not in metrics.columns:
+        raise ValueError("by_true_cluster: metrics have no true_cluster column")
+    g = metrics.groupby(["true_cluster", "M", "setting"], sort=True, observed=True)[column].mean().unstack("setting")
+    g.columns = [str(c) for c in g.columns]
+    flights = metrics.groupby(["true_cluster", "M"], observed=True)["flight_id"].nunique()
+    g.insert(0, "n_flights", flights.reindex(g.index).astype(int))
+    return g

@@ -22,9 +22,13 @@ SPLIT = ("train_test_split", "split")
 CLUSTERS = ("trajectory_clusters", "clusters")
 
 
-def seed_of_key(key: str) -> int:
-    """A stable 31-bit seed derived from a partition key (reruns reproduce)."""
-    return int(hashlib.sha256(key.encode()).hexdigest()[:8], 16) & 0x7FFFFFFF
+def seed_of_key(key: str, replicate: int = 0) -> int:
+    """A stable 31-bit seed derived from a partition key (reruns reproduce).
+
+    ``replicate`` (``TRAINING_SEED``) > 0 draws an independent seed per key for a training replicate, so the
+    spread between training seeds can be measured; 0 is the default stream."""
+    text = key if replicate == 0 else f"{key}#replicate{int(replicate)}"
+    return int(hashlib.sha256(text.encode()).hexdigest()[:8], 16) & 0x7FFFFFFF
 
 
 @dataclass(frozen=True)

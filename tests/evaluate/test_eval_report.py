@@ -60,3 +60,16 @@ def test_findings_say_when_the_pipeline_loses():
     swapped = metrics.replace({"setting": {MULT_POLICIES: ONE_POLICY, ONE_POLICY: MULT_POLICIES}})
     rep = build_report(swapped)
     assert any("lower 3-D RMSE than OnePolicy at no M" in f for f in rep.findings)
+
+
+def test_a_difference_within_flight_to_flight_noise_is_called_indistinguishable(tmp_path):
+    metrics = scored_metrics(2)
+    mult = metrics[metrics["setting"] == MULT_POLICIES]
+    twin = mult.assign(setting=ONE_POLICY, rmse_3d_m=mult["rmse_3d_m"] * np.where(mult["run"] % 2 == 0, 1.01, 0.99))
+    rep = build_report(pd.concat([mult, twin, metrics[metrics["setting"] == MEDOID]], ignore_index=True))
+    claim = next(f for f in rep.findings if f.startswith("MultPolicies has a lower 3-D RMSE than OnePolicy"))
+    assert "at no M; indistinguishable at M ∈ {0, 0.5}" in claim and "95 % CI" in claim
+    c = rep.comparisons[(rep.comparisons["a"] == MULT_POLICIES) & (rep.comparisons["b"] == ONE_POLICY)]
+    assert len(c) == 2 and (c["ci95_low"] <= 0).all() and (c["ci95_high"] >= 0).all()
+    rep.write(tmp_path / "r")
+    assert (tmp_path / "r" / "comparisons.csv").is_file() and "How sure" in rep.markdown

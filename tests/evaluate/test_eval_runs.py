@@ -9,8 +9,10 @@ from pipeline.evaluate.config import (
     ALL_SETTINGS,
     MEDOID,
     MULT_POLICIES,
+    MULT_POLICIES_MEAN,
     MULT_POLICIES_TRUE_CLUSTER,
     ONE_POLICY,
+    ONE_POLICY_MEAN,
     EvaluationConfig,
 )
 from pipeline.evaluate.runs import (
@@ -67,6 +69,7 @@ def test_runs_layout_start_states_and_scores(world):
     assert set(skipped) == {"MultPolicies-BC", "OnePolicy-BC"}
     per = metrics.groupby("setting").size()
     assert per[MULT_POLICIES] == 2 * 2 * 3 and per[MEDOID] == 2 * 2 * 1
+    assert per[MULT_POLICIES_MEAN] == per[ONE_POLICY_MEAN] == 2 * 2 * 1  # deterministic: one run per start
     assert np.isfinite(metrics["rmse_3d_m"]).all() and (metrics["n_pred_points"] > 0).all()
     # step 0 of every run is the actual state at k = round(M (n - 1))
     traj = world["test"].trajectories
@@ -100,3 +103,20 @@ def test_missing_cluster_policy_is_a_clear_error(world):
     cfg = EvaluationConfig(n_runs=1, settings=(MULT_POLICIES,))
     with pytest.raises(EvaluationInputError, match="TOY-TOYD-c1"):
         run_evaluation([world["test"]], bank, world["weather"], cfg)
+
+
+def test_mean_action_rollout_is_the_noise_free_policy(world):
+    """The mean-action settings follow the policy mean: identical under any rollout seed, equal to the
+    stochastic runs' limit of zero noise, and different from the sampled runs of the same policy."""
+    _, a, _ = evaluate(world, seed=1, settings=(ONE_POLICY_MEAN, ONE_POLICY))
+    _, b, _ = evaluate(world, seed=2, settings=(ONE_POLICY_MEAN,))
+    mean_a = a[a["setting"] == ONE_POLICY_MEAN].reset_index(drop=True)
+    pd.testing.assert_frame_equal(mean_a, b.reset_index(drop=True))
+    one = world["one"]
+    quiet = type(one)(one.obs_names, one.hidden, log_std=-30.0)  # the same network with ~zero noise
+    quiet.load_state_dict({k: v for k, v in one.state_dict().items() if k != "log_std"}, strict=False)
+    _, q, _ = evaluate(world, seed=3, settings=(ONE_POLICY,), one=quiet)
+    q0 = q[q["run"] == 0].reset_index(drop=True)
+    assert np.allclose(q0["rmse_3d_m"], mean_a["rmse_3d_m"], rtol=1e-5)  # float32 rounding of mean + ~0
+    sampled = a[a["setting"] == ONE_POLICY]
+    assert not np.allclose(sampled[sampled["run"] == 0]["rmse_3d_m"].to_numpy(), mean_a["rmse_3d_m"].to_numpy())

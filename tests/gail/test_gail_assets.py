@@ -87,3 +87,25 @@ def test_one_policy_assets_use_metar_and_roll_out(lake):
                        np.zeros(len(df)), df.filter(like="metar_").values)
     res = rollout(pol, w, route, start, 2, torch.Generator().manual_seed(0), max_steps=50)
     assert res.positions.shape[0] == 2 * len(df)
+
+
+def test_training_seed_replicates_are_independent_and_reproducible(lake, monkeypatch):
+    from assets import settings as env
+    from pipeline.gail.data import seed_of_key
+
+    assert seed_of_key("LEBL-LEMD-c0") == seed_of_key("LEBL-LEMD-c0", 0) != seed_of_key("LEBL-LEMD-c0", 1)
+    monkeypatch.setenv("TRAINING_SEED", "-1")
+    with pytest.raises(ValueError, match="TRAINING_SEED"):
+        env.training_seed()
+    dl = DataLake(lake)
+
+    def bc_weights(training_seed):
+        res = {**_resources(lake), "settings": SettingsResource(preset="ci", training_seed=training_seed)}
+        assert dg.materialize([bc_one_policy], resources=res).success
+        pol = load_policy(dl.model_dir("bc_one_policy", "LEBL-LEMD"))
+        assert pol.meta["training_seed"] == training_seed
+        return [p.detach().clone() for p in pol.net.parameters()]
+
+    w0, w1, w0_again = bc_weights(0), bc_weights(1), bc_weights(0)
+    assert all(torch.equal(a, b) for a, b in zip(w0, w0_again, strict=True))
+    assert not all(torch.equal(a, b) for a, b in zip(w0, w1, strict=True))
