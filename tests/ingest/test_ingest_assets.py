@@ -87,3 +87,24 @@ def test_weather_that_does_not_cover_the_flights_fails_naming_them(tiny_lake):
     text = message + (cause.message if cause else "")
     assert "weather cube does not cover 3 flight(s)" in text and "3451" in text
     assert failure.step_key == "enriched_trajectories"
+
+
+def test_a_metar_outage_stops_the_run_at_enrichment_naming_the_flights(tiny_lake):
+    """Destination METARs stop at 01:00 UTC (an archive outage): flights arriving more than
+    ``metar_max_age_s`` later would have no METAR features. The run fails at enriched_trajectories naming
+    those flights, nothing is invented (no enriched table is written), and the landing file is untouched."""
+    from ingest_builders import metar_iem_csv
+
+    metar_iem_csv(tiny_lake / "landing" / "metar" / "LEMD.csv", hours=1)
+    before = _digests(tiny_lake)
+    result = _materialize(tiny_lake, raise_on_error=False)
+    assert not result.success and _digests(tiny_lake) == before
+    failure = next(e for e in result.all_events if e.is_step_failure)
+    assert failure.step_key == "enriched_trajectories"
+    err = failure.step_failure_data.error
+    text = err.message + (err.cause.message if err.cause else "")
+    assert "no complete LEMD METAR within 3.0 h before arrival for 2 flight(s)" in text
+    assert "345101-IBE101-20160401T030000" in text and "345102-IBE102-20160401T050000" in text
+    assert not (tiny_lake / "warehouse" / "enriched_trajectories" / "2016-04.parquet").exists()
+    ok = {e.asset_key.path[-1] for e in result.get_asset_materialization_events()}
+    assert {"trajectories", "metar_observations", "gfs_fields"} <= ok and "enriched_trajectories" not in ok
