@@ -1,0 +1,111 @@
+"""Training replicates: the same evaluation on warehouses trained with different ``TRAINING_SEED``.
+
+One training run is one draw of the GAIL training noise; a comparison of two settings within it mixes what
+the methods do with which seed each policy got. Given several lakes with the same landing data and test
+flights, each trained with its own ``TRAINING_SEED``, this pools their ``prediction_metrics``: every flight's
+value is its mean over replicates × runs, and the paired bootstrap over flights (``stats``) then estimates
+the methods' expected difference over training seeds. Per-replicate means are shown beside it.
+
+    python -m pipeline.evaluate.replicates /data/rep0 /data/rep1 [--out replicates.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from pipeline.evaluate import stats, tables
+from pipeline.evaluate.config import MULT_POLICIES, MULT_POLICIES_MEAN, ONE_POLICY, ONE_POLICY_MEAN
+from pipeline.lake import DataLake
+
+PAIRS = [(MULT_POLICIES, ONE_POLICY), (MULT_POLICIES_MEAN, ONE_POLICY_MEAN)]
+METRICS = ("prediction_metrics", "prediction_metrics")
+
+
+class ReplicateError(ValueError):
+    """Lakes that cannot be pooled; the message names the lake and what differs."""
+
+
+def _training_seed(root: Path) -> int | None:
+    """TRAINING_SEED recorded with the lake's policies (None if no policy records one)."""
+    for meta in sorted((root / "warehouse" / "models").glob("*policy/*/policy.json")):
+        seed = json.loads(meta.read_text()).get("meta", {}).get("training_seed")
+        if seed is not None:
+            return int(seed)
+    return None
+
+
+def load_replicates(roots: list[str | Path]) -> pd.DataFrame:
+    """Concatenated ``prediction_metrics`` of every lake with ``replicate`` (0..) and ``training_seed`` columns.
+
+    Every lake must have evaluated the same (route, flight, M) starts for each setting it shares with the
+    first lake, or pooling would compare different flights."""
+    if len(roots) < 2:
+        raise ReplicateError(f"need at least two lakes to pool replicates, got {len(roots)}")
+    frames, seeds = [], []
+    for i, root in enumerate(roots):
+        path = DataLake(root).table_path(*METRICS)
+        if not path.is_file():
+            raise ReplicateError(f"{root}: no {path.relative_to(Path(root))}; materialise the evaluation first")
+        m = pd.read_parquet(path)
+        seed = _training_seed(Path(root))
+        seeds.append(seed)
+        frames.append(m.assign(replicate=i, training_seed=seed if seed is not None else -1))
+    dup = [s for s in set(seeds) if s is not None and seeds.count(s) > 1]
+    if dup:
+        raise ReplicateError(f"lakes {list(map(str, roots))} share TRAINING_SEED {dup}: they are not independent")
+    ref = frames[0]
+    for root, m in zip(roots[1:], frames[1:], strict=True):
+        for setting in sorted(set(ref["setting"]) & set(m["setting"])):
+            a = set(map(tuple, ref.loc[ref["setting"] == setting, ["route", "flight_id", "M"]].to_numpy()))
+            b = set(map(tuple, m.loc[m["setting"] == setting, ["route", "flight_id", "M"]].to_numpy()))
+            if a != b:
+                raise ReplicateError(f"{root}: setting {setting} was evaluated on other starts than {roots[0]} "
+                                     f"({len(a ^ b)} (route, flight, M) differ, e.g. {sorted(a ^ b)[:2]})")
+    return pd.concat(frames, ignore_index=True)
+
+
+def per_replicate_means(pooled: pd.DataFrame, settings: tuple[str, ...], column: str = "rmse_3d_m") -> pd.DataFrame:
+    """Mean ``column`` per (M) × (setting, replicate)."""
+    hit = pooled[pooled["setting"].isin(settings)]
+    out = hit.groupby(["M", "setting", "replicate"], observed=True)[column].mean().unstack(["setting", "replicate"])
+    out.columns = [f"{s} r{r}" for s, r in out.columns]
+    return out
+
+
+def replicate_report(pooled: pd.DataFrame, pairs=PAIRS) -> str:
+    """Markdown: per-replicate means and the pooled paired comparisons."""
+    settings = tuple(dict.fromkeys(s for p in pairs for s in p))
+    n_rep = pooled["replicate"].nunique()
+    seeds = pooled.groupby("replicate")["training_seed"].first().to_dict()
+    cmp = stats.comparison_table(pooled, list(pairs))
+    lines = [f"# Training replicates ({n_rep} lakes, TRAINING_SEED {seeds})", "",
+             "3-D RMSE (m), mean over test flights and runs, per replicate:", "",
+             tables.frame_markdown(per_replicate_means(pooled, settings), 0), "",
+             "Pooled over replicates (each flight's mean over replicates × runs), paired bootstrap over flights:", "",
+             tables.frame_markdown(cmp.set_index(["a", "b"]), 0)]
+    return "\n".join(lines).rstrip("\n") + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("lakes", nargs="+", help="DATA_ROOTs of the replicates (same landing data, own TRAINING_SEED)")
+    ap.add_argument("--out", help="also write the Markdown here")
+    args = ap.parse_args(argv)
+    try:
+        pooled = load_replicates(args.lakes)
+    except ReplicateError as exc:
+        raise SystemExit(f"replicates: {exc}") from None
+    text = replicate_report(pooled)
+    print(text)
+    if args.out:
+        Path(args.out).write_text(text)
+    return 0 if np.isfinite(pooled["rmse_3d_m"]).any() else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
