@@ -1,9 +1,12 @@
-"""Time the evaluation (issue 7): all six settings, 50 test flights × 4 M × 20 runs, on the GAIL toy world.
+"""Time the evaluation (issue 7): all settings, 50 test flights × 4 M × 20 runs, on the GAIL toy world
+or (``--lake DATA_ROOT``) on a trained warehouse, e.g. the paper-scale synthetic month.
 
 Target: ≤ 60 s on the 2-core machine. Baseline in the same process: the same settings done unbatched
 (one rollout call and one scoring call per run) on a few flights, reported per run, so the printed
-ratio is the speed-up from batching. Policies are behaviour-cloned on the toy world's training flights
-(the GAIL policies cost the same to roll out: same network). Run: ``python bench/evaluation.py``.
+ratio is the speed-up from batching. Toy world: policies are behaviour-cloned on its training flights
+(the GAIL policies cost the same to roll out: same network). With ``--lake`` the warehouse's own policies,
+test flights (the first 50) and weather are used, as the ``evaluation_job`` does.
+Run: ``python bench/evaluation.py`` or ``python bench/evaluation.py --lake /data/paper``.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from pipeline.evaluate.config import ALL_SETTINGS, EvaluationConfig
+from pipeline.evaluate.config import ALL_SETTINGS, DETERMINISTIC_SETTINGS, EvaluationConfig
 from pipeline.evaluate.runs import (
     METAR_COLUMNS,
     PolicyBank,
@@ -57,6 +60,20 @@ def build_world(n_test: int, n_train: int, seed: int = 0):
     return test, bank, TorchWeather(cube)
 
 
+def lake_world(root: str, n_test: int):
+    """Test flights, policies and weather of a trained warehouse (as ``pipeline.evaluate.stage``)."""
+    from pipeline.config import load_routes
+    from pipeline.evaluate.inputs import load_policy_bank, load_test_sets, load_weather, medoid_tracks
+    from pipeline.lake import DataLake
+
+    lake = DataLake(root)
+    routes = load_routes(lake.routes_path)
+    inputs = load_test_sets(lake, routes, n_test)
+    keys = sorted(inputs.clusters["cluster_key"].unique())
+    bank = load_policy_bank(lake, routes, keys, medoid_tracks(inputs.trajectories, inputs.clusters), "cpu")
+    return inputs.tests[0], bank, TorchWeather(load_weather(lake, inputs.months))
+
+
 def unbatched_seconds_per_run(test, bank, weather, config, n_flights: int) -> float:
     """Baseline: every run rolled out and scored on its own (n_runs=1 per call, one start per call)."""
     small = RouteTestSet(test.route, test.trajectories, test.flights.iloc[:n_flights])
@@ -64,7 +81,7 @@ def unbatched_seconds_per_run(test, bank, weather, config, n_flights: int) -> fl
     one_run = EvaluationConfig(**{**config.to_dict(), "n_runs": 1, "rollout_batch_starts": 1})
     t0, runs = time.perf_counter(), 0
     for setting in config.settings:
-        reps = 1 if setting == "Medoid" else config.n_runs
+        reps = 1 if setting in DETERMINISTIC_SETTINGS else config.n_runs
         for r in range(reps):
             res = run_setting(setting, small, starts, bank, weather,
                               EvaluationConfig(**{**one_run.to_dict(), "seed": r}))
@@ -77,11 +94,12 @@ def main() -> None:
     ap.add_argument("--flights", type=int, default=50)
     ap.add_argument("--runs", type=int, default=20)
     ap.add_argument("--baseline-flights", type=int, default=2)
+    ap.add_argument("--lake", help="DATA_ROOT of a trained warehouse (default: the toy world)")
     args = ap.parse_args()
     torch.set_num_threads(1)  # same for batched and baseline (see EvaluationConfig.torch_threads)
     t = time.perf_counter()
-    test, bank, weather = build_world(args.flights, 30)
-    print(f"world + BC policies built in {time.perf_counter() - t:.1f} s; "
+    test, bank, weather = lake_world(args.lake, args.flights) if args.lake else build_world(args.flights, 30)
+    print(f"{'lake ' + args.lake if args.lake else 'world + BC policies'} loaded in {time.perf_counter() - t:.1f} s; "
           f"test flights {test.flights.shape[0]}, mean length {test.trajectories.groupby('flight_id').size().mean():.0f} points")
     config = EvaluationConfig(n_runs=args.runs, settings=ALL_SETTINGS)
     timings: dict[str, float] = {}

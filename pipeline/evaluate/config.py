@@ -24,13 +24,20 @@ MULT_POLICIES_MEAN = "MultPolicies-MeanAction"
 step from N(mean, e^0.9) in normalised units; this separates what the policy learned from that fixed noise."""
 ONE_POLICY_MEAN = "OnePolicy-MeanAction"
 """Diagnostic: OnePolicy rolled out with the mean action (one run)."""
+MULT_POLICIES_MEDIAN = "MultPolicies-MedianTrack"
+"""What ``pipeline.predict`` hands a user: the per-step median of MultPolicies' n_runs stochastic runs (arrived
+runs held at their last point, cut at the median run length), scored as one prediction. Reuses those runs."""
+ONE_POLICY_MEDIAN = "OnePolicy-MedianTrack"
+"""The per-step median track of OnePolicy's runs (one prediction)."""
+MEDIAN_OF: dict[str, str] = {MULT_POLICIES_MEDIAN: MULT_POLICIES, ONE_POLICY_MEDIAN: ONE_POLICY}
+"""Median-track setting → the stochastic setting whose runs it summarises."""
 
 ALL_SETTINGS: tuple[str, ...] = (
     MULT_POLICIES, ONE_POLICY, MULT_POLICIES_BC, ONE_POLICY_BC, MULT_POLICIES_TRUE_CLUSTER, MEDOID,
-    MULT_POLICIES_MEAN, ONE_POLICY_MEAN,
+    MULT_POLICIES_MEAN, ONE_POLICY_MEAN, MULT_POLICIES_MEDIAN, ONE_POLICY_MEDIAN,
 )
-DETERMINISTIC_SETTINGS = frozenset({MEDOID, MULT_POLICIES_MEAN, ONE_POLICY_MEAN})
-"""Settings with one run per start: the medoid and the mean-action rollouts."""
+DETERMINISTIC_SETTINGS = frozenset({MEDOID, MULT_POLICIES_MEAN, ONE_POLICY_MEAN, *MEDIAN_OF})
+"""Settings with one prediction per start: the medoid, the mean-action rollouts and the median tracks."""
 STOCHASTIC_SETTINGS = frozenset(ALL_SETTINGS) - DETERMINISTIC_SETTINGS
 
 

@@ -19,10 +19,17 @@ import numpy as np
 import pandas as pd
 
 from pipeline.evaluate import stats, tables
-from pipeline.evaluate.config import MULT_POLICIES, MULT_POLICIES_MEAN, ONE_POLICY, ONE_POLICY_MEAN
+from pipeline.evaluate.config import (
+    MULT_POLICIES,
+    MULT_POLICIES_MEAN,
+    MULT_POLICIES_MEDIAN,
+    ONE_POLICY,
+    ONE_POLICY_MEAN,
+    ONE_POLICY_MEDIAN,
+)
 from pipeline.lake import DataLake
 
-PAIRS = [(MULT_POLICIES, ONE_POLICY), (MULT_POLICIES_MEAN, ONE_POLICY_MEAN)]
+PAIRS = [(MULT_POLICIES, ONE_POLICY), (MULT_POLICIES_MEDIAN, ONE_POLICY_MEDIAN), (MULT_POLICIES_MEAN, ONE_POLICY_MEAN)]
 METRICS = ("prediction_metrics", "prediction_metrics")
 
 

@@ -17,10 +17,12 @@ from pipeline.evaluate.config import (
     MULT_POLICIES,
     MULT_POLICIES_BC,
     MULT_POLICIES_MEAN,
+    MULT_POLICIES_MEDIAN,
     MULT_POLICIES_TRUE_CLUSTER,
     ONE_POLICY,
     ONE_POLICY_BC,
     ONE_POLICY_MEAN,
+    ONE_POLICY_MEDIAN,
 )
 from pipeline.evaluate.paper import PAPER_TABLE1_RMSE_M
 
@@ -79,6 +81,9 @@ COMPARISONS: tuple[tuple[str, str, str], ...] = (
     (MULT_POLICIES_MEAN, MULT_POLICIES, "Without the fixed exploration noise (mean action) MultPolicies' error is lower"),
     (MULT_POLICIES_MEAN, ONE_POLICY_MEAN, "With the mean action MultPolicies has a lower 3-D RMSE than OnePolicy"),
     (MULT_POLICIES_MEAN, MEDOID, "With the mean action MultPolicies beats the medoid"),
+    (MULT_POLICIES_MEDIAN, ONE_POLICY_MEDIAN,
+     "As median tracks of their runs (pipeline.predict's output) MultPolicies has a lower 3-D RMSE than OnePolicy"),
+    (MULT_POLICIES_MEDIAN, MEDOID, "MultPolicies' median track beats the medoid"),
 )
 """(a, b, claim): the claim is that a's 3-D RMSE is below b's; each is tested per M by a paired bootstrap."""
 

@@ -19,6 +19,7 @@ import torch
 
 from pipeline.config import RouteConfig
 from pipeline.evaluate.config import (
+    MEDIAN_OF,
     MEDOID,
     MULT_POLICIES,
     MULT_POLICIES_BC,
@@ -76,6 +77,7 @@ _POLICY_OF = {
     MULT_POLICIES_MEAN: ("cluster", "predicted_cluster"),
     ONE_POLICY_MEAN: ("one", None),
 }
+_POLICY_OF.update({median: _POLICY_OF[base] for median, base in MEDIAN_OF.items()})
 _MEAN_ACTION = frozenset({MULT_POLICIES_MEAN, ONE_POLICY_MEAN})
 METAR_COLUMNS = ("metar_wind_dir_deg", "metar_wind_speed_kt", "metar_altimeter_inhg", "metar_visibility_mi",
                  "metar_gust_kt")
@@ -136,6 +138,19 @@ class SettingResult:
     setting: str
     predictions: pd.DataFrame
     metrics: pd.DataFrame
+    tracks: list[np.ndarray] = field(default_factory=list, repr=False)
+    """Predicted points after the start of every run, in metrics row order (start-major, then run)."""
+
+
+def median_track(runs: list[np.ndarray]) -> np.ndarray:
+    """Per-step component-wise median of runs (points after the start, (n_r, 3) each): runs that ended are
+    held at their last point, and the track is cut at the median run length — as ``pipeline.predict``'s
+    median track."""
+    lengths = np.array([len(r) for r in runs])
+    t_max = int(lengths.max())
+    held = np.stack([np.vstack([r, np.repeat(r[-1:], t_max - len(r), axis=0)]) for r in runs])
+    n = max(1, int(np.round(np.median(lengths))))
+    return np.median(held[:, :n], axis=0)
 
 
 def run_setting(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, weather, config: EvaluationConfig,
@@ -176,11 +191,29 @@ def run_setting(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBa
                     n = int(res.lengths[row])
                     pred_tracks[i * n_runs + r] = res.positions[row, 1:n]
                     reached[i * n_runs + r] = bool(res.reached[row])
-    start_rows = np.repeat(np.arange(len(table)), n_runs)
-    runs = np.tile(np.arange(n_runs), len(table))
     too_short = [k for k, p in enumerate(pred_tracks) if p is None or len(p) == 0]
     if too_short:
         raise EvaluationInputError(f"{setting}: {len(too_short)} runs produced no point after the start")
+    return _scored(setting, test, starts, keys, pred_tracks, reached, n_runs, config)
+
+
+def median_setting(setting: str, base: SettingResult, test: RouteTestSet, starts: Starts,
+                   config: EvaluationConfig) -> SettingResult:
+    """The median track of ``base``'s runs per start, scored as one prediction (``MEDIAN_OF``)."""
+    n_start = len(starts.table)
+    n_runs = len(base.tracks) // n_start
+    if n_runs * n_start != len(base.tracks) or n_runs < 1:
+        raise EvaluationInputError(f"{setting}: {len(base.tracks)} runs of {base.setting} for {n_start} starts")
+    tracks = [median_track(base.tracks[i * n_runs:(i + 1) * n_runs]) for i in range(n_start)]
+    reached = base.metrics["reached"].to_numpy().reshape(n_start, n_runs).mean(axis=1) >= 0.5
+    keys = base.metrics["cluster_key"].to_numpy()[::n_runs]
+    return _scored(setting, test, starts, keys, tracks, reached, 1, config)
+
+
+def _scored(setting, test, starts, keys, pred_tracks, reached, n_runs, config) -> SettingResult:
+    table = starts.table
+    start_rows = np.repeat(np.arange(len(table)), n_runs)
+    runs = np.tile(np.arange(n_runs), len(table))
     scored = score_predictions(
         pred_tracks, starts.future, start_rows, table["time_s"].to_numpy()[start_rows],
         table["arrival_time_s"].to_numpy(), test.route.dt_s, course=config.course,
@@ -193,7 +226,7 @@ def run_setting(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBa
     })
     metrics = pd.concat([meta, scored], axis=1)
     predictions = _predictions_table(setting, test.route.name, table, start_rows, runs, pred_tracks, test.route.dt_s)
-    return SettingResult(setting, predictions, metrics)
+    return SettingResult(setting, predictions, metrics, list(pred_tracks))
 
 
 def _predictions_table(setting, route, table, start_rows, runs, tracks, dt_s) -> pd.DataFrame:
@@ -251,8 +284,17 @@ def run_evaluation(tests: list[RouteTestSet], bank: PolicyBank, weather, config:
 def _run_all(tests, settings, bank, weather, config, device, on_progress, preds, mets) -> None:
     for test in tests:
         starts = build_starts(test, config.start_fractions)
+        done: dict[str, SettingResult] = {}
         for s in settings:
-            res = run_setting(s, test, starts, bank, weather, config, device)
+            if s in MEDIAN_OF:
+                base = MEDIAN_OF[s]
+                if base not in done:  # the median needs the runs even when the base setting was not asked for
+                    done[base] = run_setting(base, test, starts, bank, weather, config, device)
+                res = median_setting(s, done[base], test, starts, config)
+            else:
+                res = run_setting(s, test, starts, bank, weather, config, device)
+                if s in MEDIAN_OF.values():
+                    done[s] = res  # its runs are summarised by a median-track setting
             preds.append(res.predictions)
             mets.append(res.metrics)
             if on_progress:

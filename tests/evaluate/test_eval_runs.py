@@ -10,9 +10,11 @@ from pipeline.evaluate.config import (
     MEDOID,
     MULT_POLICIES,
     MULT_POLICIES_MEAN,
+    MULT_POLICIES_MEDIAN,
     MULT_POLICIES_TRUE_CLUSTER,
     ONE_POLICY,
     ONE_POLICY_MEAN,
+    ONE_POLICY_MEDIAN,
     EvaluationConfig,
 )
 from pipeline.evaluate.runs import (
@@ -20,6 +22,7 @@ from pipeline.evaluate.runs import (
     EvaluationInputError,
     PolicyBank,
     RouteTestSet,
+    median_track,
     run_evaluation,
 )
 from pipeline.gail.bc import behaviour_clone, new_policy
@@ -70,6 +73,7 @@ def test_runs_layout_start_states_and_scores(world):
     per = metrics.groupby("setting").size()
     assert per[MULT_POLICIES] == 2 * 2 * 3 and per[MEDOID] == 2 * 2 * 1
     assert per[MULT_POLICIES_MEAN] == per[ONE_POLICY_MEAN] == 2 * 2 * 1  # deterministic: one run per start
+    assert per[MULT_POLICIES_MEDIAN] == per[ONE_POLICY_MEDIAN] == 2 * 2 * 1
     assert np.isfinite(metrics["rmse_3d_m"]).all() and (metrics["n_pred_points"] > 0).all()
     # step 0 of every run is the actual state at k = round(M (n - 1))
     traj = world["test"].trajectories
@@ -120,3 +124,29 @@ def test_mean_action_rollout_is_the_noise_free_policy(world):
     assert np.allclose(q0["rmse_3d_m"], mean_a["rmse_3d_m"], rtol=1e-5)  # float32 rounding of mean + ~0
     sampled = a[a["setting"] == ONE_POLICY]
     assert not np.allclose(sampled[sampled["run"] == 0]["rmse_3d_m"].to_numpy(), mean_a["rmse_3d_m"].to_numpy())
+
+
+def test_median_track_holds_arrived_runs_and_stops_at_the_median_length():
+    a = np.column_stack([np.arange(4.0), np.zeros(4), np.full(4, 100.0)])       # 4 points, ends at x=3
+    b = np.column_stack([np.arange(6.0) * 2, np.ones(6), np.full(6, 300.0)])    # 6 points
+    c = np.column_stack([np.arange(5.0) * 3, np.full(5, 2.0), np.full(5, 200.0)])
+    med = median_track([a, b, c])
+    assert med.shape == (5, 3)                                   # median length of 4, 6, 5
+    assert np.allclose(med[:, 1], 1.0) and np.allclose(med[:, 2], 200.0)
+    assert np.allclose(med[:, 0], [0, 2, 4, 6, 8])               # x: a held at 3 from step 4 on; median(3, 8, 12) = 8
+
+
+def test_median_track_setting_scores_the_median_of_the_same_runs(world):
+    preds, metrics, _ = evaluate(world, seed=4, settings=(ONE_POLICY, ONE_POLICY_MEDIAN))
+    runs = preds[(preds["setting"] == ONE_POLICY) & (preds["step"] > 0)]
+    med = preds[(preds["setting"] == ONE_POLICY_MEDIAN) & (preds["step"] > 0)]
+    for (fid, m), g in runs.groupby(["flight_id", "M"], observed=True):
+        tracks = [r[["lon_deg", "lat_deg", "alt_m"]].to_numpy() for _, r in g.groupby("run")]
+        got = med[(med["flight_id"] == fid) & (med["M"] == m)][["lon_deg", "lat_deg", "alt_m"]].to_numpy()
+        assert np.allclose(got, median_track(tracks))
+    # asking for the median alone rolls the same runs out (same seeds) and gives the same scores
+    _, alone, _ = evaluate(world, seed=4, settings=(ONE_POLICY_MEDIAN,))
+    both = metrics[metrics["setting"] == ONE_POLICY_MEDIAN].reset_index(drop=True)
+    pd.testing.assert_frame_equal(alone.reset_index(drop=True), both)
+    # the median of 3 noisy runs is closer to the actual than the average run
+    assert both["rmse_3d_m"].mean() < metrics[metrics["setting"] == ONE_POLICY]["rmse_3d_m"].mean()
