@@ -199,7 +199,8 @@ def run_setting(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBa
 
 def median_setting(setting: str, base: SettingResult, test: RouteTestSet, starts: Starts,
                    config: EvaluationConfig) -> SettingResult:
-    """The median track of ``base``'s runs per start, scored as one prediction (``MEDIAN_OF``)."""
+    """The median track of ``base``'s runs per start, scored as one prediction (``MEDIAN_OF``); it counts as
+    reached when at least half of the runs reached the destination."""
     n_start = len(starts.table)
     n_runs = len(base.tracks) // n_start
     if n_runs * n_start != len(base.tracks) or n_runs < 1:
