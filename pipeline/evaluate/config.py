@@ -41,6 +41,10 @@ DETERMINISTIC_SETTINGS = frozenset({MEDOID, MULT_POLICIES_MEAN, ONE_POLICY_MEAN,
 STOCHASTIC_SETTINGS = frozenset(ALL_SETTINGS) - DETERMINISTIC_SETTINGS
 
 
+PREDICTION_BOX_MARGIN_DEG = 0.25
+"""Default margin of the prediction region around the route's box (evaluation and ``pipeline.predict``)."""
+
+
 @dataclass(frozen=True)
 class EvaluationConfig:
     """Prediction runs and accuracy measures of paper §5.1–5.2."""
@@ -64,6 +68,12 @@ class EvaluationConfig:
     torch_threads: int | None = 1
     """Torch CPU threads while rolling out (None = leave as is). Small batched MLP steps run ~6× faster on one
     thread than on two contended ones (bench/evaluation.py); restored afterwards."""
+    box_margin_deg: float = PREDICTION_BOX_MARGIN_DEG
+    """Prediction runs end when they leave the route's box padded by this margin (degrees; 0 = the paper's box,
+    which training always uses). Real LEBL departures to the north cross the paper's 41.4 N edge (SLL is at
+    41.52 N, docs: aviation-facts finding 3; ~4 % of the synthetic month's flights do): with no margin a run
+    pushed across it by the policy noise ends there, 30 points into a 670-point flight, while the actual
+    flight goes on."""
     n_sample_maps: int = 4
     """Test flights drawn in the report's predicted-vs-actual maps."""
     seed: int = 0
@@ -77,6 +87,8 @@ class EvaluationConfig:
         unknown = set(self.settings) - set(ALL_SETTINGS)
         if unknown or not self.settings:
             raise ValueError(f"EvaluationConfig.settings: unknown {sorted(unknown)}; choose from {ALL_SETTINGS}")
+        if not self.box_margin_deg >= 0.0:
+            raise ValueError(f"EvaluationConfig.box_margin_deg must be ≥ 0, got {self.box_margin_deg}")
         if self.course not in ("predicted", "actual"):
             raise ValueError(f"EvaluationConfig.course must be 'predicted' or 'actual', got {self.course!r}")
         object.__setattr__(self, "start_fractions", tuple(float(m) for m in self.start_fractions))

@@ -184,7 +184,7 @@ def run_setting(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBa
             sb = StartBatch(sub["lon_deg"].to_numpy(), sub["lat_deg"].to_numpy(), sub["alt_m"].to_numpy(),
                             sub["time_s"].to_numpy(), sub["elapsed_s"].to_numpy(), metar)
             res = rollout(policy, weather, test.route, sb, n_runs, gen, max_steps=max_steps,
-                          deterministic=setting in _MEAN_ACTION)
+                          deterministic=setting in _MEAN_ACTION, box=test.route.bbox.padded(config.box_margin_deg))
             for local, i in enumerate(batch):
                 for r in range(n_runs):
                     row = local * n_runs + r

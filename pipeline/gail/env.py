@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import torch
 
-from pipeline.config import RouteConfig
+from pipeline.config import BoundingBox, RouteConfig
 from pipeline.gail.expert import ExpertSet
 from pipeline.gail.weather_torch import TorchWeather
 
@@ -33,15 +33,16 @@ def haversine_m(lon1, lat1, lon2, lat2) -> torch.Tensor:
 
 
 def outcome_after_step(route: RouteConfig, lon: torch.Tensor, lat: torch.Tensor, n_points: torch.Tensor,
-                       max_points: int) -> torch.Tensor:
+                       max_points: int, box: BoundingBox | None = None) -> torch.Tensor:
     """Outcome code of each episode whose newest point is (lon, lat) and which now has ``n_points`` points.
 
-    Priority when several hold at once: reached, then left the box, then truncated.
+    ``box`` is the region whose exit ends an episode (default: the route's box, paper §5.1 — training always
+    uses it). Priority when several hold at once: reached, then left the box, then truncated.
     """
     dest = route.destination
     d_m = haversine_m(lon, lat, torch.full_like(lon, dest.lon_deg), torch.full_like(lat, dest.lat_deg))
     reached = d_m <= route.arrival_radius_m
-    left = ~route.bbox.contains(lon, lat)
+    left = ~(route.bbox if box is None else box).contains(lon, lat)
     trunc = n_points >= max_points
     out = torch.full(lon.shape, RUNNING, dtype=torch.int8, device=lon.device)
     out = torch.where(trunc, torch.tensor(TRUNCATED, dtype=torch.int8, device=lon.device), out)

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from pipeline.config import RouteConfig
+from pipeline.config import BoundingBox, RouteConfig
 from pipeline.gail.env import (
     LEFT_BOX,
     OUTCOME_NAMES,
@@ -62,8 +62,12 @@ class RolloutResult:
 
 @torch.no_grad()
 def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, start: StartBatch, n_runs: int,
-            generator: torch.Generator, max_steps: int = 1000, deterministic: bool = False) -> RolloutResult:
+            generator: torch.Generator, max_steps: int = 1000, deterministic: bool = False,
+            box: BoundingBox | None = None) -> RolloutResult:
     """Roll ``policy`` out ``n_runs`` times from each start; see ``RolloutResult`` for the layout.
+
+    A run ends on arrival, at ``max_steps`` points, or on leaving ``box`` (default: the route's box, as in
+    training; prediction passes a padded box, ``EvaluationConfig.box_margin_deg``).
 
     ``generator`` must live on ``weather.device`` (it draws the policy's Gaussian noise).
     """
@@ -97,7 +101,7 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, s
         pos = torch.stack([lon, lat, alt], 1)
         traj.append(torch.where(alive.unsqueeze(1), pos, torch.full_like(pos, float("nan"))))
         lengths = lengths + alive.long()
-        new = outcome_after_step(route, lon, lat, torch.full_like(lengths, k + 1), max_steps)
+        new = outcome_after_step(route, lon, lat, torch.full_like(lengths, k + 1), max_steps, box)
         outcome = torch.where(alive, new, outcome)
     outcome = torch.where(outcome == RUNNING, torch.tensor(TRUNCATED, dtype=torch.int8, device=dev), outcome)
     return RolloutResult(

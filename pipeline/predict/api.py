@@ -18,7 +18,7 @@ import torch
 from pipeline.cluster.classifier import ClassifierError, load_classifier
 from pipeline.cluster.io import classifier_dir, read_clusters, read_monthly
 from pipeline.config import ConfigError, load_routes, route_by_name
-from pipeline.evaluate.config import MULT_POLICIES, ONE_POLICY
+from pipeline.evaluate.config import MULT_POLICIES, ONE_POLICY, PREDICTION_BOX_MARGIN_DEG
 from pipeline.evaluate.inputs import CLUSTER_POLICY_ASSET, ONE_POLICY_ASSET
 from pipeline.lake import DataLake, LakeError
 from pipeline.predict.forecast import Forecast, summarise_runs
@@ -78,8 +78,12 @@ def _medoid(lake: DataLake, key: str) -> pd.DataFrame | None:
 
 
 def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_runs: int = 20, seed: int = 0,
-                   setting: str = MULT_POLICIES, device: str = "cpu", max_steps: int | None = None) -> Forecast:
-    """N stochastic rollouts of the chosen setting; returns the median track, spread, cluster and ETA."""
+                   setting: str = MULT_POLICIES, device: str = "cpu", max_steps: int | None = None,
+                   box_margin_deg: float = PREDICTION_BOX_MARGIN_DEG) -> Forecast:
+    """N stochastic rollouts of the chosen setting; returns the median track, spread, cluster and ETA.
+
+    Runs end on arrival, at the policy's point cap, or on leaving the route's box padded by ``box_margin_deg``
+    (as the evaluation, ``EvaluationConfig.box_margin_deg``)."""
     from pipeline.gail.rollout import StartBatch, rollout
     from pipeline.gail.weather_torch import TorchWeather
 
@@ -88,6 +92,8 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
         raise PredictionError(f"setting must be {MULT_POLICIES} or {ONE_POLICY}, got {setting!r}")
     if n_runs < 1:
         raise PredictionError(f"n_runs must be ≥ 1, got {n_runs}")
+    if not box_margin_deg >= 0.0:
+        raise PredictionError(f"box_margin_deg must be ≥ 0, got {box_margin_deg}")
     try:
         route = route_by_name(load_routes(lake.routes_path), route_name)
     except ConfigError as exc:
@@ -128,7 +134,7 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
                        np.array([elapsed]), metar)
     gen = torch.Generator(device=device).manual_seed(int(seed))
     steps = max_steps or int(policy.meta.get("max_points", 1000))
-    res = rollout(policy, tw, route, batch, n_runs, gen, max_steps=steps)
+    res = rollout(policy, tw, route, batch, n_runs, gen, max_steps=steps, box=route.bbox.padded(box_margin_deg))
     return summarise_runs(res.positions, res.lengths - 1, res.reached, start_time_s=start.time_s, dt_s=route.dt_s,
                           route=route.name, setting=setting, cluster_key=key, cluster_probabilities=probs,
                           weather=features)

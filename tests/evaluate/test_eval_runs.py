@@ -150,3 +150,28 @@ def test_median_track_setting_scores_the_median_of_the_same_runs(world):
     pd.testing.assert_frame_equal(alone.reset_index(drop=True), both)
     # the median of 3 noisy runs is closer to the actual than the average run
     assert both["rmse_3d_m"].mean() < metrics[metrics["setting"] == ONE_POLICY]["rmse_3d_m"].mean()
+
+
+def test_box_margin_lets_runs_continue_past_the_paper_box(world):
+    """Same seeds, same draws: a run cut at the route's box with no margin runs on (the same points first)
+    when the prediction region is padded; a negative margin is refused."""
+    bank = PolicyBank(one={"TOY-TOYD": world["untrained"]})  # wanders: many runs leave the box
+
+    def runs(margin):
+        cfg = EvaluationConfig(n_runs=3, start_fractions=(0.0, 0.5), settings=(ONE_POLICY,), seed=7, max_steps=300,
+                               box_margin_deg=margin)
+        return run_evaluation([world["test"]], bank, world["weather"], cfg)
+
+    p0, m0, _ = runs(0.0)
+    p1, m1, _ = runs(0.5)
+    assert (m1["n_pred_points"].to_numpy() >= m0["n_pred_points"].to_numpy()).all()
+    assert (m1["n_pred_points"].to_numpy() > m0["n_pred_points"].to_numpy()).any()
+    box = world["test"].route.bbox
+    last0 = p0.groupby(["flight_id", "M", "run"], observed=True).tail(1)
+    cut = last0[~np.asarray(box.contains(last0["lon_deg"], last0["lat_deg"]))]
+    assert len(cut) > 0
+    key = ["flight_id", "M", "run", "step"]
+    same = p0.merge(p1, on=key, suffixes=("_0", "_1"))
+    assert len(same) == len(p0) and np.allclose(same["lon_deg_0"], same["lon_deg_1"])
+    with pytest.raises(ValueError, match="box_margin_deg"):
+        EvaluationConfig(box_margin_deg=-0.1)

@@ -123,3 +123,12 @@ def test_rollout_layout_and_policy_io_roundtrip(tmp_path, expert, weather, route
         with pytest.raises(ValueError, match="METAR"):
             rollout(pol, weather, route, StartBatch(*(a for a in (start.lon_deg, start.lat_deg, start.alt_m,
                                                                     start.time_s, start.elapsed_s))), 1, torch.Generator())
+
+
+def test_a_padded_box_moves_only_the_box_exit_rule(route):
+    lon = torch.tensor([0.0, 0.0, 0.0], dtype=torch.float64)
+    lat = torch.tensor([route.bbox.lat_max + 0.1, route.bbox.lat_max + 0.3, 40.5], dtype=torch.float64)
+    n_points = torch.tensor([5, 5, 50])
+    assert outcome_after_step(route, lon, lat, n_points, 50).tolist() == [LEFT_BOX, LEFT_BOX, TRUNCATED]
+    padded = route.bbox.padded(0.25)
+    assert outcome_after_step(route, lon, lat, n_points, 50, padded).tolist() == [RUNNING, LEFT_BOX, TRUNCATED]
