@@ -1,4 +1,4 @@
-"""Time the evaluation (issue 7): all settings, 50 test flights × 4 M × 20 runs, on the GAIL toy world
+"""Time the evaluation (issue 7): all settings (scoring pipelined behind the rollouts, ``scoring_workers``), 50 test flights × 4 M × 20 runs, on the GAIL toy world
 or (``--lake DATA_ROOT``) on a trained warehouse, e.g. the paper-scale synthetic month.
 
 Target: ≤ 60 s on the 2-core machine. Baseline in the same process: the same settings done unbatched
@@ -95,13 +95,15 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=20)
     ap.add_argument("--baseline-flights", type=int, default=2)
     ap.add_argument("--lake", help="DATA_ROOT of a trained warehouse (default: the toy world)")
+    ap.add_argument("--scoring-workers", type=int, default=EvaluationConfig.scoring_workers,
+                    help="processes scoring while the next setting rolls out (default %(default)s; 0 = inline)")
     args = ap.parse_args()
     torch.set_num_threads(1)  # same for batched and baseline (see EvaluationConfig.torch_threads)
     t = time.perf_counter()
     test, bank, weather = lake_world(args.lake, args.flights) if args.lake else build_world(args.flights, 30)
     print(f"{'lake ' + args.lake if args.lake else 'world + BC policies'} loaded in {time.perf_counter() - t:.1f} s; "
           f"test flights {test.flights.shape[0]}, mean length {test.trajectories.groupby('flight_id').size().mean():.0f} points")
-    config = EvaluationConfig(n_runs=args.runs, settings=ALL_SETTINGS)
+    config = EvaluationConfig(n_runs=args.runs, settings=ALL_SETTINGS, scoring_workers=args.scoring_workers)
     timings: dict[str, float] = {}
     last = [time.perf_counter()]
 

@@ -74,6 +74,11 @@ class EvaluationConfig:
     41.52 N, docs: aviation-facts finding 3; ~4 % of the synthetic month's flights do): with no margin a run
     pushed across it by the policy noise ends there, 30 points into a 670-point flight, while the actual
     flight goes on."""
+    scoring_workers: int = 2
+    """Worker processes that score a setting's runs (DTW matching, geodesy; each takes a chunk of the runs)
+    while the next setting rolls out (0 = score in this process, one setting after the other). Results are the
+    same either way. bench/evaluation.py --lake on the paper month, all 10 settings, 2-core machine: 0 → 100 s,
+    1 → 70–73 s, 2 → 62–70 s."""
     n_sample_maps: int = 4
     """Test flights drawn in the report's predicted-vs-actual maps."""
     seed: int = 0
@@ -87,6 +92,8 @@ class EvaluationConfig:
         unknown = set(self.settings) - set(ALL_SETTINGS)
         if unknown or not self.settings:
             raise ValueError(f"EvaluationConfig.settings: unknown {sorted(unknown)}; choose from {ALL_SETTINGS}")
+        if self.scoring_workers < 0:
+            raise ValueError(f"EvaluationConfig.scoring_workers must be ≥ 0, got {self.scoring_workers}")
         if not self.box_margin_deg >= 0.0:
             raise ValueError(f"EvaluationConfig.box_margin_deg must be ≥ 0, got {self.box_margin_deg}")
         if self.course not in ("predicted", "actual"):

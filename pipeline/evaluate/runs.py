@@ -9,8 +9,10 @@ rollout's points after the start.
 
 from __future__ import annotations
 
+import multiprocessing
 import zlib
 from collections.abc import Callable, Mapping
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -138,8 +140,19 @@ class SettingResult:
     setting: str
     predictions: pd.DataFrame
     metrics: pd.DataFrame
-    tracks: list[np.ndarray] = field(default_factory=list, repr=False)
-    """Predicted points after the start of every run, in metrics row order (start-major, then run)."""
+
+
+@dataclass
+class Rolled:
+    """One setting's predictions before scoring: per start its key, per run its points after the start."""
+
+    setting: str
+    keys: np.ndarray
+    """Policy / cluster key of every start (``starts.table`` order)."""
+    tracks: list[np.ndarray]
+    """Points after the start of every run, start-major then run."""
+    reached: np.ndarray
+    n_runs: int
 
 
 def median_track(runs: list[np.ndarray]) -> np.ndarray:
@@ -153,9 +166,9 @@ def median_track(runs: list[np.ndarray]) -> np.ndarray:
     return np.median(held[:, :n], axis=0)
 
 
-def run_setting(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, weather, config: EvaluationConfig,
-                device: str = "cpu") -> SettingResult:
-    """Roll out one setting for every start (batched per policy) and score every run."""
+def roll_setting(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, weather,
+                 config: EvaluationConfig, device: str = "cpu") -> Rolled:
+    """Roll out one setting for every start (batched per policy); the medoid is placed, not rolled."""
     attr, key_col = _POLICY_OF[setting]
     source = getattr(bank, attr)
     table = starts.table
@@ -194,40 +207,51 @@ def run_setting(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBa
     too_short = [k for k, p in enumerate(pred_tracks) if p is None or len(p) == 0]
     if too_short:
         raise EvaluationInputError(f"{setting}: {len(too_short)} runs produced no point after the start")
-    return _scored(setting, test, starts, keys, pred_tracks, reached, n_runs, config)
+    return Rolled(setting, keys, pred_tracks, reached, n_runs)
 
 
-def median_setting(setting: str, base: SettingResult, test: RouteTestSet, starts: Starts,
-                   config: EvaluationConfig) -> SettingResult:
-    """The median track of ``base``'s runs per start, scored as one prediction (``MEDIAN_OF``); it counts as
-    reached when at least half of the runs reached the destination."""
-    n_start = len(starts.table)
-    n_runs = len(base.tracks) // n_start
-    if n_runs * n_start != len(base.tracks) or n_runs < 1:
+def median_of(setting: str, base: Rolled) -> Rolled:
+    """The median track of ``base``'s runs per start as one prediction (``MEDIAN_OF``); it counts as reached
+    when at least half of the runs reached the destination."""
+    n_start = len(base.keys)
+    if len(base.tracks) != n_start * base.n_runs:
         raise EvaluationInputError(f"{setting}: {len(base.tracks)} runs of {base.setting} for {n_start} starts")
-    tracks = [median_track(base.tracks[i * n_runs:(i + 1) * n_runs]) for i in range(n_start)]
-    reached = base.metrics["reached"].to_numpy().reshape(n_start, n_runs).mean(axis=1) >= 0.5
-    keys = base.metrics["cluster_key"].to_numpy()[::n_runs]
-    return _scored(setting, test, starts, keys, tracks, reached, 1, config)
+    k = base.n_runs
+    tracks = [median_track(base.tracks[i * k:(i + 1) * k]) for i in range(n_start)]
+    reached = base.reached.reshape(n_start, k).mean(axis=1) >= 0.5
+    return Rolled(setting, base.keys, tracks, reached, 1)
 
 
-def _scored(setting, test, starts, keys, pred_tracks, reached, n_runs, config) -> SettingResult:
+def _score_args(rolled: Rolled, test: RouteTestSet, starts: Starts, config: EvaluationConfig) -> tuple[list, dict]:
+    """Arguments of ``score_predictions`` for every run of ``rolled``."""
     table = starts.table
-    start_rows = np.repeat(np.arange(len(table)), n_runs)
-    runs = np.tile(np.arange(n_runs), len(table))
-    scored = score_predictions(
-        pred_tracks, starts.future, start_rows, table["time_s"].to_numpy()[start_rows],
-        table["arrival_time_s"].to_numpy(), test.route.dt_s, course=config.course,
-        window_steps=config.dtw_window_steps,
-    )
+    start_rows = np.repeat(np.arange(len(table)), rolled.n_runs)
+    args = [rolled.tracks, starts.future, start_rows, table["time_s"].to_numpy()[start_rows],
+            table["arrival_time_s"].to_numpy(), test.route.dt_s]
+    return args, {"course": config.course, "window_steps": config.dtw_window_steps}
+
+
+def _assemble(rolled: Rolled, test: RouteTestSet, starts: Starts, scored: pd.DataFrame) -> SettingResult:
+    table = starts.table
+    start_rows = np.repeat(np.arange(len(table)), rolled.n_runs)
+    runs = np.tile(np.arange(rolled.n_runs), len(table))
     meta = pd.DataFrame({
-        "setting": setting, "route": test.route.name, "flight_id": table["flight_id"].to_numpy()[start_rows],
-        "M": table["M"].to_numpy()[start_rows], "run": runs, "cluster_key": keys[start_rows],
-        "true_cluster": table["true_cluster"].to_numpy()[start_rows], "reached": reached,
+        "setting": rolled.setting, "route": test.route.name, "flight_id": table["flight_id"].to_numpy()[start_rows],
+        "M": table["M"].to_numpy()[start_rows], "run": runs, "cluster_key": rolled.keys[start_rows],
+        "true_cluster": table["true_cluster"].to_numpy()[start_rows], "reached": rolled.reached,
     })
     metrics = pd.concat([meta, scored], axis=1)
-    predictions = _predictions_table(setting, test.route.name, table, start_rows, runs, pred_tracks, test.route.dt_s)
-    return SettingResult(setting, predictions, metrics, list(pred_tracks))
+    predictions = _predictions_table(rolled.setting, test.route.name, table, start_rows, runs, rolled.tracks,
+                                     test.route.dt_s)
+    return SettingResult(rolled.setting, predictions, metrics)
+
+
+def run_setting(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, weather, config: EvaluationConfig,
+                device: str = "cpu") -> SettingResult:
+    """Roll out one setting for every start (batched per policy) and score every run."""
+    rolled = roll_setting(setting, test, starts, bank, weather, config, device)
+    args, kwargs = _score_args(rolled, test, starts, config)
+    return _assemble(rolled, test, starts, score_predictions(*args, **kwargs))
 
 
 def _predictions_table(setting, route, table, start_rows, runs, tracks, dt_s) -> pd.DataFrame:
@@ -282,22 +306,53 @@ def run_evaluation(tests: list[RouteTestSet], bank: PolicyBank, weather, config:
     return predictions, pd.concat(mets, ignore_index=True), skipped
 
 
+def _submit_chunks(pool: ProcessPoolExecutor, n_chunks: int, args: list, kwargs: dict) -> list:
+    """``score_predictions`` over contiguous chunks of the runs, one per worker (results concatenate in order)."""
+    tracks, future, start_rows, start_times, arrivals, dt_s = args
+    n_chunks = max(1, min(n_chunks, len(tracks)))
+    bounds = np.linspace(0, len(tracks), n_chunks + 1).astype(int)
+    return [pool.submit(score_predictions, tracks[a:b], future, start_rows[a:b], start_times[a:b], arrivals, dt_s,
+                        **kwargs) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
+
+
 def _run_all(tests, settings, bank, weather, config, device, on_progress, preds, mets) -> None:
-    for test in tests:
-        starts = build_starts(test, config.start_fractions)
-        done: dict[str, SettingResult] = {}
-        for s in settings:
-            if s in MEDIAN_OF:
-                base = MEDIAN_OF[s]
-                if base not in done:  # the median needs the runs even when the base setting was not asked for
-                    done[base] = run_setting(base, test, starts, bank, weather, config, device)
-                res = median_setting(s, done[base], test, starts, config)
-            else:
-                res = run_setting(s, test, starts, bank, weather, config, device)
-                if s in MEDIAN_OF.values():
-                    done[s] = res  # its runs are summarised by a median-track setting
-            preds.append(res.predictions)
-            mets.append(res.metrics)
-            if on_progress:
-                on_progress({"route": test.route.name, "setting": s, "runs": len(res.metrics),
-                             "rmse_3d_m": float(res.metrics["rmse_3d_m"].mean())})
+    """Roll the settings out in order; each one's scoring (DTW, geodesy: numpy/C, no torch) runs in a worker
+    process while the next setting rolls out, so both cores work (``EvaluationConfig.scoring_workers``)."""
+    pool = (ProcessPoolExecutor(config.scoring_workers, mp_context=multiprocessing.get_context("spawn"))
+            if config.scoring_workers > 0 else None)
+    pending: list[tuple] = []
+
+    def finish(item) -> None:
+        test, starts, rolled, job = item
+        scored = pd.concat([f.result() for f in job], ignore_index=True) if pool is not None else job
+        res = _assemble(rolled, test, starts, scored)
+        preds.append(res.predictions)
+        mets.append(res.metrics)
+        if on_progress:
+            on_progress({"route": test.route.name, "setting": res.setting, "runs": len(res.metrics),
+                         "rmse_3d_m": float(res.metrics["rmse_3d_m"].mean())})
+
+    try:
+        for test in tests:
+            starts = build_starts(test, config.start_fractions)
+            done: dict[str, Rolled] = {}
+            for s in settings:
+                if s in MEDIAN_OF:
+                    base = MEDIAN_OF[s]
+                    if base not in done:  # the median needs the runs even when the base setting was not asked for
+                        done[base] = roll_setting(base, test, starts, bank, weather, config, device)
+                    rolled = median_of(s, done[base])
+                else:
+                    rolled = roll_setting(s, test, starts, bank, weather, config, device)
+                    if s in MEDIAN_OF.values():
+                        done[s] = rolled  # its runs are summarised by a median-track setting
+                args, kwargs = _score_args(rolled, test, starts, config)
+                job = _submit_chunks(pool, config.scoring_workers, args, kwargs) if pool is not None else score_predictions(*args, **kwargs)
+                pending.append((test, starts, rolled, job))
+                while len(pending) > 1:  # keep one scoring job in flight behind the rollouts
+                    finish(pending.pop(0))
+        while pending:
+            finish(pending.pop(0))
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)

@@ -175,3 +175,16 @@ def test_box_margin_lets_runs_continue_past_the_paper_box(world):
     assert len(same) == len(p0) and np.allclose(same["lon_deg_0"], same["lon_deg_1"])
     with pytest.raises(ValueError, match="box_margin_deg"):
         EvaluationConfig(box_margin_deg=-0.1)
+
+
+def test_scoring_in_a_worker_process_gives_the_same_results(world):
+    bank = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": world["one"]}, medoids=world["medoids"])
+    out = []
+    for workers in (0, 2):  # two workers: each setting's runs are scored in two chunks
+        cfg = EvaluationConfig(n_runs=2, start_fractions=(0.0, 0.5), seed=3, max_steps=300, scoring_workers=workers,
+                               settings=(MULT_POLICIES, ONE_POLICY_MEDIAN, MEDOID))
+        out.append(run_evaluation([world["test"]], bank, world["weather"], cfg))
+    pd.testing.assert_frame_equal(out[0][1], out[1][1])
+    pd.testing.assert_frame_equal(out[0][0], out[1][0])
+    with pytest.raises(ValueError, match="scoring_workers"):
+        EvaluationConfig(scoring_workers=-1)
