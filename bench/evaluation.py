@@ -1,5 +1,6 @@
-"""Time the evaluation (issue 7): all settings (scoring pipelined behind the rollouts, ``scoring_workers``), 50 test flights × 4 M × 20 runs, on the GAIL toy world
-or (``--lake DATA_ROOT``) on a trained warehouse, e.g. the paper-scale synthetic month.
+"""Time the evaluation (issue 7): all settings, 50 test flights × 4 M × 20 runs, on the GAIL toy world or
+(``--lake DATA_ROOT``) on a trained warehouse, e.g. the paper-scale synthetic month. Scoring runs in
+``--scoring-workers`` processes behind the rollouts (``EvaluationConfig.scoring_workers``).
 
 Target: ≤ 60 s on the 2-core machine. Baseline in the same process: the same settings done unbatched
 (one rollout call and one scoring call per run) on a few flights, reported per run, so the printed
