@@ -92,13 +92,14 @@ def _ms(values) -> str:
     return "{" + ", ".join(f"{m:g}" for m in values) + "}"
 
 
-def findings(summary: pd.DataFrame, metrics: pd.DataFrame | None = None) -> list[str]:
+def findings(summary: pd.DataFrame, comparisons: pd.DataFrame | None = None) -> list[str]:
     """Plain statements computed from the numbers: which setting wins, and by how much, at each M.
 
-    With the per-run ``metrics`` a win needs the 95 % paired-bootstrap interval over flights to exclude zero
-    (``pipeline.evaluate.stats``); without them the means alone decide."""
+    With ``comparisons`` (``stats.comparison_table`` of the per-run metrics) a win needs the 95 %
+    paired-bootstrap interval over flights to exclude zero; without them the means alone decide."""
     out: list[str] = []
     ms = sorted(summary["M"].unique())
+    tested = {} if comparisons is None else {(r.a, r.b, r.M): r for r in comparisons.itertuples(index=False)}
 
     def compare(a: str, b: str, claim: str) -> None:
         rows = []
@@ -106,9 +107,10 @@ def findings(summary: pd.DataFrame, metrics: pd.DataFrame | None = None) -> list
             x, y = _mean(summary, a, m, "rmse_3d_m"), _mean(summary, b, m, "rmse_3d_m")
             if not (np.isfinite(x) and np.isfinite(y)):
                 continue
-            r = stats.paired_difference(metrics, a, b, m) if metrics is not None else None
+            r = tested.get((a, b, float(m)))
             verdict = r.verdict if r is not None else (stats.LOWER if x < y else stats.HIGHER)
-            ci = f", difference {r.diff:+.0f} m [95 % CI {r.ci_low:+.0f}, {r.ci_high:+.0f}]" if r else ""
+            ci = (f", difference {r.diff_a_minus_b:+.0f} m [95 % CI {r.ci95_low:+.0f}, {r.ci95_high:+.0f}]"
+                  if r is not None else "")
             rows.append((m, verdict, f"M={m:g}: {x:.0f} vs {y:.0f} m{ci}"))
         if not rows:
             return
@@ -172,8 +174,8 @@ def build_report(
         images["cluster_map.png"] = cluster_map
     for name, png in (sample_maps or {}).items():
         images[name] = png
-    found = findings(summary, metrics)
     comparisons = stats.comparison_table(metrics, [(a, b) for a, b, _ in COMPARISONS])
+    found = findings(summary, comparisons)
     by_cluster = tables.by_true_cluster(metrics) if "true_cluster" in metrics.columns else None
     cmp_title = ("Paired comparisons: mean over test flights of (a − b) 3-D RMSE, each flight's mean over its runs; "
                  "95 % bootstrap interval over flights (2,000 resamples)")
