@@ -69,17 +69,25 @@ def _gail(context, lake, settings, device, bc_asset: str, asset: str, key: str, 
     dev = device.torch_device()
     bc = load_policy(dl.model_dir(bc_asset, key), dev)
     seed = seed_of_key(key, settings.training_seed)
+    region = data.route.bbox.padded(cfg.box_margin_deg)
+    outside = int((~region.contains(data.expert.lon_deg, data.expert.lat_deg)).sum())
+    if outside:
+        context.log.warning(f"{key}: {outside} of {len(data.expert.lon_deg)} expert points lie outside the training "
+                            f"region (route box + {cfg.box_margin_deg}°); episodes started there end at once")
     res = train_gail_policy(data, bc, cfg, seed, dev, checkpoint_dir=dl.model_dir(asset, key) / "checkpoints",
                             on_progress=_logger(context, key))
     last = res.history[-1]
     path = save_policy(res.policy, dl.model_dir(asset, key), {"route": route, "key": key, "preset": settings.preset,
                                                               "training_seed": settings.training_seed, "seed": seed,
+                                                              "box_margin_deg": cfg.box_margin_deg,
                                                               "iterations": len(res.history), "final": last})
     return dg.MaterializeResult(metadata={
         "training_curves": _png_md(training_curves_png(res.history, key), f"{asset} {key}"),
         "samples_per_s": dg.MetadataValue.float(float(res.samples_per_s)),
         "iterations": dg.MetadataValue.int(len(res.history)),
         "resumed_from": dg.MetadataValue.int(res.resumed_from or 0),
+        "box_margin_deg": dg.MetadataValue.float(float(cfg.box_margin_deg)),
+        "expert_points_outside_region": dg.MetadataValue.int(outside),
         "disc_acc_expert": dg.MetadataValue.float(float(last["disc/acc_expert"])),
         "disc_acc_policy": dg.MetadataValue.float(float(last["disc/acc_policy"])),
         "reached_fraction": dg.MetadataValue.float(float(last["episodes/reached_fraction"])),
@@ -97,7 +105,7 @@ def bc_cluster_policy(context: dg.AssetExecutionContext, lake: DataLakeResource,
     return _bc(context, lake, settings, device, "bc_cluster_policy", key, route_of_cluster(lake.lake(), key), key, False)
 
 
-@dg.asset(group_name="training", code_version="2", partitions_def=CLUSTERS, deps=["bc_cluster_policy", *CLUSTER_DEPS],
+@dg.asset(group_name="training", code_version="3", partitions_def=CLUSTERS, deps=["bc_cluster_policy", *CLUSTER_DEPS],
           pool=POOL, op_tags=GPU_OP_TAGS, retry_policy=RETRY, description="GAIL policy per cluster (paper Algorithm 1, MultPolicies): TRPO "
           "generator, discriminator, GAE critic; resumes from its checkpoint.")
 def cluster_policy(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource,
@@ -117,7 +125,7 @@ def bc_one_policy(context: dg.AssetExecutionContext, lake: DataLakeResource, set
         metadata={"routes": dg.MetadataValue.json([r.name for r in lake.routes()])})
 
 
-@dg.asset(group_name="training", code_version="2", deps=["bc_one_policy", "train_test_split", *MONTHLY_DEPS],
+@dg.asset(group_name="training", code_version="3", deps=["bc_one_policy", "train_test_split", *MONTHLY_DEPS],
           pool=POOL, op_tags=GPU_OP_TAGS, retry_policy=RETRY, description="GAIL OnePolicy per route (paper §5.1 footnote): one policy over "
           "all training flights, with METAR inputs.")
 def one_policy(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource,

@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+from pipeline.config import REGION_MARGIN_DEG
+
 MULT_POLICIES = "MultPolicies"
 """The pipeline: the classifier picks the cluster, that cluster's GAIL policy predicts (paper §5.1 (a))."""
 ONE_POLICY = "OnePolicy"
@@ -41,8 +43,9 @@ DETERMINISTIC_SETTINGS = frozenset({MEDOID, MULT_POLICIES_MEAN, ONE_POLICY_MEAN,
 STOCHASTIC_SETTINGS = frozenset(ALL_SETTINGS) - DETERMINISTIC_SETTINGS
 
 
-PREDICTION_BOX_MARGIN_DEG = 0.25
-"""Default margin of the prediction region around the route's box (evaluation and ``pipeline.predict``)."""
+PREDICTION_BOX_MARGIN_DEG = REGION_MARGIN_DEG
+"""Default margin of the prediction region around the route's box (evaluation and ``pipeline.predict``): the
+same region the policies are trained in (``GailConfig.box_margin_deg``)."""
 
 
 @dataclass(frozen=True)
@@ -69,11 +72,9 @@ class EvaluationConfig:
     """Torch CPU threads while rolling out (None = leave as is). Small batched MLP steps run ~6× faster on one
     thread than on two contended ones (bench/evaluation.py); restored afterwards."""
     box_margin_deg: float = PREDICTION_BOX_MARGIN_DEG
-    """Prediction runs end when they leave the route's box padded by this margin (degrees; 0 = the paper's box,
-    which training always uses). Real LEBL departures to the north cross the paper's 41.4 N edge (SLL is at
-    41.52 N, docs: aviation-facts finding 3; ~4 % of the synthetic month's flights do): with no margin a run
-    pushed across it by the policy noise ends there, 30 points into a 670-point flight, while the actual
-    flight goes on."""
+    """Prediction runs end when they leave the route's box padded by this margin (degrees; 0 = the paper's box).
+    The default is the region the policies are trained in (``pipeline.config.REGION_MARGIN_DEG``, which says
+    why it is wider than the paper's box); a policy's own training margin is in its ``config`` metadata."""
     scoring_workers: int = 2
     """Worker processes that score a setting's runs (DTW matching, geodesy; each takes a chunk of the runs)
     while the next setting rolls out (0 = score in this process, one setting after the other). Results are the

@@ -49,6 +49,8 @@ import dataclasses
 import json
 from dataclasses import dataclass
 
+from pipeline.config import REGION_MARGIN_DEG
+
 
 @dataclass(frozen=True)
 class GailConfig:
@@ -79,6 +81,10 @@ class GailConfig:
     """State-action pairs sampled per GAIL iteration (paper: 50,000); rounded up to a multiple of n_envs."""
     n_iterations: int = 1500
     """GAIL iterations (paper: 1500 batches)."""
+    box_margin_deg: float = REGION_MARGIN_DEG
+    """Episodes end (with the box-exit penalty, ``pipeline.gail.reward``) when they leave the route's box padded
+    by this margin, in degrees: the same region the prediction runs use (``pipeline.config.REGION_MARGIN_DEG``).
+    0 = the paper's box, whose 41.4 N edge ~4 % of the expert flights cross."""
 
     # ---- discriminator (Algorithm 1, line 6) ----
     d_lr: float = 1e-3
@@ -151,6 +157,8 @@ class GailConfig:
             raise ValueError(f"GailConfig: n_envs, samples_per_iteration must be > 0 and max_points ≥ 2 ({self})")
         if not 0.0 < self.fvp_subsample <= 1.0:
             raise ValueError(f"GailConfig.fvp_subsample must be in (0, 1], got {self.fvp_subsample}")
+        if not self.box_margin_deg >= 0.0:
+            raise ValueError(f"GailConfig.box_margin_deg must be ≥ 0, got {self.box_margin_deg}")
         if self.bc_folds < 2:
             raise ValueError(f"GailConfig.bc_folds must be ≥ 2, got {self.bc_folds}")
         object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))

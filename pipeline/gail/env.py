@@ -3,7 +3,7 @@
 Transition: position += action (Δlon, Δlat, Δalt) per Δt, deterministic (§3 (c)); then the six NOAA
 features are looked up again in the month's weather cube (``TorchWeather``). Episodes end, checked after
 every transition, when the new point is within the arrival radius of the destination (``REACHED``), outside
-the bounding box (``LEFT_BOX``), or the trajectory has ``max_points`` points (``TRUNCATED``, paper: 1000).
+the region (the route's box padded by ``GailConfig.box_margin_deg``; ``LEFT_BOX``), or the trajectory has ``max_points`` points (``TRUNCATED``, paper: 1000).
 ``TrajectoryEnv`` steps thousands of episodes together and replaces finished ones in place with a fresh
 start: a random point (not the last) of a random training trajectory (§5.1).
 """
@@ -36,8 +36,8 @@ def outcome_after_step(route: RouteConfig, lon: torch.Tensor, lat: torch.Tensor,
                        max_points: int, box: BoundingBox | None = None) -> torch.Tensor:
     """Outcome code of each episode whose newest point is (lon, lat) and which now has ``n_points`` points.
 
-    ``box`` is the region whose exit ends an episode (default: the route's box, paper §5.1 — training always
-    uses it). Priority when several hold at once: reached, then left the box, then truncated.
+    ``box`` is the region whose exit ends an episode (default: the route's box, paper §5.1; training and
+    prediction pass it padded by ``pipeline.config.REGION_MARGIN_DEG``). Priority when several hold at once: reached, then left the box, then truncated.
     """
     dest = route.destination
     d_m = haversine_m(lon, lat, torch.full_like(lon, dest.lon_deg), torch.full_like(lat, dest.lat_deg))
@@ -89,9 +89,11 @@ class TrajectoryEnv:
     """``n_envs`` episodes stepped together on ``weather.device``; finished ones restart in place."""
 
     def __init__(self, expert: ExpertSet, weather: TorchWeather, route: RouteConfig, n_envs: int,
-                 max_points: int, uses_metar: bool, generator: torch.Generator):
+                 max_points: int, uses_metar: bool, generator: torch.Generator, box: BoundingBox | None = None):
+        """``box``: the region whose exit ends an episode (default: the route's box)."""
         self.device = weather.device
         self.weather, self.route = weather, route
+        self.box = route.bbox if box is None else box
         self.n_envs, self.max_points, self.uses_metar = n_envs, max_points, uses_metar
         self.generator = generator
         dev = dict(device=self.device)
@@ -132,7 +134,7 @@ class TrajectoryEnv:
         n_points = s.n_points + 1
         noaa = self.weather.sample(lon, lat, alt, time_s)
         obs = build_obs(lon, lat, alt, elapsed_s, noaa, s.metar)
-        outcome = outcome_after_step(self.route, lon, lat, n_points, self.max_points)
+        outcome = outcome_after_step(self.route, lon, lat, n_points, self.max_points, self.box)
         result = StepResult(outcome, obs, n_points.to(torch.float32) / self.max_points)
         self.state = EnvState(lon, lat, alt, time_s, elapsed_s, n_points, s.metar, obs)
         done = outcome != RUNNING

@@ -43,7 +43,7 @@ def policy_health(policy: GaussianPolicy, data: TrainingData, cfg: GailConfig, s
                        ex.metar[f] if policy.uses_metar else None)
     weather = TorchWeather(data.cube, device=device)
     res = rollout(policy, weather, data.route, start, 1, torch.Generator(device=device).manual_seed(seed),
-                  max_steps=cfg.max_points, deterministic=True)
+                  max_steps=cfg.max_points, deterministic=True, box=data.route.bbox.padded(cfg.box_margin_deg))
     reach = float(res.reached.mean())
     positions_finite = bool(np.isfinite(res.positions[:, 0]).all())
     return {"finite": finite and positions_finite, "reach_fraction": reach,

@@ -82,7 +82,8 @@ def train_gail(expert: ExpertSet, weather: TorchWeather, route: RouteConfig, pol
         norm.load_state_dict(policy.obs_norm.state_dict())
     d_opt = torch.optim.Adam(disc.parameters(), lr=cfg.d_lr)
     v_opt = torch.optim.Adam(critic_net.parameters(), lr=cfg.vf_lr)
-    env = TrajectoryEnv(expert, weather, route, cfg.n_envs, cfg.max_points, policy.uses_metar, gen)
+    env = TrajectoryEnv(expert, weather, route, cfg.n_envs, cfg.max_points, policy.uses_metar, gen,
+                        box=route.bbox.padded(cfg.box_margin_deg))
 
     exp_obs = torch.as_tensor(expert.observations(policy.uses_metar), device=device)
     exp_act_n = policy.act_norm(torch.as_tensor(expert.actions(), device=device))

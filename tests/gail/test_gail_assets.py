@@ -67,10 +67,14 @@ def test_cluster_policy_assets_and_check(lake):
                 for e in result.get_asset_materialization_events()}
         assert "training_curves" in mats["cluster_policy"] and "val_mse_normalised" in mats["bc_cluster_policy"]
         assert mats["cluster_policy"]["samples_per_s"].value > 0
+        # trained in the prediction region; the tiny world's expert points all lie inside it
+        assert mats["cluster_policy"]["box_margin_deg"].value == 0.25
+        assert mats["cluster_policy"]["expert_points_outside_region"].value == 0
     dl = DataLake(lake)
     for asset in ("bc_cluster_policy", "cluster_policy"):
         pol = load_policy(dl.model_dir(asset, "LEBL-LEMD-c1"))
         assert not pol.uses_metar and pol.meta["key"] == "LEBL-LEMD-c1"
+    assert load_policy(dl.model_dir("cluster_policy", "LEBL-LEMD-c1")).meta["box_margin_deg"] == 0.25
     assert (dl.model_dir("cluster_policy", "LEBL-LEMD-c1") / "checkpoints" / "checkpoint.pt").is_file()
 
 

@@ -132,3 +132,24 @@ def test_a_padded_box_moves_only_the_box_exit_rule(route):
     assert outcome_after_step(route, lon, lat, n_points, 50).tolist() == [LEFT_BOX, LEFT_BOX, TRUNCATED]
     padded = route.bbox.padded(0.25)
     assert outcome_after_step(route, lon, lat, n_points, 50, padded).tolist() == [RUNNING, LEFT_BOX, TRUNCATED]
+
+
+def test_training_env_ends_episodes_at_the_region_it_is_given(expert, weather, route):
+    """The training env takes the padded region (GailConfig.box_margin_deg): a step to 0.1° north of the
+    paper's box edge goes on there and ends the episode with the plain box."""
+    outcomes = {}
+    for name, box in (("plain", None), ("padded", route.bbox.padded(GailConfig().box_margin_deg))):
+        env = TrajectoryEnv(expert, weather, route, 8, 1000, False, torch.Generator().manual_seed(3), box=box)
+        s = env.state
+        act = torch.stack([torch.zeros(8, dtype=torch.float64), route.bbox.lat_max + 0.1 - s.lat,
+                           torch.zeros(8, dtype=torch.float64)], dim=1)
+        outcomes[name] = env.step(act).outcome
+    assert (outcomes["plain"] == LEFT_BOX).all()
+    assert (outcomes["padded"] == RUNNING).all()
+
+
+def test_region_margin_is_validated():
+    assert GailConfig().box_margin_deg == 0.25
+    assert GailConfig.from_preset("paper", box_margin_deg=0.0).box_margin_deg == 0.0
+    with pytest.raises(ValueError, match="box_margin_deg"):
+        GailConfig(box_margin_deg=-0.1)
