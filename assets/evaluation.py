@@ -47,11 +47,11 @@ def _png_md(png: bytes, alt: str) -> dg.MetadataValue:
 
 @dg.multi_asset(
     specs=[
-        dg.AssetSpec(PREDICTIONS, group_name="evaluation", code_version="3", deps=EVALUATION_UPSTREAM,
+        dg.AssetSpec(PREDICTIONS, group_name="evaluation", code_version="4", deps=EVALUATION_UPSTREAM,
                      description="Rollouts for every test flight, M ∈ {0, 0.2, 0.5, 0.7} and setting (MultPolicies, "
                      "OnePolicy and baselines), n_runs each (paper §5.1): setting, route, flight_id, M, run, step, "
                      "time_s, lon_deg, lat_deg, alt_m."),
-        dg.AssetSpec(PREDICTION_METRICS, group_name="evaluation", code_version="3", deps=EVALUATION_UPSTREAM,
+        dg.AssetSpec(PREDICTION_METRICS, group_name="evaluation", code_version="4", deps=EVALUATION_UPSTREAM,
                      description="One row per flight × M × run × setting: DTW-matched RMSE (lon, lat, alt, 3D), "
                      "ATE/CTE/V signed and absolute means, ETA error (docs/evaluation.md)."),
     ],

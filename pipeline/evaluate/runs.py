@@ -33,7 +33,7 @@ from pipeline.evaluate.config import (
     STOCHASTIC_SETTINGS,
     EvaluationConfig,
 )
-from pipeline.evaluate.metrics import score_predictions
+from pipeline.evaluate.metrics import METRIC_COLUMNS, score_predictions
 from pipeline.gail.rollout import StartBatch, rollout
 
 PREDICTION_COLUMNS = ("setting", "route", "flight_id", "M", "run", "step", "time_s", "lon_deg", "lat_deg", "alt_m")
@@ -153,6 +153,10 @@ class Rolled:
     """Points after the start of every run, start-major then run."""
     reached: np.ndarray
     n_runs: int
+    shared_from: str | None = None
+    """Setting whose runs (and scores) this one reuses where ``shared`` is True (``share_true_cluster_runs``)."""
+    shared: np.ndarray | None = None
+    """Per run: True where the run is ``shared_from``'s run, so it is scored once."""
 
 
 def median_track(runs: list[np.ndarray]) -> np.ndarray:
@@ -169,6 +173,38 @@ def median_track(runs: list[np.ndarray]) -> np.ndarray:
 def roll_setting(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, weather,
                  config: EvaluationConfig, device: str = "cpu") -> Rolled:
     """Roll out one setting for every start (batched per policy); the medoid is placed, not rolled."""
+    rolled = _roll(setting, test, starts, bank, weather, config, device, None)
+    _check_tracks(setting, rolled.tracks)
+    return rolled
+
+
+def share_true_cluster_runs(test: RouteTestSet, starts: Starts, bank: PolicyBank, weather, config: EvaluationConfig,
+                            mult: Rolled, device: str = "cpu") -> Rolled:
+    """``MultPolicies-TrueCluster`` from the ``MultPolicies`` runs ``mult``: where the classifier picked the true
+    cluster the two settings roll out the same policy from the same start, so those runs are reused as they are
+    (common random numbers: the two settings then differ only on the misclassified flights, which is what the
+    baseline is for, and the paired comparison is sharper); only the misclassified starts are rolled out, with
+    the true cluster's policy and this setting's own seed."""
+    table = starts.table
+    same = table["true_cluster"].astype(str).to_numpy() == table["predicted_cluster"].astype(str).to_numpy()
+    own = _roll(MULT_POLICIES_TRUE_CLUSTER, test, starts, bank, weather, config, device, ~same)
+    k = mult.n_runs
+    shared = np.repeat(same, k)
+    tracks = [m if sh else o for m, o, sh in zip(mult.tracks, own.tracks, shared, strict=True)]
+    _check_tracks(MULT_POLICIES_TRUE_CLUSTER, tracks)
+    reached = np.where(shared, mult.reached, own.reached)
+    return Rolled(MULT_POLICIES_TRUE_CLUSTER, own.keys, tracks, reached, k, MULT_POLICIES, shared)
+
+
+def _check_tracks(setting: str, tracks: list) -> None:
+    too_short = [k for k, p in enumerate(tracks) if p is None or len(p) == 0]
+    if too_short:
+        raise EvaluationInputError(f"{setting}: {len(too_short)} runs produced no point after the start")
+
+
+def _roll(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, weather, config: EvaluationConfig,
+          device: str, only: np.ndarray | None) -> Rolled:
+    """``roll_setting`` for the starts where ``only`` is True (None = all); the other runs' tracks are None."""
     attr, key_col = _POLICY_OF[setting]
     source = getattr(bank, attr)
     table = starts.table
@@ -180,7 +216,9 @@ def roll_setting(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyB
     pred_tracks: list[np.ndarray | None] = [None] * (len(table) * n_runs)
     reached = np.zeros(len(table) * n_runs, dtype=bool)
     for key in sorted(set(keys)):
-        rows = np.flatnonzero(keys == key)
+        rows = np.flatnonzero((keys == key) if only is None else (keys == key) & only)
+        if not len(rows):
+            continue
         if setting == MEDOID:
             for i in rows:
                 start = table.loc[i, ["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float)
@@ -204,9 +242,6 @@ def roll_setting(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyB
                     n = int(res.lengths[row])
                     pred_tracks[i * n_runs + r] = res.positions[row, 1:n]
                     reached[i * n_runs + r] = bool(res.reached[row])
-    too_short = [k for k, p in enumerate(pred_tracks) if p is None or len(p) == 0]
-    if too_short:
-        raise EvaluationInputError(f"{setting}: {len(too_short)} runs produced no point after the start")
     return Rolled(setting, keys, pred_tracks, reached, n_runs)
 
 
@@ -223,12 +258,28 @@ def median_of(setting: str, base: Rolled) -> Rolled:
 
 
 def _score_args(rolled: Rolled, test: RouteTestSet, starts: Starts, config: EvaluationConfig) -> tuple[list, dict]:
-    """Arguments of ``score_predictions`` for every run of ``rolled``."""
+    """Arguments of ``score_predictions`` for every run of ``rolled`` that is not shared with another setting."""
     table = starts.table
     start_rows = np.repeat(np.arange(len(table)), rolled.n_runs)
-    args = [rolled.tracks, starts.future, start_rows, table["time_s"].to_numpy()[start_rows],
+    tracks = rolled.tracks
+    if rolled.shared is not None:
+        own = np.flatnonzero(~rolled.shared)
+        tracks, start_rows = [tracks[i] for i in own], start_rows[own]
+    args = [tracks, starts.future, start_rows, table["time_s"].to_numpy()[start_rows],
             table["arrival_time_s"].to_numpy(), test.route.dt_s]
     return args, {"course": config.course, "window_steps": config.dtw_window_steps}
+
+
+def _with_shared_scores(rolled: Rolled, own_scored: pd.DataFrame, base_scored: pd.DataFrame) -> pd.DataFrame:
+    """All runs' scores in run order: the shared runs' rows from the setting they are shared with."""
+    if rolled.shared is None:
+        return own_scored
+    shared, own = np.flatnonzero(rolled.shared), np.flatnonzero(~rolled.shared)
+    parts = [base_scored.iloc[shared]]
+    if len(own):
+        parts.append(own_scored)
+    both = pd.concat(parts, ignore_index=True)
+    return both.iloc[np.argsort(np.concatenate([shared, own]), kind="stable")].reset_index(drop=True)
 
 
 def _assemble(rolled: Rolled, test: RouteTestSet, starts: Starts, scored: pd.DataFrame) -> SettingResult:
@@ -322,9 +373,19 @@ def _run_all(tests, settings, bank, weather, config, device, on_progress, preds,
             if config.scoring_workers > 0 else None)
     pending: list[tuple] = []
 
+    scored_of: dict[tuple[str, str], pd.DataFrame] = {}  # (route, MultPolicies) scores, for shared runs
+
     def finish(item) -> None:
         test, starts, rolled, job = item
-        scored = pd.concat([f.result() for f in job], ignore_index=True) if pool is not None else job
+        if pool is None:
+            scored = job
+        else:
+            scored = (pd.concat([f.result() for f in job], ignore_index=True) if job
+                      else pd.DataFrame(columns=list(METRIC_COLUMNS)))
+        if rolled.setting == MULT_POLICIES:
+            scored_of[(test.route.name, MULT_POLICIES)] = scored
+        if rolled.shared_from is not None:  # finished after its base: scoring jobs finish in submission order
+            scored = _with_shared_scores(rolled, scored, scored_of.pop((test.route.name, rolled.shared_from)))
         res = _assemble(rolled, test, starts, scored)
         preds.append(res.predictions)
         mets.append(res.metrics)
@@ -336,19 +397,23 @@ def _run_all(tests, settings, bank, weather, config, device, on_progress, preds,
         for test in tests:
             starts = build_starts(test, config.start_fractions)
             done: dict[str, Rolled] = {}
+            scored_here: set[str] = set()  # settings of this route already submitted for scoring
             for s in settings:
                 if s in MEDIAN_OF:
                     base = MEDIAN_OF[s]
                     if base not in done:  # the median needs the runs even when the base setting was not asked for
                         done[base] = roll_setting(base, test, starts, bank, weather, config, device)
                     rolled = median_of(s, done[base])
+                elif s == MULT_POLICIES_TRUE_CLUSTER and MULT_POLICIES in scored_here:
+                    rolled = share_true_cluster_runs(test, starts, bank, weather, config, done[MULT_POLICIES], device)
                 else:
                     rolled = roll_setting(s, test, starts, bank, weather, config, device)
-                    if s in MEDIAN_OF.values():
-                        done[s] = rolled  # its runs are summarised by a median-track setting
+                    if s in MEDIAN_OF.values() or s == MULT_POLICIES:
+                        done[s] = rolled  # its runs are summarised by a median track or shared (true cluster)
                 args, kwargs = _score_args(rolled, test, starts, config)
                 job = _submit_chunks(pool, config.scoring_workers, args, kwargs) if pool is not None else score_predictions(*args, **kwargs)
                 pending.append((test, starts, rolled, job))
+                scored_here.add(s)
                 while len(pending) > 1:  # keep one scoring job in flight behind the rollouts
                     finish(pending.pop(0))
         while pending:

@@ -188,3 +188,45 @@ def test_scoring_in_a_worker_process_gives_the_same_results(world):
     pd.testing.assert_frame_equal(out[0][0], out[1][0])
     with pytest.raises(ValueError, match="scoring_workers"):
         EvaluationConfig(scoring_workers=-1)
+
+
+@pytest.mark.parametrize("workers", [0, 2])
+def test_true_cluster_reuses_multpolicies_runs_where_the_classifier_is_right(world, workers):
+    """Where the predicted cluster is the true one, MultPolicies-TrueCluster's runs are MultPolicies' own
+    (common random numbers); elsewhere they are the true cluster policy's runs, the same as when the
+    setting is evaluated alone."""
+    test = world["test"]
+    flights = test.flights.copy()
+    right = flights["flight_id"].iloc[0]
+    at = flights["flight_id"] == right
+    flights.loc[at, "predicted_cluster"] = flights.loc[at, "true_cluster"]
+    partly_right = RouteTestSet(test.route, test.trajectories, flights)
+    bank = PolicyBank(cluster=world["cluster"])
+
+    def run(settings):
+        cfg = EvaluationConfig(n_runs=3, start_fractions=(0.0, 0.5), settings=settings, max_steps=400,
+                               scoring_workers=workers)
+        preds, metrics, _ = run_evaluation([partly_right], bank, world["weather"], cfg)
+        return preds, metrics
+
+    preds, metrics = run((MULT_POLICIES, MULT_POLICIES_TRUE_CLUSTER))
+    alone_preds, alone = run((MULT_POLICIES_TRUE_CLUSTER,))
+    cols = [c for c in metrics.columns if c != "setting"]
+    keys = ["flight_id", "M", "run"]
+
+    def rows(frame, setting, fid):
+        return frame[(frame["setting"] == setting) & (frame["flight_id"] == fid)][cols].sort_values(keys).reset_index(drop=True)
+
+    wrong = flights.loc[~at, "flight_id"].iloc[0]
+    pd.testing.assert_frame_equal(rows(metrics, MULT_POLICIES_TRUE_CLUSTER, right), rows(metrics, MULT_POLICIES, right))
+    pd.testing.assert_frame_equal(rows(metrics, MULT_POLICIES_TRUE_CLUSTER, wrong),
+                                  rows(alone, MULT_POLICIES_TRUE_CLUSTER, wrong))
+    assert not np.allclose(rows(metrics, MULT_POLICIES_TRUE_CLUSTER, wrong)["rmse_3d_m"],
+                           rows(metrics, MULT_POLICIES, wrong)["rmse_3d_m"])
+    tc = metrics[metrics["setting"] == MULT_POLICIES_TRUE_CLUSTER]
+    assert (tc["cluster_key"] == tc["true_cluster"]).all() and len(tc) == 2 * 2 * 3
+    pcols = ["flight_id", "M", "run", "step", "lon_deg", "lat_deg", "alt_m"]
+    p = preds[preds["setting"] == MULT_POLICIES_TRUE_CLUSTER][pcols].reset_index(drop=True)
+    pa = alone_preds[alone_preds["setting"] == MULT_POLICIES_TRUE_CLUSTER][pcols].reset_index(drop=True)
+    w = p["flight_id"] == wrong
+    pd.testing.assert_frame_equal(p[w].reset_index(drop=True), pa[pa["flight_id"] == wrong].reset_index(drop=True))
