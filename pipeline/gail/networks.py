@@ -102,11 +102,14 @@ class GaussianPolicy(nn.Module):
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor, generator: torch.Generator | None = None,
-            deterministic: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
-        """Sample (or take the mean); returns (raw action [N, 3], normalised action [N, 3])."""
+            deterministic: bool = False, noise: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Sample (or take the mean); returns (raw action [N, 3], normalised action [N, 3]).
+
+        ``noise`` [N, 3]: standard normal draws to use instead of drawing from ``generator``."""
         a_n = self.mean_n(obs)
         if not deterministic:
-            noise = torch.randn(a_n.shape, generator=generator, device=a_n.device, dtype=a_n.dtype)
+            if noise is None:
+                noise = torch.randn(a_n.shape, generator=generator, device=a_n.device, dtype=a_n.dtype)
             a_n = a_n + torch.exp(self.log_std) * noise
         return self.act_norm.inverse(a_n), a_n
 

@@ -63,11 +63,16 @@ class RolloutResult:
 @torch.no_grad()
 def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, start: StartBatch, n_runs: int,
             generator: torch.Generator, max_steps: int = 1000, deterministic: bool = False,
-            box: BoundingBox | None = None) -> RolloutResult:
+            box: BoundingBox | None = None, compact_below: float = 0.75) -> RolloutResult:
     """Roll ``policy`` out ``n_runs`` times from each start; see ``RolloutResult`` for the layout.
 
-    A run ends on arrival, at ``max_steps`` points, or on leaving ``box`` (default: the route's box, as in
-    training; prediction passes a padded box, ``EvaluationConfig.box_margin_deg``).
+    A run ends on arrival, at ``max_steps`` points, or on leaving ``box`` (default: the route's box;
+    training and prediction pass the padded region, ``pipeline.config.REGION_MARGIN_DEG``).
+
+    Finished runs are dropped from the batch once fewer than ``compact_below`` of its rows are still
+    running (0 = never), so the policy and the weather look-up only see running episodes. The Gaussian noise
+    is drawn for all N·n_runs rows every step, whichever are still in the batch, so every run gets the same
+    draws (and the same points) as without dropping.
 
     ``generator`` must live on ``weather.device`` (it draws the policy's Gaussian noise).
     """
@@ -75,6 +80,8 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, s
     n = len(start)
     if policy.uses_metar and start.metar is None:
         raise ValueError("this policy uses the five destination METAR features: pass StartBatch.metar [N, 5]")
+    if not 0.0 <= compact_below <= 1.0:
+        raise ValueError(f"compact_below must be in [0, 1], got {compact_below}")
     policy = policy.to(dev)
 
     def rep(a, dtype=torch.float64):
@@ -85,28 +92,40 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, s
     metar = rep(start.metar, torch.float32) if policy.uses_metar else None
     m = n * n_runs
     t0 = time_s.clone()
-    traj = [torch.stack([lon, lat, alt], 1)]
+    first = torch.stack([lon, lat, alt], 1)
     outcome = torch.full((m,), RUNNING, dtype=torch.int8, device=dev)
     lengths = torch.ones(m, dtype=torch.long, device=dev)
+    rows = torch.arange(m, device=dev)  # batch row -> run
+    alive = torch.ones(m, dtype=torch.bool, device=dev)  # per batch row
     obs = build_obs(lon, lat, alt, elapsed, weather.sample(lon, lat, alt, time_s), metar)
+    steps: list[tuple[torch.Tensor, torch.Tensor]] = []  # per step: (runs still going, their new points)
     for k in range(1, max_steps):
-        alive = outcome == RUNNING
-        if not bool(alive.any()):
+        n_alive = int(alive.sum())
+        if n_alive == 0:
             break
-        act_raw, _ = policy.act(obs, generator, deterministic)
+        if n_alive < compact_below * rows.numel():
+            keep = torch.nonzero(alive).squeeze(1)
+            rows, alive, obs = rows[keep], alive[keep], obs[keep]
+            lon, lat, alt, time_s, elapsed = lon[keep], lat[keep], alt[keep], time_s[keep], elapsed[keep]
+            metar = metar[keep] if metar is not None else None
+        noise = None
+        if not deterministic:
+            noise = torch.randn((m, 3), generator=generator, device=dev, dtype=obs.dtype)[rows]
+        act_raw, _ = policy.act(obs, generator, deterministic, noise=noise)
         a = act_raw.to(torch.float64)
         lon, lat, alt = lon + a[:, 0], lat + a[:, 1], alt + a[:, 2]
         time_s, elapsed = time_s + route.dt_s, elapsed + route.dt_s
         obs = build_obs(lon, lat, alt, elapsed, weather.sample(lon, lat, alt, time_s), metar)
-        pos = torch.stack([lon, lat, alt], 1)
-        traj.append(torch.where(alive.unsqueeze(1), pos, torch.full_like(pos, float("nan"))))
-        lengths = lengths + alive.long()
-        new = outcome_after_step(route, lon, lat, torch.full_like(lengths, k + 1), max_steps, box)
-        outcome = torch.where(alive, new, outcome)
+        going = rows[alive]
+        steps.append((going, torch.stack([lon, lat, alt], 1)[alive]))
+        lengths[going] += 1
+        new = outcome_after_step(route, lon, lat, torch.full_like(lon, k + 1, dtype=torch.long), max_steps, box)
+        outcome[going] = new[alive]
+        alive = alive & (new == RUNNING)
     outcome = torch.where(outcome == RUNNING, torch.tensor(TRUNCATED, dtype=torch.int8, device=dev), outcome)
-    return RolloutResult(
-        positions=torch.stack(traj, 1).cpu().numpy(),
-        lengths=lengths.cpu().numpy(),
-        outcome=outcome.cpu().numpy(),
-        time_s=t0.cpu().numpy(),
-    )
+    positions = np.full((m, len(steps) + 1, 3), np.nan)
+    positions[:, 0] = first.cpu().numpy()
+    for k, (going, pos) in enumerate(steps, start=1):
+        positions[going.cpu().numpy(), k] = pos.cpu().numpy()
+    return RolloutResult(positions=positions, lengths=lengths.cpu().numpy(), outcome=outcome.cpu().numpy(),
+                         time_s=t0.cpu().numpy())

@@ -153,3 +153,24 @@ def test_region_margin_is_validated():
     assert GailConfig.from_preset("paper", box_margin_deg=0.0).box_margin_deg == 0.0
     with pytest.raises(ValueError, match="box_margin_deg"):
         GailConfig(box_margin_deg=-0.1)
+
+
+def test_dropping_finished_runs_from_the_batch_changes_no_run(expert, weather, route):
+    """Runs that end early leave the batch (``compact_below``) but every run keeps its own noise draws, so
+    its points and outcome are those of the rollout that steps every row to the end."""
+    pol = new_policy(expert, False, GailConfig.from_preset("ci"), seed=0)
+    rng = np.random.default_rng(4)
+    idx = np.concatenate([expert.offsets[1:] - k for k in (3, 10, 40)] + [expert.offsets[:-1][:4]])  # near the end, and first points
+    idx = rng.permutation(idx)
+    start = StartBatch(expert.lon_deg[idx], expert.lat_deg[idx], expert.alt_m[idx], expert.time_s[idx],
+                       expert.elapsed_s[idx])
+    res = {c: rollout(pol, weather, route, start, 3, torch.Generator().manual_seed(9), max_steps=150, compact_below=c)
+           for c in (0.0, 0.75, 1.0)}
+    lengths = res[0.0].lengths
+    assert lengths.min() < 0.5 * lengths.max()  # the batch really shrinks as runs end
+    for c in (0.75, 1.0):
+        np.testing.assert_array_equal(res[c].lengths, lengths)
+        np.testing.assert_array_equal(res[c].outcome, res[0.0].outcome)
+        np.testing.assert_allclose(res[c].positions, res[0.0].positions, rtol=0, atol=1e-7, equal_nan=True)
+    with pytest.raises(ValueError, match="compact_below"):
+        rollout(pol, weather, route, start, 1, torch.Generator(), compact_below=1.5)
