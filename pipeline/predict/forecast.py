@@ -16,6 +16,7 @@ import pandas as pd
 from pyproj import Geod
 
 from pipeline.evaluate.geometry import course_deg, east_north_m
+from pipeline.evaluate.runs import median_track
 
 GEOD = Geod(ellps="WGS84")
 QUANTILES = (0.1, 0.9)
@@ -68,8 +69,10 @@ def summarise_runs(
     # hold arrived runs at their last point
     step_idx = np.minimum(np.arange(t_max + 1)[None, :], lengths[:, None])
     held = np.take_along_axis(positions[:, : t_max + 1], step_idx[:, :, None], axis=1)  # [N, t_max+1, 3]
-    n_steps = int(np.round(np.median(lengths)))
-    med = np.median(held[:, : n_steps + 1], axis=0)
+    # the start state, then the evaluation's median-track rule (``MultPolicies-MedianTrack`` scores this line)
+    after = [positions[i, 1:n + 1] if n else positions[i, :1] for i, n in enumerate(lengths)]
+    med = np.vstack([np.median(held[:, :1], axis=0), median_track(after)])
+    n_steps = len(med) - 1
     psi = course_deg(med[:, 0], med[:, 1])
     # cross-track offsets of every run about the median point (positive = right of the median course)
     east, north = east_north_m(held[:, : n_steps + 1, 0], held[:, : n_steps + 1, 1], med[None, :, 0], med[None, :, 1])
