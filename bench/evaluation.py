@@ -98,13 +98,17 @@ def main() -> None:
     ap.add_argument("--lake", help="DATA_ROOT of a trained warehouse (default: the toy world)")
     ap.add_argument("--scoring-workers", type=int, default=EvaluationConfig.scoring_workers,
                     help="processes scoring while the next setting rolls out (default %(default)s; 0 = inline)")
+    ap.add_argument("--compact-below", type=float, default=EvaluationConfig.rollout_compact_below,
+                    help="drop finished runs from a rollout batch below this running fraction (default %(default)s; "
+                         "0 = step every run to the end of its batch)")
     args = ap.parse_args()
     torch.set_num_threads(1)  # same for batched and baseline (see EvaluationConfig.torch_threads)
     t = time.perf_counter()
     test, bank, weather = lake_world(args.lake, args.flights) if args.lake else build_world(args.flights, 30)
     print(f"{'lake ' + args.lake if args.lake else 'world + BC policies'} loaded in {time.perf_counter() - t:.1f} s; "
           f"test flights {test.flights.shape[0]}, mean length {test.trajectories.groupby('flight_id').size().mean():.0f} points")
-    config = EvaluationConfig(n_runs=args.runs, settings=ALL_SETTINGS, scoring_workers=args.scoring_workers)
+    config = EvaluationConfig(n_runs=args.runs, settings=ALL_SETTINGS, scoring_workers=args.scoring_workers,
+                              rollout_compact_below=args.compact_below)
     timings: dict[str, float] = {}
     last = [time.perf_counter()]
 

@@ -68,6 +68,9 @@ class EvaluationConfig:
     """Sakoe–Chiba band of the DTW matching (None = unconstrained, as in the paper)."""
     rollout_batch_starts: int = 1000
     """Start states per batched rollout call (× n_runs trajectories in flight at once)."""
+    rollout_compact_below: float = 0.75
+    """Finished runs leave the rollout batch once fewer than this fraction of its rows are running (0 = never;
+    ``pipeline.gail.rollout``). The runs are the same either way."""
     torch_threads: int | None = 1
     """Torch CPU threads while rolling out (None = leave as is). Small batched MLP steps run ~6× faster on one
     thread than on two contended ones (bench/evaluation.py); restored afterwards."""
@@ -93,6 +96,8 @@ class EvaluationConfig:
         unknown = set(self.settings) - set(ALL_SETTINGS)
         if unknown or not self.settings:
             raise ValueError(f"EvaluationConfig.settings: unknown {sorted(unknown)}; choose from {ALL_SETTINGS}")
+        if not 0.0 <= self.rollout_compact_below <= 1.0:
+            raise ValueError(f"EvaluationConfig.rollout_compact_below must be in [0, 1], got {self.rollout_compact_below}")
         if self.scoring_workers < 0:
             raise ValueError(f"EvaluationConfig.scoring_workers must be ≥ 0, got {self.scoring_workers}")
         if not self.box_margin_deg >= 0.0:

@@ -235,7 +235,8 @@ def _roll(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, we
             sb = StartBatch(sub["lon_deg"].to_numpy(), sub["lat_deg"].to_numpy(), sub["alt_m"].to_numpy(),
                             sub["time_s"].to_numpy(), sub["elapsed_s"].to_numpy(), metar)
             res = rollout(policy, weather, test.route, sb, n_runs, gen, max_steps=max_steps,
-                          deterministic=setting in _MEAN_ACTION, box=test.route.bbox.padded(config.box_margin_deg))
+                          deterministic=setting in _MEAN_ACTION, box=test.route.bbox.padded(config.box_margin_deg),
+                          compact_below=config.rollout_compact_below)
             for local, i in enumerate(batch):
                 for r in range(n_runs):
                     row = local * n_runs + r

@@ -72,7 +72,8 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, s
     Finished runs are dropped from the batch once fewer than ``compact_below`` of its rows are still
     running (0 = never), so the policy and the weather look-up only see running episodes. The Gaussian noise
     is drawn for all N·n_runs rows every step, whichever are still in the batch, so every run gets the same
-    draws (and the same points) as without dropping.
+    draws as without dropping, and the same points up to float32 rounding (a matrix product over fewer rows
+    may round its last bits differently).
 
     ``generator`` must live on ``weather.device`` (it draws the policy's Gaussian noise).
     """

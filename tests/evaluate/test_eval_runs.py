@@ -230,3 +230,17 @@ def test_true_cluster_reuses_multpolicies_runs_where_the_classifier_is_right(wor
     pa = alone_preds[alone_preds["setting"] == MULT_POLICIES_TRUE_CLUSTER][pcols].reset_index(drop=True)
     w = p["flight_id"] == wrong
     pd.testing.assert_frame_equal(p[w].reset_index(drop=True), pa[pa["flight_id"] == wrong].reset_index(drop=True))
+
+
+def test_dropping_finished_runs_gives_the_same_evaluation(world):
+    """``rollout_compact_below`` is a speed knob only: the scores with and without it agree."""
+    bank = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": world["one"]})
+    out = {}
+    for c in (0.0, 0.75):
+        cfg = EvaluationConfig(n_runs=3, start_fractions=(0.0, 0.5), settings=(MULT_POLICIES, ONE_POLICY),
+                               max_steps=400, scoring_workers=0, rollout_compact_below=c)
+        out[c] = run_evaluation([world["test"]], bank, world["weather"], cfg)[1]
+    # float32 matrix products over fewer rows round differently in the last bits; counts and outcomes are exact
+    pd.testing.assert_frame_equal(out[0.0], out[0.75], rtol=1e-5, atol=0.01)  # metres, seconds
+    with pytest.raises(ValueError, match="rollout_compact_below"):
+        EvaluationConfig(rollout_compact_below=2.0)
