@@ -36,8 +36,12 @@ def test_tactical_prediction_follows_the_flights_cluster(trained_lake):
     medoids = {c: points[points["flight_id"] == fid] for fid, c in clusters[clusters["is_medoid"]]["cluster_key"].items()}
     tests = split.loc[split["split"] == "test", "flight_id"].tolist()
     assert tests
-    followed = 0
-    for fid in tests:
+    # The ci policies are barely trained (a few GAIL iterations on the tiny world; a quarter of their runs reach
+    # Madrid), so one seed's median track of 8 runs is a coin with few throws: the claim is checked over three
+    # prediction seeds, 75 % of flights × seeds.
+    followed, tried = 0, 0
+    for fid, seed in ((f, s) for f in tests for s in (3, 4, 5)):
+        tried += 1
         track = points[points["flight_id"] == fid].sort_values("step")
         k = len(track) // 2
         state = track.iloc[k]
@@ -45,7 +49,7 @@ def test_tactical_prediction_follows_the_flights_cluster(trained_lake):
                            lat_deg=float(state["lat_deg"]), alt_m=float(state["alt_m"]),
                            elapsed_s=float(state["time_s"] - track["time_s"].iloc[0]))
         features = flights.loc[fid, FEATURES].astype(float).tolist()
-        fc = predict_flight(lake.root, "LEBL-LEMD", start, features, n_runs=8, seed=3)
+        fc = predict_flight(lake.root, "LEBL-LEMD", start, features, n_runs=8, seed=seed)
         true_key = clusters.loc[fid, "cluster_key"]
         assert fc.cluster_key == true_key  # the classifier on the flight's own METAR picks its cluster
         assert 0.5 <= fc.cluster_probability <= 1.0
@@ -54,7 +58,7 @@ def test_tactical_prediction_follows_the_flights_cluster(trained_lake):
         d_own = _mean_dist_m(fc.steps, own)
         d_other = min(_mean_dist_m(fc.steps, m) for m in other)
         followed += d_own < d_other
-    assert followed >= max(1, int(np.ceil(0.75 * len(tests)))), f"followed its cluster in {followed}/{len(tests)}"
+    assert followed >= max(1, int(np.ceil(0.75 * tried))), f"followed its cluster in {followed}/{tried}"
 
 
 def test_same_seed_same_output_and_cli_files(trained_lake, tmp_path):
