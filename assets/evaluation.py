@@ -82,7 +82,7 @@ def prediction_runs(context: dg.AssetExecutionContext, lake: DataLakeResource, s
 
 @dg.asset(
     group_name="evaluation",
-    code_version="2",
+    code_version="3",
     deps=[PREDICTIONS, PREDICTION_METRICS],
     description="HTML + Markdown report: the paper's Tables 1–2 with its numbers beside ours, box plots per "
     "measure and M, the cluster map, sample predicted-vs-actual maps with the spread of the runs, and plain "

@@ -114,6 +114,11 @@ def findings(summary: pd.DataFrame, comparisons: pd.DataFrame | None = None) -> 
             rows.append((m, verdict, f"M={m:g}: {x:.0f} vs {y:.0f} m{ci}"))
         if not rows:
             return
+        same = [tested.get((a, b, float(m))) for m, _, _ in rows]
+        if all(r is not None and r.diff_a_minus_b == 0.0 and r.ci95_low == 0.0 == r.ci95_high for r in same):
+            out.append(f"{claim}: not testable here — {a} and {b} made the same predictions for every test flight "
+                       f"at every M (e.g. the classifier picked the true cluster for all of them).")
+            return
         wins = [m for m, v, _ in rows if v == stats.LOWER]
         ties = [m for m, v, _ in rows if v == stats.TIE]
         verdict = "at every M" if len(wins) == len(rows) else (

@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 from pyproj import Geod
 
-from pipeline.evaluate.config import MEDOID, MULT_POLICIES, ONE_POLICY
+from pipeline.evaluate.config import MEDOID, MULT_POLICIES, MULT_POLICIES_TRUE_CLUSTER, ONE_POLICY
 from pipeline.evaluate.metrics import score_predictions
 from pipeline.evaluate.paper import PAPER_TABLE1_RMSE_M
 from pipeline.evaluate.report import build_report
@@ -73,3 +73,14 @@ def test_a_difference_within_flight_to_flight_noise_is_called_indistinguishable(
     assert len(c) == 2 and (c["ci95_low"] <= 0).all() and (c["ci95_high"] >= 0).all()
     rep.write(tmp_path / "r")
     assert (tmp_path / "r" / "comparisons.csv").is_file() and "How sure" in rep.markdown
+
+
+def test_identical_settings_are_called_untestable_not_indistinguishable():
+    """A baseline that reuses another setting's runs everywhere (MultPolicies-TrueCluster when the classifier is
+    right on every flight) is not evidence either way, and the finding says so."""
+    metrics = scored_metrics(3)
+    mult = metrics[metrics["setting"] == MULT_POLICIES]
+    rep = build_report(pd.concat([metrics, mult.assign(setting=MULT_POLICIES_TRUE_CLUSTER)], ignore_index=True))
+    claim = next(f for f in rep.findings if f.startswith("Knowing the true cluster"))
+    assert "not testable here" in claim and "same predictions" in claim
+    assert any("lower 3-D RMSE than OnePolicy at every M" in f for f in rep.findings)
