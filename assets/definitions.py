@@ -31,7 +31,8 @@ defs = dg.Definitions(
     executor=dg.in_process_executor,
     resources={
         "lake": DataLakeResource(root=env.data_root(), training_window_months=env.training_window_months()),
-        "settings": SettingsResource(preset=env.preset(), training_seed=env.training_seed()),
+        "settings": SettingsResource(preset=env.preset(), training_seed=env.training_seed(),
+                                     training_box_margin_deg=env.training_box_margin_deg()),
         "device": TorchDeviceResource(device=env.torch_device()),
     },
 )

@@ -54,3 +54,17 @@ def training_seed() -> int:
     if value < 0:
         raise ValueError(f"TRAINING_SEED must be a non-negative integer, got {raw!r}")
     return value
+
+
+def training_box_margin_deg() -> float | None:
+    """``TRAINING_BOX_MARGIN_DEG``: unset = the preset's training region (route box + 0.25°), 0 = the paper's box."""
+    raw = os.environ.get("TRAINING_BOX_MARGIN_DEG", "").strip()
+    if not raw:
+        return None
+    try:
+        value = float(raw)
+    except ValueError:
+        raise ValueError(f"TRAINING_BOX_MARGIN_DEG must be a number of degrees ≥ 0, got {raw!r}") from None
+    if not value >= 0.0:
+        raise ValueError(f"TRAINING_BOX_MARGIN_DEG must be a number of degrees ≥ 0, got {raw!r}")
+    return value

@@ -12,7 +12,6 @@ import base64
 import dagster as dg
 
 from assets.partitions import CLUSTERS
-from pipeline.gail.config import GailConfig
 from pipeline.gail.curves import training_curves_png
 from pipeline.gail.data import load_training_data, route_of_cluster, seed_of_key
 from pipeline.gail.policy_io import load_policy, save_policy
@@ -46,7 +45,7 @@ def _logger(context, every: str):
 
 def _bc(context, lake, settings, device, asset: str, key: str, route: str, cluster_key: str | None, metar: bool):
     dl = lake.lake()
-    cfg = GailConfig.from_preset(settings.checked_preset())
+    cfg = settings.gail_config()
     data = load_training_data(dl, lake.routes(), route, cluster_key)
     seed = seed_of_key(key, settings.training_seed)
     policy, report = train_bc_policy(data, cfg, metar, seed, device.torch_device(), _logger(context, key))
@@ -64,7 +63,7 @@ def _bc(context, lake, settings, device, asset: str, key: str, route: str, clust
 
 def _gail(context, lake, settings, device, bc_asset: str, asset: str, key: str, route: str, cluster_key: str | None):
     dl = lake.lake()
-    cfg = GailConfig.from_preset(settings.checked_preset())
+    cfg = settings.gail_config()
     data = load_training_data(dl, lake.routes(), route, cluster_key)
     dev = device.torch_device()
     bc = load_policy(dl.model_dir(bc_asset, key), dev)
@@ -138,7 +137,7 @@ def one_policy(context: dg.AssetExecutionContext, lake: DataLakeResource, settin
 
 def _health(lake, settings, device, asset: str, key: str, route: str, cluster_key: str | None) -> dict:
     dl = lake.lake()
-    cfg = GailConfig.from_preset(settings.checked_preset())
+    cfg = settings.gail_config()
     data = load_training_data(dl, lake.routes(), route, cluster_key)
     dev = device.torch_device()
     seed = seed_of_key(key, settings.training_seed)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dagster as dg
 
 from pipeline.config import RouteConfig, load_routes
+from pipeline.gail.config import GailConfig
 from pipeline.lake import DataLake
 
 PRESETS = ("paper", "quick", "ci")
@@ -33,10 +34,19 @@ class SettingsResource(dg.ConfigurableResource):
     training_seed: int = 0
     """Training replicate (``TRAINING_SEED``): 0 = the default seeds; N > 0 = an independent seed per policy."""
 
+    training_box_margin_deg: float | None = None
+    """Training region margin in degrees (``TRAINING_BOX_MARGIN_DEG``; None = the preset's,
+    ``pipeline.config.REGION_MARGIN_DEG``; 0 = the paper's box)."""
+
     def checked_preset(self) -> str:
         if self.preset not in PRESETS:
             raise ValueError(f"unknown PRESET {self.preset!r}; choose one of {PRESETS}")
         return self.preset
+
+    def gail_config(self) -> GailConfig:
+        """The preset's BC + GAIL configuration with this run's overrides."""
+        overrides = {} if self.training_box_margin_deg is None else {"box_margin_deg": self.training_box_margin_deg}
+        return GailConfig.from_preset(self.checked_preset(), **overrides)
 
 
 class TorchDeviceResource(dg.ConfigurableResource):

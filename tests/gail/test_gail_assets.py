@@ -17,6 +17,7 @@ from assets.training import (
     one_policy_reaches_destination,
 )
 from pipeline.airports import airport
+from pipeline.gail.config import GailConfig
 from pipeline.gail.policy_io import load_policy
 from pipeline.gail.rollout import StartBatch, rollout
 from pipeline.gail.toyworld import toy_bbox_yaml, toy_cube, toy_flights, toy_route
@@ -113,3 +114,19 @@ def test_training_seed_replicates_are_independent_and_reproducible(lake, monkeyp
     w0, w1, w0_again = bc_weights(0), bc_weights(1), bc_weights(0)
     assert all(torch.equal(a, b) for a, b in zip(w0, w0_again, strict=True))
     assert not all(torch.equal(a, b) for a, b in zip(w0, w1, strict=True))
+
+
+def test_training_region_margin_from_the_environment(monkeypatch):
+    from assets import settings as env
+
+    monkeypatch.delenv("TRAINING_BOX_MARGIN_DEG", raising=False)
+    assert env.training_box_margin_deg() is None
+    assert SettingsResource(preset="paper").gail_config().box_margin_deg == 0.25
+    monkeypatch.setenv("TRAINING_BOX_MARGIN_DEG", "0")
+    assert env.training_box_margin_deg() == 0.0
+    cfg = SettingsResource(preset="ci", training_box_margin_deg=0.0).gail_config()
+    assert cfg.box_margin_deg == 0.0 and cfg.n_iterations == GailConfig.from_preset("ci").n_iterations
+    for bad in ("-0.1", "wide"):
+        monkeypatch.setenv("TRAINING_BOX_MARGIN_DEG", bad)
+        with pytest.raises(ValueError, match="TRAINING_BOX_MARGIN_DEG"):
+            env.training_box_margin_deg()
