@@ -273,8 +273,6 @@ def _score_args(rolled: Rolled, test: RouteTestSet, starts: Starts, config: Eval
 
 def _with_shared_scores(rolled: Rolled, own_scored: pd.DataFrame, base_scored: pd.DataFrame) -> pd.DataFrame:
     """All runs' scores in run order: the shared runs' rows from the setting they are shared with."""
-    if rolled.shared is None:
-        return own_scored
     shared, own = np.flatnonzero(rolled.shared), np.flatnonzero(~rolled.shared)
     parts = [base_scored.iloc[shared]]
     if len(own):
