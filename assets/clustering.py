@@ -15,11 +15,12 @@ from assets.partitions import CLUSTERS
 from pipeline.cluster import io
 from pipeline.cluster.classifier import train_cluster_classifier
 from pipeline.cluster.clustering import cluster_trajectories
-from pipeline.cluster.config import METAR_FEATURES, ClusterConfig
+from pipeline.cluster.config import ClusterConfig
 from pipeline.cluster.distances import compute_route_distances
 from pipeline.cluster.plot import cluster_map_png
 from pipeline.cluster.split import update_split
 from pipeline.config import load_routes
+from pipeline.features import METAR_FEATURES
 from resources.lake import DataLakeResource, SettingsResource
 
 ALL_MONTHS_OF_ENRICHED = dg.AssetDep("enriched_trajectories", partition_mapping=dg.AllPartitionMapping())

@@ -21,13 +21,13 @@ import torch
 
 from pipeline.evaluate.config import ALL_SETTINGS, DETERMINISTIC_SETTINGS, EvaluationConfig
 from pipeline.evaluate.runs import (
-    METAR_COLUMNS,
     PolicyBank,
     RouteTestSet,
     build_starts,
     run_evaluation,
     run_setting,
 )
+from pipeline.features import METAR_FEATURES
 from pipeline.gail.bc import behaviour_clone
 from pipeline.gail.config import GailConfig
 from pipeline.gail.expert import expert_from_enriched
@@ -54,7 +54,7 @@ def build_world(n_test: int, n_train: int, seed: int = 0):
                         ["flight_id"].iloc[0]][["lon_deg", "lat_deg", "alt_m"]].to_numpy() for k in cluster}
     info = labels[labels["flight_id"].isin(test_ids)].copy()
     info["predicted_cluster"] = info["true_cluster"]
-    info = info.join(flights.groupby("flight_id")[list(METAR_COLUMNS)].first(), on="flight_id")
+    info = info.join(flights.groupby("flight_id")[list(METAR_FEATURES)].first(), on="flight_id")
     test = RouteTestSet(toy_route(), flights[flights["flight_id"].isin(test_ids)], info)
     bank = PolicyBank(cluster=cluster, cluster_bc=cluster, one={"TOY-TOYD": one}, one_bc={"TOY-TOYD": one},
                       medoids=medoids)

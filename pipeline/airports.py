@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import lru_cache
 
-FT_TO_M = 0.3048
+from pipeline.geo import FT_TO_M
 
 
 class UnknownAirportError(KeyError):

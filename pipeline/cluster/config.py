@@ -4,15 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
-POSITION_FEATURES: tuple[str, ...] = ("lon_deg", "lat_deg", "alt_m")
-NOAA_FEATURES: tuple[str, ...] = ("sp_pa", "r_pct", "t_k", "gust_mps", "u_mps", "v_mps")
-METAR_FEATURES: tuple[str, ...] = (
-    "metar_wind_dir_deg",
-    "metar_wind_speed_kt",
-    "metar_altimeter_inhg",
-    "metar_visibility_mi",
-    "metar_gust_kt",
-)
+from pipeline.features import METAR_FEATURES, NOAA_FEATURES, POSITION_FEATURES
+
+__all__ = ["METAR_FEATURES", "NOAA_FEATURES", "POSITION_FEATURES", "PAPER_RF_PARAMS", "ClusterConfig"]
 
 # The paper's random-forest optimum (§5.1): 20 trees, depth 20, 1 per leaf, 2 to split, bootstrap.
 PAPER_RF_PARAMS: dict[str, object] = {

@@ -17,7 +17,8 @@ import pandas as pd
 from pipeline.cluster.classifier import load_classifier
 from pipeline.cluster.io import classifier_dir, read_clusters, read_monthly, read_split
 from pipeline.config import RouteConfig
-from pipeline.evaluate.runs import METAR_COLUMNS, PolicyBank, RouteTestSet
+from pipeline.evaluate.runs import PolicyBank, RouteTestSet
+from pipeline.features import METAR_FEATURES
 from pipeline.ingest.enrich import destination_metar
 from pipeline.lake import DataLake, LakeError
 from pipeline.weather.cube import WeatherCube
@@ -103,7 +104,7 @@ def load_test_sets(lake: DataLake, routes: list[RouteConfig], max_test_flights: 
                                  "arrival_time_s": t0.to_numpy() + clf.mean_duration_s})
         feats = destination_metar(arrivals, obs, METAR_MAX_AGE_S)
         feats = feats.set_index("flight_id").loc[t0.index].reset_index()
-        info = feats[["flight_id", *METAR_COLUMNS]].copy()
+        info = feats[["flight_id", *METAR_FEATURES]].copy()
         info["predicted_cluster"] = clf.predict(feats[list(clf.feature_names)])
         info["predicted_probability"] = clf.predict_proba(feats[list(clf.feature_names)]).max(axis=1).to_numpy()
         info = info.merge(clusters[["flight_id", "cluster_key"]].rename(columns={"cluster_key": "true_cluster"}),

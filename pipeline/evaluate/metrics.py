@@ -25,8 +25,8 @@ from collections.abc import Sequence
 import numpy as np
 import pandas as pd
 
-from pipeline.evaluate.geometry import GEOD, course_deg, east_north_m, local_projection
 from pipeline.evaluate.matching import dtw_match
+from pipeline.geo import GEOD, course_deg, east_north_m, local_projection
 
 METRIC_COLUMNS = (
     "rmse_lon_m", "rmse_lat_m", "rmse_alt_m", "rmse_3d_m",

@@ -34,6 +34,7 @@ from pipeline.evaluate.config import (
     EvaluationConfig,
 )
 from pipeline.evaluate.metrics import METRIC_COLUMNS, score_predictions
+from pipeline.features import METAR_FEATURES
 from pipeline.gail.rollout import StartBatch, rollout
 
 PREDICTION_COLUMNS = ("setting", "route", "flight_id", "M", "run", "step", "time_s", "lon_deg", "lat_deg", "alt_m")
@@ -81,8 +82,6 @@ _POLICY_OF = {
 }
 _POLICY_OF.update({median: _POLICY_OF[base] for median, base in MEDIAN_OF.items()})
 _MEAN_ACTION = frozenset({MULT_POLICIES_MEAN, ONE_POLICY_MEAN})
-METAR_COLUMNS = ("metar_wind_dir_deg", "metar_wind_speed_kt", "metar_altimeter_inhg", "metar_visibility_mi",
-                 "metar_gust_kt")
 
 
 @dataclass(frozen=True)
@@ -231,7 +230,7 @@ def _roll(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, we
         for b0 in range(0, len(rows), config.rollout_batch_starts):
             batch = rows[b0:b0 + config.rollout_batch_starts]
             sub = table.iloc[batch]
-            metar = sub[list(METAR_COLUMNS)].to_numpy(dtype=float) if policy.uses_metar else None
+            metar = sub[list(METAR_FEATURES)].to_numpy(dtype=float) if policy.uses_metar else None
             sb = StartBatch(sub["lon_deg"].to_numpy(), sub["lat_deg"].to_numpy(), sub["alt_m"].to_numpy(),
                             sub["time_s"].to_numpy(), sub["elapsed_s"].to_numpy(), metar)
             res = rollout(policy, weather, test.route, sb, n_runs, gen, max_steps=max_steps,

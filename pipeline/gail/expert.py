@@ -12,12 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from pipeline.weather.cube import NOAA_FEATURES
+from pipeline.features import METAR_FEATURES, NOAA_FEATURES
 
 STATE_FEATURES = ("lon_deg", "lat_deg", "alt_m", "elapsed_s")
-METAR_FEATURES = (
-    "metar_wind_dir_deg", "metar_wind_speed_kt", "metar_altimeter_inhg", "metar_visibility_mi", "metar_gust_kt",
-)
 ACTION_NAMES = ("dlon_deg", "dlat_deg", "dalt_m")
 REQUIRED_COLUMNS = ("flight_id", "step", "time_s", "lon_deg", "lat_deg", "alt_m", *NOAA_FEATURES)
 

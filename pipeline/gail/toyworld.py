@@ -13,7 +13,7 @@ import pandas as pd
 
 from pipeline.airports import Airport
 from pipeline.config import BoundingBox, RouteConfig
-from pipeline.gail.expert import METAR_FEATURES
+from pipeline.features import METAR_FEATURES
 from pipeline.weather.cube import NOAA_FEATURES, WeatherCube
 
 T0_S = 1_459_468_800.0  # 2016-04-01 00:00 UTC, the paper's month

@@ -15,11 +15,10 @@ import numpy as np
 import pandas as pd
 
 from pipeline.config import RouteConfig
+from pipeline.features import METAR_FEATURES
 from pipeline.ingest.geo import group_starts
 from pipeline.weather.cube import NOAA_FEATURES, WeatherCoverageError, WeatherCube
 
-METAR_FEATURES = ("metar_wind_dir_deg", "metar_wind_speed_kt", "metar_altimeter_inhg", "metar_visibility_mi",
-                  "metar_gust_kt")
 FLIGHT_COLUMNS = ("flight_id", "route", "month", "t0_s", "arrival_time_s", "duration_s", "n_points",
                   "metar_report_time_s", *METAR_FEATURES, "metar_wind_is_vrb")
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from pipeline.ingest.enrich import METAR_FEATURES
+from pipeline.features import METAR_FEATURES
 from pipeline.ingest.geo import group_starts
 from pipeline.ingest.resample import TRAJECTORY_COLUMNS
 from pipeline.weather.cube import NOAA_FEATURES

@@ -12,7 +12,7 @@ import re
 
 import numpy as np
 
-from pipeline.cluster.config import METAR_FEATURES
+from pipeline.features import METAR_FEATURES
 from pipeline.ingest.metar_reports import parse_report
 
 _TAF_HEADER = re.compile(r"^(TAF\s+)?(AMD\s+|COR\s+)?([A-Z]{4})\s+(\d{6}Z)\s+(\d{4}/\d{4})\s+")

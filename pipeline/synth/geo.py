@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
-EARTH_R_KM = 6371.0088
+from pipeline.geo import EARTH_RADIUS_M, haversine_m  # noqa: F401  (re-exported for the world's modules)
+
+EARTH_R_KM = EARTH_RADIUS_M / 1000.0
 LAT0_DEG = 40.85  # plane origin near the route's mean latitude keeps the metric error < 0.5 %
 LON0_DEG = -0.5
 _COS0 = np.cos(np.radians(LAT0_DEG))
@@ -78,10 +80,6 @@ def offset(p_xy: np.ndarray, course_deg: float, dist_km: float) -> np.ndarray:
     return p_xy + dist_km * np.array([np.sin(c), np.cos(c)])
 
 
-def haversine_m(lon1, lat1, lon2, lat2):
-    lon1, lat1, lon2, lat2 = (np.radians(np.asarray(a, dtype=np.float64)) for a in (lon1, lat1, lon2, lat2))
-    a = np.sin((lat2 - lat1) / 2) ** 2 + np.cos(lat1) * np.cos(lat2) * np.sin((lon2 - lon1) / 2) ** 2
-    return 2 * EARTH_R_KM * 1000.0 * np.arcsin(np.sqrt(np.clip(a, 0, 1)))
 
 
 def bearing_deg(lon1, lat1, lon2, lat2):

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from pyproj import Geod
 
-from pipeline.evaluate.geometry import course_deg
 from pipeline.evaluate.matching import dtw_match
 from pipeline.evaluate.metrics import point_errors, score_predictions
+from pipeline.geo import course_deg
 
 G = Geod(ellps="WGS84")
 

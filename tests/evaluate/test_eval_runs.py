@@ -18,13 +18,13 @@ from pipeline.evaluate.config import (
     EvaluationConfig,
 )
 from pipeline.evaluate.runs import (
-    METAR_COLUMNS,
     EvaluationInputError,
     PolicyBank,
     RouteTestSet,
     median_track,
     run_evaluation,
 )
+from pipeline.features import METAR_FEATURES
 from pipeline.gail.bc import behaviour_clone, new_policy
 from pipeline.gail.config import GailConfig
 from pipeline.gail.expert import expert_from_enriched
@@ -54,7 +54,7 @@ def world():
         ["lon_deg", "lat_deg", "alt_m"]].to_numpy() for k in bank}
     info = labels[labels["flight_id"].isin(test_ids)].copy()
     info["predicted_cluster"] = info["true_cluster"].to_numpy()[::-1]  # a classifier that is always wrong
-    metar = flights.groupby("flight_id")[list(METAR_COLUMNS)].first()
+    metar = flights.groupby("flight_id")[list(METAR_FEATURES)].first()
     info = info.join(metar, on="flight_id")
     test = RouteTestSet(toy_route(), flights[flights["flight_id"].isin(test_ids)], info)
     return {"weather": TorchWeather(cube), "test": test, "cluster": bank, "one": one, "untrained": untrained,

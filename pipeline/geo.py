@@ -1,8 +1,8 @@
-"""Geodesic helpers shared by the metrics and the DTW matcher (WGS84, pyproj).
+"""Geodesy shared by every stage: great-circle distance (numpy or torch), local east/north offsets, courses.
 
-East/north components are expressed in metres with the ellipsoid's local radii of curvature, which is
-exact to first order in the separation (error < 0.1 % below 50 km); distances and azimuths are
-geodesic (``pyproj.Geod.inv``).
+Distances of a few kilometres (arrival tests, jumps between radar points) use the spherical haversine; the
+accuracy measures use the WGS84 ellipsoid (``east_north_m``: local radii of curvature, exact to first order
+in the separation, error < 0.1 % below 50 km; ``course_deg``: geodesic azimuths, ``pyproj.Geod``).
 """
 
 from __future__ import annotations
@@ -10,9 +10,34 @@ from __future__ import annotations
 import numpy as np
 from pyproj import Geod, Transformer
 
+EARTH_RADIUS_M = 6_371_008.8
+"""Mean Earth radius (IUGG) of the spherical distance."""
+FT_TO_M = 0.3048
+KT_TO_MPS = 1852.0 / 3600.0
+FPM_TO_MPS = FT_TO_M / 60.0
 GEOD = Geod(ellps="WGS84")
 _A_M = 6378137.0
 _E2 = 6.69437999014e-3
+
+
+def _namespace(x):
+    """``torch`` for tensors (kept on their device, no import otherwise), else ``numpy``."""
+    if type(x).__module__.startswith("torch"):
+        import torch
+
+        return torch
+    return np
+
+
+def haversine_m(lon1, lat1, lon2, lat2):
+    """Great-circle distance in metres between points in degrees; numpy arrays/floats, or torch tensors
+    (all four of one kind, broadcasting)."""
+    xp = _namespace(lon1)
+    if xp is np:
+        lon1, lat1, lon2, lat2 = (np.asarray(a, dtype=np.float64) for a in (lon1, lat1, lon2, lat2))
+    lon1, lat1, lon2, lat2 = (xp.deg2rad(a) for a in (lon1, lat1, lon2, lat2))
+    a = xp.sin((lat2 - lat1) / 2) ** 2 + xp.cos(lat1) * xp.cos(lat2) * xp.sin((lon2 - lon1) / 2) ** 2
+    return 2 * EARTH_RADIUS_M * xp.arcsin(xp.sqrt(xp.clip(a, 0.0, 1.0)))
 
 
 def east_north_m(lon_p, lat_p, lon_t, lat_t) -> tuple[np.ndarray, np.ndarray]:
@@ -60,5 +85,6 @@ def course_deg(lon_deg, lat_deg, starts=None) -> np.ndarray:
 def local_projection(lon0_deg: float, lat0_deg: float) -> Transformer:
     """Azimuthal equidistant projection centred on (lon0, lat0): metres, scale error < 0.05 % within 400 km."""
     return Transformer.from_crs(
-        "EPSG:4326", f"+proj=aeqd +lat_0={lat0_deg} +lon_0={lon0_deg} +ellps=WGS84 +units=m", always_xy=True
+        "EPSG:4326", f"+proj=aeqd +lat_0={lat0_deg} +lon_0={lon0_deg} +ellps=WGS84 +units=m",
+        always_xy=True,
     )
