@@ -17,7 +17,7 @@ from datetime import datetime, timedelta
 import dagster as dg
 
 from assets.partitions import MONTHS
-from assets.settings import sensor_interval_s
+from assets.settings import ENVIRONMENT
 from pipeline.lake import month_of_partition_key, partition_key_of_month
 from resources.lake import DataLakeResource
 
@@ -54,7 +54,7 @@ def _new_month_sensor(job) -> dg.SensorDefinition:
     @dg.sensor(
         name="new_month_sensor",
         job=job,
-        minimum_interval_seconds=sensor_interval_s(),
+        minimum_interval_seconds=ENVIRONMENT.sensor_interval_s,
         default_status=dg.DefaultSensorStatus.RUNNING,
         description="Starts the monthly ingest when a complete month (radar, GRIB2 and METAR) appears in the "
         "landing zone. The cursor remembers which months were already requested.",
@@ -109,7 +109,7 @@ def build_automation(jobs) -> tuple[list, list]:
             "automation_condition_sensor",
             target=dg.AssetSelection.all(),
             default_status=dg.DefaultSensorStatus.RUNNING,
-            minimum_interval_seconds=sensor_interval_s(),
+            minimum_interval_seconds=ENVIRONMENT.sensor_interval_s,
             description="Evaluates the assets' automation conditions: re-cluster, re-train and re-report after a "
             "new month is ingested.",
         )

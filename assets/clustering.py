@@ -1,56 +1,59 @@
 """Assets of the clustering stage (paper §4.1–4.2): split, nDTW distances, clusters, classifier.
 
-Unpartitioned; each reads every month of ``enriched_trajectories`` (``AllPartitionMapping``).
-``trajectory_clusters`` keeps the dynamic partitions ``clusters`` equal to the current cluster keys.
+Unpartitioned; each reads every month of its input (``AllPartitionMapping``). The split, the distances and
+the clusters need only positions, so they read ``trajectories`` and run without weather; the classifier reads
+the METAR features of ``enriched_flights``. ``trajectory_clusters`` keeps the dynamic partitions ``clusters``
+equal to the current cluster keys.
 """
 
 
-import base64
 import time
 
 import dagster as dg
 import pandas as pd
 
+from assets.metadata import png_md
 from assets.partitions import CLUSTERS
-from pipeline.cluster import io
 from pipeline.cluster.classifier import train_cluster_classifier
 from pipeline.cluster.clustering import cluster_trajectories
-from pipeline.cluster.config import ClusterConfig
 from pipeline.cluster.distances import compute_route_distances
 from pipeline.cluster.plot import cluster_map_png
 from pipeline.cluster.split import update_split
-from pipeline.config import load_routes
-from pipeline.features import METAR_FEATURES
+from pipeline.features import METAR_FEATURES, POSITION_FEATURES
+from pipeline.warehouse import (
+    ENRICHED_FLIGHTS,
+    ENRICHED_TRAJECTORIES,
+    TRAJECTORIES,
+    Warehouse,
+    write_bytes,
+)
 from resources.lake import DataLakeResource, SettingsResource
 
-ALL_MONTHS_OF_ENRICHED = dg.AssetDep("enriched_trajectories", partition_mapping=dg.AllPartitionMapping())
+ALL_MONTHS_OF_TRAJECTORIES = dg.AssetDep(TRAJECTORIES, partition_mapping=dg.AllPartitionMapping())
+ALL_MONTHS_OF_ENRICHED = dg.AssetDep(ENRICHED_TRAJECTORIES, partition_mapping=dg.AllPartitionMapping())
 FLIGHT_COLUMNS = ["flight_id", "route", "duration_s", *METAR_FEATURES]
 
 
-def _config(settings: SettingsResource) -> ClusterConfig:
-    return ClusterConfig.from_preset(settings.checked_preset())
-
-
-def _png_md(png: bytes, alt: str) -> dg.MetadataValue:
-    return dg.MetadataValue.md(f"![{alt}](data:image/png;base64,{base64.b64encode(png).decode()})")
+def _dtw_points(wh: Warehouse, features: tuple[str, ...], extra: list[str]):
+    """The DTW inputs: positions come from ``trajectories``; other per-point features (a configured choice)
+    need the weather-enriched table."""
+    asset = TRAJECTORIES if set(features) <= set(POSITION_FEATURES) else ENRICHED_TRAJECTORIES
+    return wh.read_months(asset, columns=list(dict.fromkeys(["flight_id", "route", "step", *extra, *features])))
 
 
 @dg.asset(
     group_name="clustering",
-    code_version="1",
-    deps=[ALL_MONTHS_OF_ENRICHED],
+    code_version="2",
+    deps=[ALL_MONTHS_OF_TRAJECTORIES],
     description="Held-out test flights per route (paper §5.1: 50 of 528), drawn by a seeded hash of the flight "
     "id so that a new month never moves an old flight between train and test.",
 )
 def train_test_split(lake: DataLakeResource, settings: SettingsResource) -> dg.MaterializeResult:
-    dl, config = lake.lake(), _config(settings)
-    flights = io.read_monthly(dl, io.ENRICHED_FLIGHTS, columns=["flight_id", "route"])
-    previous = io.read_split(dl) if io.split_path(dl).is_file() else None
-    table, meta = update_split(
-        flights, test_size=config.test_size, seed=config.seed, previous=previous,
-        previous_meta=io.read_split_meta(dl),
-    )
-    path = io.write_split(dl, table, meta)
+    wh, config = lake.warehouse(), settings.cluster_config()
+    flights = wh.read_months(TRAJECTORIES, columns=["flight_id", "route"]).drop_duplicates("flight_id")
+    table, meta = update_split(flights, test_size=config.test_size, seed=config.seed, previous=wh.split_if_any(),
+                               previous_meta=wh.split_meta())
+    path = wh.write_split(table, meta)
     counts = table.groupby(["route", "split"]).size().unstack(fill_value=0).reset_index()
     return dg.MaterializeResult(
         metadata={
@@ -65,21 +68,21 @@ def train_test_split(lake: DataLakeResource, settings: SettingsResource) -> dg.M
 
 @dg.asset(
     group_name="clustering",
-    code_version="1",
-    deps=[ALL_MONTHS_OF_ENRICHED],
+    code_version="2",
+    deps=[ALL_MONTHS_OF_TRAJECTORIES],
     description="Normalised DTW (paper §4.1, DTW/sqrt(d·max(|Ti|,|Tj|))) between all flights of each route on "
     "standardised features, dtaidistance C/OpenMP; incremental: a new month computes only its new pairs.",
 )
 def trajectory_distances(
     context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource
 ) -> dg.MaterializeResult:
-    dl, config = lake.lake(), _config(settings)
-    points = io.read_monthly(dl, io.ENRICHED_TRAJECTORIES, columns=["flight_id", "route", "step", *config.dtw_features])
+    wh, config = lake.warehouse(), settings.cluster_config()
+    points = _dtw_points(wh, tuple(config.dtw_features), [])
     per_route = {}
     for route, group in points.groupby("route", sort=True):
         t0 = time.perf_counter()
-        dist, stats = compute_route_distances(group, str(route), config, io.read_distances_if_any(dl, str(route)))
-        dist.save(io.distances_path(dl, str(route)))
+        dist, stats = compute_route_distances(group, str(route), config, wh.distances_if_any(str(route)))
+        wh.write_distances(str(route), dist)
         per_route[str(route)] = {**stats, "seconds": round(time.perf_counter() - t0, 2)}
         context.log.info(f"{route}: {per_route[str(route)]}")
     return dg.MaterializeResult(
@@ -106,31 +109,33 @@ def _sync_cluster_partitions(context: dg.AssetExecutionContext, keys: list[str])
 
 @dg.asset(
     group_name="clustering",
-    code_version="1",
-    deps=[trajectory_distances, train_test_split, ALL_MONTHS_OF_ENRICHED],
+    code_version="2",
+    deps=[trajectory_distances, train_test_split, ALL_MONTHS_OF_TRAJECTORIES],
     description="Ward agglomerative clusters of the nDTW matrix with K chosen by maximum silhouette (paper §4.1), "
-    "over train and test flights; labels ordered by the medoid's final-approach course. Registers the keys "
+    "over train and test flights; labels ordered by the medoid's final-approach course, each cluster named by "
+    "its entry direction and final course (e.g. 'from NE, final 322°'). Registers the keys "
     "'{route}-c{k}' as dynamic partitions 'clusters' and removes vanished ones.",
 )
 def trajectory_clusters(
     context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource
 ) -> dg.MaterializeResult:
-    dl, config = lake.lake(), _config(settings)
-    points = io.read_monthly(dl, io.ENRICHED_TRAJECTORIES, columns=["flight_id", "route", "step", "time_s",
-                                                                   "lon_deg", "lat_deg"])
-    distances = {str(r): io.read_distances(dl, str(r)) for r in sorted(points["route"].unique())}
-    table, summary = cluster_trajectories(distances, points, config)
-    path = io.write_clusters(dl, table, summary)
-    bboxes = {r.name: r.bbox for r in load_routes(dl.routes_path)} if dl.routes_path.is_file() else {}
+    wh, config = lake.warehouse(), settings.cluster_config()
+    points = wh.read_months(TRAJECTORIES, columns=["flight_id", "route", "step", "time_s", "lon_deg", "lat_deg"])
+    distances = {str(r): wh.distances(str(r)) for r in sorted(points["route"].unique())}
+    routes = {r.name: r for r in lake.routes()} if wh.lake.routes_path.is_file() else {}
+    table, summary = cluster_trajectories(distances, points, config,
+                                          destinations={n: r.destination for n, r in routes.items()})
+    path = wh.write_clusters(table, summary)
     maps = {}
     for route in summary:
-        box = bboxes.get(route)
+        box = routes[route].bbox if route in routes else None
         png = cluster_map_png(
             points[points["route"] == route], table[table["route"] == route], title=f"{route}: K={summary[route]['k']}",
             bbox=None if box is None else (box.lon_min, box.lon_max, box.lat_min, box.lat_max),
+            names=summary[route].get("names"),
         )
-        io.cluster_map_path(dl, route).write_bytes(png)
-        maps[f"map_{route}"] = _png_md(png, f"clusters of {route}")
+        write_bytes(wh.cluster_map_path(route), png)
+        maps[f"map_{route}"] = png_md(png, f"clusters of {route}")
     keys = [k for r in sorted(summary) for k in summary[r]["sizes"]]  # route, then c0, c1, … (range order)
     added, removed = _sync_cluster_partitions(context, keys)
     context.log.info(f"cluster partitions added {added}, removed {removed}")
@@ -140,6 +145,7 @@ def trajectory_clusters(
             "cluster_sizes": dg.MetadataValue.json({k: v for s in summary.values() for k, v in s["sizes"].items()}),
             "silhouette_by_k": dg.MetadataValue.json({r: s["silhouette_by_k"] for r, s in summary.items()}),
             "medoid_ids": dg.MetadataValue.json({k: v for s in summary.values() for k, v in s["medoid_ids"].items()}),
+            "cluster_names": dg.MetadataValue.json({k: v for s in summary.values() for k, v in s.get("names", {}).items()}),
             "partitions_added": dg.MetadataValue.json(added),
             "partitions_removed": dg.MetadataValue.json(removed),
             "path": dg.MetadataValue.path(str(path)),
@@ -158,13 +164,13 @@ def trajectory_clusters(
 )
 def cluster_classifier(context: dg.AssetExecutionContext, lake: DataLakeResource,
                        settings: SettingsResource) -> dg.MaterializeResult:
-    dl, config = lake.lake(), _config(settings)
-    flights = io.read_monthly(dl, io.ENRICHED_FLIGHTS, columns=FLIGHT_COLUMNS)
-    clusters, split = io.read_clusters(dl), io.read_split(dl)
+    wh, config = lake.warehouse(), settings.cluster_config()
+    flights = wh.read_months(ENRICHED_FLIGHTS, columns=FLIGHT_COLUMNS)
+    clusters, split = wh.clusters(), wh.split()
     rows = []
     for route, route_clusters in clusters.groupby("route", sort=True):
         clf = train_cluster_classifier(flights[flights["route"] == route], route_clusters, split, config)
-        clf.save(io.classifier_dir(dl, str(route)))
+        clf.save(wh.classifier_dir(str(route)))
         rows.append({"route": route, **clf.metrics, **{f"param_{k}": v for k, v in clf.params.items()}})
         context.log.info(f"{route}: accuracy {clf.metrics['accuracy_mean']:.3f} ± {clf.metrics['accuracy_std']:.4f}")
     table = pd.DataFrame(rows)
@@ -180,12 +186,12 @@ def cluster_classifier(context: dg.AssetExecutionContext, lake: DataLakeResource
     )
 
 
-# ---- quality gates (blocking; issue 8 item 3) ----------------------------------------------------
+# ---- quality gates (blocking) ----------------------------------------------------
 @dg.asset_check(asset=trajectory_clusters, blocking=True,
                 description="Every cluster has at least min_train_flights_per_cluster training flights.")
 def clusters_have_enough_training_flights(lake: DataLakeResource, settings: SettingsResource) -> dg.AssetCheckResult:
-    dl, config = lake.lake(), _config(settings)
-    clusters = io.read_clusters(dl).merge(io.read_split(dl), on=["flight_id", "route"], how="left")
+    wh, config = lake.warehouse(), settings.cluster_config()
+    clusters = wh.clusters().merge(wh.split(), on=["flight_id", "route"], how="left")
     train = clusters[clusters["split"] == "train"].groupby("cluster_key").size()
     counts = train.reindex(sorted(clusters["cluster_key"].unique()), fill_value=0)
     short = {k: int(v) for k, v in counts.items() if v < config.min_train_flights_per_cluster}
@@ -201,11 +207,9 @@ def clusters_have_enough_training_flights(lake: DataLakeResource, settings: Sett
 @dg.asset_check(asset=cluster_classifier, blocking=True,
                 description="Mean repeated-split accuracy of every route's classifier exceeds min_classifier_accuracy.")
 def classifier_accuracy_above_floor(lake: DataLakeResource, settings: SettingsResource) -> dg.AssetCheckResult:
-    from pipeline.cluster.classifier import load_classifier
-
-    dl, config = lake.lake(), _config(settings)
-    routes = sorted(io.read_clusters(dl)["route"].unique())
-    acc = {r: load_classifier(io.classifier_dir(dl, r)).metrics["accuracy_mean"] for r in routes}
+    wh, config = lake.warehouse(), settings.cluster_config()
+    routes = sorted(wh.clusters()["route"].unique())
+    acc = {r: wh.classifier(r).metrics["accuracy_mean"] for r in routes}
     low = {r: a for r, a in acc.items() if not a > config.min_classifier_accuracy}
     return dg.AssetCheckResult(
         passed=not low,

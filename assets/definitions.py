@@ -1,7 +1,7 @@
 """The single ``Definitions`` of the project; ``workspace.yaml`` and ``dagster dev`` load it.
 
-Resources are chosen here once, from the environment (``assets.settings``): ``DATA_ROOT``, ``PRESET``,
-``TORCH_DEVICE``.
+Resources are chosen here once, from the environment read by ``assets.settings`` (its table lists every
+variable).
 """
 
 from __future__ import annotations
@@ -9,9 +9,9 @@ from __future__ import annotations
 import dagster as dg
 
 from assets import clustering, evaluation, ingest, landing, training
-from assets import settings as env
 from assets.automation import apply_automation_conditions, build_automation
 from assets.jobs import build_jobs
+from assets.settings import ENVIRONMENT as env
 from resources.lake import DataLakeResource, SettingsResource, TorchDeviceResource
 
 STAGE_MODULES = (landing, ingest, clustering, training, evaluation)
@@ -30,9 +30,10 @@ defs = dg.Definitions(
     # One heavy step at a time on a small machine; assets/celery_definitions.py scales out instead.
     executor=dg.in_process_executor,
     resources={
-        "lake": DataLakeResource(root=env.data_root(), training_window_months=env.training_window_months()),
-        "settings": SettingsResource(preset=env.preset(), training_seed=env.training_seed(),
-                                     training_box_margin_deg=env.training_box_margin_deg()),
-        "device": TorchDeviceResource(device=env.torch_device()),
+        "lake": DataLakeResource(root=env.data_root, training_window_months=env.training_window_months),
+        "settings": SettingsResource(preset=env.preset, training_seed=env.training_seed,
+                                     training_box_margin_deg=env.training_box_margin_deg,
+                                     weather_source=env.weather_source),
+        "device": TorchDeviceResource(device=env.torch_device),
     },
 )

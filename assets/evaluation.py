@@ -5,21 +5,22 @@ together); ``evaluation_report`` renders Tables 1–2 beside the paper's numbers
 """
 
 
-import base64
 import time
 
 import dagster as dg
-import pandas as pd
 
-from pipeline.config import load_routes
-from pipeline.evaluate.config import EvaluationConfig
+from assets.metadata import png_md
 from pipeline.evaluate.inputs import load_test_sets
 from pipeline.evaluate.stage import evaluate_lake, report_for_lake
 from pipeline.evaluate.tables import frame_markdown, table_markdown
+from pipeline.warehouse import (
+    CLUSTER_CLASSIFIER,
+    PREDICTION_METRICS,
+    PREDICTIONS,
+    TRAIN_TEST_SPLIT,
+    TRAJECTORY_CLUSTERS,
+)
 from resources.lake import DataLakeResource, SettingsResource, TorchDeviceResource
-
-PREDICTIONS = "predictions"
-PREDICTION_METRICS = "prediction_metrics"
 
 
 def _training_deps() -> list[dg.AssetDep]:
@@ -34,15 +35,7 @@ def _training_deps() -> list[dg.AssetDep]:
     return deps
 
 
-EVALUATION_UPSTREAM = [*_training_deps(), "cluster_classifier", "trajectory_clusters", "train_test_split"]
-
-
-def _config(settings: SettingsResource) -> EvaluationConfig:
-    return EvaluationConfig.from_preset(settings.checked_preset())
-
-
-def _png_md(png: bytes, alt: str) -> dg.MetadataValue:
-    return dg.MetadataValue.md(f"![{alt}](data:image/png;base64,{base64.b64encode(png).decode()})")
+EVALUATION_UPSTREAM = [*_training_deps(), CLUSTER_CLASSIFIER, TRAJECTORY_CLUSTERS, TRAIN_TEST_SPLIT]
 
 
 @dg.multi_asset(
@@ -58,17 +51,12 @@ def _png_md(png: bytes, alt: str) -> dg.MetadataValue:
 )
 def prediction_runs(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource,
                     device: TorchDeviceResource):
-    dl, config = lake.lake(), _config(settings)
+    wh, config = lake.warehouse(), settings.evaluation_config()
     t0 = time.perf_counter()
     preds, metrics, skipped, _ = evaluate_lake(
-        dl, load_routes(dl.routes_path), config, device.torch_device(),
+        wh.lake, lake.routes(), config, device.torch_device(),
         on_progress=lambda d: context.log.info(f"evaluation progress {d}"))
-    paths = {}
-    for name, table in ((PREDICTIONS, preds), (PREDICTION_METRICS, metrics)):
-        path = dl.table_path(name, name)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        table.to_parquet(path, index=False)
-        paths[name] = path
+    paths = wh.write_predictions(preds, metrics)
     per_setting = metrics.groupby(["setting", "M"])["rmse_3d_m"].agg(["count", "mean"]).reset_index()
     yield dg.MaterializeResult(asset_key=PREDICTIONS, metadata={
         "rows": dg.MetadataValue.int(len(preds)), "path": dg.MetadataValue.path(str(paths[PREDICTIONS])),
@@ -89,13 +77,12 @@ def prediction_runs(context: dg.AssetExecutionContext, lake: DataLakeResource, s
     "statements of where we stand against the paper and the baselines.",
 )
 def evaluation_report(lake: DataLakeResource, settings: SettingsResource) -> dg.MaterializeResult:
-    dl, config = lake.lake(), _config(settings)
-    preds = pd.read_parquet(dl.table_path(PREDICTIONS, PREDICTIONS))
-    metrics = pd.read_parquet(dl.table_path(PREDICTION_METRICS, PREDICTION_METRICS))
-    inputs = load_test_sets(dl, load_routes(dl.routes_path), config.max_test_flights)
+    wh, config = lake.warehouse(), settings.evaluation_config()
+    preds, metrics = wh.predictions(), wh.prediction_metrics()
+    inputs = load_test_sets(wh.lake, lake.routes(), config.max_test_flights)
     skipped = {s: "not in prediction_metrics" for s in config.settings if s not in set(metrics["setting"])}
     report = report_for_lake(preds, metrics, skipped, inputs, config)
-    html_path = report.write(dl.report_dir() / "evaluation")
+    html_path = report.write(wh.report_dir())
     meta = {
         "report_html": dg.MetadataValue.path(str(html_path)),
         "report_md": dg.MetadataValue.path(str(html_path.with_name("report.md"))),
@@ -108,5 +95,5 @@ def evaluation_report(lake: DataLakeResource, settings: SettingsResource) -> dg.
     if report.by_cluster is not None:
         meta["rmse_3d_by_true_cluster"] = dg.MetadataValue.md(frame_markdown(report.by_cluster, 0))
     for name, png in report.images.items():
-        meta[name.removesuffix(".png")] = _png_md(png, name)
+        meta[name.removesuffix(".png")] = png_md(png, name)
     return dg.MaterializeResult(metadata=meta)

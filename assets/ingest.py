@@ -10,7 +10,6 @@ import base64
 from collections import Counter
 
 import dagster as dg
-import pandas as pd
 
 from assets.landing import landing_inventory
 from assets.partitions import MONTHS
@@ -25,8 +24,15 @@ from pipeline.ingest.plots import trajectories_map_png
 from pipeline.ingest.quality import check_enriched, check_trajectories
 from pipeline.ingest.radar import read_radar_files
 from pipeline.ingest.resample import resample_flights
-from pipeline.lake import DataLake, month_of_partition_key
-from pipeline.weather.cube import WeatherCube
+from pipeline.lake import month_of_partition_key
+from pipeline.warehouse import (
+    ENRICHED_FLIGHTS,
+    ENRICHED_TRAJECTORIES,
+    METAR_OBSERVATIONS,
+    SURVEILLANCE_POINTS,
+    TRAJECTORIES,
+    Warehouse,
+)
 from resources.lake import DataLakeResource, SettingsResource
 
 GROUP = "ingest"
@@ -43,19 +49,8 @@ def _months(context: dg.AssetExecutionContext) -> list[str]:
     return [month_of_partition_key(k) for k in context.partition_keys]
 
 
-def _write(df: pd.DataFrame, dl: DataLake, asset: str, key: str) -> None:
-    path = dl.table_path(asset, key)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    df.to_parquet(tmp, index=False)
-    tmp.replace(path)
 
 
-def _read(dl: DataLake, asset: str, key: str) -> pd.DataFrame:
-    path = dl.table_path(asset, key)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path} not found: materialise {asset} for {key} first")
-    return pd.read_parquet(path)
 
 
 def _reasons(counts: Counter, unit: str) -> dg.MetadataValue:
@@ -74,10 +69,11 @@ def _reasons(counts: Counter, unit: str) -> dg.MetadataValue:
 def surveillance_points(context: dg.AssetExecutionContext, lake: DataLakeResource,
                         settings: SettingsResource) -> dg.MaterializeResult:
     dl, cfg = lake.lake(), _cfg(settings)
+    wh = Warehouse(dl)
     rows_in, rows_out, reasons, files = 0, 0, Counter(), []
     for month in _months(context):
         read = read_radar_files(dl.radar_files(month), cfg, where=str(dl.radar_dir(month)))
-        _write(read.points, dl, "surveillance_points", month)
+        wh.write_month(SURVEILLANCE_POINTS, month, read.points)
         rows_in, rows_out = rows_in + read.rows_in, rows_out + len(read.points)
         reasons.update(read.rejections)
         files += [{"month": month, **f} for f in read.files]
@@ -96,12 +92,12 @@ def surveillance_points(context: dg.AssetExecutionContext, lake: DataLakeResourc
 )
 def flights(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource) -> dg.MaterializeResult:
     dl, cfg = lake.lake(), _cfg(settings)
+    wh = Warehouse(dl)
     routes = load_routes(dl.routes_path)
     n_in, n_kept, reasons, per_route = 0, 0, Counter(), Counter()
     for month in _months(context):
-        sel = select_route_flights(_read(dl, "surveillance_points", month), routes, cfg)
-        _write(sel.summary, dl, "flights", month)
-        _write(sel.points, dl, "flights", f"{month}.points")
+        sel = select_route_flights(wh.read_month(SURVEILLANCE_POINTS, month), routes, cfg)
+        wh.write_flights(month, sel.summary, sel.points)
         kept = sel.summary[sel.summary["status"] == "kept"]
         n_in, n_kept = n_in + len(sel.summary), n_kept + len(kept)
         reasons.update(sel.rejections)
@@ -120,14 +116,15 @@ def flights(context: dg.AssetExecutionContext, lake: DataLakeResource, settings:
 )
 def trajectories(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource):
     dl, cfg = lake.lake(), _cfg(settings)
+    wh = Warehouse(dl)
     routes = load_routes(dl.routes_path)
     dt_by_route = {r.name: r.dt_s for r in routes}
     pts_in, rows_out, reasons, gate, last = 0, 0, Counter(), {}, None
     for month in _months(context):
-        pts = _read(dl, "flights", f"{month}.points")
+        pts = wh.flight_points(month)
         cleaned, r = clean_flights(pts, cfg)
         traj = resample_flights(cleaned, dt_by_route)
-        _write(traj, dl, "trajectories", month)
+        wh.write_month(TRAJECTORIES, month, traj)
         pts_in, rows_out = pts_in + len(pts), rows_out + len(traj)
         reasons.update(r)
         gate[month] = check_trajectories(traj, dt_by_route, cfg.dt_tolerance_s)
@@ -148,10 +145,11 @@ def trajectories(context: dg.AssetExecutionContext, lake: DataLakeResource, sett
 )
 def metar_observations(context: dg.AssetExecutionContext, lake: DataLakeResource) -> dg.MaterializeResult:
     dl = lake.lake()
+    wh = Warehouse(dl)
     rows_in, counts, bad, stations = 0, Counter(), [], Counter()
     for month in _months(context):
         parsed = read_month_metar(dl.metar_files(), month)
-        _write(parsed.observations, dl, "metar_observations", month)
+        wh.write_month(METAR_OBSERVATIONS, month, parsed.observations)
         rows_in += parsed.rows_in
         counts.update(parsed.counts)
         bad += parsed.unparseable
@@ -177,13 +175,14 @@ class GfsFieldsConfig(dg.Config):
 def gfs_fields(context: dg.AssetExecutionContext, config: GfsFieldsConfig, lake: DataLakeResource,
                settings: SettingsResource) -> dg.MaterializeResult:
     dl, cfg = lake.lake(), _cfg(settings)
+    wh = Warehouse(dl)
     reader = config.grib_reader or cfg.grib_reader
     area = routes_area([r.bbox for r in load_routes(dl.routes_path)])
     summary = {}
     for month in _months(context):
         built = build_weather_cube(dl.gfs_files(month), area, cfg.regrid_step_deg, where=str(dl.gfs_dir(month)),
                                    margin_deg=cfg.grid_margin_deg, workers=cfg.grib_workers, reader=reader)
-        built.cube.save(dl.table_path("gfs_fields", month, "nc"))
+        wh.write_weather_cube(month, built.cube)
         c = built.cube
         summary[month] = {"files": len(built.files), "reader": reader, **dict(built.counts),
                           "shape_t_level_lat_lon": [c.time_s.size, c.level_hpa.size, c.lat_deg.size, c.lon_deg.size]}
@@ -191,21 +190,8 @@ def gfs_fields(context: dg.AssetExecutionContext, config: GfsFieldsConfig, lake:
         "months": dg.MetadataValue.json(summary), "area": dg.MetadataValue.json(area.__dict__)})
 
 
-def _cube_with_neighbours(dl: DataLake, month: str) -> WeatherCube:
-    """The month's cube, joined with the next month's when present (flights landing after the last GRIB time)."""
-    cube = WeatherCube.load(dl.table_path("gfs_fields", month, "nc"))
-    nxt = (pd.Period(month, "M") + 1).strftime("%Y-%m")
-    path = dl.table_path("gfs_fields", nxt, "nc")
-    return WeatherCube.concat([cube, WeatherCube.load(path)]) if path.is_file() else cube
 
 
-def _metar_with_previous(dl: DataLake, month: str) -> pd.DataFrame:
-    """The month's reports plus the previous month's (a flight early on day 1 uses the last report of the month before)."""
-    obs = [_read(dl, "metar_observations", month)]
-    prev = dl.table_path("metar_observations", (pd.Period(month, "M") - 1).strftime("%Y-%m"))
-    if prev.is_file():
-        obs.insert(0, pd.read_parquet(prev))
-    return pd.concat(obs, ignore_index=True)
 
 
 @dg.asset(
@@ -218,14 +204,15 @@ def _metar_with_previous(dl: DataLake, month: str) -> pd.DataFrame:
 )
 def enriched_trajectories(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource):
     dl, cfg = lake.lake(), _cfg(settings)
+    wh = Warehouse(dl)
     routes = load_routes(dl.routes_path)
     rows, n_flights, gate = 0, 0, {}
     for month in _months(context):
-        traj = _read(dl, "trajectories", month)
-        enriched, per_flight = enrich_trajectories(traj, _cube_with_neighbours(dl, month),
-                                                   _metar_with_previous(dl, month), routes, month, cfg.metar_max_age_s)
-        _write(enriched, dl, "enriched_trajectories", month)
-        _write(per_flight, dl, "enriched_flights", month)
+        traj = wh.read_month(TRAJECTORIES, month)
+        enriched, per_flight = enrich_trajectories(traj, wh.weather_cube([month], with_next_month=True),
+                                                   wh.metar_observations(month), routes, month, cfg.metar_max_age_s)
+        wh.write_month(ENRICHED_TRAJECTORIES, month, enriched)
+        wh.write_month(ENRICHED_FLIGHTS, month, per_flight)
         rows, n_flights = rows + len(enriched), n_flights + len(per_flight)
         gate[month] = check_enriched(enriched, cfg.max_missing_weather_fraction)
     yield dg.MaterializeResult(metadata={

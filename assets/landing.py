@@ -1,4 +1,4 @@
-"""Landing-zone inventory per month: file counts, sizes and digests (the graph's entry point)."""
+"""Landing-zone inventory per month: file counts, sizes and digests per source (the graph's entry point)."""
 
 
 import dagster as dg
@@ -6,38 +6,40 @@ import dagster as dg
 from assets.partitions import MONTHS
 from pipeline.lake import month_of_partition_key
 from pipeline.landing import inventory_month
-from resources.lake import DataLakeResource
+from pipeline.warehouse import LANDING_INVENTORY, Warehouse
+from resources.lake import DataLakeResource, SettingsResource
 
 
 @dg.asset(
     partitions_def=MONTHS,
     group_name="landing",
     backfill_policy=dg.BackfillPolicy.single_run(),
-    code_version="1",
-    description="Files a user dropped into DATA_ROOT/landing for the month (radar, GRIB2, METAR), with sizes "
-    "and content digests. Read-only: the landing zone is never modified.",
+    code_version="2",
+    description="Files a user dropped into DATA_ROOT/landing for the month (radar, weather GRIB, METAR), with "
+    "sizes and content digests, and which source is present. Radar is required; weather and METAR only by the "
+    "stages that use them. Read-only: the landing zone is never modified.",
 )
-def landing_inventory(context: dg.AssetExecutionContext, lake: DataLakeResource) -> dg.MaterializeResult:
-    dl = lake.lake()
-    per_month = {}
+def landing_inventory(context: dg.AssetExecutionContext, lake: DataLakeResource,
+                      settings: SettingsResource) -> dg.MaterializeResult:
+    dl, source = lake.lake(), settings.ingest_config().weather_source
+    wh = Warehouse(dl)
+    per_month, present = {}, {}
     for key in context.partition_keys:
         month = month_of_partition_key(key)
-        inv = inventory_month(dl, month)
-        if not inv.complete:
-            missing = {"radar", "gfs", "metar"} - set(inv.files["kind"])
-            raise FileNotFoundError(
-                f"landing month {month} is incomplete under {dl.landing}: no {sorted(missing)} files "
-                f"(expected radar/{month}/*.parquet|csv, gfs/{month}/*.grib2, metar/*.csv)"
-            )
-        out = dl.table_path("landing_inventory", month)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        inv.files.to_parquet(out, index=False)
-        per_month[month] = inv.summary()
+        inv = inventory_month(dl, month, source)
+        if not inv.present()["radar"]:
+            raise FileNotFoundError(f"landing month {month} under {dl.landing}: {inv.describe_missing(dl)}")
+        if inv.missing():
+            context.log.warning(f"{month}: {inv.describe_missing(dl)}; the stages that need them will stop")
+        wh.write_month(LANDING_INVENTORY, month, inv.files)
+        per_month[month], present[month] = inv.summary(), inv.present()
         context.log.info(f"{month}: {per_month[month]}")
     last = per_month[max(per_month)]
     return dg.MaterializeResult(
         metadata={
             **{k: dg.MetadataValue.int(v) for k, v in last.items()},
             "months": dg.MetadataValue.json(per_month),
+            "sources_present": dg.MetadataValue.json(present),
+            "weather_source": dg.MetadataValue.text(source),
         }
     )

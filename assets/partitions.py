@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import dagster as dg
 
-from assets.settings import first_landing_month
+from assets.settings import ENVIRONMENT
 from pipeline.lake import partition_key_of_month
 
-MONTHS = dg.MonthlyPartitionsDefinition(start_date=partition_key_of_month(first_landing_month()))
+MONTHS = dg.MonthlyPartitionsDefinition(start_date=partition_key_of_month(ENVIRONMENT.first_month))
 """Landing months (``YYYY-MM-01`` keys). No end date: a month that lands later becomes a partition without a
 code reload; materialising a month with no files is a clear error."""
 

@@ -1,70 +1,98 @@
-"""Deployment settings read once from the environment, for ``assets/definitions.py`` only.
+"""The deployment's environment, read once, here and nowhere else (the wiring of ``assets/definitions.py``).
 
-``DATA_ROOT`` (default ``./data``), ``PRESET`` (``paper`` | ``quick`` | ``ci``), ``TORCH_DEVICE`` (``auto``),
-``SENSOR_INTERVAL_S`` (30), ``TRAINING_WINDOW_MONTHS`` (0 = all), ``FIRST_MONTH`` (first partition when the landing zone is empty, ``2016-04``),
-``TRAINING_SEED`` (0; N > 0 trains an independent replicate of every policy).
-Assets never read the environment; they receive resources.
+| variable | default | meaning |
+|---|---|---|
+| ``DATA_ROOT`` | ``./data`` | the data lake |
+| ``PRESET`` | ``paper`` | ``pipeline.presets.PRESET_NAMES`` |
+| ``TORCH_DEVICE`` | ``auto`` | ``cuda`` when present, else ``cpu`` |
+| ``SENSOR_INTERVAL_S`` | 30 | minimum seconds between sensor ticks |
+| ``TRAINING_WINDOW_MONTHS`` | 0 | months the model stages read (0 = all) |
+| ``FIRST_MONTH`` | ``2016-04`` | first monthly partition when the landing zone is empty |
+| ``TRAINING_SEED`` | 0 | N > 0 trains an independent replicate of every policy |
+| ``TRAINING_BOX_MARGIN_DEG`` | (preset) | training region: route box + this margin; 0 = the paper's box |
+| ``WEATHER_SOURCE`` | (preset) | ``gfs`` or ``era5`` |
+
+Assets never read the environment; they receive resources built from :data:`ENVIRONMENT`.
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
-from pipeline.lake import DataLake
+from pipeline.lake import WEATHER_SOURCES, DataLake
+from pipeline.presets import check_preset
 
 DEFAULT_FIRST_MONTH = "2016-04"
 
 
-def data_root() -> str:
-    return str(Path(os.environ.get("DATA_ROOT", "data")).expanduser().resolve())
+class SettingsError(ValueError):
+    """An environment variable with an unusable value; the message names it."""
 
 
-def preset() -> str:
-    return os.environ.get("PRESET", "paper")
-
-
-def torch_device() -> str:
-    return os.environ.get("TORCH_DEVICE", "auto")
-
-
-def first_landing_month() -> str:
-    """The first month with landing files, which starts the monthly partitions."""
-    months = DataLake(data_root()).landing_months()
-    return months[0] if months else os.environ.get("FIRST_MONTH", DEFAULT_FIRST_MONTH)
-
-
-def sensor_interval_s() -> int:
-    """Minimum seconds between sensor ticks (``SENSOR_INTERVAL_S``, default 30)."""
-    return int(os.environ.get("SENSOR_INTERVAL_S", "30"))
-
-
-def training_window_months() -> int:
-    """``TRAINING_WINDOW_MONTHS``: 0 (default) = train on every month, N = the last N months."""
-    return int(os.environ.get("TRAINING_WINDOW_MONTHS", "0"))
-
-
-def training_seed() -> int:
-    """``TRAINING_SEED``: 0 (default) = the default training seeds, N > 0 = replicate N (independent seeds)."""
-    raw = os.environ.get("TRAINING_SEED", "0")
+def _int(env: Mapping[str, str], name: str, default: int, minimum: int = 0) -> int:
+    raw = env.get(name, str(default)).strip()
     try:
         value = int(raw)
     except ValueError:
-        raise ValueError(f"TRAINING_SEED must be a non-negative integer, got {raw!r}") from None
-    if value < 0:
-        raise ValueError(f"TRAINING_SEED must be a non-negative integer, got {raw!r}")
+        raise SettingsError(f"{name} must be an integer ≥ {minimum}, got {raw!r}") from None
+    if value < minimum:
+        raise SettingsError(f"{name} must be an integer ≥ {minimum}, got {raw!r}")
     return value
 
 
-def training_box_margin_deg() -> float | None:
-    """``TRAINING_BOX_MARGIN_DEG``: unset = the preset's training region (route box + 0.25°), 0 = the paper's box."""
-    raw = os.environ.get("TRAINING_BOX_MARGIN_DEG", "").strip()
+def _margin(env: Mapping[str, str]) -> float | None:
+    raw = env.get("TRAINING_BOX_MARGIN_DEG", "").strip()
     if not raw:
         return None
     try:
         value = float(raw)
     except ValueError:
-        raise ValueError(f"TRAINING_BOX_MARGIN_DEG must be a number of degrees ≥ 0, got {raw!r}") from None
+        raise SettingsError(f"TRAINING_BOX_MARGIN_DEG must be a number of degrees ≥ 0, got {raw!r}") from None
     if not value >= 0.0:
-        raise ValueError(f"TRAINING_BOX_MARGIN_DEG must be a number of degrees ≥ 0, got {raw!r}")
+        raise SettingsError(f"TRAINING_BOX_MARGIN_DEG must be a number of degrees ≥ 0, got {raw!r}")
     return value
+
+
+@dataclass(frozen=True)
+class Environment:
+    data_root: str
+    preset: str
+    torch_device: str
+    first_month: str
+    """The first month with landing files (or ``FIRST_MONTH``): the start of the monthly partitions."""
+    sensor_interval_s: int
+    training_window_months: int
+    training_seed: int
+    training_box_margin_deg: float | None
+    weather_source: str | None
+
+    @classmethod
+    def read(cls, env: Mapping[str, str] | None = None) -> Environment:
+        env = os.environ if env is None else env
+        data_root = str(Path(env.get("DATA_ROOT", "data")).expanduser().resolve())
+        try:
+            preset = check_preset(env.get("PRESET", "paper"))
+        except ValueError as exc:
+            raise SettingsError(f"PRESET: {exc}") from None
+        months = DataLake(data_root).landing_months()
+        weather = env.get("WEATHER_SOURCE", "").strip() or None
+        if weather is not None and weather not in WEATHER_SOURCES:
+            raise SettingsError(f"WEATHER_SOURCE must be one of {WEATHER_SOURCES}, got {weather!r}")
+        return cls(
+            data_root=data_root,
+            preset=preset,
+            torch_device=env.get("TORCH_DEVICE", "auto"),
+            first_month=months[0] if months else env.get("FIRST_MONTH", DEFAULT_FIRST_MONTH),
+            sensor_interval_s=_int(env, "SENSOR_INTERVAL_S", 30, minimum=1),
+            training_window_months=_int(env, "TRAINING_WINDOW_MONTHS", 0),
+            training_seed=_int(env, "TRAINING_SEED", 0),
+            training_box_margin_deg=_margin(env),
+            weather_source=weather,
+        )
+
+
+ENVIRONMENT = Environment.read()
+"""Read when the definitions are loaded (``dagster dev``, ``dagster job execute``, the daemon)."""

@@ -23,7 +23,6 @@ import pandas as pd
 from dtaidistance import dtw_ndim
 from sklearn.metrics import adjusted_rand_score
 
-from pipeline.cluster import io
 from pipeline.cluster.classifier import train_cluster_classifier
 from pipeline.cluster.clustering import cluster_route
 from pipeline.cluster.config import ClusterConfig
@@ -31,6 +30,7 @@ from pipeline.cluster.distances import DistanceMatrix, compute_route_distances, 
 from pipeline.cluster.split import split_train_test
 from pipeline.cluster.synthetic import two_family_flights
 from pipeline.lake import DataLake
+from pipeline.warehouse import ENRICHED_FLIGHTS, ENRICHED_TRAJECTORIES, FLIGHTS, Warehouse
 
 ROUTE = "LEBL-LEMD"
 
@@ -38,11 +38,11 @@ ROUTE = "LEBL-LEMD"
 def load_world(root: str) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Enriched points and flights of an ingested synthetic world; ``flights.family`` = LEMD configuration."""
     lake = DataLake(root)
-    points = io.read_monthly(lake, io.ENRICHED_TRAJECTORIES)
+    points = Warehouse(lake).read_months(ENRICHED_TRAJECTORIES)
     points = points[points["route"] == ROUTE]
-    flights = io.read_monthly(lake, io.ENRICHED_FLIGHTS)
+    flights = Warehouse(lake).read_months(ENRICHED_FLIGHTS)
     flights = flights[flights["route"] == ROUTE]
-    seg = io.read_monthly(lake, "flights", columns=["flight_id", "icao24", "t_first_s", "t_last_s"])
+    seg = Warehouse(lake).read_months(FLIGHTS, columns=["flight_id", "icao24", "t_first_s", "t_last_s"])
     truth = pd.read_parquet(lake.truth / "flights.parquet", columns=["icao24", "config", "first_time_s",
                                                                      "arrival_time_s"])
     m = flights[["flight_id"]].merge(seg, on="flight_id").merge(truth, on="icao24")

@@ -64,15 +64,16 @@ def build_world(n_test: int, n_train: int, seed: int = 0):
 def lake_world(root: str, n_test: int):
     """Test flights, policies and weather of a trained warehouse (as ``pipeline.evaluate.stage``)."""
     from pipeline.config import load_routes
-    from pipeline.evaluate.inputs import load_policy_bank, load_test_sets, load_weather, medoid_tracks
+    from pipeline.evaluate.inputs import load_policy_bank, load_test_sets, medoid_tracks
     from pipeline.lake import DataLake
+    from pipeline.warehouse import Warehouse
 
     lake = DataLake(root)
     routes = load_routes(lake.routes_path)
     inputs = load_test_sets(lake, routes, n_test)
     keys = sorted(inputs.clusters["cluster_key"].unique())
     bank = load_policy_bank(lake, routes, keys, medoid_tracks(inputs.trajectories, inputs.clusters), "cpu")
-    return inputs.tests[0], bank, TorchWeather(load_weather(lake, inputs.months))
+    return inputs.tests[0], bank, TorchWeather(Warehouse(lake).weather_cube(inputs.months))
 
 
 def unbatched_seconds_per_run(test, bank, weather, config, n_flights: int) -> float:

@@ -10,7 +10,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 RADAR_SUFFIXES = (".parquet", ".csv", ".csv.gz")
-GRIB_SUFFIXES = (".grib2", ".grb2", ".grib", ".grb")
+GRIB_SUFFIXES = (".grib2", ".grb2", ".grib", ".grb", ".grib1", ".grb1")
+WEATHER_SOURCES = ("gfs", "era5")
+"""``gfs``: NOAA GFS analyses/forecasts (GRIB2); ``era5``: ECMWF ERA5 reanalysis (GRIB1 or GRIB2)."""
 _MONTH_RE = re.compile(r"^\d{4}-(0[1-9]|1[0-2])$")
 
 
@@ -64,14 +66,23 @@ class DataLake:
         return self.landing / "radar" / month
 
     def gfs_dir(self, month: str) -> Path:
-        return self.landing / "gfs" / month
+        return self.weather_dir(month, "gfs")
+
+    def weather_dir(self, month: str, source: str = "gfs") -> Path:
+        """``landing/<source>/YYYY-MM``: GFS (``gfs``) or ERA5 (``era5``) GRIB files of the month."""
+        if source not in WEATHER_SOURCES:
+            raise ValueError(f"unknown weather source {source!r}; choose one of {WEATHER_SOURCES}")
+        return self.landing / source / month
 
     def radar_files(self, month: str) -> list[Path]:
         d = self.radar_dir(month)
         return sorted(p for p in d.iterdir() if _has_suffix(p, RADAR_SUFFIXES)) if d.is_dir() else []
 
     def gfs_files(self, month: str) -> list[Path]:
-        d = self.gfs_dir(month)
+        return self.weather_files(month, "gfs")
+
+    def weather_files(self, month: str, source: str = "gfs") -> list[Path]:
+        d = self.weather_dir(month, source)
         return sorted(p for p in d.iterdir() if _has_suffix(p, GRIB_SUFFIXES)) if d.is_dir() else []
 
     def metar_files(self) -> list[Path]:
@@ -79,17 +90,24 @@ class DataLake:
         return sorted(p for p in d.iterdir() if _has_suffix(p, (".csv", ".csv.gz", ".txt"))) if d.is_dir() else []
 
     def landing_months(self) -> list[str]:
-        """Months (``YYYY-MM``) that have a radar or GFS folder with at least one file."""
+        """Months (``YYYY-MM``) that have a radar or weather folder with at least one file."""
         months: set[str] = set()
-        for kind in ("radar", "gfs"):
+        for kind in ("radar", *WEATHER_SOURCES):
             base = self.landing / kind
             if base.is_dir():
                 months |= {p.name for p in base.iterdir() if p.is_dir() and _MONTH_RE.match(p.name)}
-        return sorted(m for m in months if self.radar_files(m) or self.gfs_files(m))
+        return sorted(m for m in months
+                      if self.radar_files(m) or any(self.weather_files(m, s) for s in WEATHER_SOURCES))
 
-    def is_month_complete(self, month: str) -> bool:
-        """Radar, GRIB and at least one METAR archive are present for the month."""
-        return bool(self.radar_files(month)) and bool(self.gfs_files(month)) and bool(self.metar_files())
+    def missing_sources(self, month: str, weather_source: str = "gfs") -> list[str]:
+        """What the month lacks among ``radar``, ``weather`` (the chosen source's GRIB files) and ``metar``."""
+        have = {"radar": bool(self.radar_files(month)), "weather": bool(self.weather_files(month, weather_source)),
+                "metar": bool(self.metar_files())}
+        return [k for k, ok in have.items() if not ok]
+
+    def is_month_complete(self, month: str, weather_source: str = "gfs") -> bool:
+        """Radar, weather GRIB and at least one METAR archive are present for the month."""
+        return not self.missing_sources(month, weather_source)
 
     def landing_is_empty(self) -> bool:
         return not self.landing.is_dir() or not any(p.is_file() for p in self.landing.rglob("*"))

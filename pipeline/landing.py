@@ -1,4 +1,4 @@
-"""Inventory of the landing zone: what a user dropped in, per month (read-only)."""
+"""Inventory of the landing zone: what a user dropped in, per month and per source (read-only)."""
 
 from __future__ import annotations
 
@@ -10,21 +10,41 @@ import pandas as pd
 
 from pipeline.lake import DataLake
 
+SOURCES = ("radar", "weather", "metar")
+"""What a month needs: surveillance tracks, a weather source (GFS or ERA5 GRIB) and METAR archives. Radar
+alone is enough for the weather-free stages (cleaning, resampling, clustering)."""
+
 
 @dataclass(frozen=True)
 class MonthInventory:
     month: str
     files: pd.DataFrame
-    """One row per file: kind (radar|gfs|metar), name, size_bytes, sha256_16 (first 16 hex digits)."""
+    """One row per file: kind (radar|gfs|era5|metar), name, size_bytes, sha256_16 (first 16 hex digits)."""
+    weather_source: str = "gfs"
+
+    def present(self) -> dict[str, bool]:
+        """Per source (``SOURCES``): is at least one file there."""
+        kinds = set(self.files["kind"]) if len(self.files) else set()
+        return {"radar": "radar" in kinds, "weather": self.weather_source in kinds, "metar": "metar" in kinds}
+
+    def missing(self) -> list[str]:
+        return [s for s, ok in self.present().items() if not ok]
 
     @property
     def complete(self) -> bool:
-        kinds = set(self.files["kind"]) if len(self.files) else set()
-        return {"radar", "gfs", "metar"} <= kinds
+        return not self.missing()
+
+    def describe_missing(self, lake: DataLake) -> str:
+        """Which source is missing, where it was looked for."""
+        where = {"radar": f"{lake.radar_dir(self.month)}/*.parquet|*.csv|*.csv.gz",
+                 "weather": f"{lake.weather_dir(self.month, self.weather_source)}/*.grib2|*.grb2|*.grib|*.grb "
+                            f"(weather source {self.weather_source!r})",
+                 "metar": f"{lake.metar_dir}/*.csv"}
+        return "; ".join(f"no {s} files ({where[s]})" for s in self.missing())
 
     def summary(self) -> dict[str, int]:
         out: dict[str, int] = {}
-        for kind in ("radar", "gfs", "metar"):
+        for kind in ("radar", self.weather_source, "metar"):
             sel = self.files[self.files["kind"] == kind]
             out[f"{kind}_files"] = int(len(sel))
             out[f"{kind}_bytes"] = int(sel["size_bytes"].sum()) if len(sel) else 0
@@ -39,15 +59,17 @@ def _digest(path: Path) -> str:
     return h.hexdigest()[:16]
 
 
-def inventory_month(lake: DataLake, month: str) -> MonthInventory:
-    """List the month's radar and GRIB files and all METAR archives, with sizes and content digests.
+def inventory_month(lake: DataLake, month: str, weather_source: str = "gfs") -> MonthInventory:
+    """List the month's radar and weather files and all METAR archives, with sizes and content digests.
 
     The digests let a rerun prove that landing files were not modified.
     """
     rows = []
-    for kind, paths in (("radar", lake.radar_files(month)), ("gfs", lake.gfs_files(month)), ("metar", lake.metar_files())):
+    for kind, paths in (("radar", lake.radar_files(month)),
+                        (weather_source, lake.weather_files(month, weather_source)),
+                        ("metar", lake.metar_files())):
         for p in paths:
             rows.append({"kind": kind, "name": str(p.relative_to(lake.landing)), "size_bytes": p.stat().st_size,
                          "sha256_16": _digest(p)})
     files = pd.DataFrame(rows, columns=["kind", "name", "size_bytes", "sha256_16"])
-    return MonthInventory(month=month, files=files)
+    return MonthInventory(month=month, files=files, weather_source=weather_source)

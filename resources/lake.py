@@ -5,10 +5,9 @@ from __future__ import annotations
 import dagster as dg
 
 from pipeline.config import RouteConfig, load_routes
-from pipeline.gail.config import GailConfig
 from pipeline.lake import DataLake
-
-PRESETS = ("paper", "quick", "ci")
+from pipeline.presets import Preset, check_preset, load_preset
+from pipeline.warehouse import Warehouse
 
 
 class DataLakeResource(dg.ConfigurableResource):
@@ -23,30 +22,51 @@ class DataLakeResource(dg.ConfigurableResource):
         lake.ensure_root()
         return lake
 
+    def warehouse(self) -> Warehouse:
+        return Warehouse(self.lake())
+
     def routes(self) -> list[RouteConfig]:
         return load_routes(self.lake().routes_path)
 
 
 class SettingsResource(dg.ConfigurableResource):
-    """Run-wide settings: the algorithm preset (``paper`` full run, ``quick``, ``ci`` tiny)."""
+    """Run-wide settings: the algorithm preset (``pipeline.presets``) and this run's training options."""
 
     preset: str = "paper"
     training_seed: int = 0
     """Training replicate (``TRAINING_SEED``): 0 = the default seeds; N > 0 = an independent seed per policy."""
 
     training_box_margin_deg: float | None = None
-    """Training region margin in degrees (``TRAINING_BOX_MARGIN_DEG``; None = the preset's,
-    ``pipeline.config.REGION_MARGIN_DEG``; 0 = the paper's box)."""
+    """Training region margin in degrees (``TRAINING_BOX_MARGIN_DEG``; None = the preset's; 0 = the paper's box).
+    Each policy records it; the evaluation and ``pipeline.predict`` roll out in the region it was trained in."""
+
+    weather_source: str | None = None
+    """``gfs`` or ``era5`` (``WEATHER_SOURCE``; None = the preset's ``IngestConfig.weather_source``)."""
 
     def checked_preset(self) -> str:
-        if self.preset not in PRESETS:
-            raise ValueError(f"unknown PRESET {self.preset!r}; choose one of {PRESETS}")
-        return self.preset
+        return check_preset(self.preset)
 
-    def gail_config(self) -> GailConfig:
-        """The preset's BC + GAIL configuration with this run's overrides."""
-        overrides = {} if self.training_box_margin_deg is None else {"box_margin_deg": self.training_box_margin_deg}
-        return GailConfig.from_preset(self.checked_preset(), **overrides)
+    def configs(self) -> Preset:
+        """Every stage's config of the preset, with this run's overrides."""
+        gail = {} if self.training_box_margin_deg is None else {"box_margin_deg": self.training_box_margin_deg}
+        p = load_preset(self.checked_preset(), gail_overrides=gail)
+        if self.weather_source is not None:
+            from dataclasses import replace
+
+            p = replace(p, ingest=replace(p.ingest, weather_source=self.weather_source))
+        return p
+
+    def ingest_config(self):
+        return self.configs().ingest
+
+    def cluster_config(self):
+        return self.configs().cluster
+
+    def gail_config(self):
+        return self.configs().gail
+
+    def evaluation_config(self):
+        return self.configs().evaluation
 
 
 class TorchDeviceResource(dg.ConfigurableResource):

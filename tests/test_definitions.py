@@ -8,7 +8,7 @@ from assets.definitions import defs
 from assets.jobs import STAGE_JOBS
 from assets.landing import landing_inventory
 from pipeline.lake import DataLake
-from resources.lake import DataLakeResource
+from resources.lake import DataLakeResource, SettingsResource
 
 
 def test_definitions_load():
@@ -54,18 +54,28 @@ def _landing(tmp_path, with_metar=True):
 
 def test_landing_inventory_materialises(tmp_path):
     lake = _landing(tmp_path)
-    result = dg.materialize([landing_inventory], partition_key="2016-04-01",
-                            resources={"lake": DataLakeResource(root=str(tmp_path))})
+    result = dg.materialize([landing_inventory], partition_key="2016-04-01", resources=_resources(tmp_path))
     assert result.success
     table = pd.read_parquet(lake.table_path("landing_inventory", "2016-04"))
     assert sorted(table["kind"]) == ["gfs", "metar", "radar"]
     md = result.asset_materializations_for_node("landing_inventory")[0].metadata
     assert md["radar_bytes"].value == 5 and md["gfs_files"].value == 1
+    assert md["sources_present"].value == {"2016-04": {"radar": True, "weather": True, "metar": True}}
     assert (lake.radar_dir("2016-04") / "states.parquet").read_bytes() == b"radar"  # untouched
 
 
-def test_landing_inventory_incomplete_month_is_a_clear_error(tmp_path):
-    _landing(tmp_path, with_metar=False)
-    with pytest.raises(FileNotFoundError, match=r"landing month 2016-04 is incomplete .* no \['metar'\]"):
-        dg.materialize([landing_inventory], partition_key="2016-04-01",
-                       resources={"lake": DataLakeResource(root=str(tmp_path))})
+def _resources(root) -> dict:
+    return {"lake": DataLakeResource(root=str(root)), "settings": SettingsResource(preset="ci")}
+
+
+def test_landing_inventory_reports_each_source_and_needs_radar(tmp_path):
+    """A month without METAR is inventoried (the weather-free stages can run) and says what is missing; a
+    month without radar is a clear error naming the folder."""
+    lake = _landing(tmp_path, with_metar=False)
+    result = dg.materialize([landing_inventory], partition_key="2016-04-01", resources=_resources(tmp_path))
+    md = result.asset_materializations_for_node("landing_inventory")[0].metadata
+    assert md["sources_present"].value == {"2016-04": {"radar": True, "weather": True, "metar": False}}
+    assert lake.missing_sources("2016-04") == ["metar"]
+    (lake.radar_dir("2016-04") / "states.parquet").unlink()
+    with pytest.raises(FileNotFoundError, match=r"landing month 2016-04 .* no radar files .*radar/2016-04"):
+        dg.materialize([landing_inventory], partition_key="2016-04-01", resources=_resources(tmp_path))

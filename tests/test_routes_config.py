@@ -2,6 +2,7 @@
 
 import pytest
 
+from assets.settings import Environment
 from pipeline.config import ConfigError, default_routes_yaml, load_routes, route_by_name
 from pipeline.lake import DataLake, LakeError, month_of_partition_key, partition_key_of_month
 from resources.lake import DataLakeResource, SettingsResource
@@ -61,8 +62,25 @@ def test_missing_data_root(tmp_path):
 
 
 def test_unknown_preset():
-    with pytest.raises(ValueError, match="unknown PRESET 'fast'"):
+    with pytest.raises(ValueError, match="unknown preset 'fast'"):
         SettingsResource(preset="fast").checked_preset()
+    with pytest.raises(ValueError, match="PRESET: unknown preset 'fast'"):
+        Environment.read({"PRESET": "fast"})
+
+
+def test_every_stage_defines_every_preset():
+    """One registry: each stage's config builds every preset name, and an unknown name is refused everywhere."""
+    from pipeline.cluster.config import PRESETS as CLUSTER
+    from pipeline.evaluate.config import PRESETS as EVALUATION
+    from pipeline.gail.config import PRESETS as GAIL
+    from pipeline.ingest.config import PRESETS as INGEST
+    from pipeline.presets import PRESET_NAMES, PresetError, load_preset
+
+    for registry in (CLUSTER, EVALUATION, GAIL, INGEST):
+        assert tuple(registry) == PRESET_NAMES
+    assert load_preset("ci").gail.n_iterations < load_preset("paper").gail.n_iterations
+    with pytest.raises(PresetError, match="unknown preset 'fast'"):
+        load_preset("fast")
 
 
 def test_partition_key_round_trip(tmp_path):

@@ -20,11 +20,13 @@ import skops.io as sio
 from sklearn.ensemble import RandomForestClassifier
 from sklearn.model_selection import GridSearchCV, StratifiedKFold, train_test_split
 
-from .config import METAR_FEATURES, ClusterConfig
+from pipeline.features import METAR_FEATURES
+from pipeline.warehouse import CLUSTER_CLASSIFIER, write_bytes, write_json
+
+from .config import ClusterConfig
 
 MODEL_FILE = "model.skops"
 META_FILE = "classifier.json"
-ASSET_NAME = "cluster_classifier"
 # The one type skops does not trust by default in a fitted random forest; anything else is refused.
 TRUSTED_SKOPS_TYPES = ("sklearn.tree._tree.Tree",)
 
@@ -70,8 +72,10 @@ class ClusterClassifier:
         return np.asarray(proba.columns)[proba.to_numpy().argmax(axis=1)].astype(str)
 
     def save(self, model_dir: Path) -> None:
-        model_dir.mkdir(parents=True, exist_ok=True)
-        sio.dump(self.model, model_dir / MODEL_FILE)
+        """``model.skops`` then ``classifier.json`` (its sha256), each written atomically: a reader sees the old
+        pair, or a new model whose hash the old sidecar refuses, never a half-written file."""
+        blob = sio.dumps(self.model)
+        write_bytes(Path(model_dir) / MODEL_FILE, blob)
         meta = {
             "route": self.route,
             "cluster_keys": list(self.cluster_keys),
@@ -79,22 +83,22 @@ class ClusterClassifier:
             "mean_duration_s": self.mean_duration_s,
             "params": self.params,
             "metrics": self.metrics,
-            "skops_sha256": hashlib.sha256((model_dir / MODEL_FILE).read_bytes()).hexdigest(),
+            "skops_sha256": hashlib.sha256(blob).hexdigest(),
             "sklearn_version": sklearn.__version__,
         }
-        (model_dir / META_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True))
+        write_json(Path(model_dir) / META_FILE, meta)
 
 
 def load_classifier(model_dir: str | Path) -> ClusterClassifier:
     """Load ``warehouse/models/cluster_classifier/{route}/`` written by :meth:`ClusterClassifier.save`."""
     model_dir = Path(model_dir).resolve()
     parents = [p.name for p in model_dir.parents[:3]]
-    if parents != [ASSET_NAME, "models", "warehouse"]:
-        raise ClassifierError(f"{model_dir}: not a warehouse/models/{ASSET_NAME}/<route> directory; refusing to load")
+    if parents != [CLUSTER_CLASSIFIER, "models", "warehouse"]:
+        raise ClassifierError(f"{model_dir}: not a warehouse/models/{CLUSTER_CLASSIFIER}/<route> directory; refusing to load")
     meta_path, model_path = model_dir / META_FILE, model_dir / MODEL_FILE
     for p in (meta_path, model_path):
         if not p.is_file():
-            raise ClassifierError(f"{p}: missing (materialise the {ASSET_NAME} asset first)")
+            raise ClassifierError(f"{p}: missing (materialise the {CLUSTER_CLASSIFIER} asset first)")
     meta = json.loads(meta_path.read_text())
     blob = model_path.read_bytes()
     if hashlib.sha256(blob).hexdigest() != meta.get("skops_sha256"):

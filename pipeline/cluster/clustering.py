@@ -77,6 +77,22 @@ def final_approach_course_deg(track: pd.DataFrame, window_s: float) -> float:
     return float(np.degrees(np.arctan2(dx, dy)) % 360.0)
 
 
+COMPASS_8 = ("N", "NE", "E", "SE", "S", "SW", "W", "NW")
+
+
+def entry_direction(lon_deg: float, lat_deg: float, destination) -> str:
+    """Compass sector (8 points) of a point seen from the destination: where the traffic comes from."""
+    dx = (lon_deg - destination.lon_deg) * np.cos(np.radians(0.5 * (lat_deg + destination.lat_deg)))
+    dy = lat_deg - destination.lat_deg
+    bearing = float(np.degrees(np.arctan2(dx, dy)) % 360.0)
+    return COMPASS_8[int(((bearing + 22.5) % 360.0) // 45.0)]
+
+
+def cluster_name(entry: str, final_course_deg: float) -> str:
+    """A cluster read without the data: its medoid's entry direction and final approach course."""
+    return f"from {entry}, final {final_course_deg:03.0f}°"
+
+
 def ward_labels_by_k(ndtw: np.ndarray, ks: range) -> dict[int, np.ndarray]:
     """Ward linkage on the condensed matrix, cut into each K of ``ks`` (labels 0…K-1, unordered)."""
     condensed = ndtw[np.triu_indices(len(ndtw), k=1)]
@@ -132,12 +148,17 @@ def cluster_route(dist: DistanceMatrix, points: pd.DataFrame, config: ClusterCon
 
 
 def cluster_trajectories(
-    distances: dict[str, DistanceMatrix], points: pd.DataFrame, config: ClusterConfig
+    distances: dict[str, DistanceMatrix], points: pd.DataFrame, config: ClusterConfig,
+    destinations: dict | None = None,
 ) -> tuple[pd.DataFrame, dict[str, dict]]:
-    """Cluster every route; returns the clusters table and a per-route JSON-able summary."""
+    """Cluster every route; returns the clusters table and a per-route JSON-able summary.
+
+    ``destinations`` (route → ``pipeline.airports.Airport``) names each cluster by its medoid's entry
+    direction seen from the destination and its final approach course (``names`` in the summary)."""
     tables, summary = [], {}
     for route in sorted(distances):
-        result = cluster_route(distances[route], points[points["route"] == route], config)
+        route_points = points[points["route"] == route]
+        result = cluster_route(distances[route], route_points, config)
         tables.append(result.table())
         summary[route] = {
             "k": result.k,
@@ -146,4 +167,11 @@ def cluster_trajectories(
             "medoid_ids": dict(zip(result.keys, result.medoid_ids, strict=True)),
             "approach_course_deg": dict(zip(result.keys, result.approach_course_deg, strict=True)),
         }
+        dest = (destinations or {}).get(route)
+        if dest is not None:
+            first = route_points.sort_values("time_s").groupby("flight_id").first()
+            summary[route]["names"] = {
+                key: cluster_name(entry_direction(float(first.loc[fid, "lon_deg"]), float(first.loc[fid, "lat_deg"]),
+                                                  dest), course)
+                for key, fid, course in zip(result.keys, result.medoid_ids, result.approach_course_deg, strict=True)}
     return pd.concat(tables, ignore_index=True), summary

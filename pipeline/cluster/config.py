@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 from pipeline.features import METAR_FEATURES, NOAA_FEATURES, POSITION_FEATURES
+from pipeline.presets import from_registry
 
 __all__ = ["METAR_FEATURES", "NOAA_FEATURES", "POSITION_FEATURES", "PAPER_RF_PARAMS", "ClusterConfig"]
 
@@ -77,29 +78,17 @@ class ClusterConfig:
             raise ValueError(f"cv_folds must be ≥ 2, got {self.cv_folds}")
 
     @classmethod
-    def from_preset(cls, name: str) -> ClusterConfig:
+    def from_preset(cls, name: str, **overrides) -> ClusterConfig:
         """``paper`` (defaults), ``quick`` (smaller grid and repeats), ``ci`` (tiny worlds, seconds)."""
-        if name == "paper":
-            return cls()
-        small_grid = {
-            "n_estimators": [10, 20],
-            "max_depth": [5, 20],
-            "min_samples_leaf": [1],
-            "min_samples_split": [2],
-            "bootstrap": [True],
-        }
-        if name == "quick":
-            return replace(cls(), rf_grid=small_grid, n_accuracy_repeats=30)
-        if name == "ci":
-            return replace(
-                cls(),
-                test_size=4,
-                k_max=4,
-                rf_grid=small_grid,
-                cv_folds=3,
-                n_accuracy_repeats=10,
-                accuracy_test_fraction=0.25,
-                min_train_flights_per_cluster=3,
-                min_classifier_accuracy=0.5,
-            )
-        raise ValueError(f"unknown preset {name!r} (expected 'paper', 'quick' or 'ci')")
+        return from_registry(PRESETS, name, **overrides)
+
+
+_SMALL_RF_GRID = {"n_estimators": [10, 20], "max_depth": [5, 20], "min_samples_leaf": [1], "min_samples_split": [2],
+                  "bootstrap": [True]}
+
+PRESETS: dict[str, ClusterConfig] = {
+    "paper": ClusterConfig(),
+    "quick": ClusterConfig(rf_grid=_SMALL_RF_GRID, n_accuracy_repeats=30),
+    "ci": ClusterConfig(test_size=4, k_max=4, rf_grid=_SMALL_RF_GRID, cv_folds=3, n_accuracy_repeats=10,
+                        accuracy_test_fraction=0.25, min_train_flights_per_cluster=3, min_classifier_accuracy=0.5),
+}

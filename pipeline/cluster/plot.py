@@ -18,8 +18,10 @@ def cluster_map_png(
     title: str,
     bbox: tuple[float, float, float, float] | None = None,
     max_tracks_per_cluster: int = 300,
+    names: dict[str, str] | None = None,
 ) -> bytes:
-    """PNG bytes; ``clusters`` has ``flight_id, cluster_key, is_medoid``; ``bbox`` = lon/lat min/max."""
+    """PNG bytes; ``clusters`` has ``flight_id, cluster_key, is_medoid``; ``bbox`` = lon/lat min/max;
+    ``names`` (cluster key → description) label the legend."""
     fig, ax = plt.subplots(figsize=(8, 5.5), dpi=110)
     colours = plt.get_cmap("tab10")
     keys = sorted(clusters["cluster_key"].unique(), key=lambda k: int(k.rsplit("-c", 1)[1]))
@@ -32,7 +34,7 @@ def cluster_map_png(
             ax.plot(t["lon_deg"], t["lat_deg"], color=colour, lw=0.4, alpha=0.35)
         for fid in members.loc[members["is_medoid"], "flight_id"]:
             t = tracks[fid]
-            ax.plot(t["lon_deg"], t["lat_deg"], color=colour, lw=2.2, label=f"{key} (n={len(members)})")
+            ax.plot(t["lon_deg"], t["lat_deg"], color=colour, lw=2.2, label=f"{key} (n={len(members)})" + (f": {names[key]}" if names and key in names else ""))
     if bbox is not None:
         lon_min, lon_max, lat_min, lat_max = bbox
         ax.plot([lon_min, lon_max], [lat_max, lat_min], "o", color="red", ms=5, label="bounding box")

@@ -5,12 +5,9 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from pipeline.config import REGION_MARGIN_DEG
+from pipeline.predict.settings import MULT_POLICIES, ONE_POLICY
+from pipeline.presets import from_registry
 
-MULT_POLICIES = "MultPolicies"
-"""The pipeline: the classifier picks the cluster, that cluster's GAIL policy predicts (paper §5.1 (a))."""
-ONE_POLICY = "OnePolicy"
-"""One GAIL policy for all flights, with the five METAR features as extra inputs (paper §5.1 (b))."""
 MULT_POLICIES_BC = "MultPolicies-BC"
 """Baseline: the cluster policies' behavioural-cloning warm start (no GAIL), cluster picked by the classifier."""
 ONE_POLICY_BC = "OnePolicy-BC"
@@ -43,11 +40,6 @@ DETERMINISTIC_SETTINGS = frozenset({MEDOID, MULT_POLICIES_MEAN, ONE_POLICY_MEAN,
 STOCHASTIC_SETTINGS = frozenset(ALL_SETTINGS) - DETERMINISTIC_SETTINGS
 
 
-PREDICTION_BOX_MARGIN_DEG = REGION_MARGIN_DEG
-"""Default margin of the prediction region around the route's box (evaluation and ``pipeline.predict``): the
-same region the policies are trained in (``GailConfig.box_margin_deg``)."""
-
-
 @dataclass(frozen=True)
 class EvaluationConfig:
     """Prediction runs and accuracy measures of paper §5.1–5.2."""
@@ -74,10 +66,6 @@ class EvaluationConfig:
     torch_threads: int | None = 1
     """Torch CPU threads while rolling out (None = leave as is). Small batched MLP steps run ~6× faster on one
     thread than on two contended ones (bench/evaluation.py); restored afterwards."""
-    box_margin_deg: float = PREDICTION_BOX_MARGIN_DEG
-    """Prediction runs end when they leave the route's box padded by this margin (degrees; 0 = the paper's box).
-    The default is the region the policies are trained in (``pipeline.config.REGION_MARGIN_DEG``, which says
-    why it is wider than the paper's box); a policy's own training margin is in its ``config`` metadata."""
     scoring_workers: int = 2
     """Worker processes that score a setting's runs (DTW matching, geodesy; each takes a chunk of the runs)
     while the next setting rolls out (0 = score in this process, one setting after the other). Results are the
@@ -101,8 +89,6 @@ class EvaluationConfig:
             raise ValueError(f"EvaluationConfig.rollout_compact_below must be in [0, 1], got {self.rollout_compact_below}")
         if self.scoring_workers < 0:
             raise ValueError(f"EvaluationConfig.scoring_workers must be ≥ 0, got {self.scoring_workers}")
-        if not self.box_margin_deg >= 0.0:
-            raise ValueError(f"EvaluationConfig.box_margin_deg must be ≥ 0, got {self.box_margin_deg}")
         if self.course not in ("predicted", "actual"):
             raise ValueError(f"EvaluationConfig.course must be 'predicted' or 'actual', got {self.course!r}")
         object.__setattr__(self, "start_fractions", tuple(float(m) for m in self.start_fractions))
@@ -111,9 +97,7 @@ class EvaluationConfig:
     @classmethod
     def from_preset(cls, name: str, **overrides) -> EvaluationConfig:
         """``paper`` (every test flight, 20 runs), ``quick`` (50 flights, 10 runs) or ``ci`` (tiny)."""
-        if name not in PRESETS:
-            raise ValueError(f"unknown evaluation preset {name!r}; choose one of {sorted(PRESETS)}")
-        return dataclasses.replace(PRESETS[name], **overrides)
+        return from_registry(PRESETS, name, **overrides)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

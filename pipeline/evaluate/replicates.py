@@ -28,9 +28,9 @@ from pipeline.evaluate.config import (
     ONE_POLICY_MEDIAN,
 )
 from pipeline.lake import DataLake
+from pipeline.warehouse import POLICY_ASSETS, MissingTableError, Warehouse
 
 PAIRS = [(MULT_POLICIES, ONE_POLICY), (MULT_POLICIES_MEDIAN, ONE_POLICY_MEDIAN), (MULT_POLICIES_MEAN, ONE_POLICY_MEAN)]
-METRICS = ("prediction_metrics", "prediction_metrics")
 
 
 class ReplicateError(ValueError):
@@ -39,7 +39,8 @@ class ReplicateError(ValueError):
 
 def _training_seed(root: Path) -> int | None:
     """TRAINING_SEED recorded with the lake's policies (None if no policy records one)."""
-    for meta in sorted((root / "warehouse" / "models").glob("*policy/*/policy.json")):
+    wh = Warehouse(DataLake(root))
+    for meta in sorted(p for asset in POLICY_ASSETS for p in wh.lake.asset_dir("models").joinpath(asset).glob("*/policy.json")):
         seed = json.loads(meta.read_text()).get("meta", {}).get("training_seed")
         if seed is not None:
             return int(seed)
@@ -55,10 +56,10 @@ def load_replicates(roots: list[str | Path]) -> pd.DataFrame:
         raise ReplicateError(f"need at least two lakes to pool replicates, got {len(roots)}")
     frames, seeds = [], []
     for i, root in enumerate(roots):
-        path = DataLake(root).table_path(*METRICS)
-        if not path.is_file():
-            raise ReplicateError(f"{root}: no {path.relative_to(Path(root))}; materialise the evaluation first")
-        m = pd.read_parquet(path)
+        try:
+            m = Warehouse(DataLake(root)).prediction_metrics()
+        except MissingTableError as exc:
+            raise ReplicateError(f"{root}: {exc}") from None
         seed = _training_seed(Path(root))
         seeds.append(seed)
         frames.append(m.assign(replicate=i, training_seed=seed if seed is not None else -1))

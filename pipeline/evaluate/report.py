@@ -25,6 +25,7 @@ from pipeline.evaluate.config import (
     ONE_POLICY_MEDIAN,
 )
 from pipeline.evaluate.paper import PAPER_TABLE1_RMSE_M
+from pipeline.warehouse import write_bytes, write_text
 
 DEFINITIONS_MD = """\
 **Measures** (docs/evaluation.md). Each predicted point after the start state is matched to a point of the
@@ -53,18 +54,14 @@ class EvaluationReport:
     def write(self, out_dir: str | Path) -> Path:
         """Write report.md, report.html (self-contained) and the PNGs; return the HTML path."""
         out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
         for name, png in self.images.items():
-            (out / name).write_bytes(png)
-        (out / "report.md").write_text(self.markdown)
-        (out / "report.html").write_text(self.html)
-        if self.summary is not None:
-            self.summary.to_csv(out / "summary.csv", index=False)
-        if self.comparisons is not None:
-            self.comparisons.to_csv(out / "comparisons.csv", index=False)
-        if self.by_cluster is not None:
-            self.by_cluster.reset_index().to_csv(out / "by_true_cluster.csv", index=False)
-        return out / "report.html"
+            write_bytes(out / name, png)
+        write_text(out / "report.md", self.markdown)
+        for name, table in (("summary.csv", self.summary), ("comparisons.csv", self.comparisons),
+                            ("by_true_cluster.csv", None if self.by_cluster is None else self.by_cluster.reset_index())):
+            if table is not None:
+                write_text(out / name, table.to_csv(index=False))
+        return write_text(out / "report.html", self.html)
 
 
 def _mean(summary: pd.DataFrame, setting: str, m: float, col: str) -> float:

@@ -35,7 +35,9 @@ from pipeline.evaluate.config import (
 )
 from pipeline.evaluate.metrics import METRIC_COLUMNS, score_predictions
 from pipeline.features import METAR_FEATURES
-from pipeline.gail.rollout import StartBatch, rollout
+from pipeline.gail.rollout import StartBatch
+from pipeline.predict.policies import roll_policy
+from pipeline.predict.tracks import median_track
 
 PREDICTION_COLUMNS = ("setting", "route", "flight_id", "M", "run", "step", "time_s", "lon_deg", "lat_deg", "alt_m")
 
@@ -158,17 +160,6 @@ class Rolled:
     """Per run: True where the run is ``shared_from``'s run, so it is scored once."""
 
 
-def median_track(runs: list[np.ndarray]) -> np.ndarray:
-    """Per-step component-wise median of runs (points after the start, (n_r, 3) each): runs that ended are
-    held at their last point, and the track is cut at the median run length — as ``pipeline.predict``'s
-    median track."""
-    lengths = np.array([len(r) for r in runs])
-    t_max = int(lengths.max())
-    held = np.stack([np.vstack([r, np.repeat(r[-1:], t_max - len(r), axis=0)]) for r in runs])
-    n = max(1, int(np.round(np.median(lengths))))
-    return np.median(held[:, :n], axis=0)
-
-
 def roll_setting(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, weather,
                  config: EvaluationConfig, device: str = "cpu") -> Rolled:
     """Roll out one setting for every start (batched per policy); the medoid is placed, not rolled."""
@@ -225,7 +216,6 @@ def _roll(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, we
                 reached[i] = True
             continue
         policy = source[key]
-        max_steps = config.max_steps or int(getattr(policy, "meta", {}).get("max_points", 1000))
         gen = torch.Generator(device=device).manual_seed(_seed(config.seed, setting, key))
         for b0 in range(0, len(rows), config.rollout_batch_starts):
             batch = rows[b0:b0 + config.rollout_batch_starts]
@@ -233,9 +223,8 @@ def _roll(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, we
             metar = sub[list(METAR_FEATURES)].to_numpy(dtype=float) if policy.uses_metar else None
             sb = StartBatch(sub["lon_deg"].to_numpy(), sub["lat_deg"].to_numpy(), sub["alt_m"].to_numpy(),
                             sub["time_s"].to_numpy(), sub["elapsed_s"].to_numpy(), metar)
-            res = rollout(policy, weather, test.route, sb, n_runs, gen, max_steps=max_steps,
-                          deterministic=setting in _MEAN_ACTION, box=test.route.bbox.padded(config.box_margin_deg),
-                          compact_below=config.rollout_compact_below)
+            res = roll_policy(policy, weather, test.route, sb, n_runs, gen, max_steps=config.max_steps,
+                              deterministic=setting in _MEAN_ACTION, compact_below=config.rollout_compact_below)
             for local, i in enumerate(batch):
                 for r in range(n_runs):
                     row = local * n_runs + r

@@ -12,11 +12,12 @@ import argparse
 
 from pipeline.config import load_routes
 from pipeline.gail.config import GailConfig
-from pipeline.gail.data import load_training_data, route_of_cluster, seed_of_key
-from pipeline.gail.policy_io import save_policy
-from pipeline.gail.train import policy_health, train_bc_policy, train_gail_policy
+from pipeline.gail.data import load_training_data, seed_of_key
+from pipeline.gail.train import policy_health, policy_metadata, train_bc_policy, train_gail_policy
 from pipeline.gail.trainer import default_device
 from pipeline.lake import DataLake
+from pipeline.presets import PRESET_NAMES
+from pipeline.warehouse import BC_CLUSTER_POLICY, BC_ONE_POLICY, CLUSTER_POLICY, ONE_POLICY, Warehouse
 
 
 def main(argv=None) -> None:
@@ -25,25 +26,28 @@ def main(argv=None) -> None:
     group = ap.add_mutually_exclusive_group(required=True)
     group.add_argument("--cluster", help="cluster key (MultPolicies)")
     group.add_argument("--one-policy", metavar="ROUTE", help="route name (OnePolicy, with METAR inputs)")
-    ap.add_argument("--preset", default="quick", choices=["paper", "quick", "ci"])
+    ap.add_argument("--preset", default="quick", choices=PRESET_NAMES)
     ap.add_argument("--device", default=None)
     args = ap.parse_args(argv)
     lake = DataLake(args.data_root)
+    wh = Warehouse(lake)
     routes = load_routes(lake.routes_path)
     key = args.cluster or args.one_policy
-    route = route_of_cluster(lake, key) if args.cluster else args.one_policy
+    route = wh.route_of_cluster(key) if args.cluster else args.one_policy
     data = load_training_data(lake, routes, route, args.cluster)
     cfg = GailConfig.from_preset(args.preset)
     device = args.device or default_device()
     seed = seed_of_key(key)
     uses_metar = args.cluster is None
-    names = ("bc_cluster_policy", "cluster_policy") if args.cluster else ("bc_one_policy", "one_policy")
+    names = (BC_CLUSTER_POLICY, CLUSTER_POLICY) if args.cluster else (BC_ONE_POLICY, ONE_POLICY)
     bc, report = train_bc_policy(data, cfg, uses_metar, seed, device, on_progress=print)
-    save_policy(bc, lake.model_dir(names[0], key), {"route": route, "key": key, "bc": report.to_dict()})
+    wh.save_policy(names[0], key, bc, policy_metadata(data, cfg, key=key, seed=seed, preset=args.preset,
+                                                      bc=report.to_dict()))
     print(f"BC validation MSE (normalised) {report.val_mse_n:.4f}")
     res = train_gail_policy(data, bc, cfg, seed, device, progress_bar=True,
-                            checkpoint_dir=lake.model_dir(names[1], key) / "checkpoints")
-    save_policy(res.policy, lake.model_dir(names[1], key), {"route": route, "key": key, "preset": args.preset})
+                            checkpoint_dir=wh.checkpoint_dir(names[1], key))
+    wh.save_policy(names[1], key, res.policy, policy_metadata(data, cfg, key=key, seed=seed, preset=args.preset,
+                                                              iterations=len(res.history)))
     print(f"{res.samples_per_s:.0f} samples/s; health: {policy_health(res.policy, data, cfg, seed, device)}")
 
 

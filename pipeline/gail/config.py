@@ -50,6 +50,7 @@ import json
 from dataclasses import dataclass
 
 from pipeline.config import REGION_MARGIN_DEG
+from pipeline.presets import from_registry
 
 
 @dataclass(frozen=True)
@@ -171,9 +172,7 @@ class GailConfig:
     @classmethod
     def from_preset(cls, name: str, **overrides) -> GailConfig:
         """``paper`` (1500 × 50,000), ``quick`` (a few minutes on CPU) or ``ci`` (tiny, for tests)."""
-        if name not in PRESETS:
-            raise ValueError(f"unknown GAIL preset {name!r}; choose one of {sorted(PRESETS)}")
-        return dataclasses.replace(PRESETS[name], **overrides)
+        return from_registry(PRESETS, name, **overrides)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

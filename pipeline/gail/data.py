@@ -1,4 +1,4 @@
-"""Training inputs from the data lake (docs/architecture.md): demonstrations, weather cubes, the route.
+"""Training inputs from the warehouse (``pipeline.warehouse``): demonstrations, weather cubes, the route.
 
 A cluster policy learns from the *training* flights of one cluster (``trajectory_clusters`` ∩
 ``train_test_split``; paper §5.1, MultPolicies); OnePolicy learns from every training flight of a route.
@@ -6,20 +6,22 @@ A cluster policy learns from the *training* flights of one cluster (``trajectory
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 from dataclasses import dataclass
 
 import numpy as np
-import pandas as pd
 
 from pipeline.config import RouteConfig, route_by_name
 from pipeline.gail.expert import ExpertSet, expert_from_enriched
-from pipeline.lake import DataLake, LakeError
+from pipeline.geo import haversine_m
+from pipeline.lake import DataLake
+from pipeline.warehouse import ENRICHED_TRAJECTORIES, Warehouse, flight_months
 from pipeline.weather.cube import WeatherCube
 
-ENRICHED_TRAJECTORIES = "enriched_trajectories"
-SPLIT = ("train_test_split", "split")
-CLUSTERS = ("trajectory_clusters", "clusters")
+ARRIVAL_SLACK_M = 500.0
+"""Added to the farthest expert arrival when it lies beyond the route's arrival radius: about one 5 s step of
+an aircraft on final (~70 m/s), so a policy that follows the expert's last step still ends inside."""
 
 
 def seed_of_key(key: str, replicate: int = 0) -> int:
@@ -36,52 +38,39 @@ class TrainingData:
     expert: ExpertSet
     cube: WeatherCube
     route: RouteConfig
+    """The route as the episodes see it: its ``arrival_radius_m`` reaches every expert flight's last point
+    (``arrival_radius_for``)."""
     months: tuple[str, ...]
 
 
-def _read(lake: DataLake, asset: str, key: str) -> pd.DataFrame:
-    path = lake.table_path(asset, key)
-    if not path.is_file():
-        raise LakeError(f"{path} does not exist (materialise {asset} first)")
-    return pd.read_parquet(path)
+def expert_arrival_distances_m(expert: ExpertSet, route: RouteConfig) -> np.ndarray:
+    """Distance of each expert flight's last point from the destination's reference point."""
+    last = expert.offsets[1:] - 1
+    d = route.destination
+    return haversine_m(expert.lon_deg[last], expert.lat_deg[last], d.lon_deg, d.lat_deg)
 
 
-def training_flight_ids(lake: DataLake, route: str, cluster_key: str | None) -> list[str]:
-    """Training flights of a route, optionally only those of one cluster."""
-    split = _read(lake, *SPLIT)
-    train = split[(split["split"] == "train") & (split["route"] == route)]
-    ids = set(train["flight_id"].astype(str))
-    if cluster_key is not None:
-        clusters = _read(lake, *CLUSTERS)
-        members = clusters[clusters["cluster_key"] == cluster_key]
-        if members.empty:
-            raise LakeError(f"{lake.table_path(*CLUSTERS)}: no flights in cluster {cluster_key!r}")
-        ids &= set(members["flight_id"].astype(str))
-    if not ids:
-        raise LakeError(f"no training flights for route {route!r}" + (f", cluster {cluster_key!r}" if cluster_key else ""))
-    return sorted(ids)
+def arrival_radius_for(expert: ExpertSet, route: RouteConfig) -> float:
+    """The episode's arrival radius (paper §5.1: 5 km), widened when some expert flight ends farther out.
 
-
-def route_of_cluster(lake: DataLake, cluster_key: str) -> str:
-    clusters = _read(lake, *CLUSTERS)
-    routes = clusters.loc[clusters["cluster_key"] == cluster_key, "route"].unique()
-    if len(routes) != 1:
-        raise LakeError(f"{lake.table_path(*CLUSTERS)}: cluster {cluster_key!r} has routes {list(routes)}")
-    return str(routes[0])
+    Landings in one runway direction end their airborne track at that direction's threshold, which at
+    airports with 3–4 km runways lies 5–6 km from the reference point: with the paper's 5 km those experts
+    could never "arrive", and an episode that follows them would fly on past the airport."""
+    farthest = float(expert_arrival_distances_m(expert, route).max())
+    return max(route.arrival_radius_m, farthest + ARRIVAL_SLACK_M) if farthest > route.arrival_radius_m else \
+        route.arrival_radius_m
 
 
 def load_training_data(lake: DataLake, routes: list[RouteConfig], route: str, cluster_key: str | None) -> TrainingData:
     """Demonstrations of the chosen flights and the weather cubes of the months they fly in."""
-    ids = training_flight_ids(lake, route, cluster_key)
-    files = lake.monthly_tables(ENRICHED_TRAJECTORIES)
-    if not files:
-        raise LakeError(f"{lake.asset_dir(ENRICHED_TRAJECTORIES)}: no monthly files (materialise it first)")
-    parts = [pd.read_parquet(f, filters=[("flight_id", "in", ids)]) for f in files]
-    df = pd.concat([p for p in parts if len(p)], ignore_index=True) if any(len(p) for p in parts) else parts[0]
+    wh = Warehouse(lake)
+    ids = wh.training_flight_ids(route, cluster_key)
+    df = wh.read_months(ENRICHED_TRAJECTORIES, filters=[("flight_id", "in", ids)])
     expert = expert_from_enriched(df, ids, source=str(lake.asset_dir(ENRICHED_TRAJECTORIES)))
-    months = tuple(sorted(set(pd.to_datetime(expert.time_s, unit="s", utc=True).strftime("%Y-%m"))))
-    cubes = [WeatherCube.load(lake.table_path("gfs_fields", m, "nc")) for m in months]
-    return TrainingData(expert, WeatherCube.concat(cubes), route_by_name(routes, route), months)
+    months = tuple(flight_months(expert.time_s))
+    cfg = route_by_name(routes, route)
+    episode_route = dataclasses.replace(cfg, arrival_radius_m=arrival_radius_for(expert, cfg))
+    return TrainingData(expert, wh.weather_cube(months), episode_route, months)
 
 
 def first_points(expert: ExpertSet, n: int, rng: np.random.Generator) -> np.ndarray:

@@ -15,6 +15,7 @@ import torch
 
 from pipeline.gail.expert import ACTION_NAMES
 from pipeline.gail.networks import GaussianPolicy
+from pipeline.warehouse import atomic_write
 
 FORMAT_VERSION = 1
 
@@ -38,11 +39,8 @@ def save_policy(policy: GaussianPolicy, model_dir: str | Path, meta: dict | None
         "act_std": state["act_norm.std"].tolist(),
         "meta": meta or {},
     }
-    for name, write in (("policy.pt", lambda p: torch.save(state, p)),
-                        ("policy.json", lambda p: p.write_text(json.dumps(doc, indent=2, default=str)))):
-        tmp = model_dir / (name + ".tmp")
-        write(tmp)
-        tmp.replace(model_dir / name)
+    atomic_write(model_dir / "policy.pt", lambda p: torch.save(state, p))
+    atomic_write(model_dir / "policy.json", lambda p: p.write_text(json.dumps(doc, indent=2, default=str)))
     return model_dir
 
 

@@ -32,9 +32,18 @@ def train_gail_policy(data: TrainingData, bc_policy: GaussianPolicy, cfg: GailCo
                       on_progress=on_progress, progress_bar=progress_bar)
 
 
+def policy_metadata(data: TrainingData, cfg: GailConfig, *, key: str, seed: int, **extra) -> dict:
+    """What a saved policy records about its training, read back by the prediction core
+    (``pipeline.predict.policies``): the region (``box_margin_deg``) and arrival radius its episodes ended at,
+    plus the route, key, seeds and the caller's ``extra`` (preset, weather source, BC or GAIL summary)."""
+    return {"route": data.route.name, "key": key, "seed": seed, "box_margin_deg": float(cfg.box_margin_deg),
+            "arrival_radius_m": float(data.route.arrival_radius_m), "n_flights": int(data.expert.n_flights),
+            "months": list(data.months), **extra}
+
+
 def policy_health(policy: GaussianPolicy, data: TrainingData, cfg: GailConfig, seed: int, device="cpu") -> dict:
     """Finite parameters, and the fraction of deterministic rollouts from flights' first points that reach
-    the destination (issue 8, item 3). ``passed`` compares it with ``cfg.min_reach_fraction``."""
+    the destination. ``passed`` compares it with ``cfg.min_reach_fraction``."""
     finite = all(bool(torch.isfinite(t).all()) for t in policy.state_dict().values())
     ex = data.expert
     idx = first_points(ex, cfg.check_rollouts, np.random.default_rng(seed))

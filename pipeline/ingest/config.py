@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
+
+from pipeline.presets import from_registry
 
 
 @dataclass(frozen=True)
@@ -44,6 +46,9 @@ class IngestConfig:
     A local quadratic fit reproduces constant-velocity and constant-acceleration motion exactly."""
 
     # ---- weather ----
+    weather_source: str = "gfs"
+    """Where the six per-point weather features come from: ``gfs`` (NOAA GFS GRIB2, the paper's) or ``era5``
+    (ECMWF ERA5 on pressure levels, GRIB1 or GRIB2); read from ``landing/<source>/YYYY-MM``."""
     grid_margin_deg: float = 1.0
     """Margin around the union of the routes' bounding boxes kept in the GFS cube."""
     regrid_step_deg: float = 0.25
@@ -63,8 +68,9 @@ class IngestConfig:
     """Largest allowed fraction of non-finite weather features in enriched trajectories."""
 
     @classmethod
-    def from_preset(cls, name: str) -> IngestConfig:
-        """``paper`` (defaults), ``quick`` and ``ci``: ingest has no expensive knobs, so all agree."""
-        if name not in ("paper", "quick", "ci"):
-            raise ValueError(f"unknown preset {name!r}; expected paper, quick or ci")
-        return replace(cls())
+    def from_preset(cls, name: str, **overrides) -> IngestConfig:
+        """``paper``, ``quick`` and ``ci`` (``pipeline.presets``): ingest has no expensive knobs, so all agree."""
+        return from_registry(PRESETS, name, **overrides)
+
+
+PRESETS: dict[str, IngestConfig] = {"paper": IngestConfig(), "quick": IngestConfig(), "ci": IngestConfig()}

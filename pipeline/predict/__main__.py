@@ -17,9 +17,9 @@ import sys
 import pandas as pd
 
 from pipeline.config import ConfigError
-from pipeline.evaluate.config import MULT_POLICIES, ONE_POLICY, PREDICTION_BOX_MARGIN_DEG
 from pipeline.predict.api import PredictionError, StartState, predict_flight
 from pipeline.predict.export import write_outputs
+from pipeline.predict.settings import MULT_POLICIES, ONE_POLICY
 from pipeline.predict.weather import WeatherInputError
 
 
@@ -49,8 +49,6 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--setting", choices=(MULT_POLICIES, ONE_POLICY), default=MULT_POLICIES)
     p.add_argument("--runs", type=int, default=20, help="stochastic rollouts (default 20)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--box-margin-deg", type=float, default=PREDICTION_BOX_MARGIN_DEG,
-                   help="runs end on leaving the route's box padded by this (default %(default)s°; 0 = the paper's box)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--out", default="prediction", help="output prefix (writes PREFIX.geojson/.kml/.csv)")
     p.add_argument("--formats", default="geojson,kml,csv")
@@ -75,7 +73,7 @@ def main(argv=None) -> int:
         else:
             weather = args.metar
         fc = predict_flight(args.data_root, args.route, start, weather, n_runs=args.runs, seed=args.seed,
-                            setting=args.setting, device=args.device, box_margin_deg=args.box_margin_deg)
+                            setting=args.setting, device=args.device)
         from pipeline.config import load_routes, route_by_name
         from pipeline.lake import DataLake
 

@@ -15,15 +15,14 @@ import numpy as np
 import pandas as pd
 import torch
 
-from pipeline.cluster.classifier import ClassifierError, load_classifier
-from pipeline.cluster.io import classifier_dir, read_clusters, read_monthly
+from pipeline.cluster.classifier import ClassifierError
 from pipeline.config import ConfigError, load_routes, route_by_name
-from pipeline.evaluate.config import MULT_POLICIES, ONE_POLICY, PREDICTION_BOX_MARGIN_DEG
-from pipeline.evaluate.inputs import CLUSTER_POLICY_ASSET, ONE_POLICY_ASSET
 from pipeline.lake import DataLake, LakeError
 from pipeline.predict.forecast import Forecast, summarise_runs
+from pipeline.predict.policies import load_pipeline_policy, roll_policy
+from pipeline.predict.settings import MULT_POLICIES, PIPELINES
 from pipeline.predict.weather import features_from_report, features_from_values
-from pipeline.weather.cube import WeatherCube
+from pipeline.warehouse import Warehouse
 
 
 class PredictionError(ValueError):
@@ -45,55 +44,43 @@ class StartState:
         return self.lon_deg is not None
 
 
-def _load_models(lake: DataLake, route, setting: str, features: dict, device: str):
-    from pipeline.gail.policy_io import load_policy
-
+def _load_models(wh: Warehouse, route, setting: str, features: dict, device: str):
     try:
-        clf = load_classifier(classifier_dir(lake, route.name))
+        clf = wh.classifier(route.name)
     except ClassifierError as exc:
         raise PredictionError(f"missing models: {exc}") from None
     proba = clf.predict_proba(pd.DataFrame([features]))
     probs = {k: float(v) for k, v in proba.iloc[0].items()}
     key = max(probs, key=probs.get)
-    model_dir = lake.model_dir(CLUSTER_POLICY_ASSET, key) if setting == MULT_POLICIES else \
-        lake.model_dir(ONE_POLICY_ASSET, route.name)
     try:
-        policy = load_policy(model_dir, device)
-    except FileNotFoundError as exc:
+        policy = load_pipeline_policy(wh, setting, key if setting == MULT_POLICIES else route.name, device)
+    except (LakeError, FileNotFoundError) as exc:
         raise PredictionError(f"missing models: {exc}") from None
     return clf, key, probs, policy
 
 
-def _medoid(lake: DataLake, key: str) -> pd.DataFrame | None:
+def _medoid(wh: Warehouse, key: str) -> pd.DataFrame | None:
     try:
-        clusters = read_clusters(lake)
-        fid = clusters.loc[clusters["is_medoid"] & (clusters["cluster_key"] == key), "flight_id"]
-        if fid.empty:
-            return None
-        traj = read_monthly(lake, "enriched_trajectories", ["flight_id", "time_s", "lon_deg", "lat_deg", "alt_m"])
+        return wh.medoid_tracks().get(key)
     except LakeError:
         return None
-    f = traj[traj["flight_id"] == fid.iloc[0]].sort_values("time_s")
-    return f if len(f) else None
 
 
 def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_runs: int = 20, seed: int = 0,
-                   setting: str = MULT_POLICIES, device: str = "cpu", max_steps: int | None = None,
-                   box_margin_deg: float = PREDICTION_BOX_MARGIN_DEG) -> Forecast:
+                   setting: str = MULT_POLICIES, device: str = "cpu", max_steps: int | None = None) -> Forecast:
     """N stochastic rollouts of the chosen setting; returns the median track, spread, cluster and ETA.
 
-    Runs end on arrival, at the policy's point cap, or on leaving the route's box padded by ``box_margin_deg``
-    (as the evaluation, ``EvaluationConfig.box_margin_deg``)."""
-    from pipeline.gail.rollout import StartBatch, rollout
+    Runs end on arrival, at the policy's point cap, or on leaving the region the policy was trained in
+    (``pipeline.predict.policies.roll_policy``, as in the evaluation)."""
+    from pipeline.gail.rollout import StartBatch
     from pipeline.gail.weather_torch import TorchWeather
 
     lake = DataLake(data_root)
-    if setting not in (MULT_POLICIES, ONE_POLICY):
-        raise PredictionError(f"setting must be {MULT_POLICIES} or {ONE_POLICY}, got {setting!r}")
+    wh = Warehouse(lake)
+    if setting not in PIPELINES:
+        raise PredictionError(f"setting must be one of {PIPELINES}, got {setting!r}")
     if n_runs < 1:
         raise PredictionError(f"n_runs must be ≥ 1, got {n_runs}")
-    if not box_margin_deg >= 0.0:
-        raise PredictionError(f"box_margin_deg must be ≥ 0, got {box_margin_deg}")
     try:
         route = route_by_name(load_routes(lake.routes_path), route_name)
     except ConfigError as exc:
@@ -108,8 +95,8 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
     elif route.origin is None:
         raise PredictionError(f"route {route.name} has origin 'any': give a tactical start (position and altitude)")
     features = features_from_report(weather, start.time_s) if isinstance(weather, str) else features_from_values(weather)
-    clf, key, probs, policy = _load_models(lake, route, setting, features, device)
-    medoid = _medoid(lake, key)
+    clf, key, probs, policy = _load_models(wh, route, setting, features, device)
+    medoid = _medoid(wh, key)
     if start.tactical:
         lon, lat, alt = float(start.lon_deg), float(start.lat_deg), float(start.alt_m)
         elapsed = start.elapsed_s
@@ -123,18 +110,16 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
         if medoid is not None:  # the training flights start airborne: use the medoid's first point
             lon, lat, alt = (float(medoid[c].iloc[0]) for c in ("lon_deg", "lat_deg", "alt_m"))
     month = pd.Timestamp(start.time_s, unit="s", tz="UTC").strftime("%Y-%m")
-    cube_path = lake.table_path("gfs_fields", month, ext="nc")
-    if not cube_path.is_file():
-        available = sorted(p.stem for p in lake.asset_dir("gfs_fields").glob("????-??.nc"))
-        raise PredictionError(f"no weather cube {cube_path} for {month} (available: {available}); "
-                              "materialise gfs_fields for that month")
-    tw = TorchWeather(WeatherCube.load(cube_path), device)
+    try:
+        cube = wh.weather_cube([month])
+    except LakeError as exc:
+        raise PredictionError(f"{exc} (weather cubes available for {wh.weather_months()})") from None
+    tw = TorchWeather(cube, device)
     metar = np.array([[features[c] for c in clf.feature_names]]) if policy.uses_metar else None
     batch = StartBatch(np.array([lon]), np.array([lat]), np.array([alt]), np.array([start.time_s]),
                        np.array([elapsed]), metar)
     gen = torch.Generator(device=device).manual_seed(int(seed))
-    steps = max_steps or int(policy.meta.get("max_points", 1000))
-    res = rollout(policy, tw, route, batch, n_runs, gen, max_steps=steps, box=route.bbox.padded(box_margin_deg))
+    res = roll_policy(policy, tw, route, batch, n_runs, gen, max_steps=max_steps)
     return summarise_runs(res.positions, res.lengths - 1, res.reached, start_time_s=start.time_s, dt_s=route.dt_s,
                           route=route.name, setting=setting, cluster_key=key, cluster_probabilities=probs,
                           weather=features)

@@ -15,8 +15,8 @@ import numpy as np
 import pandas as pd
 from pyproj import Geod
 
-from pipeline.evaluate.runs import median_track
 from pipeline.geo import course_deg, east_north_m
+from pipeline.predict.tracks import median_track
 
 GEOD = Geod(ellps="WGS84")
 QUANTILES = (0.1, 0.9)

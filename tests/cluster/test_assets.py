@@ -13,10 +13,11 @@ from assets.clustering import (
     trajectory_distances,
 )
 from assets.partitions import CLUSTERS
-from pipeline.cluster import io
 from pipeline.cluster.classifier import load_classifier
 from pipeline.cluster.synthetic import two_family_flights
 from pipeline.lake import DataLake
+from pipeline.ingest.resample import TRAJECTORY_COLUMNS
+from pipeline.warehouse import ENRICHED_FLIGHTS, ENRICHED_TRAJECTORIES, TRAJECTORIES, Warehouse
 from resources.lake import DataLakeResource, SettingsResource
 
 ASSETS = [train_test_split, trajectory_distances, trajectory_clusters, cluster_classifier]
@@ -27,10 +28,10 @@ def _write_month(lake: DataLake, month: str, n: int, first_index: int, seed: int
     t0 = pd.Timestamp(f"{month}-01", tz="UTC").timestamp()
     points, flights = two_family_flights(n, np.random.default_rng(seed), mean_points=60, dt_s=60.0, t0_s=t0,
                                          first_index=first_index, family_1_share=family_1_share)
-    for asset, table in (("enriched_trajectories", points), ("enriched_flights", flights.assign(month=month))):
-        path = lake.table_path(asset, month)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        table.to_parquet(path, index=False)
+    wh = Warehouse(lake)
+    wh.write_month(TRAJECTORIES, month, points[list(TRAJECTORY_COLUMNS)])
+    wh.write_month(ENRICHED_TRAJECTORIES, month, points)
+    wh.write_month(ENRICHED_FLIGHTS, month, flights.assign(month=month))
     return flights
 
 
@@ -52,16 +53,16 @@ def test_clustering_assets_end_to_end_and_new_month(tmp_path):
         assert all(e.passed for e in result.get_asset_check_evaluations())
         keys = instance.get_dynamic_partitions(CLUSTERS.name)
         assert keys == ["LEBL-LEMD-c0", "LEBL-LEMD-c1"]
-        clusters = io.read_clusters(lake)
+        clusters = Warehouse(lake).clusters()
         family = flights.set_index("flight_id").loc[clusters["flight_id"], "family"].to_numpy()
         assert (pd.crosstab(clusters["cluster_key"].to_numpy(), family).to_numpy() > 0).sum() == 2  # pure
-        assert set(io.read_medoids(lake)) == set(keys)
-        assert io.cluster_map_path(lake, "LEBL-LEMD").read_bytes()[:4] == b"\x89PNG"
+        assert set(Warehouse(lake).medoids()) == set(keys)
+        assert Warehouse(lake).cluster_map_path("LEBL-LEMD").read_bytes()[:4] == b"\x89PNG"
         md = result.asset_materializations_for_node("trajectory_clusters")[0].metadata
         assert md["k"].value == {"LEBL-LEMD": 2} and "data:image/png;base64," in md["map_LEBL-LEMD"].value
-        clf = load_classifier(io.classifier_dir(lake, "LEBL-LEMD"))
+        clf = load_classifier(Warehouse(lake).classifier_dir("LEBL-LEMD"))
         assert clf.cluster_keys == tuple(keys)
-        split_before = io.read_split(lake)
+        split_before = Warehouse(lake).split()
 
         _write_month(lake, "2016-05", 10, 1000, seed=2)
         instance.add_dynamic_partitions(CLUSTERS.name, ["LEBL-LEMD-c7"])  # stale key from an older clustering
@@ -69,7 +70,7 @@ def test_clustering_assets_end_to_end_and_new_month(tmp_path):
         assert result.success
         md = result.asset_materializations_for_node("trajectory_distances")[0].metadata
         assert md["n_pairs_reused"].value == 30 * 29 // 2 and md["n_pairs_computed"].value == 40 * 39 // 2 - 435
-        split_after = io.read_split(lake)
+        split_after = Warehouse(lake).split()
         merged = split_before.merge(split_after, on="flight_id", suffixes=("_a", "_b"))
         assert len(merged) == 30 and (merged["split_a"] == merged["split_b"]).all()
         assert instance.get_dynamic_partitions(CLUSTERS.name) == ["LEBL-LEMD-c0", "LEBL-LEMD-c1"]

@@ -7,10 +7,10 @@ import pytest
 from assets import clustering, ingest
 from assets.landing import landing_inventory
 from assets.partitions import CLUSTERS
-from pipeline.cluster import io
 from pipeline.cluster.classifier import load_classifier
 from pipeline.lake import DataLake
 from pipeline.synth import WorldSpec, generate_world
+from pipeline.warehouse import Warehouse
 from resources.lake import DataLakeResource, SettingsResource
 
 INGEST = [landing_inventory, ingest.surveillance_points, ingest.flights, ingest.trajectories,
@@ -40,10 +40,10 @@ def test_tiny_world_clusters_are_the_runway_configurations(tmp_path):
         assert result.success and all(e.passed for e in result.get_asset_check_evaluations())
         assert instance.get_dynamic_partitions(CLUSTERS.name) == ["LEBL-LEMD-c0", "LEBL-LEMD-c1"]
     lake = DataLake(tmp_path)
-    clusters = io.read_clusters(lake)
+    clusters = Warehouse(lake).clusters()
     config = _truth_config(lake, clusters).reindex(clusters["flight_id"]).to_numpy()
     table = pd.crosstab(clusters["cluster_key"].to_numpy(), config)
     purity = table.max(axis=1).sum() / table.to_numpy().sum()
     assert purity >= 0.95 and table.shape == (2, 2)
-    clf = load_classifier(io.classifier_dir(lake, "LEBL-LEMD"))
+    clf = load_classifier(Warehouse(lake).classifier_dir("LEBL-LEMD"))
     assert clf.metrics["accuracy_mean"] >= 0.9

@@ -11,9 +11,9 @@ from pathlib import Path
 import dagster as dg
 import pandas as pd
 
-from pipeline.cluster.io import read_clusters
 from pipeline.lake import DataLake
 from pipeline.synth import WorldSpec, generate_world
+from pipeline.warehouse import Warehouse
 
 ROOT = Path(__file__).resolve().parents[2]
 DEADLINE_S = 1200
@@ -86,7 +86,7 @@ def test_new_month_is_ingested_clustered_trained_and_reported(trained_lake, tmp_
         os.environ.pop("DAGSTER_HOME", None)
 
     lake = DataLake(data_root)
-    clustered = read_clusters(lake)
+    clustered = Warehouse(lake).clusters()
     may_flights = pd.read_parquet(lake.table_path("enriched_flights", "2016-05"))["flight_id"]
     assert len(may_flights) > 10 and set(may_flights) <= set(clustered["flight_id"])  # re-clustered with May
     assert (lake.report_dir() / "evaluation" / "report.html").stat().st_mtime > dropped

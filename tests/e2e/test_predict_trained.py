@@ -5,10 +5,10 @@ import json
 import numpy as np
 import pandas as pd
 
-from pipeline.cluster.io import read_clusters, read_split
 from pipeline.lake import DataLake
 from pipeline.predict.__main__ import main as predict_main
 from pipeline.predict.api import StartState, predict_flight
+from pipeline.warehouse import Warehouse
 
 FEATURES = ["metar_wind_dir_deg", "metar_wind_speed_kt", "metar_altimeter_inhg", "metar_visibility_mi", "metar_gust_kt"]
 
@@ -31,8 +31,8 @@ def _mean_dist_m(track: pd.DataFrame, ref: pd.DataFrame) -> float:
 def test_tactical_prediction_follows_the_flights_cluster(trained_lake):
     lake = DataLake(trained_lake.data_root)
     points, flights = _tables(lake)
-    clusters = read_clusters(lake).set_index("flight_id")
-    split = read_split(lake)
+    clusters = Warehouse(lake).clusters().set_index("flight_id")
+    split = Warehouse(lake).split()
     medoids = {c: points[points["flight_id"] == fid] for fid, c in clusters[clusters["is_medoid"]]["cluster_key"].items()}
     tests = split.loc[split["split"] == "test", "flight_id"].tolist()
     assert tests

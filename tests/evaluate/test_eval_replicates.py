@@ -58,7 +58,7 @@ def test_lakes_that_cannot_be_pooled_are_named(tmp_path):
     other = write_lake(tmp_path / "other", 1, 0.0, flights=29)
     with pytest.raises(ReplicateError, match=r"other.*other starts"):
         load_replicates([a, other])
-    with pytest.raises(ReplicateError, match="no warehouse/prediction_metrics"):
+    with pytest.raises(ReplicateError, match=r"empty/warehouse/prediction_metrics/prediction_metrics.parquet does not exist"):
         load_replicates([a, tmp_path / "empty"])
 
 

@@ -1,5 +1,7 @@
 """Prediction runs: batched rollouts of real (behaviour-cloned) policies on the GAIL toy world."""
 
+import copy
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -21,7 +23,6 @@ from pipeline.evaluate.runs import (
     EvaluationInputError,
     PolicyBank,
     RouteTestSet,
-    median_track,
     run_evaluation,
 )
 from pipeline.features import METAR_FEATURES
@@ -30,6 +31,7 @@ from pipeline.gail.config import GailConfig
 from pipeline.gail.expert import expert_from_enriched
 from pipeline.gail.toyworld import toy_cube, toy_flights, toy_route
 from pipeline.gail.weather_torch import TorchWeather
+from pipeline.predict.tracks import median_track
 
 torch.set_num_threads(1)
 
@@ -152,14 +154,15 @@ def test_median_track_setting_scores_the_median_of_the_same_runs(world):
     assert both["rmse_3d_m"].mean() < metrics[metrics["setting"] == ONE_POLICY]["rmse_3d_m"].mean()
 
 
-def test_box_margin_lets_runs_continue_past_the_paper_box(world):
-    """Same seeds, same draws: a run cut at the route's box with no margin runs on (the same points first)
-    when the prediction region is padded; a negative margin is refused."""
-    bank = PolicyBank(one={"TOY-TOYD": world["untrained"]})  # wanders: many runs leave the box
+def test_runs_end_at_the_region_each_policy_was_trained_in(world):
+    """Same seeds, same draws: the runs of a policy trained with margin 0 end at the route's box; the same
+    weights recorded as trained with a 0.5° margin run on (the same points first)."""
 
     def runs(margin):
-        cfg = EvaluationConfig(n_runs=3, start_fractions=(0.0, 0.5), settings=(ONE_POLICY,), seed=7, max_steps=300,
-                               box_margin_deg=margin)
+        policy = copy.deepcopy(world["untrained"])  # wanders: many runs leave the box
+        policy.meta = {"box_margin_deg": margin}
+        bank = PolicyBank(one={"TOY-TOYD": policy})
+        cfg = EvaluationConfig(n_runs=3, start_fractions=(0.0, 0.5), settings=(ONE_POLICY,), seed=7, max_steps=300)
         return run_evaluation([world["test"]], bank, world["weather"], cfg)
 
     p0, m0, _ = runs(0.0)
@@ -173,8 +176,6 @@ def test_box_margin_lets_runs_continue_past_the_paper_box(world):
     key = ["flight_id", "M", "run", "step"]
     same = p0.merge(p1, on=key, suffixes=("_0", "_1"))
     assert len(same) == len(p0) and np.allclose(same["lon_deg_0"], same["lon_deg_1"])
-    with pytest.raises(ValueError, match="box_margin_deg"):
-        EvaluationConfig(box_margin_deg=-0.1)
 
 
 def test_scoring_in_a_worker_process_gives_the_same_results(world):

@@ -94,14 +94,13 @@ def test_one_policy_assets_use_metar_and_roll_out(lake):
     assert res.positions.shape[0] == 2 * len(df)
 
 
-def test_training_seed_replicates_are_independent_and_reproducible(lake, monkeypatch):
-    from assets import settings as env
+def test_training_seed_replicates_are_independent_and_reproducible(lake):
+    from assets.settings import Environment
     from pipeline.gail.data import seed_of_key
 
     assert seed_of_key("LEBL-LEMD-c0") == seed_of_key("LEBL-LEMD-c0", 0) != seed_of_key("LEBL-LEMD-c0", 1)
-    monkeypatch.setenv("TRAINING_SEED", "-1")
     with pytest.raises(ValueError, match="TRAINING_SEED"):
-        env.training_seed()
+        Environment.read({"TRAINING_SEED": "-1"})
     dl = DataLake(lake)
 
     def bc_weights(training_seed):
@@ -116,17 +115,14 @@ def test_training_seed_replicates_are_independent_and_reproducible(lake, monkeyp
     assert not all(torch.equal(a, b) for a, b in zip(w0, w1, strict=True))
 
 
-def test_training_region_margin_from_the_environment(monkeypatch):
-    from assets import settings as env
+def test_training_region_margin_from_the_environment():
+    from assets.settings import Environment
 
-    monkeypatch.delenv("TRAINING_BOX_MARGIN_DEG", raising=False)
-    assert env.training_box_margin_deg() is None
+    assert Environment.read({}).training_box_margin_deg is None
     assert SettingsResource(preset="paper").gail_config().box_margin_deg == 0.25
-    monkeypatch.setenv("TRAINING_BOX_MARGIN_DEG", "0")
-    assert env.training_box_margin_deg() == 0.0
+    assert Environment.read({"TRAINING_BOX_MARGIN_DEG": "0"}).training_box_margin_deg == 0.0
     cfg = SettingsResource(preset="ci", training_box_margin_deg=0.0).gail_config()
     assert cfg.box_margin_deg == 0.0 and cfg.n_iterations == GailConfig.from_preset("ci").n_iterations
     for bad in ("-0.1", "wide"):
-        monkeypatch.setenv("TRAINING_BOX_MARGIN_DEG", bad)
         with pytest.raises(ValueError, match="TRAINING_BOX_MARGIN_DEG"):
-            env.training_box_margin_deg()
+            Environment.read({"TRAINING_BOX_MARGIN_DEG": bad})

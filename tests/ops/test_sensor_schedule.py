@@ -63,12 +63,13 @@ def test_schedule_ingests_the_month_that_just_ended(tmp_path):
 def test_sensor_first_tick_skips_months_already_ingested(tmp_path):
     from assets.landing import landing_inventory
     from resources.lake import DataLakeResource as Lake
+    from resources.lake import SettingsResource
 
     lake = DataLake(tmp_path)
     drop_month(lake, "2016-04")
     instance = dg.DagsterInstance.ephemeral()
     assert dg.materialize([landing_inventory], partition_key="2016-04-01", instance=instance,
-                          resources={"lake": Lake(root=str(tmp_path))}).success
+                          resources={"lake": Lake(root=str(tmp_path)), "settings": SettingsResource(preset="ci")}).success
     first = evaluate_sensor(tmp_path, instance=instance)
     assert not first.run_requests
     drop_month(lake, "2016-05")

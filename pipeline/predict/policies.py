@@ -1,0 +1,61 @@
+"""Trained policies as the prediction core uses them: where they live, and the region and arrival test they
+were trained with, read back from each policy's own metadata.
+
+A policy is rolled out where it was trained: the episode ends on leaving the route's box padded by the
+policy's ``box_margin_deg`` and on coming within its ``arrival_radius_m`` of the destination (both written
+at training time, ``pipeline.gail.train.policy_metadata``). The evaluation and ``pipeline.predict`` both roll
+out through :func:`roll_policy`, so a policy trained with margin 0 is predicted with margin 0.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from pipeline.config import REGION_MARGIN_DEG, BoundingBox, RouteConfig
+from pipeline.predict.settings import MULT_POLICIES, ONE_POLICY
+from pipeline.warehouse import BC_OF, CLUSTER_POLICY, Warehouse
+from pipeline.warehouse import ONE_POLICY as ONE_POLICY_ASSET
+
+POLICY_ASSET_OF = {MULT_POLICIES: CLUSTER_POLICY, ONE_POLICY: ONE_POLICY_ASSET}
+"""Prediction pipeline → the warehouse asset of its GAIL policies (keyed by cluster key / route name)."""
+DEFAULT_MAX_POINTS = 1000
+"""Points of a rollout, start included, when the policy does not say (paper §5.1: 1000-point episodes)."""
+
+
+def policy_asset(pipeline: str, bc: bool = False) -> str:
+    asset = POLICY_ASSET_OF[pipeline]
+    return BC_OF[asset] if bc else asset
+
+
+def load_pipeline_policy(wh: Warehouse, pipeline: str, key: str, device: str = "cpu", bc: bool = False):
+    """The GAIL (or BC warm-start) policy of a pipeline for a cluster key (MultPolicies) or route (OnePolicy)."""
+    return wh.policy(policy_asset(pipeline, bc), key, device)
+
+
+def policy_margin_deg(policy) -> float:
+    return float(getattr(policy, "meta", {}).get("box_margin_deg", REGION_MARGIN_DEG))
+
+
+def policy_region(policy, route: RouteConfig) -> BoundingBox:
+    """The region the policy was trained in: the route's box padded by its training margin."""
+    return route.bbox.padded(policy_margin_deg(policy))
+
+
+def policy_route(policy, route: RouteConfig) -> RouteConfig:
+    """The route with the arrival radius the policy's episodes ended at."""
+    radius = float(getattr(policy, "meta", {}).get("arrival_radius_m", route.arrival_radius_m))
+    return route if radius == route.arrival_radius_m else dataclasses.replace(route, arrival_radius_m=radius)
+
+
+def policy_max_points(policy) -> int:
+    return int(getattr(policy, "meta", {}).get("max_points", DEFAULT_MAX_POINTS))
+
+
+def roll_policy(policy, weather, route: RouteConfig, start, n_runs: int, generator, *, deterministic: bool = False,
+                max_steps: int | None = None, compact_below: float = 0.75):
+    """``pipeline.gail.rollout.rollout`` in the policy's own training region and arrival test."""
+    from pipeline.gail.rollout import rollout
+
+    return rollout(policy, weather, policy_route(policy, route), start, n_runs, generator,
+                   max_steps=max_steps or policy_max_points(policy), deterministic=deterministic,
+                   box=policy_region(policy, route), compact_below=compact_below)

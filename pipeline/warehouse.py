@@ -1,0 +1,318 @@
+"""The warehouse catalogue: every table, cube and model the pipeline writes, named once, read and written here.
+
+``DATA_ROOT/warehouse/<asset>/<partition>.<ext>`` (docs/architecture.md). Assets, the GAIL trainer, the
+evaluation and the prediction command all go through :class:`Warehouse`; nobody formats a warehouse path by
+hand. Every write is atomic: the bytes go to a temporary file in the same folder, which then replaces the
+target in one ``os.replace``, so an interrupted writer leaves the previous version (or nothing), never a
+partial table. A read of something that was never written raises :class:`MissingTableError`, which names the
+path and the asset to materialise.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from pipeline.lake import DataLake, LakeError
+
+# ---- asset names (the Dagster asset keys and the warehouse folder names) -------------------------------------
+LANDING_INVENTORY = "landing_inventory"
+SURVEILLANCE_POINTS = "surveillance_points"
+FLIGHTS = "flights"
+TRAJECTORIES = "trajectories"
+METAR_OBSERVATIONS = "metar_observations"
+GFS_FIELDS = "gfs_fields"
+ENRICHED_TRAJECTORIES = "enriched_trajectories"
+ENRICHED_FLIGHTS = "enriched_flights"
+TRAIN_TEST_SPLIT = "train_test_split"
+TRAJECTORY_DISTANCES = "trajectory_distances"
+TRAJECTORY_CLUSTERS = "trajectory_clusters"
+CLUSTER_CLASSIFIER = "cluster_classifier"
+BC_CLUSTER_POLICY = "bc_cluster_policy"
+CLUSTER_POLICY = "cluster_policy"
+BC_ONE_POLICY = "bc_one_policy"
+ONE_POLICY = "one_policy"
+PREDICTIONS = "predictions"
+PREDICTION_METRICS = "prediction_metrics"
+EVALUATION_REPORT = "evaluation_report"
+
+POLICY_ASSETS = (BC_CLUSTER_POLICY, CLUSTER_POLICY, BC_ONE_POLICY, ONE_POLICY)
+BC_OF = {CLUSTER_POLICY: BC_CLUSTER_POLICY, ONE_POLICY: BC_ONE_POLICY}
+"""GAIL policy asset → the asset of its behavioural-cloning warm start."""
+
+SPLIT_COLUMNS = ["flight_id", "route", "split"]
+CLUSTER_COLUMNS = ["flight_id", "route", "cluster_key", "is_medoid"]
+
+
+class MissingTableError(LakeError):
+    """A table or model that was never materialised; the message names the path and the asset."""
+
+
+# ---- atomic writes -------------------------------------------------------------------------------------------
+def atomic_write(path: Path, write: Callable[[Path], None]) -> Path:
+    """Call ``write(tmp)`` on a temporary file beside ``path``, then move it onto ``path`` in one step."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
+def write_parquet(path: Path, table: pd.DataFrame) -> Path:
+    return atomic_write(path, lambda p: table.to_parquet(p, index=False))
+
+
+def write_json(path: Path, doc) -> Path:
+    text = json.dumps(doc, indent=2, sort_keys=True, default=str)
+    return atomic_write(path, lambda p: p.write_text(text))
+
+
+def write_bytes(path: Path, data: bytes) -> Path:
+    return atomic_write(path, lambda p: p.write_bytes(data))
+
+
+def write_text(path: Path, text: str) -> Path:
+    return atomic_write(path, lambda p: p.write_text(text))
+
+
+def _require(path: Path, asset: str, what: str = "") -> Path:
+    if not path.is_file():
+        raise MissingTableError(f"{path} does not exist (materialise {asset}{' for ' + what if what else ''} first)")
+    return path
+
+
+@dataclass(frozen=True)
+class Warehouse:
+    """Typed access to ``lake.warehouse``; monthly reads honour ``lake.training_window_months``."""
+
+    lake: DataLake
+
+    # ---- paths ---------------------------------------------------------------------------------------------
+    def path(self, asset: str, key: str, ext: str = "parquet") -> Path:
+        return self.lake.asset_dir(asset) / f"{key}.{ext}"
+
+    def model_dir(self, asset: str, key: str) -> Path:
+        return self.lake.model_dir(asset, key)
+
+    # ---- monthly tables (ingest stage) ----------------------------------------------------------------------
+    def read_month(self, asset: str, month: str, columns: list[str] | None = None) -> pd.DataFrame:
+        return pd.read_parquet(_require(self.path(asset, month), asset, month), columns=columns)
+
+    def write_month(self, asset: str, month: str, table: pd.DataFrame) -> Path:
+        return write_parquet(self.path(asset, month), table)
+
+    def months(self, asset: str) -> list[str]:
+        """Months of a monthly table present in the training window, oldest first."""
+        return [p.name[:7] for p in self.lake.monthly_tables(asset)]
+
+    def read_months(self, asset: str, columns: list[str] | None = None, filters=None) -> pd.DataFrame:
+        """Every month of a monthly table in the training window, concatenated."""
+        files = self.lake.monthly_tables(asset)
+        if not files:
+            raise MissingTableError(f"{self.lake.asset_dir(asset)}: no monthly parquet files (materialise {asset} first)")
+        parts = [pd.read_parquet(f, columns=columns, filters=filters) for f in files]
+        nonempty = [p for p in parts if len(p)]
+        return pd.concat(nonempty, ignore_index=True) if nonempty else parts[0]
+
+    def flight_points(self, month: str) -> pd.DataFrame:
+        """The kept flights' raw points of a month (the ``flights`` asset's second table)."""
+        return self.read_month(FLIGHTS, f"{month}.points")
+
+    def write_flights(self, month: str, summary: pd.DataFrame, points: pd.DataFrame) -> None:
+        self.write_month(FLIGHTS, f"{month}.points", points)
+        self.write_month(FLIGHTS, month, summary)
+
+    # ---- weather ---------------------------------------------------------------------------------------------
+    def weather_cube_path(self, month: str) -> Path:
+        return self.path(GFS_FIELDS, month, "nc")
+
+    def write_weather_cube(self, month: str, cube) -> Path:
+        return cube.save(self.weather_cube_path(month))
+
+    def weather_months(self) -> list[str]:
+        return sorted(p.stem for p in self.lake.asset_dir(GFS_FIELDS).glob("????-??.nc"))
+
+    def weather_cube(self, months, with_next_month: bool = False):
+        """The months' cubes joined along time (``WeatherCube.concat``). ``with_next_month`` adds the month after
+        the last one when it is present: flights landing after the last GRIB time of their month need it."""
+        from pipeline.weather.cube import WeatherCube
+
+        months = sorted(set(months))
+        if not months:
+            raise MissingTableError(f"{self.lake.asset_dir(GFS_FIELDS)}: no month asked for")
+        for m in months:
+            _require(self.weather_cube_path(m), GFS_FIELDS, m)
+        if with_next_month:
+            nxt = (pd.Period(months[-1], "M") + 1).strftime("%Y-%m")
+            if self.weather_cube_path(nxt).is_file():
+                months.append(nxt)
+        return WeatherCube.concat([WeatherCube.load(self.weather_cube_path(m)) for m in months])
+
+    def metar_observations(self, month: str, with_previous_month: bool = True) -> pd.DataFrame:
+        """The month's METAR reports, after the previous month's when present (a flight early on day 1 uses
+        the last report of the month before)."""
+        obs = [self.read_month(METAR_OBSERVATIONS, month)]
+        prev = self.path(METAR_OBSERVATIONS, (pd.Period(month, "M") - 1).strftime("%Y-%m"))
+        if with_previous_month and prev.is_file():
+            obs.insert(0, pd.read_parquet(prev))
+        return pd.concat(obs, ignore_index=True)
+
+    # ---- clustering stage -------------------------------------------------------------------------------------
+    @property
+    def split_path(self) -> Path:
+        return self.path(TRAIN_TEST_SPLIT, "split")
+
+    def split(self) -> pd.DataFrame:
+        """``flight_id, route, split ("train"|"test")``."""
+        return pd.read_parquet(_require(self.split_path, TRAIN_TEST_SPLIT))[SPLIT_COLUMNS]
+
+    def split_if_any(self) -> pd.DataFrame | None:
+        return self.split() if self.split_path.is_file() else None
+
+    def split_meta(self) -> dict | None:
+        p = self.split_path.with_suffix(".json")
+        return json.loads(p.read_text()) if p.is_file() else None
+
+    def write_split(self, table: pd.DataFrame, meta: dict) -> Path:
+        write_json(self.split_path.with_suffix(".json"), meta)
+        return write_parquet(self.split_path, table[SPLIT_COLUMNS])
+
+    def distances_path(self, route: str) -> Path:
+        return self.path(TRAJECTORY_DISTANCES, route, "npz")
+
+    def distances(self, route: str):
+        from pipeline.cluster.distances import DistanceMatrix
+
+        return DistanceMatrix.load(_require(self.distances_path(route), TRAJECTORY_DISTANCES, route))
+
+    def distances_if_any(self, route: str):
+        return self.distances(route) if self.distances_path(route).is_file() else None
+
+    def write_distances(self, route: str, dist) -> Path:
+        path = self.distances_path(route)
+        dist.save(path)
+        return path
+
+    @property
+    def clusters_path(self) -> Path:
+        return self.path(TRAJECTORY_CLUSTERS, "clusters")
+
+    def clusters(self) -> pd.DataFrame:
+        """``flight_id, route, cluster_key, is_medoid`` for every clustered flight (train and test)."""
+        return pd.read_parquet(_require(self.clusters_path, TRAJECTORY_CLUSTERS))[CLUSTER_COLUMNS]
+
+    def cluster_summary(self) -> dict:
+        """Per route: ``k``, ``sizes``, ``silhouette_by_k``, ``medoid_ids``, ``names`` …"""
+        return json.loads(_require(self.clusters_path.with_suffix(".json"), TRAJECTORY_CLUSTERS).read_text())
+
+    def write_clusters(self, table: pd.DataFrame, summary: dict) -> Path:
+        write_json(self.clusters_path.with_suffix(".json"), summary)
+        return write_parquet(self.clusters_path, table[CLUSTER_COLUMNS])
+
+    def medoids(self) -> dict[str, str]:
+        """Cluster key → medoid flight id, all routes."""
+        c = self.clusters()
+        m = c[c["is_medoid"]]
+        return dict(zip(m["cluster_key"], m["flight_id"], strict=True))
+
+    def route_of_cluster(self, cluster_key: str) -> str:
+        c = self.clusters()
+        routes = c.loc[c["cluster_key"] == cluster_key, "route"].unique()
+        if len(routes) != 1:
+            raise LakeError(f"{self.clusters_path}: cluster {cluster_key!r} has routes {list(routes)}")
+        return str(routes[0])
+
+    def cluster_map_path(self, route: str) -> Path:
+        return self.path(TRAJECTORY_CLUSTERS, route, "png")
+
+    def classifier_dir(self, route: str) -> Path:
+        return self.model_dir(CLUSTER_CLASSIFIER, route)
+
+    def classifier(self, route: str):
+        from pipeline.cluster.classifier import load_classifier
+
+        return load_classifier(self.classifier_dir(route))
+
+    def training_flight_ids(self, route: str, cluster_key: str | None) -> list[str]:
+        """Training flights of a route, optionally only those of one cluster (paper §5.1, MultPolicies)."""
+        split = self.split()
+        ids = set(split.loc[(split["split"] == "train") & (split["route"] == route), "flight_id"].astype(str))
+        if cluster_key is not None:
+            clusters = self.clusters()
+            members = clusters[clusters["cluster_key"] == cluster_key]
+            if members.empty:
+                raise LakeError(f"{self.clusters_path}: no flights in cluster {cluster_key!r}")
+            ids &= set(members["flight_id"].astype(str))
+        if not ids:
+            raise LakeError(f"no training flights for route {route!r}" + (f", cluster {cluster_key!r}" if cluster_key else ""))
+        return sorted(ids)
+
+    def medoid_tracks(self, columns=("lon_deg", "lat_deg", "alt_m")) -> dict[str, pd.DataFrame]:
+        """Cluster key → the medoid flight's trajectory (``time_s`` and ``columns``), sorted by time."""
+        medoids = self.medoids()
+        if not medoids:
+            return {}
+        traj = self.read_months(TRAJECTORIES, ["flight_id", "time_s", *columns],
+                                filters=[("flight_id", "in", sorted(set(medoids.values())))])
+        by_id = {fid: g.sort_values("time_s").reset_index(drop=True) for fid, g in traj.groupby("flight_id")}
+        return {key: by_id[fid] for key, fid in medoids.items() if fid in by_id}
+
+    # ---- policies ----------------------------------------------------------------------------------------------
+    def policy_dir(self, asset: str, key: str) -> Path:
+        if asset not in POLICY_ASSETS:
+            raise ValueError(f"unknown policy asset {asset!r}; one of {POLICY_ASSETS}")
+        return self.model_dir(asset, key)
+
+    def has_policy(self, asset: str, key: str) -> bool:
+        d = self.policy_dir(asset, key)
+        return (d / "policy.pt").is_file() and (d / "policy.json").is_file()
+
+    def policy(self, asset: str, key: str, device: str = "cpu"):
+        """The saved policy (``pipeline.gail.policy_io``), or MissingTableError naming the asset to materialise."""
+        from pipeline.gail.policy_io import load_policy
+
+        d = self.policy_dir(asset, key)
+        _require(d / "policy.json", asset, key)
+        return load_policy(d, device)
+
+    def save_policy(self, asset: str, key: str, policy, meta: dict) -> Path:
+        from pipeline.gail.policy_io import save_policy
+
+        return save_policy(policy, self.policy_dir(asset, key), meta)
+
+    def checkpoint_dir(self, asset: str, key: str) -> Path:
+        return self.policy_dir(asset, key) / "checkpoints"
+
+    # ---- evaluation -------------------------------------------------------------------------------------------
+    def predictions(self) -> pd.DataFrame:
+        return pd.read_parquet(_require(self.path(PREDICTIONS, PREDICTIONS), PREDICTIONS))
+
+    def prediction_metrics(self) -> pd.DataFrame:
+        return pd.read_parquet(_require(self.path(PREDICTION_METRICS, PREDICTION_METRICS), PREDICTION_METRICS))
+
+    def write_predictions(self, predictions: pd.DataFrame, metrics: pd.DataFrame) -> dict[str, Path]:
+        return {PREDICTIONS: write_parquet(self.path(PREDICTIONS, PREDICTIONS), predictions),
+                PREDICTION_METRICS: write_parquet(self.path(PREDICTION_METRICS, PREDICTION_METRICS), metrics)}
+
+    def report_dir(self) -> Path:
+        return self.lake.report_dir() / "evaluation"
+
+
+def flight_months(time_s) -> list[str]:
+    """The calendar months (UTC, ``YYYY-MM``) that epoch-second times fall in."""
+    t = np.asarray(time_s, dtype=np.float64)
+    return sorted(set(pd.to_datetime(t, unit="s", utc=True).strftime("%Y-%m")))
