@@ -9,10 +9,23 @@ from __future__ import annotations
 import dagster as dg
 
 from assets.partitions import CLUSTERS, MONTHS
+from pipeline.warehouse import (
+    FLIGHTS,
+    LANDING_INVENTORY,
+    SURVEILLANCE_POINTS,
+    TRAIN_TEST_SPLIT,
+    TRAJECTORIES,
+    TRAJECTORY_CLUSTERS,
+    TRAJECTORY_DISTANCES,
+)
 
 IN_PROCESS = {"execution": {"config": {"in_process": {}}}}
 
-STAGE_JOBS = ("ingest_job", "clustering_job", "cluster_training_job", "one_policy_job", "evaluation_job")
+STAGE_JOBS = ("ingest_job", "clustering_job", "cluster_training_job", "one_policy_job", "evaluation_job",
+              "tracks_job", "track_clustering_job")
+WEATHER_FREE_ASSETS = {"tracks_job": (LANDING_INVENTORY, SURVEILLANCE_POINTS, FLIGHTS, TRAJECTORIES),
+                       "track_clustering_job": (TRAIN_TEST_SPLIT, TRAJECTORY_DISTANCES, TRAJECTORY_CLUSTERS)}
+"""The stages that need only surveillance data: cleaning and resampling, then split, nDTW and clusters."""
 
 
 def _keys(assets: list[dg.AssetsDefinition], groups: set[str], partitions) -> list[dg.AssetKey]:
@@ -38,6 +51,12 @@ def build_jobs(assets: list[dg.AssetsDefinition]) -> list[object]:
         "evaluation_job": (_keys(assets, {"evaluation"}, None), "Prediction runs, metrics and the report with "
                            "the paper's Tables 1–2 (paper §5.2)."),
     }
+    specs["tracks_job"] = ([dg.AssetKey(k) for k in WEATHER_FREE_ASSETS["tracks_job"]], "Weather-free ingest of "
+                           "one month or a range: landing inventory, surveillance points, flights, cleaned 5 s "
+                           "trajectories (radar files only).")
+    specs["track_clustering_job"] = ([dg.AssetKey(k) for k in WEATHER_FREE_ASSETS["track_clustering_job"]],
+                                     "Weather-free clustering: split, nDTW distances and clusters from the "
+                                     "trajectories (no classifier: it needs METAR).")
     return [
         dg.define_asset_job(name, selection=dg.AssetSelection.assets(*keys), description=desc)
         for name, (keys, desc) in specs.items()
