@@ -22,73 +22,17 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.config import BoundingBox
+from pipeline.ingest.grib_framing import GribFileError, check_grib_framing, grib_message_spans
 from pipeline.weather.cube import WeatherCube
+
+__all__ = ["GribFileError", "check_grib_framing", "grib_message_spans", "build_weather_cube", "read_gfs_file",
+           "routes_area", "target_grid", "CubeBuild", "GribFields"]
 
 ISOBARIC_VARS = {"t": "t_k", "r": "r_pct", "u": "u_mps", "v": "v_mps"}
 SURFACE_VARS = {"sp": "sp_pa", "gust": "gust_mps"}
 PLAUSIBLE = {"t_k": (150.0, 350.0), "r_pct": (-1.0, 110.0), "u_mps": (-150.0, 150.0), "v_mps": (-150.0, 150.0),
              "sp_pa": (30000.0, 110000.0), "gust_mps": (-0.5, 100.0)}
 """Physical ranges: GRIB has no checksum, so damaged data sections are caught by their values."""
-
-
-class GribFileError(ValueError):
-    """A GRIB file that is corrupt, truncated or lacks a required field; the message names the file."""
-
-
-def check_grib_framing(path: Path) -> int:
-    """Walk the file's GRIB messages (``GRIB`` … ``7777``) and return their number; raise on truncation."""
-    size = os.path.getsize(path)
-    n, offset = 0, 0
-    with open(path, "rb") as fh:
-        while offset < size:
-            fh.seek(offset)
-            head = fh.read(16)
-            if len(head) < 8 or head[:4] != b"GRIB":
-                if n and not head.strip(b"\x00"):
-                    break  # trailing zero padding
-                raise GribFileError(f"{path}: not a GRIB message at byte {offset} (corrupt file?)"
-                                    if n else f"{path}: not a GRIB file (no 'GRIB' header)")
-            edition = head[7]
-            if edition == 2:
-                if len(head) < 16:
-                    raise GribFileError(f"{path}: truncated GRIB message #{n + 1} at byte {offset}")
-                length = int.from_bytes(head[8:16], "big")
-            elif edition == 1:
-                length = int.from_bytes(head[4:7], "big")
-            else:
-                raise GribFileError(f"{path}: GRIB message #{n + 1} at byte {offset} has unknown edition {edition}")
-            if length < 16 or offset + length > size:
-                raise GribFileError(
-                    f"{path}: truncated GRIB message #{n + 1} at byte {offset}: needs {length} bytes, "
-                    f"file has {size - offset}")
-            fh.seek(offset + length - 4)
-            if fh.read(4) != b"7777":
-                raise GribFileError(f"{path}: GRIB message #{n + 1} at byte {offset} does not end with '7777'")
-            if edition == 2:
-                _check_grib2_sections(fh, path, n + 1, offset, length)
-            n += 1
-            offset += length
-    if n == 0:
-        raise GribFileError(f"{path}: empty GRIB file")
-    return n
-
-
-def _check_grib2_sections(fh, path: Path, number: int, offset: int, length: int) -> None:
-    """Section lengths must chain from section 1 to the end marker: eccodes can crash on damaged ones."""
-    pos, end, last = offset + 16, offset + length - 4, 0
-    while pos < end:
-        fh.seek(pos)
-        head = fh.read(5)
-        sec_len, sec_num = int.from_bytes(head[:4], "big"), head[4]
-        if len(head) < 5 or sec_len < 5 or pos + sec_len > end or not (1 <= sec_num <= 7):
-            raise GribFileError(f"{path}: GRIB message #{number} at byte {offset} has a damaged section at byte "
-                                f"{pos} (length {sec_len}, number {sec_num})")
-        if sec_num < last and sec_num not in (2, 3, 4):  # sections 2-7 may repeat for several fields
-            raise GribFileError(f"{path}: GRIB message #{number} at byte {offset}: section {sec_num} out of order")
-        last = sec_num
-        pos += sec_len
-    if pos != end:
-        raise GribFileError(f"{path}: GRIB message #{number} at byte {offset}: sections do not reach the end marker")
 
 
 @dataclass
