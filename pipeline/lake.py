@@ -10,7 +10,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 RADAR_SUFFIXES = (".parquet", ".csv", ".csv.gz")
-GRIB_SUFFIXES = (".grib2", ".grb2", ".grib", ".grb")
+GRIB_SUFFIXES = (".grib2", ".grb2", ".grib", ".grb", ".grib1", ".grb1")
+WEATHER_SOURCES = ("gfs", "era5")
+"""Weather sources and their landing folders ``landing/<source>/YYYY-MM``."""
 _MONTH_RE = re.compile(r"^\d{4}-(0[1-9]|1[0-2])$")
 
 
@@ -72,6 +74,17 @@ class DataLake:
 
     def gfs_files(self, month: str) -> list[Path]:
         d = self.gfs_dir(month)
+        return sorted(p for p in d.iterdir() if _has_suffix(p, GRIB_SUFFIXES)) if d.is_dir() else []
+
+    def weather_dir(self, month: str, source: str = "gfs") -> Path:
+        """The month's landing folder of a weather source (``gfs`` or ``era5``)."""
+        if source not in WEATHER_SOURCES:
+            raise ValueError(f"unknown weather source {source!r}; choose one of {WEATHER_SOURCES}")
+        return self.landing / source / month
+
+    def weather_files(self, month: str, source: str = "gfs") -> list[Path]:
+        """The month's GRIB files of a weather source (*.grib2, *.grb2, *.grib, *.grb, *.grib1, *.grb1)."""
+        d = self.weather_dir(month, source)
         return sorted(p for p in d.iterdir() if _has_suffix(p, GRIB_SUFFIXES)) if d.is_dir() else []
 
     def metar_files(self) -> list[Path]:

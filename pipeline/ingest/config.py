@@ -53,6 +53,12 @@ class IngestConfig:
     grib_reader: str = "cfgrib"
     """``cfgrib`` (filter_by_keys per level type) or ``eccodes``: direct decoding of regular lat/lon GRIB2 by
     integer codes, ~6× faster, identical arrays (tested), other grids still through cfgrib."""
+    weather_source: str = "gfs"
+    """``gfs`` (NCEP GRIB2 in ``landing/gfs/YYYY-MM``) or ``era5`` (ECMWF GRIB1/GRIB2 in ``landing/era5/YYYY-MM``:
+    t, r, u, v on pressure levels, sp and the 10 m gust ``10fg``/``i10fg``); both give the same six features."""
+    ensemble: str = "control"
+    """Member of ensemble GRIB files used: ``control`` (number 0), ``mean`` (average of all members) or
+    ``member:N``; deterministic files satisfy ``control`` and ``mean``."""
     metar_max_age_s: float = 3 * 3600.0
     """The destination report used for a flight is at most this old at arrival."""
 
@@ -61,6 +67,12 @@ class IngestConfig:
     """Allowed deviation of trajectory time stamps from t0 + step·Δt in the blocking check."""
     max_missing_weather_fraction: float = 0.0
     """Largest allowed fraction of non-finite weather features in enriched trajectories."""
+
+    def __post_init__(self) -> None:
+        from pipeline.ingest.grib_sources import parse_ensemble, weather_source
+
+        weather_source(self.weather_source)
+        parse_ensemble(self.ensemble)
 
     @classmethod
     def from_preset(cls, name: str) -> IngestConfig:

@@ -12,112 +12,34 @@ triangulation of the source points) onto a regular lat/lon grid covering the are
 from __future__ import annotations
 
 import multiprocessing
-import os
 import tempfile
 from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from pipeline.config import BoundingBox
+from pipeline.ingest.grib_cfgrib import read_weather_file
 from pipeline.ingest.grib_framing import GribFileError, check_grib_framing, grib_message_spans
+from pipeline.ingest.grib_sources import WEATHER_SOURCES, GribFields, parse_ensemble, weather_source
 from pipeline.weather.cube import WeatherCube
 
-__all__ = ["GribFileError", "check_grib_framing", "grib_message_spans", "build_weather_cube", "read_gfs_file",
-           "routes_area", "target_grid", "CubeBuild", "GribFields"]
+__all__ = ["WEATHER_SOURCES", "CubeBuild", "GribFields", "GribFileError", "build_weather_cube", "check_grib_framing",
+           "grib_message_spans", "read_gfs_file", "read_weather_file", "routes_area", "target_grid"]
 
 ISOBARIC_VARS = {"t": "t_k", "r": "r_pct", "u": "u_mps", "v": "v_mps"}
 SURFACE_VARS = {"sp": "sp_pa", "gust": "gust_mps"}
+"""GFS short names → cube names (the eccodes reader's fields; ``grib_sources`` has every source's)."""
 PLAUSIBLE = {"t_k": (150.0, 350.0), "r_pct": (-1.0, 110.0), "u_mps": (-150.0, 150.0), "v_mps": (-150.0, 150.0),
              "sp_pa": (30000.0, 110000.0), "gust_mps": (-0.5, 100.0)}
 """Physical ranges: GRIB has no checksum, so damaged data sections are caught by their values."""
 
 
-@dataclass
-class GribFields:
-    """One file's fields on its native grid, for each valid time in the file."""
-
-    time_s: np.ndarray
-    level_hpa: np.ndarray
-    lat: np.ndarray
-    """1-D (regular) or 2-D (projected) latitudes."""
-    lon: np.ndarray
-    isobaric: dict[str, np.ndarray]
-    """cube name → [time, level, *grid]."""
-    surface: dict[str, np.ndarray]
-    """cube name → [time, *grid]."""
-
-
-# Index keys cfgrib reads for every message but this reader never uses (attributes only): skipping them saves
-# about a quarter of the decoding time; the arrays are identical.
-_UNUSED_INDEX_KEYS = ["cfName", "cfVarName", "name", "units", "gridDefinitionDescription", "centreDescription",
-                      "md5GridSection", "missingValue", "totalNumber", "NV", "subCentre", "dataType", "stepUnits"]
-
-
-def _open(path: Path, keys: dict, index_dir: str | None):
-    import xarray as xr
-
-    indexpath = ""
-    if index_dir:
-        safe = path.name.replace("{", "{{").replace("}", "}}")
-        indexpath = os.path.join(index_dir, f"{safe}.{{short_hash}}.idx")
-    try:
-        return xr.open_dataset(path, engine="cfgrib", decode_timedelta=True,
-                               backend_kwargs={"filter_by_keys": keys, "indexpath": indexpath,
-                                               "ignore_keys": _UNUSED_INDEX_KEYS})
-    except Exception as exc:  # cfgrib/eccodes raise many types; name the file and the filter
-        raise GribFileError(f"{path}: cfgrib cannot open the {keys} fields: {type(exc).__name__}: {exc}") from None
-
-
-def _time_major(da, spatial: tuple[str, ...]):
-    """Array with one leading 'valid time' axis (stacking cfgrib's time/step dims) and its epoch seconds."""
-    extra = [d for d in da.dims if d not in spatial]
-    if extra:
-        da = da.stack(_vt=extra).transpose("_vt", *spatial)
-        vt = da["valid_time"].values
-    else:
-        vt = np.atleast_1d(da["valid_time"].values)
-        da = da.expand_dims("_vt")
-    return np.asarray(da.values, dtype=np.float32), vt.astype("datetime64[ns]").astype("int64") / 1e9
-
-
-def read_gfs_file(path: Path, index_dir: str | None = None) -> GribFields:
-    """The six fields of one file on its native grid (``index_dir``: where cfgrib may keep its index)."""
-    path = Path(path)
-    check_grib_framing(path)
-    pl = _open(path, {"typeOfLevel": "isobaricInhPa"}, index_dir)
-    sf = _open(path, {"typeOfLevel": "surface", "stepType": "instant"}, index_dir)
-    try:
-        ref = pl[next(iter(pl.data_vars))] if pl.data_vars else None
-        for ds, names, kind in ((pl, ISOBARIC_VARS, "isobaricInhPa"), (sf, SURFACE_VARS, "surface")):
-            missing = [n for n in names if n not in ds.data_vars]
-            if missing:
-                raise GribFileError(f"{path}: missing {kind} field(s) {missing}; present: {sorted(ds.data_vars)}")
-        ref = pl["t"]
-        grid_dims = tuple(d for d in ref.dims if d in ("latitude", "longitude", "y", "x", "values"))
-        if "values" in grid_dims:
-            raise GribFileError(f"{path}: unstructured/reduced grids are not supported (dims {ref.dims})")
-        lat, lon = pl["latitude"].values, pl["longitude"].values
-        levels = np.atleast_1d(pl["isobaricInhPa"].values).astype(np.float64)
-        iso, times = {}, None
-        for short, name in ISOBARIC_VARS.items():
-            da = pl[short]
-            if "isobaricInhPa" not in da.dims:
-                da = da.expand_dims("isobaricInhPa")
-            arr, t = _time_major(da, ("isobaricInhPa", *grid_dims))
-            iso[name], times = arr, t if times is None else times
-        surf = {}
-        for short, name in SURFACE_VARS.items():
-            arr, t = _time_major(sf[short], grid_dims)
-            if not np.array_equal(t, times):
-                raise GribFileError(f"{path}: surface field {short!r} valid times differ from the isobaric ones")
-            surf[name] = arr
-    finally:
-        pl.close()
-        sf.close()
-    return GribFields(times, levels, np.asarray(lat, np.float64), np.asarray(lon, np.float64), iso, surf)
+def read_gfs_file(path: Path, index_dir: str | None = None, ensemble: str = "control") -> GribFields:
+    """The six GFS fields of one file on its native grid (``index_dir``: where cfgrib may keep its index)."""
+    return read_weather_file(path, index_dir, source="gfs", ensemble=ensemble)
 
 
 def _bracket(coord: np.ndarray, lo: float, hi: float) -> np.ndarray:
@@ -210,46 +132,80 @@ def _regrid_projected(f: GribFields, area: BoundingBox, margin_deg: float, step_
 class CubeBuild:
     cube: WeatherCube
     files: list[dict]
+    """Per file: name, valid times, grid kind, groups read, ensemble members present."""
     counts: Counter
+    """``valid_times``, ``duplicate_valid_time``, ``valid_times_without_surface`` / ``_without_isobaric``
+    (split sources), ``files_with_members``, ``ensemble_members_max`` and the GRIB libraries' messages
+    (``cfgrib_skipped_variable``, ``python_warning_*`` …) summed over the files."""
+    source: str = "gfs"
+    ensemble: str = "control"
+    """The member choice applied to ensemble files (``control``, ``mean`` or ``member:N``)."""
+    notes: list[str] = field(default_factory=list)
+    """A few of the GRIB libraries' messages, as ``file: message``."""
 
 
 GRIB_READERS = ("cfgrib", "eccodes")
 
 
-def _read_one(path: Path, index_dir: str, reader: str) -> GribFields:
-    if reader == "eccodes":
+def _read_one(path: Path, index_dir: str, reader: str, source: str, ensemble: str) -> GribFields:
+    if reader == "eccodes" and source == "gfs":
         from pipeline.ingest.grib_eccodes import NotRegularLatLon, read_gfs_file_eccodes
 
         try:
-            return read_gfs_file_eccodes(path)
+            return read_gfs_file_eccodes(path, ensemble=ensemble)
         except NotRegularLatLon:
             pass  # projected grids, GRIB1 …: the general cfgrib path
-    return read_gfs_file(path, index_dir)
+    return read_weather_file(path, index_dir, source=source, ensemble=ensemble)
 
 
-def _read_all(paths: list[Path], workers: int, reader: str):
+def _read_all(paths: list[Path], workers: int, reader: str, source: str, ensemble: str):
     """Decode the files (eccodes decoding dominates), in ``workers`` forked processes when more than one.
     cfgrib keeps its index in a private temporary directory, never next to the data."""
     if reader not in GRIB_READERS:
         raise ValueError(f"unknown GRIB reader {reader!r}; choose one of {GRIB_READERS}")
+    n = len(paths)
     with tempfile.TemporaryDirectory(prefix="cfgrib-index-") as index_dir:
-        if workers <= 1 or len(paths) < 2 or "fork" not in multiprocessing.get_all_start_methods():
-            yield from (_read_one(p, index_dir, reader) for p in paths)
+        if workers <= 1 or n < 2 or "fork" not in multiprocessing.get_all_start_methods():
+            yield from (_read_one(p, index_dir, reader, source, ensemble) for p in paths)
             return
         with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork")) as pool:
-            yield from pool.map(_read_one, paths, [index_dir] * len(paths), [reader] * len(paths), chunksize=8)
+            yield from pool.map(_read_one, paths, [index_dir] * n, [reader] * n, [source] * n, [ensemble] * n,
+                                chunksize=8)
+
+
+def _stack_by_time(slabs: list[tuple[np.ndarray, dict]], names) -> tuple[np.ndarray, dict, int]:
+    """Concatenate (times, fields) slabs, sort by valid time and keep the first of duplicate times."""
+    t = np.concatenate([s[0] for s in slabs])
+    order = np.argsort(t, kind="stable")
+    _, first = np.unique(t[order], return_index=True)
+    keep = order[first]
+    return t[keep], {k: np.concatenate([s[1][k] for s in slabs])[keep] for k in names}, int(t.size - keep.size)
+
+
+def _check_plausible(path: Path, fields: dict) -> None:
+    for name, arr in fields.items():
+        lo, hi = PLAUSIBLE[name]
+        bad = np.isfinite(arr) & ((arr < lo) | (arr > hi))
+        if bad.any():
+            raise GribFileError(f"{path}: {int(bad.sum())} values of {name} outside the physical range "
+                                f"[{lo}, {hi}] (e.g. {float(arr[bad][0]):.6g}); damaged file or wrong units?")
 
 
 def build_weather_cube(paths: list[Path], area: BoundingBox, step_deg: float = 0.25, where: str = "",
-                       margin_deg: float = 1.0, workers: int = 1, reader: str = "cfgrib") -> CubeBuild:
-    """Read every GRIB file, cut/regrid to ``area`` padded by ``margin_deg`` (as far as the grid reaches; the
-    unpadded area must be covered) and stack by valid time into one ``WeatherCube``."""
+                       margin_deg: float = 1.0, workers: int = 1, reader: str = "cfgrib", source: str = "gfs",
+                       ensemble: str = "control") -> CubeBuild:
+    """Read every GRIB file of ``source`` (``gfs`` or ``era5``), cut/regrid to ``area`` padded by ``margin_deg``
+    (as far as the grid reaches; the unpadded area must be covered) and stack by valid time into one
+    ``WeatherCube``. ``ensemble`` chooses among the members of ensemble files (``control``, ``mean``,
+    ``member:N``); the eccodes ``reader`` applies to GFS GRIB2 only (other files go through cfgrib)."""
+    src = weather_source(source)
+    parse_ensemble(ensemble)
     if not paths:
-        raise GribFileError(f"no GRIB files (*.grib2, *.grb2) in {where or 'the given list'}")
+        raise GribFileError(f"no GRIB files (*.grib2, *.grb2, *.grib, *.grb, *.grib1) in {where or 'the given list'}")
     counts: Counter = Counter()
-    files, slabs, grid, levels, cache = [], [], None, None, {}
+    files, iso_slabs, surf_slabs, grid, levels, cache, notes = [], [], [], None, None, {}, []
     paths = sorted(Path(p) for p in paths)
-    for path, f in zip(paths, _read_all(paths, workers, reader), strict=True):
+    for path, f in zip(paths, _read_all(paths, workers, reader, source, ensemble), strict=True):
         if f.lat.ndim == 1:
             lat, lon, iso, surf = _cut_regular(f, area, margin_deg, path)
         else:
@@ -259,35 +215,59 @@ def build_weather_cube(paths: list[Path], area: BoundingBox, step_deg: float = 0
         iso = {k: v[:, lev_order][:, :, lat_order] for k, v in iso.items()}
         surf = {k: v[:, lat_order] for k, v in surf.items()}
         if grid is None:
-            grid, levels = (lat, lon), lev
-        elif not (np.allclose(grid[0], lat) and np.allclose(grid[1], lon)):
+            grid = (lat, lon)
+        elif not (grid[0].shape == lat.shape and grid[1].shape == lon.shape and np.allclose(grid[0], lat)
+                  and np.allclose(grid[1], lon)):
             raise GribFileError(f"{path}: grid differs from the month's first file ({files[0]['file']})")
-        elif not np.array_equal(levels, lev):
+        if iso and levels is None:
+            levels = lev
+        elif iso and not np.array_equal(levels, lev):
             common = np.intersect1d(levels, lev)
             raise GribFileError(f"{path}: pressure levels {lev.tolist()} differ from the month's first file "
                                 f"({levels.tolist()}; common: {common.tolist()})")
-        for name, arr in {**iso, **surf}.items():
-            lo, hi = PLAUSIBLE[name]
-            bad = np.isfinite(arr) & ((arr < lo) | (arr > hi))
-            if bad.any():
-                raise GribFileError(f"{path}: {int(bad.sum())} values of {name} outside the physical range "
-                                    f"[{lo}, {hi}] (e.g. {float(arr[bad][0]):.6g}); damaged file or wrong units?")
-        files.append({"file": path.name, "times": len(f.time_s), "grid": "regular" if f.lat.ndim == 1 else "projected"})
-        slabs.append((f.time_s, iso, surf))
-    t = np.concatenate([s[0] for s in slabs])
-    order = np.argsort(t, kind="stable")
-    _, first = np.unique(t[order], return_index=True)
-    keep = order[first]
-    counts["duplicate_valid_time"] = int(t.size - keep.size)
-    counts["valid_times"] = int(keep.size)
-    iso = {k: np.concatenate([s[1][k] for s in slabs])[keep] for k in ISOBARIC_VARS.values()}
-    surf = {k: np.concatenate([s[2][k] for s in slabs])[keep] for k in SURFACE_VARS.values()}
+        _check_plausible(path, {**iso, **surf})
+        groups = "+".join(g for g, d in (("isobaric", iso), ("surface", surf)) if d)
+        files.append({"file": path.name, "times": len(f.time_s if iso else f.surface_times),
+                      "grid": "regular" if f.lat.ndim == 1 else "projected", "groups": groups,
+                      "members": len(f.members)})
+        counts.update(f.notes)
+        counts["files_with_members"] += int(len(f.members) > 1)
+        counts["ensemble_members_max"] = max(counts["ensemble_members_max"], len(f.members))
+        notes += [f"{path.name}: {n}" for n in f.note_samples]
+        if iso:
+            iso_slabs.append((f.time_s, iso))
+        if surf:
+            surf_slabs.append((f.surface_times, surf))
+    return _join_groups(iso_slabs, surf_slabs, levels, grid, files, counts, where, src, ensemble, notes)
+
+
+def _join_groups(iso_slabs, surf_slabs, levels, grid, files, counts, where, src, ensemble, notes) -> CubeBuild:
+    """The month's cube at the valid times that both field groups have (counted where one lacks a time)."""
+    label = where or "GRIB files"
+    for slabs, group in ((iso_slabs, f"isobaric fields {list(src.isobaric)}"),
+                         (surf_slabs, f"surface fields {[src.surface_label(c) for c in src.surface]}")):
+        if not slabs:
+            raise GribFileError(f"{label}: no file has the {group} ({src.name} source)")
+    t_iso, iso, dup_iso = _stack_by_time(iso_slabs, list(src.isobaric.values()))
+    t_surf, surf, dup_surf = _stack_by_time(surf_slabs, list(src.surface))
+    t = np.intersect1d(t_iso, t_surf)
+    if t.size == 0:
+        raise GribFileError(f"{label}: the isobaric and the surface fields share no valid time (isobaric "
+                            f"{t_iso.size} times from {t_iso.min():.0f} s, surface {t_surf.size} from {t_surf.min():.0f} s)")
+    in_iso, in_surf = np.isin(t_iso, t), np.isin(t_surf, t)
+    counts["duplicate_valid_time"] = max(dup_iso, dup_surf)
+    counts["valid_times"] = int(t.size)
+    if src.split_groups:
+        counts["valid_times_without_surface"] = int((~in_iso).sum())
+        counts["valid_times_without_isobaric"] = int((~in_surf).sum())
+    iso = {k: v[in_iso] for k, v in iso.items()}
+    surf = {k: v[in_surf] for k, v in surf.items()}
     for name, arr in {**iso, **surf}.items():
         if not np.isfinite(arr).all():
-            raise GribFileError(f"{where or 'GRIB files'}: field {name} has {int((~np.isfinite(arr)).sum())} missing "
+            raise GribFileError(f"{label}: field {name} has {int((~np.isfinite(arr)).sum())} missing "
                                 f"values inside the routes' area")
-    cube = WeatherCube(time_s=t[keep], level_hpa=levels, lat_deg=grid[0], lon_deg=grid[1], isobaric=iso, surface=surf)
-    return CubeBuild(cube, files, counts)
+    cube = WeatherCube(time_s=t, level_hpa=levels, lat_deg=grid[0], lon_deg=grid[1], isobaric=iso, surface=surf)
+    return CubeBuild(cube, files, counts, source=src.name, ensemble=ensemble, notes=notes[:20])
 
 
 def routes_area(bboxes: list[BoundingBox]) -> BoundingBox:

@@ -2,7 +2,7 @@
 
 cfgrib reads some twenty string/concept keys per message (``shortName``, ``paramId`` …), which costs more
 than decoding the data. This reader identifies the six fields by their integer GRIB2 codes (discipline,
-category, number; aviation-facts §3.1) and level type (100 isobaric, 1 surface), computes valid times and
+category, number, as NCEP assigns them) and level type (100 isobaric, 1 surface), computes valid times and
 the grid from integer/float keys and returns exactly what ``pipeline.ingest.grib.read_gfs_file`` returns
 (a test checks both readers agree). Files it cannot handle (projected grids, GRIB1, non-instant fields
 only) are left to cfgrib by raising ``NotRegularLatLon``.
@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.ingest.grib import ISOBARIC_VARS, SURFACE_VARS, GribFields, GribFileError, check_grib_framing
+from pipeline.ingest.grib_sources import select_ensemble
 
 CODES = {(0, 0, 0): "t", (0, 1, 1): "r", (0, 2, 2): "u", (0, 2, 3): "v", (0, 3, 0): "sp", (0, 2, 22): "gust"}
 _UNIT_S = {0: 60, 1: 3600, 2: 86400, 10: 3 * 3600, 11: 6 * 3600, 12: 12 * 3600, 13: 1}
@@ -46,13 +47,15 @@ def _grid(ec, h) -> tuple[np.ndarray, np.ndarray]:
     return lat1 + dj * np.arange(nj), lon1 + di * np.arange(ni)
 
 
-def read_gfs_file_eccodes(path: Path) -> GribFields:
-    """The six fields of a regular lat/lon GRIB2 file (``NotRegularLatLon`` if it is not one)."""
+def read_gfs_file_eccodes(path: Path, ensemble: str = "control") -> GribFields:
+    """The six fields of a regular lat/lon GRIB2 file (``NotRegularLatLon`` if it is not one), for the chosen
+    ensemble member(s): messages are keyed by (valid time, level, ensemble number), so members never overwrite
+    each other or enter the time axis."""
     import eccodes as ec
 
     path = Path(path)
     check_grib_framing(path)
-    fields: dict[str, dict[tuple[float, float], np.ndarray]] = defaultdict(dict)
+    fields: dict[str, dict[tuple[float, float, int], np.ndarray]] = defaultdict(dict)
     grid = None
     with open(path, "rb") as fh:
         while True:
@@ -81,23 +84,29 @@ def read_gfs_file_eccodes(path: Path) -> GribFields:
                 values = ec.codes_get_values(h).astype(np.float32).reshape(grid[0].size, grid[1].size)
                 if ec.codes_get_long(h, "bitmapPresent"):
                     values[values == ec.codes_get_double(h, "missingValue")] = np.nan
-                fields[name][(_valid_time_s(ec, h), level_hpa)] = values
+                number = ec.codes_get_long(h, "perturbationNumber") if ec.codes_get_long(
+                    h, "productDefinitionTemplateNumber") == 1 else 0
+                fields[name][(_valid_time_s(ec, h), level_hpa, number)] = values
             finally:
                 ec.codes_release(h)
     missing = [n for n in (*ISOBARIC_VARS, *SURFACE_VARS) if n not in fields]
     if missing:
         raise GribFileError(f"{path}: missing field(s) {missing}; present: {sorted(fields)}")
-    times = np.array(sorted({t for t, _ in fields["t"]}))
-    levels = np.array(sorted({lev for _, lev in fields["t"]}, reverse=True))
+    times = np.array(sorted({t for t, _, _ in fields["t"]}))
+    levels = np.array(sorted({lev for _, lev, _ in fields["t"]}, reverse=True))
+    numbers = sorted({n for _, _, n in fields["t"]})
     iso, surf = {}, {}
     for short, name in ISOBARIC_VARS.items():
         try:
-            iso[name] = np.stack([np.stack([fields[short][(t, lev)] for lev in levels]) for t in times])
+            stack = np.stack([np.stack([np.stack([fields[short][(t, lev, n)] for lev in levels]) for t in times])
+                              for n in numbers])
         except KeyError as exc:
-            raise GribFileError(f"{path}: field {short!r} lacks (valid time, level) {exc.args[0]}") from None
+            raise GribFileError(f"{path}: field {short!r} lacks (valid time, level, member) {exc.args[0]}") from None
+        iso[name] = select_ensemble(stack, numbers, ensemble, f"{path}: field {short!r}")
     for short, name in SURFACE_VARS.items():
         try:
-            surf[name] = np.stack([fields[short][(t, 0.0)] for t in times])
+            stack = np.stack([np.stack([fields[short][(t, 0.0, n)] for t in times]) for n in numbers])
         except KeyError as exc:
-            raise GribFileError(f"{path}: field {short!r} lacks valid time {exc.args[0]}") from None
-    return GribFields(times, levels, grid[0], grid[1], iso, surf)
+            raise GribFileError(f"{path}: field {short!r} lacks (valid time, level, member) {exc.args[0]}") from None
+        surf[name] = select_ensemble(stack, numbers, ensemble, f"{path}: field {short!r}")
+    return GribFields(times, levels, grid[0], grid[1], iso, surf, members=tuple(numbers))
