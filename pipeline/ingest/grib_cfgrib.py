@@ -23,6 +23,7 @@ import numpy as np
 
 from pipeline.ingest.grib_framing import GribFileError, check_grib_framing
 from pipeline.ingest.grib_sources import GribFields, select_ensemble, weather_source
+from pipeline.weather.grib_write import ERA5_PARAM_IDS
 
 GRID_DIMS = ("latitude", "longitude", "y", "x", "values")
 _MAX_NOTE_SAMPLES = 5
@@ -124,11 +125,12 @@ def _surface_fields(path: Path, src, index_dir: str | None) -> tuple[dict, list]
         found = {cube: (ds, shorts[0]) for cube, shorts in src.surface.items() if shorts[0] in ds.data_vars}
         return found, [ds]
     # ERA5: a surface field's level type (surface, or 10 m above ground in GRIB2) and step type (the gust is a
-    # maximum since the previous post-processing) vary with the product, so each is opened by its short name.
+    # maximum since the previous post-processing) vary with the product, so each is opened by its parameter id
+    # (an index key already, so the file's first index is reused rather than rebuilt).
     found, opened = {}, []
     for cube, shorts in src.surface.items():
         for short in shorts:
-            ds = _open(path, {"shortName": short}, index_dir)
+            ds = _open(path, {"paramId": ERA5_PARAM_IDS[short]}, index_dir)
             opened.append(ds)
             if ds.data_vars:  # one parameter; cfgrib names it by its CF name (10fg → fg10)
                 found[cube] = (ds, next(iter(ds.data_vars)))

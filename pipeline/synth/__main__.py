@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from pipeline.synth.spec import WorldSpec
@@ -34,15 +35,18 @@ def main(argv: list[str] | None = None) -> int:
                     help=f"day of month whose radar file uses the traffic layout (ft, kt, ft/min); 0 = none "
                          f"(default {d.traffic_layout_day})")
     ap.add_argument("--tiny", action="store_true",
-                    help="the tiny test world (3 days, 40 LEBL→LEMD flights); only --seed and --out apply")
+                    help="the tiny test world (3 days, 40 LEBL→LEMD flights); only --seed, --out and --weather-format apply")
     ap.add_argument("--force", action="store_true", help="write even if DATA_ROOT/landing already has files")
+    ap.add_argument("--weather-format", choices=("gfs", "era5"), default=d.weather_format,
+                    help="weather files: gfs (NCEP GRIB2 in landing/gfs) or era5 (ERA5-style GRIB1 with ensemble "
+                         f"members and padding in landing/era5) (default {d.weather_format})")
     a = ap.parse_args(argv)
     if a.tiny:
-        spec = WorldSpec.tiny(seed=a.seed)
+        spec = replace(WorldSpec.tiny(seed=a.seed), weather_format=a.weather_format)
     else:
         spec = WorldSpec(start=a.start, months=a.months, flights=a.flights, seed=a.seed, days=a.days,
                          other_per_day=a.other_per_day, adsb_fraction=a.adsb_fraction,
-                         traffic_layout_day=a.traffic_layout_day or None)
+                         traffic_layout_day=a.traffic_layout_day or None, weather_format=a.weather_format)
     landing = a.out / "landing"
     if landing.is_dir() and any(p.is_file() for p in landing.rglob("*")) and not a.force:
         print(f"{landing} already holds files; landing data is never overwritten (use --force, or another --out)",

@@ -30,6 +30,9 @@ class WorldSpec:
     """Share of flights delivered ADS-B-like at 1 Hz; the rest are radar-like (4–12 s)."""
     traffic_layout_day: int | None = 2
     """Day of month (1-based) whose radar file is written in the ``traffic`` layout (ft, kt, ft/min); None = none."""
+    weather_format: str = "gfs"
+    """``gfs``: NCEP GRIB2 in ``landing/gfs``; ``era5``: ERA5-style GRIB1 with ensemble members and inter-message
+    padding in ``landing/era5`` (the same analytic weather)."""
 
     def __post_init__(self) -> None:
         if not re.fullmatch(r"\d{4}-(0[1-9]|1[0-2])", str(self.start)):
@@ -38,6 +41,8 @@ class WorldSpec:
             raise ValueError("WorldSpec.months must be >= 1")
         if self.flights < 1:
             raise ValueError("WorldSpec.flights must be >= 1")
+        if self.weather_format not in ("gfs", "era5"):
+            raise ValueError(f"WorldSpec.weather_format must be 'gfs' or 'era5', got {self.weather_format!r}")
         if self.days is not None and not 1 <= self.days <= 28 * self.months:
             raise ValueError(f"WorldSpec.days must be in 1..{28 * self.months}, got {self.days}")
 

@@ -14,6 +14,7 @@ import pyarrow as pa
 from pipeline.config import PAPER_BBOX, default_routes_yaml
 from pipeline.lake import DataLake
 from pipeline.synth.atmosphere import SynopticWeather
+from pipeline.synth.era5 import write_era5
 from pipeline.synth.kinematics import build_geometry, fly
 from pipeline.synth.metar_synth import configuration_states, make_reports, write_iem_csv
 from pipeline.synth.plans import lebl_lemd_departures, lebl_lemd_plan, other_plan
@@ -133,8 +134,11 @@ def generate_world(out_root: Path, spec: WorldSpec, on_progress: Callable[[dict]
         for rep in (rep_lemd, rep_lebl):
             metar_rows += write_iem_csv(rep, lake.metar_dir / f"{rep.station}_{month}.csv", a, b)
     lap("metar_files")
-    gfs_files = write_gfs(weather, lake.landing / "gfs", start_s, end_s)
-    lap("gfs_files")
+    if spec.weather_format == "era5":
+        weather_files, gfs_files = write_era5(weather, lake.landing / "era5", start_s, end_s), []
+    else:
+        gfs_files = weather_files = write_gfs(weather, lake.landing / "gfs", start_s, end_s)
+    lap(f"{spec.weather_format}_files")
     # ---- truth -------------------------------------------------------------------------------------------
     flights = _flight_truth_rows(truth, geoms, metas, stats)
     flights["month"] = pd.to_datetime(flights["first_time_s"], unit="s", utc=True).dt.strftime("%Y-%m")
@@ -156,6 +160,7 @@ def generate_world(out_root: Path, spec: WorldSpec, on_progress: Callable[[dict]
         n_flights_total=int(len(flights)), n_lebl_lemd=int(len(core)), n_complete=int(core["is_complete"].sum()),
         north_share=float((core["config"] == "North").mean()), radar_rows=int(cols["time"].size),
         radar_files=len(radar_files), gfs_files=len(gfs_files), metar_rows=metar_rows,
+        weather_format=spec.weather_format, weather_files=len(weather_files),
         airborne_min_median=float(core["airborne_s"].median() / 60.0), timings_s=timings,
         seconds=round(time.perf_counter() - t_begin, 3),
     )
