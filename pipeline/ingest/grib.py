@@ -1,12 +1,14 @@
-"""GFS GRIB2 files → the per-month ``WeatherCube`` (docs/architecture.md), paper §5.1's six NOAA features.
+"""GRIB files → the per-month ``WeatherCube`` (docs/architecture.md), paper §5.1's six weather features.
 
-Files are opened with cfgrib, one dataset per level type (``filter_by_keys``: ``isobaricInhPa`` for
-``t r u v``, ``surface``/``instant`` for ``sp gust``). No index file is ever written next to the read-only
-landing data: ``indexpath=""`` by default, or an index in a private temporary directory (``index_dir``) so
-that the second level type reuses the first scan of the file. Longitudes are normalised to −180…180 and the grid is cut to the
-routes' area plus a margin. Regular lat/lon grids (global 0–360° GFS or regional) are used as they are;
-projected grids with 2-D latitude/longitude (e.g. NAM on a Lambert grid) are regridded linearly (Delaunay
-triangulation of the source points) onto a regular lat/lon grid covering the area.
+A month's files come from one weather source (``gfs`` or ``era5``, ``pipeline.ingest.grib_sources``); each
+file's framing is checked first (``grib_framing``), then it is decoded by cfgrib (``grib_cfgrib``) or, for
+regular lat/lon GFS GRIB2, optionally by the direct eccodes reader (``grib_eccodes``). Ensemble files are
+reduced to the configured member choice per file, before anything is stacked in time. Longitudes are
+normalised to −180…180 and the grid is cut to the routes' area plus a margin. Regular lat/lon grids (global
+0–360° or regional) are used as they are; projected grids with 2-D latitude/longitude (e.g. NAM on a Lambert
+grid) are regridded linearly (Delaunay triangulation of the source points) onto a regular lat/lon grid
+covering the area. The isobaric and surface groups are stacked by valid time and joined at the times both
+have (ERA5 delivers them in separate files).
 """
 
 from __future__ import annotations

@@ -138,7 +138,7 @@ def _surface_fields(path: Path, src, index_dir: str | None) -> tuple[dict, list]
     return found, opened
 
 
-def _check_groups(path: Path, src, pl, surf_found: dict) -> tuple[bool, bool]:
+def _check_groups(path: Path, src, pl, surf_found: dict, surf_opened: list) -> tuple[bool, bool]:
     iso_missing = [s for s in src.isobaric if s not in pl.data_vars]
     surf_missing = [src.surface_label(c) for c in src.surface if c not in surf_found]
     iso_ok, surf_ok = not iso_missing, not surf_missing
@@ -150,7 +150,7 @@ def _check_groups(path: Path, src, pl, surf_found: dict) -> tuple[bool, bool]:
     if iso_missing and (iso_partial or not src.split_groups or not surf_ok):
         problems.append(f"isobaricInhPa field(s) {iso_missing} (present: {sorted(map(str, pl.data_vars))})")
     if surf_missing and (surf_partial or not src.split_groups or not iso_ok):
-        present = sorted({short for ds, _ in surf_found.values() for short in ds.data_vars})
+        present = sorted({str(short) for ds in surf_opened for short in ds.data_vars})
         problems.append(f"surface field(s) {surf_missing} (present: {present})")
     rule = ("all of t, r, u, v on pressure levels or all of the surface fields (or both)" if src.split_groups
             else "t, r, u, v on pressure levels and the surface fields")
@@ -170,7 +170,7 @@ def read_weather_file(path: Path, index_dir: str | None = None, source: str = "g
             opened.append(pl)
             surf_found, more = _surface_fields(path, src, index_dir)
             opened += more
-            has_iso, has_surf = _check_groups(path, src, pl, surf_found)
+            has_iso, has_surf = _check_groups(path, src, pl, surf_found, more)
             return _extract(path, src, pl, surf_found, has_iso, has_surf, ensemble, notes, samples)
     finally:
         for ds in opened:

@@ -18,7 +18,7 @@ from ingest_builders import (
 from pipeline.airports import airport
 from pipeline.config import BoundingBox, RouteConfig
 from pipeline.ingest.enrich import EnrichmentError, FlightWeatherCoverageError, enrich_trajectories
-from pipeline.ingest.grib import GribFileError, build_weather_cube, check_grib_framing
+from pipeline.ingest.grib import GribFileError, build_weather_cube, check_grib_framing, grib_message_spans
 from pipeline.weather.cube import WeatherCoverageError, WeatherCube
 from pipeline.weather.isa import pressure_hpa_from_alt_m
 
@@ -173,6 +173,15 @@ def test_grid_not_covering_the_area_and_missing_fields_are_errors(tmp_path):
     (small,) = write_analytic_gfs(tmp_path, hours=(0,), lats=np.arange(41.0, 39.9, -0.5), lons=np.arange(0.0, 2.1, 0.5))
     with pytest.raises(GribFileError, match="does not cover the routes' area"):
         build_weather_cube([small], AREA)
+    (full,) = write_analytic_gfs(tmp_path / "full", hours=(0,))
+    data = full.read_bytes()
+    no_gust = tmp_path / "no-gust.grb2"
+    gust = grib_message_spans(full)[1]  # messages: sp, gust, then t r u v per level
+    no_gust.write_bytes(data[:gust.offset] + data[gust.offset + gust.length:])
+    with pytest.raises(GribFileError, match=r"no-gust\.grb2: missing surface field\(s\) \['gust'\] \(present: \['sp'\]\)"):
+        build_weather_cube([no_gust], AREA)
+    with pytest.raises(GribFileError, match=r"no-gust\.grb2: missing field\(s\) \['gust'\]"):
+        build_weather_cube([no_gust], AREA, reader="eccodes")
 
 
 def test_global_0_360_grid_is_normalised(tmp_path):
