@@ -134,7 +134,7 @@ def _regrid_projected(f: GribFields, area: BoundingBox, margin_deg: float, step_
 class CubeBuild:
     cube: WeatherCube
     files: list[dict]
-    """Per file: name, valid times, grid kind, groups read, ensemble members present."""
+    """Per file: name, valid times, grid kind, groups read, ensemble members present and the choice applied."""
     counts: Counter
     """``valid_times``, ``duplicate_valid_time``, ``valid_times_without_surface`` / ``_without_isobaric``
     (split sources), ``files_with_members``, ``ensemble_members_max`` and the GRIB libraries' messages
@@ -231,7 +231,7 @@ def build_weather_cube(paths: list[Path], area: BoundingBox, step_deg: float = 0
         groups = "+".join(g for g, d in (("isobaric", iso), ("surface", surf)) if d)
         files.append({"file": path.name, "times": len(f.time_s if iso else f.surface_times),
                       "grid": "regular" if f.lat.ndim == 1 else "projected", "groups": groups,
-                      "members": len(f.members)})
+                      "members": len(f.members), "ensemble": ensemble if len(f.members) > 1 else "deterministic"})
         counts.update(f.notes)
         counts["files_with_members"] += int(len(f.members) > 1)
         counts["ensemble_members_max"] = max(counts["ensemble_members_max"], len(f.members))

@@ -135,7 +135,8 @@ def test_era5_split_files_give_the_analytic_cube_for_each_member_choice(era5_day
     assert built.source == "era5" and built.ensemble == ensemble
     assert c.time_s.size == 3 and built.counts["valid_times"] == 3 and built.counts["duplicate_valid_time"] == 0
     assert built.counts["files_with_members"] == 2 and built.counts["ensemble_members_max"] == 3
-    assert [f["groups"] for f in built.files] == ["isobaric", "surface"]
+    assert [(f["groups"], f["members"], f["ensemble"]) for f in built.files] == [("isobaric", 3, ensemble),
+                                                                                ("surface", 3, ensemble)]
     assert np.array_equal(c.level_hpa, np.sort(LEVELS))
     t, sp, gust = _expected(c, shift)
     np.testing.assert_allclose(c.isobaric["t_k"], t, rtol=0, atol=0.01)  # 16-bit packing over a ~70 K range
@@ -147,6 +148,7 @@ def test_era5_one_file_with_both_groups_and_the_instantaneous_gust(tmp_path):
     paths = write_era5_day(tmp_path, numbers=(0,), gust="i10fg", split=False)
     built = build_weather_cube(paths, AREA, source="era5")
     assert built.files[0]["groups"] == "isobaric+surface" and built.counts["files_with_members"] == 0
+    assert built.files[0]["ensemble"] == "deterministic"
     t, sp, gust = _expected(built.cube, 0.0)
     np.testing.assert_allclose(built.cube.surface["gust_mps"], gust, rtol=0, atol=1e-3)
     np.testing.assert_allclose(built.cube.isobaric["t_k"], t, rtol=0, atol=0.01)
