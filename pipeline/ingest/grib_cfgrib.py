@@ -93,9 +93,14 @@ def _open(path: Path, keys: dict, index_dir: str | None):
 
 
 def _time_major(da, spatial: tuple[str, ...], ensemble: str, what: str):
-    """[valid time, *spatial] float32 array for the chosen ensemble member(s), its epoch seconds and the ensemble
-    numbers present. cfgrib's ``number`` dimension is resolved first, so members never enter the time axis;
-    its ``time``/``step`` dimensions are stacked into one valid-time axis."""
+    """[valid time, *spatial] float32 array for the chosen ensemble member(s), its epoch seconds, the ensemble
+    numbers present and the number of empty time/step slots dropped.
+
+    cfgrib's ``number`` dimension is resolved first, so members never enter the time axis; its ``time``/``step``
+    dimensions are stacked into one valid-time axis. cfgrib fills that time × step hypercube with NaN where no
+    message exists (ERA5's gust is a forecast maximum from 06 and 18 UTC runs, so a month's first or last
+    run may lack some steps): slots that are NaN for every member and grid point are such holes and are
+    dropped (and counted), not taken for missing data."""
     numbers = np.atleast_1d(da["number"].values).astype(int) if "number" in da.coords else np.array([0])
     if "number" not in da.dims:
         da = da.expand_dims("number")
@@ -106,8 +111,14 @@ def _time_major(da, spatial: tuple[str, ...], ensemble: str, what: str):
         da = da.expand_dims("_vt")
     da = da.transpose("number", "_vt", *spatial)
     vt = np.atleast_1d(da["valid_time"].values).astype("datetime64[ns]").astype("int64") / 1e9
-    arr = select_ensemble(np.asarray(da.values, dtype=np.float32), numbers, ensemble, what)
-    return arr, vt, tuple(int(n) for n in numbers)
+    raw = np.asarray(da.values, dtype=np.float32)
+    holes = 0
+    if len(extra) > 1:
+        filled = ~np.isnan(raw).reshape(raw.shape[0], raw.shape[1], -1).all(axis=(0, 2))
+        holes = int((~filled).sum())
+        raw, vt = raw[:, filled], vt[filled]
+    arr = select_ensemble(raw, numbers, ensemble, what)
+    return arr, vt, tuple(int(n) for n in numbers), holes
 
 
 def _grid_of(ds, da, path: Path):
@@ -190,7 +201,8 @@ def _extract(path, src, pl, surf_found, has_iso, has_surf, ensemble, notes, samp
             da = pl[short]
             if "isobaricInhPa" not in da.dims:
                 da = da.expand_dims("isobaricInhPa")
-            arr, t, numbers = _time_major(da, ("isobaricInhPa", *grid_dims), ensemble, f"{path}: field {short!r}")
+            arr, t, numbers, holes = _time_major(da, ("isobaricInhPa", *grid_dims), ensemble, f"{path}: field {short!r}")
+            notes["time_step_slots_without_message"] += holes
             if times is not None and not np.array_equal(t, times):
                 raise GribFileError(f"{path}: isobaric field {short!r} valid times differ from those of 't'")
             iso[name], times, members = arr, t, numbers
@@ -201,7 +213,8 @@ def _extract(path, src, pl, surf_found, has_iso, has_surf, ensemble, notes, samp
                 grid = (lat, lon)
             elif not (lat.shape == grid[0].shape and np.allclose(lat, grid[0]) and np.allclose(lon, grid[1])):
                 raise GribFileError(f"{path}: surface field {short!r} is on another grid than the isobaric fields")
-            arr, t, numbers = _time_major(ds[short], grid_dims, ensemble, f"{path}: field {short!r}")
+            arr, t, numbers, holes = _time_major(ds[short], grid_dims, ensemble, f"{path}: field {short!r}")
+            notes["time_step_slots_without_message"] += holes
             if surf_times is not None and not np.array_equal(t, surf_times):
                 raise GribFileError(f"{path}: surface field {short!r} valid times differ from the other surface field")
             surf[name], surf_times = arr, t

@@ -107,10 +107,10 @@ def test_the_real_era5_members_are_chosen_not_folded_into_time(ensemble):
     ds = _open(ERA5_REAL, {"typeOfLevel": "isobaricInhPa"}, None)
     try:
         da = ds["t"].sel(isobaricInhPa=850.0)
-        arr, valid_s, numbers = _time_major(da, ("latitude", "longitude"), ensemble, "t")
+        arr, valid_s, numbers, holes = _time_major(da, ("latitude", "longitude"), ensemble, "t")
     finally:
         ds.close()
-    assert numbers == tuple(range(10))
+    assert numbers == tuple(range(10)) and holes == 0
     assert arr.shape == (2, 61, 120)  # two valid times, not 2 × 10
     assert np.diff(valid_s).tolist() == [12 * 3600.0]
     for i, hhmm in enumerate((0, 1200)):
@@ -257,3 +257,37 @@ def test_cfgrib_skipping_a_variable_is_counted_not_printed(tmp_path, capfd):
     assert built.notes[0].startswith("with-orography.grb2: skipping variable")
     lon, lat = np.meshgrid(built.cube.lon_deg, built.cube.lat_deg)
     np.testing.assert_allclose(built.cube.surface["gust_mps"][0], analytic_gust(lon, lat, 0.0), atol=1e-4)
+
+
+def test_era5_forecast_gust_with_missing_steps_is_joined_at_its_valid_times(tmp_path):
+    """ERA5's 10fg is a maximum over the last hour of 06/18 UTC forecasts: cfgrib puts it on a time × step grid
+    whose slots without a message (here 18 UTC + 2 h) are holes, not missing data."""
+    hours = (7, 8, 19)
+    base_step = {7: (600, 1), 8: (600, 2), 19: (1800, 1)}
+    day = datetime(2016, 4, 1)
+    kw = dict(valid_times=[day.replace(hour=x) for x in hours], lats_deg=LATS, lons_deg=LONS)
+    h3, _, lev3, la3, lo3 = np.meshgrid(np.array(hours, float), [0.0], LEVELS, LATS, LONS, indexing="ij")
+    iso = {name: analytic(lo3, la3, lev3, h3, k) for name, k in OFFSETS.items()}
+    h2, _, la2, lo2 = np.meshgrid(np.array(hours, float), [0.0], LATS, LONS, indexing="ij")
+    sfc = {"sp": analytic_sp(lo2, la2, h2), "gust": analytic_gust(lo2, la2, h2)}
+    pl = write_era5_grib1(tmp_path / "pl.grib", levels_hpa=LEVELS, isobaric=iso, **kw)
+    analysis = write_era5_grib1(tmp_path / "analysis.grib", surface=sfc, **kw)
+    sfc_path = tmp_path / "sfc.grib"
+    with open(analysis, "rb") as fin, open(sfc_path, "wb") as fout:
+        while (m := ec.codes_grib_new_from_file(fin)) is not None:
+            if ec.codes_get(m, "shortName") == "10fg":
+                base, step = base_step[ec.codes_get(m, "dataTime") // 100]
+                ec.codes_set(m, "dataTime", base)
+                ec.codes_set(m, "stepType", "max")
+                ec.codes_set(m, "startStep", step - 1)
+                ec.codes_set(m, "endStep", step)
+            ec.codes_write(m, fout)
+            ec.codes_release(m)
+    analysis.unlink()
+    built = build_weather_cube([pl, sfc_path], AREA, source="era5")
+    c = built.cube
+    assert ((c.time_s - c.time_s[0]) / 3600.0).tolist() == [0.0, 1.0, 12.0]
+    assert built.counts["time_step_slots_without_message"] == 1 and built.counts["valid_times_without_surface"] == 0
+    lon, lat = np.meshgrid(c.lon_deg, c.lat_deg)
+    want = np.stack([analytic_gust(lon, lat, x) for x in hours])
+    np.testing.assert_allclose(c.surface["gust_mps"], want, rtol=0, atol=1e-3)
