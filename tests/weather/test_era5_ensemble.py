@@ -291,3 +291,13 @@ def test_era5_forecast_gust_with_missing_steps_is_joined_at_its_valid_times(tmp_
     lon, lat = np.meshgrid(c.lon_deg, c.lat_deg)
     want = np.stack([analytic_gust(lon, lat, x) for x in hours])
     np.testing.assert_allclose(c.surface["gust_mps"], want, rtol=0, atol=1e-3)
+
+
+def test_era5_parallel_decoding_gives_the_same_cube_and_counts(era5_day):
+    one = build_weather_cube(era5_day, AREA, source="era5", ensemble="member:2")
+    two = build_weather_cube(era5_day, AREA, source="era5", ensemble="member:2", workers=2)
+    for k, v in one.cube.isobaric.items():
+        assert np.array_equal(v, two.cube.isobaric[k]), k
+    for k, v in one.cube.surface.items():
+        assert np.array_equal(v, two.cube.surface[k]), k
+    assert dict(one.counts) == dict(two.counts) and one.files == two.files
