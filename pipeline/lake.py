@@ -12,7 +12,8 @@ from pathlib import Path
 RADAR_SUFFIXES = (".parquet", ".csv", ".csv.gz")
 GRIB_SUFFIXES = (".grib2", ".grb2", ".grib", ".grb", ".grib1", ".grb1")
 WEATHER_SOURCES = ("gfs", "era5")
-"""``gfs``: NOAA GFS analyses/forecasts (GRIB2); ``era5``: ECMWF ERA5 reanalysis (GRIB1 or GRIB2)."""
+"""``gfs``: NOAA GFS analyses/forecasts (GRIB2); ``era5``: ECMWF ERA5 reanalysis (GRIB1 or GRIB2); each in
+``landing/<source>/YYYY-MM``."""
 _MONTH_RE = re.compile(r"^\d{4}-(0[1-9]|1[0-2])$")
 
 

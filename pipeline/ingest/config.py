@@ -46,9 +46,6 @@ class IngestConfig:
     A local quadratic fit reproduces constant-velocity and constant-acceleration motion exactly."""
 
     # ---- weather ----
-    weather_source: str = "gfs"
-    """Where the six per-point weather features come from: ``gfs`` (NOAA GFS GRIB2, the paper's) or ``era5``
-    (ECMWF ERA5 on pressure levels, GRIB1 or GRIB2); read from ``landing/<source>/YYYY-MM``."""
     grid_margin_deg: float = 1.0
     """Margin around the union of the routes' bounding boxes kept in the GFS cube."""
     regrid_step_deg: float = 0.25
@@ -58,6 +55,12 @@ class IngestConfig:
     grib_reader: str = "cfgrib"
     """``cfgrib`` (filter_by_keys per level type) or ``eccodes``: direct decoding of regular lat/lon GRIB2 by
     integer codes, ~6× faster, identical arrays (tested), other grids still through cfgrib."""
+    weather_source: str = "gfs"
+    """``gfs`` (NCEP GRIB2 in ``landing/gfs/YYYY-MM``) or ``era5`` (ECMWF GRIB1/GRIB2 in ``landing/era5/YYYY-MM``:
+    t, r, u, v on pressure levels, sp and the 10 m gust ``10fg``/``i10fg``); both give the same six features."""
+    ensemble: str = "control"
+    """Member of ensemble GRIB files used: ``control`` (number 0), ``mean`` (average of all members) or
+    ``member:N``; deterministic files satisfy ``control`` and ``mean``."""
     metar_max_age_s: float = 3 * 3600.0
     """The destination report used for a flight is at most this old at arrival."""
 
@@ -66,6 +69,12 @@ class IngestConfig:
     """Allowed deviation of trajectory time stamps from t0 + step·Δt in the blocking check."""
     max_missing_weather_fraction: float = 0.0
     """Largest allowed fraction of non-finite weather features in enriched trajectories."""
+
+    def __post_init__(self) -> None:
+        from pipeline.ingest.grib_sources import parse_ensemble, weather_source
+
+        weather_source(self.weather_source)
+        parse_ensemble(self.ensemble)
 
     @classmethod
     def from_preset(cls, name: str, **overrides) -> IngestConfig:
