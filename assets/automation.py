@@ -1,4 +1,4 @@
-"""Retraining when a new month lands (issue 8): landing sensor, monthly schedule, automation conditions.
+"""Retraining when a new month lands: landing sensor, monthly schedule, automation conditions.
 
 The chain, with no manual step once ``dagster-daemon`` (or ``dagster dev``) runs:
 
@@ -6,7 +6,7 @@ The chain, with no manual step once ``dagster-daemon`` (or ``dagster dev``) runs
    in the landing zone (radar, GRIB2 and METAR) and launches ``ingest_job`` for that month partition.
 2. Automation conditions carry it on: the unpartitioned clustering assets re-run when any month of their
    upstream is updated (``eager`` without the "all months present" clause — most calendar months have no
-   data, dagster-notes §3.3), every cluster partition of the training assets re-trains when the clusters
+   data, so that clause would never hold), every cluster partition of the training assets re-trains when the clusters
    change (new clusters included; vanished ones are deleted by ``trajectory_clusters``), then the report.
 3. ``automation_condition_sensor`` evaluates those conditions every 30 s (``SENSOR_INTERVAL_S``).
 """

@@ -1,4 +1,4 @@
-"""The same assets and jobs, executed by ``dagster-celery`` workers over a Redis broker (issue 8, scale-out).
+"""The same assets and jobs, executed by ``dagster-celery`` workers over a Redis broker (scale-out).
 
     export CELERY_BROKER_URL=redis://127.0.0.1:6379/0 CELERY_BACKEND_URL=redis://127.0.0.1:6379/1
     dagster-celery worker start -A dagster_celery.app -y assets/run_config/celery_worker.yaml -q dagster   # CPU

@@ -1,21 +1,19 @@
 """Assets of the ingest stage (paper §5.1 data preparation; docs/architecture.md tables).
 
 Monthly partitions with a single-run backfill policy: each asset loops over ``context.partition_keys``,
-writes its own per-month files through the ``DataLake`` and returns ``MaterializeResult`` (dagster-notes
-§2.1). Bodies load inputs, call one ``pipeline.ingest`` function, write, and attach metadata.
+writes its own per-month files through ``pipeline.warehouse`` and returns ``MaterializeResult`` (with no
+outputs to hand on, Dagster's IO managers would only get in the way). Bodies load inputs, call one ``pipeline.ingest`` function, write, and attach metadata.
 """
 
 
-import base64
 from collections import Counter
 
 import dagster as dg
 
 from assets.landing import landing_inventory
+from assets.metadata import png_md, reasons_table
 from assets.partitions import MONTHS
-from pipeline.config import load_routes
 from pipeline.ingest.clean import clean_flights
-from pipeline.ingest.config import IngestConfig
 from pipeline.ingest.enrich import enrich_trajectories
 from pipeline.ingest.flights import select_route_flights
 from pipeline.ingest.grib import build_weather_cube, routes_area
@@ -25,6 +23,7 @@ from pipeline.ingest.quality import check_enriched, check_trajectories
 from pipeline.ingest.radar import read_radar_files
 from pipeline.ingest.resample import resample_flights
 from pipeline.lake import month_of_partition_key
+from pipeline.landing import MissingSourceError, require_sources
 from pipeline.warehouse import (
     ENRICHED_FLIGHTS,
     ENRICHED_TRAJECTORIES,
@@ -41,8 +40,6 @@ TRAJECTORY_GATE = "canonical_schema_and_exact_dt"
 ENRICHED_GATE = "no_missing_weather_features"
 
 
-def _cfg(settings: SettingsResource) -> IngestConfig:
-    return IngestConfig.from_preset(settings.checked_preset())
 
 
 def _months(context: dg.AssetExecutionContext) -> list[str]:
@@ -53,14 +50,6 @@ def _months(context: dg.AssetExecutionContext) -> list[str]:
 
 
 
-def _reasons(counts: Counter, unit: str) -> dg.MetadataValue:
-    rows = sorted(((k, int(v)) for k, v in counts.items() if v), key=lambda kv: -kv[1])
-    return dg.MetadataValue.table(
-        records=[dg.TableRecord({"reason": k, unit: v}) for k, v in rows],
-        schema=dg.TableSchema(columns=[dg.TableColumn("reason", "string"), dg.TableColumn(unit, "int")]),
-    )
-
-
 @dg.asset(
     partitions_def=MONTHS, group_name=GROUP, backfill_policy=SINGLE_RUN, code_version="1", deps=[landing_inventory],
     description="The month's radar files (OpenSky state vectors or traffic layout; Parquet/CSV) in one canonical "
@@ -68,7 +57,7 @@ def _reasons(counts: Counter, unit: str) -> dg.MetadataValue:
 )
 def surveillance_points(context: dg.AssetExecutionContext, lake: DataLakeResource,
                         settings: SettingsResource) -> dg.MaterializeResult:
-    dl, cfg = lake.lake(), _cfg(settings)
+    dl, cfg = lake.lake(), settings.ingest_config()
     wh = Warehouse(dl)
     rows_in, rows_out, reasons, files = 0, 0, Counter(), []
     for month in _months(context):
@@ -79,7 +68,7 @@ def surveillance_points(context: dg.AssetExecutionContext, lake: DataLakeResourc
         files += [{"month": month, **f} for f in read.files]
         context.log.info(f"{month}: {read.rows_in} rows in, {len(read.points)} kept, rejected {dict(read.rejections)}")
     return dg.MaterializeResult(metadata={
-        "rows_in": rows_in, "rows_out": rows_out, "rejections": _reasons(reasons, "rows"),
+        "rows_in": rows_in, "rows_out": rows_out, "rejections": reasons_table(reasons, "rows"),
         "files": dg.MetadataValue.json(files)})
 
 
@@ -91,9 +80,9 @@ def surveillance_points(context: dg.AssetExecutionContext, lake: DataLakeResourc
     "(YYYY-MM.points.parquet).",
 )
 def flights(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource) -> dg.MaterializeResult:
-    dl, cfg = lake.lake(), _cfg(settings)
+    dl, cfg = lake.lake(), settings.ingest_config()
     wh = Warehouse(dl)
-    routes = load_routes(dl.routes_path)
+    routes = lake.routes()
     n_in, n_kept, reasons, per_route = 0, 0, Counter(), Counter()
     for month in _months(context):
         sel = select_route_flights(wh.read_month(SURVEILLANCE_POINTS, month), routes, cfg)
@@ -103,7 +92,7 @@ def flights(context: dg.AssetExecutionContext, lake: DataLakeResource, settings:
         reasons.update(sel.rejections)
         per_route.update(kept["route"].tolist())
     return dg.MaterializeResult(metadata={
-        "flights_in": n_in, "flights_kept": n_kept, "rejections": _reasons(reasons, "flights"),
+        "flights_in": n_in, "flights_kept": n_kept, "rejections": reasons_table(reasons, "flights"),
         "kept_per_route": dg.MetadataValue.json(dict(per_route))})
 
 
@@ -115,9 +104,9 @@ def flights(context: dg.AssetExecutionContext, lake: DataLakeResource, settings:
     "exact Δt grid assuming constant velocity between points (paper §5.1). alt_m is barometric altitude.",
 )
 def trajectories(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource):
-    dl, cfg = lake.lake(), _cfg(settings)
+    dl, cfg = lake.lake(), settings.ingest_config()
     wh = Warehouse(dl)
-    routes = load_routes(dl.routes_path)
+    routes = lake.routes()
     dt_by_route = {r.name: r.dt_s for r in routes}
     pts_in, rows_out, reasons, gate, last = 0, 0, Counter(), {}, None
     for month in _months(context):
@@ -129,11 +118,11 @@ def trajectories(context: dg.AssetExecutionContext, lake: DataLakeResource, sett
         reasons.update(r)
         gate[month] = check_trajectories(traj, dt_by_route, cfg.dt_tolerance_s)
         last = (month, traj)
-    png = base64.b64encode(trajectories_map_png(last[1], routes, f"trajectories {last[0]}")).decode()
+    png = trajectories_map_png(last[1], routes, f"trajectories {last[0]}")
     yield dg.MaterializeResult(metadata={
         "points_in": pts_in, "rows_out": rows_out, "flights": int(sum(g[1].get("flights", 0) for g in gate.values())),
-        "points_removed": _reasons(reasons, "points"),
-        "map": dg.MetadataValue.md(f"![trajectories {last[0]}](data:image/png;base64,{png})")})
+        "points_removed": reasons_table(reasons, "points"),
+        "map": png_md(png, f"trajectories {last[0]}")})
     yield dg.AssetCheckResult(check_name=TRAJECTORY_GATE, passed=all(g[0] for g in gate.values()),
                               metadata={"months": dg.MetadataValue.json({m: g[1] for m, g in gate.items()})})
 
@@ -148,7 +137,11 @@ def metar_observations(context: dg.AssetExecutionContext, lake: DataLakeResource
     wh = Warehouse(dl)
     rows_in, counts, bad, stations = 0, Counter(), [], Counter()
     for month in _months(context):
+        require_sources(dl, month, ("metar",))
         parsed = read_month_metar(dl.metar_files(), month)
+        if parsed.observations.empty:
+            raise MissingSourceError(f"landing month {month}: the METAR archives under {dl.metar_dir} have no report "
+                                     f"valid in {month} ({parsed.rows_in} rows read)")
         wh.write_month(METAR_OBSERVATIONS, month, parsed.observations)
         rows_in += parsed.rows_in
         counts.update(parsed.counts)
@@ -156,7 +149,7 @@ def metar_observations(context: dg.AssetExecutionContext, lake: DataLakeResource
         stations.update(parsed.observations["station"].tolist())
     return dg.MaterializeResult(metadata={
         "reports_in": rows_in, "reports_out": int(counts["strict"] + counts["lenient"]),
-        "parse_modes": _reasons(counts, "reports"), "reports_per_station": dg.MetadataValue.json(dict(stations)),
+        "parse_modes": reasons_table(counts, "reports"), "reports_per_station": dg.MetadataValue.json(dict(stations)),
         "unparseable": dg.MetadataValue.json(bad[:200])})
 
 
@@ -168,23 +161,27 @@ class GfsFieldsConfig(dg.Config):
 
 
 @dg.asset(
-    partitions_def=MONTHS, group_name=GROUP, backfill_policy=SINGLE_RUN, code_version="1", deps=[landing_inventory],
-    description="The month's GFS GRIB2 files (cfgrib per level type, no index files) cut to the routes' area and "
-    "stacked into a WeatherCube: t, r, u, v on pressure levels and sp, gust on the surface (paper §5.1).",
+    partitions_def=MONTHS, group_name=GROUP, backfill_policy=SINGLE_RUN, code_version="2", deps=[landing_inventory],
+    description="The month's weather GRIB files — GFS GRIB2 (the paper's NOAA source) or ERA5 GRIB1/GRIB2, the "
+    "ingest setting weather_source — cut to the routes' area and stacked into a WeatherCube: t, r, u, v on "
+    "pressure levels and sp, gust on the surface (paper §5.1); ensemble files by the 'ensemble' setting.",
 )
 def gfs_fields(context: dg.AssetExecutionContext, config: GfsFieldsConfig, lake: DataLakeResource,
                settings: SettingsResource) -> dg.MaterializeResult:
-    dl, cfg = lake.lake(), _cfg(settings)
-    wh = Warehouse(dl)
+    dl, cfg = lake.lake(), settings.ingest_config()
+    wh, src = Warehouse(dl), cfg.weather_source
     reader = config.grib_reader or cfg.grib_reader
-    area = routes_area([r.bbox for r in load_routes(dl.routes_path)])
+    area = routes_area([r.bbox for r in lake.routes()])
     summary = {}
     for month in _months(context):
-        built = build_weather_cube(dl.gfs_files(month), area, cfg.regrid_step_deg, where=str(dl.gfs_dir(month)),
-                                   margin_deg=cfg.grid_margin_deg, workers=cfg.grib_workers, reader=reader)
+        require_sources(dl, month, ("weather",), src)
+        built = build_weather_cube(dl.weather_files(month, src), area, cfg.regrid_step_deg,
+                                   where=str(dl.weather_dir(month, src)), margin_deg=cfg.grid_margin_deg,
+                                   workers=cfg.grib_workers, reader=reader, source=src, ensemble=cfg.ensemble)
         wh.write_weather_cube(month, built.cube)
         c = built.cube
-        summary[month] = {"files": len(built.files), "reader": reader, **dict(built.counts),
+        summary[month] = {"files": len(built.files), "reader": reader, "source": built.source,
+                          "ensemble": built.ensemble, "grib_notes": built.notes[:5], **dict(built.counts),
                           "shape_t_level_lat_lon": [c.time_s.size, c.level_hpa.size, c.lat_deg.size, c.lon_deg.size]}
     return dg.MaterializeResult(metadata={
         "months": dg.MetadataValue.json(summary), "area": dg.MetadataValue.json(area.__dict__)})
@@ -203,9 +200,9 @@ def gfs_fields(context: dg.AssetExecutionContext, config: GfsFieldsConfig, lake:
     "five destination METAR features at arrival (paper §5.1). Also writes enriched_flights (one row per flight).",
 )
 def enriched_trajectories(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource):
-    dl, cfg = lake.lake(), _cfg(settings)
+    dl, cfg = lake.lake(), settings.ingest_config()
     wh = Warehouse(dl)
-    routes = load_routes(dl.routes_path)
+    routes = lake.routes()
     rows, n_flights, gate = 0, 0, {}
     for month in _months(context):
         traj = wh.read_month(TRAJECTORIES, month)

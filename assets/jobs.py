@@ -1,4 +1,4 @@
-"""Jobs, one per partitions definition (a Dagster asset job can hold only one; dagster-notes §1.5).
+"""Jobs, one per partitions definition (a Dagster asset job can hold only one).
 
 Stage order for a headless run (``python -m assets.run_pipeline``): ingest_job (monthly range) →
 clustering_job → cluster_training_job (one run per cluster key) → one_policy_job → evaluation_job.

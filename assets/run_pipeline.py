@@ -1,26 +1,43 @@
 """Run the whole pipeline headless, stage by stage, with ``dagster job execute`` against one DAGSTER_HOME.
 
-    python -m assets.run_pipeline [--data-root DATA] [--preset paper|quick|ci]
+    python -m assets.run_pipeline [--data-root DATA] [--preset paper|quick|ci] [--stages ingest,clustering]
 
-Order (one partitions definition per job, dagster-notes §1.5/§2.3): ``ingest_job`` over the landing months
-as one single-run range → ``clustering_job`` (registers the cluster partitions) → ``cluster_training_job``
-once per cluster key → ``one_policy_job`` → ``evaluation_job``. When the landing zone is empty the default
-synthetic world is generated first (``python -m pipeline.synth``; the tiny world for ``--preset ci``).
-Every run is recorded in the persistent instance, so ``dagster dev`` shows them afterwards.
+Order (one partitions definition per job): ``ingest_job`` over the landing months as one single-run range →
+``clustering_job`` (registers the cluster partitions) → ``cluster_training_job`` once per cluster key →
+``one_policy_job`` → ``evaluation_job``. When the landing zone is empty the default synthetic world is
+generated first (``python -m pipeline.synth``; the tiny world for ``--preset ci``).
+
+Radar only (no weather GRIB or no METAR for a month): ``--stages ingest,clustering`` runs the weather-free
+jobs (``tracks_job``: cleaning and 5 s resampling; ``track_clustering_job``: split, nDTW and clusters); the
+stages that need weather stop before they start, naming the source missing for each month.
+
+The terminal gets one line per stage (elapsed time and the key counts) and each warning once; Dagster's full
+log goes to ``DAGSTER_HOME/logs/run_pipeline-<time>.log``, whose path is printed. Every run is recorded in the
+persistent instance, so ``dagster dev`` shows them afterwards.
 """
+
+from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
+import re
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
-from pipeline.lake import DataLake, partition_key_of_month
+from pipeline.lake import WEATHER_SOURCES, DataLake, partition_key_of_month
+from pipeline.presets import PRESET_NAMES
 
 DEFINITIONS_MODULE = "assets.definitions"
 STAGES = ("ingest", "clustering", "cluster_training", "one_policy", "evaluation")
+WEATHER_FREE_STAGES = ("ingest", "clustering")
+_DAGSTER_LINE = re.compile(r" - (WARNING|ERROR|CRITICAL) - ")
+_NOISE = ("BetaWarning", "PreviewWarning", "SupersessionWarning", "ExperimentalWarning", "return fn(",
+          "spec = AssetCheckSpec(", "dagster._check.CheckError")
 
 
 def ensure_dagster_home(path: Path) -> Path:
@@ -35,50 +52,141 @@ def ensure_dagster_home(path: Path) -> Path:
     return path
 
 
-def generate_default_world(data_root: Path, preset: str) -> None:
+@dataclass
+class Console:
+    """One line per stage on the terminal; everything Dagster prints goes to ``log_path``."""
+
+    log_path: Path
+    seen: set
+
+    def say(self, text: str) -> None:
+        print(f"[run_pipeline] {text}", flush=True)
+        with open(self.log_path, "a") as fh:
+            fh.write(f"[run_pipeline] {text}\n")
+
+    def warn_once(self, line: str) -> None:
+        msg = line.split(" - ", 5)[-1].strip() if " - " in line else line.strip()
+        if msg and msg not in self.seen:
+            self.seen.add(msg)
+            print(f"[run_pipeline]   warning: {msg[:300]}", flush=True)
+
+
+def generate_default_world(data_root: Path, preset: str, console: Console) -> None:
     cmd = [sys.executable, "-m", "pipeline.synth", "--out", str(data_root)]
     if preset == "ci":
         cmd.append("--tiny")
-    print(f"[run_pipeline] landing zone empty: generating the synthetic world: {' '.join(cmd)}", flush=True)
-    subprocess.run(cmd, check=True)
+    console.say(f"landing zone empty: generating the synthetic world ({' '.join(cmd[1:])})")
+    with open(console.log_path, "a") as fh:
+        subprocess.run(cmd, check=True, stdout=fh, stderr=subprocess.STDOUT)
 
 
-def dagster_job(job: str, env: dict, tags: dict | None = None) -> None:
+def dagster_job(job: str, env: dict, console: Console, tags: dict | None = None, label: str = "") -> float:
+    """Run one job; its output goes to the log, its warnings (once each) and one summary line to the terminal."""
     cmd = ["dagster", "job", "execute", "-m", DEFINITIONS_MODULE, "-j", job]  # in-process executor (definitions)
     if tags:
         cmd += ["--tags", json.dumps(tags)]
     t0 = time.monotonic()
-    print(f"[run_pipeline] {' '.join(cmd)}", flush=True)
     bin_dir = Path(sys.executable).parent
     env = {**env, "PATH": f"{bin_dir}{os.pathsep}{env.get('PATH', '')}"}
-    proc = subprocess.run(cmd, env=env)
-    if proc.returncode != 0:
-        raise SystemExit(f"[run_pipeline] {job} failed (exit {proc.returncode}); see the log above")
-    print(f"[run_pipeline] {job} done in {time.monotonic() - t0:.1f} s", flush=True)
+    tail: list[str] = []
+    with open(console.log_path, "a") as log:
+        log.write(f"\n$ {' '.join(cmd)}\n")
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        for line in proc.stdout:
+            log.write(line)
+            tail = (tail + [line.rstrip()])[-40:]
+            if _DAGSTER_LINE.search(line) and not any(n in line for n in _NOISE):
+                console.warn_once(line)
+        rc = proc.wait()
+    seconds = time.monotonic() - t0
+    if rc != 0:
+        print("\n".join(tail[-25:]), file=sys.stderr)
+        raise SystemExit(f"[run_pipeline] {job} failed (exit {rc}) after {seconds:.0f} s; full log: {console.log_path}")
+    console.say(f"{job} done in {seconds:.1f} s{label}")
+    return seconds
+
+
+def _instance(dagster_home: Path):
+    import dagster as dg
+
+    return dg.DagsterInstance.from_config(str(dagster_home))
 
 
 def cluster_keys(dagster_home: Path) -> list[str]:
-    import dagster as dg
-
     from assets.partitions import CLUSTERS
 
-    os.environ["DAGSTER_HOME"] = str(dagster_home)
-    with dg.DagsterInstance.get() as instance:
+    with _instance(dagster_home) as instance:
         return list(instance.get_dynamic_partitions(CLUSTERS.name))
 
 
-def defined_jobs(env: dict) -> set[str]:
-    code = "import assets.definitions as d; print(' '.join(j.name for j in d.defs.get_repository_def().get_all_jobs()))"
-    out = subprocess.run([sys.executable, "-W", "ignore", "-c", code], env=env, capture_output=True, text=True, check=True)
-    return set(out.stdout.split())
+def latest_metadata(dagster_home: Path, asset: str) -> dict:
+    """The latest materialisation's metadata of ``asset`` as plain values ({} if none)."""
+    import dagster as dg
+
+    with _instance(dagster_home) as instance:
+        event = instance.get_latest_materialization_event(dg.AssetKey(asset))
+    if event is None or event.asset_materialization is None:
+        return {}
+    return {k: getattr(v, "value", v) for k, v in event.asset_materialization.metadata.items()}
+
+
+def _counts(dagster_home: Path, job: str) -> str:
+    """The key counts of a finished stage, for its summary line."""
+    md = {a: latest_metadata(dagster_home, a) for a in {
+        "ingest_job": ("flights", "trajectories"), "tracks_job": ("flights", "trajectories"),
+        "clustering_job": ("trajectory_clusters", "cluster_classifier"),
+        "track_clustering_job": ("trajectory_clusters",),
+        "one_policy_job": ("one_policy",), "evaluation_job": ("predictions",)}.get(job, ())}
+    parts = []
+    if "flights" in md:
+        parts.append(f"{md['flights'].get('flights_kept', '?')} of {md['flights'].get('flights_in', '?')} flights kept")
+    if "trajectories" in md:
+        parts.append(f"{md['trajectories'].get('rows_out', '?')} trajectory points")
+    if "trajectory_clusters" in md:
+        names = md["trajectory_clusters"].get("cluster_names") or {}
+        sizes = md["trajectory_clusters"].get("cluster_sizes") or {}
+        parts.append("clusters " + ", ".join(f"{k} ({sizes.get(k, '?')}{': ' + names[k] if k in names else ''})"
+                                             for k in sizes))
+    if "cluster_classifier" in md and "accuracy_mean" in md["cluster_classifier"]:
+        parts.append(f"classifier accuracy {md['cluster_classifier']['accuracy_mean']:.3f}")
+    reached = md.get("one_policy", {}).get("reached_fraction")
+    if isinstance(reached, float) and math.isfinite(reached):
+        parts.append(f"{reached:.0%} of the last iteration's finished training episodes reached the destination")
+    if "predictions" in md and "rows" in md["predictions"]:
+        parts.append(f"{md['predictions']['rows']} predicted points")
+    return (" — " + "; ".join(parts)) if parts else ""
+
+
+def plan_months(lake: DataLake, stages: list[str], weather_source: str) -> tuple[list[str], bool, list[str]]:
+    """(months to ingest, weather-free?, notes). Raises SystemExit naming what is missing where."""
+    months = lake.landing_months()
+    no_radar = [m for m in months if not lake.radar_files(m)]
+    months = [m for m in months if m not in no_radar]
+    notes = [f"{m}: no radar files in {lake.radar_dir(m)}; month skipped" for m in no_radar]
+    if not months:
+        raise SystemExit(f"[run_pipeline] no month with radar files under {lake.landing / 'radar'}")
+    gaps = {m: lake.missing_sources(m, weather_source) for m in months}
+    gaps = {m: g for m, g in gaps.items() if g}
+    if not gaps:
+        return months, False, notes
+    from pipeline.landing import inventory_month
+
+    why = "; ".join(f"{m}: {inventory_month(lake, m, weather_source).describe_missing(lake)}" for m in gaps)
+    needy = [s for s in stages if s not in WEATHER_FREE_STAGES]
+    if needy:
+        raise SystemExit(f"[run_pipeline] stages {needy} need weather and METAR: {why}. "
+                         f"Run --stages {','.join(WEATHER_FREE_STAGES)} for the weather-free path.")
+    return months, True, notes + [f"weather-free run (no weather features, no cluster classifier): {why}"]
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data-root", default=os.environ.get("DATA_ROOT", "data"), help="DATA_ROOT (default ./data)")
-    ap.add_argument("--preset", default=os.environ.get("PRESET", "paper"), choices=["paper", "quick", "ci"])
+    ap.add_argument("--preset", default=os.environ.get("PRESET", "paper"), choices=PRESET_NAMES)
     ap.add_argument("--dagster-home", default=os.environ.get("DAGSTER_HOME", ".dagster_home"),
                     help="persistent Dagster instance folder (default ./.dagster_home)")
+    ap.add_argument("--weather-source", default=os.environ.get("WEATHER_SOURCE") or "gfs", choices=WEATHER_SOURCES,
+                    help="where the weather features come from: landing/gfs (default) or landing/era5")
     ap.add_argument("--stages", default=",".join(STAGES),
                     help=f"comma-separated subset of {','.join(STAGES)} (default: all, in order)")
     args = ap.parse_args(argv)
@@ -89,38 +197,49 @@ def main(argv: list[str] | None = None) -> int:
 
     data_root = Path(args.data_root).expanduser().resolve()
     dagster_home = ensure_dagster_home(Path(args.dagster_home).expanduser().resolve())
+    (dagster_home / "logs").mkdir(exist_ok=True)
+    console = Console(dagster_home / "logs" / f"run_pipeline-{time.strftime('%Y%m%dT%H%M%S')}.log", set())
+    console.say(f"full Dagster log: {console.log_path}")
     data_root.mkdir(parents=True, exist_ok=True)
     lake = DataLake(data_root)
     if lake.landing_is_empty():
-        generate_default_world(data_root, args.preset)
-    months = [m for m in lake.landing_months() if lake.is_month_complete(m)]
-    if not months:
-        raise SystemExit(f"[run_pipeline] no complete month (radar + GRIB2 + METAR) under {lake.landing}")
-    env = {**os.environ, "DATA_ROOT": str(data_root), "PRESET": args.preset, "DAGSTER_HOME": str(dagster_home)}
-    jobs = defined_jobs(env)
+        generate_default_world(data_root, args.preset, console)
+    months, weather_free, notes = plan_months(lake, stages, args.weather_source)
+    for note in notes:
+        console.say(note)
+    env = {**os.environ, "DATA_ROOT": str(data_root), "PRESET": args.preset, "DAGSTER_HOME": str(dagster_home),
+           "WEATHER_SOURCE": args.weather_source}
     t0 = time.monotonic()
+    month_range = {"dagster/asset_partition_range_start": partition_key_of_month(months[0]),
+                   "dagster/asset_partition_range_end": partition_key_of_month(months[-1])}
 
-    jobs = {j for j in jobs if j.removesuffix("_job") in stages}
-    if "ingest_job" in jobs:
-        dagster_job("ingest_job", env, {
-            "dagster/asset_partition_range_start": partition_key_of_month(months[0]),
-            "dagster/asset_partition_range_end": partition_key_of_month(months[-1]),
-        })
-    if "clustering_job" in jobs:
-        dagster_job("clustering_job", env)
-    if "cluster_training_job" in jobs:
-        for key in cluster_keys(dagster_home):
-            dagster_job("cluster_training_job", env, {"dagster/partition": key})
-    for job in ("one_policy_job", "evaluation_job"):
-        if job in jobs:
-            dagster_job(job, env)
+    if "ingest" in stages:
+        job = "tracks_job" if weather_free else "ingest_job"
+        dagster_job(job, env, console, month_range, label=f" ({months[0]}…{months[-1]})" if len(months) > 1 else
+                    f" ({months[0]})")
+        console.say(f"  {_counts(dagster_home, job).removeprefix(' — ')}")
+    if "clustering" in stages:
+        job = "track_clustering_job" if weather_free else "clustering_job"
+        dagster_job(job, env, console)
+        console.say(f"  {_counts(dagster_home, job).removeprefix(' — ')}")
+    if "cluster_training" in stages:
+        keys = cluster_keys(dagster_home)
+        for i, key in enumerate(keys, start=1):
+            dagster_job("cluster_training_job", env, console, {"dagster/partition": key}, label=f" ({key}, {i}/{len(keys)})")
+    for stage in ("one_policy", "evaluation"):
+        if stage in stages:
+            dagster_job(f"{stage}_job", env, console)
+            counts = _counts(dagster_home, f"{stage}_job")
+            if counts:
+                console.say(f"  {counts.removeprefix(' — ')}")
 
-    print(f"[run_pipeline] pipeline finished in {time.monotonic() - t0:.0f} s (preset {args.preset})")
-    print(f"[run_pipeline] outputs:   {lake.warehouse}")
+    console.say(f"pipeline finished in {time.monotonic() - t0:.0f} s (preset {args.preset})")
+    console.say(f"outputs:   {lake.warehouse}")
     reports = sorted(lake.report_dir().glob("**/*.html")) if lake.report_dir().is_dir() else []
     for r in reports:
-        print(f"[run_pipeline] report:    {r}")
-    print(f"[run_pipeline] instance:  {dagster_home}  (open the UI: DAGSTER_HOME={dagster_home} dagster dev)")
+        console.say(f"report:    {r}")
+    console.say(f"instance:  {dagster_home}  (open the UI: DAGSTER_HOME={dagster_home} dagster dev)")
+    console.say(f"full log:  {console.log_path}")
     return 0
 
 

@@ -1,4 +1,4 @@
-"""Time the evaluation (issue 7): all settings, 50 test flights × 4 M × 20 runs, on the GAIL toy world or
+"""Time the evaluation: all settings, 50 test flights × 4 M × 20 runs, on the GAIL toy world or
 (``--lake DATA_ROOT``) on a trained warehouse, e.g. the paper-scale synthetic month. Scoring runs in
 ``--scoring-workers`` processes behind the rollouts (``EvaluationConfig.scoring_workers``).
 

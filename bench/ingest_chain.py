@@ -1,5 +1,5 @@
 """Benchmark of the ingest chain on the paper-scale synthetic month (April 2016: 528 LEBL→LEMD flights plus
-the other traffic), issue 4.
+the other traffic).
 
 Prints: raw points/s for read + split + clean + resample, weather look-ups/s for enrichment, the wall time of
 the six ingest assets run through Dagster (per asset and total) and the process's peak memory, each with a

@@ -16,12 +16,11 @@ from pipeline.airports import Airport, UnknownAirportError, airport
 PAPER_BBOX = dict(lon_min=-3.7038, lon_max=2.9504, lat_min=39.9864, lat_max=41.4)
 
 REGION_MARGIN_DEG = 0.25
-"""Margin (degrees) around the route's box of the region in which training episodes and prediction runs go on
-(``GailConfig.box_margin_deg``, ``EvaluationConfig.box_margin_deg``, ``pipeline.predict``). Real northbound
-LEBL departures cross the paper's 41.4 N edge (SLL is at 41.52 N, aviation-facts finding 3; 20 of the
-synthetic paper month's 498 flights do, up to 41.49 N): with no margin, the expert's own states there end an
-episode with the box-exit penalty in training, and a prediction run pushed across it by the policy noise ends
-30 points into a 670-point flight. 0 gives the paper's box."""
+"""Default margin (degrees) around the route's box of the region in which training episodes go on
+(``GailConfig.box_margin_deg``); each policy records its own, and the evaluation and ``pipeline.predict`` roll
+it out in that region (``pipeline.predict.policies``). Real northbound LEBL departures cross the paper's
+41.4 N edge (the SID fix SLL lies at 41.52 N): with no margin, the expert's own states there end an episode
+with the box-exit penalty. 0 gives the paper's box; docs/decisions.md records the measured effect."""
 
 
 class ConfigError(ValueError):

@@ -34,13 +34,13 @@ class MonthInventory:
     def complete(self) -> bool:
         return not self.missing()
 
-    def describe_missing(self, lake: DataLake) -> str:
-        """Which source is missing, where it was looked for."""
+    def describe_missing(self, lake: DataLake, sources: tuple[str, ...] = SOURCES) -> str:
+        """Which of ``sources`` is missing, and where it was looked for."""
         where = {"radar": f"{lake.radar_dir(self.month)}/*.parquet|*.csv|*.csv.gz",
                  "weather": f"{lake.weather_dir(self.month, self.weather_source)}/*.grib2|*.grb2|*.grib|*.grb "
                             f"(weather source {self.weather_source!r})",
                  "metar": f"{lake.metar_dir}/*.csv"}
-        return "; ".join(f"no {s} files ({where[s]})" for s in self.missing())
+        return "; ".join(f"no {s} files ({where[s]})" for s in self.missing() if s in sources)
 
     def summary(self) -> dict[str, int]:
         out: dict[str, int] = {}
@@ -73,3 +73,24 @@ def inventory_month(lake: DataLake, month: str, weather_source: str = "gfs") -> 
                          "sha256_16": _digest(p)})
     files = pd.DataFrame(rows, columns=["kind", "name", "size_bytes", "sha256_16"])
     return MonthInventory(month=month, files=files, weather_source=weather_source)
+
+
+class MissingSourceError(FileNotFoundError):
+    """A stage needs a landing source the month does not have; the message names the source, month and folder."""
+
+
+def require_sources(lake: DataLake, month: str, sources: tuple[str, ...], weather_source: str = "gfs") -> None:
+    """Raise :class:`MissingSourceError` unless the month has every one of ``sources`` (``SOURCES`` names)."""
+    inv = MonthInventory(month, _listing(lake, month, weather_source), weather_source)
+    if any(not inv.present()[s] for s in sources):
+        raise MissingSourceError(f"landing month {month}: {inv.describe_missing(lake, sources)}")
+
+
+def _listing(lake: DataLake, month: str, weather_source: str) -> pd.DataFrame:
+    """Which files are there (no digests: this is a presence check)."""
+    rows = [{"kind": kind, "name": str(p.relative_to(lake.landing)), "size_bytes": 0, "sha256_16": ""}
+            for kind, paths in (("radar", lake.radar_files(month)),
+                                (weather_source, lake.weather_files(month, weather_source)),
+                                ("metar", lake.metar_files()))
+            for p in paths]
+    return pd.DataFrame(rows, columns=["kind", "name", "size_bytes", "sha256_16"])

@@ -69,9 +69,7 @@ class EvaluationConfig:
     scoring_workers: int = 2
     """Worker processes that score a setting's runs (DTW matching, geodesy; each takes a chunk of the runs)
     while the next setting rolls out (0 = score in this process, one setting after the other). Results are the
-    same either way. bench/evaluation.py --lake on the paper month, all 10 settings, 2-core machine: 0 → 100 s,
-    1 → 70–73 s, 2 → 62–70 s before the true-cluster runs were shared and finished runs dropped from the
-    batch; 2 → 43–51 s with both."""
+    same either way; ``bench/evaluation.py --scoring-workers`` measures the gain."""
     n_sample_maps: int = 4
     """Test flights drawn in the report's predicted-vs-actual maps."""
     seed: int = 0

@@ -1,46 +1,22 @@
-"""One frozen configuration for BC + GAIL (paper §4.3, §5.1) and its named presets.
+"""One frozen configuration for BC + GAIL (paper §4.3, §5.1) and its named presets (``pipeline.presets``).
 
 Defaults are the paper's values where it gives them (networks 2×100 tanh, log std 0.9, BC 100 epochs with
 10-fold CV, 1500 iterations × 50,000 state-action pairs, 1000-point episodes) and Ho & Ermon's reference
-implementation where it does not (γ = 0.995, λ = 0.97, CG 10 iterations, damping 0.1, max KL 0.01, a 10 %
-subsample for Fisher-vector products, backtracking 0.5 × 10); see ``docs`` in ``../shared/docs/gail-notes.md``.
+implementation where it does not (γ = 0.995, λ = 0.97, CG 10 iterations, damping 0.1, a 10 % subsample for
+Fisher-vector products, backtracking 0.5 × 10). Where this configuration departs from the paper, the field's
+docstring says so and docs/decisions.md gives the reason and its measured effect:
 
-Discriminator epochs: the paper trains D for "100 epochs" over each 50,000-sample batch (§5.1). On this
-problem that alone is ~100× the cost of everything else in an iteration and is the classic recipe for an
-over-strong discriminator (notes §2.2: imitation #71, legged_lab #31, medipixel #315). Ho & Ermon's own code
-takes one Adam step per iteration. The ``paper`` preset therefore keeps the paper's batch, networks and
-iteration count but uses ``d_epochs=1`` over ``d_samples_per_epoch`` = 20,000 policy + 20,000 expert pairs in
-minibatches of 4,000 (5 Adam steps per iteration, 7,500 over a run): the discriminator sees every part of the
-state space each iteration without out-running the policy. Set ``d_epochs=100, d_samples_per_epoch=0`` for the
-literal reading (0 = the whole batch).
-
-Expert action noise: the demonstrations are (nearly) deterministic in the state, while the policy is a Gaussian
-with a *fixed* std. Without care D separates the two by the policy's noise alone, its accuracy climbs to 1
-whatever the policy's mean does, and the reward saturates (observed on the test world). With
-``d_expert_action_noise`` D sees expert actions plus the same N(0, σ²) (normalised units) the policy adds, so
-both sides carry identical noise, the pair distributions coincide exactly when the policy's mean equals the
-expert's action, and D's accuracy can return to chance (instance noise, matched to the policy).
-
-Long runs (the drift of a plain GAIL after ~50–80 iterations; measured with ``bench/gail_learning_curve.py``
-on the paper-scale synthetic lake). Three causes, three remedies:
-
-* **The trust region is wide at the paper's σ.** With a fixed std σ the KL is Σ Δμ² / 2σ², so a bound δ lets
-  the mean action move by up to σ·√(2δ) (RMS over states). Ho & Ermon's δ = 0.01 was set for learned stds
-  well below 1; at the paper's log std 0.9 (σ = 2.46 expert standard deviations) it allows 0.35 expert
-  standard deviations *per iteration*, and TRPO takes that full step every iteration whatever the
-  signal-to-noise of the advantages. ``max_kl = 0.001`` bounds it at 0.11.
-* **The critic's scale was fixed from the first batch**, whose episodes have barely started; the box-exit
-  values arrive later and are ~100× larger, so the critic fitted targets hundreds of its standard deviations
-  away and its advantages were noise. Now the scale follows the returns with the values preserved
-  (Pop-Art; ``vf_retarget``).
-* **Nothing anchors the policy to the demonstrations once BC is done.** When D's reward is nearly flat the
-  TRPO step follows noise, and 1500 such steps random-walk away from the expert. ``bc_anchor_weight`` adds
-  the expert log-likelihood to the TRPO surrogate (DAPG, Rajeswaran et al. 2018; GAIL+BC, Jena et al. 2020):
-  zero gradient at the BC optimum, a restoring force when the policy leaves the expert's actions on the
-  expert's states, while the adversarial term still corrects the states BC never saw (compounding error).
-  On cluster c0 of the lake (``quick``, 150 iterations, stochastic rollouts at M = 0 and 0.5): plain GAIL
-  went from BC's 23 km 3-D RMSE to 38 km after 25 iterations and 50–210 km later; with the three remedies it
-  fell steadily to 15 km.
+* **Discriminator updates** (``d_epochs``, ``d_samples_per_epoch``): one pass over 20,000 + 20,000 pairs in
+  minibatches of 4,000 per iteration instead of the paper's "100 epochs" over each batch, which alone costs
+  ~100× the rest of an iteration and over-trains D. ``d_epochs=100, d_samples_per_epoch=0`` is the literal
+  reading.
+* **Expert action noise** (``d_expert_action_noise``): D sees expert actions plus the policy's own fixed
+  Gaussian noise, so it cannot separate the two by the noise alone (instance noise matched to the policy).
+* **Trust region** (``max_kl`` = 0.001): with the paper's fixed σ the KL is Σ Δμ² / 2σ², so Ho & Ermon's 0.01
+  would let the mean action move by 0.35 expert standard deviations per iteration.
+* **Critic scale** (``vf_retarget``, Pop-Art) and **BC anchor** (``bc_anchor_weight``, the expert
+  log-likelihood added to the TRPO surrogate as in DAPG): remedies for the drift of a plain GAIL over long runs.
+* **D warm-up** (``d_warmup_iterations``): the first iterations train D and the critic only.
 """
 
 from __future__ import annotations
@@ -91,15 +67,16 @@ class GailConfig:
     d_lr: float = 1e-3
     """Adam learning rate of D."""
     d_epochs: int = 1
-    """Passes over the sampled D data per iteration (paper: 100; see the module docstring)."""
+    """Passes over the sampled D data per iteration (paper: 100 over the whole batch; see the module docstring)."""
     d_samples_per_epoch: int = 20_000
     """Policy pairs (and as many expert pairs) per D epoch; 0 = the whole batch."""
     d_minibatch_size: int = 4000
     """Policy pairs per D minibatch (each paired with as many expert pairs)."""
     d_expert_action_noise: bool = True
-    """Add the policy's own fixed Gaussian noise to expert actions shown to D (see the module docstring)."""
+    """Add the policy's own fixed Gaussian noise to expert actions shown to D (not in the paper)."""
     d_warmup_iterations: int = 10
-    """First iterations that train only D and the critic, so the BC warm start is not moved by a random D."""
+    """First iterations that train only D and the critic, so the BC warm start is not moved by a random D (not in
+    the paper)."""
     reward_clip: float = 5.0
     """|logit| bound of the per-step reward (see ``pipeline.gail.reward``)."""
 
@@ -124,7 +101,7 @@ class GailConfig:
 
     # ---- TRPO (Schulman et al. 2015, App. C) ----
     max_kl: float = 0.001
-    """KL bound δ of the trust region (see the module docstring: 0.001 rather than Ho & Ermon's 0.01)."""
+    """KL bound δ of the trust region (0.001 rather than Ho & Ermon's 0.01; see the module docstring)."""
     cg_iters: int = 10
     """Conjugate-gradient iterations on Fisher-vector products."""
     cg_damping: float = 0.1

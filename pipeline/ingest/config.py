@@ -64,7 +64,7 @@ class IngestConfig:
     metar_max_age_s: float = 3 * 3600.0
     """The destination report used for a flight is at most this old at arrival."""
 
-    # ---- quality gates (issue 8 item 3) ----
+    # ---- quality gates ----
     dt_tolerance_s: float = 1e-6
     """Allowed deviation of trajectory time stamps from t0 + step·Δt in the blocking check."""
     max_missing_weather_fraction: float = 0.0

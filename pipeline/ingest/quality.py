@@ -1,4 +1,4 @@
-"""Quality gates of the ingest outputs (issue 8 item 3), as pure functions returning (passed, details)."""
+"""Quality gates of the ingest outputs (blocking asset checks), as pure functions returning (passed, details)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Predict one new flight from the latest models in the warehouse (issue 9; paper §4, Figure 2 pipeline).
+"""Predict one new flight from the latest models in the warehouse (paper §4, the Figure 2 pipeline).
 
 Start state: pre-tactical (take-off time; position = the origin airport, elapsed 0) or tactical
 (current lon/lat/alt and time; elapsed time since take-off given, or else read off the predicted

@@ -1,4 +1,4 @@
-"""From N stochastic rollouts of one flight to a forecast with its spread (issue 9).
+"""From N stochastic rollouts of one flight to a forecast with its spread.
 
 Runs that have arrived stay at their last point, so at every step the N runs are "where the N
 possible aircraft are at that time". Per step: the median position (component-wise), the 10/90 %

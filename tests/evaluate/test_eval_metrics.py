@@ -31,7 +31,7 @@ def score(pred, actual, dt_s=5.0, t_start=0.0, **kw):
 
 
 def test_point_errors_reference_case():
-    # aviation-facts §5 self-test: westbound, prediction 1 km ahead and 500 m north, 30 m above
+    # the along/cross-track definition's reference case: westbound, prediction 1 km ahead and 500 m north, 30 m above
     lon_t, lat_t = np.array([-2.0]), np.array([40.5])
     lo, la, _ = G.fwd(lon_t, lat_t, [270.0], [1000.0])
     lo, la, _ = G.fwd(lo, la, [0.0], [500.0])
