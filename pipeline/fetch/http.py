@@ -72,7 +72,8 @@ class RetryPolicy:
     """Rate limit: at least this long between the starts of two requests of this client."""
     timeout_s: float = 120.0
     """Connect/read timeout of one request."""
-    chunk_bytes: int = 1 << 20
+    chunk_bytes: int = 1 << 16
+    """Read size; what was read before a connection drops is kept for the resume (the last chunk is lost)."""
 
 
 def parse_retry_after(value: str | None, now: datetime | None = None) -> float | None:
