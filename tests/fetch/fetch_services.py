@@ -243,5 +243,5 @@ class WorldEra5:
             out += msgs
         data = b"".join(out)
         if self.damage == "truncate":
-            data = data[: len(data) // 2]
+            data = data[: len(data) // 2 + 100]  # inside a message
         Path(target).write_bytes(data)

@@ -1,0 +1,166 @@
+"""What each source asks for and how its answer is checked: the plan from routes.yaml, IEM METAR, the
+OpenSky query on a DB-API connection, the ERA5 requests and their landing; the CLI's help."""
+
+from __future__ import annotations
+
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+from conftest import MONTH, landed
+from fetch_services import WorldEra5
+
+from pipeline.config import load_routes
+from pipeline.fetch import FetchError, fetch_era5_month, fetch_metar_month, fetch_radar_month, plan_month
+from pipeline.fetch.__main__ import main
+from pipeline.fetch.era5 import PRESSURE_DATASET, SINGLE_DATASET, era5_requests
+from pipeline.fetch.opensky import state_vectors_sql
+
+
+def _plan(lake, days=3):
+    return plan_month(load_routes(lake.routes_path), MONTH, first_days=days)
+
+
+# ---- plan ----------------------------------------------------------------------------------------
+def test_plan_comes_from_the_routes(empty_lake):
+    plan = plan_month(load_routes(empty_lake.routes_path), MONTH)
+    assert plan.stations == ("LEBL", "LEMD")
+    b = plan.radar_box  # the paper box padded by 0.5°
+    assert (round(b.lon_min, 4), round(b.lon_max, 4), round(b.lat_min, 4), round(b.lat_max, 4)) == (
+        -4.2038, 3.4504, 39.4864, 41.9)
+    w = plan.weather_box  # padded by 1.5° and rounded outwards to the 0.25° grid
+    assert (w.lon_min, w.lon_max, w.lat_min, w.lat_max) == (-5.25, 4.5, 38.25, 43.0)
+    files = plan.gfs_files()
+    assert len(files) == 30 * 4 * 2 + 1
+    assert (files[0].reference_time.isoformat(), files[0].step_h) == ("2016-04-01T00:00:00+00:00", 0)
+    assert (files[-1].reference_time.isoformat(), files[-1].step_h) == ("2016-04-30T18:00:00+00:00", 6)
+    assert len(plan.days()) == 30 and plan.period_end.isoformat() == "2016-05-01T00:00:00+00:00"
+
+
+# ---- METAR ---------------------------------------------------------------------------------------
+def test_metar_lands_one_iem_csv_per_airport(services, client, empty_lake, world):
+    report = fetch_metar_month(empty_lake, _plan(empty_lake), services.url + "/iem/asos.py", client)
+    assert sorted(report.landed) == ["metar/LEBL_2016-04.csv", "metar/LEMD_2016-04.csv"]
+    q = services.log[0]["query"]
+    assert (q["station"], q["year1"], q["month1"], q["day1"], q["day2"], q["report_type"]) == (
+        ["LEBL"], ["2016"], ["4"], ["1"], ["4"], ["3", "4"])
+    for st in ("LEBL", "LEMD"):
+        assert (empty_lake.metar_dir / f"{st}_{MONTH}.csv").read_text() == (world.metar_dir / f"{st}_{MONTH}.csv").read_text()
+
+
+def test_metar_cut_off_answer_is_fetched_again_whole(services, client, empty_lake, world):
+    services.script["/iem/asos.py"] = ["truncate"]
+    fetch_metar_month(empty_lake, _plan(empty_lake), services.url + "/iem/asos.py", client)
+    assert (empty_lake.metar_dir / f"LEBL_{MONTH}.csv").read_text() == (world.metar_dir / f"LEBL_{MONTH}.csv").read_text()
+
+
+@pytest.mark.parametrize("answer, message", [
+    (b"<!DOCTYPE html><html>rate limited</html>", "not an IEM ASOS CSV"),
+    (b"station,valid,metar\nLEMD,2016-04-01 00:00,LEMD 010000Z 00000KT CAVOK 10/05 Q1020\n", "is for station 'LEMD', not LEBL"),
+    (b"station,valid,metar\nLEBL,2016-05-02 00:00,LEBL 020000Z 00000KT CAVOK 10/05 Q1020\n", "outside"),
+    (b"station,valid,metar\n", "no METAR reports for LEBL"),
+    (b"station,valid,metar\nLEBL,2016-04-01 00:00\n", "line 2 has 2 fields, the header 3"),
+])
+def test_metar_bad_answers_are_refused(services, client, empty_lake, answer, message, monkeypatch):
+    monkeypatch.setattr(services, "_iem", lambda q: answer)
+    with pytest.raises(FetchError, match=message):
+        fetch_metar_month(empty_lake, _plan(empty_lake), services.url + "/iem/asos.py", client)
+    assert landed(empty_lake) == []
+
+
+def test_metar_html_error_page_is_refused(services, client, empty_lake):
+    services.script["/iem/asos.py"] = ["html"]
+    with pytest.raises(FetchError, match="Content-Type 'text/html'"):
+        fetch_metar_month(empty_lake, _plan(empty_lake), services.url + "/iem/asos.py", client)
+    assert landed(empty_lake) == []
+
+
+# ---- OpenSky -------------------------------------------------------------------------------------
+def test_state_vectors_sql_reads_only_the_day_partitions(empty_lake):
+    box = _plan(empty_lake).radar_box
+    sql = state_vectors_sql(1459468800, 1459555200, box)
+    assert sql.startswith('SELECT "time", "icao24", "lat", "lon", "velocity"') and "FROM state_vectors_data4" in sql
+    assert '"hour" >= 1459468800 AND "hour" < 1459555200' in sql
+    assert f'"lat" >= {box.lat_min!r} AND "lat" <= {box.lat_max!r}' in sql
+
+
+def test_radar_lands_one_parquet_per_day_with_the_rows_in_the_box(opensky, empty_lake):
+    plan = _plan(empty_lake)
+    report = fetch_radar_month(empty_lake, plan, opensky.connect)
+    assert report.landed == [f"radar/{MONTH}/states_2016-04-0{d}.parquet" for d in (1, 2, 3)]
+    assert opensky.closed >= 1
+    b, f = plan.radar_box, opensky.frame
+    inside = f[(f.lat >= b.lat_min) & (f.lat <= b.lat_max) & (f.lon >= b.lon_min) & (f.lon <= b.lon_max)]
+    got = pd.concat([pd.read_parquet(p) for p in empty_lake.radar_files(MONTH)], ignore_index=True)
+    assert len(got) == len(inside) and 0 < len(inside) < len(f)
+    key = ["time", "icao24"]
+    pd.testing.assert_frame_equal(got.sort_values(key, ignore_index=True)[list(f.columns)],
+                                  inside.sort_values(key, ignore_index=True), check_dtype=False)
+    assert pq.read_schema(empty_lake.radar_files(MONTH)[0]).names == list(f.columns)
+
+
+def test_radar_rows_outside_the_query_are_refused(opensky, empty_lake):
+    def sloppy():  # a server that ignores the WHERE clause
+        conn = opensky.connect()
+        cursor = conn.cursor
+
+        def cur():
+            c = cursor()
+            run = c.execute
+            c.execute = lambda sql: run(sql.split(" WHERE ")[0])
+            return c
+
+        conn.cursor = cur
+        return conn
+
+    with pytest.raises(FetchError, match="lies outside the requested window"):
+        fetch_radar_month(empty_lake, _plan(empty_lake), sloppy)
+    assert landed(empty_lake) == []
+
+
+# ---- ERA5 ----------------------------------------------------------------------------------------
+def test_era5_requests(empty_lake):
+    plan = _plan(empty_lake)
+    pl, sl = era5_requests(plan, plan.days()[1])
+    assert (pl.dataset, sl.dataset) == (PRESSURE_DATASET, SINGLE_DATASET)
+    assert pl.request["variable"] == ["temperature", "relative_humidity", "u_component_of_wind", "v_component_of_wind"]
+    assert sl.request["variable"] == ["surface_pressure", "instantaneous_10m_wind_gust"]
+    assert pl.request["pressure_level"][0] == "1000" and pl.request["pressure_level"][-1] == "100"
+    assert pl.request["area"] == [43.0, -5.25, 38.25, 4.5]  # north, west, south, east
+    assert (pl.request["year"], pl.request["month"], pl.request["day"]) == (["2016"], ["04"], ["02"])
+    assert len(pl.request["time"]) == 24 and pl.request["data_format"] == "grib"
+    assert (pl.file_name, pl.expected_messages, sl.expected_messages) == ("era5_pl_2016-04-02.grib", 4 * 21 * 24, 2 * 24)
+
+
+def test_era5_lands_verified_grib(world, empty_lake):
+    retriever = WorldEra5(world.gfs_files(MONTH))
+    report = fetch_era5_month(empty_lake, _plan(empty_lake, days=1), retriever)
+    assert report.landed == ["era5/2016-04/era5_pl_2016-04-01.grib", "era5/2016-04/era5_sl_2016-04-01.grib"]
+    again = fetch_era5_month(empty_lake, _plan(empty_lake, days=1), retriever)
+    assert again.landed == [] and len(again.already_landed) == 2 and len(retriever.requests) == 2
+
+
+@pytest.mark.parametrize("damage, message", [("truncate", "not valid GRIB"),
+                                             ("missing-level", "1992 GRIB messages, expected 2016")])
+def test_era5_damaged_answer_lands_nothing(world, empty_lake, damage, message):
+    with pytest.raises(FetchError, match=message):
+        fetch_era5_month(empty_lake, _plan(empty_lake, days=1), WorldEra5(world.gfs_files(MONTH), damage))
+    assert landed(empty_lake) == []
+
+
+# ---- CLI -----------------------------------------------------------------------------------------
+def test_help_documents_every_source_and_what_it_needs(capsys):
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    out = capsys.readouterr().out
+    for word in ("radar", "metar", "gfs", "era5", "OPENSKY_USERNAME", "OPENSKY_PASSWORD", "CDSAPI_KEY",
+                 "no account", "--month", "--data-root", "--days"):
+        assert word in out
+
+
+def test_cli_fetches_metar_and_says_what_is_missing(services, empty_lake, capsys, monkeypatch):
+    assert main(["metar", "--month", MONTH, "--data-root", str(empty_lake.root), "--days", "3",
+                 "--iem-url", services.url + "/iem/asos.py", "--min-interval-s", "0"]) == 0
+    assert '"landed": 2' in capsys.readouterr().out
+    monkeypatch.delenv("CDSAPI_KEY", raising=False)
+    assert main(["era5", "--month", MONTH, "--data-root", str(empty_lake.root)]) == 1
+    assert "set CDSAPI_KEY in the environment" in capsys.readouterr().err
