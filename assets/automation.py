@@ -9,6 +9,9 @@ The chain, with no manual step once ``dagster-daemon`` (or ``dagster dev``) runs
    data, dagster-notes §3.3), every cluster partition of the training assets re-trains when the clusters
    change (new clusters included; vanished ones are deleted by ``trajectory_clusters``), then the report.
 3. ``automation_condition_sensor`` evaluates those conditions every 30 s (``SENSOR_INTERVAL_S``).
+
+Where no one drops the files by hand, ``monthly_fetch_schedule`` runs ``fetch_job`` (``assets/fetch.py``) for the
+month that ended; the sensor waits while that run is in flight and then sees the landed month like any other.
 """
 
 import json
@@ -16,6 +19,7 @@ from datetime import datetime, timedelta
 
 import dagster as dg
 
+from assets.jobs import FETCH_JOB
 from assets.partitions import MONTHS
 from assets.settings import sensor_interval_s
 from pipeline.lake import month_of_partition_key, partition_key_of_month
@@ -38,8 +42,8 @@ report is rebuilt once, after every cluster policy has been retrained (new clust
 
 
 def condition_for(spec: dg.AssetSpec) -> dg.AutomationCondition | None:
-    """Monthly assets are started by the sensor/schedule (one run per month); the rest follow automatically."""
-    if spec.group_name in ("landing", "ingest"):
+    """Monthly assets are started by the sensor/schedules (one run per month); the rest follow automatically."""
+    if spec.group_name in ("fetch", "landing", "ingest"):
         return spec.automation_condition
     if spec.group_name == "clustering":
         return ALL_MONTHS_EAGER
@@ -48,6 +52,35 @@ def condition_for(spec: dg.AssetSpec) -> dg.AutomationCondition | None:
 
 def apply_automation_conditions(assets: list) -> list:
     return list(dg.map_asset_specs(lambda s: s.replace_attributes(automation_condition=condition_for(s)), assets))
+
+
+_IN_FLIGHT = [dg.DagsterRunStatus.NOT_STARTED, dg.DagsterRunStatus.QUEUED, dg.DagsterRunStatus.STARTING,
+              dg.DagsterRunStatus.STARTED]
+
+
+def months_being_fetched(instance: dg.DagsterInstance) -> set[str]:
+    """Months with a fetch run in flight: their files are landing one by one, so the month may look complete
+    (a radar day and a GRIB file suffice) before the fetch is done; the sensor waits for the run to end."""
+    runs = instance.get_runs(filters=dg.RunsFilter(job_name=FETCH_JOB, statuses=_IN_FLIGHT))
+    return {month_of_partition_key(r.tags["dagster/partition"]) for r in runs if "dagster/partition" in r.tags}
+
+
+def _monthly_fetch_schedule(job) -> dg.ScheduleDefinition:
+    @dg.schedule(
+        name="monthly_fetch_schedule",
+        job=job,
+        cron_schedule="0 2 6 * *",
+        execution_timezone="UTC",
+        description="On the 6th of each month at 02:00 UTC, fetch the month that just ended (OpenSky, IEM METAR, "
+        "NOAA GFS, ERA5) into the landing zone; new_month_sensor then ingests it. The 6th, because the data "
+        "store publishes ERA5 about five days behind real time.",
+    )
+    def monthly_fetch_schedule(context: dg.ScheduleEvaluationContext):
+        now: datetime = context.scheduled_execution_time
+        month = (now.replace(day=1) - timedelta(days=1)).strftime("%Y-%m")
+        return dg.RunRequest(partition_key=partition_key_of_month(month), run_key=f"fetch-{month}")
+
+    return monthly_fetch_schedule
 
 
 def _new_month_sensor(job) -> dg.SensorDefinition:
@@ -66,9 +99,11 @@ def _new_month_sensor(job) -> dg.SensorDefinition:
         else:  # first tick: months already ingested (e.g. by a headless run) need no new run
             done = context.instance.get_materialized_partitions(dg.AssetKey("landing_inventory"))
             seen = {month_of_partition_key(k) for k in done}
-        ready = [m for m in dl.landing_months() if m not in seen and dl.is_month_complete(m)]
+        fetching = months_being_fetched(context.instance)
+        ready = [m for m in dl.landing_months() if m not in seen and m not in fetching and dl.is_month_complete(m)]
         if not ready:
-            return dg.SkipReason(f"no new complete month in {dl.landing} (already requested: {sorted(seen)})")
+            waiting = f"; still fetching: {sorted(fetching)}" if fetching else ""
+            return dg.SkipReason(f"no new complete month in {dl.landing} (already requested: {sorted(seen)}{waiting})")
         return dg.SensorResult(
             run_requests=[dg.RunRequest(partition_key=partition_key_of_month(m), run_key=f"ingest-{m}") for m in ready],
             cursor=json.dumps(sorted(seen | set(ready))),
@@ -100,6 +135,9 @@ def _monthly_schedule(job) -> dg.ScheduleDefinition:
 def build_automation(jobs) -> tuple[list, list]:
     by_name = {j.name: j for j in jobs}
     schedules, sensors = [], []
+    fetch = by_name.get(FETCH_JOB)
+    if fetch is not None:
+        schedules.append(_monthly_fetch_schedule(fetch))
     ingest = by_name.get("ingest_job")
     if ingest is not None:
         schedules.append(_monthly_schedule(ingest))

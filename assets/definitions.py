@@ -8,13 +8,15 @@ from __future__ import annotations
 
 import dagster as dg
 
-from assets import clustering, evaluation, ingest, landing, training
+from assets import clustering, evaluation, fetch, ingest, landing, training
 from assets import settings as env
 from assets.automation import apply_automation_conditions, build_automation
 from assets.jobs import build_jobs
+from pipeline.fetch.era5 import CDS_URL
+from resources.fetch import CdsResource, FetchResource, OpenSkyResource, credential
 from resources.lake import DataLakeResource, SettingsResource, TorchDeviceResource
 
-STAGE_MODULES = (landing, ingest, clustering, training, evaluation)
+STAGE_MODULES = (fetch, landing, ingest, clustering, training, evaluation)
 
 ALL_ASSETS = apply_automation_conditions(list(dg.load_assets_from_modules(list(STAGE_MODULES))))
 ALL_CHECKS = list(dg.load_asset_checks_from_modules(list(STAGE_MODULES)))
@@ -34,5 +36,9 @@ defs = dg.Definitions(
         "settings": SettingsResource(preset=env.preset(), training_seed=env.training_seed(),
                                      training_box_margin_deg=env.training_box_margin_deg()),
         "device": TorchDeviceResource(device=env.torch_device()),
+        # The fetch group's services; the accounts' secrets stay in the environment (dg.EnvVar).
+        "fetch": FetchResource(),
+        "opensky": OpenSkyResource(username=credential("OPENSKY_USERNAME"), password=credential("OPENSKY_PASSWORD")),
+        "cds": CdsResource(key=credential("CDSAPI_KEY"), url=credential("CDSAPI_URL") or CDS_URL),
     },
 )

@@ -13,6 +13,8 @@ from assets.partitions import CLUSTERS, MONTHS
 IN_PROCESS = {"execution": {"config": {"in_process": {}}}}
 
 STAGE_JOBS = ("ingest_job", "clustering_job", "cluster_training_job", "one_policy_job", "evaluation_job")
+FETCH_JOB = "fetch_job"
+"""Not a stage of the headless run: it fills the landing zone from the outside services (``assets/fetch.py``)."""
 
 
 def _keys(assets: list[dg.AssetsDefinition], groups: set[str], partitions) -> list[dg.AssetKey]:
@@ -27,6 +29,8 @@ def _keys(assets: list[dg.AssetsDefinition], groups: set[str], partitions) -> li
 def build_jobs(assets: list[dg.AssetsDefinition]) -> list[object]:
     """Jobs selected by group and partitions definition (empty stages get no job)."""
     specs = {
+        FETCH_JOB: (_keys(assets, {"fetch"}, MONTHS), "Fetch one month of OpenSky history, IEM METAR, NOAA GFS and "
+                    "ERA5 into the landing zone (new_month_sensor then ingests it)."),
         "ingest_job": (_keys(assets, {"landing", "ingest"}, MONTHS), "Monthly ingest, cleaning, 5 s resampling "
                        "and weather enrichment for one month or a range in one run (paper §5.1)."),
         "clustering_job": (_keys(assets, {"clustering"}, None), "Train/test split, nDTW distances, Ward clustering "

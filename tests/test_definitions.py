@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 from assets.definitions import defs
-from assets.jobs import STAGE_JOBS
+from assets.jobs import FETCH_JOB, STAGE_JOBS
 from assets.landing import landing_inventory
 from pipeline.lake import DataLake
 from resources.lake import DataLakeResource
@@ -19,7 +19,7 @@ def test_every_job_resolves():
     repo = defs.get_repository_def()
     names = {j.name for j in repo.get_all_jobs()} - {"__ASSET_JOB"}
     assert "ingest_job" in names
-    assert names <= set(STAGE_JOBS)
+    assert names <= set(STAGE_JOBS) | {FETCH_JOB}
     for name in names:
         job = defs.resolve_job_def(name)
         assert job.name == name and job.graph.node_defs
@@ -30,7 +30,7 @@ def test_every_asset_has_group_description_and_code_version():
     graph = repo.asset_graph
     for key in graph.get_all_asset_keys():
         node = graph.get(key)
-        assert node.group_name in {"landing", "ingest", "clustering", "training", "evaluation"}, key
+        assert node.group_name in {"fetch", "landing", "ingest", "clustering", "training", "evaluation"}, key
         assert node.description, f"{key} has no description"
         assert node.code_version, f"{key} has no code_version"
 

@@ -10,7 +10,7 @@ import sys
 
 from pipeline.config import ConfigError, load_routes
 from pipeline.fetch.era5 import CDS_URL, CdsRetriever, fetch_era5_month
-from pipeline.fetch.gfs import GFS_SOURCES, fetch_gfs_month
+from pipeline.fetch.gfs import GFS_SOURCES, fetch_gfs_month, gfs_source_for_month
 from pipeline.fetch.http import FetchError, HttpClient, RetryPolicy
 from pipeline.fetch.metar import IEM_ASOS_URL, fetch_metar_month
 from pipeline.fetch.opensky import TRINO_HOST, OpenSkyTrino, fetch_radar_month
@@ -29,7 +29,7 @@ sources and what each needs:
   gfs    NOAA GFS GRIB2 (no account), only t, r, u, v on the isobaric levels and surface sp, gust, cut out
          of each file by byte ranges through its .idx/.inv inventory; cycles 00/06/12/18, steps 0 and 3 h
          (+6 h for the month's last cycle), in landing/gfs/YYYY-MM/. --gfs-source aws (NOAA's cloud
-         bucket, 0.25 deg, 2021 on) or ncei (NCEI's 0.5 deg historical archive, older months).
+         bucket, 0.25 deg, 2021 on), ncei (NCEI's 0.5 deg historical archive, older months) or auto.
   era5   ERA5 from the Copernicus Climate Data Store, two GRIB files per day in landing/era5/YYYY-MM/.
          Needs a CDS account, its API key in CDSAPI_KEY (CDSAPI_URL optional) and the ERA5 licences
          accepted on the data store's web site; pip install 'trajimitation[fetch]'.
@@ -52,7 +52,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--max-attempts", type=int, default=RetryPolicy.max_attempts,
                    help="tries per request before giving up (default %(default)s)")
     p.add_argument("--iem-url", default=IEM_ASOS_URL, help="metar: the ASOS service (default %(default)s)")
-    p.add_argument("--gfs-source", choices=sorted(GFS_SOURCES), default="aws", help="gfs: which archive")
+    p.add_argument("--gfs-source", choices=["auto", *sorted(GFS_SOURCES)], default="auto",
+                   help="gfs: which archive (auto: ncei before 2021-03, aws from then on)")
     p.add_argument("--gfs-url", default=None, help="gfs: replace the archive's base URL (a mirror)")
     p.add_argument("--trino-host", default=TRINO_HOST, help="radar: the Trino server (default %(default)s)")
     p.add_argument("--cds-url", default=None, help=f"era5: the data store's API (default CDSAPI_URL or {CDS_URL})")
@@ -82,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
         elif args.source == "metar":
             report = fetch_metar_month(lake, plan, args.iem_url, client, on_progress=progress)
         elif args.source == "gfs":
-            source = GFS_SOURCES[args.gfs_source]
+            source = gfs_source_for_month(args.month) if args.gfs_source == "auto" else GFS_SOURCES[args.gfs_source]
             if args.gfs_url:
                 source = dataclasses.replace(source, base_url=args.gfs_url)
             report = fetch_gfs_month(lake, plan, source, client, on_progress=progress)

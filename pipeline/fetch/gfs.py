@@ -50,6 +50,15 @@ GFS_SOURCES = {
                       "grid-004-0.5-degree", "{ym}/{ymd}/gfs_4_{ymd}_{hh}00_{fff}.grb2", ".inv"),
 }
 
+AWS_FIRST_MONTH = "2021-03"
+"""From this month on the cloud bucket holds every cycle; earlier months come from NCEI's archive."""
+
+
+def gfs_source_for_month(month: str) -> GfsSource:
+    """``auto``: NCEI's historical archive before ``AWS_FIRST_MONTH``, NOAA's cloud bucket from then on."""
+    return GFS_SOURCES["aws" if month >= AWS_FIRST_MONTH else "ncei"]
+
+
 _NOAA_NAMES = {"t": "TMP", "r": "RH", "u": "UGRD", "v": "VGRD", "sp": "PRES", "gust": "GUST"}
 
 
