@@ -148,6 +148,8 @@ class OpenSkyTrino:
     port: int = 443
     token_url: str = TOKEN_URL
     timeout_s: float = 60.0
+    http_scheme: str = "https"
+    """``http`` only for a server on this machine (tests); a token is never sent over plain HTTP elsewhere."""
 
     def token(self) -> str:
         import requests
@@ -170,6 +172,10 @@ class OpenSkyTrino:
             from trino.dbapi import connect
         except ImportError:
             raise FetchError("the OpenSky fetch needs the trino client: pip install 'trajimitation[fetch]'") from None
+        local = self.host in ("127.0.0.1", "localhost")
+        if self.http_scheme != "https" and not local:
+            raise FetchError(f"refusing to send OpenSky credentials to {self.host} over {self.http_scheme}")
         return connect(host=self.host, port=self.port, user=self.username, catalog="minio", schema="osky",
-                       http_scheme="https", auth=JWTAuthentication(self.token()))
+                       http_scheme=self.http_scheme, auth=JWTAuthentication(self.token()),
+                       allow_insecure_auth=local and self.http_scheme == "http")
 

@@ -245,3 +245,102 @@ class WorldEra5:
         if self.damage == "truncate":
             data = data[: len(data) // 2 + 100]  # inside a message
         Path(target).write_bytes(data)
+
+
+_TRINO_TYPES = {"int64": "bigint", "double": "double", "string": "varchar", "bool": "boolean"}
+
+
+class FakeTrino:
+    """OpenSky's identity server (``POST /token``, password grant) and Trino's client protocol (``POST
+    /v1/statement``, then ``nextUri`` pages of ``page_rows`` rows) on 127.0.0.1, running the statement on the
+    SQLite twin. It keeps the statements and the headers it was sent."""
+
+    TOKEN = "test-access-token"
+
+    def __init__(self, db: SqliteOpenSky, username: str, password: str, page_rows: int = 4000):
+        from pipeline.fetch.opensky import STATE_VECTOR_SCHEMA
+
+        self.types = {f.name: _TRINO_TYPES[str(f.type)] for f in STATE_VECTOR_SCHEMA}
+        self.db, self.username, self.password, self.page_rows = db, username, password, page_rows
+        self.statements: list[dict] = []
+        self.token_requests: list[dict] = []
+        self.pages: dict[str, list[list]] = {}
+        fake = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, *args):
+                pass
+
+            def do_POST(self):
+                fake._post(self)
+
+            def do_GET(self):
+                fake._get(self)
+
+            def do_DELETE(self):
+                self.send_response(204)
+                self.end_headers()
+
+        self.server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.port = self.server.server_address[1]
+        self.url = f"http://127.0.0.1:{self.port}"
+        threading.Thread(target=self.server.serve_forever, daemon=True).start()
+
+    def close(self) -> None:
+        self.server.shutdown()
+        self.server.server_close()
+
+    @staticmethod
+    def _json(h, status, doc):
+        import json
+
+        body = json.dumps(doc).encode()
+        h.send_response(status)
+        h.send_header("Content-Type", "application/json")
+        h.send_header("Content-Length", str(len(body)))
+        h.end_headers()
+        h.wfile.write(body)
+
+    def _page(self, qid: str, n: int) -> dict:
+        pages = self.pages[qid]
+        doc = {"id": qid, "infoUri": f"{self.url}/ui/{qid}", "columns": self.columns[qid], "data": pages[n],
+               "stats": {"state": "FINISHED" if n + 1 == len(pages) else "RUNNING", "progressPercentage": 100.0}}
+        if n + 1 < len(pages):
+            doc["nextUri"] = f"{self.url}/v1/statement/executing/{qid}/{n + 1}"
+        return doc
+
+    def _post(self, h) -> None:
+        body = h.rfile.read(int(h.headers.get("Content-Length", 0))).decode()
+        if h.path == "/token":
+            form = {k: v[0] for k, v in parse_qs(body).items()}
+            self.token_requests.append(form)
+            if (form.get("grant_type"), form.get("client_id"), form.get("username"), form.get("password")) != (
+                    "password", "trino-client", self.username, self.password):
+                return self._json(h, 401, {"error": "invalid_grant"})
+            return self._json(h, 200, {"access_token": self.TOKEN, "token_type": "Bearer"})
+        self.statements.append({"sql": body, "authorization": h.headers.get("Authorization"),
+                                "catalog": h.headers.get("X-Trino-Catalog"), "schema": h.headers.get("X-Trino-Schema"),
+                                "user": h.headers.get("X-Trino-User")})
+        if h.headers.get("Authorization") != f"Bearer {self.TOKEN}":
+            return self._json(h, 401, {"error": "unauthorized"})
+        cur = self.db.db.cursor()
+        cur.execute(body)
+        names = [d[0] for d in cur.description]
+        rows = [[bool(v) if v is not None and self.types[c] == "boolean" else v for c, v in zip(names, r, strict=True)]
+                for r in cur.fetchall()]
+        qid = f"q{len(self.statements)}"
+        self.columns = getattr(self, "columns", {})
+        self.columns[qid] = [{"name": c, "type": self.types[c], "typeSignature": self._signature(self.types[c])}
+                             for c in names]
+        self.pages[qid] = [rows[i:i + self.page_rows] for i in range(0, max(len(rows), 1), self.page_rows)] or [[]]
+        return self._json(h, 200, self._page(qid, 0))
+
+    @staticmethod
+    def _signature(trino_type: str) -> dict:
+        """As Trino sends them: an unbounded varchar carries its maximum length as an argument."""
+        args = [{"kind": "LONG", "value": 2147483647}] if trino_type == "varchar" else []
+        return {"rawType": trino_type, "arguments": args}
+
+    def _get(self, h) -> None:
+        _, _, _, _, qid, n = h.path.split("/")
+        return self._json(h, 200, self._page(qid, int(n)))

@@ -7,10 +7,17 @@ import pandas as pd
 import pyarrow.parquet as pq
 import pytest
 from conftest import MONTH, landed
-from fetch_services import WorldEra5
+from fetch_services import FakeTrino, WorldEra5
 
 from pipeline.config import load_routes
-from pipeline.fetch import FetchError, fetch_era5_month, fetch_metar_month, fetch_radar_month, plan_month
+from pipeline.fetch import (
+    FetchError,
+    OpenSkyTrino,
+    fetch_era5_month,
+    fetch_metar_month,
+    fetch_radar_month,
+    plan_month,
+)
 from pipeline.fetch.__main__ import main
 from pipeline.fetch.era5 import PRESSURE_DATASET, SINGLE_DATASET, era5_requests
 from pipeline.fetch.opensky import state_vectors_sql
@@ -115,6 +122,40 @@ def test_radar_rows_outside_the_query_are_refused(opensky, empty_lake):
     with pytest.raises(FetchError, match="lies outside the requested window"):
         fetch_radar_month(empty_lake, _plan(empty_lake), sloppy)
     assert landed(empty_lake) == []
+
+
+def test_radar_through_the_trino_client_after_the_opensky_login(opensky, empty_lake, tmp_path):
+    """The real client path: a token from the identity server, then ``trino.dbapi`` speaking Trino's protocol
+    (statement, paged results) to a local server that runs the statement on the world's state vectors."""
+    password = "pa55-" + "word"
+    fake = FakeTrino(opensky, "team", password, page_rows=3000)
+    try:
+        db = OpenSkyTrino("team", password, host="127.0.0.1", port=fake.port, token_url=fake.url + "/token",
+                          http_scheme="http")
+        plan = _plan(empty_lake, days=2)
+        report = fetch_radar_month(empty_lake, plan, db.connect)
+        with pytest.raises(FetchError, match="OpenSky login for user 'team' .* failed: HTTP 401") as bad:
+            OpenSkyTrino("team", "wrong", host="127.0.0.1", port=fake.port, token_url=fake.url + "/token",
+                         http_scheme="http").connect()
+    finally:
+        fake.close()
+    assert "wrong" not in str(bad.value)
+    assert report.landed == [f"radar/{MONTH}/states_2016-04-0{d}.parquet" for d in (1, 2)]
+    assert fake.token_requests[0] == {"client_id": "trino-client", "grant_type": "password", "username": "team",
+                                      "password": password}
+    first = fake.statements[0]
+    assert (first["catalog"], first["schema"], first["user"], first["authorization"]) == (
+        "minio", "osky", "team", f"Bearer {FakeTrino.TOKEN}")
+    day0 = int(plan.days()[0].timestamp())
+    assert first["sql"] == state_vectors_sql(day0, day0 + 86400, plan.radar_box)
+    assert len(fake.pages["q1"]) > 1  # the answer came in several pages
+    # the same rows as through the plain DB-API connection
+    direct = type(empty_lake)(tmp_path / "direct")
+    fetch_radar_month(direct, plan, opensky.connect)
+    for name in report.landed:
+        pd.testing.assert_frame_equal(pd.read_parquet(empty_lake.landing / name), pd.read_parquet(direct.landing / name))
+    with pytest.raises(FetchError, match="refusing to send OpenSky credentials to trino.example.org over http"):
+        OpenSkyTrino("team", password, host="trino.example.org", http_scheme="http").connect()
 
 
 # ---- ERA5 ----------------------------------------------------------------------------------------
