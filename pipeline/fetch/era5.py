@@ -74,7 +74,9 @@ class CdsRetriever:
             import cdsapi
         except ImportError:
             raise FetchError("the ERA5 fetch needs the CDS client: pip install 'trajimitation[fetch]'") from None
-        client = cdsapi.Client(url=self.url, key=self.key, quiet=True, progress=False)
+        # The client logs its settings, key included, at debug level: those messages are dropped here.
+        client = cdsapi.Client(url=self.url, key=self.key, quiet=True, progress=False,
+                               debug_callback=lambda *args, **kwargs: None)
         client.retrieve(dataset, request, str(target))
 
 
@@ -106,7 +108,12 @@ def fetch_era5_month(lake: DataLake, plan: MonthPlan, retriever: Retriever,
             part.parent.mkdir(parents=True, exist_ok=True)
             where = f"CDS {req.dataset} {day:%Y-%m-%d}"
             try:
-                retriever.retrieve(req.dataset, req.request, part)
+                try:
+                    retriever.retrieve(req.dataset, req.request, part)
+                except FetchError:
+                    raise
+                except Exception as exc:  # the client's own errors (HTTP, processing, download size)
+                    raise FetchError(f"{where}: the data store's client failed: {type(exc).__name__}: {exc}") from exc
                 if not part.is_file():
                     raise FetchError(f"{where}: the data store's client wrote no file")
                 n = check_era5_file(part, req, where)

@@ -344,3 +344,95 @@ class FakeTrino:
     def _get(self, h) -> None:
         _, _, _, _, qid, n = h.path.split("/")
         return self._json(h, 200, self._page(qid, int(n)))
+
+
+class FakeCds:
+    """The Climate Data Store's retrieve API as the ``cdsapi`` client speaks it (catalogue messages, process,
+    execution, job status, results, asset download) on 127.0.0.1; the answers come from ``WorldEra5``.
+    ``short_download``: the asset is served shorter than its announced ``file:size``."""
+
+    def __init__(self, world_era5: WorldEra5, key: str, tmp: Path, short_download: bool = False):
+        self.era5, self.key, self.tmp, self.short = world_era5, key, tmp, short_download
+        self.submitted: list[dict] = []
+        self.tokens: set[str | None] = set()
+        self.assets: dict[str, bytes] = {}
+        fake = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, *args):
+                pass
+
+            def do_GET(self):
+                fake._get(self)
+
+            def do_HEAD(self):
+                fake._get(self, head=True)
+
+            def do_POST(self):
+                fake._post(self)
+
+        self.server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.url = f"http://127.0.0.1:{self.server.server_address[1]}"
+        self.api = self.url + "/api"
+        threading.Thread(target=self.server.serve_forever, daemon=True).start()
+
+    def close(self) -> None:
+        self.server.shutdown()
+        self.server.server_close()
+
+    def _json(self, h, status, doc):
+        import json
+
+        body = json.dumps(doc).encode()
+        h.send_response(status)
+        h.send_header("Content-Type", "application/json")
+        h.send_header("Content-Length", str(len(body)))
+        h.end_headers()
+        h.wfile.write(body)
+
+    def _jobs(self, job: str) -> str:
+        return f"{self.api}/retrieve/v1/jobs/{job}"
+
+    def _post(self, h) -> None:
+        import json
+
+        self.tokens.add(h.headers.get("PRIVATE-TOKEN"))
+        if h.headers.get("PRIVATE-TOKEN") != self.key:
+            return self._json(h, 401, {"title": "Authentication failed"})
+        dataset = urlparse(h.path).path.split("/")[-2]
+        inputs = json.loads(h.rfile.read(int(h.headers["Content-Length"])))["inputs"]
+        self.submitted.append({"dataset": dataset, "inputs": inputs})
+        job = f"job{len(self.submitted)}"
+        target = self.tmp / f"{job}.grib"
+        self.era5.retrieve(dataset, inputs, target)
+        self.assets[job] = target.read_bytes()
+        return self._json(h, 201, {"jobID": job, "status": "accepted", "processID": dataset,
+                                   "links": [{"rel": "monitor", "href": self._jobs(job)}]})
+
+    def _get(self, h, head: bool = False) -> None:
+        path = urlparse(h.path).path
+        parts = path.strip("/").split("/")
+        if path == "/api/catalogue/v1/messages":
+            return self._json(h, 200, {"messages": []})
+        if path.startswith("/api/retrieve/v1/processes/"):
+            return self._json(h, 200, {"id": parts[-1]})
+        if path.startswith("/api/retrieve/v1/jobs/") and parts[-1] == "results":
+            job = parts[-2]
+            return self._json(h, 200, {"asset": {"value": {"href": f"{self.url}/download/{job}.grib", "type":
+                                                           "application/x-grib", "file:size": len(self.assets[job])}}})
+        if path.startswith("/api/retrieve/v1/jobs/"):
+            job = parts[-1]
+            return self._json(h, 200, {"jobID": job, "status": "successful", "metadata": {},
+                                       "links": [{"rel": "results", "href": self._jobs(job) + "/results"}]})
+        if path.startswith("/download/"):
+            data = self.assets[parts[-1].removesuffix(".grib")]
+            if self.short:
+                data = data[: len(data) - 1000]
+            h.send_response(200)
+            h.send_header("Content-Type", "application/x-grib")
+            h.send_header("Content-Length", str(len(data)))
+            h.end_headers()
+            if not head:
+                h.wfile.write(data)
+            return
+        return self._json(h, 404, {"title": f"no route {path}"})

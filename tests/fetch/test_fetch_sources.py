@@ -7,10 +7,11 @@ import pandas as pd
 import pyarrow.parquet as pq
 import pytest
 from conftest import MONTH, landed
-from fetch_services import FakeTrino, WorldEra5
+from fetch_services import FakeCds, FakeTrino, WorldEra5
 
 from pipeline.config import load_routes
 from pipeline.fetch import (
+    CdsRetriever,
     FetchError,
     OpenSkyTrino,
     fetch_era5_month,
@@ -185,6 +186,35 @@ def test_era5_lands_verified_grib(world, empty_lake):
 def test_era5_damaged_answer_lands_nothing(world, empty_lake, damage, message):
     with pytest.raises(FetchError, match=message):
         fetch_era5_month(empty_lake, _plan(empty_lake, days=1), WorldEra5(world.gfs_files(MONTH), damage))
+    assert landed(empty_lake) == []
+
+
+def test_era5_through_the_cdsapi_client(world, empty_lake, tmp_path):
+    """The real client path: ``cdsapi`` submits, polls and downloads from a local server speaking the data
+    store's retrieve API; the answer is verified and landed."""
+    key = "k3y-" + "0000"
+    fake = FakeCds(WorldEra5(world.gfs_files(MONTH)), key, tmp_path)
+    try:
+        report = fetch_era5_month(empty_lake, _plan(empty_lake, days=1), CdsRetriever(key=key, url=fake.api))
+        with pytest.raises(FetchError, match="CDS reanalysis-era5-pressure-levels 2016-04-01: the data store's client failed: .*401") as bad:
+            fetch_era5_month(type(empty_lake)(tmp_path / "other"), _plan(empty_lake, days=1),
+                             CdsRetriever(key="wrong", url=fake.api))
+    finally:
+        fake.close()
+    assert report.landed == ["era5/2016-04/era5_pl_2016-04-01.grib", "era5/2016-04/era5_sl_2016-04-01.grib"]
+    plan = _plan(empty_lake, days=1)
+    assert fake.submitted == [{"dataset": r.dataset, "inputs": r.request} for r in era5_requests(plan, plan.days()[0])]
+    assert (empty_lake.landing / report.landed[0]).read_bytes() == fake.assets["job1"]
+    assert fake.tokens == {key, "wrong"} and "wrong" not in str(bad.value)
+
+
+def test_era5_download_shorter_than_announced_lands_nothing(world, empty_lake, tmp_path):
+    fake = FakeCds(WorldEra5(world.gfs_files(MONTH)), "k", tmp_path, short_download=True)
+    try:
+        with pytest.raises(FetchError, match=r"client failed: DownloadError: .*downloaded \d+ byte\(s\) out of \d+"):
+            fetch_era5_month(empty_lake, _plan(empty_lake, days=1), CdsRetriever(key="k", url=fake.api))
+    finally:
+        fake.close()
     assert landed(empty_lake) == []
 
 
