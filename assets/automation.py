@@ -19,6 +19,7 @@ from datetime import datetime, timedelta
 
 import dagster as dg
 
+from assets.fetch import FETCH_ASSET_KEYS
 from assets.jobs import FETCH_JOB
 from assets.partitions import MONTHS
 from assets.settings import sensor_interval_s
@@ -59,10 +60,12 @@ _IN_FLIGHT = [dg.DagsterRunStatus.NOT_STARTED, dg.DagsterRunStatus.QUEUED, dg.Da
 
 
 def months_being_fetched(instance: dg.DagsterInstance) -> set[str]:
-    """Months with a fetch run in flight: their files are landing one by one, so the month may look complete
-    (a radar day and a GRIB file suffice) before the fetch is done; the sensor waits for the run to end."""
-    runs = instance.get_runs(filters=dg.RunsFilter(job_name=FETCH_JOB, statuses=_IN_FLIGHT))
-    return {month_of_partition_key(r.tags["dagster/partition"]) for r in runs if "dagster/partition" in r.tags}
+    """Months with a fetch in flight (``fetch_job``, or fetch assets materialised from the UI): their files land
+    one by one, so the month may look complete (a radar day and a GRIB file suffice) before the fetch is done;
+    the sensor waits for the run to end."""
+    runs = instance.get_runs(filters=dg.RunsFilter(statuses=_IN_FLIGHT))
+    fetching = [r for r in runs if r.job_name == FETCH_JOB or (r.asset_selection or set()) & FETCH_ASSET_KEYS]
+    return {month_of_partition_key(r.tags["dagster/partition"]) for r in fetching if "dagster/partition" in r.tags}
 
 
 def _monthly_fetch_schedule(job) -> dg.ScheduleDefinition:

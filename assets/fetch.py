@@ -21,6 +21,7 @@ from resources.fetch import CdsResource, FetchResource, OpenSkyResource
 from resources.lake import DataLakeResource
 
 _COMMON = dict(partitions_def=MONTHS, group_name="fetch", code_version="1")
+FETCH_ASSET_KEYS = frozenset(dg.AssetKey(n) for n in ("fetched_radar", "fetched_metar", "fetched_gfs", "fetched_era5"))
 
 
 def _plan(context: dg.AssetExecutionContext, lake: DataLakeResource, fetch: FetchResource):

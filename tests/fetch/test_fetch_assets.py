@@ -15,6 +15,7 @@ from fetch_services import SqliteOpenSky, WorldEra5
 
 from assets import fetch as fetch_assets
 from assets.definitions import defs
+from assets.fetch import FETCH_ASSET_KEYS
 from assets.jobs import FETCH_JOB, build_jobs
 from pipeline.fetch import FetchError
 from resources.fetch import CdsResource, FetchResource, OpenSkyResource
@@ -72,7 +73,7 @@ def _sensor_tick(lake, instance, cursor=None):
 def test_fetch_assets_are_optional_and_never_start_by_themselves():
     graph = defs.get_repository_def().asset_graph
     keys = {dg.AssetKey(n) for n in ("fetched_radar", "fetched_metar", "fetched_gfs", "fetched_era5")}
-    assert {k for k in graph.get_all_asset_keys() if graph.get(k).group_name == "fetch"} == keys
+    assert {k for k in graph.get_all_asset_keys() if graph.get(k).group_name == "fetch"} == keys == FETCH_ASSET_KEYS
     assert not keys & set(graph.get(dg.AssetKey("landing_inventory")).parent_keys)  # hand-dropped lakes unchanged
     assert all(graph.get(k).automation_condition is None for k in keys)
     assert defs.resolve_schedule_def("monthly_fetch_schedule").cron_schedule == "0 2 6 * *"
@@ -109,7 +110,8 @@ def test_schedule_fetches_the_month_and_the_sensor_then_ingests_it(world, servic
     assert not any(SECRET.encode() in p.read_bytes() for p in empty_lake.root.rglob("*") if p.is_file())
 
 
-def test_sensor_waits_while_the_month_is_being_fetched(world, services, empty_lake):
+@pytest.mark.parametrize("job_name, selection", [(FETCH_JOB, None), ("__ASSET_JOB", {dg.AssetKey("fetched_gfs")})])
+def test_sensor_waits_while_the_month_is_being_fetched(world, services, empty_lake, job_name, selection):
     instance = dg.DagsterInstance.ephemeral()
     fetch = FetchResource(iem_url=services.url + "/iem/asos.py", min_interval_s=0.0, first_days=1)
     dg.materialize([fetch_assets.fetched_metar], partition_key="2016-04-01", instance=instance,
@@ -118,8 +120,9 @@ def test_sensor_waits_while_the_month_is_being_fetched(world, services, empty_la
                      (empty_lake.gfs_dir(MONTH), world.gfs_files(MONTH)[0])):
         sub.mkdir(parents=True, exist_ok=True)
         (sub / src.name).write_bytes(src.read_bytes())  # the first files of a fetch still running
-    run = dg.DagsterRun(job_name=FETCH_JOB, run_id=str(uuid.uuid4()), status=dg.DagsterRunStatus.STARTED,
-                        tags={"dagster/partition": "2016-04-01"})
+    run = dg.DagsterRun(job_name=job_name, run_id=str(uuid.uuid4()), status=dg.DagsterRunStatus.STARTED,
+                        tags={"dagster/partition": "2016-04-01"},
+                        asset_selection=frozenset(selection) if selection else None)
     instance.add_run(run)
     waiting = _sensor_tick(empty_lake, instance)
     assert not waiting.run_requests and "still fetching: ['2016-04']" in waiting.skip_message

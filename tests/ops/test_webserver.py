@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-GROUPS = {"landing", "ingest", "clustering", "training", "evaluation"}
+GROUPS = {"fetch", "landing", "ingest", "clustering", "training", "evaluation"}
 
 QUERY = """
 {
