@@ -7,7 +7,8 @@ import pandas as pd
 import pyarrow.parquet as pq
 import pytest
 from conftest import MONTH, landed
-from fetch_services import FakeCds, FakeTrino, WorldEra5
+from fetch_clients import FakeCds, FakeTrino
+from fetch_services import WorldEra5
 
 from pipeline.config import load_routes
 from pipeline.fetch import (
