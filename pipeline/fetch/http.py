@@ -11,6 +11,7 @@ from __future__ import annotations
 import email.utils
 import re
 import time
+import urllib.parse
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -165,7 +166,7 @@ class HttpClient:
         """Download ``url`` into ``part``, resuming a ``part`` left by an earlier try (``Range``); return its
         size. The file is complete when this returns: the byte count matched the announced length."""
         part.parent.mkdir(parents=True, exist_ok=True)
-        what = f"GET {url}"
+        what = f"GET {url}" + (f"?{urllib.parse.urlencode(params, doseq=True)}" if params else "")
 
         def attempt() -> int:
             have = part.stat().st_size if part.exists() else 0

@@ -76,6 +76,13 @@ def test_metar_bad_answers_are_refused(services, client, empty_lake, answer, mes
     assert landed(empty_lake) == []
 
 
+def test_metar_server_errors_name_the_station(services, client, empty_lake, waits):
+    services.script["/iem/asos.py"] = ["500", "429:30", "500"]
+    with pytest.raises(FetchError, match=r"asos\.py\?station=LEBL.*gave up after 3 attempts; last: HTTP 500"):
+        fetch_metar_month(empty_lake, _plan(empty_lake), services.url + "/iem/asos.py", client)
+    assert waits == [2.0, 30.0] and landed(empty_lake) == []
+
+
 def test_metar_html_error_page_is_refused(services, client, empty_lake):
     services.script["/iem/asos.py"] = ["html"]
     with pytest.raises(FetchError, match="Content-Type 'text/html'"):
