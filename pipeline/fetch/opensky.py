@@ -101,35 +101,32 @@ def fetch_radar_month(lake: DataLake, plan: MonthPlan, connect: Callable[[], DBA
     the box lands nothing and is listed in ``report.empty``)."""
     progress = on_progress or (lambda d: None)
     report = FetchReport("radar", plan.month)
-    conn = None
-    try:
-        for day in plan.days():
-            final = lake.radar_dir(plan.month) / f"states_{day:%Y-%m-%d}.parquet"
-            if final.exists():
-                report.already_landed.append(str(final.relative_to(lake.landing)))
-                continue
-            t0, t1 = int(day.timestamp()), int((day + timedelta(days=1)).timestamp())
-            sql = state_vectors_sql(t0, t1, plan.radar_box, table)
-            conn = conn or connect()
-            where = f"OpenSky {table} {day:%Y-%m-%d}"
-            names, rows = _query_rows(conn, sql)
-            tab = rows_to_table(names, rows, where)
-            check_rows(tab, t0, t1, plan.radar_box, where)
-            if tab.num_rows == 0:
-                report.empty.append(f"{day:%Y-%m-%d} (no state vectors in the box)")
-                continue
-            part = partial_path(lake, final)
-            part.parent.mkdir(parents=True, exist_ok=True)
-            pq.write_table(tab, part, compression="zstd")
-            if pq.read_metadata(part).num_rows != tab.num_rows:
-                discard(part)
-                raise FetchError(f"{where}: the Parquet file written does not hold the {tab.num_rows} rows")
-            land(part, final)
-            report.add_landed(lake, final)
-            progress({"source": "radar", "landed": final.name, "rows": tab.num_rows})
-    finally:
-        if conn is not None:
+    for day in plan.days():
+        final = lake.radar_dir(plan.month) / f"states_{day:%Y-%m-%d}.parquet"
+        if final.exists():
+            report.already_landed.append(str(final.relative_to(lake.landing)))
+            continue
+        t0, t1 = int(day.timestamp()), int((day + timedelta(days=1)).timestamp())
+        where = f"OpenSky {table} {day:%Y-%m-%d}"
+        conn = connect()  # one connection per day: a login token outlives one day's query, not a month's
+        try:
+            names, rows = _query_rows(conn, state_vectors_sql(t0, t1, plan.radar_box, table))
+        finally:
             conn.close()
+        tab = rows_to_table(names, rows, where)
+        check_rows(tab, t0, t1, plan.radar_box, where)
+        if tab.num_rows == 0:
+            report.empty.append(f"{day:%Y-%m-%d} (no state vectors in the box)")
+            continue
+        part = partial_path(lake, final)
+        part.parent.mkdir(parents=True, exist_ok=True)
+        pq.write_table(tab, part, compression="zstd")
+        if pq.read_metadata(part).num_rows != tab.num_rows:
+            discard(part)
+            raise FetchError(f"{where}: the Parquet file written does not hold the {tab.num_rows} rows")
+        land(part, final)
+        report.add_landed(lake, final)
+        progress({"source": "radar", "landed": final.name, "rows": tab.num_rows})
     return report
 
 

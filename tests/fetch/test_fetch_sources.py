@@ -101,9 +101,10 @@ def test_state_vectors_sql_reads_only_the_day_partitions(empty_lake):
 
 def test_radar_lands_one_parquet_per_day_with_the_rows_in_the_box(opensky, empty_lake):
     plan = _plan(empty_lake)
+    closed = opensky.closed
     report = fetch_radar_month(empty_lake, plan, opensky.connect)
     assert report.landed == [f"radar/{MONTH}/states_2016-04-0{d}.parquet" for d in (1, 2, 3)]
-    assert opensky.closed >= 1
+    assert opensky.closed == closed + 3  # one connection per day, each closed
     b, f = plan.radar_box, opensky.frame
     inside = f[(f.lat >= b.lat_min) & (f.lat <= b.lat_max) & (f.lon >= b.lon_min) & (f.lon <= b.lon_max)]
     got = pd.concat([pd.read_parquet(p) for p in empty_lake.radar_files(MONTH)], ignore_index=True)
@@ -152,6 +153,7 @@ def test_radar_through_the_trino_client_after_the_opensky_login(opensky, empty_l
     assert report.landed == [f"radar/{MONTH}/states_2016-04-0{d}.parquet" for d in (1, 2)]
     assert fake.token_requests[0] == {"client_id": "trino-client", "grant_type": "password", "username": "team",
                                       "password": password}
+    assert len(fake.token_requests) == 2 + 1  # a fresh login per day fetched, then the wrong password
     first = fake.statements[0]
     assert (first["catalog"], first["schema"], first["user"], first["authorization"]) == (
         "minio", "osky", "team", f"Bearer {FakeTrino.TOKEN}")
