@@ -76,7 +76,9 @@ def test_fetch_assets_are_optional_and_never_start_by_themselves():
     assert {k for k in graph.get_all_asset_keys() if graph.get(k).group_name == "fetch"} == keys == FETCH_ASSET_KEYS
     assert not keys & set(graph.get(dg.AssetKey("landing_inventory")).parent_keys)  # hand-dropped lakes unchanged
     assert all(graph.get(k).automation_condition is None for k in keys)
-    assert defs.resolve_schedule_def("monthly_fetch_schedule").cron_schedule == "0 2 6 * *"
+    schedule = defs.resolve_schedule_def("monthly_fetch_schedule")
+    assert schedule.cron_schedule == "0 2 6 * *" and schedule.job_name == FETCH_JOB
+    assert schedule.default_status == dg.DefaultScheduleStatus.STOPPED  # a hand-filled lake never fetches
 
 
 def test_schedule_fetches_the_month_and_the_sensor_then_ingests_it(world, services, empty_lake, monkeypatch):
