@@ -94,5 +94,14 @@ class Environment:
         )
 
 
+def credential(name: str):
+    """``dg.EnvVar(name)`` when the variable is set, else None: an unset variable behind an ``EnvVar`` would fail
+    every run that merely initialises the resource, including fetches that need no account. Only the presence
+    of the variable is looked at here, never its value (Dagster reads it when a run needs it)."""
+    import dagster as dg
+
+    return dg.EnvVar(name) if os.environ.get(name) else None
+
+
 ENVIRONMENT = Environment.read()
 """Read when the definitions are loaded (``dagster dev``, ``dagster job execute``, the daemon)."""

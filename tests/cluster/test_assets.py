@@ -15,8 +15,8 @@ from assets.clustering import (
 from assets.partitions import CLUSTERS
 from pipeline.cluster.classifier import load_classifier
 from pipeline.cluster.synthetic import two_family_flights
-from pipeline.lake import DataLake
 from pipeline.ingest.resample import TRAJECTORY_COLUMNS
+from pipeline.lake import DataLake
 from pipeline.warehouse import ENRICHED_FLIGHTS, ENRICHED_TRAJECTORIES, TRAJECTORIES, Warehouse
 from resources.lake import DataLakeResource, SettingsResource
 

@@ -13,8 +13,8 @@ import pytest
 from assets.clustering import train_test_split, trajectory_clusters, trajectory_distances
 from assets.ingest import flights, gfs_fields, metar_observations, surveillance_points, trajectories
 from assets.landing import landing_inventory
-from pipeline.landing import MissingSourceError
 from pipeline.lake import DataLake
+from pipeline.landing import MissingSourceError
 from pipeline.synth import WorldSpec, generate_world
 from pipeline.warehouse import Warehouse
 from resources.lake import DataLakeResource, SettingsResource

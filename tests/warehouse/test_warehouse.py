@@ -69,7 +69,8 @@ def test_write_parquet_replaces_and_reads_name_the_asset(tmp_path):
 def test_environment_is_read_only_by_the_wiring_and_command_lines():
     """``os.environ`` appears only in assets/settings.py (the deployment's environment, read once) and in the
     command-line entry points' argument defaults."""
-    allowed = {"assets/settings.py", "assets/run_pipeline.py", "pipeline/predict/__main__.py"}
+    allowed = {"assets/settings.py", "assets/run_pipeline.py", "pipeline/predict/__main__.py",
+               "pipeline/fetch/__main__.py"}
     offenders = []
     for package in ("pipeline", "assets", "resources"):
         for f in sorted((ROOT / package).rglob("*.py")):
