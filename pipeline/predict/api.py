@@ -9,6 +9,7 @@ The month's ``gfs_fields`` cube supplies the en-route weather (times past its en
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,7 +20,7 @@ from pipeline.cluster.classifier import ClassifierError
 from pipeline.config import ConfigError, load_routes, route_by_name
 from pipeline.lake import DataLake, LakeError
 from pipeline.predict.forecast import Forecast, summarise_runs
-from pipeline.predict.policies import load_pipeline_policy, roll_policy
+from pipeline.predict.policies import load_pipeline_policy, policy_margin_deg, roll_policy
 from pipeline.predict.settings import MULT_POLICIES, PIPELINES
 from pipeline.predict.weather import features_from_report, features_from_values
 from pipeline.warehouse import Warehouse
@@ -120,6 +121,7 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
                        np.array([elapsed]), metar)
     gen = torch.Generator(device=device).manual_seed(int(seed))
     res = roll_policy(policy, tw, route, batch, n_runs, gen, max_steps=max_steps)
-    return summarise_runs(res.positions, res.lengths - 1, res.reached, start_time_s=start.time_s, dt_s=route.dt_s,
-                          route=route.name, setting=setting, cluster_key=key, cluster_probabilities=probs,
-                          weather=features)
+    forecast = summarise_runs(res.positions, res.lengths - 1, res.reached, start_time_s=start.time_s,
+                              dt_s=route.dt_s, route=route.name, setting=setting, cluster_key=key,
+                              cluster_probabilities=probs, weather=features)
+    return dataclasses.replace(forecast, box_margin_deg=policy_margin_deg(policy))

@@ -41,6 +41,8 @@ class Forecast:
     runs: pd.DataFrame = field(repr=False)
     """run, step, time_s, lon_deg, lat_deg, alt_m of every rollout (unpadded)."""
     weather: dict[str, float] = field(default_factory=dict)
+    box_margin_deg: float | None = None
+    """Margin of the region the runs went on in (the policy's training region, route box + this)."""
 
 
 def runs_table(positions: np.ndarray, lengths: np.ndarray, start_time_s: float, dt_s: float) -> pd.DataFrame:

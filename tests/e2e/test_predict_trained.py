@@ -74,3 +74,26 @@ def test_same_seed_same_output_and_cli_files(trained_lake, tmp_path):
     assert gj["type"] == "FeatureCollection" and gj["features"]
     kinds = {f["geometry"]["type"] for f in gj["features"]}
     assert "LineString" in kinds
+
+
+def test_prediction_runs_in_the_region_the_policy_was_trained_in(trained_lake, tmp_path):
+    """A policy whose metadata says it was trained in the paper's box (margin 0) is rolled out there: no run
+    goes on past the box edge (only a run's last point, the one that left, may lie outside)."""
+    import shutil
+
+    from pipeline.config import load_routes
+
+    root = tmp_path / "lake"
+    shutil.copytree(trained_lake.data_root, root)
+    lake = DataLake(root)
+    for meta in lake.warehouse.glob("models/cluster_policy/*/policy.json"):
+        doc = json.loads(meta.read_text())
+        doc["meta"]["box_margin_deg"] = 0.0
+        meta.write_text(json.dumps(doc))
+    box = load_routes(lake.routes_path)[0].bbox
+    fc = predict_flight(root, "LEBL-LEMD", StartState(1459591200.0, 1.0, 41.2, 9000.0, 900.0),
+                        [330, 8, 30.06, 6.21, 0], n_runs=12, seed=1)
+    assert fc.box_margin_deg == 0.0
+    for _, run in fc.runs.groupby("run"):
+        inner = run.iloc[:-1]
+        assert np.asarray(box.contains(inner["lon_deg"], inner["lat_deg"])).all()
