@@ -34,6 +34,48 @@ class IngestConfig:
     """A flight is inconsistent if it covers more than this at an implied speed above ``max_speed_mps``
     (smaller jumps are stale-position artefacts, removed by cleaning)."""
 
+    # ---- not-a-flight segments (parked, taxiing, post-landing transponders) ----
+    stationary_radius_m: float = 300.0
+    """A segment whose points (90th percentile) stay within this distance of their median position and whose
+    speed is at most ``taxi_max_gs_mps`` is a transponder standing still (reason ``stationary``, or
+    ``implausible_altitude_on_ground`` when it reports an altitude no aircraft on that ground has)."""
+    taxi_max_gs_mps: float = 20.0
+    """Ground speeds at or below this (≈39 kt) are taxi speeds: no airliner flies that slowly. A moving segment
+    this slow is ``taxi``; slow points at the head or tail of a flight are split off as their own segment
+    (transponders that report "airborne" while taxiing)."""
+    airport_vicinity_m: float = 6000.0
+    """A standing segment within this distance of a configured airport's reference point is judged against
+    that airport's field elevation."""
+    ground_alt_tolerance_m: float = 250.0
+    """A standing transponder's altitude may differ this much from the field elevation (pressure altitude on
+    a ±30 hPa day); missing, stuck cruise or far-off altitudes make it ``implausible_altitude_on_ground``."""
+    post_landing_window_s: float = 1800.0
+    """A slow or standing segment that starts within this time after the same aircraft's landing at a
+    configured airport is ``post_landing_taxi``."""
+
+    # ---- landing detection (a flight ends with a landing when its own final descent says so) ----
+    landing_max_distance_m: float = 10000.0
+    """The last airborne point lies within this distance of the airport's reference point. Generous on
+    purpose: thresholds of 3–4 km runways lie 5–6 km from the reference point at large airports."""
+    landing_max_height_m: float = 450.0
+    """Height of the last airborne points (median of the last three altitudes) above the field elevation at
+    most this (≈1500 ft): room for pressure-altitude offsets (±250 m on ±30 hPa days) and for feeds that lose
+    the aircraft a few hundred feet above the runway."""
+    landing_min_descent_m: float = 150.0
+    """The flight descended at least this much between ``descent_window_s`` before its last point and the
+    last point (a 3° glide descends ≈ 400–900 m over that span)."""
+    descent_window_s: tuple[float, float] = (240.0, 120.0)
+    """(from, to) seconds before the last point over which the reference altitude (median) is taken."""
+    final_window_s: float = 60.0
+    """A landing's last this many seconds (≈ 4 km on final) are a straight final: the best-fitting straight
+    lines through the points of the window's two halves differ by at most ``final_max_turn_deg``."""
+    final_max_turn_deg: float = 15.0
+    """Largest course change over the final window (≈ 3° of noise for 55 m radar plots every 4–5 s; a base
+    turn or a curved approach inside the last minute gives far more)."""
+    near_destination_m: float = 25000.0
+    """A flight that is not a landing but ends within this distance of a route's destination is
+    ``near_destination`` (a go-around, a track lost on approach, a late turn), never other traffic."""
+
     # ---- cleaning ----
     spike_alt_m: float = 300.0
     """A point whose altitude departs this much (≈1000 ft) from the running median is a spike."""

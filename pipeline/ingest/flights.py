@@ -2,10 +2,25 @@
 incomplete trajectories starting or finishing away from any of the airports, as well as flights showing
 inconsistent behavior (e.g. covering a significant distance within an unreasonably small amount of time)").
 
-A flight is a run of one aircraft's airborne points with no gap longer than ``max_gap_s``, no callsign change
+A segment is a run of one aircraft's airborne points with no gap longer than ``max_gap_s``, no callsign change
 across a gap of ``callsign_split_gap_s`` or more, and no on-ground run of at least ``min_ground_s`` (shorter
-on-ground runs are onground flicker and are simply dropped). A flight is named by its last callsign. A flight belongs to at most one route: routes with a named origin are tried before "any" routes.
-A kept flight's points start at its first point inside the route's bounding box.
+on-ground runs are onground flicker and are simply dropped). Slow points (taxi speed) at the head or tail of a
+segment are split off: transponders that report "airborne" on the ground. A segment is named by its last
+callsign.
+
+Segments that are not flights are rejected first, by reason: ``stationary`` (a parked transponder),
+``implausible_altitude_on_ground`` (standing still near an airport with a missing, stuck or far-off altitude),
+``taxi`` (moving at taxi speed) and ``post_landing_taxi`` (slow or standing, right after the same aircraft's
+landing).
+
+A flight *landed* at an airport when its own final descent says so (not one radius around the reference
+point, which at large airports misses whole runway directions): the last airborne points are low above the
+field elevation, the flight descended over its final minutes, it ends within a generous distance of the
+airport and it flew a straight final (``IngestConfig`` landing fields). A flight belongs to at most one route:
+it landed at the route's destination, started within ``origin_radius_m`` of its origin (any start for "any"
+routes) and crossed the route's box; routes with a named origin are tried before "any" routes. A kept
+flight's points start at its first point inside the route's bounding box. Flights that end near a destination
+without qualifying as a landing are ``near_destination``.
 """
 
 from __future__ import annotations
@@ -23,9 +38,16 @@ from pipeline.ingest.geo import group_starts, haversine_m
 FLIGHT_POINT_COLUMNS = ("flight_id", "route", "icao24", "callsign", "time_s", "lon_deg", "lat_deg", "alt_m",
                         "gs_mps", "track_deg", "vrate_mps")
 
-
 SUMMARY_COLUMNS = ("flight_id", "icao24", "callsign", "t_first_s", "t_last_s", "n_points", "departure_icao",
-                   "arrival_icao", "route", "status")
+                   "arrival_icao", "route", "status", "last_dist_to_arp_m", "last_height_above_field_m",
+                   "final_descent_m", "final_course_deg", "final_turn_deg")
+"""``arrival_icao`` is the configured airport the flight landed at ("" if none). The ``last_*`` columns are
+measured against the route's destination for route flights, else the landing airport, else the nearest
+route destination; ``final_course_deg`` is the course over the last ``final_window_s`` and ``final_turn_deg``
+the course change between its two halves."""
+
+NOT_A_FLIGHT = ("stationary", "implausible_altitude_on_ground", "taxi", "post_landing_taxi")
+"""Rejection reasons of segments that are not flights at all."""
 
 
 @dataclass
@@ -33,12 +55,39 @@ class FlightSelection:
     points: pd.DataFrame
     """Points of the kept flights (``FLIGHT_POINT_COLUMNS``), sorted by (flight_id, time_s)."""
     summary: pd.DataFrame
-    """One row per segmented flight: ids, times, airports, route ("" if none) and status ("kept" or reason)."""
+    """One row per segment (``SUMMARY_COLUMNS``): ids, times, airports, route ("" if none), status ("kept" or
+    the reason it was dropped) and the final-descent measures."""
     rejections: Counter
 
 
+def _renumber(keys: np.ndarray) -> np.ndarray:
+    return np.cumsum(group_starts(keys)) - 1
+
+
+def _split_slow_ends(p: pd.DataFrame, cfg: IngestConfig) -> np.ndarray:
+    """Segment ids after splitting slow head/tail points (known ground speed ≤ taxi speed) off each segment."""
+    seg = p["segment"].to_numpy()
+    n = len(seg)
+    if n == 0:
+        return seg
+    gs = p["gs_mps"].to_numpy(dtype=np.float64)
+    fast = gs > cfg.taxi_max_gs_mps
+    slow = gs <= cfg.taxi_max_gs_mps
+    starts = np.flatnonzero(group_starts(seg))
+    sid = np.repeat(np.arange(len(starts)), np.diff(np.append(starts, n)))
+    idx = np.arange(n)
+    first_fast = np.minimum.reduceat(np.where(fast, idx, n), starts)[sid]
+    last_fast = np.maximum.reduceat(np.where(fast, idx, -1), starts)[sid]
+    has_fast = last_fast >= 0
+    head, tail = has_fast & (idx < first_fast), has_fast & (idx > last_fast)
+    slow_head = np.add.reduceat((slow & head).astype(np.int64), starts)[sid] > 0
+    slow_tail = np.add.reduceat((slow & tail).astype(np.int64), starts)[sid] > 0
+    piece = np.where(head & slow_head, 0, np.where(tail & slow_tail, 2, 1))
+    return _renumber(sid * 3 + piece)
+
+
 def segment_flights(points: pd.DataFrame, cfg: IngestConfig) -> pd.DataFrame:
-    """Airborne points with an integer ``segment`` column (one per flight), sorted by (icao24, time_s)."""
+    """Airborne points with an integer ``segment`` column (one per segment), sorted by (icao24, time_s)."""
     p = points.sort_values(["icao24", "time_s"], kind="stable", ignore_index=True)
     icao = p["icao24"].to_numpy()
     new_aircraft = group_starts(icao)
@@ -63,6 +112,7 @@ def segment_flights(points: pd.DataFrame, cfg: IngestConfig) -> pd.DataFrame:
         brk[1:] |= long_ground[1:] != long_ground[:-1]
     p["segment"] = np.cumsum(brk) - 1
     p = p.loc[~ground].reset_index(drop=True)
+    p["segment"] = _split_slow_ends(p, cfg)
     # The callsign at arrival names the flight (an early one may be the previous flight's).
     p["callsign"] = p.groupby("segment", sort=False)["callsign"].transform("last").to_numpy()
     return p
@@ -71,44 +121,168 @@ def segment_flights(points: pd.DataFrame, cfg: IngestConfig) -> pd.DataFrame:
 def _flight_ids(icao: np.ndarray, callsign: np.ndarray, t0: np.ndarray) -> np.ndarray:
     stamp = pd.to_datetime(t0, unit="s", utc=True).strftime("%Y%m%dT%H%M%S")
     cs = np.where(callsign == "", "NOCS", callsign)
-    return np.array([f"{a}-{c}-{s}" for a, c, s in zip(icao, cs, stamp, strict=True)], dtype=object)
+    ids = np.array([f"{a}-{c}-{s}" for a, c, s in zip(icao, cs, stamp, strict=True)], dtype=object)
+    # Pieces split off one aircraft's track never share a first second in practice; keep ids unique anyway.
+    dup = pd.Series(ids).duplicated(keep=False).to_numpy()
+    if dup.any():
+        k = pd.Series(ids[dup]).groupby(ids[dup]).cumcount().to_numpy()
+        ids[dup] = [f"{i}-{j}" for i, j in zip(ids[dup], k, strict=True)]
+    return ids
 
 
-def _nearest_airport(lon, lat, airports, radius_m: float) -> np.ndarray:
-    out = np.full(len(lon), "", dtype=object)
-    best = np.full(len(lon), np.inf)
+def _bearing_deg(lon1, lat1, lon2, lat2) -> np.ndarray:
+    lon1, lat1, lon2, lat2 = (np.radians(np.asarray(a, dtype=np.float64)) for a in (lon1, lat1, lon2, lat2))
+    y = np.sin(lon2 - lon1) * np.cos(lat2)
+    x = np.cos(lat1) * np.sin(lat2) - np.sin(lat1) * np.cos(lat2) * np.cos(lon2 - lon1)
+    return np.degrees(np.arctan2(y, x)) % 360.0
+
+
+@dataclass
+class _Final:
+    """Per-segment measures of the end of the track, independent of any airport."""
+
+    alt_m: np.ndarray
+    """Median of the last three finite altitudes."""
+    descent_m: np.ndarray
+    """Median altitude in the descent window minus ``alt_m`` (NaN without points there)."""
+    course_deg: np.ndarray
+    turn_deg: np.ndarray
+    """Angle between the principal axes of the final window's two halves (NaN below two points per half)."""
+
+
+def _final_measures(seg: np.ndarray, t: np.ndarray, lon, lat, alt, t_last: np.ndarray, nf: int,
+                    cfg: IngestConfig) -> _Final:
+    t_end = t_last[seg]
+    ok = np.isfinite(alt)
+    fin = pd.DataFrame({"seg": seg[ok], "alt": alt[ok]})
+    alt_last = fin.groupby("seg", sort=False).tail(3).groupby("seg")["alt"].median().reindex(range(nf)).to_numpy()
+    w0, w1 = cfg.descent_window_s
+    in_w = ok & (t >= t_end - w0) & (t <= t_end - w1)
+    alt_w = pd.Series(alt[in_w]).groupby(seg[in_w]).median().reindex(range(nf)).to_numpy()
+    # Straight final: the principal axes (total least squares) of the window's two halves agree.
+    in_f = t >= t_end - cfg.final_window_s
+    sf = seg[in_f]
+    starts = np.flatnonzero(group_starts(seg))
+    last_of = np.append(starts[1:] - 1, len(seg) - 1)[sf]  # coordinates relative to the last point
+    x = (lon[in_f] - lon[last_of]) * np.cos(np.radians(lat[last_of])) * 111195.0
+    y = (lat[in_f] - lat[last_of]) * 111195.0
+    half = (t[in_f] >= t_end[in_f] - cfg.final_window_s / 2).astype(np.int64)
+    theta_all, n_all = _principal_axis(sf, x, y, nf)
+    theta_h, n_h = _principal_axis(sf * 2 + half, x, y, 2 * nf)
+    d = np.abs(np.degrees(theta_h[1::2] - theta_h[0::2])) % 180.0
+    turn = np.where((n_h[0::2] >= 2) & (n_h[1::2] >= 2), np.minimum(d, 180.0 - d), np.nan)
+    fx = pd.Series(x).groupby(sf).agg(["first", "last"]).reindex(range(nf))
+    fy = pd.Series(y).groupby(sf).agg(["first", "last"]).reindex(range(nf))
+    along = ((fx["last"] - fx["first"]).to_numpy() * np.cos(theta_all)
+             + (fy["last"] - fy["first"]).to_numpy() * np.sin(theta_all))
+    course = np.where(n_all >= 2, (90.0 - np.degrees(theta_all) + np.where(along < 0, 180.0, 0.0)) % 360.0, np.nan)
+    return _Final(alt_last, alt_w - alt_last, course, turn)
+
+
+def _principal_axis(key: np.ndarray, x: np.ndarray, y: np.ndarray, n_keys: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per key 0..n_keys-1: angle (radians from east, modulo π) of the points' principal axis, and the count."""
+    g = pd.DataFrame({"n": 1.0, "x": x, "y": y, "xx": x * x, "yy": y * y, "xy": x * y}).groupby(key).sum()
+    g = g.reindex(range(n_keys))
+    n = g["n"].to_numpy()
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mx, my = g["x"].to_numpy() / n, g["y"].to_numpy() / n
+        cxx, cyy = g["xx"].to_numpy() / n - mx * mx, g["yy"].to_numpy() / n - my * my
+        cxy = g["xy"].to_numpy() / n - mx * my
+    return 0.5 * np.arctan2(2.0 * cxy, cxx - cyy), np.nan_to_num(n)
+
+
+def _landed(final: _Final, lon_last, lat_last, ap, cfg: IngestConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(landed, distance of the last point to the ARP, height above the field) for one airport."""
+    dist = haversine_m(lon_last, lat_last, ap.lon_deg, ap.lat_deg)
+    height = final.alt_m - ap.elevation_m
+    with np.errstate(invalid="ignore"):
+        landed = ((dist <= cfg.landing_max_distance_m) & (height <= cfg.landing_max_height_m)
+                  & (height >= -cfg.ground_alt_tolerance_m) & (final.descent_m >= cfg.landing_min_descent_m)
+                  & (final.turn_deg <= cfg.final_max_turn_deg))
+    return landed, dist, height
+
+
+def _not_a_flight(seg, lon, lat, alt, gs, t, first, last, airports, landed_any, icao, cfg) -> np.ndarray:
+    """Per segment, a ``NOT_A_FLIGHT`` reason or ""."""
+    nf = len(first)
+    df = pd.DataFrame({"seg": seg, "lon": lon, "lat": lat, "alt": alt, "gs": gs})
+    g = df.groupby("seg", sort=True)
+    mlon, mlat = g["lon"].median().to_numpy(), g["lat"].median().to_numpy()
+    d_med = haversine_m(lon, lat, mlon[seg], mlat[seg])
+    spread = pd.Series(d_med).groupby(seg).quantile(0.9).to_numpy()
+    speed = g["gs"].median().to_numpy()
+    dur = t[last] - t[first]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        chord_speed = haversine_m(lon[first], lat[first], lon[last], lat[last]) / dur
+    speed = np.where(np.isfinite(speed), speed, chord_speed)
+    multi = last > first
+    slow = multi & ~(speed > cfg.taxi_max_gs_mps)
+    standing = slow & (spread <= cfg.stationary_radius_m)
+    alt_med = g["alt"].median().to_numpy()
+    alt_ok = np.zeros(nf, dtype=bool)
+    near_ap = np.zeros(nf, dtype=bool)
     for ap in airports:
-        d = haversine_m(lon, lat, ap.lon_deg, ap.lat_deg)
-        hit = (d <= radius_m) & (d < best)
-        out[hit], best[hit] = ap.icao, d[hit]
-    return out
+        near = haversine_m(mlon, mlat, ap.lon_deg, ap.lat_deg) <= cfg.airport_vicinity_m
+        near_ap |= near
+        with np.errstate(invalid="ignore"):
+            alt_ok |= near & (np.abs(alt_med - ap.elevation_m) <= cfg.ground_alt_tolerance_m)
+    reason = np.full(nf, "", dtype=object)
+    reason[slow] = "taxi"
+    reason[standing] = "stationary"
+    reason[standing & near_ap & ~alt_ok] = "implausible_altitude_on_ground"
+    # Time since the same aircraft's latest earlier landing (a taxi may be followed by more standing segments).
+    land_end = pd.Series(np.where(landed_any, t[last], np.nan))
+    prev_land_end = land_end.groupby(icao[first]).shift().groupby(icao[first]).ffill().to_numpy()
+    after = t[first] - prev_land_end <= cfg.post_landing_window_s
+    reason[slow & after] = "post_landing_taxi"
+    return reason
+
+
+def _empty_selection() -> FlightSelection:
+    empty = pd.DataFrame({c: pd.Series(dtype=object if c in ("flight_id", "route", "icao24", "callsign")
+                                       else np.float64) for c in FLIGHT_POINT_COLUMNS})
+    summary = pd.DataFrame({c: pd.Series(dtype=object) for c in SUMMARY_COLUMNS})
+    return FlightSelection(empty, summary, Counter())
 
 
 def select_route_flights(points: pd.DataFrame, routes: list[RouteConfig], cfg: IngestConfig) -> FlightSelection:
-    """Segment points into flights, drop incomplete/inconsistent ones and assign each kept flight a route."""
+    """Segment points, reject not-a-flight segments and incomplete/inconsistent flights, and assign each kept
+    flight (a landing at a route's destination) its route."""
     seg = segment_flights(points, cfg)
-    reasons: Counter = Counter()
     if seg.empty:
-        empty = pd.DataFrame({c: pd.Series(dtype=object if c in ("flight_id", "route", "icao24", "callsign")
-                                           else np.float64) for c in FLIGHT_POINT_COLUMNS})
-        summary = pd.DataFrame({c: pd.Series(dtype=object) for c in SUMMARY_COLUMNS})
-        return FlightSelection(empty, summary, reasons)
+        return _empty_selection()
     sid = seg["segment"].to_numpy()
     first = np.flatnonzero(group_starts(sid))
     last = np.append(first[1:] - 1, len(sid) - 1)
     n_pts = last - first + 1
-    lon, lat, t = (seg[c].to_numpy() for c in ("lon_deg", "lat_deg", "time_s"))
+    lon, lat, t = (seg[c].to_numpy(dtype=np.float64) for c in ("lon_deg", "lat_deg", "time_s"))
+    alt, gs = seg["alt_baro_m"].to_numpy(dtype=np.float64), seg["gs_mps"].to_numpy(dtype=np.float64)
+    icao = seg["icao24"].to_numpy()
     nf = len(first)
     flight_of_point = np.repeat(np.arange(nf), n_pts)
     summary = pd.DataFrame({
-        "flight_id": _flight_ids(seg["icao24"].to_numpy()[first], seg["callsign"].to_numpy()[first], t[first]),
-        "icao24": seg["icao24"].to_numpy()[first], "callsign": seg["callsign"].to_numpy()[first],
+        "flight_id": _flight_ids(icao[first], seg["callsign"].to_numpy()[first], t[first]),
+        "icao24": icao[first], "callsign": seg["callsign"].to_numpy()[first],
         "t_first_s": t[first], "t_last_s": t[last], "n_points": n_pts.astype(np.int64),
     })
-    status = np.full(nf, "", dtype=object)
-    status[n_pts < cfg.min_points] = "too_few_points"
 
-    # Inconsistent behaviour: a long jump at an implied speed no airliner flies.
+    # ---- landings at every configured airport ------------------------------------------------------
+    final = _final_measures(flight_of_point, t, lon, lat, alt, t[last], nf, cfg)
+    airports = {ap.icao: ap for r in routes for ap in (r.origin, r.destination) if ap is not None}
+    arrival = np.full(nf, "", dtype=object)
+    best = np.full(nf, np.inf)
+    landed_at: dict[str, tuple] = {}
+    for code, ap in airports.items():
+        landed, dist, height = _landed(final, lon[last], lat[last], ap, cfg)
+        landed_at[code] = (landed, dist, height)
+        hit = landed & (dist < best)
+        arrival[hit], best[hit] = code, dist[hit]
+    landed_any = arrival != ""
+
+    # ---- segments that are not flights, then the paper's incomplete/inconsistent flights ----------
+    status = _not_a_flight(flight_of_point, lon, lat, alt, gs, t, first, last, airports.values(), landed_any,
+                           icao, cfg)
+    status[(status == "") & (n_pts < cfg.min_points)] = "too_few_points"
     d = haversine_m(lon[:-1], lat[:-1], lon[1:], lat[1:])
     dt = np.diff(t)
     same = flight_of_point[1:] == flight_of_point[:-1]
@@ -118,19 +292,24 @@ def select_route_flights(points: pd.DataFrame, routes: list[RouteConfig], cfg: I
     bad_flight[flight_of_point[1:][jump]] = True
     status[(status == "") & bad_flight] = "inconsistent_speed"
 
-    airports = {ap.icao: ap for r in routes for ap in (r.origin, r.destination) if ap is not None}
     radius = max(r.origin_radius_m for r in routes)
-    summary["departure_icao"] = _nearest_airport(lon[first], lat[first], airports.values(), radius)
-    summary["arrival_icao"] = _nearest_airport(lon[last], lat[last], airports.values(),
-                                               max(r.arrival_radius_m for r in routes))
+    dep = np.full(nf, "", dtype=object)
+    best = np.full(nf, np.inf)
+    for ap in airports.values():
+        dd = haversine_m(lon[first], lat[first], ap.lon_deg, ap.lat_deg)
+        hit = (dd <= radius) & (dd < best)
+        dep[hit], best[hit] = ap.icao, dd[hit]
+    summary["departure_icao"] = dep
+    summary["arrival_icao"] = arrival
 
+    # ---- routes ------------------------------------------------------------------------------------
     route_of = np.full(nf, "", dtype=object)
     entry = np.full(nf, -1, dtype=np.int64)
-    arrives_any = np.zeros(nf, dtype=bool)
-    departs_any = np.zeros(nf, dtype=bool)
-    crosses_any = np.zeros(nf, dtype=bool)
+    ref_dist, ref_height = np.full(nf, np.nan), np.full(nf, np.nan)
+    arrives_any, departs_any = np.zeros(nf, dtype=bool), np.zeros(nf, dtype=bool)
+    crosses_any, near_any = np.zeros(nf, dtype=bool), np.zeros(nf, dtype=bool)
     for r in sorted(routes, key=lambda r: r.origin is None):
-        arrives = haversine_m(lon[last], lat[last], r.destination.lon_deg, r.destination.lat_deg) <= r.arrival_radius_m
+        arrives, dist, height = landed_at[r.destination.icao]
         departs = (np.ones(nf, dtype=bool) if r.origin is None else
                    haversine_m(lon[first], lat[first], r.origin.lon_deg, r.origin.lat_deg) <= r.origin_radius_m)
         inside = np.asarray(r.bbox.contains(lon, lat), dtype=bool)
@@ -140,19 +319,23 @@ def select_route_flights(points: pd.DataFrame, routes: list[RouteConfig], cfg: I
         crosses = first_in <= last
         ok = (status == "") & (route_of == "") & arrives & departs & crosses
         route_of[ok], entry[ok] = r.name, first_in[ok]
+        ref_dist[ok], ref_height[ok] = dist[ok], height[ok]
         arrives_any |= arrives
         departs_any |= departs & (r.origin is not None)
         crosses_any |= crosses
+        near_any |= ~arrives & (dist <= cfg.near_destination_m)
     unmatched = (status == "") & (route_of == "")
     status[unmatched & arrives_any & ~crosses_any] = "outside_bbox"
     status[unmatched & arrives_any & crosses_any] = "not_from_route_origin"
-    status[unmatched & ~arrives_any & departs_any] = "incomplete_arrival"
-    status[unmatched & ~arrives_any & ~departs_any] = "other_traffic"
+    status[unmatched & ~arrives_any & near_any] = "near_destination"
+    status[unmatched & ~arrives_any & ~near_any & departs_any] = "incomplete_arrival"
+    status[unmatched & ~arrives_any & ~near_any & ~departs_any] = "other_traffic"
     status[status == ""] = "kept"
     summary["route"] = route_of
     summary["status"] = status
+    _reference_measures(summary, final, landed_at, routes, ref_dist, ref_height, lon[last], lat[last])
     summary = summary[list(SUMMARY_COLUMNS)]
-    reasons.update(s for s in status if s != "kept")
+    reasons = Counter(s for s in status if s != "kept")
 
     kept = np.flatnonzero(status == "kept")
     keep_pt = np.zeros(len(lon), dtype=bool)
@@ -167,3 +350,26 @@ def select_route_flights(points: pd.DataFrame, routes: list[RouteConfig], cfg: I
     out = out.rename(columns={"alt_baro_m": "alt_m"})
     out = out[list(FLIGHT_POINT_COLUMNS)].sort_values(["flight_id", "time_s"], kind="stable", ignore_index=True)
     return FlightSelection(points=out, summary=summary, rejections=reasons)
+
+
+def _reference_measures(summary, final: _Final, landed_at, routes, ref_dist, ref_height, lon_last, lat_last) -> None:
+    """Fill the ``last_*``/``final_*`` columns: against the route's destination (route flights), else the
+    airport landed at, else the nearest route destination."""
+    dist, height = ref_dist.copy(), ref_height.copy()
+    arrival = summary["arrival_icao"].to_numpy()
+    for code, (_, d_ap, h_ap) in landed_at.items():
+        use = ~np.isfinite(dist) & (arrival == code)
+        dist[use], height[use] = d_ap[use], h_ap[use]
+    best = np.full(len(dist), np.inf)
+    fill_d, fill_h = np.full(len(dist), np.nan), np.full(len(dist), np.nan)
+    for r in routes:
+        d_ap, h_ap = landed_at[r.destination.icao][1:]
+        hit = d_ap < best
+        fill_d[hit], fill_h[hit], best[hit] = d_ap[hit], h_ap[hit], d_ap[hit]
+    missing = ~np.isfinite(dist)
+    dist[missing], height[missing] = fill_d[missing], fill_h[missing]
+    summary["last_dist_to_arp_m"] = dist
+    summary["last_height_above_field_m"] = height
+    summary["final_descent_m"] = final.descent_m
+    summary["final_course_deg"] = final.course_deg
+    summary["final_turn_deg"] = final.turn_deg

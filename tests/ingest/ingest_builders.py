@@ -16,23 +16,31 @@ LEVELS_HPA = np.array([1000.0, 925.0, 850.0, 700.0, 600.0, 500.0, 400.0, 300.0, 
 
 
 def linear_track(icao24, callsign, t_start_s, lon0, lat0, lon1, lat1, duration_s, period_s=4.0, alt0_m=500.0,
-                 alt1_m=9000.0, rng=None, jitter_s=0.0):
-    """OpenSky-layout points moving at constant velocity from (lon0, lat0) to (lon1, lat1)."""
+                 alt1_m=9000.0, rng=None, jitter_s=0.0, land_elev_m=None):
+    """OpenSky-layout points moving at constant velocity from (lon0, lat0) to (lon1, lat1).
+
+    The altitude climbs linearly from ``alt0_m`` to ``alt1_m``; with ``land_elev_m`` it climbs over the first
+    30 % of the time, cruises and descends from 60 % to ``land_elev_m`` at the end (a straight-in landing)."""
     n = int(duration_s // period_s) + 1
     t = t_start_s + np.arange(n) * period_s
     if jitter_s and rng is not None:
         t = t + rng.uniform(-jitter_s, jitter_s, n)
         t[0], t[-1] = t_start_s, t_start_s + (n - 1) * period_s
     f = (t - t[0]) / (t[-1] - t[0])
+    alt = alt0_m + f * (alt1_m - alt0_m)
+    if land_elev_m is not None:
+        alt = np.where(f < 0.3, alt0_m + f / 0.3 * (alt1_m - alt0_m),
+                       np.where(f < 0.6, alt1_m, alt1_m + (f - 0.6) / 0.4 * (land_elev_m - alt1_m)))
     return pd.DataFrame({
         "time": t, "icao24": icao24, "lat": lat0 + f * (lat1 - lat0), "lon": lon0 + f * (lon1 - lon0),
         "velocity": 200.0, "heading": 240.0, "vertrate": 0.0, "callsign": f"{callsign:<8}",
-        "onground": False, "baroaltitude": alt0_m + f * (alt1_m - alt0_m), "geoaltitude": np.nan,
+        "onground": False, "baroaltitude": alt, "geoaltitude": np.nan,
     })
 
 
 def lebl_lemd_track(icao24="34510a", callsign="IBE1234", t_start_s=T_APRIL + 3600, **kw):
     lebl, lemd = airport("LEBL"), airport("LEMD")
+    kw.setdefault("land_elev_m", lemd.elevation_m)
     return linear_track(icao24, callsign, t_start_s, lebl.lon_deg + 0.02, lebl.lat_deg, lemd.lon_deg + 0.01,
                         lemd.lat_deg, 3000.0, **kw)
 
