@@ -33,6 +33,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--traffic-layout-day", type=int, default=d.traffic_layout_day,
                     help=f"day of month whose radar file uses the traffic layout (ft, kt, ft/min); 0 = none "
                          f"(default {d.traffic_layout_day})")
+    ap.add_argument("--arrivals-from-any-origin", action="store_true",
+                    help="--flights arrivals into LEMD from several origins through Madrid's arrival streams (NE/RBO, "
+                         "E/CJN, W/NVS) instead of LEBL→LEMD shuttles, and an any-origin routes.yaml")
+    ap.add_argument("--runways", choices=("lemd", "long"), default=d.runways,
+                    help="LEMD landing geometry: lemd = the real glide-slope antennas; long = 18L/18R touchdown 2.4 km "
+                         f"further north, so South-flow landings end 5.4-6 km from the reference point (default {d.runways})")
+    ap.add_argument("--parked-per-day", type=float, default=d.parked_per_day,
+                    help=f"parked transponders per airport and day reporting airborne (default {d.parked_per_day})")
+    ap.add_argument("--taxi-after-landing", type=float, default=d.taxi_after_landing,
+                    help=f"share of landings followed by a taxi reported airborne (default {d.taxi_after_landing})")
     ap.add_argument("--tiny", action="store_true",
                     help="the tiny test world (3 days, 40 LEBL→LEMD flights); only --seed and --out apply")
     ap.add_argument("--force", action="store_true", help="write even if DATA_ROOT/landing already has files")
@@ -42,7 +52,9 @@ def main(argv: list[str] | None = None) -> int:
     else:
         spec = WorldSpec(start=a.start, months=a.months, flights=a.flights, seed=a.seed, days=a.days,
                          other_per_day=a.other_per_day, adsb_fraction=a.adsb_fraction,
-                         traffic_layout_day=a.traffic_layout_day or None)
+                         traffic_layout_day=a.traffic_layout_day or None,
+                         origin="any" if a.arrivals_from_any_origin else "LEBL", runways=a.runways,
+                         parked_per_day=a.parked_per_day, taxi_after_landing=a.taxi_after_landing)
     landing = a.out / "landing"
     if landing.is_dir() and any(p.is_file() for p in landing.rglob("*")) and not a.force:
         print(f"{landing} already holds files; landing data is never overwritten (use --force, or another --out)",

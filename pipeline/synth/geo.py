@@ -28,6 +28,7 @@ POINTS: dict[str, tuple[float, float]] = {
     "TOBEK": (40.196, -3.424),
     "CJN": (40.372, -2.545),
     "ADUXO": (40.512, -2.064),
+    "NVS": (40.369, -4.249),  # Navas del Rey VOR: west arrivals [S facts §1.3]
     "SLL": (41.52, 2.0),  # [A] north of LEBL, beyond the box's north edge (facts §0 finding 3: 41.52 N)
     # UN870 corridor BCN→RBO [A: positions along the corridor, names from facts §1.3]
     "BISES": (41.20, 1.55),
@@ -48,11 +49,32 @@ UN870 = ("BISES", "KARES", "VILAR", "SEROX", "PONEN", "GOVIG", "PISUS", "BRITO",
 RUNWAYS: dict[str, dict] = {
     "LEMD_32R": dict(pt=POINTS["LEMD_32R"], course=322.31, elev_ft=1890.0),
     "LEMD_18L": dict(pt=POINTS["LEMD_18L"], course=179.76, elev_ft=1965.0),
+    "LEMD_32L": dict(pt=POINTS["LEMD_32L"], course=322.30, elev_ft=1930.0),  # TDZ elevation [A] (1890–1988 ft)
+    "LEMD_18R": dict(pt=POINTS["LEMD_18R"], course=179.75, elev_ft=1988.0),
     "LEMD_36L": dict(pt=(40.4650, -3.5740), course=0.0, elev_ft=1990.0),  # departures (North)
     "LEMD_14L": dict(pt=(40.4950, -3.5900), course=142.0, elev_ft=1990.0),  # departures (South)
     "LEBL_25L": dict(pt=(41.2920, 2.1020), course=245.5, elev_ft=14.0),  # departure start, east end
     "LEBL_07R": dict(pt=(41.2810, 2.0650), course=65.5, elev_ft=14.0),
 }
+
+
+RUNWAY_LAYOUTS = ("lemd", "long")
+LONG_LAYOUT_SHIFT_KM = 2.4
+"""In the ``long`` layout the 18L/18R touchdown points lie this far up their approach (as if those runways
+were 2.4 km longer to the north): South-flow landings then end 5.4–6.0 km from the reference point and
+North-flow landings ≈ 3 km from it, the geometry measured at hubs with 4 km runways. LEMD's own glide-slope
+antennas lie 3.0–3.6 km from its reference point, so the real layout alone does not show that effect."""
+
+
+def lemd_touchdown(runway: str, layout: str = "lemd") -> tuple[np.ndarray, float, float]:
+    """(touchdown point xy km, final course °T, touchdown elevation ft) of an LEMD landing runway."""
+    if layout not in RUNWAY_LAYOUTS:
+        raise ValueError(f"unknown runway layout {layout!r}; expected one of {RUNWAY_LAYOUTS}")
+    rw = RUNWAYS[f"LEMD_{runway}"]
+    td = xy_of(f"LEMD_{runway}")
+    if layout == "long" and runway.startswith("18"):
+        td = offset(td, rw["course"] + 180.0, LONG_LAYOUT_SHIFT_KM)
+    return td, rw["course"], rw["elev_ft"]
 
 
 def to_xy(lon_deg, lat_deg):

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline.synth.geo import POINTS, RUNWAYS, UN870, offset, to_xy, xy_of
+from pipeline.synth.geo import POINTS, RUNWAYS, UN870, lemd_touchdown, offset, to_xy, xy_of
 from pipeline.synth.kinematics import Plan
 
 FLEET = (("A320", 0.55), ("A321", 0.20), ("A319", 0.15), ("B738", 0.05), ("E190", 0.05))
@@ -36,6 +36,8 @@ class FlightMeta:
     t_start_s: float
     config: str = ""
     """LEMD arrival configuration North/South ('' when not landing at LEMD)."""
+    runway: str = ""
+    """LEMD landing runway ('' when not landing at LEMD); set by the plan."""
     lebl_config: str = ""
     holding: bool = False
     shortcut: bool = False
@@ -96,8 +98,9 @@ def lebl_sid(rng, config: str) -> tuple[list, list, float]:
     return [p0, offset(p0, rw["course"], 3.0), out, north, west], [0.0, 0.0, 3.0, 4.0, 6.0], rw["elev_ft"]
 
 
-def lemd_star(rng, config: str, hold: bool) -> tuple[list, list, int, int, tuple | None, float]:
-    """From RBO to the end of the roll-out. Returns points, radii, star index, touchdown index, hold, elev."""
+def lemd_star(rng, config: str, hold: bool, layout: str = "lemd") -> tuple[list, list, int, int, tuple | None, float]:
+    """From RBO to the end of the roll-out (South: 18L, North: 32R). Returns points, radii, touchdown index
+    relative to the first point, final length, hold vertices and touchdown elevation."""
     rbo = xy_of("RBO")
     pts, radii = [rbo], [TERMINAL_RADIUS_KM * 1.5]
     hold_v = None
@@ -110,8 +113,8 @@ def lemd_star(rng, config: str, hold: bool) -> tuple[list, list, int, int, tuple
         radii += [r] * len(loop)
         hold_v = (0, len(pts) - 1)
     if config == "South":
-        rw = RUNWAYS["LEMD_18L"]
-        td = xy_of("LEMD_18L")
+        td, course, elev = lemd_touchdown("18L", layout)
+        rw = dict(course=course, elev_ft=elev)
         fin = rng.uniform(17.0, 25.0)
         f = offset(td, rw["course"] + 180.0, fin)
         # intercept the 18L centreline from the north-east at ~30-45° (no 90° turn onto the final)
@@ -119,8 +122,8 @@ def lemd_star(rng, config: str, hold: bool) -> tuple[list, list, int, int, tuple
         pts += [join, f, td, offset(td, rw["course"], 1.6)]
         radii += [TERMINAL_RADIUS_KM * 1.5, TERMINAL_RADIUS_KM * 1.5, 0.0, 0.0]
     else:
-        rw = RUNWAYS["LEMD_32R"]
-        td = xy_of("LEMD_32R")
+        td, course, elev = lemd_touchdown("32R", layout)
+        rw = dict(course=course, elev_ft=elev)
         fin = rng.uniform(17.0, 22.0)
         f = offset(td, rw["course"] + 180.0, fin)
         ext = rng.uniform(0.0, 9.0)  # downwind extension ("trombone") by the controller
@@ -133,7 +136,7 @@ def lemd_star(rng, config: str, hold: bool) -> tuple[list, list, int, int, tuple
     return pts, radii, len(pts) - 2, fin, hold_v, rw["elev_ft"]
 
 
-def lebl_lemd_plan(rng, meta: FlightMeta) -> Plan:
+def lebl_lemd_plan(rng, meta: FlightMeta, layout: str = "lemd") -> Plan:
     sid, sid_r, elev_dep = lebl_sid(rng, meta.lebl_config)
     names = list(UN870[:-1])
     if rng.random() < 0.35:  # shortcut: direct to a later fix
@@ -143,7 +146,8 @@ def lebl_lemd_plan(rng, meta: FlightMeta) -> Plan:
         meta.shortcut = True
     lateral = rng.normal(0.0, 1.5)
     enroute = [xy_of(n) + np.array([0.0, lateral]) + rng.normal(0, 0.6, 2) for n in names]
-    star, star_r, td_rel, fin, hold_v, elev_arr = lemd_star(rng, meta.config, meta.holding)
+    star, star_r, td_rel, fin, hold_v, elev_arr = lemd_star(rng, meta.config, meta.holding, layout)
+    meta.runway = "18L" if meta.config == "South" else "32R"
     pts = sid + enroute + star
     radii = sid_r + [ROUTE_WAYPOINT_RADIUS_KM] * len(enroute) + star_r
     base = len(sid) + len(enroute)
@@ -176,7 +180,7 @@ def _dist_km(a_xy, b_latlon):
     return float(np.linalg.norm(np.asarray(to_xy(b_latlon[1], b_latlon[0])) - a_xy))
 
 
-def other_plan(rng, meta: FlightMeta) -> Plan:
+def other_plan(rng, meta: FlightMeta, layout: str = "lemd") -> Plan:
     """Simple plans for traffic that ingest must filter out."""
     fl_even = float(rng.choice([30000, 32000, 34000, 36000, 38000]))
     fl_odd = float(rng.choice([31000, 33000, 35000, 37000]))
@@ -194,7 +198,8 @@ def other_plan(rng, meta: FlightMeta) -> Plan:
                     end_alt_ft=0.0, **common)
     if meta.kind == "other_lemd":
         org = FAR[meta.origin]
-        star, star_r, td_rel, fin, hold_v, elev = lemd_star(rng, meta.config, False)
+        star, star_r, td_rel, fin, hold_v, elev = lemd_star(rng, meta.config, False, layout)
+        meta.runway = "18L" if meta.config == "South" else "32R"
         entry = xy_of("CJN") if org[0] < 40.6 else xy_of("RBO")
         first = _great_circle_points(org, tuple(reversed(to_xy_latlon(entry))), 6)[:-1]
         pts, before = _clip_start_to_coverage(first, org)

@@ -19,7 +19,7 @@ class WorldSpec:
     months: int = 1
     """Number of consecutive months."""
     flights: int = 528
-    """LEBL→LEMD flights per month (or in the whole window when ``days`` is set)."""
+    """LEBL→LEMD flights (``origin="any"``: LEMD arrivals) per month (or in the whole window when ``days`` is set)."""
     seed: int = 7
     """Master seed; every random stream is derived from it, so the same seed gives byte-identical files."""
     days: int | None = None
@@ -30,6 +30,16 @@ class WorldSpec:
     """Share of flights delivered ADS-B-like at 1 Hz; the rest are radar-like (4–12 s)."""
     traffic_layout_day: int | None = 2
     """Day of month (1-based) whose radar file is written in the ``traffic`` layout (ft, kt, ft/min); None = none."""
+    origin: str = "LEBL"
+    """``LEBL``: the paper's LEBL→LEMD shuttles; ``any``: ``flights`` arrivals into LEMD from several origins
+    through Madrid's arrival streams (NE over RBO, E over CJN, W over NVS), and an any-origin route."""
+    runways: str = "lemd"
+    """LEMD landing geometry: ``lemd`` (the real glide-slope antennas, 3.0–3.6 km from the reference point) or
+    ``long`` (the 18L/18R touchdown points 2.4 km further north: South-flow landings end 5.4–6 km out)."""
+    parked_per_day: float = 3.0
+    """Parked transponders per airport (LEMD, LEBL) and day, reporting airborne with garbage altitudes."""
+    taxi_after_landing: float = 0.25
+    """Share of landings followed by the same aircraft's taxi reported airborne."""
 
     def __post_init__(self) -> None:
         if not re.fullmatch(r"\d{4}-(0[1-9]|1[0-2])", str(self.start)):
@@ -38,6 +48,12 @@ class WorldSpec:
             raise ValueError("WorldSpec.months must be >= 1")
         if self.flights < 1:
             raise ValueError("WorldSpec.flights must be >= 1")
+        if self.origin not in ("LEBL", "any"):
+            raise ValueError(f"WorldSpec.origin must be 'LEBL' or 'any', got {self.origin!r}")
+        if self.runways not in ("lemd", "long"):
+            raise ValueError(f"WorldSpec.runways must be 'lemd' or 'long', got {self.runways!r}")
+        if self.parked_per_day < 0 or not 0 <= self.taxi_after_landing <= 1:
+            raise ValueError("WorldSpec.parked_per_day must be >= 0 and taxi_after_landing in [0, 1]")
         if self.days is not None and not 1 <= self.days <= 28 * self.months:
             raise ValueError(f"WorldSpec.days must be in 1..{28 * self.months}, got {self.days}")
 
@@ -45,6 +61,12 @@ class WorldSpec:
     def tiny(cls, seed: int = 0) -> WorldSpec:
         """Three days, 40 LEBL→LEMD flights plus other traffic: generates in a few seconds (tests, ``--tiny``)."""
         return cls(start="2016-04", months=1, flights=40, seed=seed, days=3, other_per_day=10.0)
+
+    @classmethod
+    def any_origin(cls, seed: int = 0, days: int = 4, flights: int = 100, runways: str = "long") -> WorldSpec:
+        """A few days of LEMD arrivals from any origin, the long-runway layout (the landing-detection tests)."""
+        return cls(start="2016-04", months=1, flights=flights, seed=seed, days=days, other_per_day=10.0,
+                   origin="any", runways=runways)
 
     # ---- derived period ------------------------------------------------------------------------
     @property

@@ -54,6 +54,16 @@ def build_traffic(rng: np.random.Generator, dep_s: np.ndarray, spec, lemd: Repor
         prev_cs[meta.flight_id] = fl.last_callsign[tail]
         fl.last_callsign[tail] = cs
         metas.append(meta)
+    other, other_prev = other_traffic(rng, spec, lemd, lemd_state, lebl, lebl_state)
+    prev_cs.update(other_prev)
+    return metas + other, prev_cs
+
+
+def other_traffic(rng: np.random.Generator, spec, lemd: Reports, lemd_state, lebl: Reports, lebl_state,
+                  kinds=OTHER_KINDS) -> tuple[list[FlightMeta], dict[str, str | None]]:
+    """``spec.other_per_day`` flights a day of the other ``kinds`` the feed also carries."""
+    metas: list[FlightMeta] = []
+    prev_cs: dict[str, str | None] = {}
     foreign = [Fleet(rng, p, 60) for p in FOREIGN_PREFIXES]
     n_days = spec.n_days
     counts = rng.poisson(spec.other_per_day, n_days)
@@ -62,7 +72,7 @@ def build_traffic(rng: np.random.Generator, dep_s: np.ndarray, spec, lemd: Repor
         day0 = spec.start_s + d * 86400.0
         times = np.sort(day0 + np.round(rng.uniform(4.5, 20.5, counts[d]) * 60.0) * 60.0)
         for t in times:
-            kind = _choice(rng, OTHER_KINDS)
+            kind = _choice(rng, kinds)
             fl = foreign[int(rng.integers(0, len(foreign)))]
             tail = fl.take(t, 3 * 3600.0)
             if kind == "lebl_other":

@@ -13,17 +13,42 @@ import pyarrow as pa
 
 from pipeline.config import PAPER_BBOX, default_routes_yaml
 from pipeline.lake import DataLake
+from pipeline.synth.arrivals import ANY_ORIGIN_BBOX, arrival_plan, build_arrivals
 from pipeline.synth.atmosphere import SynopticWeather
+from pipeline.synth.ground import append_blocks, parked_transponders, post_landing_taxi
 from pipeline.synth.kinematics import build_geometry, fly
 from pipeline.synth.metar_synth import configuration_states, make_reports, write_iem_csv
 from pipeline.synth.plans import lebl_lemd_departures, lebl_lemd_plan, other_plan
 from pipeline.synth.spec import WorldSpec, rng_for
 from pipeline.synth.surveillance import observe
-from pipeline.synth.traffic import build_traffic
+from pipeline.synth.traffic import OTHER_KINDS, build_traffic, other_traffic
 from pipeline.synth.writers import opensky_table, traffic_table, write_gfs, write_parquet
 
 TRUTH_DT_S = 5.0
 NOMINAL_BLOCK_S = 57 * 60.0
+CORE_KINDS = ("lebl_lemd", "lemd_arrival")
+"""The flights a world is about: the LEBL→LEMD shuttles, or the any-origin LEMD arrivals."""
+_GROUND_DEFAULTS = dict(is_complete=False, aircraft_type="", config="", lebl_config="", runway="", stream="",
+                        departure_time_s=np.nan, arrival_time_s=np.nan, airborne_s=np.nan, cruise_ft=np.nan,
+                        max_alt_ft=np.nan, holding=False, shortcut=False, exits_box=False, path_km=np.nan,
+                        sensor="", truncated="", n_stale=0, n_spikes=0, gap_s=0.0, flicker_rows=0,
+                        callsign_changed=False, n_duplicates=0)
+
+
+def any_origin_routes_yaml() -> str:
+    """The route of an any-origin world: every arrival into LEMD crossing a box around Madrid's streams."""
+    b = ANY_ORIGIN_BBOX
+    return (
+        "# Every arrival into Madrid that crosses the box (synthetic any-origin world).\n"
+        "routes:\n"
+        "  - name: ANY-LEMD\n"
+        "    origin: any\n"
+        "    destination: LEMD\n"
+        f"    bbox: {{lon_min: {b['lon_min']}, lon_max: {b['lon_max']}, lat_min: {b['lat_min']}, lat_max: {b['lat_max']}}}\n"
+        "    arrival_radius_km: 5.0\n"
+        "    dt_s: 5.0\n"
+        "    origin_radius_km: 30.0\n"
+    )
 
 
 def _flight_truth_rows(truth, geoms, metas, stats) -> pd.DataFrame:
@@ -39,16 +64,30 @@ def _flight_truth_rows(truth, geoms, metas, stats) -> pd.DataFrame:
         in_box = (lon >= b["lon_min"]) & (lon <= b["lon_max"]) & (lat >= b["lat_min"]) & (lat <= b["lat_max"])
         seen = np.flatnonzero(in_box & airborne)
         exits = bool(seen.size and not in_box[seen[0] : seen[-1] + 1].all())
-        complete = m.kind == "lebl_lemd" and st["truncated"] == "" and st["n_rows"] > 0
+        # A complete flight is one the ingest must keep: a whole LEBL→LEMD shuttle, or (any origin) every
+        # arrival whose landing is delivered, wherever it was first seen.
+        complete = st["n_rows"] > 0 and (
+            (m.kind == "lebl_lemd" and st["truncated"] == "") or (m.kind == "lemd_arrival" and st["truncated"] != "end"))
         rows.append(dict(
             flight_id=m.flight_id, kind=m.kind, is_complete=complete, icao24=m.icao24, callsign=m.callsign,
             aircraft_type=m.aircraft_type, origin=m.origin, destination=m.destination, config=m.config,
-            lebl_config=m.lebl_config, runway=("32R" if m.config == "North" else "18L") if m.destination == "LEMD" else "",
-            first_time_s=float(t[0]), departure_time_s=t_dep, arrival_time_s=t_arr, airborne_s=t_arr - t_dep,
+            lebl_config=m.lebl_config, runway=m.runway, stream=m.extra.get("stream", ""),
+            first_time_s=float(t[0]), last_time_s=float(t[-1]), departure_time_s=t_dep, arrival_time_s=t_arr,
+            airborne_s=t_arr - t_dep,
             cruise_ft=float(g.plan.cruise_ft), max_alt_ft=float(np.max(g.alt_ft)), holding=m.holding,
             shortcut=m.shortcut, exits_box=exits, path_km=float(s[-1]), **{k: v for k, v in st.items() if k != "flight_id"},
         ))
     return pd.DataFrame(rows)
+
+
+def _with_ground_rows(flights: pd.DataFrame, ground_rows: list[dict]) -> pd.DataFrame:
+    """Truth rows of the parked/taxi segments appended, with the flight columns they lack filled neutrally."""
+    flights = flights.assign(ground_alt_mode="", taxi_mode="")
+    if not ground_rows:
+        return flights
+    extra = pd.DataFrame([{**_GROUND_DEFAULTS, "ground_alt_mode": "", "taxi_mode": "", **r} for r in ground_rows])
+    extra = extra.astype({c: flights[c].dtype for c in extra.columns if c in flights.columns})
+    return pd.concat([flights, extra[list(flights.columns)]], ignore_index=True)
 
 
 def _truth_trajectories(truth, metas) -> pd.DataFrame:
@@ -98,13 +137,30 @@ def generate_world(out_root: Path, spec: WorldSpec, on_progress: Callable[[dict]
     st_lebl = configuration_states(rep_lebl, (245.5,))  # West: land 25R, take off 25L
     lap("weather_metar")
     # ---- traffic ----------------------------------------------------------------------------------
-    metas, prev_cs = build_traffic(rng_for(spec.seed, "traffic"), dep, spec, rep_lemd, st_lemd, rep_lebl, st_lebl)
+    if spec.origin == "any":
+        metas, prev_cs = build_arrivals(rng_for(spec.seed, "arrivals"), dep, rep_lemd, st_lemd, rep_lebl, st_lebl)
+        other, other_cs = other_traffic(rng_for(spec.seed, "traffic"), spec, rep_lemd, st_lemd, rep_lebl, st_lebl,
+                                        kinds=tuple(k for k in OTHER_KINDS if k[0] != "other_lemd"))
+        metas, prev_cs = metas + other, {**prev_cs, **other_cs}
+    else:
+        metas, prev_cs = build_traffic(rng_for(spec.seed, "traffic"), dep, spec, rep_lemd, st_lemd, rep_lebl, st_lebl)
     rng_plan = rng_for(spec.seed, "plans")
-    plans = [lebl_lemd_plan(rng_plan, m) if m.kind == "lebl_lemd" else other_plan(rng_plan, m) for m in metas]
+    plans = [lebl_lemd_plan(rng_plan, m, spec.runways) if m.kind == "lebl_lemd"
+             else arrival_plan(rng_plan, m, spec.runways) if m.kind == "lemd_arrival"
+             else other_plan(rng_plan, m, spec.runways) for m in metas]
     geoms = [build_geometry(p) for p in plans]
     truth = fly(geoms, weather)
     lap("flights")
     cols, stats = observe(rng_for(spec.seed, "surveillance"), truth, metas, prev_cs, spec.adsb_fraction)
+    # ---- rows that are not flights: taxi after landings, parked transponders ----------------------------
+    t_land = np.array([np.interp(g.s_touchdown_km, g.s_km, truth.time_s[truth.offsets[i]:truth.offsets[i + 1]])
+                       if g.plan.landing_elev_ft is not None else np.nan for i, g in enumerate(geoms)])
+    taxi_blocks, ground_rows = post_landing_taxi(rng_for(spec.seed, "taxi"), truth, metas, t_land, stats, cols,
+                                                 spec.taxi_after_landing, end_s)
+    parked_blocks, parked_rows = parked_transponders(rng_for(spec.seed, "parked"), ("LEMD", "LEBL"), start_s,
+                                                     spec.n_days, spec.parked_per_day)
+    cols = append_blocks(cols, taxi_blocks + parked_blocks)
+    ground_rows += parked_rows
     lap("surveillance")
     # ---- landing: radar -------------------------------------------------------------------------------
     order = np.lexsort((cols["icao24"].astype(str), cols["time"]))
@@ -136,7 +192,7 @@ def generate_world(out_root: Path, spec: WorldSpec, on_progress: Callable[[dict]
     gfs_files = write_gfs(weather, lake.landing / "gfs", start_s, end_s)
     lap("gfs_files")
     # ---- truth -------------------------------------------------------------------------------------------
-    flights = _flight_truth_rows(truth, geoms, metas, stats)
+    flights = _with_ground_rows(_flight_truth_rows(truth, geoms, metas, stats), ground_rows)
     flights["month"] = pd.to_datetime(flights["first_time_s"], unit="s", utc=True).dt.strftime("%Y-%m")
     _write_df(flights, lake.truth / "flights.parquet")
     traj = _truth_trajectories(truth, metas)
@@ -148,12 +204,17 @@ def generate_world(out_root: Path, spec: WorldSpec, on_progress: Callable[[dict]
                              for r, s in ((rep_lemd, st_lemd), (rep_lebl, st_lebl))], ignore_index=True)
     _write_df(metar_truth, lake.truth / "metar_reports.parquet")
     if not lake.routes_path.exists():
-        lake.routes_path.write_text(default_routes_yaml())
+        lake.routes_path.write_text(any_origin_routes_yaml() if spec.origin == "any" else default_routes_yaml())
     lap("truth")
-    core = flights[flights["kind"] == "lebl_lemd"]
+    core = flights[flights["kind"].isin(CORE_KINDS)]
     summary = dict(
-        spec=dict(start=spec.start, months=spec.months, flights=spec.flights, seed=spec.seed, days=spec.days),
-        n_flights_total=int(len(flights)), n_lebl_lemd=int(len(core)), n_complete=int(core["is_complete"].sum()),
+        spec=dict(start=spec.start, months=spec.months, flights=spec.flights, seed=spec.seed, days=spec.days,
+                  origin=spec.origin, runways=spec.runways, parked_per_day=spec.parked_per_day,
+                  taxi_after_landing=spec.taxi_after_landing),
+        n_flights_total=int(flights["kind"].isin(CORE_KINDS + tuple(k for k, _ in OTHER_KINDS)).sum()),
+        n_lebl_lemd=int((flights["kind"] == "lebl_lemd").sum()), n_core=int(len(core)),
+        n_complete=int(core["is_complete"].sum()), n_parked=int((flights["kind"] == "parked").sum()),
+        n_taxi=int((flights["kind"] == "taxi").sum()),
         north_share=float((core["config"] == "North").mean()), radar_rows=int(cols["time"].size),
         radar_files=len(radar_files), gfs_files=len(gfs_files), metar_rows=metar_rows,
         airborne_min_median=float(core["airborne_s"].median() / 60.0), timings_s=timings,

@@ -18,7 +18,7 @@ FT = 0.3048
 def test_altitude_and_vertical_rate_quantisation(radar):
     alt_ft = radar["baroaltitude"].dropna() / FT
     assert np.allclose(alt_ft / 25.0, np.round(alt_ft / 25.0), atol=1e-6)
-    vr_fpm = radar["vertrate"] / FT * 60.0
+    vr_fpm = radar["vertrate"].dropna() / FT * 60.0  # missing on parked transponders, as in real feeds
     assert np.allclose(vr_fpm / 64.0, np.round(vr_fpm / 64.0), atol=1e-6)
 
 
