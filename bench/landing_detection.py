@@ -22,9 +22,12 @@ import numpy as np
 import pandas as pd
 
 from pipeline.config import load_routes
+from pipeline.ingest.clean import clean_flights
 from pipeline.ingest.config import IngestConfig
 from pipeline.ingest.flights import select_route_flights
+from pipeline.ingest.geo import haversine_m
 from pipeline.ingest.radar import read_radar_files
+from pipeline.ingest.resample import resample_flights
 from pipeline.synth import WorldSpec, generate_world
 from pipeline.synth.score import selection_scores
 
@@ -59,6 +62,18 @@ def score_world(root: Path, spec: WorldSpec, label: str) -> None:
     print(f"kept flights' last points: height above field median {np.median(s['last_height_above_field_m']):.0f} m, "
           f"max {s['last_height_above_field_m'].max():.0f} m; final turn max {s['final_turn_deg'].max():.1f}°")
     print(f"wrongly kept (not a complete flight): {len(sc['wrongly_kept'])}")
+    # Where the cleaned 5 s trajectories (what clustering and GAIL see) end, per runway.
+    cleaned, _ = clean_flights(sel.points, cfg)
+    traj = resample_flights(cleaned, {r.name: r.dt_s for r in load_routes(root / "routes.yaml")})
+    last = traj.groupby("flight_id").tail(1)
+    dest = load_routes(root / "routes.yaml")[0].destination
+    d_km = pd.Series(haversine_m(last["lon_deg"], last["lat_deg"], dest.lon_deg, dest.lat_deg) / 1000.0,
+                     index=last["flight_id"].to_numpy())
+    truth_of = dict(zip(sel.summary["flight_id"], sc["truth_id"], strict=True))
+    rw = truth.set_index("flight_id")["runway"]
+    d = pd.DataFrame({"runway": [rw[truth_of[f]] for f in d_km.index], "km": d_km.to_numpy()})
+    print("cleaned trajectories' last point, km from the reference point:")
+    print(d.groupby("runway")["km"].describe(percentiles=[0.01, 0.5, 0.99]).to_string(float_format=lambda v: f"{v:.2f}"))
     print("status by truth kind:")
     print(sc["reasons"].to_string())
 

@@ -59,6 +59,10 @@ class FlightSelection:
     the reason it was dropped) and the final-descent measures."""
     rejections: Counter
 
+    def with_status(self, *statuses: str) -> pd.DataFrame:
+        """The summary rows of the given statuses (e.g. ``near_destination`` for the metadata listing)."""
+        return self.summary[self.summary["status"].isin(statuses)].reset_index(drop=True)
+
 
 def _renumber(keys: np.ndarray) -> np.ndarray:
     return np.cumsum(group_starts(keys)) - 1

@@ -155,6 +155,9 @@ def test_flights_ending_near_the_destination_without_a_landing_have_their_own_st
                                      "200003": "near_destination", "200004": "not_from_route_origin"}
     assert sel.rejections == {"near_destination": 3, "not_from_route_origin": 1}
     assert s.loc["200001", "arrival_icao"] == "" and s.loc["200004", "arrival_icao"] == "LEMD"
+    listed = sel.with_status("near_destination")
+    assert sorted(listed["icao24"]) == ["200001", "200002", "200003"]
+    assert listed.loc[listed["icao24"] == "200001", "last_height_above_field_m"].item() == pytest.approx(1200.0, abs=30)  # median of the last three
 
 
 def _parked(icao24, lon, lat, alt_m, n=40, period_s=15.0, t0=T_APRIL + 600, gs=0.0):
