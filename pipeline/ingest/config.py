@@ -46,9 +46,10 @@ class IngestConfig:
     airport_vicinity_m: float = 6000.0
     """A standing segment within this distance of a configured airport's reference point is judged against
     that airport's field elevation."""
-    ground_alt_tolerance_m: float = 250.0
-    """A standing transponder's altitude may differ this much from the field elevation (pressure altitude on
-    a ±30 hPa day); missing, stuck cruise or far-off altitudes make it ``implausible_altitude_on_ground``."""
+    ground_alt_tolerance_m: float = 300.0
+    """Pressure altitude on the ground may differ this much from the field elevation (≈ 8.4 m per hPa:
+    ±36 hPa from standard). A standing transponder outside it (missing, stuck at cruise, far off) is
+    ``implausible_altitude_on_ground``; a landing's last points may lie this far below the field."""
     post_landing_window_s: float = 1800.0
     """A slow or standing segment that starts within this time after the same aircraft's landing at a
     configured airport is ``post_landing_taxi``."""
@@ -59,7 +60,7 @@ class IngestConfig:
     purpose: thresholds of 3–4 km runways lie 5–6 km from the reference point at large airports."""
     landing_max_height_m: float = 450.0
     """Height of the last airborne points (median of the last three altitudes) above the field elevation at
-    most this (≈1500 ft): room for pressure-altitude offsets (±250 m on ±30 hPa days) and for feeds that lose
+    most this (≈1500 ft): room for pressure-altitude offsets (+250 m on a 980 hPa day) and for feeds that lose
     the aircraft a few hundred feet above the runway."""
     landing_min_descent_m: float = 150.0
     """The flight descended at least this much between ``descent_window_s`` before its last point and the

@@ -137,11 +137,13 @@ def _select(*tracks, routes=(ROUTE,)):
 def test_landings_are_kept_whichever_runway_direction_even_6_km_from_the_reference_point():
     # South flow ends at a threshold 6 km north of the ARP (radar 5 s and ADS-B 1 s), North flow 3 km SE of it.
     sel, s = _select(arrival("100001", 5.0, 6000.0, 180.0), arrival("100002", 5.0, 5900.0, 180.0, period_s=1.0),
-                     arrival("100003", 140.0, 3000.0, 322.0), arrival("100004", 200.0, 9000.0, 20.0))
+                     arrival("100003", 140.0, 3000.0, 322.0), arrival("100004", 200.0, 9000.0, 20.0),
+                     arrival("100005", 140.0, 3000.0, 322.0, end_height_m=-230.0))  # pressure altitude, Q1040
     assert (s["status"] == "kept").all(), s["status"].to_dict()
     assert s.loc["100001", "last_dist_to_arp_m"] == pytest.approx(6000.0, abs=150.0)
     assert s.loc["100003", "final_course_deg"] == pytest.approx(322.0, abs=2.0)
     assert (s["last_height_above_field_m"] < 30.0).all() and (s["final_descent_m"] > 300.0).all()
+    assert s.loc["100005", "last_height_above_field_m"] == pytest.approx(-230.0, abs=30.0)
     assert (s["arrival_icao"] == "LEMD").all() and (s["final_turn_deg"] < 3.0).all()
     assert sel.rejections == {}
 
