@@ -27,7 +27,8 @@ def plot_day(data_root: Path, day: str, out: Path) -> Path:
     truth = Path(data_root) / "truth"
     flights = pd.read_parquet(truth / "flights.parquet")
     d0 = pd.Timestamp(day, tz="UTC").timestamp()
-    sel = flights[(flights["first_time_s"] >= d0) & (flights["first_time_s"] < d0 + 86400.0)]
+    sel = flights[(flights["first_time_s"] >= d0) & (flights["first_time_s"] < d0 + 86400.0)
+                  & ~flights["kind"].isin(["parked", "taxi"])]  # not flights: no track to draw
     if sel.empty:
         raise ValueError(f"{truth / 'flights.parquet'}: no flight starts on {day}")
     month = pd.Timestamp(day).strftime("%Y-%m")
@@ -38,7 +39,7 @@ def plot_day(data_root: Path, day: str, out: Path) -> Path:
     cfg = dict(zip(sel["flight_id"], sel["config"], strict=True))
     for fid, g in traj.groupby("flight_id", sort=True):
         for a in (ax, zoom):
-            if kind[fid] == "lebl_lemd":
+            if kind[fid] in ("lebl_lemd", "lemd_arrival"):
                 a.plot(g["lon_deg"], g["lat_deg"], color=COLOURS[cfg[fid]], lw=0.9, alpha=0.8, zorder=3)
             else:
                 a.plot(g["lon_deg"], g["lat_deg"], color="0.65", lw=0.6, alpha=0.7, zorder=2)
@@ -49,14 +50,16 @@ def plot_day(data_root: Path, day: str, out: Path) -> Path:
         for name, (lat, lon) in (("LEMD", POINTS["LEMD_32R"]), ("LEBL", (41.2971, 2.0785))):
             a.plot(lon, lat, "k^", ms=9, zorder=5)
             a.annotate(name, (lon, lat), xytext=(6, 6), textcoords="offset points", fontsize=10, weight="bold")
-        for fix in ("RBO", "PDT", "CJN"):
+        for fix in ("RBO", "PDT", "CJN", "NVS"):
             lat, lon = POINTS[fix]
             a.plot(lon, lat, "kx", ms=5, zorder=5)
             a.annotate(fix, (lon, lat), xytext=(4, -10), textcoords="offset points", fontsize=7)
-    core = sel[sel["kind"] == "lebl_lemd"]
+    is_core = sel["kind"].isin(["lebl_lemd", "lemd_arrival"])
+    core = sel[is_core]
+    name = "LEBL→LEMD" if (core["kind"] == "lebl_lemd").all() else "LEMD arrivals"
     for c, col in COLOURS.items():
-        ax.plot([], [], color=col, label=f"LEBL→LEMD {c} ({int((core['config'] == c).sum())})")
-    ax.plot([], [], color="0.65", label=f"other traffic ({int((sel['kind'] != 'lebl_lemd').sum())})")
+        ax.plot([], [], color=col, label=f"{name} {c} ({int((core['config'] == c).sum())})")
+    ax.plot([], [], color="0.65", label=f"other traffic ({int((~is_core).sum())})")
     ax.set_xlim(-5.3, 4.3)
     ax.set_ylim(39.1, 42.5)
     ax.set_aspect(1.0 / np.cos(np.radians(40.8)))

@@ -142,7 +142,7 @@ def test_clusters_of_the_kept_any_origin_flights_are_pure_in_runway_configuratio
     cfg = IngestConfig()
     cleaned, _ = clean_flights(sel.points, cfg)
     traj = resample_flights(cleaned, {"ANY-LEMD": 5.0})
-    config = ClusterConfig(k_max=8)
+    config = ClusterConfig()  # the defaults: K ≤ 8 by silhouette, for 3 streams × 2 configurations
     dist, _ = compute_route_distances(traj, "ANY-LEMD", config)
     result = cluster_route(dist, traj, config)
     to_truth = dict(zip(sel.summary["flight_id"], scores["truth_id"], strict=True))
