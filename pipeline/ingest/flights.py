@@ -134,13 +134,6 @@ def _flight_ids(icao: np.ndarray, callsign: np.ndarray, t0: np.ndarray) -> np.nd
     return ids
 
 
-def _bearing_deg(lon1, lat1, lon2, lat2) -> np.ndarray:
-    lon1, lat1, lon2, lat2 = (np.radians(np.asarray(a, dtype=np.float64)) for a in (lon1, lat1, lon2, lat2))
-    y = np.sin(lon2 - lon1) * np.cos(lat2)
-    x = np.cos(lat1) * np.sin(lat2) - np.sin(lat1) * np.cos(lat2) * np.cos(lon2 - lon1)
-    return np.degrees(np.arctan2(y, x)) % 360.0
-
-
 @dataclass
 class _Final:
     """Per-segment measures of the end of the track, independent of any airport."""
