@@ -68,13 +68,34 @@ def _renumber(keys: np.ndarray) -> np.ndarray:
     return np.cumsum(group_starts(keys)) - 1
 
 
+def _point_speed_mps(seg: np.ndarray, t: np.ndarray, lon: np.ndarray, lat: np.ndarray) -> np.ndarray:
+    """Ground speed from the positions, for points the feed gives none: the slower of the legs from the previous
+    and to the next point of the same segment (so the last standing point before a take-off reads as standing)."""
+    n = len(seg)
+    idx = np.arange(n)
+    prev, nxt = np.maximum(idx - 1, 0), np.minimum(idx + 1, n - 1)
+    prev = np.where(seg[prev] == seg, prev, idx)
+    nxt = np.where(seg[nxt] == seg, nxt, idx)
+
+    def leg(a, b):
+        dt = t[b] - t[a]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(dt > 0, haversine_m(lon[a], lat[a], lon[b], lat[b]) / dt, np.nan)
+
+    return np.fmin(leg(prev, idx), leg(idx, nxt))
+
+
 def _split_slow_ends(p: pd.DataFrame, cfg: IngestConfig) -> np.ndarray:
-    """Segment ids after splitting slow head/tail points (known ground speed ≤ taxi speed) off each segment."""
+    """Segment ids after splitting slow head/tail points (ground speed ≤ taxi speed; from the positions where
+    the feed has no speed) off each segment."""
     seg = p["segment"].to_numpy()
     n = len(seg)
     if n == 0:
         return seg
     gs = p["gs_mps"].to_numpy(dtype=np.float64)
+    gs = np.where(np.isfinite(gs), gs, _point_speed_mps(seg, p["time_s"].to_numpy(dtype=np.float64),
+                                                         p["lon_deg"].to_numpy(dtype=np.float64),
+                                                         p["lat_deg"].to_numpy(dtype=np.float64)))
     fast = gs > cfg.taxi_max_gs_mps
     slow = gs <= cfg.taxi_max_gs_mps
     starts = np.flatnonzero(group_starts(seg))

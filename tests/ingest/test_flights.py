@@ -200,3 +200,12 @@ def test_a_taxi_after_the_landing_reported_airborne_is_split_off_and_the_landing
     assert status == ["kept", "post_landing_taxi", "post_landing_taxi"]
     kept = sel.summary[sel.summary["status"] == "kept"].iloc[0]
     assert kept["t_last_s"] == t_end and len(sel.points) == len(landing)
+
+
+def test_a_parked_transponder_without_speed_merged_into_the_departure_is_split_off():
+    flight = lebl_lemd_track(icao24="500001", callsign="VLG3")
+    gate = _parked("500001", LEBL.lon_deg + 0.005, LEBL.lat_deg, 10668.0, n=30, period_s=10.0,
+                   t0=flight["time"].iloc[0] - 300.0, gs=np.nan)  # no ground run, no speed, then the take-off
+    sel, _ = _select(gate, flight)
+    assert sel.summary.sort_values("t_first_s")["status"].tolist() == ["implausible_altitude_on_ground", "kept"]
+    assert len(sel.points) == len(flight)
