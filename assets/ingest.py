@@ -9,6 +9,7 @@ outputs to hand on, Dagster's IO managers would only get in the way). Bodies loa
 from collections import Counter
 
 import dagster as dg
+import pandas as pd
 
 from assets.landing import landing_inventory
 from assets.metadata import png_md, reasons_table
@@ -73,17 +74,19 @@ def surveillance_points(context: dg.AssetExecutionContext, lake: DataLakeResourc
 
 
 @dg.asset(
-    partitions_def=MONTHS, group_name=GROUP, backfill_policy=SINGLE_RUN, code_version="1", deps=[surveillance_points],
-    description="Points split into flights (gaps, callsign changes, on-ground runs), departure/arrival airports, "
-    "and the flights of each configured route; incomplete and inconsistent flights dropped with their reason "
-    "(paper §5.1). Writes the per-flight summary (YYYY-MM.parquet) and the kept flights' points "
-    "(YYYY-MM.points.parquet).",
+    partitions_def=MONTHS, group_name=GROUP, backfill_policy=SINGLE_RUN, code_version="2", deps=[surveillance_points],
+    description="Points split into flights (gaps, callsign changes, on-ground runs); not-a-flight segments "
+    "(parked or stationary transponders, taxi, post-landing taxi) rejected by reason; a landing judged from the "
+    "flight's own final descent (height above the field, descent, distance, a straight final), so landings in "
+    "every runway direction are kept; flights that come near the destination without landing listed as "
+    "near_destination; incomplete and inconsistent flights dropped with their reason (paper §5.1). Writes the "
+    "per-flight summary (YYYY-MM.parquet) and the kept flights' points (YYYY-MM.points.parquet).",
 )
 def flights(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource) -> dg.MaterializeResult:
     dl, cfg = lake.lake(), settings.ingest_config()
     wh = Warehouse(dl)
     routes = lake.routes()
-    n_in, n_kept, reasons, per_route = 0, 0, Counter(), Counter()
+    n_in, n_kept, reasons, per_route, near = 0, 0, Counter(), Counter(), []
     for month in _months(context):
         sel = select_route_flights(wh.read_month(SURVEILLANCE_POINTS, month), routes, cfg)
         wh.write_flights(month, sel.summary, sel.points)
@@ -91,9 +94,14 @@ def flights(context: dg.AssetExecutionContext, lake: DataLakeResource, settings:
         n_in, n_kept = n_in + len(sel.summary), n_kept + len(kept)
         reasons.update(sel.rejections)
         per_route.update(kept["route"].tolist())
+        near.append(sel.with_status("near_destination"))
+    near_df = pd.concat(near, ignore_index=True)
+    listing = near_df[[c for c in ("flight_id", "callsign", "last_dist_to_arp_m", "last_height_above_field_m",
+                                   "final_course_deg") if c in near_df.columns]].head(200)
     return dg.MaterializeResult(metadata={
         "flights_in": n_in, "flights_kept": n_kept, "rejections": reasons_table(reasons, "flights"),
-        "kept_per_route": dg.MetadataValue.json(dict(per_route))})
+        "kept_per_route": dg.MetadataValue.json(dict(per_route)),
+        "near_destination": dg.MetadataValue.md(listing.to_markdown(index=False) if len(listing) else "none")})
 
 
 @dg.asset(
