@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import lru_cache
 
+import numpy as np
+
 from pipeline.geo import FT_TO_M
 
 
@@ -44,3 +46,15 @@ def airport(icao: str) -> Airport:
         lon_deg=float(rec["lon"]),
         elevation_m=float(rec["elevation"]) * FT_TO_M,
     )
+
+
+def airports_near(ap: Airport, radius_m: float) -> list[Airport]:
+    """Every other aerodrome of the database within ``radius_m`` of ``ap``'s reference point."""
+    from pipeline.geo import haversine_m
+
+    db = _database()
+    codes = [c for c in db if c != ap.icao]
+    lat = np.array([db[c]["lat"] for c in codes], dtype=np.float64)
+    lon = np.array([db[c]["lon"] for c in codes], dtype=np.float64)
+    near = np.flatnonzero(haversine_m(lon, lat, ap.lon_deg, ap.lat_deg) <= radius_m)
+    return [airport(codes[i]) for i in near]

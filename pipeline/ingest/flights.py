@@ -4,8 +4,9 @@ inconsistent behavior (e.g. covering a significant distance within an unreasonab
 
 A segment is a run of one aircraft's airborne points with no gap longer than ``max_gap_s``, no callsign change
 across a gap of ``callsign_split_gap_s`` or more, and no on-ground run of at least ``min_ground_s`` (shorter
-on-ground runs are onground flicker and are simply dropped). Slow points (taxi speed) at the head or tail of a
-segment are split off: transponders that report "airborne" on the ground. A segment is named by its last
+on-ground runs are onground flicker and are simply dropped). A frozen tail (the last position repeated after
+the feed lost the aircraft, ``frozen_tail``) is not part of it. Slow points (taxi speed) at the head or tail of
+a segment are split off: transponders that report "airborne" on the ground. A segment is named by its last
 callsign.
 
 Segments that are not flights are rejected first, by reason: ``stationary`` (a parked transponder),
@@ -31,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from pipeline.airports import airports_near
 from pipeline.config import RouteConfig
 from pipeline.ingest.config import IngestConfig
 from pipeline.ingest.geo import group_starts, haversine_m
@@ -111,6 +113,27 @@ def _split_slow_ends(p: pd.DataFrame, cfg: IngestConfig) -> np.ndarray:
     return _renumber(sid * 3 + piece)
 
 
+def frozen_tail(seg: np.ndarray, lon: np.ndarray, lat: np.ndarray) -> np.ndarray:
+    """Points after a segment's last position change that repeat its final position exactly.
+
+    When a feed loses an aircraft (after touchdown, out of coverage) some exports go on repeating the last
+    position every second for minutes, with whatever altitude, speed and airborne flag they last had or garbage
+    (a real 3-hour hub sample: 250 ft, then 37,975 ft, at one frozen position behind a threshold). Those rows
+    are not measurements; judged as part of the flight they hide its final descent. A segment that never moves
+    keeps all its points (it is judged as a parked transponder)."""
+    n = len(seg)
+    if n < 2:
+        return np.zeros(n, dtype=bool)
+    repeat = np.zeros(n, dtype=bool)
+    repeat[1:] = (seg[1:] == seg[:-1]) & (lon[1:] == lon[:-1]) & (lat[1:] == lat[:-1])
+    idx = np.arange(n)
+    starts = np.flatnonzero(group_starts(seg))
+    sid = np.repeat(np.arange(len(starts)), np.diff(np.append(starts, n)))
+    last_fresh = np.maximum.reduceat(np.where(repeat, -1, idx), starts)[sid]
+    moved = np.add.reduceat((~repeat).astype(np.int64), starts)[sid] >= 2
+    return moved & (idx > last_fresh)
+
+
 def segment_flights(points: pd.DataFrame, cfg: IngestConfig) -> pd.DataFrame:
     """Airborne points with an integer ``segment`` column (one per segment), sorted by (icao24, time_s)."""
     p = points.sort_values(["icao24", "time_s"], kind="stable", ignore_index=True)
@@ -137,6 +160,8 @@ def segment_flights(points: pd.DataFrame, cfg: IngestConfig) -> pd.DataFrame:
         brk[1:] |= long_ground[1:] != long_ground[:-1]
     p["segment"] = np.cumsum(brk) - 1
     p = p.loc[~ground].reset_index(drop=True)
+    p = p.loc[~frozen_tail(p["segment"].to_numpy(), p["lon_deg"].to_numpy(), p["lat_deg"].to_numpy())]
+    p = p.reset_index(drop=True)
     p["segment"] = _split_slow_ends(p, cfg)
     # The callsign at arrival names the flight (an early one may be the previous flight's).
     p["callsign"] = p.groupby("segment", sort=False)["callsign"].transform("last").to_numpy()
@@ -209,15 +234,30 @@ def _principal_axis(key: np.ndarray, x: np.ndarray, y: np.ndarray, n_keys: int) 
     return 0.5 * np.arctan2(2.0 * cxy, cxx - cyy), np.nan_to_num(n)
 
 
-def _landed(final: _Final, lon_last, lat_last, ap, cfg: IngestConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(landed, distance of the last point to the ARP, height above the field) for one airport."""
-    dist = haversine_m(lon_last, lat_last, ap.lon_deg, ap.lat_deg)
-    height = final.alt_m - ap.elevation_m
+def _final_descent_to(final: _Final, dist: np.ndarray, elevation_m: float, cfg: IngestConfig) -> np.ndarray:
+    """The final-descent tests against one aerodrome: low above its field, descending, close, a straight final."""
+    height = final.alt_m - elevation_m
     with np.errstate(invalid="ignore"):
-        landed = ((dist <= cfg.landing_max_distance_m) & (height <= cfg.landing_max_height_m)
-                  & (height >= -cfg.ground_alt_tolerance_m) & (final.descent_m >= cfg.landing_min_descent_m)
-                  & (final.turn_deg <= cfg.final_max_turn_deg))
-    return landed, dist, height
+        return ((dist <= cfg.landing_max_distance_m) & (height <= cfg.landing_max_height_m)
+                & (height >= -cfg.ground_alt_tolerance_m) & (final.descent_m >= cfg.landing_min_descent_m)
+                & (final.turn_deg <= cfg.final_max_turn_deg))
+
+
+def _landed(final: _Final, lon_last, lat_last, ap, cfg: IngestConfig
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(landed, distance of the last point to the ARP, height above the field, landed at a neighbour) for one
+    airport. A final descent that ends nearer another aerodrome of the database than this one's reference
+    point, and is a landing there, is not a landing here (Le Bourget lies 9.3 km from Paris-CDG, Torrejón
+    10.2 km from Madrid)."""
+    dist = haversine_m(lon_last, lat_last, ap.lon_deg, ap.lat_deg)
+    here = _final_descent_to(final, dist, ap.elevation_m, cfg)
+    nearer_other, at_other = np.zeros(len(dist), dtype=bool), np.zeros(len(dist), dtype=bool)
+    for other in airports_near(ap, cfg.landing_max_distance_m * 2):
+        d_other = haversine_m(lon_last, lat_last, other.lon_deg, other.lat_deg)
+        nearer = d_other < dist
+        nearer_other |= nearer
+        at_other |= nearer & _final_descent_to(final, d_other, other.elevation_m, cfg)
+    return here & ~nearer_other, dist, final.alt_m - ap.elevation_m, at_other
 
 
 def _not_a_flight(seg, lon, lat, alt, gs, t, first, last, airports, landed_any, icao, cfg) -> np.ndarray:
@@ -290,15 +330,18 @@ def select_route_flights(points: pd.DataFrame, routes: list[RouteConfig], cfg: I
     arrival = np.full(nf, "", dtype=object)
     best = np.full(nf, np.inf)
     landed_at: dict[str, tuple] = {}
+    elsewhere = np.zeros(nf, dtype=bool)
     for code, ap in airports.items():
-        landed, dist, height = _landed(final, lon[last], lat[last], ap, cfg)
+        landed, dist, height, at_neighbour = _landed(final, lon[last], lat[last], ap, cfg)
         landed_at[code] = (landed, dist, height)
         hit = landed & (dist < best)
         arrival[hit], best[hit] = code, dist[hit]
+        elsewhere |= at_neighbour
     landed_any = arrival != ""
+    elsewhere &= ~landed_any
 
     # ---- segments that are not flights, then the paper's incomplete/inconsistent flights ----------
-    status = _not_a_flight(flight_of_point, lon, lat, alt, gs, t, first, last, airports.values(), landed_any,
+    status = _not_a_flight(flight_of_point, lon, lat, alt, gs, t, first, last, airports.values(), landed_any | elsewhere,
                            icao, cfg)
     status[(status == "") & (n_pts < cfg.min_points)] = "too_few_points"
     d = haversine_m(lon[:-1], lat[:-1], lon[1:], lat[1:])
@@ -345,7 +388,8 @@ def select_route_flights(points: pd.DataFrame, routes: list[RouteConfig], cfg: I
     unmatched = (status == "") & (route_of == "")
     status[unmatched & arrives_any & ~crosses_any] = "outside_bbox"
     status[unmatched & arrives_any & crosses_any] = "not_from_route_origin"
-    status[unmatched & ~arrives_any & near_any] = "near_destination"
+    status[unmatched & ~arrives_any & near_any & ~elsewhere] = "near_destination"
+    near_any &= ~elsewhere  # landed at a neighbouring aerodrome: other traffic
     status[unmatched & ~arrives_any & ~near_any & departs_any] = "incomplete_arrival"
     status[unmatched & ~arrives_any & ~near_any & ~departs_any] = "other_traffic"
     status[status == ""] = "kept"
