@@ -60,6 +60,11 @@ class IngestConfig:
     landing_max_distance_m: float = 10000.0
     """The last airborne point lies within this distance of the airport's reference point. Generous on
     purpose: thresholds of 3–4 km runways lie 5–6 km from the reference point at large airports."""
+    neighbour_landing_radius_m: float = 3000.0
+    """A final descent that ends within this distance of another aerodrome of the database, and nearer to it
+    than to the configured airport's reference point, is a landing at that neighbour (business jets landing at
+    Le Bourget end 0.3–1.2 km from its reference point and 9.2–10.4 km from Paris-CDG's); farther out it stays
+    a landing at the configured airport (a Paris-CDG runway 09 landing ends 5.5 km from Le Bourget's point)."""
     landing_max_height_m: float = 450.0
     """Height of the last airborne points (median of the last three altitudes) above the field elevation at
     most this (≈1500 ft): room for pressure-altitude offsets (+250 m on a 980 hPa day) and for feeds that lose

@@ -246,18 +246,17 @@ def _final_descent_to(final: _Final, dist: np.ndarray, elevation_m: float, cfg: 
 def _landed(final: _Final, lon_last, lat_last, ap, cfg: IngestConfig
             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(landed, distance of the last point to the ARP, height above the field, landed at a neighbour) for one
-    airport. A final descent that ends nearer another aerodrome of the database than this one's reference
-    point, and is a landing there, is not a landing here (Le Bourget lies 9.3 km from Paris-CDG, Torrejón
-    10.2 km from Madrid)."""
+    airport. A final descent that ends close to another aerodrome of the database (``neighbour_landing_radius_m``)
+    and nearer to it than to this one's reference point is a landing there, not here (Le Bourget lies 9.3 km
+    from Paris-CDG, Torrejón 10.2 km from Madrid)."""
     dist = haversine_m(lon_last, lat_last, ap.lon_deg, ap.lat_deg)
     here = _final_descent_to(final, dist, ap.elevation_m, cfg)
-    nearer_other, at_other = np.zeros(len(dist), dtype=bool), np.zeros(len(dist), dtype=bool)
+    at_other = np.zeros(len(dist), dtype=bool)
     for other in airports_near(ap, cfg.landing_max_distance_m * 2):
         d_other = haversine_m(lon_last, lat_last, other.lon_deg, other.lat_deg)
-        nearer = d_other < dist
-        nearer_other |= nearer
-        at_other |= nearer & _final_descent_to(final, d_other, other.elevation_m, cfg)
-    return here & ~nearer_other, dist, final.alt_m - ap.elevation_m, at_other
+        at_other |= ((d_other < dist) & (d_other <= cfg.neighbour_landing_radius_m)
+                     & _final_descent_to(final, d_other, other.elevation_m, cfg))
+    return here & ~at_other, dist, final.alt_m - ap.elevation_m, at_other
 
 
 def _not_a_flight(seg, lon, lat, alt, gs, t, first, last, airports, landed_any, icao, cfg) -> np.ndarray:

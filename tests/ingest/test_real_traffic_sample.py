@@ -19,7 +19,7 @@ BOX = BoundingBox(0.8, 4.1, 47.7, 50.0)
 @pytest.fixture(scope="module")
 def selection():
     read = read_radar_files([SAMPLE], IngestConfig())
-    assert read.files == [{"file": SAMPLE.name, "layout": "traffic", "rows": 20222}]
+    assert read.files == [{"file": SAMPLE.name, "layout": "traffic", "rows": 21061}]
     routes = [RouteConfig("ANY-LFPG", None, airport("LFPG"), BOX), RouteConfig("ANY-LFPO", None, airport("LFPO"), BOX)]
     return select_route_flights(read.points, routes, IngestConfig()), read
 
@@ -32,6 +32,7 @@ def _kept(sel, icao24: str):
 @pytest.mark.parametrize("icao24, route, course_deg", [
     ("0101de", "ANY-LFPG", 266), ("06a2b1", "ANY-LFPG", 266), ("3944e1", "ANY-LFPG", 266),  # westbound, far end
     ("392af9", "ANY-LFPG", 86), ("3944ed", "ANY-LFPG", 86),                                   # eastbound
+    ("a06310", "ANY-LFPG", 86),  # ends 6.8 km west of CDG's reference point, 5.5 km from Le Bourget's
     ("02a195", "ANY-LFPO", 62), ("344695", "ANY-LFPO", 254), ("4400ec", "ANY-LFPO", 254),     # Orly, both ways
 ])
 def test_landings_in_every_runway_direction_are_kept(selection, icao24, route, course_deg):
