@@ -49,7 +49,7 @@ def _logger(context, every: str):
 def _run_meta(settings: SettingsResource) -> dict:
     cfgs = settings.configs()
     return {"preset": cfgs.name, "training_seed": settings.training_seed,
-            "weather_source": cfgs.ingest.weather_source}
+            "weather_source": cfgs.ingest.weather_source, "weather_ensemble": cfgs.ingest.ensemble}
 
 
 def _bc(context, lake, settings, device, asset: str, key: str, route: str, cluster_key: str | None, metar: bool):
