@@ -1,6 +1,6 @@
 """Arrivals into LEMD from several origins through Madrid's arrival streams (``WorldSpec(origin="any")``).
 
-Three streams, each with its entry fix (positions from the facts file, §1.3): from the north-east over RBO
+Three streams, each with its entry fix (published positions): from the north-east over RBO
 (the Barcelona corridor, also Paris and London), from the east over CJN (the Balearics, Valencia, Italy,
 Marseille) and from the west over NVS (Portugal, Galicia). Which runway of a pair a stream uses follows the
 spotting-guide rule: traffic from the east lands on the eastern runway of the pair (18L South, 32R North),

@@ -3,7 +3,7 @@
 The sea-level pressure is a slowly varying mean, a few moving highs/lows (Gaussian systems) and a large-scale
 gradient chosen so that the surface wind at LEMD follows a designed sequence of weather regimes:
 "north" (NW–NNE or light winds, North configuration) and "south" (SSE–SW winds, tailwind on runways 32/36,
-South configuration), as at the real airport (aviation-facts §1.2, North ≈ 80 % of the time).
+South configuration), as at the real airport (North ≈ 80 % of the time, as reported for Madrid).
 Winds are geostrophic above the boundary layer, plus a westerly jet growing with height (thermal wind);
 near the ground they are slowed and backed by friction. Temperature follows the ISA with anomalies and a
 diurnal cycle; humidity and gusts are smooth fields. Everything is an analytic function of
@@ -23,7 +23,7 @@ KT = 0.514444  # m/s per knot
 RHO_F = 1.2 * 2 * 7.2921e-5 * np.sin(np.radians(40.5))  # air density × Coriolis parameter at 40.5 N
 FRICTION_FACTOR = 0.6
 FRICTION_BACKING_DEG = 20.0
-RUNWAY_TAILWIND_COURSES = (322.0, 0.0)  # LEMD North config: land 32L/R, take off 36L/R (facts §1.2)
+RUNWAY_TAILWIND_COURSES = (322.0, 0.0)  # LEMD North config: land 32L/R, take off 36L/R
 
 
 def terrain_m(lon_deg, lat_deg):
@@ -48,7 +48,7 @@ def dir_speed(u, v):
 
 
 def tailwind_kt(dir_from_deg, speed_kt, courses=RUNWAY_TAILWIND_COURSES):
-    """Largest tailwind (kt) over the given runway courses: ``-V cos(wdir - course)`` (facts §1.2)."""
+    """Largest tailwind (kt) over the given runway courses: ``-V cos(wdir - course)``."""
     d = np.asarray(dir_from_deg, dtype=np.float64)
     return np.max([-np.asarray(speed_kt) * np.cos(np.radians(d - c)) for c in courses], axis=0)
 

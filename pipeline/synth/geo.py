@@ -1,6 +1,7 @@
 """Geometry of the synthetic world: named points, a local plane and smooth (filleted) lateral paths.
 
-Coordinates marked [V]/[S] come from ``aviation-facts.md`` §1; fixes marked [A] are placed along the
+Coordinates marked [V] are checked against published navigation data (the ILS glide-slope antennas in the
+X-Plane data the ``traffic`` package ships), [S] come from published sources; fixes marked [A] are placed along the
 UN870 corridor by hand (the real 2016 coordinates were not available) and only shape the en-route part.
 """
 
@@ -17,12 +18,12 @@ _COS0 = np.cos(np.radians(LAT0_DEG))
 
 # (lat, lon) of named points.
 POINTS: dict[str, tuple[float, float]] = {
-    # LEMD ILS glide-slope antennas = touchdown points [V facts §1.1]
+    # LEMD ILS glide-slope antennas = touchdown points [V]
     "LEMD_32R": (40.47625, -3.53714),
     "LEMD_32L": (40.46589, -3.55481),
     "LEMD_18L": (40.52542, -3.55806),
     "LEMD_18R": (40.51994, -3.57336),
-    # arrival structure [V facts §1.3]
+    # arrival structure [V]
     "RBO": (40.854, -3.247),
     "F18L": (40.692, -3.559),  # 10 NM on the 18L centreline
     "F32R": (40.344, -3.404),  # 10 NM on the 32R centreline
@@ -30,9 +31,9 @@ POINTS: dict[str, tuple[float, float]] = {
     "TOBEK": (40.196, -3.424),
     "CJN": (40.372, -2.545),
     "ADUXO": (40.512, -2.064),
-    "NVS": (40.369, -4.249),  # Navas del Rey VOR: west arrivals [S facts §1.3]
-    "SLL": (41.52, 2.0),  # [A] north of LEBL, beyond the box's north edge (facts §0 finding 3: 41.52 N)
-    # UN870 corridor BCN→RBO [A: positions along the corridor, names from facts §1.3]
+    "NVS": (40.369, -4.249),  # Navas del Rey VOR: west arrivals [S]
+    "SLL": (41.52, 2.0),  # [A] north of LEBL, beyond the box's north edge (41.52 N)
+    # UN870 corridor BCN→RBO [A: positions along the corridor, published names]
     "BISES": (41.20, 1.55),
     "KARES": (41.13, 1.05),
     "VILAR": (41.06, 0.45),
@@ -47,7 +48,7 @@ POINTS: dict[str, tuple[float, float]] = {
 
 UN870 = ("BISES", "KARES", "VILAR", "SEROX", "PONEN", "GOVIG", "PISUS", "BRITO", "SEGRE", "PINAR", "RBO")
 
-# Runways: threshold/touchdown (lat, lon), true course, touchdown elevation ft [V facts §1.1; LEBL positions A]
+# Runways: threshold/touchdown (lat, lon), true course, touchdown elevation ft [V; LEBL positions A]
 RUNWAYS: dict[str, dict] = {
     "LEMD_32R": dict(pt=POINTS["LEMD_32R"], course=322.31, elev_ft=1890.0),
     "LEMD_18L": dict(pt=POINTS["LEMD_18L"], course=179.76, elev_ft=1965.0),

@@ -1,6 +1,6 @@
 """Airliner kinematics along a lateral path: A320-family climb/cruise/descent, speed schedule, wind.
 
-Vertical profile (aviation-facts §1.4): climb gradient falling with altitude (≈100 NM to FL340), cruise at an
+Vertical profile (A320-family): climb gradient falling with altitude (≈100 NM to FL340), cruise at an
 even westbound level, descent ≈3 NM per 1000 ft above FL100, a level deceleration segment at FL100,
 ≈110 ft/km on the intermediate approach and the 3° glide (171.7 ft/km) on the last 10 NM.
 Speeds: 250 kt below FL100, 220 kt at the arrival fixes, 180 kt on base/intercept, 160 kt to 4 NM,

@@ -1,6 +1,6 @@
 """METAR reports from the synthetic surface field, the runway-configuration logic, and the IEM CSV writer.
 
-Report rules follow WMO FM 15 as summarised in aviation-facts §2.1: direction rounded to 10°, VRB for light
+Report rules follow WMO FM 15 (METAR): direction rounded to 10°, VRB for light
 winds, a gust group only when gusts exceed the mean by ≥ 10 kt, ``dddVddd`` for ≥ 60° variation above 3 kt,
 9999/CAVOK or reduced visibility with a weather group, ``M`` for negative temperatures, ``Q`` QNH in hPa,
 NOSIG/TEMPO trends. Half-hourly routine reports plus SPECIs; a small rate of NIL, missing and malformed
@@ -183,7 +183,7 @@ def make_reports(rng: np.random.Generator, w: SynopticWeather, station: str, sta
 def configuration_states(rep: Reports, courses, on_kt=SOUTH_ON_KT, off_kt=NORTH_ON_KT) -> np.ndarray:
     """Runway configuration after each report: 1 = non-preferred (LEMD South / LEBL East), 0 = preferred.
 
-    Hysteresis (facts §1.2, suggested rule): switch away after two consecutive reports with a tailwind
+    Hysteresis (a noise-preferential runway is left when the tailwind exceeds a few knots): switch away after two consecutive reports with a tailwind
     (gusts included) above ``on_kt``; back after two consecutive below ``off_kt``. VRB/calm count as no tailwind.
     ATC sees the real wind, so NIL/missing/malformed archive rows do not stop the logic.
     """

@@ -1,6 +1,6 @@
 """Who flies when and where: the LEBL→LEMD schedule, the other traffic, and each flight's lateral plan.
 
-LEBL→LEMD (aviation-facts §1.3, §6): LEBL SID by configuration (West 25L / East 07R, the latter turning north,
+LEBL→LEMD: LEBL SID by configuration (West 25L / East 07R, the latter turning north,
 sometimes beyond the box's 41.4 N edge), the UN870 corridor to RBO with per-flight shortcuts and offsets, then
 the LEMD pattern of the configuration in use: South = RBO → 18L centreline → straight in; North = RBO → east
 downwind (lon ≈ −3.30) → base near PDT → 32R final (322°). Controller variability: downwind extension,

@@ -1,6 +1,6 @@
 """Surveillance as real feeds deliver it: sampling, noise and the defects measured on real data.
 
-Rates are those of aviation-facts §4.2/§6: ADS-B-like 1 Hz rows with ~7 % stale positions, radar-like
+Rates are those measured on a real 3-hour ADS-B sample around a major hub: ADS-B-like 1 Hz rows with ~7 % stale positions, radar-like
 4–5 s (terminal) / 8–12 s (en route) plots, 25 ft altitude and 64 ft/min vertical-rate quantisation,
 pressure altitude (negative near sea level on high-QNH days), NaN altitude on the ground, ~0.5 altitude
 spikes per flight (some above 45 000 ft), gaps ≥ 60 s in ~3 % of flights, on-ground flicker in ~17 %,

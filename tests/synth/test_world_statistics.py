@@ -1,4 +1,4 @@
-"""The tiny world's statistics against aviation-facts.md, and what downstream stages rely on."""
+"""The tiny world's statistics against the published facts it is built from, and what downstream stages rely on."""
 
 from __future__ import annotations
 
