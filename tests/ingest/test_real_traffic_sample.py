@@ -3,7 +3,6 @@ landings in both runway directions at both airports are kept, not-a-flight segme
 
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from pipeline.airports import airport
