@@ -1,4 +1,4 @@
-"""Issue 9 on a trained lake: a tactical prediction from a test flight's own state follows its cluster."""
+"""The prediction command on a trained lake: a tactical prediction from a test flight's own state follows its cluster."""
 
 import json
 
