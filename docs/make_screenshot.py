@@ -71,7 +71,7 @@ async def capture(chromium: str, url: str, out: Path, size: str) -> None:
                              f"--user-data-dir={profile}", "--hide-scrollbars", f"--window-size={w},{h}",
                              f"--remote-debugging-port={port}", "about:blank"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    groups = ["landing", "ingest", "clustering", "training", "evaluation"]
+    groups = ["fetch", "landing", "ingest", "clustering", "training", "evaluation"]
     try:
         for _ in range(100):
             try:
