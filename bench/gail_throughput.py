@@ -1,27 +1,34 @@
-"""End-to-end GAIL training throughput: this project's batched torch trainer vs the `imitation` library.
-
-Both train on the same environment (the toy world of ``pipeline.gail.toyworld``: vectorised torch env,
-weather look-up after every transition, arrival/box/1000-point endings) with the same sample budget.
+"""End-to-end GAIL training throughput: this project's trainer against a naive loop run in the same process,
+and against the `imitation` library.
 
 * ours: ``train_gail`` with the ``paper`` preset (50,000 state-action pairs per iteration, 2,500 episodes in
-  parallel); samples/s counts everything — rollouts, discriminator, rewards, GAE, critic and the TRPO step
-  (D warm-up off, so every timed iteration takes a TRPO step). The first iteration is a warm-up.
+  parallel) on the toy world of ``pipeline.gail.toyworld`` (vectorised torch env, weather look-up after every
+  transition, arrival/box/1000-point endings); samples/s counts everything: rollouts, discriminator, rewards,
+  GAE, critic and the TRPO step (D warm-up off, so every timed iteration takes a TRPO step). The first
+  iteration is a warm-up and is not timed.
+* reference: ``ReferenceGail`` below, a plain batched torch GAIL iteration of the same size written without
+  any optimisation (see its docstring for what it does and leaves out). It runs in this process, with the
+  same torch thread count, in two blocks around ours, so a change of machine load during the run moves both.
 * imitation: ``imitation.algorithms.adversarial.gail.GAIL`` with an sb3-contrib ``TRPO`` generator, the same
   environment as a gymnasium env (one episode per env, written in numpy because torch at N=1 is slower per
-  step; ``DummyVecEnv`` of ``--n-gym-envs``), budget ``--budget`` env steps (default one paper batch, 50,000).
+  step; ``DummyVecEnv`` of ``--n-gym-envs``), budget ``--budget`` env steps (default one paper batch).
+  Needs the ``bench`` extra (imitation, stable-baselines3, sb3-contrib, gymnasium); skipped when absent.
 
-    .venv/bin/python bench/gail_throughput.py [--iterations 6] [--budget 50000] [--threads 1] [--skip-imitation]
+Prints samples/s, the mean seconds of each phase of ours and of the reference, ours / reference, ours /
+imitation and the peak resident memory of the process after ours ran (the paper batch).
 
-Requires the ``bench`` extra (imitation, stable-baselines3, sb3-contrib, gymnasium) for the baseline.
+    .venv/bin/python bench/gail_throughput.py [--iterations 6] [--threads 2] [--skip-imitation]
 """
 
 from __future__ import annotations
 
 import argparse
+import resource
 import time
 
 import numpy as np
 import torch
+from torch import nn
 
 from pipeline.gail.bc import fit_bc, new_policy
 from pipeline.gail.config import GailConfig
@@ -31,6 +38,135 @@ from pipeline.gail.toyworld import toy_cube, toy_flights, toy_route
 from pipeline.gail.trainer import train_gail
 from pipeline.gail.weather_torch import TorchWeather
 
+N_ENVS = 2048
+SAMPLES = 50_000
+CUBE_SHAPE = (240, 20, 21, 31)  # time, level, lat, lon
+N_WEATHER = 6
+MINIBATCH = 5000
+
+
+def _mlp(n_in: int, n_out: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(n_in, 100), nn.Tanh(), nn.Linear(100, 100), nn.Tanh(), nn.Linear(100, n_out))
+
+
+class ReferenceGail:
+    """The naive same-run baseline. Its shape: 2,048 environments stepped until 50,000 state-action pairs are
+    collected, a 4-D (time, level, latitude, longitude) linear look-up of six weather variables after every step
+    written as a loop over the 16 corners, policy, discriminator and critic 2×100 tanh MLPs, two discriminator
+    and three critic epochs in minibatches of 5,000 with Adam, and a TRPO direction from 10 conjugate-gradient
+    iterations on Fisher-vector products by double back-propagation over a 10 % subsample (damping 0.1). It has
+    no GAE, no line search and no episode endings, so it does less work than the trainer.
+
+    State of the naive loop; ``iteration()`` runs one and returns its phase seconds."""
+
+    def __init__(self, seed: int = 0):
+        self.gen = torch.Generator().manual_seed(seed)
+        torch.manual_seed(seed)  # nn.Linear's default initialisation draws from the global generator
+        self.cube = torch.randn((N_WEATHER, *CUBE_SHAPE), generator=self.gen)
+        self.pos_dim = len(CUBE_SHAPE)
+        obs_dim = self.pos_dim + N_WEATHER
+        self.policy, self.disc, self.critic = _mlp(obs_dim, 3), _mlp(obs_dim + 3, 1), _mlp(obs_dim, 1)
+        self.log_std = torch.full((3,), -1.0)
+        self.d_opt = torch.optim.Adam(self.disc.parameters(), 1e-3)
+        self.v_opt = torch.optim.Adam(self.critic.parameters(), 1e-3)
+
+    def weather(self, pos: torch.Tensor) -> torch.Tensor:
+        """Multilinear interpolation of the cube at positions in [0, 1]^4, one corner at a time."""
+        size = torch.tensor(CUBE_SHAPE, dtype=pos.dtype)
+        x = pos * (size - 1)
+        lo = torch.minimum(x.floor(), size - 2).long()
+        frac = x - lo
+        total = torch.zeros(pos.shape[0], N_WEATHER)
+        for corner in range(2 ** self.pos_dim):
+            weight = torch.ones(pos.shape[0])
+            index = []
+            for axis in range(self.pos_dim):
+                upper = (corner >> axis) & 1
+                weight = weight * (frac[:, axis] if upper else 1 - frac[:, axis])
+                index.append(lo[:, axis] + upper)
+            total = total + weight[:, None] * self.cube[:, index[0], index[1], index[2], index[3]].T
+        return total
+
+    def rollout(self) -> tuple[torch.Tensor, torch.Tensor]:
+        pos = torch.rand(N_ENVS, self.pos_dim, generator=self.gen)
+        observations, actions = [], []
+        with torch.no_grad():
+            for _ in range(SAMPLES // N_ENVS + 1):
+                obs = torch.cat([pos, self.weather(pos)], dim=1)
+                act = self.policy(obs) + self.log_std.exp() * torch.randn(N_ENVS, 3, generator=self.gen)
+                step = torch.cat([torch.full((N_ENVS, 1), 1e-3), 1e-3 * act], dim=1)
+                pos = (pos + step).clamp(0.0, 1.0)
+                observations.append(obs)
+                actions.append(act)
+        return torch.cat(observations)[:SAMPLES], torch.cat(actions)[:SAMPLES]
+
+    def train_disc(self, pairs: torch.Tensor) -> None:
+        for _ in range(2):
+            for batch in torch.randperm(SAMPLES, generator=self.gen).split(MINIBATCH):
+                logit = self.disc(pairs[batch]).squeeze(1)
+                loss = nn.functional.binary_cross_entropy_with_logits(logit, torch.ones(len(batch)))
+                self.d_opt.zero_grad()
+                loss.backward()
+                self.d_opt.step()
+
+    def train_critic(self, obs: torch.Tensor, target: torch.Tensor) -> None:
+        for _ in range(3):
+            for batch in torch.randperm(SAMPLES, generator=self.gen).split(MINIBATCH):
+                loss = ((self.critic(obs[batch]).squeeze(1) - target[batch]) ** 2).mean()
+                self.v_opt.zero_grad()
+                loss.backward()
+                self.v_opt.step()
+
+    def trpo_direction(self, obs: torch.Tensor, act: torch.Tensor, adv: torch.Tensor) -> torch.Tensor:
+        params = list(self.policy.parameters())
+        var = self.log_std.exp() ** 2
+
+        def flat_grad(y, **kw):
+            return torch.cat([g.reshape(-1) for g in torch.autograd.grad(y, params, **kw)])
+
+        mu_old = self.policy(obs).detach()
+
+        def log_prob(mu):
+            return (-((act - mu) ** 2) / (2 * var)).sum(1)
+
+        surrogate = (torch.exp(log_prob(self.policy(obs)) - log_prob(mu_old)) * adv).mean()
+        g = flat_grad(surrogate)
+        sub = torch.randperm(len(obs), generator=self.gen)[: len(obs) // 10]
+
+        def fvp(v):
+            kl = (((self.policy(obs[sub]) - mu_old[sub]) ** 2) / (2 * var)).sum(1).mean()
+            grad_kl = flat_grad(kl, create_graph=True)
+            return flat_grad((grad_kl * v).sum()) + 0.1 * v
+
+        x, r, p = torch.zeros_like(g), g.clone(), g.clone()
+        rr = r @ r
+        for _ in range(10):
+            fp = fvp(p)
+            alpha = rr / (p @ fp)
+            x += alpha * p
+            r -= alpha * fp
+            rr_new = r @ r
+            p = r + rr_new / rr * p
+            rr = rr_new
+        return x
+
+    def iteration(self) -> dict[str, float]:
+        t0 = time.perf_counter()
+        obs, act = self.rollout()
+        t1 = time.perf_counter()
+        pairs = torch.cat([obs, act], dim=1)
+        self.train_disc(pairs)
+        t2 = time.perf_counter()
+        with torch.no_grad():
+            reward = -nn.functional.logsigmoid(-self.disc(pairs)).squeeze(1)
+        t3 = time.perf_counter()
+        self.train_critic(obs, reward)
+        t4 = time.perf_counter()
+        self.trpo_direction(obs, act, reward - reward.mean())
+        t5 = time.perf_counter()
+        return {"rollout": t1 - t0, "discriminator": t2 - t1, "rewards/GAE": t3 - t2, "critic": t4 - t3,
+                "TRPO": t5 - t4}
+
 
 def world(n_flights: int):
     cube = toy_cube()
@@ -38,20 +174,35 @@ def world(n_flights: int):
     return cube, expert, toy_route()
 
 
-def bench_ours(expert, weather, route, iterations: int) -> float:
+PHASES = ("rollout", "discriminator", "rewards/GAE", "critic", "TRPO")
+_OURS_KEYS = dict(zip(PHASES, ("time/rollout_s", "time/disc_s", "time/gae_s", "time/critic_s", "time/trpo_s"),
+                      strict=True))
+
+
+def bench_ours(expert, weather, route, iterations: int) -> tuple[float, dict[str, float]]:
+    """Samples/s and mean phase seconds of ``train_gail`` (paper preset) over ``iterations - 1`` timed ones."""
     cfg = GailConfig.from_preset("paper", d_warmup_iterations=0, checkpoint_every=10**9)
     pol = new_policy(expert, False, cfg, seed=0)
     fit_bc(pol, torch.as_tensor(expert.observations(False)), torch.as_tensor(expert.actions()), 3, 1e-3, 2048,
            torch.Generator().manual_seed(0))
     res = train_gail(expert, weather, route, pol, cfg, seed=0, n_iterations=iterations)
     timed = res.history[1:]
-    wall = sum(cfg.steps_per_iteration * cfg.n_envs / r["time/samples_per_s"] for r in timed)
-    sps = len(timed) * cfg.steps_per_iteration * cfg.n_envs / wall
-    parts = {k: float(np.mean([r[k] for r in timed])) for k in timed[0]
-             if k.startswith("time/") and k.endswith("_s") and k != "time/samples_per_s"}
-    print(f"ours: {sps:,.0f} samples/s over {len(timed)} timed iterations of {cfg.steps_per_iteration * cfg.n_envs:,}"
-          f" pairs; mean seconds per phase {({k: round(v, 4) for k, v in parts.items()})}")
-    return sps
+    batch = cfg.steps_per_iteration * cfg.n_envs
+    wall = sum(batch / r["time/samples_per_s"] for r in timed)
+    parts = {p: float(np.mean([r[k] for r in timed])) for p, k in _OURS_KEYS.items()}
+    return len(timed) * batch / wall, parts
+
+
+def bench_reference(iterations: int, seed: int = 0) -> tuple[float, dict[str, float]]:
+    """Samples/s and mean phase seconds of ``ReferenceGail`` over ``iterations - 1`` timed ones."""
+    ref = ReferenceGail(seed)
+    rows = [ref.iteration() for _ in range(iterations)][1:]
+    wall = sum(sum(r.values()) for r in rows)
+    return len(rows) * SAMPLES / wall, {p: float(np.mean([r[p] for r in rows])) for p in PHASES}
+
+
+def _phases(parts: dict[str, float]) -> str:
+    return "  ".join(f"{p} {parts[p]:.4f}" for p in PHASES) + f"  (sum {sum(parts.values()):.4f} s)"
 
 
 def bench_imitation(expert, weather_cube, route, budget: int, n_envs: int) -> float:
@@ -132,27 +283,44 @@ def bench_imitation(expert, weather_cube, route, budget: int, n_envs: int) -> fl
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--iterations", type=int, default=6)
+    ap.add_argument("--iterations", type=int, default=6, help="iterations per block, the first of each untimed")
     ap.add_argument("--budget", type=int, default=50_000)
     ap.add_argument("--n-gym-envs", type=int, default=8)
     ap.add_argument("--flights", type=int, default=60)
-    ap.add_argument("--threads", type=int, default=1,
-                    help="torch threads (0 = torch's default). On the 2-core box, idle: 2 threads ~1.6x faster than 1 "
-                         "(~178k vs ~107k samples/s); with another process busy on a core, 2 spinning OpenMP threads "
-                         "collapse to 5-20k while 1 thread keeps ~100k (OMP_WAIT_POLICY=PASSIVE: 2 threads ~ 1)")
+    ap.add_argument("--threads", type=int, default=2,
+                    help="torch threads (0 = torch's default); ours and the reference use the same. With another "
+                         "process busy on a core, 2 spinning OpenMP threads can collapse (OMP_WAIT_POLICY=PASSIVE "
+                         "helps); 1 thread is steadier on a shared machine")
     ap.add_argument("--skip-imitation", action="store_true")
     args = ap.parse_args()
+    if args.iterations < 2:
+        ap.error("--iterations must be >= 2 (the first one of each block is a warm-up)")
     if args.threads:
         torch.set_num_threads(args.threads)
     device = "cuda" if torch.cuda.is_available() else "cpu"
-    print(f"device {device}, torch threads {torch.get_num_threads()}")
+    print(f"device {device}, torch threads {torch.get_num_threads()}, {args.iterations - 1} timed iterations "
+          f"per block")
     cube, expert, route = world(args.flights)
     weather = TorchWeather(cube, device=device)
-    ours = bench_ours(expert, weather, route, args.iterations)
+    ref_a, parts_a = bench_reference(args.iterations)
+    ours, parts = bench_ours(expert, weather, route, args.iterations)
+    peak_rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+    ref_b, parts_b = bench_reference(args.iterations, seed=1)
+    ref = 2.0 / (1.0 / ref_a + 1.0 / ref_b)  # the mean seconds per sample of both blocks
+    ref_parts = {p: (parts_a[p] + parts_b[p]) / 2 for p in PHASES}
+    print(f"ours:      {ours:>9,.0f} samples/s; seconds per iteration: {_phases(parts)}")
+    print(f"reference: {ref:>9,.0f} samples/s (blocks before/after ours: {ref_a:,.0f} / {ref_b:,.0f}); "
+          f"seconds per iteration: {_phases(ref_parts)}")
+    print(f"ratio ours / reference: {ours / ref:.2f}x   (target >= 4x)")
+    print(f"peak RSS of the process after ours at the paper batch (50,000 samples/iteration): {peak_rss_mib:,.0f} MiB")
     if args.skip_imitation:
         return
-    base = bench_imitation(expert, cube, route, args.budget, args.n_gym_envs)
-    print(f"ratio ours / imitation: {ours / base:,.1f}x   (targets: >= 40x and >= 150,000 samples/s)")
+    try:
+        base = bench_imitation(expert, cube, route, args.budget, args.n_gym_envs)
+    except ImportError as e:
+        print(f"imitation baseline skipped: {e} (install the `bench` extra)")
+        return
+    print(f"ratio ours / imitation: {ours / base:,.1f}x")
 
 
 if __name__ == "__main__":
