@@ -58,3 +58,20 @@ def test_killed_training_resumes_from_checkpoint(tmp_path, expert, weather, rout
     # a different config does not reuse the checkpoint
     other = train_gail(expert, weather, route, pol, _cfg(d_lr=5e-4), seed=5, n_iterations=1, checkpoint_dir=tmp_path)
     assert other.resumed_from is None
+
+
+def test_same_seed_and_threads_reproduce_the_policy_bit_for_bit(expert, weather, route):
+    """Two runs with the same seed (and the fixture's thread count) give identical networks; another seed
+    does not, so the test would notice randomness that ignores the seed as well as any that escapes it."""
+    cfg = _cfg()
+    pol = new_policy(expert, False, cfg, seed=0)
+    runs = [train_gail(expert, weather, route, pol, cfg, seed=s, n_iterations=3) for s in (11, 11, 12)]
+    for net in ("policy", "discriminator", "critic"):
+        a, b, c = (getattr(r, net).state_dict() for r in runs)
+        for k in a:
+            assert torch.equal(a[k], b[k]), (net, k)
+        assert any(not torch.equal(a[k], c[k]) for k in a), net
+    for ra, rb in zip(runs[0].history, runs[1].history, strict=True):
+        for k in ra:
+            if not k.startswith("time/"):
+                np.testing.assert_equal(ra[k], rb[k], err_msg=k)  # NaN equals NaN here

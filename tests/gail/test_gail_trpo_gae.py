@@ -120,3 +120,28 @@ def test_analytic_surrogate_gradient_equals_autograd_and_rollout_activations_cha
                    **TRPO_KW)
     assert s1 == s2 and s1["line_search_ok"] == 1.0
     torch.testing.assert_close(parameters_to_vector(pol.parameters()), parameters_to_vector(twin.parameters()))
+
+
+def _gae_by_recursion(r, v, nv, term, done, g, lam):
+    """The backward recursion A_t = δ_t + γλ (1 − done_t) A_{t+1}, one step at a time, in float64."""
+    r, v, nv = r.double(), v.double(), nv.double()
+    delta = r + g * (~term).double() * nv - v
+    adv, running = torch.empty_like(r), torch.zeros_like(r[0])
+    for t in range(r.shape[0] - 1, -1, -1):
+        running = delta[t] + g * lam * (~done[t]).double() * running
+        adv[t] = running
+    return adv
+
+
+@pytest.mark.parametrize("dtype,tol", [(torch.float64, 1e-12), (torch.float32, 1e-5)])
+@pytest.mark.parametrize("n_t,n_envs,block", [(20, 300, 32), (150, 17, 16), (7, 5, 3), (1, 4, 32), (64, 9, 64)])
+def test_gae_scan_equals_the_backward_recursion(dtype, tol, n_t, n_envs, block):
+    gen = torch.Generator().manual_seed(n_t * 1000 + n_envs)
+    r, v, nv = (torch.randn(n_t, n_envs, generator=gen, dtype=dtype) for _ in range(3))
+    done = torch.rand(n_t, n_envs, generator=gen) < 0.15
+    term = done & (torch.rand(n_t, n_envs, generator=gen) < 0.5)
+    adv, ret = gae_advantages(r, v, nv, term, done, 0.995, 0.97, block=block)
+    expect = _gae_by_recursion(r, v, nv, term, done, 0.995, 0.97)
+    assert adv.dtype == dtype
+    torch.testing.assert_close(adv.double(), expect, rtol=tol, atol=tol)
+    torch.testing.assert_close(ret, adv + v)
