@@ -10,6 +10,7 @@ start: a random point (not the last) of a random training trajectory (§5.1).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -20,6 +21,7 @@ from pipeline.gail.weather_torch import TorchWeather
 
 EARTH_RADIUS_M = 6_371_008.8
 RUNNING, REACHED, LEFT_BOX, TRUNCATED = 0, 1, 2, 3
+_LOOKUP_CHUNK = 1 << 16  # points per weather look-up when tabulating the start points (bounds the corner indices)
 OUTCOME_NAMES = {RUNNING: "running", REACHED: "reached", LEFT_BOX: "left_box", TRUNCATED: "truncated"}
 
 
@@ -37,17 +39,23 @@ def outcome_after_step(route: RouteConfig, lon: torch.Tensor, lat: torch.Tensor,
     """Outcome code of each episode whose newest point is (lon, lat) and which now has ``n_points`` points.
 
     ``box`` is the region whose exit ends an episode (default: the route's box, paper §5.1; training and
-    prediction pass it padded by ``pipeline.config.REGION_MARGIN_DEG``). Priority when several hold at once: reached, then left the box, then truncated.
+    prediction pass it padded by ``pipeline.config.REGION_MARGIN_DEG``). Priority when several hold at once:
+    reached, then left the box, then truncated.
+
+    The arrival test compares the haversine term h = sin²(Δφ/2) + cos φ₁ cos φ₂ sin²(Δλ/2) with
+    sin²(r / 2R) instead of the distance 2R·asin(√h) with r: the same test (the map is increasing), without
+    the inverse sine and square root, and with the destination's terms computed once.
     """
     dest = route.destination
-    d_m = haversine_m(lon, lat, torch.full_like(lon, dest.lon_deg), torch.full_like(lat, dest.lat_deg))
-    reached = d_m <= route.arrival_radius_m
+    lat_dest_rad = math.radians(dest.lat_deg)
+    p1 = torch.deg2rad(lat)
+    h = torch.sin((lat_dest_rad - p1) * 0.5) ** 2 + (math.cos(lat_dest_rad) * torch.cos(p1)) * torch.sin(
+        torch.deg2rad(dest.lon_deg - lon) * 0.5) ** 2
+    reached = h <= math.sin(route.arrival_radius_m / (2 * EARTH_RADIUS_M)) ** 2
     left = ~(route.bbox if box is None else box).contains(lon, lat)
-    trunc = n_points >= max_points
-    out = torch.full(lon.shape, RUNNING, dtype=torch.int8, device=lon.device)
-    out = torch.where(trunc, torch.tensor(TRUNCATED, dtype=torch.int8, device=lon.device), out)
-    out = torch.where(left, torch.tensor(LEFT_BOX, dtype=torch.int8, device=lon.device), out)
-    return torch.where(reached, torch.tensor(REACHED, dtype=torch.int8, device=lon.device), out)
+    out = (n_points >= max_points).to(torch.int8) * TRUNCATED
+    out = torch.where(left, LEFT_BOX, out)
+    return torch.where(reached, REACHED, out)
 
 
 def build_obs(lon, lat, alt, elapsed_s, noaa: torch.Tensor, metar: torch.Tensor | None) -> torch.Tensor:
@@ -83,6 +91,8 @@ class StepResult:
     """[N, obs_dim] observation at the new point, before any reset (for bootstrapping)."""
     final_progress: torch.Tensor
     """Points so far / max_points at the new point, before any reset."""
+    ended: torch.Tensor
+    """Indices (int64) of the episodes that ended at this transition (outcome not ``RUNNING``), ascending."""
 
 
 class TrajectoryEnv:
@@ -102,6 +112,10 @@ class TrajectoryEnv:
         self._pts = {k: torch.as_tensor(getattr(expert, k), **f64)
                      for k in ("lon_deg", "lat_deg", "alt_m", "time_s", "elapsed_s")}
         self._metar = torch.as_tensor(expert.metar, dtype=torch.float32, **dev)
+        # Starts are expert points: their weather is looked up once here, not at every reset.
+        self._noaa = torch.cat([weather.sample(*(self._pts[k][i:i + _LOOKUP_CHUNK]
+                                                 for k in ("lon_deg", "lat_deg", "alt_m", "time_s")))
+                                for i in range(0, self._pts["lon_deg"].shape[0], _LOOKUP_CHUNK)])
         self.state = self._starts(n_envs)
 
     # ---- starts --------------------------------------------------------------------------------
@@ -115,8 +129,7 @@ class TrajectoryEnv:
         idx = self._offsets[f] + k
         p = {name: v[idx] for name, v in self._pts.items()}
         metar = self._metar[f] if self.uses_metar else None
-        noaa = self.weather.sample(p["lon_deg"], p["lat_deg"], p["alt_m"], p["time_s"])
-        obs = build_obs(p["lon_deg"], p["lat_deg"], p["alt_m"], p["elapsed_s"], noaa, metar)
+        obs = build_obs(p["lon_deg"], p["lat_deg"], p["alt_m"], p["elapsed_s"], self._noaa[idx], metar)
         return EnvState(p["lon_deg"], p["lat_deg"], p["alt_m"], p["time_s"], p["elapsed_s"],
                         torch.ones(n, dtype=torch.long, device=self.device), metar, obs)
 
@@ -135,17 +148,17 @@ class TrajectoryEnv:
         noaa = self.weather.sample(lon, lat, alt, time_s)
         obs = build_obs(lon, lat, alt, elapsed_s, noaa, s.metar)
         outcome = outcome_after_step(self.route, lon, lat, n_points, self.max_points, self.box)
-        result = StepResult(outcome, obs, n_points.to(torch.float32) / self.max_points)
-        self.state = EnvState(lon, lat, alt, time_s, elapsed_s, n_points, s.metar, obs)
-        done = outcome != RUNNING
-        n_done = int(done.sum())
-        if n_done:
-            fresh = self._starts(n_done)
-            idx = torch.nonzero(done).squeeze(1)
-            for name, t in self.state.tensors().items():
-                t = t.clone()
-                t[idx] = getattr(fresh, name)
-                setattr(self.state, name, t)
+        ended = torch.nonzero(outcome != RUNNING).squeeze(1)
+        result = StepResult(outcome, obs, n_points.to(torch.float32) / self.max_points, ended)
+        new = EnvState(lon, lat, alt, time_s, elapsed_s, n_points, s.metar, obs)
+        if ended.numel():
+            fresh = self._starts(ended.numel())
+            for name, t in new.tensors().items():
+                if name in ("obs", "metar"):  # shared with the result or the previous state: a new tensor
+                    setattr(new, name, t.index_put((ended,), getattr(fresh, name)))
+                else:  # made by this step, owned by the new state alone
+                    t.index_put_((ended,), getattr(fresh, name))
+        self.state = new
         return result
 
     # ---- checkpointing -------------------------------------------------------------------------

@@ -54,17 +54,21 @@ def mlp(n_in: int, hidden: tuple[int, ...], n_out: int, generator: torch.Generat
     return net
 
 
-def mlp_activations(net: nn.Sequential, obs_n: torch.Tensor) -> list[torch.Tensor]:
+def mlp_activations(net: nn.Sequential, obs_n: torch.Tensor, out: list[torch.Tensor] | None = None
+                    ) -> list[torch.Tensor]:
     """Inputs of every linear layer of the tanh MLP ``net`` followed by its output: ``[obs_n, h1, …, μ]``.
 
     Computed without autograd, the same values as ``net(obs_n)``; the GAIL rollout keeps them so that the
-    TRPO step needs no forward pass at θ_old (``pipeline.gail.trpo``)."""
+    TRPO step needs no forward pass at θ_old (``pipeline.gail.trpo``). ``out``: tensors of those shapes to
+    write the hidden activations and the output into (the rollout's buffers), instead of new ones."""
     linears = [m for m in net if isinstance(m, nn.Linear)]
     with torch.no_grad():
         acts = [obs_n]
-        for lin in linears[:-1]:
-            acts.append(torch.tanh(torch.nn.functional.linear(acts[-1], lin.weight, lin.bias)))
-        acts.append(torch.nn.functional.linear(acts[-1], linears[-1].weight, linears[-1].bias))
+        for i, lin in enumerate(linears):
+            dst = None if out is None else out[i]
+            h = torch.addmm(lin.bias, acts[-1], lin.weight.T, out=dst) if dst is not None \
+                else torch.nn.functional.linear(acts[-1], lin.weight, lin.bias)
+            acts.append(h.tanh_() if i < len(linears) - 1 else h)
     return acts
 
 
@@ -114,12 +118,20 @@ class GaussianPolicy(nn.Module):
         return self.act_norm.inverse(a_n), a_n
 
     @torch.no_grad()
-    def act_with_activations(self, obs: torch.Tensor, generator: torch.Generator | None = None
+    def act_with_activations(self, obs: torch.Tensor, generator: torch.Generator | None = None,
+                             out: list[torch.Tensor] | None = None
                              ) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
-        """``act`` (stochastic, the same random draws) that also returns ``mlp_activations`` of the mean."""
-        acts = mlp_activations(self.net, self.obs_norm(obs))
+        """``act`` (stochastic, the same random draws) that also returns ``mlp_activations`` of the mean.
+
+        ``out`` = [normalised obs, hidden activations…, mean, normalised action]: tensors to write into."""
+        obs_n = self.obs_norm(obs) if out is None else torch.sub(obs, self.obs_norm.mean, out=out[0]).div_(
+            self.obs_norm.std)
+        acts = mlp_activations(self.net, obs_n, None if out is None else out[1:-1])
         noise = torch.randn(acts[-1].shape, generator=generator, device=obs.device, dtype=acts[-1].dtype)
-        a_n = acts[-1] + torch.exp(self.log_std) * noise
+        if out is None:
+            a_n = acts[-1] + torch.exp(self.log_std) * noise
+        else:
+            a_n = torch.add(acts[-1], noise, alpha=float(torch.exp(self.log_std)), out=out[-1])
         return self.act_norm.inverse(a_n), a_n, acts
 
 

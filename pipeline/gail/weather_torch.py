@@ -3,8 +3,11 @@
 Same semantics as ``pipeline.weather.cube`` (docs/architecture.md): ISA pressure level from the pressure
 altitude, linear in time, linear in pressure (hPa), bilinear in lat/lon; the level is always clamped and the
 environment clamps time, latitude and longitude (``clamp=True`` in the numpy version). The four isobaric
-variables are stacked into one [T·L·Y·X, 4] table and the two surface ones into [T·Y·X, 2], so one look-up is
-16 + 8 row gathers and a weighted sum, with no Python loop over points.
+variables are stacked into one feature-major [4, T·L·Y·X] table and the two surface ones into [2, T·Y·X]. One
+look-up gathers the 16 (isobaric) and 8 (surface) corners of every point in one ``index_select`` per table,
+with the corner offsets precomputed, and reduces them with the corner weights (an outer product of the per-axis
+weights) along the corner axis: a fixed, small number of tensor operations whatever the number of points, each
+contiguous along the points (the layout in which CPU kernels vectorise).
 """
 
 from __future__ import annotations
@@ -31,15 +34,15 @@ def pressure_hpa_from_alt_m_torch(alt_m: torch.Tensor) -> torch.Tensor:
     return torch.where(alt_m <= TROPOPAUSE_M, tropo, strat)
 
 
-def _axis(coord: torch.Tensor, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, int]:
-    """Left index, right weight and right-neighbour stride along one ascending axis, always clamped."""
+def _axis(coord: torch.Tensor, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Left index and right weight along one ascending axis, always clamped."""
     n = coord.shape[0]
     if n == 1:
-        return torch.zeros(x.shape, dtype=torch.long, device=x.device), torch.zeros_like(x), 0
+        return torch.zeros(x.shape, dtype=torch.long, device=x.device), torch.zeros_like(x)
     xc = torch.clamp(torch.nan_to_num(x, nan=float(coord[0])), float(coord[0]), float(coord[-1]))
     i0 = torch.clamp(torch.searchsorted(coord, xc, right=True) - 1, 0, n - 2)
     w = (xc - coord[i0]) / (coord[i0 + 1] - coord[i0])
-    return i0, w, 1
+    return i0, w
 
 
 class TorchWeather:
@@ -57,10 +60,21 @@ class TorchWeather:
         iso = np.stack([np.asarray(cube.isobaric[k], dtype=np.float32) for k in ISOBARIC_FEATURES], axis=-1)
         sfc = np.stack([np.asarray(cube.surface[k], dtype=np.float32) for k in SURFACE_FEATURES], axis=-1)
         # Stored as float32 like the cube; gathered rows are cast to ``dtype`` before weighting.
-        self._iso = torch.as_tensor(iso.reshape(-1, len(ISOBARIC_FEATURES)), device=self.device)
-        self._sfc = torch.as_tensor(sfc.reshape(-1, len(SURFACE_FEATURES)), device=self.device)
+        self._iso = torch.as_tensor(iso.reshape(-1, len(ISOBARIC_FEATURES)).T.copy(), device=self.device)
+        self._sfc = torch.as_tensor(sfc.reshape(-1, len(SURFACE_FEATURES)).T.copy(), device=self.device)
         self._order = [(ISOBARIC_FEATURES + SURFACE_FEATURES).index(k) for k in NOAA_FEATURES]
         self.time_range_s = (float(cube.time_s[0]), float(cube.time_s[-1]))
+        # Row offsets of the corners from a point's lower corner, in the order of ``_corner_weights``; an axis
+        # with one grid value has no upper neighbour (offset 0, weight 0).
+        nt, nl, ny, nx = self.shape
+        step = [int(n > 1) for n in self.shape]
+        t_off, l_off = np.array([0, step[0]]), np.array([0, step[1]])
+        y_off, x_off = np.array([0, step[2]]), np.array([0, step[3]])
+        iso_off = (((t_off[:, None, None, None] * nl + l_off[None, :, None, None]) * ny + y_off[None, None, :, None])
+                   * nx + x_off[None, None, None, :])
+        sfc_off = (t_off[:, None, None] * ny + y_off[None, :, None]) * nx + x_off[None, None, :]
+        self._iso_offsets = torch.as_tensor(iso_off.reshape(-1), dtype=torch.long, device=self.device)
+        self._sfc_offsets = torch.as_tensor(sfc_off.reshape(-1), dtype=torch.long, device=self.device)
 
     @classmethod
     def from_cubes(cls, cubes: list[WeatherCube], device="cpu", dtype=torch.float32) -> TorchWeather:
@@ -81,36 +95,18 @@ class TorchWeather:
         lon, lat, alt, t = (torch.as_tensor(a, device=self.device).to(torch.float64).reshape(-1)
                             for a in (lon_deg, lat_deg, alt_m, time_s))
         p_hpa = pressure_hpa_from_alt_m_torch(torch.nan_to_num(alt, nan=0.0))
-        it, wt, st = _axis(self.time_s, t)
-        il, wl, sl = _axis(self.level_hpa, p_hpa)
-        iy, wy, sy = _axis(self.lat_deg, lat)
-        ix, wx, sx = _axis(self.lon_deg, lon)
+        it, wt = _axis(self.time_s, t)
+        il, wl = _axis(self.level_hpa, p_hpa)
+        iy, wy = _axis(self.lat_deg, lat)
+        ix, wx = _axis(self.lon_deg, lon)
         nt, nl, ny, nx = self.shape
-        wt, wl, wy, wx = (w.to(self.dtype) for w in (wt, wl, wy, wx))
-
-        # Horizontal + time corner weights shared by both tables.
-        base_t = (it, it + st)
-        w_t = (1 - wt, wt)
-        base_y = (iy, iy + sy)
-        w_y = (1 - wy, wy)
-        base_x = (ix, ix + sx)
-        w_x = (1 - wx, wx)
-
-        sfc = torch.zeros(lon.shape[0], self._sfc.shape[1], dtype=self.dtype, device=self.device)
-        iso = torch.zeros(lon.shape[0], self._iso.shape[1], dtype=self.dtype, device=self.device)
-        for a in range(2):
-            for b in range(2):
-                row_ty = base_t[a] * ny + base_y[b]
-                w_ty = w_t[a] * w_y[b]
-                for c in range(2):
-                    w3 = (w_ty * w_x[c]).unsqueeze(1)
-                    sfc += w3 * self._sfc[row_ty * nx + base_x[c]].to(self.dtype)
-                for lev, w_l in ((il, 1 - wl), (il + sl, wl)):
-                    row_tl = (base_t[a] * nl + lev) * ny + base_y[b]
-                    w_tly = w_t[a] * w_l * w_y[b]
-                    for c in range(2):
-                        w4 = (w_tly * w_x[c]).unsqueeze(1)
-                        iso += w4 * self._iso[row_tl * nx + base_x[c]].to(self.dtype)
-        both = torch.cat([iso, sfc], dim=1)
-        return both[:, self._order]
-
+        n = lon.shape[0]
+        pair = [torch.stack([1 - w, w]).to(self.dtype) for w in (wt, wl, wy, wx)]  # [2, N] per axis
+        w_tyx = pair[0][:, None, None] * pair[2][None, :, None] * pair[3][None, None, :]  # [2, 2, 2, N]
+        w_iso = (w_tyx[:, None] * pair[1][None, :, None, None]).reshape(16, n)  # corners (t, level, y, x)
+        base_sfc = (it * ny + iy) * nx + ix
+        base_iso = ((it * nl + il) * ny + iy) * nx + ix
+        sfc = self._sfc.index_select(1, (self._sfc_offsets[:, None] + base_sfc).reshape(-1)).view(-1, 8, n)
+        iso = self._iso.index_select(1, (self._iso_offsets[:, None] + base_iso).reshape(-1)).view(-1, 16, n)
+        both = torch.cat([(iso.to(self.dtype) * w_iso).sum(1), (sfc.to(self.dtype) * w_tyx.reshape(8, n)).sum(1)])
+        return both[self._order].T
