@@ -22,6 +22,13 @@ from pipeline.gail.networks import GaussianPolicy, mlp_activations
 def conjugate_gradient(avp: Callable[[torch.Tensor], torch.Tensor], b: torch.Tensor, iters: int,
                        residual_tol: float = 1e-10) -> torch.Tensor:
     """Approximately solve A x = b for symmetric positive-definite A given only x ↦ A x."""
+    return _conjugate_gradient(avp, b, iters, residual_tol)[0]
+
+
+def _conjugate_gradient(avp: Callable[[torch.Tensor], torch.Tensor], b: torch.Tensor, iters: int,
+                        residual_tol: float = 1e-10) -> tuple[torch.Tensor, torch.Tensor]:
+    """``conjugate_gradient`` that also returns its residual r = b − A x (kept by the iteration itself, so
+    A x = b − r costs no further product)."""
     x = torch.zeros_like(b)
     r = b.clone()
     p = b.clone()
@@ -36,7 +43,7 @@ def conjugate_gradient(avp: Callable[[torch.Tensor], torch.Tensor], b: torch.Ten
         rr_new = r @ r
         p = r + (rr_new / rr) * p
         rr = rr_new
-    return x
+    return x, r
 
 
 def mean_kl(policy: GaussianPolicy, obs_n: torch.Tensor, old_mean_n: torch.Tensor) -> torch.Tensor:
@@ -168,13 +175,12 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
     else:
         acts_sub = acts[:-1]
     fvp = fisher_vector_product(policy, acts_sub[0], cg_damping, acts=acts_sub)
-    step_dir = conjugate_gradient(fvp, g, cg_iters)
-    f_step = fvp(step_dir)
-    shs = float(step_dir @ f_step)
+    step_dir, residual = _conjugate_gradient(fvp, g, cg_iters)
+    shs = float(step_dir @ (g - residual))  # xᵀ F x, with F x = g − r from CG's own residual
     if not (shs > 0 and torch.isfinite(step_dir).all()):
         return reverted
-    # ‖g − F x‖ / ‖g‖ after cg_iters: how far CG is from the exact natural gradient (free: F x is needed anyway)
-    reverted["cg_rel_residual"] = float(torch.linalg.vector_norm(g - f_step) / torch.linalg.vector_norm(g))
+    # ‖g − F x‖ / ‖g‖ after cg_iters: how far CG is from the exact natural gradient
+    reverted["cg_rel_residual"] = float(torch.linalg.vector_norm(residual) / torch.linalg.vector_norm(g))
     full_step = step_dir * (2 * max_kl / shs) ** 0.5
     expected = float(g @ full_step)
 

@@ -18,6 +18,19 @@ def test_conjugate_gradient_solves_spd():
     torch.testing.assert_close(x, torch.linalg.solve(a, b), rtol=1e-8, atol=1e-8)
 
 
+def test_conjugate_gradient_residual_is_b_minus_a_x():
+    """The TRPO step takes F x = g − r from CG's residual instead of another Fisher-vector product."""
+    from pipeline.gail.trpo import _conjugate_gradient
+
+    g = torch.Generator().manual_seed(1)
+    m = torch.randn(40, 40, generator=g, dtype=torch.float64)
+    a = m @ m.T + 0.1 * torch.eye(40, dtype=torch.float64)
+    b = torch.randn(40, generator=g, dtype=torch.float64)
+    x, r = _conjugate_gradient(lambda v: a @ v, b, iters=7)  # stopped early: r is far from 0
+    assert float(r.norm()) > 1e-3 * float(b.norm())
+    torch.testing.assert_close(r, b - a @ x, rtol=1e-9, atol=1e-9)
+
+
 def _policy_and_batch(seed=0, n=512):
     g = torch.Generator().manual_seed(seed)
     pol = GaussianPolicy(tuple(f"x{i}" for i in range(4)), (16, 16), log_std=-0.5, generator=g)
