@@ -8,14 +8,14 @@ and against the `imitation` library.
   iteration is a warm-up and is not timed.
 * reference: ``ReferenceGail`` below, a plain batched torch GAIL iteration of the same size written without
   any optimisation (see its docstring for what it does and leaves out). It runs in this process, with the
-  same torch thread count, in two blocks around ours, so a change of machine load during the run moves both.
+  same torch thread count, one of its iterations after each of ours, so both see the same machine load.
 * imitation: ``imitation.algorithms.adversarial.gail.GAIL`` with an sb3-contrib ``TRPO`` generator, the same
   environment as a gymnasium env (one episode per env, written in numpy because torch at N=1 is slower per
   step; ``DummyVecEnv`` of ``--n-gym-envs``), budget ``--budget`` env steps (default one paper batch).
   Needs the ``bench`` extra (imitation, stable-baselines3, sb3-contrib, gymnasium); skipped when absent.
 
-Prints samples/s, the mean seconds of each phase of ours and of the reference, ours / reference, ours /
-imitation and the peak resident memory of the process after ours ran (the paper batch).
+Prints samples/s, the median seconds of each phase of ours and of the reference (samples/s = batch / the sum
+of the medians), ours / reference, ours / imitation and the peak resident memory of the process.
 
     .venv/bin/python bench/gail_throughput.py [--iterations 6] [--threads 2] [--skip-imitation]
 """
@@ -61,11 +61,12 @@ class ReferenceGail:
 
     def __init__(self, seed: int = 0):
         self.gen = torch.Generator().manual_seed(seed)
-        torch.manual_seed(seed)  # nn.Linear's default initialisation draws from the global generator
         self.cube = torch.randn((N_WEATHER, *CUBE_SHAPE), generator=self.gen)
         self.pos_dim = len(CUBE_SHAPE)
         obs_dim = self.pos_dim + N_WEATHER
-        self.policy, self.disc, self.critic = _mlp(obs_dim, 3), _mlp(obs_dim + 3, 1), _mlp(obs_dim, 1)
+        with torch.random.fork_rng():  # nn.Linear's default initialisation draws from the global generator
+            torch.manual_seed(seed)
+            self.policy, self.disc, self.critic = _mlp(obs_dim, 3), _mlp(obs_dim + 3, 1), _mlp(obs_dim, 1)
         self.log_std = torch.full((3,), -1.0)
         self.d_opt = torch.optim.Adam(self.disc.parameters(), 1e-3)
         self.v_opt = torch.optim.Adam(self.critic.parameters(), 1e-3)
@@ -179,26 +180,22 @@ _OURS_KEYS = dict(zip(PHASES, ("time/rollout_s", "time/disc_s", "time/gae_s", "t
                       strict=True))
 
 
-def bench_ours(expert, weather, route, iterations: int) -> tuple[float, dict[str, float]]:
-    """Samples/s and mean phase seconds of ``train_gail`` (paper preset) over ``iterations - 1`` timed ones."""
-    cfg = GailConfig.from_preset("paper", d_warmup_iterations=0, checkpoint_every=10**9)
+def bench_ours_and_reference(expert, weather, route, iterations: int
+                             ) -> tuple[dict[str, float], dict[str, float], int]:
+    """Median phase seconds of ``train_gail`` (paper preset) and of ``ReferenceGail``, one reference iteration
+    run after each of ours (from the progress callback, outside ours' timed phases), so both see the same
+    machine load; the first iteration of each is a warm-up. Medians, because a shared machine adds spikes."""
+    cfg = GailConfig.from_preset("paper", d_warmup_iterations=0, checkpoint_every=10**9, log_every=1)
     pol = new_policy(expert, False, cfg, seed=0)
     fit_bc(pol, torch.as_tensor(expert.observations(False)), torch.as_tensor(expert.actions()), 3, 1e-3, 2048,
            torch.Generator().manual_seed(0))
-    res = train_gail(expert, weather, route, pol, cfg, seed=0, n_iterations=iterations)
-    timed = res.history[1:]
-    batch = cfg.steps_per_iteration * cfg.n_envs
-    wall = sum(batch / r["time/samples_per_s"] for r in timed)
-    parts = {p: float(np.mean([r[k] for r in timed])) for p, k in _OURS_KEYS.items()}
-    return len(timed) * batch / wall, parts
-
-
-def bench_reference(iterations: int, seed: int = 0) -> tuple[float, dict[str, float]]:
-    """Samples/s and mean phase seconds of ``ReferenceGail`` over ``iterations - 1`` timed ones."""
-    ref = ReferenceGail(seed)
-    rows = [ref.iteration() for _ in range(iterations)][1:]
-    wall = sum(sum(r.values()) for r in rows)
-    return len(rows) * SAMPLES / wall, {p: float(np.mean([r[p] for r in rows])) for p in PHASES}
+    ref = ReferenceGail(seed=0)
+    ref_rows: list[dict[str, float]] = []
+    res = train_gail(expert, weather, route, pol, cfg, seed=0, n_iterations=iterations,
+                     on_progress=lambda row: ref_rows.append(ref.iteration()))
+    ours = {p: float(np.median([r[k] for r in res.history[1:]])) for p, k in _OURS_KEYS.items()}
+    theirs = {p: float(np.median([r[p] for r in ref_rows[1:]])) for p in PHASES}
+    return ours, theirs, cfg.steps_per_iteration * cfg.n_envs
 
 
 def _phases(parts: dict[str, float]) -> str:
@@ -283,7 +280,7 @@ def bench_imitation(expert, weather_cube, route, budget: int, n_envs: int) -> fl
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--iterations", type=int, default=6, help="iterations per block, the first of each untimed")
+    ap.add_argument("--iterations", type=int, default=8, help="iterations of each loop, the first one untimed")
     ap.add_argument("--budget", type=int, default=50_000)
     ap.add_argument("--n-gym-envs", type=int, default=8)
     ap.add_argument("--flights", type=int, default=60)
@@ -294,25 +291,21 @@ def main() -> None:
     ap.add_argument("--skip-imitation", action="store_true")
     args = ap.parse_args()
     if args.iterations < 2:
-        ap.error("--iterations must be >= 2 (the first one of each block is a warm-up)")
+        ap.error("--iterations must be >= 2 (the first one is a warm-up)")
     if args.threads:
         torch.set_num_threads(args.threads)
     device = "cuda" if torch.cuda.is_available() else "cpu"
-    print(f"device {device}, torch threads {torch.get_num_threads()}, {args.iterations - 1} timed iterations "
-          f"per block")
+    print(f"device {device}, torch threads {torch.get_num_threads()}, {args.iterations - 1} timed iterations each")
     cube, expert, route = world(args.flights)
     weather = TorchWeather(cube, device=device)
-    ref_a, parts_a = bench_reference(args.iterations)
-    ours, parts = bench_ours(expert, weather, route, args.iterations)
+    parts, ref_parts, batch = bench_ours_and_reference(expert, weather, route, args.iterations)
     peak_rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
-    ref_b, parts_b = bench_reference(args.iterations, seed=1)
-    ref = 2.0 / (1.0 / ref_a + 1.0 / ref_b)  # the mean seconds per sample of both blocks
-    ref_parts = {p: (parts_a[p] + parts_b[p]) / 2 for p in PHASES}
-    print(f"ours:      {ours:>9,.0f} samples/s; seconds per iteration: {_phases(parts)}")
-    print(f"reference: {ref:>9,.0f} samples/s (blocks before/after ours: {ref_a:,.0f} / {ref_b:,.0f}); "
-          f"seconds per iteration: {_phases(ref_parts)}")
+    ours, ref = batch / sum(parts.values()), SAMPLES / sum(ref_parts.values())
+    print(f"ours:      {ours:>9,.0f} samples/s; median seconds per iteration: {_phases(parts)}")
+    print(f"reference: {ref:>9,.0f} samples/s; median seconds per iteration: {_phases(ref_parts)}")
     print(f"ratio ours / reference: {ours / ref:.2f}x   (target >= 4x)")
-    print(f"peak RSS of the process after ours at the paper batch (50,000 samples/iteration): {peak_rss_mib:,.0f} MiB")
+    print(f"peak RSS of the process (ours and the reference) at the paper batch (50,000 samples/iteration): "
+          f"{peak_rss_mib:,.0f} MiB")
     if args.skip_imitation:
         return
     try:

@@ -34,14 +34,15 @@ def pressure_hpa_from_alt_m_torch(alt_m: torch.Tensor) -> torch.Tensor:
     return torch.where(alt_m <= TROPOPAUSE_M, tropo, strat)
 
 
-def _axis(coord: torch.Tensor, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Left index and right weight along one ascending axis, always clamped."""
+def _axis(coord: torch.Tensor, bounds: tuple[float, float], x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Left index and right weight along one ascending axis with end values ``bounds``, always clamped."""
     n = coord.shape[0]
     if n == 1:
         return torch.zeros(x.shape, dtype=torch.long, device=x.device), torch.zeros_like(x)
-    xc = torch.clamp(torch.nan_to_num(x, nan=float(coord[0])), float(coord[0]), float(coord[-1]))
+    xc = torch.clamp(torch.nan_to_num(x, nan=bounds[0]), bounds[0], bounds[1])
     i0 = torch.clamp(torch.searchsorted(coord, xc, right=True) - 1, 0, n - 2)
-    w = (xc - coord[i0]) / (coord[i0 + 1] - coord[i0])
+    left = coord[i0]
+    w = (xc - left) / (coord[i0 + 1] - left)
     return i0, w
 
 
@@ -57,6 +58,10 @@ class TorchWeather:
         self.lat_deg = torch.as_tensor(cube.lat_deg, **f64)
         self.lon_deg = torch.as_tensor(cube.lon_deg, **f64)
         self.shape = (cube.time_s.size, cube.level_hpa.size, cube.lat_deg.size, cube.lon_deg.size)
+        # axis end values as Python floats: reading them from the tensors at every look-up would synchronise
+        # with the device
+        self._bounds = tuple((float(a[0]), float(a[-1])) for a in (cube.time_s, cube.level_hpa, cube.lat_deg,
+                                                                    cube.lon_deg))
         iso = np.stack([np.asarray(cube.isobaric[k], dtype=np.float32) for k in ISOBARIC_FEATURES], axis=-1)
         sfc = np.stack([np.asarray(cube.surface[k], dtype=np.float32) for k in SURFACE_FEATURES], axis=-1)
         # Stored as float32 like the cube; gathered rows are cast to ``dtype`` before weighting.
@@ -95,10 +100,10 @@ class TorchWeather:
         lon, lat, alt, t = (torch.as_tensor(a, device=self.device).to(torch.float64).reshape(-1)
                             for a in (lon_deg, lat_deg, alt_m, time_s))
         p_hpa = pressure_hpa_from_alt_m_torch(torch.nan_to_num(alt, nan=0.0))
-        it, wt = _axis(self.time_s, t)
-        il, wl = _axis(self.level_hpa, p_hpa)
-        iy, wy = _axis(self.lat_deg, lat)
-        ix, wx = _axis(self.lon_deg, lon)
+        it, wt = _axis(self.time_s, self._bounds[0], t)
+        il, wl = _axis(self.level_hpa, self._bounds[1], p_hpa)
+        iy, wy = _axis(self.lat_deg, self._bounds[2], lat)
+        ix, wx = _axis(self.lon_deg, self._bounds[3], lon)
         nt, nl, ny, nx = self.shape
         n = lon.shape[0]
         pair = [torch.stack([1 - w, w]).to(self.dtype) for w in (wt, wl, wy, wx)]  # [2, N] per axis
