@@ -155,7 +155,7 @@ class ValueCritic(nn.Module):
     """V(s, progress): the separate critic for GAE (§4.3). ``progress`` = points so far / max points.
 
     The time-to-truncation input keeps V well defined under the 1000-point cut (Ho & Ermon's time-aware
-    value function, notes §2.3 (d)).
+    value function).
     """
 
     def __init__(self, obs_dim: int, hidden: tuple[int, ...] = (100, 100), generator: torch.Generator | None = None):

@@ -2,8 +2,8 @@
 
 Natural gradient by conjugate gradient on damped Fisher-vector products, step scaled to the KL bound δ, then a
 backtracking line search that accepts only when the mean KL is within δ *and* the surrogate improves by at
-least a fraction of its linear prediction; otherwise the parameters are restored (the pitfalls of
-modular_rl #29 and tianshou #1287 in the notes). With a fixed log std σ the KL between two policies is
+least a fraction of its linear prediction; otherwise the parameters are restored (accepting a step on the
+KL test alone, or keeping a rejected one, are known pitfalls of public TRPO implementations). With a fixed log std σ the KL between two policies is
 Σ (μ_old − μ)² / 2σ², so the Fisher matrix is Jᵀ J / σ² with J = ∂μ/∂θ: one tangent pass and one
 back-propagation per product, on a random subsample of the batch (Ho & Ermon use 10 %).
 """
@@ -57,8 +57,8 @@ def _linears(net: nn.Sequential) -> list[nn.Linear]:
 
 
 def _tanh_slope(h: torch.Tensor) -> torch.Tensor:
-    """1 − h² (the derivative of tanh at its output h), in one allocation."""
-    return (h * h).neg_().add_(1)
+    """1 − h² (the derivative of tanh at its output h), in one pass over h."""
+    return torch.addcmul(torch.ones((), dtype=h.dtype, device=h.device), h, h, value=-1.0)
 
 
 @torch.no_grad()
@@ -70,7 +70,7 @@ def _vjp(linears: list[nn.Linear], acts: list[torch.Tensor], slopes: list[torch.
     for i in range(len(linears) - 1, -1, -1):
         out = [(g.T @ acts[i]).reshape(-1), g.sum(0)] + out
         if i > 0:
-            g = (g @ linears[i].weight) * slopes[i - 1]
+            g = (g @ linears[i].weight).mul_(slopes[i - 1])
     return torch.cat(out)
 
 
@@ -102,7 +102,7 @@ def fisher_vector_product(policy: GaussianPolicy, obs_n: torch.Tensor, damping: 
             if dh is not None:
                 dz = dz.addmm_(dh, lin.weight.T)
             if i < len(linears) - 1:
-                dh = dz * slopes[i]
+                dh = dz.mul_(slopes[i])  # dz itself is not needed again
         return _vjp(linears, acts, slopes, dz * scale) + damping * v
 
     return fvp
