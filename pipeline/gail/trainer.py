@@ -144,8 +144,9 @@ def train_gail(expert: ExpertSet, weather: TorchWeather, route: RouteConfig, pol
         norm.load_state_dict(policy.obs_norm.state_dict())
     env = TrajectoryEnv(expert, weather, route, cfg.n_envs, cfg.max_points, policy.uses_metar, gen,
                         box=route.bbox.padded(cfg.box_margin_deg))
-    learners = _Learners(policy, disc, critic, torch.optim.Adam(disc.parameters(), lr=cfg.d_lr),
-                         torch.optim.Adam(critic.parameters(), lr=cfg.vf_lr), env, gen)
+    # fused Adam: one kernel per parameter tensor instead of a dozen small operations (the same update)
+    learners = _Learners(policy, disc, critic, torch.optim.Adam(disc.parameters(), lr=cfg.d_lr, fused=True),
+                         torch.optim.Adam(critic.parameters(), lr=cfg.vf_lr, fused=True), env, gen)
     exp_obs = torch.as_tensor(expert.observations(policy.uses_metar), device=device)
     exp_act_n = policy.act_norm(torch.as_tensor(expert.actions(), device=device))
 
