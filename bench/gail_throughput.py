@@ -298,6 +298,7 @@ def main() -> None:
     print(f"device {device}, torch threads {torch.get_num_threads()}, {args.iterations - 1} timed iterations each")
     cube, expert, route = world(args.flights)
     weather = TorchWeather(cube, device=device)
+    rss_start_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
     parts, ref_parts, batch = bench_ours_and_reference(expert, weather, route, args.iterations)
     peak_rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
     ours, ref = batch / sum(parts.values()), SAMPLES / sum(ref_parts.values())
@@ -305,7 +306,7 @@ def main() -> None:
     print(f"reference: {ref:>9,.0f} samples/s; median seconds per iteration: {_phases(ref_parts)}")
     print(f"ratio ours / reference: {ours / ref:.2f}x   (target >= 4x)")
     print(f"peak RSS of the process (ours and the reference) at the paper batch (50,000 samples/iteration): "
-          f"{peak_rss_mib:,.0f} MiB")
+          f"{peak_rss_mib:,.0f} MiB ({rss_start_mib:,.0f} MiB before training: interpreter, torch, the toy world)")
     if args.skip_imitation:
         return
     try:
