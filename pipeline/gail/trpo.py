@@ -52,6 +52,11 @@ def mean_kl(policy: GaussianPolicy, obs_n: torch.Tensor, old_mean_n: torch.Tenso
     return ((old_mean_n - mu) ** 2).sum(-1).mean() / (2 * torch.exp(2 * policy.log_std))
 
 
+def _mean(policy: GaussianPolicy, obs_n: torch.Tensor) -> torch.Tensor:
+    """μ(obs_n) without autograd, the hidden layers' tanh in place (``policy.net(obs_n)``'s values)."""
+    return mlp_activations(policy.net, obs_n)[-1]
+
+
 def _linears(net: nn.Sequential) -> list[nn.Linear]:
     return [m for m in net if isinstance(m, nn.Linear)]
 
@@ -189,9 +194,9 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
     with torch.no_grad():
         for _ in range(line_search_steps):
             vector_to_parameters(theta0 + frac * full_step, params)
-            mu = policy.net(obs_n)  # one forward gives both the KL and the surrogate
+            mu = _mean(policy, obs_n)  # one forward gives both the KL and the surrogate
             kl = float(((old_mean - mu) ** 2).sum(-1).mean() / (2 * var))
-            gain = float(surrogate(mu, policy.net(a_obs_n) if anchor is not None else None)) - surr0
+            gain = float(surrogate(mu, _mean(policy, a_obs_n) if anchor is not None else None)) - surr0
             if kl <= max_kl and gain > 0 and gain > accept_ratio * frac * expected:
                 return {"kl": kl, "surrogate_gain": gain, "expected_gain": expected, "step_fraction": frac,
                         "line_search_ok": 1.0, "cg_rel_residual": reverted["cg_rel_residual"]}
