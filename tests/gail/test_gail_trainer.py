@@ -75,3 +75,19 @@ def test_same_seed_and_threads_reproduce_the_policy_bit_for_bit(expert, weather,
         for k in ra:
             if not k.startswith("time/"):
                 np.testing.assert_equal(ra[k], rb[k], err_msg=k)  # NaN equals NaN here
+
+
+def test_progress_bar_is_drawn_from_the_callback_rows(expert, weather, route, capsys):
+    """The library loop reports only through ``on_progress``; the command-line bar is a callback on top of it
+    and still forwards every row to the caller's callback."""
+    import inspect
+
+    import pipeline.gail.trainer as trainer
+
+    assert "tqdm" not in inspect.getsource(trainer)
+    cfg = _cfg()
+    seen = []
+    train_gail(expert, weather, route, new_policy(expert, False, cfg, seed=0), cfg, seed=1, n_iterations=2,
+               on_progress=seen.append, progress_bar=True)
+    assert [r["iteration"] for r in seen] == [1, 2]
+    assert "2/2" in capsys.readouterr().err
