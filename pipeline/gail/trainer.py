@@ -113,9 +113,11 @@ class Segment:
     ended_obs: torch.Tensor
     """Final observation of those episodes (the state after the transition, before the reset)."""
     ended_progress: torch.Tensor
+    """Their points / max_points at that final state."""
     last_obs: torch.Tensor
-    """[N] observation after the segment's last step (the states the segment is bootstrapped from)."""
+    """[N, obs_dim] observation after the segment's last step (the states the segment is bootstrapped from)."""
     last_progress: torch.Tensor
+    """[N] points / max_points at those states."""
 
 
 def train_gail(expert: ExpertSet, weather: TorchWeather, route: RouteConfig, policy: GaussianPolicy,
