@@ -72,6 +72,12 @@ def mlp_activations(net: nn.Sequential, obs_n: torch.Tensor, out: list[torch.Ten
     return acts
 
 
+def _forward(net: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
+    """``net(x)`` for an ``mlp``; without autograd through ``mlp_activations`` (the same values, the tanh in
+    place, so a 50,000-row batch allocates one hidden activation per layer instead of two)."""
+    return net(x) if torch.is_grad_enabled() else mlp_activations(net, x)[-1]
+
+
 class GaussianPolicy(nn.Module):
     """G: state → mean of a Gaussian over normalised (Δlon, Δlat, Δalt) per Δt, fixed log std (§5.1).
 
@@ -96,7 +102,7 @@ class GaussianPolicy(nn.Module):
 
     def mean_n(self, obs: torch.Tensor) -> torch.Tensor:
         """Mean action in normalised units for raw observations [N, obs_dim]."""
-        return self.net(self.obs_norm(obs))
+        return _forward(self.net, self.obs_norm(obs))
 
     def log_prob_n(self, obs: torch.Tensor, act_n: torch.Tensor) -> torch.Tensor:
         """Log density of normalised actions (the TRPO likelihood ratio uses it)."""
@@ -148,7 +154,7 @@ class Discriminator(nn.Module):
         self.net = mlp(obs_dim + 3, tuple(hidden), 1, generator)
 
     def logit_expert_is_high(self, obs: torch.Tensor, act_n: torch.Tensor) -> torch.Tensor:
-        return self.net(torch.cat([self.obs_norm(obs), act_n], dim=-1)).squeeze(-1)
+        return _forward(self.net, torch.cat([self.obs_norm(obs), act_n], dim=-1)).squeeze(-1)
 
 
 class ValueCritic(nn.Module):
@@ -170,7 +176,7 @@ class ValueCritic(nn.Module):
 
     def forward(self, obs: torch.Tensor, progress: torch.Tensor) -> torch.Tensor:
         """Value in standardised return units."""
-        return self.net(torch.cat([self.obs_norm(obs), progress.unsqueeze(-1)], dim=-1)).squeeze(-1)
+        return _forward(self.net, torch.cat([self.obs_norm(obs), progress.unsqueeze(-1)], dim=-1)).squeeze(-1)
 
     def value(self, obs: torch.Tensor, progress: torch.Tensor) -> torch.Tensor:
         """Value in reward units."""

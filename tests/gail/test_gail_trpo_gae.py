@@ -158,3 +158,19 @@ def test_gae_scan_equals_the_backward_recursion(dtype, tol, n_t, n_envs, block):
     assert adv.dtype == dtype
     torch.testing.assert_close(adv.double(), expect, rtol=tol, atol=tol)
     torch.testing.assert_close(ret, adv + v)
+
+
+def test_networks_without_autograd_give_the_autograd_values_exactly():
+    """Inference (no autograd) runs the tanh in place; the values must be those of the plain module call."""
+    from pipeline.gail.networks import Discriminator, ValueCritic
+
+    pol, obs, act_n, _ = _policy_and_batch(n=300)
+    gen = torch.Generator().manual_seed(2)
+    disc, critic = Discriminator(4, (16, 16), generator=gen), ValueCritic(4, (16, 16), generator=gen)
+    progress = torch.rand(300, generator=gen)
+    with_grad = (pol.mean_n(obs), disc.logit_expert_is_high(obs, act_n), critic(obs, progress))
+    assert all(t.requires_grad for t in with_grad)
+    with torch.no_grad():
+        without = (pol.mean_n(obs), disc.logit_expert_is_high(obs, act_n), critic(obs, progress))
+    for a, b in zip(with_grad, without, strict=True):
+        assert torch.equal(a.detach(), b)
