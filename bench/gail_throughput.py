@@ -8,7 +8,8 @@ and against the `imitation` library.
   iteration is a warm-up and is not timed.
 * reference: ``ReferenceGail`` below, a plain batched torch GAIL iteration of the same size written without
   any optimisation (see its docstring for what it does and leaves out). It runs in this process, with the
-  same torch thread count, one of its iterations after each of ours, so both see the same machine load.
+  same torch thread count, one of its iterations after each of ours, so both see the same machine load. It
+  always runs on the CPU; on a CUDA machine the ratio compares the card with the CPU.
 * imitation: ``imitation.algorithms.adversarial.gail.GAIL`` with an sb3-contrib ``TRPO`` generator, the same
   environment as a gymnasium env (one episode per env, written in numpy because torch at N=1 is slower per
   step; ``DummyVecEnv`` of ``--n-gym-envs``), budget ``--budget`` env steps (default one paper batch).
