@@ -54,18 +54,28 @@ def mlp(n_in: int, hidden: tuple[int, ...], n_out: int, generator: torch.Generat
     return net
 
 
-def mlp_activations(net: nn.Sequential, obs_n: torch.Tensor) -> list[torch.Tensor]:
+def mlp_activations(net: nn.Sequential, obs_n: torch.Tensor, out: list[torch.Tensor] | None = None
+                    ) -> list[torch.Tensor]:
     """Inputs of every linear layer of the tanh MLP ``net`` followed by its output: ``[obs_n, h1, …, μ]``.
 
     Computed without autograd, the same values as ``net(obs_n)``; the GAIL rollout keeps them so that the
-    TRPO step needs no forward pass at θ_old (``pipeline.gail.trpo``)."""
+    TRPO step needs no forward pass at θ_old (``pipeline.gail.trpo``). ``out``: tensors of those shapes to
+    write the hidden activations and the output into (the rollout's buffers), instead of new ones."""
     linears = [m for m in net if isinstance(m, nn.Linear)]
     with torch.no_grad():
         acts = [obs_n]
-        for lin in linears[:-1]:
-            acts.append(torch.tanh(torch.nn.functional.linear(acts[-1], lin.weight, lin.bias)))
-        acts.append(torch.nn.functional.linear(acts[-1], linears[-1].weight, linears[-1].bias))
+        for i, lin in enumerate(linears):
+            dst = None if out is None else out[i]
+            h = torch.addmm(lin.bias, acts[-1], lin.weight.T, out=dst) if dst is not None \
+                else torch.nn.functional.linear(acts[-1], lin.weight, lin.bias)
+            acts.append(h.tanh_() if i < len(linears) - 1 else h)
     return acts
+
+
+def _forward(net: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
+    """``net(x)`` for an ``mlp``; without autograd through ``mlp_activations`` (the same values, the tanh in
+    place, so a 50,000-row batch allocates one hidden activation per layer instead of two)."""
+    return net(x) if torch.is_grad_enabled() else mlp_activations(net, x)[-1]
 
 
 class GaussianPolicy(nn.Module):
@@ -92,7 +102,7 @@ class GaussianPolicy(nn.Module):
 
     def mean_n(self, obs: torch.Tensor) -> torch.Tensor:
         """Mean action in normalised units for raw observations [N, obs_dim]."""
-        return self.net(self.obs_norm(obs))
+        return _forward(self.net, self.obs_norm(obs))
 
     def log_prob_n(self, obs: torch.Tensor, act_n: torch.Tensor) -> torch.Tensor:
         """Log density of normalised actions (the TRPO likelihood ratio uses it)."""
@@ -114,12 +124,20 @@ class GaussianPolicy(nn.Module):
         return self.act_norm.inverse(a_n), a_n
 
     @torch.no_grad()
-    def act_with_activations(self, obs: torch.Tensor, generator: torch.Generator | None = None
+    def act_with_activations(self, obs: torch.Tensor, generator: torch.Generator | None = None,
+                             out: list[torch.Tensor] | None = None
                              ) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
-        """``act`` (stochastic, the same random draws) that also returns ``mlp_activations`` of the mean."""
-        acts = mlp_activations(self.net, self.obs_norm(obs))
+        """``act`` (stochastic, the same random draws) that also returns ``mlp_activations`` of the mean.
+
+        ``out`` = [normalised obs, hidden activations…, mean, normalised action]: tensors to write into."""
+        obs_n = self.obs_norm(obs) if out is None else torch.sub(obs, self.obs_norm.mean, out=out[0]).div_(
+            self.obs_norm.std)
+        acts = mlp_activations(self.net, obs_n, None if out is None else out[1:-1])
         noise = torch.randn(acts[-1].shape, generator=generator, device=obs.device, dtype=acts[-1].dtype)
-        a_n = acts[-1] + torch.exp(self.log_std) * noise
+        if out is None:
+            a_n = acts[-1] + torch.exp(self.log_std) * noise
+        else:
+            a_n = torch.add(acts[-1], noise, alpha=float(torch.exp(self.log_std)), out=out[-1])
         return self.act_norm.inverse(a_n), a_n, acts
 
 
@@ -136,14 +154,14 @@ class Discriminator(nn.Module):
         self.net = mlp(obs_dim + 3, tuple(hidden), 1, generator)
 
     def logit_expert_is_high(self, obs: torch.Tensor, act_n: torch.Tensor) -> torch.Tensor:
-        return self.net(torch.cat([self.obs_norm(obs), act_n], dim=-1)).squeeze(-1)
+        return _forward(self.net, torch.cat([self.obs_norm(obs), act_n], dim=-1)).squeeze(-1)
 
 
 class ValueCritic(nn.Module):
     """V(s, progress): the separate critic for GAE (§4.3). ``progress`` = points so far / max points.
 
     The time-to-truncation input keeps V well defined under the 1000-point cut (Ho & Ermon's time-aware
-    value function, notes §2.3 (d)).
+    value function).
     """
 
     def __init__(self, obs_dim: int, hidden: tuple[int, ...] = (100, 100), generator: torch.Generator | None = None):
@@ -158,7 +176,7 @@ class ValueCritic(nn.Module):
 
     def forward(self, obs: torch.Tensor, progress: torch.Tensor) -> torch.Tensor:
         """Value in standardised return units."""
-        return self.net(torch.cat([self.obs_norm(obs), progress.unsqueeze(-1)], dim=-1)).squeeze(-1)
+        return _forward(self.net, torch.cat([self.obs_norm(obs), progress.unsqueeze(-1)], dim=-1)).squeeze(-1)
 
     def value(self, obs: torch.Tensor, progress: torch.Tensor) -> torch.Tensor:
         """Value in reward units."""

@@ -2,8 +2,8 @@
 
 Natural gradient by conjugate gradient on damped Fisher-vector products, step scaled to the KL bound δ, then a
 backtracking line search that accepts only when the mean KL is within δ *and* the surrogate improves by at
-least a fraction of its linear prediction; otherwise the parameters are restored (the pitfalls of
-modular_rl #29 and tianshou #1287 in the notes). With a fixed log std σ the KL between two policies is
+least a fraction of its linear prediction; otherwise the parameters are restored (accepting a step on the
+KL test alone, or keeping a rejected one, are known pitfalls of public TRPO implementations). With a fixed log std σ the KL between two policies is
 Σ (μ_old − μ)² / 2σ², so the Fisher matrix is Jᵀ J / σ² with J = ∂μ/∂θ: one tangent pass and one
 back-propagation per product, on a random subsample of the batch (Ho & Ermon use 10 %).
 """
@@ -22,6 +22,13 @@ from pipeline.gail.networks import GaussianPolicy, mlp_activations
 def conjugate_gradient(avp: Callable[[torch.Tensor], torch.Tensor], b: torch.Tensor, iters: int,
                        residual_tol: float = 1e-10) -> torch.Tensor:
     """Approximately solve A x = b for symmetric positive-definite A given only x ↦ A x."""
+    return _conjugate_gradient(avp, b, iters, residual_tol)[0]
+
+
+def _conjugate_gradient(avp: Callable[[torch.Tensor], torch.Tensor], b: torch.Tensor, iters: int,
+                        residual_tol: float = 1e-10) -> tuple[torch.Tensor, torch.Tensor]:
+    """``conjugate_gradient`` that also returns its residual r = b − A x (kept by the iteration itself, so
+    A x = b − r costs no further product)."""
     x = torch.zeros_like(b)
     r = b.clone()
     p = b.clone()
@@ -36,7 +43,7 @@ def conjugate_gradient(avp: Callable[[torch.Tensor], torch.Tensor], b: torch.Ten
         rr_new = r @ r
         p = r + (rr_new / rr) * p
         rr = rr_new
-    return x
+    return x, r
 
 
 def mean_kl(policy: GaussianPolicy, obs_n: torch.Tensor, old_mean_n: torch.Tensor) -> torch.Tensor:
@@ -45,13 +52,18 @@ def mean_kl(policy: GaussianPolicy, obs_n: torch.Tensor, old_mean_n: torch.Tenso
     return ((old_mean_n - mu) ** 2).sum(-1).mean() / (2 * torch.exp(2 * policy.log_std))
 
 
+def _mean(policy: GaussianPolicy, obs_n: torch.Tensor) -> torch.Tensor:
+    """μ(obs_n) without autograd, the hidden layers' tanh in place (``policy.net(obs_n)``'s values)."""
+    return mlp_activations(policy.net, obs_n)[-1]
+
+
 def _linears(net: nn.Sequential) -> list[nn.Linear]:
     return [m for m in net if isinstance(m, nn.Linear)]
 
 
 def _tanh_slope(h: torch.Tensor) -> torch.Tensor:
-    """1 − h² (the derivative of tanh at its output h), in one allocation."""
-    return (h * h).neg_().add_(1)
+    """1 − h² (the derivative of tanh at its output h), in one pass over h."""
+    return torch.addcmul(torch.ones((), dtype=h.dtype, device=h.device), h, h, value=-1.0)
 
 
 @torch.no_grad()
@@ -63,7 +75,7 @@ def _vjp(linears: list[nn.Linear], acts: list[torch.Tensor], slopes: list[torch.
     for i in range(len(linears) - 1, -1, -1):
         out = [(g.T @ acts[i]).reshape(-1), g.sum(0)] + out
         if i > 0:
-            g = (g @ linears[i].weight) * slopes[i - 1]
+            g = (g @ linears[i].weight).mul_(slopes[i - 1])
     return torch.cat(out)
 
 
@@ -95,7 +107,7 @@ def fisher_vector_product(policy: GaussianPolicy, obs_n: torch.Tensor, damping: 
             if dh is not None:
                 dz = dz.addmm_(dh, lin.weight.T)
             if i < len(linears) - 1:
-                dh = dz * slopes[i]
+                dh = dz.mul_(slopes[i])  # dz itself is not needed again
         return _vjp(linears, acts, slopes, dz * scale) + damping * v
 
     return fvp
@@ -168,13 +180,12 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
     else:
         acts_sub = acts[:-1]
     fvp = fisher_vector_product(policy, acts_sub[0], cg_damping, acts=acts_sub)
-    step_dir = conjugate_gradient(fvp, g, cg_iters)
-    f_step = fvp(step_dir)
-    shs = float(step_dir @ f_step)
+    step_dir, residual = _conjugate_gradient(fvp, g, cg_iters)
+    shs = float(step_dir @ (g - residual))  # xᵀ F x, with F x = g − r from CG's own residual
     if not (shs > 0 and torch.isfinite(step_dir).all()):
         return reverted
-    # ‖g − F x‖ / ‖g‖ after cg_iters: how far CG is from the exact natural gradient (free: F x is needed anyway)
-    reverted["cg_rel_residual"] = float(torch.linalg.vector_norm(g - f_step) / torch.linalg.vector_norm(g))
+    # ‖g − F x‖ / ‖g‖ after cg_iters: how far CG is from the exact natural gradient
+    reverted["cg_rel_residual"] = float(torch.linalg.vector_norm(residual) / torch.linalg.vector_norm(g))
     full_step = step_dir * (2 * max_kl / shs) ** 0.5
     expected = float(g @ full_step)
 
@@ -183,9 +194,9 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
     with torch.no_grad():
         for _ in range(line_search_steps):
             vector_to_parameters(theta0 + frac * full_step, params)
-            mu = policy.net(obs_n)  # one forward gives both the KL and the surrogate
+            mu = _mean(policy, obs_n)  # one forward gives both the KL and the surrogate
             kl = float(((old_mean - mu) ** 2).sum(-1).mean() / (2 * var))
-            gain = float(surrogate(mu, policy.net(a_obs_n) if anchor is not None else None)) - surr0
+            gain = float(surrogate(mu, _mean(policy, a_obs_n) if anchor is not None else None)) - surr0
             if kl <= max_kl and gain > 0 and gain > accept_ratio * frac * expected:
                 return {"kl": kl, "surrogate_gain": gain, "expected_gain": expected, "step_fraction": frac,
                         "line_search_ok": 1.0, "cg_rel_residual": reverted["cg_rel_residual"]}

@@ -18,6 +18,19 @@ def test_conjugate_gradient_solves_spd():
     torch.testing.assert_close(x, torch.linalg.solve(a, b), rtol=1e-8, atol=1e-8)
 
 
+def test_conjugate_gradient_residual_is_b_minus_a_x():
+    """The TRPO step takes F x = g − r from CG's residual instead of another Fisher-vector product."""
+    from pipeline.gail.trpo import _conjugate_gradient
+
+    g = torch.Generator().manual_seed(1)
+    m = torch.randn(40, 40, generator=g, dtype=torch.float64)
+    a = m @ m.T + 0.1 * torch.eye(40, dtype=torch.float64)
+    b = torch.randn(40, generator=g, dtype=torch.float64)
+    x, r = _conjugate_gradient(lambda v: a @ v, b, iters=7)  # stopped early: r is far from 0
+    assert float(r.norm()) > 1e-3 * float(b.norm())
+    torch.testing.assert_close(r, b - a @ x, rtol=1e-9, atol=1e-9)
+
+
 def _policy_and_batch(seed=0, n=512):
     g = torch.Generator().manual_seed(seed)
     pol = GaussianPolicy(tuple(f"x{i}" for i in range(4)), (16, 16), log_std=-0.5, generator=g)
@@ -120,3 +133,44 @@ def test_analytic_surrogate_gradient_equals_autograd_and_rollout_activations_cha
                    **TRPO_KW)
     assert s1 == s2 and s1["line_search_ok"] == 1.0
     torch.testing.assert_close(parameters_to_vector(pol.parameters()), parameters_to_vector(twin.parameters()))
+
+
+def _gae_by_recursion(r, v, nv, term, done, g, lam):
+    """The backward recursion A_t = δ_t + γλ (1 − done_t) A_{t+1}, one step at a time, in float64."""
+    r, v, nv = r.double(), v.double(), nv.double()
+    delta = r + g * (~term).double() * nv - v
+    adv, running = torch.empty_like(r), torch.zeros_like(r[0])
+    for t in range(r.shape[0] - 1, -1, -1):
+        running = delta[t] + g * lam * (~done[t]).double() * running
+        adv[t] = running
+    return adv
+
+
+@pytest.mark.parametrize("dtype,tol", [(torch.float64, 1e-12), (torch.float32, 1e-5)])
+@pytest.mark.parametrize("n_t,n_envs,block", [(20, 300, 32), (150, 17, 16), (7, 5, 3), (1, 4, 32), (64, 9, 64)])
+def test_gae_scan_equals_the_backward_recursion(dtype, tol, n_t, n_envs, block):
+    gen = torch.Generator().manual_seed(n_t * 1000 + n_envs)
+    r, v, nv = (torch.randn(n_t, n_envs, generator=gen, dtype=dtype) for _ in range(3))
+    done = torch.rand(n_t, n_envs, generator=gen) < 0.15
+    term = done & (torch.rand(n_t, n_envs, generator=gen) < 0.5)
+    adv, ret = gae_advantages(r, v, nv, term, done, 0.995, 0.97, block=block)
+    expect = _gae_by_recursion(r, v, nv, term, done, 0.995, 0.97)
+    assert adv.dtype == dtype
+    torch.testing.assert_close(adv.double(), expect, rtol=tol, atol=tol)
+    torch.testing.assert_close(ret, adv + v)
+
+
+def test_networks_without_autograd_give_the_autograd_values_exactly():
+    """Inference (no autograd) runs the tanh in place; the values must be those of the plain module call."""
+    from pipeline.gail.networks import Discriminator, ValueCritic
+
+    pol, obs, act_n, _ = _policy_and_batch(n=300)
+    gen = torch.Generator().manual_seed(2)
+    disc, critic = Discriminator(4, (16, 16), generator=gen), ValueCritic(4, (16, 16), generator=gen)
+    progress = torch.rand(300, generator=gen)
+    with_grad = (pol.mean_n(obs), disc.logit_expert_is_high(obs, act_n), critic(obs, progress))
+    assert all(t.requires_grad for t in with_grad)
+    with torch.no_grad():
+        without = (pol.mean_n(obs), disc.logit_expert_is_high(obs, act_n), critic(obs, progress))
+    for a, b in zip(with_grad, without, strict=True):
+        assert torch.equal(a.detach(), b)
