@@ -33,11 +33,11 @@ from torch import nn
 
 from pipeline.gail.bc import fit_bc, new_policy
 from pipeline.gail.config import GailConfig
-from pipeline.gail.env import EARTH_RADIUS_M
 from pipeline.gail.expert import expert_from_enriched
 from pipeline.gail.toyworld import toy_cube, toy_flights, toy_route
 from pipeline.gail.trainer import train_gail
 from pipeline.gail.weather_torch import TorchWeather
+from pipeline.geo import EARTH_RADIUS_M
 
 N_ENVS = 2048
 SAMPLES = 50_000

@@ -18,20 +18,11 @@ import torch
 from pipeline.config import BoundingBox, RouteConfig
 from pipeline.gail.expert import ExpertSet
 from pipeline.gail.weather_torch import TorchWeather
+from pipeline.geo import EARTH_RADIUS_M
 
-EARTH_RADIUS_M = 6_371_008.8
 RUNNING, REACHED, LEFT_BOX, TRUNCATED = 0, 1, 2, 3
 _LOOKUP_CHUNK = 1 << 16  # points per weather look-up when tabulating the start points (bounds the corner indices)
 OUTCOME_NAMES = {RUNNING: "running", REACHED: "reached", LEFT_BOX: "left_box", TRUNCATED: "truncated"}
-
-
-def haversine_m(lon1, lat1, lon2, lat2) -> torch.Tensor:
-    """Great-circle distance in metres (tensors in degrees)."""
-    p1, p2 = torch.deg2rad(lat1), torch.deg2rad(lat2)
-    dphi = p2 - p1
-    dlmb = torch.deg2rad(lon2 - lon1)
-    a = torch.sin(dphi / 2) ** 2 + torch.cos(p1) * torch.cos(p2) * torch.sin(dlmb / 2) ** 2
-    return 2 * EARTH_RADIUS_M * torch.asin(torch.sqrt(torch.clamp(a, 0.0, 1.0)))
 
 
 def outcome_after_step(route: RouteConfig, lon: torch.Tensor, lat: torch.Tensor, n_points: torch.Tensor,

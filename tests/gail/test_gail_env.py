@@ -10,12 +10,12 @@ from pipeline.gail.env import (
     RUNNING,
     TRUNCATED,
     TrajectoryEnv,
-    haversine_m,
     outcome_after_step,
 )
 from pipeline.gail.expert import ExpertDataError, expert_from_enriched, obs_names
 from pipeline.gail.policy_io import load_policy, save_policy
 from pipeline.gail.rollout import StartBatch, rollout
+from pipeline.geo import haversine_m
 from pipeline.weather.cube import NOAA_FEATURES
 
 
