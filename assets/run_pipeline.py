@@ -171,7 +171,7 @@ def plan_months(lake: DataLake, stages: list[str], weather_source: str) -> tuple
         return months, False, notes
     from pipeline.landing import inventory_month
 
-    why = "; ".join(f"{m}: {inventory_month(lake, m, weather_source).describe_missing(lake)}" for m in gaps)
+    why = "; ".join(f"{m}: {inventory_month(lake, m, weather_source, digests=False).describe_missing(lake)}" for m in gaps)
     needy = [s for s in stages if s not in WEATHER_FREE_STAGES]
     if needy:
         raise SystemExit(f"[run_pipeline] stages {needy} need weather and METAR: {why}. "

@@ -59,10 +59,10 @@ def _digest(path: Path) -> str:
     return h.hexdigest()[:16]
 
 
-def inventory_month(lake: DataLake, month: str, weather_source: str = "gfs") -> MonthInventory:
+def inventory_month(lake: DataLake, month: str, weather_source: str = "gfs", digests: bool = True) -> MonthInventory:
     """List the month's radar and weather files and all METAR archives, with sizes and content digests.
 
-    The digests let a rerun prove that landing files were not modified.
+    The digests let a rerun prove that landing files were not modified (``digests=False``: a presence check).
     """
     rows = []
     for kind, paths in (("radar", lake.radar_files(month)),
@@ -70,7 +70,7 @@ def inventory_month(lake: DataLake, month: str, weather_source: str = "gfs") -> 
                         ("metar", lake.metar_files())):
         for p in paths:
             rows.append({"kind": kind, "name": str(p.relative_to(lake.landing)), "size_bytes": p.stat().st_size,
-                         "sha256_16": _digest(p)})
+                         "sha256_16": _digest(p) if digests else ""})
     files = pd.DataFrame(rows, columns=["kind", "name", "size_bytes", "sha256_16"])
     return MonthInventory(month=month, files=files, weather_source=weather_source)
 
@@ -81,16 +81,6 @@ class MissingSourceError(FileNotFoundError):
 
 def require_sources(lake: DataLake, month: str, sources: tuple[str, ...], weather_source: str = "gfs") -> None:
     """Raise :class:`MissingSourceError` unless the month has every one of ``sources`` (``SOURCES`` names)."""
-    inv = MonthInventory(month, _listing(lake, month, weather_source), weather_source)
+    inv = inventory_month(lake, month, weather_source, digests=False)
     if any(not inv.present()[s] for s in sources):
         raise MissingSourceError(f"landing month {month}: {inv.describe_missing(lake, sources)}")
-
-
-def _listing(lake: DataLake, month: str, weather_source: str) -> pd.DataFrame:
-    """Which files are there (no digests: this is a presence check)."""
-    rows = [{"kind": kind, "name": str(p.relative_to(lake.landing)), "size_bytes": 0, "sha256_16": ""}
-            for kind, paths in (("radar", lake.radar_files(month)),
-                                (weather_source, lake.weather_files(month, weather_source)),
-                                ("metar", lake.metar_files()))
-            for p in paths]
-    return pd.DataFrame(rows, columns=["kind", "name", "size_bytes", "sha256_16"])
