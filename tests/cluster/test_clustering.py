@@ -96,3 +96,15 @@ def test_final_approach_course(dlon, dlat, course):
     x = np.linspace(0, 1, len(t))
     track = pd.DataFrame({"time_s": t, "lon_deg": dlon * x, "lat_deg": dlat * x})
     assert final_approach_course_deg(track, 300.0) == pytest.approx(course, abs=1e-6)
+
+
+def test_clusters_are_named_by_entry_direction_and_final_course():
+    from pipeline.airports import airport
+    from pipeline.cluster.clustering import cluster_name, entry_direction
+
+    lemd = airport("LEMD")
+    assert entry_direction(2.08, 41.30, lemd) == "E"      # LEBL, east-north-east of Madrid
+    assert entry_direction(-3.56, 41.40, lemd) == "N"
+    assert entry_direction(-4.50, 39.80, lemd) == "SW"
+    assert cluster_name("NE", 322.3) == "from NE, final 322°"
+    assert cluster_name("W", 5.0) == "from W, final 005°"
