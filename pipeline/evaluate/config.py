@@ -17,6 +17,13 @@ MULT_POLICIES_TRUE_CLUSTER = "MultPolicies-TrueCluster"
 MEDOID = "Medoid"
 """Baseline: the predicted cluster's medoid trajectory from its point nearest the start state, shifted to
 start exactly there and re-timed from the start time (deterministic: one run)."""
+ANALOGUE = "Analogue"
+"""Baseline: the nearest-neighbour analogue — the route's training flight whose state at some point is closest
+to the start state (``pipeline.evaluate.baselines``), continued from that point, translated to start exactly
+at the start state and re-timed from the start (deterministic: one run)."""
+CONSTANT_VELOCITY = "ConstantVelocity"
+"""Baseline: great-circle dead reckoning of the start velocity with a constant vertical rate, kept above the
+destination's field elevation, until arrival, the point cap or the region's edge (deterministic: one run)."""
 
 MULT_POLICIES_MEAN = "MultPolicies-MeanAction"
 """Diagnostic: MultPolicies rolled out with the mean action (no sampling; one run). The paper samples every
@@ -33,10 +40,13 @@ MEDIAN_OF: dict[str, str] = {MULT_POLICIES_MEDIAN: MULT_POLICIES, ONE_POLICY_MED
 
 ALL_SETTINGS: tuple[str, ...] = (
     MULT_POLICIES, ONE_POLICY, MULT_POLICIES_BC, ONE_POLICY_BC, MULT_POLICIES_TRUE_CLUSTER, MEDOID,
-    MULT_POLICIES_MEAN, ONE_POLICY_MEAN, MULT_POLICIES_MEDIAN, ONE_POLICY_MEDIAN,
+    MULT_POLICIES_MEAN, ONE_POLICY_MEAN, MULT_POLICIES_MEDIAN, ONE_POLICY_MEDIAN, ANALOGUE, CONSTANT_VELOCITY,
 )
-DETERMINISTIC_SETTINGS = frozenset({MEDOID, MULT_POLICIES_MEAN, ONE_POLICY_MEAN, *MEDIAN_OF})
-"""Settings with one prediction per start: the medoid, the mean-action rollouts and the median tracks."""
+MODEL_FREE_SETTINGS = frozenset({MEDOID, ANALOGUE, CONSTANT_VELOCITY})
+"""Settings whose prediction is placed or extrapolated from data, not rolled out by a policy."""
+DETERMINISTIC_SETTINGS = frozenset({*MODEL_FREE_SETTINGS, MULT_POLICIES_MEAN, ONE_POLICY_MEAN, *MEDIAN_OF})
+"""Settings with one prediction per start: the model-free baselines, the mean-action rollouts and the median
+tracks."""
 STOCHASTIC_SETTINGS = frozenset(ALL_SETTINGS) - DETERMINISTIC_SETTINGS
 
 
@@ -70,6 +80,27 @@ class EvaluationConfig:
     """Worker processes that score a setting's runs (DTW matching, geodesy; each takes a chunk of the runs)
     while the next setting rolls out (0 = score in this process, one setting after the other). Results are the
     same either way; ``bench/evaluation.py --scoring-workers`` measures the gain."""
+    analogue_horizontal_scale_m: float = 9260.0
+    """Horizontal distance that counts as one unit in the analogue search (5 NM, the radar separation)."""
+    analogue_vertical_scale_m: float = 304.8
+    """Altitude difference that counts as one unit in the analogue search (1000 ft, the vertical separation)."""
+    analogue_elapsed_scale_s: float | None = None
+    """Elapsed-time difference that counts as one unit in the analogue search (None = position and altitude
+    only: the same place at another time of the flight is as good an analogue)."""
+    coverage_levels: tuple[float, ...] = (0.5, 0.8, 0.9)
+    """Nominal levels of the central intervals whose coverage is measured (0.8 = the 10–90 % corridor)."""
+    floor_radius_m: float = 30_000.0
+    """Within this distance of the destination a predicted point below its field elevation counts as
+    underground (the terrain floor of the plausibility check; farther out no floor is checked)."""
+    max_ground_speed_mps: float = 320.0
+    """Ground speed above which a predicted step counts as implausible (≈ 620 kt: beyond a subsonic airliner
+    with a strong tail wind)."""
+    max_vertical_rate_mps: float = 25.0
+    """|Climb or descent rate| above which a predicted step counts as implausible (≈ 5,000 ft/min)."""
+    max_turn_rate_deg_s: float = 6.0
+    """|Turn rate| above which a predicted point counts as implausible (twice the standard-rate 3 °/s turn)."""
+    min_turn_step_m: float = 50.0
+    """Steps shorter than this carry no reliable course and are left out of the turn-rate check."""
     n_sample_maps: int = 4
     """Test flights drawn in the report's predicted-vs-actual maps."""
     seed: int = 0
@@ -89,6 +120,12 @@ class EvaluationConfig:
             raise ValueError(f"EvaluationConfig.scoring_workers must be ≥ 0, got {self.scoring_workers}")
         if self.course not in ("predicted", "actual"):
             raise ValueError(f"EvaluationConfig.course must be 'predicted' or 'actual', got {self.course!r}")
+        if not self.coverage_levels or any(not 0.0 < q < 1.0 for q in self.coverage_levels):
+            raise ValueError(f"EvaluationConfig.coverage_levels must be in (0, 1), got {self.coverage_levels}")
+        if min(self.analogue_horizontal_scale_m, self.analogue_vertical_scale_m,
+               self.analogue_elapsed_scale_s or 1.0) <= 0:
+            raise ValueError("EvaluationConfig.analogue_*_scale must be positive")
+        object.__setattr__(self, "coverage_levels", tuple(float(q) for q in self.coverage_levels))
         object.__setattr__(self, "start_fractions", tuple(float(m) for m in self.start_fractions))
         object.__setattr__(self, "settings", tuple(self.settings))
 

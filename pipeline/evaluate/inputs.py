@@ -8,13 +8,16 @@ report stands in for a forecast (a perfect forecast). OnePolicy gets the same fi
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
 
 from pipeline.config import RouteConfig
-from pipeline.evaluate.runs import PolicyBank, RouteTestSet
+from pipeline.evaluate.baselines import AnalogueLibrary, analogue_library
+from pipeline.evaluate.config import EvaluationConfig
+from pipeline.evaluate.rolling import PolicyBank
+from pipeline.evaluate.starts import RouteTestSet
 from pipeline.features import METAR_FEATURES
 from pipeline.ingest.enrich import destination_metar
 from pipeline.lake import DataLake, LakeError
@@ -26,8 +29,9 @@ METAR_MAX_AGE_S = 3 * 3600.0
 
 
 def load_policy_bank(lake: DataLake, routes: list[RouteConfig], cluster_keys: list[str], medoids: dict[str, np.ndarray],
-                     device: str = "cpu") -> PolicyBank:
-    """Every model present in the warehouse; absent ones leave their setting to be skipped (and reported)."""
+                     device: str = "cpu", analogues: dict[str, AnalogueLibrary] | None = None) -> PolicyBank:
+    """Every model present in the warehouse; absent ones leave their setting to be skipped (and reported).
+    ``analogues`` (``analogue_libraries``) are the analogue baseline's training flights per route."""
     wh = Warehouse(lake)
     banks = {"cluster": {}, "cluster_bc": {}, "one": {}, "one_bc": {}}
     wanted = [(MULT_POLICIES, k) for k in cluster_keys] + [(ONE_POLICY, r.name) for r in routes]
@@ -43,7 +47,7 @@ def load_policy_bank(lake: DataLake, routes: list[RouteConfig], cluster_keys: li
             missing = sorted(set(cluster_keys) - set(banks[name]))
             raise LakeError(f"{lake.warehouse / 'models'}: {name} policies missing for clusters {missing} "
                             f"(materialise {policy_asset(MULT_POLICIES)} for every cluster partition)")
-    return PolicyBank(**banks, medoids=medoids)
+    return PolicyBank(**banks, medoids=medoids, analogues=analogues or {})
 
 
 @dataclass
@@ -54,6 +58,8 @@ class LakeInputs:
     clusters: pd.DataFrame
     months: list[str]
     classifier_accuracy: dict[str, float]
+    training: dict[str, pd.DataFrame] = field(default_factory=dict)
+    """Route name → its training flights' trajectory rows (``train_test_split`` train rows), for the analogues."""
 
 
 def load_test_sets(lake: DataLake, routes: list[RouteConfig], max_test_flights: int | None) -> LakeInputs:
@@ -62,8 +68,10 @@ def load_test_sets(lake: DataLake, routes: list[RouteConfig], max_test_flights: 
     traj = wh.read_months(ENRICHED_TRAJECTORIES, ["flight_id", "route", "step", "time_s", "lon_deg", "lat_deg", "alt_m"])
     split, clusters = wh.split(), wh.clusters()
     obs = wh.read_months(METAR_OBSERVATIONS)
-    tests, accuracy = [], {}
+    tests, accuracy, training = [], {}, {}
     for route in routes:
+        train_ids = set(split.loc[(split["route"] == route.name) & (split["split"] == "train"), "flight_id"])
+        training[route.name] = traj[traj["flight_id"].isin(train_ids)]
         ids = sorted(split.loc[(split["route"] == route.name) & (split["split"] == "test"), "flight_id"])
         ids = [i for i in ids if i in set(clusters["flight_id"])]
         if max_test_flights is not None:
@@ -86,7 +94,19 @@ def load_test_sets(lake: DataLake, routes: list[RouteConfig], max_test_flights: 
     if not tests:
         raise LakeError(f"{lake.warehouse}: no test flights with clusters for routes {[r.name for r in routes]}")
     months = wh.months(ENRICHED_TRAJECTORIES)
-    return LakeInputs(tests, traj, clusters, months, accuracy)
+    return LakeInputs(tests, traj, clusters, months, accuracy, training)
+
+
+def analogue_libraries(inputs: LakeInputs, config: EvaluationConfig) -> dict[str, AnalogueLibrary]:
+    """The analogue search over each tested route's training flights; a route without any has no analogues
+    (the setting is then skipped for every route and the report says so)."""
+    out = {}
+    for test in inputs.tests:
+        train = inputs.training.get(test.route.name)
+        if train is not None and len(train):
+            out[test.route.name] = analogue_library(test.route, train, config.analogue_horizontal_scale_m,
+                                                    config.analogue_vertical_scale_m, config.analogue_elapsed_scale_s)
+    return out
 
 
 def medoid_tracks(trajectories: pd.DataFrame, clusters: pd.DataFrame) -> dict[str, np.ndarray]:

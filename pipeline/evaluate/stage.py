@@ -10,7 +10,13 @@ import pandas as pd
 from pipeline.config import RouteConfig
 from pipeline.evaluate import plots
 from pipeline.evaluate.config import MULT_POLICIES, EvaluationConfig
-from pipeline.evaluate.inputs import LakeInputs, load_policy_bank, load_test_sets, medoid_tracks
+from pipeline.evaluate.inputs import (
+    LakeInputs,
+    analogue_libraries,
+    load_policy_bank,
+    load_test_sets,
+    medoid_tracks,
+)
 from pipeline.evaluate.report import EvaluationReport, build_report
 from pipeline.evaluate.runs import run_evaluation
 from pipeline.lake import DataLake
@@ -24,7 +30,8 @@ def evaluate_lake(lake: DataLake, routes: list[RouteConfig], config: EvaluationC
 
     inputs = load_test_sets(lake, routes, config.max_test_flights)
     keys = sorted(inputs.clusters["cluster_key"].unique())
-    bank = load_policy_bank(lake, routes, keys, medoid_tracks(inputs.trajectories, inputs.clusters), device)
+    bank = load_policy_bank(lake, routes, keys, medoid_tracks(inputs.trajectories, inputs.clusters), device,
+                            analogues=analogue_libraries(inputs, config))
     weather = TorchWeather(Warehouse(lake).weather_cube(inputs.months), device)
     preds, metrics, skipped = run_evaluation(inputs.tests, bank, weather, config, device, on_progress)
     return preds, metrics, skipped, inputs

@@ -7,8 +7,11 @@ import pandas as pd
 import pytest
 import torch
 
+from pipeline.evaluate.baselines import analogue_library
 from pipeline.evaluate.config import (
     ALL_SETTINGS,
+    ANALOGUE,
+    CONSTANT_VELOCITY,
     MEDOID,
     MULT_POLICIES,
     MULT_POLICIES_MEAN,
@@ -59,12 +62,14 @@ def world():
     metar = flights.groupby("flight_id")[list(METAR_FEATURES)].first()
     info = info.join(metar, on="flight_id")
     test = RouteTestSet(toy_route(), flights[flights["flight_id"].isin(test_ids)], info)
+    analogues = {"TOY-TOYD": analogue_library(toy_route(), train, 9260.0, 304.8)}
     return {"weather": TorchWeather(cube), "test": test, "cluster": bank, "one": one, "untrained": untrained,
-            "medoids": medoids}
+            "medoids": medoids, "analogues": analogues, "train": train}
 
 
 def evaluate(world, seed=0, settings=ALL_SETTINGS, one=None):
-    bank = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": one or world["one"]}, medoids=world["medoids"])
+    bank = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": one or world["one"]}, medoids=world["medoids"],
+                      analogues=world["analogues"])
     cfg = EvaluationConfig(n_runs=3, start_fractions=(0.0, 0.5), settings=settings, seed=seed, max_steps=400)
     return run_evaluation([world["test"]], bank, world["weather"], cfg)
 
@@ -76,6 +81,7 @@ def test_runs_layout_start_states_and_scores(world):
     assert per[MULT_POLICIES] == 2 * 2 * 3 and per[MEDOID] == 2 * 2 * 1
     assert per[MULT_POLICIES_MEAN] == per[ONE_POLICY_MEAN] == 2 * 2 * 1  # deterministic: one run per start
     assert per[MULT_POLICIES_MEDIAN] == per[ONE_POLICY_MEDIAN] == 2 * 2 * 1
+    assert per[ANALOGUE] == per[CONSTANT_VELOCITY] == 2 * 2 * 1
     assert np.isfinite(metrics["rmse_3d_m"]).all() and (metrics["n_pred_points"] > 0).all()
     # step 0 of every run is the actual state at k = round(M (n - 1))
     traj = world["test"].trajectories

@@ -1,0 +1,223 @@
+"""How each setting turns start states into predicted tracks (paper §5.1 and the baselines).
+
+A policy setting rolls its policy out ``n_runs`` times from every start, all starts that share a policy in one
+batched call (``pipeline.predict.policies.roll_policy``); the mean-action settings take the policy mean once;
+a median-track setting summarises another setting's runs; ``MultPolicies-TrueCluster`` reuses the
+``MultPolicies`` runs where the classifier was right; the model-free baselines (medoid, analogue, constant
+velocity) place one track per start. The predicted points of a run are its points after the start.
+"""
+
+from __future__ import annotations
+
+import zlib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from pipeline.config import REGION_MARGIN_DEG
+from pipeline.evaluate.baselines import AnalogueLibrary, arrived, constant_velocity_tracks
+from pipeline.evaluate.config import (
+    ANALOGUE,
+    CONSTANT_VELOCITY,
+    MEDIAN_OF,
+    MEDOID,
+    MULT_POLICIES,
+    MULT_POLICIES_BC,
+    MULT_POLICIES_MEAN,
+    MULT_POLICIES_TRUE_CLUSTER,
+    ONE_POLICY,
+    ONE_POLICY_BC,
+    ONE_POLICY_MEAN,
+    STOCHASTIC_SETTINGS,
+    EvaluationConfig,
+)
+from pipeline.evaluate.starts import EvaluationInputError, RouteTestSet, Starts
+from pipeline.features import METAR_FEATURES
+from pipeline.gail.rollout import StartBatch
+from pipeline.predict.policies import DEFAULT_MAX_POINTS, roll_policy
+from pipeline.predict.tracks import median_track
+
+
+@dataclass(frozen=True)
+class PolicyBank:
+    """Models by key: cluster key for the cluster policies and medoids, route name for OnePolicy and analogues."""
+
+    cluster: Mapping[str, object] = field(default_factory=dict)
+    cluster_bc: Mapping[str, object] = field(default_factory=dict)
+    one: Mapping[str, object] = field(default_factory=dict)
+    one_bc: Mapping[str, object] = field(default_factory=dict)
+    medoids: Mapping[str, np.ndarray] = field(default_factory=dict)
+    """Cluster key → medoid trajectory (n, 3) lon_deg, lat_deg, alt_m."""
+    analogues: Mapping[str, AnalogueLibrary] = field(default_factory=dict)
+    """Route name → its training flights indexed for the analogue search."""
+
+
+# setting → (bank attribute, starts column holding the key; None = the route name); no attribute = needs no model
+_MODEL_OF: dict[str, tuple[str | None, str | None]] = {
+    MULT_POLICIES: ("cluster", "predicted_cluster"),
+    MULT_POLICIES_TRUE_CLUSTER: ("cluster", "true_cluster"),
+    MULT_POLICIES_BC: ("cluster_bc", "predicted_cluster"),
+    ONE_POLICY: ("one", None),
+    ONE_POLICY_BC: ("one_bc", None),
+    MEDOID: ("medoids", "predicted_cluster"),
+    MULT_POLICIES_MEAN: ("cluster", "predicted_cluster"),
+    ONE_POLICY_MEAN: ("one", None),
+    ANALOGUE: ("analogues", None),
+    CONSTANT_VELOCITY: (None, None),
+}
+_MODEL_OF.update({median: _MODEL_OF[base] for median, base in MEDIAN_OF.items()})
+_MEAN_ACTION = frozenset({MULT_POLICIES_MEAN, ONE_POLICY_MEAN})
+
+
+@dataclass
+class Rolled:
+    """One setting's predictions before scoring: per start its key, per run its points after the start."""
+
+    setting: str
+    keys: np.ndarray
+    """Policy / cluster key of every start (``starts.table`` order)."""
+    tracks: list[np.ndarray]
+    """Points after the start of every run, start-major then run."""
+    reached: np.ndarray
+    n_runs: int
+    shared_from: str | None = None
+    """Setting whose runs (and scores) this one reuses where ``shared`` is True (``share_true_cluster_runs``)."""
+    shared: np.ndarray | None = None
+    """Per run: True where the run is ``shared_from``'s run, so it is scored once."""
+
+
+def available_settings(bank: PolicyBank, wanted) -> tuple[list[str], dict[str, str]]:
+    """Settings that have models, and the reason each other wanted setting is skipped."""
+    ok, skipped = [], {}
+    for s in wanted:
+        attr, _ = _MODEL_OF[s]
+        if attr is None or getattr(bank, attr):
+            ok.append(s)
+        else:
+            skipped[s] = f"no {attr} models in the warehouse"
+    return ok, skipped
+
+
+def roll_setting(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, weather,
+                 config: EvaluationConfig, device: str = "cpu") -> Rolled:
+    """One setting's tracks for every start: rolled out (batched per policy) or placed by a baseline."""
+    rolled = _roll(setting, test, starts, bank, weather, config, device, None)
+    _check_tracks(setting, rolled.tracks)
+    return rolled
+
+
+def share_true_cluster_runs(test: RouteTestSet, starts: Starts, bank: PolicyBank, weather, config: EvaluationConfig,
+                            mult: Rolled, device: str = "cpu") -> Rolled:
+    """``MultPolicies-TrueCluster`` from the ``MultPolicies`` runs ``mult``: where the classifier picked the true
+    cluster the two settings roll out the same policy from the same start, so those runs are reused as they are
+    (common random numbers: the two settings then differ only on the misclassified flights, which is what the
+    baseline is for, and the paired comparison is sharper); only the misclassified starts are rolled out, with
+    the true cluster's policy and this setting's own seed."""
+    table = starts.table
+    same = table["true_cluster"].astype(str).to_numpy() == table["predicted_cluster"].astype(str).to_numpy()
+    own = _roll(MULT_POLICIES_TRUE_CLUSTER, test, starts, bank, weather, config, device, ~same)
+    k = mult.n_runs
+    shared = np.repeat(same, k)
+    tracks = [m if sh else o for m, o, sh in zip(mult.tracks, own.tracks, shared, strict=True)]
+    _check_tracks(MULT_POLICIES_TRUE_CLUSTER, tracks)
+    reached = np.where(shared, mult.reached, own.reached)
+    return Rolled(MULT_POLICIES_TRUE_CLUSTER, own.keys, tracks, reached, k, MULT_POLICIES, shared)
+
+
+def median_of(setting: str, base: Rolled) -> Rolled:
+    """The median track of ``base``'s runs per start as one prediction (``MEDIAN_OF``); it counts as reached
+    when at least half of the runs reached the destination."""
+    n_start = len(base.keys)
+    if len(base.tracks) != n_start * base.n_runs:
+        raise EvaluationInputError(f"{setting}: {len(base.tracks)} runs of {base.setting} for {n_start} starts")
+    k = base.n_runs
+    tracks = [median_track(base.tracks[i * k:(i + 1) * k]) for i in range(n_start)]
+    reached = base.reached.reshape(n_start, k).mean(axis=1) >= 0.5
+    return Rolled(setting, base.keys, tracks, reached, 1)
+
+
+def _check_tracks(setting: str, tracks: list) -> None:
+    too_short = [k for k, p in enumerate(tracks) if p is None or len(p) == 0]
+    if too_short:
+        raise EvaluationInputError(f"{setting}: {len(too_short)} runs produced no point after the start")
+
+
+def _seed(base: int, *parts: str) -> int:
+    return (base * 1_000_003 + zlib.crc32("/".join(parts).encode())) % (2**63 - 1)
+
+
+def _keys(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank) -> tuple[np.ndarray, Mapping]:
+    """The model key of every start and the models they index; a key without a model is an error."""
+    attr, key_col = _MODEL_OF[setting]
+    table = starts.table
+    keys = table[key_col].astype(str).to_numpy() if key_col else np.full(len(table), test.route.name)
+    source = {} if attr is None else getattr(bank, attr)
+    missing = sorted(set(keys) - set(source)) if attr is not None else []
+    if missing:
+        raise EvaluationInputError(f"{setting}: no {attr} model for {missing} (route {test.route.name})")
+    return keys, source
+
+
+def _roll(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, weather, config: EvaluationConfig,
+          device: str, only: np.ndarray | None) -> Rolled:
+    """``roll_setting`` for the starts where ``only`` is True (None = all); the other runs' tracks are None."""
+    keys, source = _keys(setting, test, starts, bank)
+    if setting in (MEDOID, ANALOGUE, CONSTANT_VELOCITY):
+        tracks, reached = _place(setting, test, starts, keys, source, config)
+        return Rolled(setting, keys, tracks, reached, 1)
+    table = starts.table
+    n_runs = config.n_runs if setting in STOCHASTIC_SETTINGS else 1
+    pred_tracks: list[np.ndarray | None] = [None] * (len(table) * n_runs)
+    reached = np.zeros(len(table) * n_runs, dtype=bool)
+    for key in sorted(set(keys)):
+        rows = np.flatnonzero((keys == key) if only is None else (keys == key) & only)
+        if not len(rows):
+            continue
+        policy = source[key]
+        gen = torch.Generator(device=device).manual_seed(_seed(config.seed, setting, key))
+        for b0 in range(0, len(rows), config.rollout_batch_starts):
+            batch = rows[b0:b0 + config.rollout_batch_starts]
+            sub = table.iloc[batch]
+            metar = sub[list(METAR_FEATURES)].to_numpy(dtype=float) if policy.uses_metar else None
+            sb = StartBatch(sub["lon_deg"].to_numpy(), sub["lat_deg"].to_numpy(), sub["alt_m"].to_numpy(),
+                            sub["time_s"].to_numpy(), sub["elapsed_s"].to_numpy(), metar)
+            res = roll_policy(policy, weather, test.route, sb, n_runs, gen, max_steps=config.max_steps,
+                              deterministic=setting in _MEAN_ACTION, compact_below=config.rollout_compact_below)
+            for local, i in enumerate(batch):
+                for r in range(n_runs):
+                    row = local * n_runs + r
+                    n = int(res.lengths[row])
+                    pred_tracks[i * n_runs + r] = res.positions[row, 1:n]
+                    reached[i * n_runs + r] = bool(res.reached[row])
+    return Rolled(setting, keys, pred_tracks, reached, n_runs)
+
+
+def _place(setting: str, test: RouteTestSet, starts: Starts, keys: np.ndarray, source: Mapping,
+           config: EvaluationConfig) -> tuple[list[np.ndarray], np.ndarray]:
+    """One track per start for a model-free baseline, and whether it ends at the destination."""
+    table = starts.table
+    xyz = table[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float)
+    if setting == MEDOID:  # a medoid ends at the destination by construction: its flight arrived
+        tracks = [_medoid_prediction(np.asarray(source[key], dtype=float), s) for key, s in zip(keys, xyz, strict=True)]
+        return tracks, np.ones(len(tracks), dtype=bool)
+    if setting == ANALOGUE:
+        lib = source[test.route.name]
+        tracks = [lib.forecast(s, e)[0] for s, e in zip(xyz, table["elapsed_s"].to_numpy(dtype=float), strict=True)]
+    else:
+        region = test.route.bbox.padded(REGION_MARGIN_DEG)
+        tracks = constant_velocity_tracks(table, test.route, region, config.max_steps or DEFAULT_MAX_POINTS,
+                                          floor_m=test.route.destination.elevation_m)
+    return tracks, np.array([arrived(t, test.route) for t in tracks], dtype=bool)
+
+
+def _medoid_prediction(medoid: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """The medoid's points after its point nearest (3-D, metres, locally) to the start state."""
+    lat0 = np.radians(start[1])
+    dx = (medoid[:, 0] - start[0]) * 111_320.0 * np.cos(lat0)
+    dy = (medoid[:, 1] - start[1]) * 110_540.0
+    dz = medoid[:, 2] - start[2]
+    j = int(np.argmin(dx**2 + dy**2 + dz**2))
+    rest = medoid[j + 1:]
+    return rest if len(rest) else medoid[-1:]
