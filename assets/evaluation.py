@@ -15,6 +15,7 @@ from pipeline.evaluate.stage import evaluate_lake, report_for_lake
 from pipeline.evaluate.tables import frame_markdown, table_markdown
 from pipeline.warehouse import (
     CLUSTER_CLASSIFIER,
+    ENSEMBLE_METRICS,
     PREDICTION_METRICS,
     PREDICTIONS,
     TRAIN_TEST_SPLIT,
@@ -44,19 +45,24 @@ EVALUATION_UPSTREAM = [*_training_deps(), CLUSTER_CLASSIFIER, TRAJECTORY_CLUSTER
                      description="Rollouts for every test flight, M ∈ {0, 0.2, 0.5, 0.7} and setting (MultPolicies, "
                      "OnePolicy and baselines), n_runs each (paper §5.1): setting, route, flight_id, M, run, step, "
                      "time_s, lon_deg, lat_deg, alt_m."),
-        dg.AssetSpec(PREDICTION_METRICS, group_name="evaluation", code_version="4", deps=EVALUATION_UPSTREAM,
+        dg.AssetSpec(PREDICTION_METRICS, group_name="evaluation", code_version="5", deps=EVALUATION_UPSTREAM,
                      description="One row per flight × M × run × setting: DTW-matched RMSE (lon, lat, alt, 3D), "
-                     "ATE/CTE/V signed and absolute means, ETA error (docs/evaluation.md)."),
+                     "ATE/CTE/V signed and absolute means, ETA error, plausibility violation counts "
+                     "(docs/evaluation.md)."),
+        dg.AssetSpec(ENSEMBLE_METRICS, group_name="evaluation", code_version="1", deps=EVALUATION_UPSTREAM,
+                     description="One row per setting × route × flight × M: coverage of the runs' 50/80/90 % lateral "
+                     "corridor, altitude band and ETA interval by the actual flight, energy score, sharpness "
+                     "(docs/evaluation.md)."),
     ],
 )
 def prediction_runs(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource,
                     device: TorchDeviceResource):
     wh, config = lake.warehouse(), settings.evaluation_config()
     t0 = time.perf_counter()
-    preds, metrics, skipped, _ = evaluate_lake(
+    preds, metrics, skipped, _, ensemble = evaluate_lake(
         wh.lake, lake.routes(), config, device.torch_device(),
         on_progress=lambda d: context.log.info(f"evaluation progress {d}"))
-    paths = wh.write_predictions(preds, metrics)
+    paths = wh.write_predictions(preds, metrics, ensemble)
     per_setting = metrics.groupby(["setting", "M"])["rmse_3d_m"].agg(["count", "mean"]).reset_index()
     yield dg.MaterializeResult(asset_key=PREDICTIONS, metadata={
         "rows": dg.MetadataValue.int(len(preds)), "path": dg.MetadataValue.path(str(paths[PREDICTIONS])),
@@ -66,12 +72,15 @@ def prediction_runs(context: dg.AssetExecutionContext, lake: DataLakeResource, s
         "rows": dg.MetadataValue.int(len(metrics)), "path": dg.MetadataValue.path(str(paths[PREDICTION_METRICS])),
         "rmse_3d_m_by_setting": dg.MetadataValue.md(per_setting.to_markdown(index=False)),
     })
+    yield dg.MaterializeResult(asset_key=ENSEMBLE_METRICS, metadata={
+        "rows": dg.MetadataValue.int(len(ensemble)), "path": dg.MetadataValue.path(str(paths[ENSEMBLE_METRICS])),
+    })
 
 
 @dg.asset(
     group_name="evaluation",
     code_version="3",
-    deps=[PREDICTIONS, PREDICTION_METRICS],
+    deps=[PREDICTIONS, PREDICTION_METRICS, ENSEMBLE_METRICS],
     description="HTML + Markdown report: the paper's Tables 1–2 with its numbers beside ours, box plots per "
     "measure and M, the cluster map, sample predicted-vs-actual maps with the spread of the runs, and plain "
     "statements of where we stand against the paper and the baselines.",
@@ -81,7 +90,7 @@ def evaluation_report(lake: DataLakeResource, settings: SettingsResource) -> dg.
     preds, metrics = wh.predictions(), wh.prediction_metrics()
     inputs = load_test_sets(wh.lake, lake.routes(), config.max_test_flights)
     skipped = {s: "not in prediction_metrics" for s in config.settings if s not in set(metrics["setting"])}
-    report = report_for_lake(preds, metrics, skipped, inputs, config)
+    report = report_for_lake(preds, metrics, skipped, inputs, config, wh.ensemble_metrics_if_any())
     html_path = report.write(wh.report_dir())
     meta = {
         "report_html": dg.MetadataValue.path(str(html_path)),

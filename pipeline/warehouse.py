@@ -41,6 +41,7 @@ BC_ONE_POLICY = "bc_one_policy"
 ONE_POLICY = "one_policy"
 PREDICTIONS = "predictions"
 PREDICTION_METRICS = "prediction_metrics"
+ENSEMBLE_METRICS = "ensemble_metrics"
 EVALUATION_REPORT = "evaluation_report"
 
 POLICY_ASSETS = (BC_CLUSTER_POLICY, CLUSTER_POLICY, BC_ONE_POLICY, ONE_POLICY)
@@ -304,9 +305,22 @@ class Warehouse:
     def prediction_metrics(self) -> pd.DataFrame:
         return pd.read_parquet(_require(self.path(PREDICTION_METRICS, PREDICTION_METRICS), PREDICTION_METRICS))
 
-    def write_predictions(self, predictions: pd.DataFrame, metrics: pd.DataFrame) -> dict[str, Path]:
-        return {PREDICTIONS: write_parquet(self.path(PREDICTIONS, PREDICTIONS), predictions),
-                PREDICTION_METRICS: write_parquet(self.path(PREDICTION_METRICS, PREDICTION_METRICS), metrics)}
+    def ensemble_metrics(self) -> pd.DataFrame:
+        """Per (setting, route, flight, M): the runs' probabilistic scores (``pipeline.evaluate.ensemble``)."""
+        return pd.read_parquet(_require(self.path(ENSEMBLE_METRICS, ENSEMBLE_METRICS), ENSEMBLE_METRICS))
+
+    def ensemble_metrics_if_any(self) -> pd.DataFrame | None:
+        path = self.path(ENSEMBLE_METRICS, ENSEMBLE_METRICS)
+        return pd.read_parquet(path) if path.is_file() else None
+
+    def write_predictions(self, predictions: pd.DataFrame, metrics: pd.DataFrame,
+                          ensemble: pd.DataFrame | None = None) -> dict[str, Path]:
+        """The evaluation's tables, each written atomically; ``ensemble`` only when given."""
+        out = {PREDICTIONS: write_parquet(self.path(PREDICTIONS, PREDICTIONS), predictions),
+               PREDICTION_METRICS: write_parquet(self.path(PREDICTION_METRICS, PREDICTION_METRICS), metrics)}
+        if ensemble is not None:
+            out[ENSEMBLE_METRICS] = write_parquet(self.path(ENSEMBLE_METRICS, ENSEMBLE_METRICS), ensemble)
+        return out
 
     def report_dir(self) -> Path:
         return self.lake.report_dir() / "evaluation"

@@ -138,3 +138,27 @@ def sample_map_png(actual: pd.DataFrame, runs: pd.DataFrame, title: str) -> byte
     az.legend(fontsize=7)
     fig.suptitle(title, fontsize=9)
     return _png(fig)
+
+
+def calibration_png(table: pd.DataFrame, levels: list[float]) -> bytes:
+    """Observed vs nominal coverage of the central intervals (lateral corridor, altitude band, ETA), one line
+    per setting with an ensemble, pooled over M (``tables.probabilistic_table`` rows, equal weight per M).
+    On the diagonal the intervals are calibrated; below it they are too narrow (overconfident)."""
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.8), sharey=True)
+    flat = table.reset_index()
+    for ax, (kind, title) in zip(axes, (("lateral", "lateral corridor"), ("alt", "altitude band"),
+                                        ("eta", "ETA interval")), strict=True):
+        ax.plot([0, 1], [0, 1], color="0.6", lw=0.8, ls="--", label="calibrated")
+        cols = [f"{kind}_cover_{f'{100 * q:g}'.replace('.', '_')}" for q in levels]
+        for si, (setting, g) in enumerate(flat.groupby("setting", sort=True)):
+            y = g[cols].mean(axis=0).to_numpy(dtype=float)
+            if not np.isfinite(y).any():
+                continue
+            ax.plot(levels, y, marker="o", color=_COLOURS[si % len(_COLOURS)], label=setting)
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1)
+        ax.set_xlabel("nominal level")
+        ax.set_title(f"Coverage: {title}")
+    axes[0].set_ylabel("fraction covered by the actual flight")
+    axes[0].legend(fontsize=7)
+    return _png(fig)

@@ -13,6 +13,8 @@ import pandas as pd
 
 from pipeline.evaluate import plots, stats, tables
 from pipeline.evaluate.config import (
+    ANALOGUE,
+    CONSTANT_VELOCITY,
     MEDOID,
     MULT_POLICIES,
     MULT_POLICIES_BC,
@@ -25,6 +27,7 @@ from pipeline.evaluate.config import (
     ONE_POLICY_MEDIAN,
 )
 from pipeline.evaluate.paper import PAPER_TABLE1_RMSE_M
+from pipeline.evaluate.plausibility import VIOLATIONS, summarise_plausibility
 from pipeline.warehouse import write_bytes, write_text
 
 DEFINITIONS_MD = """\
@@ -35,6 +38,12 @@ one run's points, then averaged over runs. ATE/CTE (Gong & McNally 2004, geodesi
 predicted course): ATE > 0 = prediction ahead, CTE > 0 = prediction right of the actual point; V > 0 =
 prediction above. Table 2 shows the signed per-run means averaged over runs, like the paper; ETA is the
 mean absolute error of (start time + Δt × predicted points) against the actual arrival, in seconds.
+Probabilistic scores compare the runs of a start with the actual flight step by step in time: coverage is the
+fraction of actual points inside the runs' central interval (cross-track offset about the median track,
+altitude; for the ETA the fraction of flights), the energy score (m, lower is better) is a proper score of the
+runs as a distribution and equals the 3-D distance for a single run, sharpness is the mean 10–90 % width.
+Plausibility counts predicted points below the destination's field elevation near it and steps beyond an
+airliner's ground speed, vertical rate or turn rate.
 """
 
 
@@ -50,6 +59,12 @@ class EvaluationReport:
     comparisons: pd.DataFrame | None = None
     """Paired-bootstrap comparisons (``stats.comparison_table``) behind the findings."""
     by_cluster: pd.DataFrame | None = None
+    probabilistic: pd.DataFrame | None = None
+    """``tables.probabilistic_table`` of the ensemble scores (None without them)."""
+    plausibility: pd.DataFrame | None = None
+    """``plausibility.summarise_plausibility`` of the per-run counts (None without them)."""
+    energy_comparisons: pd.DataFrame | None = None
+    """Paired-bootstrap comparisons of the energy score (``COMPARISONS``' pairs)."""
 
     def write(self, out_dir: str | Path) -> Path:
         """Write report.md, report.html (self-contained) and the PNGs; return the HTML path."""
@@ -58,7 +73,10 @@ class EvaluationReport:
             write_bytes(out / name, png)
         write_text(out / "report.md", self.markdown)
         for name, table in (("summary.csv", self.summary), ("comparisons.csv", self.comparisons),
-                            ("by_true_cluster.csv", None if self.by_cluster is None else self.by_cluster.reset_index())):
+                            ("by_true_cluster.csv", None if self.by_cluster is None else self.by_cluster.reset_index()),
+                            ("probabilistic.csv", None if self.probabilistic is None else self.probabilistic.reset_index()),
+                            ("plausibility.csv", self.plausibility),
+                            ("energy_comparisons.csv", self.energy_comparisons)):
             if table is not None:
                 write_text(out / name, table.to_csv(index=False))
         return write_text(out / "report.html", self.html)
@@ -81,6 +99,11 @@ COMPARISONS: tuple[tuple[str, str, str], ...] = (
     (MULT_POLICIES_MEDIAN, ONE_POLICY_MEDIAN,
      "As median tracks of their runs (pipeline.predict's output) MultPolicies has a lower 3-D RMSE than OnePolicy"),
     (MULT_POLICIES_MEDIAN, MEDOID, "MultPolicies' median track beats the medoid"),
+    (MULT_POLICIES, ANALOGUE, "MultPolicies beats the nearest-neighbour analogue"),
+    (MULT_POLICIES_MEDIAN, ANALOGUE, "MultPolicies' median track beats the nearest-neighbour analogue"),
+    (MULT_POLICIES_MEAN, ANALOGUE, "With the mean action MultPolicies beats the nearest-neighbour analogue"),
+    (MULT_POLICIES_MEDIAN, CONSTANT_VELOCITY, "MultPolicies' median track beats constant-velocity extrapolation"),
+    (ANALOGUE, MEDOID, "The nearest-neighbour analogue beats the medoid"),
 )
 """(a, b, claim): the claim is that a's 3-D RMSE is below b's; each is tested per M by a paired bootstrap."""
 
@@ -145,6 +168,27 @@ def findings(summary: pd.DataFrame, comparisons: pd.DataFrame | None = None) -> 
     return out
 
 
+def forecast_findings(probabilistic: pd.DataFrame | None, plausibility: pd.DataFrame | None) -> list[str]:
+    """Statements on the calibration of the 10–90 % intervals and on implausible runs."""
+    out = []
+    if probabilistic is not None and "lateral_cover_80" in probabilistic.columns:
+        flat = probabilistic.reset_index()
+        for setting, g in flat.groupby("setting", sort=False):
+            if not np.isfinite(g["lateral_cover_80"]).any():
+                continue
+            cells = ", ".join(f"M={r.M:g}: {100 * r.lateral_cover_80:.0f} %" for r in g.itertuples())
+            out.append(f"{setting}'s 10–90 % lateral corridor holds this share of the actual points (nominal 80 %): "
+                       f"{cells}.")
+    if plausibility is not None:
+        bad = plausibility[plausibility["runs_violating"] > 0]
+        if len(bad):
+            out.append("Runs with at least one physically implausible point: " + ", ".join(
+                f"{r.setting} M={r.M:g}: {100 * r.runs_violating:.0f} %" for r in bad.itertuples()) + ".")
+        else:
+            out.append("No run of any setting has a physically implausible point.")
+    return out
+
+
 def _img_md(name: str, alt: str) -> str:
     return f"![{alt}]({name})\n"
 
@@ -160,8 +204,10 @@ def build_report(
     cluster_map: bytes | None = None,
     title: str = "Trajectory prediction: evaluation (paper §5.2)",
     notes: list[str] | None = None,
+    ensemble: pd.DataFrame | None = None,
 ) -> EvaluationReport:
-    """Assemble the report from the per-run metrics (and optional pre-drawn maps)."""
+    """Assemble the report from the per-run metrics (and optional pre-drawn maps and per-start ensemble scores,
+    ``pipeline.evaluate.ensemble``); the metrics' plausibility counts, where present, get their own table."""
     summary = tables.summarise(metrics)
     t1, t2 = tables.paper_table(summary, 1), tables.paper_table(summary, 2)
     ext = tables.extended_table(summary)
@@ -177,7 +223,13 @@ def build_report(
     for name, png in (sample_maps or {}).items():
         images[name] = png
     comparisons = stats.comparison_table(metrics, [(a, b) for a, b, _ in COMPARISONS])
-    found = findings(summary, comparisons)
+    probabilistic = tables.probabilistic_table(ensemble) if ensemble is not None and len(ensemble) else None
+    plaus = summarise_plausibility(metrics) if set(VIOLATIONS) <= set(metrics.columns) else None
+    energy = (stats.comparison_table(ensemble, [(a, b) for a, b, _ in COMPARISONS], column="energy_score_m")
+              if probabilistic is not None else None)
+    if probabilistic is not None:
+        images["calibration.png"] = plots.calibration_png(probabilistic, tables.coverage_levels_of(ensemble))
+    found = findings(summary, comparisons) + forecast_findings(probabilistic, plaus)
     by_cluster = tables.by_true_cluster(metrics) if "true_cluster" in metrics.columns else None
     cmp_title = ("Paired comparisons: mean over test flights of (a − b) 3-D RMSE, each flight's mean over its runs; "
                  "95 % bootstrap interval over flights (2,000 resamples)")
@@ -192,6 +244,18 @@ def build_report(
         md += ["## How sure: paired comparisons", "", cmp_title, "", tables.frame_markdown(comparisons.set_index(["a", "b"]), 0), ""]
     if by_cluster is not None:
         md += ["## By true cluster (3-D RMSE, m)", "", tables.frame_markdown(by_cluster, 0), ""]
+    prob_title = ("Probabilistic scores per setting and M (mean over starts): coverage of the central Q % "
+                  "intervals by the actual flight, energy score (m), 10–90 % widths (m, s)")
+    plaus_title = ("Physical plausibility: fraction of runs with ≥ 1 violation, and violations per 1000 predicted "
+                   "points (below field elevation near the destination, ground speed, vertical rate, turn rate)")
+    energy_title = "Paired comparisons of the energy score (m): mean over test flights of (a − b), 95 % bootstrap interval"
+    if probabilistic is not None:
+        md += ["## Probabilistic scores", "", prob_title, "", tables.frame_markdown(probabilistic, 2), "",
+               _img_md("calibration.png", "calibration: coverage vs nominal level"), ""]
+        if energy is not None and len(energy):
+            md += [energy_title, "", tables.frame_markdown(energy.set_index(["a", "b"]), 0), ""]
+    if plaus is not None:
+        md += ["## Physical plausibility", "", plaus_title, "", tables.frame_markdown(plaus.set_index(["setting", "M"]), 3), ""]
     md += ["## Box plots", ""] + [_img_md(n, n) for n in images if n.startswith(("boxplots", "settings"))]
     if cluster_map is not None:
         md += ["## Clusters", "", _img_md("cluster_map.png", "cluster map")]
@@ -214,6 +278,16 @@ def build_report(
     if by_cluster is not None:
         page += ["<h2>By true cluster (3-D RMSE, m)</h2>", by_cluster.reset_index().to_html(index=False, float_format="%.0f",
                                                                                      formatters={"M": "{:g}".format})]
+    if probabilistic is not None:
+        page += ["<h2>Probabilistic scores</h2>", f"<p>{html.escape(prob_title)}</p>",
+                 probabilistic.reset_index().to_html(index=False, float_format="%.2f", formatters={"M": "{:g}".format}),
+                 _img_html(images["calibration.png"], "calibration")]
+        if energy is not None and len(energy):
+            page += [f"<p>{html.escape(energy_title)}</p>",
+                     energy.to_html(index=False, float_format="%.0f", formatters={"M": "{:g}".format})]
+    if plaus is not None:
+        page += ["<h2>Physical plausibility</h2>", f"<p>{html.escape(plaus_title)}</p>",
+                 plaus.to_html(index=False, float_format="%.3f", formatters={"M": "{:g}".format})]
     page.append("<h2>Box plots</h2>")
     page += [_img_html(png, n) for n, png in images.items() if n.startswith(("boxplots", "settings"))]
     if cluster_map is not None:
@@ -221,4 +295,5 @@ def build_report(
     if sample_maps:
         page += ["<h2>Sample predictions</h2>"] + [_img_html(p, n) for n, p in sample_maps.items()]
     page.append("</body></html>")
-    return EvaluationReport("\n".join(md), "".join(page), images, summary, t1, t2, found, comparisons, by_cluster)
+    return EvaluationReport("\n".join(md), "".join(page), images, summary, t1, t2, found, comparisons, by_cluster,
+                            probabilistic, plaus, energy)

@@ -10,6 +10,7 @@ import pandas as pd
 from pipeline.config import RouteConfig
 from pipeline.evaluate import plots
 from pipeline.evaluate.config import MULT_POLICIES, EvaluationConfig
+from pipeline.evaluate.ensemble import ensemble_scores
 from pipeline.evaluate.inputs import (
     LakeInputs,
     analogue_libraries,
@@ -17,15 +18,19 @@ from pipeline.evaluate.inputs import (
     load_test_sets,
     medoid_tracks,
 )
+from pipeline.evaluate.plausibility import plausibility_counts, with_plausibility
 from pipeline.evaluate.report import EvaluationReport, build_report
 from pipeline.evaluate.runs import run_evaluation
+from pipeline.evaluate.starts import RouteTestSet
 from pipeline.lake import DataLake
 from pipeline.warehouse import Warehouse
 
 
 def evaluate_lake(lake: DataLake, routes: list[RouteConfig], config: EvaluationConfig, device: str = "cpu",
                   on_progress: Callable[[dict], None] | None = None):
-    """Run every setting on every test flight; returns (predictions, metrics, skipped, inputs)."""
+    """Run every setting on every test flight; returns (predictions, metrics, skipped, inputs, ensemble):
+    ``metrics`` one row per run with its plausibility counts, ``ensemble`` one row per start with the
+    probabilistic scores of its runs (``add_forecast_scores``)."""
     from pipeline.gail.weather_torch import TorchWeather
 
     inputs = load_test_sets(lake, routes, config.max_test_flights)
@@ -34,7 +39,16 @@ def evaluate_lake(lake: DataLake, routes: list[RouteConfig], config: EvaluationC
                             analogues=analogue_libraries(inputs, config))
     weather = TorchWeather(Warehouse(lake).weather_cube(inputs.months), device)
     preds, metrics, skipped = run_evaluation(inputs.tests, bank, weather, config, device, on_progress)
-    return preds, metrics, skipped, inputs
+    metrics, ensemble = add_forecast_scores(preds, metrics, inputs.tests, config)
+    return preds, metrics, skipped, inputs, ensemble
+
+
+def add_forecast_scores(predictions: pd.DataFrame, metrics: pd.DataFrame, tests: list[RouteTestSet],
+                        config: EvaluationConfig) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """(metrics with each run's plausibility counts, the per-start probabilistic scores) from the runs."""
+    routes = {t.route.name: t.route for t in tests}
+    counts = plausibility_counts(predictions, routes, config)
+    return with_plausibility(metrics, counts), ensemble_scores(predictions, tests, config)
 
 
 def sample_maps(predictions: pd.DataFrame, inputs: LakeInputs, n_flights: int, m: float = 0.0) -> dict[str, bytes]:
@@ -57,7 +71,7 @@ def sample_maps(predictions: pd.DataFrame, inputs: LakeInputs, n_flights: int, m
 
 
 def report_for_lake(predictions: pd.DataFrame, metrics: pd.DataFrame, skipped: dict[str, str], inputs: LakeInputs,
-                    config: EvaluationConfig) -> EvaluationReport:
+                    config: EvaluationConfig, ensemble: pd.DataFrame | None = None) -> EvaluationReport:
     """The report with the cluster map, sample maps and notes on skipped settings and the classifier."""
     train_ids = set(inputs.clusters["flight_id"])
     cmap = plots.cluster_map_png(inputs.trajectories[inputs.trajectories["flight_id"].isin(train_ids)],
@@ -68,4 +82,4 @@ def report_for_lake(predictions: pd.DataFrame, metrics: pd.DataFrame, skipped: d
         notes.append(f"{test.route.name}: classifier picked the true cluster for {100 * acc:.0f} % of the "
                      f"{len(test.flights)} test flights (paper: 97.6 % mean accuracy).")
     return build_report(metrics, sample_maps=sample_maps(predictions, inputs, config.n_sample_maps),
-                        cluster_map=cmap, notes=notes)
+                        cluster_map=cmap, notes=notes, ensemble=ensemble)

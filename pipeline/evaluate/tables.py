@@ -131,3 +131,26 @@ def by_true_cluster(metrics: pd.DataFrame, column: str = "rmse_3d_m") -> pd.Data
     flights = metrics.groupby(["true_cluster", "M"], observed=True)["flight_id"].nunique()
     g.insert(0, "n_flights", flights.reindex(g.index).astype(int))
     return g
+
+
+PROBABILISTIC_EXTRA = ("energy_score_m", "corridor_width_m", "alt_band_width_m", "eta_width_s")
+
+
+def coverage_levels_of(ensemble: pd.DataFrame) -> list[float]:
+    """The nominal levels whose coverage ``ensemble`` holds (from its ``lateral_cover_Q`` columns)."""
+    names = [c.removeprefix("lateral_cover_") for c in ensemble.columns if c.startswith("lateral_cover_")]
+    return sorted(float(n.replace("_", ".")) / 100.0 for n in names)
+
+
+def probabilistic_table(ensemble: pd.DataFrame) -> pd.DataFrame:
+    """Per setting × M: the mean over starts of every coverage (a fraction of points / of starts for the ETA),
+    the energy score and the sharpness widths, and the number of starts."""
+    if ensemble.empty:
+        raise ValueError("probabilistic_table: no ensemble scores to aggregate")
+    cover = [c for c in ensemble.columns if "_cover_" in c]
+    cols = cover + [c for c in PROBABILISTIC_EXTRA if c in ensemble.columns]
+    e = ensemble.assign(M=ensemble["M"].astype(float), setting=ensemble["setting"].astype(str))
+    g = e.groupby(["setting", "M"], sort=True)
+    out = g[cols].mean()
+    out["n_starts"] = g.size()
+    return out

@@ -22,18 +22,22 @@ from pipeline.evaluate.config import (
     ONE_POLICY_MEDIAN,
     EvaluationConfig,
 )
+from pipeline.evaluate.report import build_report
 from pipeline.evaluate.runs import (
     EvaluationInputError,
     PolicyBank,
     RouteTestSet,
+    build_starts,
     run_evaluation,
 )
+from pipeline.evaluate.stage import add_forecast_scores
 from pipeline.features import METAR_FEATURES
 from pipeline.gail.bc import behaviour_clone, new_policy
 from pipeline.gail.config import GailConfig
 from pipeline.gail.expert import expert_from_enriched
 from pipeline.gail.toyworld import toy_cube, toy_flights, toy_route
 from pipeline.gail.weather_torch import TorchWeather
+from pipeline.geo import GEOD, east_north_m
 from pipeline.predict.tracks import median_track
 
 torch.set_num_threads(1)
@@ -251,3 +255,46 @@ def test_dropping_finished_runs_gives_the_same_evaluation(world):
     pd.testing.assert_frame_equal(out[0.0], out[0.75], rtol=1e-5, atol=0.01)  # metres, seconds
     with pytest.raises(ValueError, match="rollout_compact_below"):
         EvaluationConfig(rollout_compact_below=2.0)
+
+
+def test_baselines_and_forecast_scores_on_the_toy_world(world):
+    """Analogue and ConstantVelocity go through the same runs and scoring as every setting; every setting gets
+    probabilistic scores per start and plausibility counts per run, and the report shows them."""
+    settings = (ONE_POLICY, ONE_POLICY_MEDIAN, MEDOID, ANALOGUE, CONSTANT_VELOCITY)
+    preds, metrics, _ = evaluate(world, seed=2, settings=settings)
+    test = world["test"]
+    starts = build_starts(test, (0.0, 0.5))
+    lib = world["analogues"]["TOY-TOYD"]
+    for _, row in starts.table.iterrows():
+        got = preds[(preds["setting"] == ANALOGUE) & (preds["flight_id"] == row["flight_id"])
+                    & np.isclose(preds["M"], row["M"])].sort_values("step")[["lon_deg", "lat_deg", "alt_m"]].to_numpy()
+        start = row[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float)
+        track, fid = lib.forecast(start, row["elapsed_s"])
+        assert fid in set(world["train"]["flight_id"]) and np.allclose(got, np.vstack([start, track]))
+    cv = preds[preds["setting"] == CONSTANT_VELOCITY]
+    first = cv[cv["step"] <= 1].groupby(["flight_id", "M"], observed=True)
+    for (fid, m), g in first:  # the first step keeps the start's ground speed
+        row = starts.table[(starts.table["flight_id"] == fid) & np.isclose(starts.table["M"], m)].iloc[0]
+        p = g.sort_values("step")[["lon_deg", "lat_deg"]].to_numpy()
+        assert GEOD.inv(p[0, 0], p[0, 1], p[1, 0], p[1, 1])[2] == pytest.approx(row["gs_mps"] * 5.0, rel=1e-6)
+    metrics, ensemble = add_forecast_scores(preds, metrics, [test], EvaluationConfig(start_fractions=(0.0, 0.5)))
+    assert len(ensemble) == len(settings) * len(starts.table)
+    stochastic = ensemble[ensemble["setting"] == ONE_POLICY]
+    assert stochastic["lateral_cover_80"].between(0, 1).all() and (stochastic["corridor_width_m"] > 0).all()
+    single = ensemble[ensemble["setting"] != ONE_POLICY]
+    assert single["lateral_cover_80"].isna().all() and (single["energy_score_m"] > 0).all()
+    # for one run the energy score is the mean time-aligned 3-D distance to the actual points
+    med = ensemble[(ensemble["setting"] == MEDOID)].iloc[0]
+    i = starts.table.index[(starts.table["flight_id"] == med["flight_id"]) & np.isclose(starts.table["M"], med["M"])][0]
+    track = preds[(preds["setting"] == MEDOID) & (preds["flight_id"] == med["flight_id"]) & np.isclose(preds["M"], med["M"])
+                  & (preds["step"] > 0)].sort_values("step")[["lon_deg", "lat_deg", "alt_m"]].to_numpy()
+    future = starts.future[i]
+    held = np.vstack([track, np.repeat(track[-1:], max(0, len(future) - len(track)), axis=0)])[:len(future)]
+    e, n = east_north_m(held[:, 0], held[:, 1], future[:, 0], future[:, 1])
+    assert med["energy_score_m"] == pytest.approx(np.sqrt(e**2 + n**2 + (held[:, 2] - future[:, 2]) ** 2).mean(), rel=1e-9)
+    assert {"n_below_floor", "n_overspeed", "n_vertical_rate", "n_turn_rate"} <= set(metrics.columns)
+    rep = build_report(metrics, ensemble=ensemble)
+    assert "calibration.png" in rep.images and "## Probabilistic scores" in rep.markdown
+    assert "## Physical plausibility" in rep.markdown and set(rep.plausibility["setting"]) == set(settings)
+    assert set(rep.probabilistic.reset_index()["setting"]) == set(settings)
+    assert {ANALOGUE, CONSTANT_VELOCITY} <= set(rep.summary["setting"])

@@ -1,0 +1,145 @@
+"""Probabilistic scores of the runs of one start: interval coverage, the energy score and sharpness.
+
+The runs of a start (``n_runs`` of them for a stochastic setting) are a forecast distribution of where the
+aircraft is at each future time. They are compared with the actual flight **time-aligned**: step i of every
+run (start time + i·Δt) against the actual point i steps after the start, for i = 1 … the number of actual
+points after the start. Runs that ended are held at their last point ("where the N possible aircraft are at
+that time", as ``pipeline.predict.forecast`` holds them). Time alignment, not DTW, because an interval is a
+statement about the position at a time, and each run would get its own DTW warping.
+
+Per step, as ``pipeline.predict.forecast`` builds the corridor: the median point (component-wise median of
+the runs), the course Ψ of the median track there, and every run's cross-track offset about the median point
+(positive = right of Ψ). For a nominal level q the central interval is the (1 − q)/2 … (1 + q)/2 quantile of
+the runs (numpy's linear rule):
+
+* ``lateral_cover_Q``: fraction of steps whose actual cross-track offset lies in the offsets' interval;
+* ``alt_cover_Q``: the same for the altitude band;
+* ``eta_cover_Q``: 1 if the actual arrival lies in the interval of the runs' ETAs (start + Δt × points), else 0;
+* ``energy_score_m``: mean over steps of ES = (1/m) Σ_r ‖X_r − y‖ − 1/(2m²) Σ_r Σ_s ‖X_r − X_s‖, X the runs'
+  and y the actual 3-D position in metres (east, north, altitude) — a proper score of the ensemble as a
+  distribution (Gneiting & Raftery 2007), lower is better; for one run it is the 3-D distance ‖x − y‖, so
+  deterministic settings are scored on the same scale;
+* ``corridor_width_m``, ``alt_band_width_m``, ``eta_width_s``: sharpness, the mean width of the 10–90 %
+  intervals.
+
+Coverage and sharpness need at least two runs; with one they are NaN.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from pipeline.evaluate.config import EvaluationConfig
+from pipeline.evaluate.starts import EvaluationInputError, RouteTestSet, build_starts
+from pipeline.geo import course_deg, east_north_m
+from pipeline.predict.forecast import QUANTILES
+
+KEYS = ["setting", "route", "flight_id", "M"]
+
+
+def level_name(q: float) -> str:
+    """Column suffix of a nominal level: 0.8 → ``80``."""
+    return f"{100 * q:g}".replace(".", "_")
+
+
+def coverage_columns(levels) -> list[str]:
+    return [f"{kind}_cover_{level_name(q)}" for kind in ("lateral", "alt", "eta") for q in levels]
+
+
+def held(runs: list[np.ndarray], n_steps: int) -> np.ndarray:
+    """(m, n_steps, 3): each run's points after the start, held at its last point, cut to ``n_steps``."""
+    out = np.empty((len(runs), n_steps, 3))
+    for r, p in enumerate(runs):
+        k = min(len(p), n_steps)
+        out[r, :k] = p[:k]
+        out[r, k:] = p[-1]
+    return out
+
+
+def _cross_track_m(points: np.ndarray, median: np.ndarray, psi_deg: np.ndarray) -> np.ndarray:
+    """Offsets (m, positive = right) of ``points`` [..., n, 2+] perpendicular to the course at ``median`` [n, 2+]."""
+    east, north = east_north_m(points[..., 0], points[..., 1], median[:, 0], median[:, 1])
+    rad = np.radians(psi_deg)
+    return east * np.cos(rad) - north * np.sin(rad)
+
+
+def _interval(samples: np.ndarray, q: float) -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = np.quantile(samples, [(1.0 - q) / 2.0, (1.0 + q) / 2.0], axis=0)
+    return lo, hi
+
+
+def energy_score_m(runs_xyz: np.ndarray, actual_xyz: np.ndarray) -> np.ndarray:
+    """Energy score per step of runs [m, n, 3] (lon_deg, lat_deg, alt_m) against actual [n, 3], in metres."""
+    e, n = east_north_m(runs_xyz[..., 0], runs_xyz[..., 1], actual_xyz[None, :, 0], actual_xyz[None, :, 1])
+    to_actual = np.sqrt(e**2 + n**2 + (runs_xyz[..., 2] - actual_xyz[None, :, 2]) ** 2).mean(axis=0)
+    m = len(runs_xyz)
+    if m == 1:
+        return to_actual
+    a, b = runs_xyz[:, None], runs_xyz[None, :]
+    e, n = east_north_m(a[..., 0], a[..., 1], b[..., 0], b[..., 1])
+    spread = np.sqrt(e**2 + n**2 + (a[..., 2] - b[..., 2]) ** 2).sum(axis=(0, 1)) / (2.0 * m * m)
+    return to_actual - spread
+
+
+def score_start(runs: list[np.ndarray], start_xyz: np.ndarray, actual: np.ndarray, start_time_s: float,
+                arrival_time_s: float, dt_s: float, levels) -> dict[str, float]:
+    """The module's scores for the runs of one start against the actual points after it."""
+    n_steps = len(actual)
+    if n_steps == 0 or not runs or any(len(p) == 0 for p in runs):
+        raise EvaluationInputError("score_start: empty runs or no actual point after the start")
+    x = held(runs, n_steps)
+    out: dict[str, float] = {"n_runs": len(runs), "n_steps": n_steps,
+                             "energy_score_m": float(energy_score_m(x, actual).mean())}
+    cols = {c: np.nan for c in coverage_columns(levels)}
+    cols.update(corridor_width_m=np.nan, alt_band_width_m=np.nan, eta_width_s=np.nan)
+    out.update(cols)
+    if len(runs) < 2:
+        return out
+    median = np.median(x, axis=0)
+    psi = course_deg(*np.vstack([start_xyz[None, :], median])[:, :2].T)[1:]
+    cross = _cross_track_m(x, median, psi)
+    cross_actual = _cross_track_m(actual, median, psi)
+    eta = start_time_s + dt_s * np.array([len(p) for p in runs], dtype=float)
+    for q in levels:
+        name = level_name(q)
+        lo, hi = _interval(cross, q)
+        out[f"lateral_cover_{name}"] = float(((cross_actual >= lo) & (cross_actual <= hi)).mean())
+        lo, hi = _interval(x[..., 2], q)
+        out[f"alt_cover_{name}"] = float(((actual[:, 2] >= lo) & (actual[:, 2] <= hi)).mean())
+        lo, hi = _interval(eta, q)
+        out[f"eta_cover_{name}"] = float(lo <= arrival_time_s <= hi)
+    lo, hi = np.quantile(cross, QUANTILES, axis=0)
+    out["corridor_width_m"] = float((hi - lo).mean())
+    lo, hi = np.quantile(x[..., 2], QUANTILES, axis=0)
+    out["alt_band_width_m"] = float((hi - lo).mean())
+    lo, hi = np.quantile(eta, QUANTILES)
+    out["eta_width_s"] = float(hi - lo)
+    return out
+
+
+def ensemble_scores(predictions: pd.DataFrame, tests: list[RouteTestSet], config: EvaluationConfig) -> pd.DataFrame:
+    """One row per (setting, route, flight_id, M) of ``predictions`` (``run_evaluation``'s long table)."""
+    actual = {}
+    for test in tests:
+        starts = build_starts(test, config.start_fractions)
+        t = starts.table
+        for i, (fid, m) in enumerate(zip(t["flight_id"], t["M"], strict=True)):
+            actual[(test.route.name, str(fid), round(float(m), 6))] = (
+                starts.future[i], float(t["time_s"].iat[i]), float(t["arrival_time_s"].iat[i]), test.route.dt_s)
+    rows = []
+    for (setting, route, fid, m), g in predictions.groupby(KEYS, observed=True, sort=True):
+        key = (str(route), str(fid), round(float(m), 6))
+        if key not in actual:
+            raise EvaluationInputError(f"predictions of {setting} for flight {fid} at M={m:g} on route {route}: "
+                                       "no such test flight and start")
+        future, t0, arrival, dt_s = actual[key]
+        g = g.sort_values(["run", "step"], kind="stable")
+        xyz = g[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float)
+        step = g["step"].to_numpy()
+        bounds = np.flatnonzero(step == 0)
+        parts = np.split(xyz, bounds[1:])
+        runs = [p[1:] for p in parts]
+        scores = score_start(runs, parts[0][0], future, t0, arrival, dt_s, config.coverage_levels)
+        rows.append({"setting": setting, "route": route, "flight_id": fid, "M": float(m), **scores})
+    return pd.DataFrame(rows)

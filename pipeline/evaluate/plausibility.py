@@ -1,0 +1,106 @@
+"""Physical plausibility of predicted tracks: what an airliner cannot do, counted per run.
+
+For every predicted point (step ≥ 1; the step from the start state to the first predicted point counts as
+predicted motion), with Δt the time between consecutive points:
+
+* ``n_below_floor``: the point lies within ``EvaluationConfig.floor_radius_m`` of the destination and below
+  its field elevation (``Airport.elevation_m``, from airportsdata) — the terrain floor near the airport;
+  farther out no floor is checked (the model has no terrain);
+* ``n_overspeed``: ground speed of the step ending at the point (great-circle distance / Δt) above
+  ``max_ground_speed_mps``;
+* ``n_vertical_rate``: |Δalt / Δt| of that step above ``max_vertical_rate_mps``;
+* ``n_turn_rate``: at a point between two steps, each at least ``min_turn_step_m`` long, the change of course
+  (geodesic azimuths, wrapped to ±180°) over Δt above ``max_turn_rate_deg_s``.
+
+``plausibility_counts`` gives one row per run; ``summarise_plausibility`` per setting and M the fraction of
+runs with at least one violation and the violations per 1000 predicted points.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from pipeline.config import RouteConfig
+from pipeline.evaluate.config import EvaluationConfig
+from pipeline.geo import GEOD, haversine_m
+
+RUN_KEYS = ["setting", "route", "flight_id", "M", "run"]
+VIOLATIONS = ("n_below_floor", "n_overspeed", "n_vertical_rate", "n_turn_rate")
+
+
+def point_violations(lon_deg, lat_deg, alt_m, time_s, track_start, route: RouteConfig,
+                     config: EvaluationConfig) -> dict[str, np.ndarray]:
+    """Boolean per point of concatenated tracks (``track_start`` True at each track's step 0) for each check."""
+    lon, lat, alt, t = (np.asarray(a, dtype=float) for a in (lon_deg, lat_deg, alt_m, time_s))
+    first = np.asarray(track_start, dtype=bool)
+    n = len(lon)
+    dest = route.destination
+    near = haversine_m(lon, lat, dest.lon_deg, dest.lat_deg) <= config.floor_radius_m
+    below = ~first & near & (alt < dest.elevation_m)
+    # step k → k + 1 (valid where k + 1 continues the same track)
+    az, _, dist = GEOD.inv(lon[:-1], lat[:-1], lon[1:], lat[1:]) if n > 1 else (np.zeros(0),) * 3
+    dist, az = np.asarray(dist, dtype=float), np.asarray(az, dtype=float)
+    same = ~first[1:]
+    dt = np.where(same, np.diff(t), np.nan) if n > 1 else np.zeros(0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        fast = same & (dist / dt > config.max_ground_speed_mps)
+        steep = same & (np.abs(np.diff(alt)) / dt > config.max_vertical_rate_mps)
+        moving = same & (dist >= config.min_turn_step_m)
+        turn = (az[1:] - az[:-1] + 180.0) % 360.0 - 180.0
+        sharp = moving[:-1] & moving[1:] & (np.abs(turn) / dt[1:] > config.max_turn_rate_deg_s)
+    pad = np.zeros(1, dtype=bool)
+    return {"n_below_floor": below, "n_overspeed": np.r_[pad, fast], "n_vertical_rate": np.r_[pad, steep],
+            "n_turn_rate": np.r_[pad, sharp, pad] if n > 1 else np.zeros(n, dtype=bool)}
+
+
+def plausibility_counts(predictions: pd.DataFrame, routes: dict[str, RouteConfig],
+                        config: EvaluationConfig) -> pd.DataFrame:
+    """One row per run of ``predictions``: RUN_KEYS, n_pred_points and the VIOLATIONS counts."""
+    parts = []
+    for route_name, p in predictions.groupby("route", observed=True, sort=True):
+        if route_name not in routes:
+            raise ValueError(f"plausibility_counts: predictions for route {route_name!r}, which is not configured")
+        p = p.sort_values(RUN_KEYS + ["step"], kind="stable")
+        step = p["step"].to_numpy()
+        v = point_violations(p["lon_deg"], p["lat_deg"], p["alt_m"], p["time_s"], step == 0, routes[route_name], config)
+        flags = pd.DataFrame({k: v[k].astype(np.int64) for k in VIOLATIONS})
+        flags["n_pred_points"] = (step > 0).astype(np.int64)
+        keys = p[RUN_KEYS].reset_index(drop=True)
+        parts.append(pd.concat([keys, flags], axis=1).groupby(RUN_KEYS, observed=True, sort=True).sum().reset_index())
+    cols = [*RUN_KEYS, "n_pred_points", *VIOLATIONS]
+    return pd.concat(parts, ignore_index=True)[cols] if parts else pd.DataFrame(columns=cols)
+
+
+def summarise_plausibility(counts: pd.DataFrame) -> pd.DataFrame:
+    """Per (setting, M): runs, the fraction of runs with ≥ 1 violation (any check and each) and violations per
+    1000 predicted points (each check)."""
+    c = counts.assign(M=counts["M"].astype(float), any=(counts[list(VIOLATIONS)].sum(axis=1) > 0))
+    g = c.groupby(["setting", "M"], observed=True, sort=True)
+    out = pd.DataFrame({"runs": g.size(), "runs_violating": g["any"].mean()})
+    for k in VIOLATIONS:
+        name = k.removeprefix("n_")
+        out[f"runs_{name}"] = g[k].apply(lambda s: float((s > 0).mean()))
+    points = g["n_pred_points"].sum()
+    for k in VIOLATIONS:
+        out[f"{k.removeprefix('n_')}_per_1000_points"] = 1000.0 * g[k].sum() / points
+    return out.reset_index()
+
+
+def with_plausibility(metrics: pd.DataFrame, counts: pd.DataFrame) -> pd.DataFrame:
+    """``metrics`` (one row per run) with the VIOLATIONS counts of ``plausibility_counts`` as extra columns.
+    M is matched to 6 decimals (the predictions table stores it as float32); a run without counts is an error."""
+    def key(frame: pd.DataFrame) -> pd.DataFrame:
+        k = frame[RUN_KEYS].astype({"setting": str, "route": str, "flight_id": str, "run": np.int64})
+        return k.assign(M=frame["M"].astype(float).round(6))
+
+    counts = counts.reset_index(drop=True)
+    right = pd.concat([key(counts), counts[list(VIOLATIONS)]], axis=1)
+    merged = key(metrics.reset_index(drop=True)).merge(right, on=RUN_KEYS, how="left", validate="one_to_one")
+    if merged[list(VIOLATIONS)].isna().any().any():
+        missing = merged.loc[merged[list(VIOLATIONS)].isna().any(axis=1), RUN_KEYS].head(3).to_dict("records")
+        raise ValueError(f"with_plausibility: runs without plausibility counts, e.g. {missing}")
+    out = metrics.reset_index(drop=True).copy()
+    for k in VIOLATIONS:
+        out[k] = merged[k].astype(np.int64).to_numpy()
+    return out
