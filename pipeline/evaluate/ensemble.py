@@ -34,6 +34,7 @@ from pipeline.evaluate.config import EvaluationConfig
 from pipeline.evaluate.starts import EvaluationInputError, RouteTestSet, build_starts
 from pipeline.geo import course_deg, east_north_m
 from pipeline.predict.forecast import QUANTILES
+from pipeline.predict.tracks import cross_track_m
 
 KEYS = ["setting", "route", "flight_id", "M"]
 
@@ -55,13 +56,6 @@ def held(runs: list[np.ndarray], n_steps: int) -> np.ndarray:
         out[r, :k] = p[:k]
         out[r, k:] = p[-1]
     return out
-
-
-def _cross_track_m(points: np.ndarray, median: np.ndarray, psi_deg: np.ndarray) -> np.ndarray:
-    """Offsets (m, positive = right) of ``points`` [..., n, 2+] perpendicular to the course at ``median`` [n, 2+]."""
-    east, north = east_north_m(points[..., 0], points[..., 1], median[:, 0], median[:, 1])
-    rad = np.radians(psi_deg)
-    return east * np.cos(rad) - north * np.sin(rad)
 
 
 def _interval(samples: np.ndarray, q: float) -> tuple[np.ndarray, np.ndarray]:
@@ -98,8 +92,8 @@ def score_start(runs: list[np.ndarray], start_xyz: np.ndarray, actual: np.ndarra
         return out
     median = np.median(x, axis=0)
     psi = course_deg(*np.vstack([start_xyz[None, :], median])[:, :2].T)[1:]
-    cross = _cross_track_m(x, median, psi)
-    cross_actual = _cross_track_m(actual, median, psi)
+    cross = cross_track_m(x[..., 0], x[..., 1], median[:, 0], median[:, 1], psi)
+    cross_actual = cross_track_m(actual[:, 0], actual[:, 1], median[:, 0], median[:, 1], psi)
     eta = start_time_s + dt_s * np.array([len(p) for p in runs], dtype=float)
     for q in levels:
         name = level_name(q)

@@ -15,8 +15,8 @@ import numpy as np
 import pandas as pd
 from pyproj import Geod
 
-from pipeline.geo import course_deg, east_north_m
-from pipeline.predict.tracks import median_track
+from pipeline.geo import course_deg
+from pipeline.predict.tracks import cross_track_m, median_track
 
 GEOD = Geod(ellps="WGS84")
 QUANTILES = (0.1, 0.9)
@@ -75,9 +75,8 @@ def summarise_runs(
     n_steps = len(med) - 1
     psi = course_deg(med[:, 0], med[:, 1])
     # cross-track offsets of every run about the median point (positive = right of the median course)
-    east, north = east_north_m(held[:, : n_steps + 1, 0], held[:, : n_steps + 1, 1], med[None, :, 0], med[None, :, 1])
-    rad = np.radians(psi)[None, :]
-    cross = east * np.cos(rad) - north * np.sin(rad)
+    cross = cross_track_m(held[:, : n_steps + 1, 0], held[:, : n_steps + 1, 1], med[None, :, 0], med[None, :, 1],
+                          psi[None, :])
     c_lo, c_hi = np.quantile(cross, QUANTILES, axis=0)
     a_lo, a_hi = np.quantile(held[:, : n_steps + 1, 2], QUANTILES, axis=0)
     right_lon, right_lat, _ = GEOD.fwd(med[:, 0], med[:, 1], psi + 90.0, c_hi)

@@ -1,8 +1,11 @@
-"""The single track a forecast hands a user, from N stochastic runs of one flight."""
+"""The single track a forecast hands a user, from N stochastic runs of one flight, and the runs' offsets
+across it (the corridor's coordinate)."""
 
 from __future__ import annotations
 
 import numpy as np
+
+from pipeline.geo import east_north_m
 
 
 def median_track(runs: list[np.ndarray]) -> np.ndarray:
@@ -14,3 +17,11 @@ def median_track(runs: list[np.ndarray]) -> np.ndarray:
     held = np.stack([np.vstack([r, np.repeat(r[-1:], t_max - len(r), axis=0)]) for r in runs])
     n = max(1, int(np.round(np.median(lengths))))
     return np.median(held[:, :n], axis=0)
+
+
+def cross_track_m(lon_deg, lat_deg, median_lon_deg, median_lat_deg, course_deg) -> np.ndarray:
+    """Offsets (m) of points from the median track's points, perpendicular to its course there (positive = right
+    of the course); the points broadcast against the per-step median and course arrays."""
+    east, north = east_north_m(lon_deg, lat_deg, median_lon_deg, median_lat_deg)
+    rad = np.radians(course_deg)
+    return east * np.cos(rad) - north * np.sin(rad)
