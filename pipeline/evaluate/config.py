@@ -15,8 +15,9 @@ ONE_POLICY_BC = "OnePolicy-BC"
 MULT_POLICIES_TRUE_CLUSTER = "MultPolicies-TrueCluster"
 """Baseline: MultPolicies with the flight's true cluster (removes the classification error)."""
 MEDOID = "Medoid"
-"""Baseline: the predicted cluster's medoid trajectory from its point nearest the start state, shifted to
-start exactly there and re-timed from the start time (deterministic: one run)."""
+"""Baseline: the predicted cluster's medoid trajectory after its point nearest the start state (not shifted:
+its first point follows the medoid, not the start state), re-timed from the start time (deterministic: one
+run)."""
 ANALOGUE = "Analogue"
 """Baseline: the nearest-neighbour analogue — the route's training flight whose state at some point is closest
 to the start state (``pipeline.evaluate.baselines``), continued from that point, translated to start exactly

@@ -64,16 +64,20 @@ def _interval(samples: np.ndarray, q: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def energy_score_m(runs_xyz: np.ndarray, actual_xyz: np.ndarray) -> np.ndarray:
-    """Energy score per step of runs [m, n, 3] (lon_deg, lat_deg, alt_m) against actual [n, 3], in metres."""
+    """Energy score per step of runs [m, n, 3] (lon_deg, lat_deg, alt_m) against actual [n, 3], in metres.
+
+    Positions are east/north/up metres about the actual point of the step (``east_north_m``: local radii,
+    first order in the offset, < 0.1 % error below 50 km), so the run-to-run distances are differences there."""
     e, n = east_north_m(runs_xyz[..., 0], runs_xyz[..., 1], actual_xyz[None, :, 0], actual_xyz[None, :, 1])
-    to_actual = np.sqrt(e**2 + n**2 + (runs_xyz[..., 2] - actual_xyz[None, :, 2]) ** 2).mean(axis=0)
+    local = np.stack([e, n, runs_xyz[..., 2] - actual_xyz[None, :, 2]], axis=-1)  # [m, n, 3]
+    to_actual = np.linalg.norm(local, axis=-1).mean(axis=0)
     m = len(runs_xyz)
     if m == 1:
         return to_actual
-    a, b = runs_xyz[:, None], runs_xyz[None, :]
-    e, n = east_north_m(a[..., 0], a[..., 1], b[..., 0], b[..., 1])
-    spread = np.sqrt(e**2 + n**2 + (a[..., 2] - b[..., 2]) ** 2).sum(axis=(0, 1)) / (2.0 * m * m)
-    return to_actual - spread
+    spread = np.zeros(local.shape[1])
+    for r in range(m - 1):  # each unordered pair once: Σ_r Σ_s = 2 Σ_{r<s}
+        spread += np.linalg.norm(local[r + 1:] - local[r], axis=-1).sum(axis=0)
+    return to_actual - spread / (m * m)
 
 
 def score_start(runs: list[np.ndarray], start_xyz: np.ndarray, actual: np.ndarray, start_time_s: float,
@@ -121,19 +125,26 @@ def ensemble_scores(predictions: pd.DataFrame, tests: list[RouteTestSet], config
         for i, (fid, m) in enumerate(zip(t["flight_id"], t["M"], strict=True)):
             actual[(test.route.name, str(fid), round(float(m), 6))] = (
                 starts.future[i], float(t["time_s"].iat[i]), float(t["arrival_time_s"].iat[i]), test.route.dt_s)
+    p = predictions
+    codes = [p[c].astype("category").cat.codes.to_numpy() if c != "M" else p[c].to_numpy() for c in KEYS]
+    order = np.lexsort((p["step"].to_numpy(), p["run"].to_numpy(), *codes[::-1]))
+    keys = [p[c].to_numpy()[order] for c in KEYS]
+    xyz = p[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float)[order]
+    step = p["step"].to_numpy()[order]
+    change = np.zeros(len(order), dtype=bool)
+    change[0] = len(order) > 0
+    for k in keys:
+        change[1:] |= k[1:] != k[:-1]
+    bounds = np.r_[np.flatnonzero(change), len(order)]
     rows = []
-    for (setting, route, fid, m), g in predictions.groupby(KEYS, observed=True, sort=True):
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        setting, route, fid, m = (k[a] for k in keys)
         key = (str(route), str(fid), round(float(m), 6))
         if key not in actual:
             raise EvaluationInputError(f"predictions of {setting} for flight {fid} at M={m:g} on route {route}: "
                                        "no such test flight and start")
         future, t0, arrival, dt_s = actual[key]
-        g = g.sort_values(["run", "step"], kind="stable")
-        xyz = g[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float)
-        step = g["step"].to_numpy()
-        bounds = np.flatnonzero(step == 0)
-        parts = np.split(xyz, bounds[1:])
-        runs = [p[1:] for p in parts]
-        scores = score_start(runs, parts[0][0], future, t0, arrival, dt_s, config.coverage_levels)
-        rows.append({"setting": setting, "route": route, "flight_id": fid, "M": float(m), **scores})
+        parts = np.split(xyz[a:b], np.flatnonzero(step[a:b] == 0)[1:])
+        scores = score_start([q[1:] for q in parts], parts[0][0], future, t0, arrival, dt_s, config.coverage_levels)
+        rows.append({"setting": str(setting), "route": str(route), "flight_id": str(fid), "M": float(m), **scores})
     return pd.DataFrame(rows)
