@@ -23,6 +23,7 @@ from pipeline.evaluate.config import (
     EvaluationConfig,
 )
 from pipeline.evaluate.report import build_report
+from pipeline.evaluate.rolling import Rolled
 from pipeline.evaluate.runs import (
     EvaluationInputError,
     PolicyBank,
@@ -30,6 +31,7 @@ from pipeline.evaluate.runs import (
     build_starts,
     run_evaluation,
 )
+from pipeline.evaluate.scoring import ScoringQueue
 from pipeline.evaluate.stage import add_forecast_scores
 from pipeline.features import METAR_FEATURES
 from pipeline.gail.bc import behaviour_clone, new_policy
@@ -298,3 +300,14 @@ def test_baselines_and_forecast_scores_on_the_toy_world(world):
     assert "## Physical plausibility" in rep.markdown and set(rep.plausibility["setting"]) == set(settings)
     assert set(rep.probabilistic.reset_index()["setting"]) == set(settings)
     assert {ANALOGUE, CONSTANT_VELOCITY} <= set(rep.summary["setting"])
+
+
+def test_a_setting_that_reuses_runs_cannot_be_scored_before_its_base(world):
+    test = world["test"]
+    starts = build_starts(test, (0.0,))
+    n = len(starts.table)
+    reuse = Rolled(MULT_POLICIES_TRUE_CLUSTER, np.full(n, "k"), [f[:3] for f in starts.future], np.ones(n, bool), 1,
+                   shared_from=MULT_POLICIES, shared=np.ones(n, bool))
+    with ScoringQueue(EvaluationConfig(scoring_workers=0)) as queue, pytest.raises(EvaluationInputError,
+                                                                                   match="submit MultPolicies first"):
+        queue.submit(test, starts, reuse)
