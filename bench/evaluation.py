@@ -19,6 +19,7 @@ import numpy as np
 import pandas as pd
 import torch
 
+from pipeline.evaluate.baselines import analogue_library
 from pipeline.evaluate.config import ALL_SETTINGS, DETERMINISTIC_SETTINGS, EvaluationConfig
 from pipeline.evaluate.runs import (
     PolicyBank,
@@ -56,15 +57,17 @@ def build_world(n_test: int, n_train: int, seed: int = 0):
     info["predicted_cluster"] = info["true_cluster"]
     info = info.join(flights.groupby("flight_id")[list(METAR_FEATURES)].first(), on="flight_id")
     test = RouteTestSet(toy_route(), flights[flights["flight_id"].isin(test_ids)], info)
+    analogues = {"TOY-TOYD": analogue_library(toy_route(), train, EvaluationConfig.analogue_horizontal_scale_m,
+                                              EvaluationConfig.analogue_vertical_scale_m)}
     bank = PolicyBank(cluster=cluster, cluster_bc=cluster, one={"TOY-TOYD": one}, one_bc={"TOY-TOYD": one},
-                      medoids=medoids)
+                      medoids=medoids, analogues=analogues)
     return test, bank, TorchWeather(cube)
 
 
 def lake_world(root: str, n_test: int):
     """Test flights, policies and weather of a trained warehouse (as ``pipeline.evaluate.stage``)."""
     from pipeline.config import load_routes
-    from pipeline.evaluate.inputs import load_policy_bank, load_test_sets, medoid_tracks
+    from pipeline.evaluate.inputs import analogue_libraries, load_policy_bank, load_test_sets, medoid_tracks
     from pipeline.lake import DataLake
     from pipeline.warehouse import Warehouse
 
@@ -72,7 +75,8 @@ def lake_world(root: str, n_test: int):
     routes = load_routes(lake.routes_path)
     inputs = load_test_sets(lake, routes, n_test)
     keys = sorted(inputs.clusters["cluster_key"].unique())
-    bank = load_policy_bank(lake, routes, keys, medoid_tracks(inputs.trajectories, inputs.clusters), "cpu")
+    bank = load_policy_bank(lake, routes, keys, medoid_tracks(inputs.trajectories, inputs.clusters), "cpu",
+                            analogues=analogue_libraries(inputs, EvaluationConfig()))
     return inputs.tests[0], bank, TorchWeather(Warehouse(lake).weather_cube(inputs.months))
 
 
