@@ -93,6 +93,10 @@ class EvaluationConfig:
     floor_radius_m: float = 30_000.0
     """Within this distance of the destination a predicted point below its field elevation counts as
     underground (the terrain floor of the plausibility check; farther out no floor is checked)."""
+    floor_margin_m: float = 50.0
+    """Points less than this below the floor are not counted: the aerodrome elevation is the highest point of
+    the landing area, runway ends lie up to tens of metres lower, and the QNH is the forecast METAR's
+    (1 hPa ≈ 8 m)."""
     max_ground_speed_mps: float = 320.0
     """Ground speed above which a predicted step counts as implausible (≈ 620 kt: beyond a subsonic airliner
     with a strong tail wind)."""

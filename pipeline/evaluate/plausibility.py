@@ -5,7 +5,12 @@ predicted motion), with Δt the time between consecutive points:
 
 * ``n_below_floor``: the point lies within ``EvaluationConfig.floor_radius_m`` of the destination and below
   its field elevation (``Airport.elevation_m``, from airportsdata) — the terrain floor near the airport;
-  farther out no floor is checked (the model has no terrain);
+  farther out no floor is checked (the model has no terrain). Track altitudes are pressure altitudes
+  (referenced to 1013.25 hPa, as surveillance reports them), so the floor is the field's pressure altitude
+  under the destination's QNH (``field_pressure_altitude_m``): on a 1030 hPa day a flight over the runway
+  reads about 140 m below the field elevation. Without a QNH the field elevation itself is the floor. Points
+  less than ``floor_margin_m`` below it are not counted (the aerodrome elevation is the landing area's
+  highest point; the runway ends lie lower);
 * ``n_overspeed``: ground speed of the step ending at the point (great-circle distance / Δt) above
   ``max_ground_speed_mps``;
 * ``n_vertical_rate``: |Δalt / Δt| of that step above ``max_vertical_rate_mps``;
@@ -23,21 +28,50 @@ import pandas as pd
 
 from pipeline.config import RouteConfig
 from pipeline.evaluate.config import EvaluationConfig
+from pipeline.features import METAR_FEATURES
 from pipeline.geo import GEOD, haversine_m
+from pipeline.weather.isa import P0_HPA, alt_m_from_pressure_hpa, pressure_hpa_from_alt_m
 
 RUN_KEYS = ["setting", "route", "flight_id", "M", "run"]
 VIOLATIONS = ("n_below_floor", "n_overspeed", "n_vertical_rate", "n_turn_rate")
+HPA_PER_INHG = 33.8639
+ALTIMETER = METAR_FEATURES[2]
+"""The METAR feature holding the altimeter setting (QNH, inHg)."""
 
 
-def point_violations(lon_deg, lat_deg, alt_m, time_s, track_start, route: RouteConfig,
-                     config: EvaluationConfig) -> dict[str, np.ndarray]:
-    """Boolean per point of concatenated tracks (``track_start`` True at each track's step 0) for each check."""
+def field_pressure_altitude_m(elevation_m, altimeter_inhg):
+    """Pressure altitude (m) of a field at ``elevation_m`` whose QNH is ``altimeter_inhg``: the ISA pressure at
+    that elevation in an atmosphere with QNH at sea level, read back as a pressure altitude. NaN QNH → the
+    elevation."""
+    qnh_hpa = np.asarray(altimeter_inhg, dtype=float) * HPA_PER_INHG
+    field_hpa = qnh_hpa * pressure_hpa_from_alt_m(elevation_m) / P0_HPA
+    with np.errstate(invalid="ignore"):
+        alt = alt_m_from_pressure_hpa(field_hpa)
+    return np.where(np.isfinite(alt), alt, np.asarray(elevation_m, dtype=float))
+
+
+def flight_floors_m(tests) -> dict[tuple[str, str], float]:
+    """(route, flight_id) → the floor near the destination: its field pressure altitude under the flight's
+    forecast destination QNH (``RouteTestSet.flights``' altimeter feature)."""
+    out = {}
+    for test in tests:
+        qnh = test.flights[ALTIMETER] if ALTIMETER in test.flights else pd.Series(np.nan, index=test.flights.index)
+        floors = field_pressure_altitude_m(test.route.destination.elevation_m, qnh.to_numpy(dtype=float))
+        out.update({(test.route.name, str(f)): float(z) for f, z in zip(test.flights["flight_id"], floors, strict=True)})
+    return out
+
+
+def point_violations(lon_deg, lat_deg, alt_m, time_s, track_start, route: RouteConfig, config: EvaluationConfig,
+                     floor_m=None) -> dict[str, np.ndarray]:
+    """Boolean per point of concatenated tracks (``track_start`` True at each track's step 0) for each check;
+    ``floor_m`` (per point or one value; default the field elevation) is the altitude floor near the destination."""
     lon, lat, alt, t = (np.asarray(a, dtype=float) for a in (lon_deg, lat_deg, alt_m, time_s))
     first = np.asarray(track_start, dtype=bool)
     n = len(lon)
     dest = route.destination
     near = haversine_m(lon, lat, dest.lon_deg, dest.lat_deg) <= config.floor_radius_m
-    below = ~first & near & (alt < dest.elevation_m)
+    floor = dest.elevation_m if floor_m is None else np.asarray(floor_m, dtype=float)
+    below = ~first & near & (alt < floor - config.floor_margin_m)
     # step k → k + 1 (valid where k + 1 continues the same track)
     az, _, dist = GEOD.inv(lon[:-1], lat[:-1], lon[1:], lat[1:]) if n > 1 else (np.zeros(0),) * 3
     dist, az = np.asarray(dist, dtype=float), np.asarray(az, dtype=float)
@@ -54,16 +88,22 @@ def point_violations(lon_deg, lat_deg, alt_m, time_s, track_start, route: RouteC
             "n_turn_rate": np.r_[pad, sharp, pad] if n > 1 else np.zeros(n, dtype=bool)}
 
 
-def plausibility_counts(predictions: pd.DataFrame, routes: dict[str, RouteConfig],
-                        config: EvaluationConfig) -> pd.DataFrame:
-    """One row per run of ``predictions``: RUN_KEYS, n_pred_points and the VIOLATIONS counts."""
+def plausibility_counts(predictions: pd.DataFrame, routes: dict[str, RouteConfig], config: EvaluationConfig,
+                        floors_m: dict[tuple[str, str], float] | None = None) -> pd.DataFrame:
+    """One row per run of ``predictions``: RUN_KEYS, n_pred_points and the VIOLATIONS counts. ``floors_m``
+    (``flight_floors_m``) gives each flight's floor; flights not in it get the field elevation."""
     parts = []
     for route_name, p in predictions.groupby("route", observed=True, sort=True):
         if route_name not in routes:
             raise ValueError(f"plausibility_counts: predictions for route {route_name!r}, which is not configured")
         p = p.sort_values(RUN_KEYS + ["step"], kind="stable")
         step = p["step"].to_numpy()
-        v = point_violations(p["lon_deg"], p["lat_deg"], p["alt_m"], p["time_s"], step == 0, routes[route_name], config)
+        route = routes[route_name]
+        floor = None
+        if floors_m:
+            floor = np.array([floors_m.get((str(route_name), str(f)), route.destination.elevation_m)
+                              for f in p["flight_id"].astype(str)])
+        v = point_violations(p["lon_deg"], p["lat_deg"], p["alt_m"], p["time_s"], step == 0, route, config, floor)
         flags = pd.DataFrame({k: v[k].astype(np.int64) for k in VIOLATIONS})
         flags["n_pred_points"] = (step > 0).astype(np.int64)
         keys = p[RUN_KEYS].reset_index(drop=True)
@@ -104,3 +144,29 @@ def with_plausibility(metrics: pd.DataFrame, counts: pd.DataFrame) -> pd.DataFra
     for k in VIOLATIONS:
         out[k] = merged[k].astype(np.int64).to_numpy()
     return out
+
+
+ACTUAL_FLIGHTS = "actual flights"
+"""The setting label of the test flights' own points in the plausibility table (the checks' reference)."""
+
+
+def actual_plausibility(tests, config: EvaluationConfig) -> pd.DataFrame:
+    """``plausibility_counts`` of the test flights' own points after each start (labelled ``ACTUAL_FLIGHTS``):
+    how often the checks flag real flights, the reference the predictions' counts are read against."""
+    from pipeline.evaluate.starts import build_starts
+
+    parts = []
+    for test in tests:
+        starts = build_starts(test, config.start_fractions)
+        t = starts.table
+        for i, future in enumerate(starts.future):
+            xyz = np.vstack([t[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float)[i][None, :], future])
+            parts.append(pd.DataFrame({
+                "setting": ACTUAL_FLIGHTS, "route": test.route.name, "flight_id": t["flight_id"].iat[i],
+                "M": float(t["M"].iat[i]), "run": 0, "step": np.arange(len(xyz)),
+                "time_s": float(t["time_s"].iat[i]) + test.route.dt_s * np.arange(len(xyz)),
+                "lon_deg": xyz[:, 0], "lat_deg": xyz[:, 1], "alt_m": xyz[:, 2]}))
+    if not parts:
+        return pd.DataFrame(columns=[*RUN_KEYS, "n_pred_points", *VIOLATIONS])
+    routes = {t.route.name: t.route for t in tests}
+    return plausibility_counts(pd.concat(parts, ignore_index=True), routes, config, flight_floors_m(tests))

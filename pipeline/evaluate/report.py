@@ -27,7 +27,7 @@ from pipeline.evaluate.config import (
     ONE_POLICY_MEDIAN,
 )
 from pipeline.evaluate.paper import PAPER_TABLE1_RMSE_M
-from pipeline.evaluate.plausibility import VIOLATIONS, summarise_plausibility
+from pipeline.evaluate.plausibility import ACTUAL_FLIGHTS, VIOLATIONS, summarise_plausibility
 from pipeline.warehouse import write_bytes, write_text
 
 DEFINITIONS_MD = """\
@@ -180,6 +180,11 @@ def forecast_findings(probabilistic: pd.DataFrame | None, plausibility: pd.DataF
             out.append(f"{setting}'s 10–90 % lateral corridor holds this share of the actual points (nominal 80 %): "
                        f"{cells}.")
     if plausibility is not None:
+        ref = plausibility[plausibility["setting"] == ACTUAL_FLIGHTS]
+        if len(ref) and (ref["runs_violating"] > 0).any():
+            out.append("The plausibility checks also flag the actual test flights' own points (row "
+                       f"'{ACTUAL_FLIGHTS}'): read the settings' counts against that reference.")
+        plausibility = plausibility[plausibility["setting"] != ACTUAL_FLIGHTS]
         bad = plausibility[plausibility["runs_violating"] > 0]
         if len(bad):
             out.append("Runs with at least one physically implausible point: " + ", ".join(
@@ -205,9 +210,11 @@ def build_report(
     title: str = "Trajectory prediction: evaluation (paper §5.2)",
     notes: list[str] | None = None,
     ensemble: pd.DataFrame | None = None,
+    plausibility_reference: pd.DataFrame | None = None,
 ) -> EvaluationReport:
     """Assemble the report from the per-run metrics (and optional pre-drawn maps and per-start ensemble scores,
-    ``pipeline.evaluate.ensemble``); the metrics' plausibility counts, where present, get their own table."""
+    ``pipeline.evaluate.ensemble``); the metrics' plausibility counts, where present, get their own table, with
+    ``plausibility_reference`` (``plausibility.actual_plausibility``: the test flights' own counts) beside them."""
     summary = tables.summarise(metrics)
     t1, t2 = tables.paper_table(summary, 1), tables.paper_table(summary, 2)
     ext = tables.extended_table(summary)
@@ -225,6 +232,8 @@ def build_report(
     comparisons = stats.comparison_table(metrics, [(a, b) for a, b, _ in COMPARISONS])
     probabilistic = tables.probabilistic_table(ensemble) if ensemble is not None and len(ensemble) else None
     plaus = summarise_plausibility(metrics) if set(VIOLATIONS) <= set(metrics.columns) else None
+    if plaus is not None and plausibility_reference is not None and len(plausibility_reference):
+        plaus = pd.concat([plaus, summarise_plausibility(plausibility_reference)], ignore_index=True)
     energy = (stats.comparison_table(ensemble, [(a, b) for a, b, _ in COMPARISONS], column="energy_score_m")
               if probabilistic is not None else None)
     if probabilistic is not None:
@@ -247,7 +256,8 @@ def build_report(
     prob_title = ("Probabilistic scores per setting and M (mean over starts): coverage of the central Q % "
                   "intervals by the actual flight, energy score (m), 10–90 % widths (m, s)")
     plaus_title = ("Physical plausibility: fraction of runs with ≥ 1 violation, and violations per 1000 predicted "
-                   "points (below field elevation near the destination, ground speed, vertical rate, turn rate)")
+                   "points (below the field's pressure altitude near the destination, ground speed, vertical rate, "
+                   f"turn rate); '{ACTUAL_FLIGHTS}': the test flights' own points after each start")
     energy_title = "Paired comparisons of the energy score (m): mean over test flights of (a − b), 95 % bootstrap interval"
     if probabilistic is not None:
         md += ["## Probabilistic scores", "", prob_title, "", tables.frame_markdown(probabilistic, 2), "",

@@ -18,7 +18,12 @@ from pipeline.evaluate.inputs import (
     load_test_sets,
     medoid_tracks,
 )
-from pipeline.evaluate.plausibility import plausibility_counts, with_plausibility
+from pipeline.evaluate.plausibility import (
+    actual_plausibility,
+    flight_floors_m,
+    plausibility_counts,
+    with_plausibility,
+)
 from pipeline.evaluate.report import EvaluationReport, build_report
 from pipeline.evaluate.runs import run_evaluation
 from pipeline.evaluate.starts import RouteTestSet
@@ -47,7 +52,7 @@ def add_forecast_scores(predictions: pd.DataFrame, metrics: pd.DataFrame, tests:
                         config: EvaluationConfig) -> tuple[pd.DataFrame, pd.DataFrame]:
     """(metrics with each run's plausibility counts, the per-start probabilistic scores) from the runs."""
     routes = {t.route.name: t.route for t in tests}
-    counts = plausibility_counts(predictions, routes, config)
+    counts = plausibility_counts(predictions, routes, config, flight_floors_m(tests))
     return with_plausibility(metrics, counts), ensemble_scores(predictions, tests, config)
 
 
@@ -82,4 +87,5 @@ def report_for_lake(predictions: pd.DataFrame, metrics: pd.DataFrame, skipped: d
         notes.append(f"{test.route.name}: classifier picked the true cluster for {100 * acc:.0f} % of the "
                      f"{len(test.flights)} test flights (paper: 97.6 % mean accuracy).")
     return build_report(metrics, sample_maps=sample_maps(predictions, inputs, config.n_sample_maps),
-                        cluster_map=cmap, notes=notes, ensemble=ensemble)
+                        cluster_map=cmap, notes=notes, ensemble=ensemble,
+                        plausibility_reference=actual_plausibility(inputs.tests, config))

@@ -8,7 +8,13 @@ from pyproj import Geod
 from pipeline.evaluate.baselines import analogue_library, constant_velocity_tracks
 from pipeline.evaluate.config import EvaluationConfig
 from pipeline.evaluate.ensemble import energy_score_m, score_start
-from pipeline.evaluate.plausibility import plausibility_counts, summarise_plausibility, with_plausibility
+from pipeline.evaluate.plausibility import (
+    HPA_PER_INHG,
+    field_pressure_altitude_m,
+    plausibility_counts,
+    summarise_plausibility,
+    with_plausibility,
+)
 from pipeline.gail.toyworld import toy_route
 from pipeline.geo import haversine_m
 
@@ -182,7 +188,7 @@ def test_plausibility_catches_an_underground_point_a_900_kt_step_a_dive_and_a_sh
     clean = line(DEST.lon_deg + 0.25, DEST.lat_deg, 270.0, 30, 1000.0, DEST.elevation_m + 300.0, -20.0)
     clean[:, 2] = np.maximum(clean[:, 2], DEST.elevation_m + 10.0)  # 4 m/s down to 10 m above the field
     underground = clean.copy()
-    underground[20, 2] = DEST.elevation_m - 50.0                      # ≈ 12 m/s down and back: only the floor
+    underground[20, 2] = DEST.elevation_m - 80.0                      # 18 m/s down and back: only the floor
     fast = np.vstack([clean[:10], line(*clean[9, :2], 270.0, 21, 1000.0, clean[9, 2])[1:]])
     lo, la, _ = G.fwd(fast[10:, 0], fast[10:, 1], np.full(20, 270.0), np.full(20, 1315.0))
     fast[10:, 0], fast[10:, 1] = lo, la                                # one step of 2315 m in 5 s ≈ 900 kt
@@ -210,6 +216,22 @@ def test_plausibility_catches_an_underground_point_a_900_kt_step_a_dive_and_a_sh
     assert joined["n_overspeed"].tolist() == [0, 0, 1, 0, 0]
     with pytest.raises(ValueError, match="without plausibility counts"):
         with_plausibility(metrics.assign(run=range(1, 6)), counts.reset_index())
+
+
+def test_the_floor_is_the_fields_pressure_altitude_under_the_destination_qnh():
+    assert field_pressure_altitude_m(600.0, 1013.25 / HPA_PER_INHG) == pytest.approx(600.0, abs=0.01)
+    high = field_pressure_altitude_m(600.0, 1030.0 / HPA_PER_INHG)
+    assert high == pytest.approx(600.0 - 16.75 * 8.4, abs=10.0)  # ≈ 8.4 m per hPa near the surface
+    assert field_pressure_altitude_m(600.0, np.nan) == 600.0
+    low = line(DEST.lon_deg + 0.1, DEST.lat_deg, 270.0, 5, 1000.0, DEST.elevation_m - 100.0)
+    preds = predictions_of([low])
+    cfg = EvaluationConfig()
+    normal = plausibility_counts(preds, {ROUTE.name: ROUTE}, cfg)          # no QNH: the field elevation
+    on_high_day = plausibility_counts(preds, {ROUTE.name: ROUTE}, cfg,
+                                      {(ROUTE.name, "t1"): float(field_pressure_altitude_m(DEST.elevation_m, 30.42))})
+    assert normal["n_below_floor"].iloc[0] == 4 and on_high_day["n_below_floor"].iloc[0] == 0
+    assert plausibility_counts(preds, {ROUTE.name: ROUTE}, EvaluationConfig(floor_margin_m=150.0))[
+        "n_below_floor"].iloc[0] == 0
 
 
 def test_floor_is_only_checked_near_the_destination():

@@ -22,6 +22,7 @@ from pipeline.evaluate.config import (
     ONE_POLICY_MEDIAN,
     EvaluationConfig,
 )
+from pipeline.evaluate.plausibility import ACTUAL_FLIGHTS, actual_plausibility
 from pipeline.evaluate.report import build_report
 from pipeline.evaluate.rolling import Rolled
 from pipeline.evaluate.runs import (
@@ -295,9 +296,13 @@ def test_baselines_and_forecast_scores_on_the_toy_world(world):
     e, n = east_north_m(held[:, 0], held[:, 1], future[:, 0], future[:, 1])
     assert med["energy_score_m"] == pytest.approx(np.sqrt(e**2 + n**2 + (held[:, 2] - future[:, 2]) ** 2).mean(), rel=1e-9)
     assert {"n_below_floor", "n_overspeed", "n_vertical_rate", "n_turn_rate"} <= set(metrics.columns)
-    rep = build_report(metrics, ensemble=ensemble)
+    reference = actual_plausibility([test], EvaluationConfig(start_fractions=(0.0, 0.5)))
+    assert (reference["setting"] == ACTUAL_FLIGHTS).all() and len(reference) == len(starts.table)
+    assert reference["n_pred_points"].tolist() == [len(f) for f in starts.future]
+    rep = build_report(metrics, ensemble=ensemble, plausibility_reference=reference)
+    assert ACTUAL_FLIGHTS in set(rep.plausibility["setting"])
     assert "calibration.png" in rep.images and "## Probabilistic scores" in rep.markdown
-    assert "## Physical plausibility" in rep.markdown and set(rep.plausibility["setting"]) == set(settings)
+    assert "## Physical plausibility" in rep.markdown and set(rep.plausibility["setting"]) == {*settings, ACTUAL_FLIGHTS}
     assert set(rep.probabilistic.reset_index()["setting"]) == set(settings)
     assert {ANALOGUE, CONSTANT_VELOCITY} <= set(rep.summary["setting"])
 
