@@ -41,9 +41,10 @@ EVALUATION_UPSTREAM = [*_training_deps(), CLUSTER_CLASSIFIER, TRAJECTORY_CLUSTER
 
 @dg.multi_asset(
     specs=[
-        dg.AssetSpec(PREDICTIONS, group_name="evaluation", code_version="4", deps=EVALUATION_UPSTREAM,
+        dg.AssetSpec(PREDICTIONS, group_name="evaluation", code_version="5", deps=EVALUATION_UPSTREAM,
                      description="Rollouts for every test flight, M ∈ {0, 0.2, 0.5, 0.7} and setting (MultPolicies, "
-                     "OnePolicy and baselines), n_runs each (paper §5.1): setting, route, flight_id, M, run, step, "
+                     "OnePolicy and baselines: BC, true cluster, medoid, analogue, constant velocity, mean action, median "
+                     "tracks), n_runs each (paper §5.1): setting, route, flight_id, M, run, step, "
                      "time_s, lon_deg, lat_deg, alt_m."),
         dg.AssetSpec(PREDICTION_METRICS, group_name="evaluation", code_version="5", deps=EVALUATION_UPSTREAM,
                      description="One row per flight × M × run × setting: DTW-matched RMSE (lon, lat, alt, 3D), "
@@ -79,10 +80,10 @@ def prediction_runs(context: dg.AssetExecutionContext, lake: DataLakeResource, s
 
 @dg.asset(
     group_name="evaluation",
-    code_version="3",
+    code_version="4",
     deps=[PREDICTIONS, PREDICTION_METRICS, ENSEMBLE_METRICS],
     description="HTML + Markdown report: the paper's Tables 1–2 with its numbers beside ours, box plots per "
-    "measure and M, the cluster map, sample predicted-vs-actual maps with the spread of the runs, and plain "
+    "measure and M, probabilistic scores with a calibration plot, plausibility counts, the cluster map, sample predicted-vs-actual maps with the spread of the runs, and plain "
     "statements of where we stand against the paper and the baselines.",
 )
 def evaluation_report(lake: DataLakeResource, settings: SettingsResource) -> dg.MaterializeResult:
