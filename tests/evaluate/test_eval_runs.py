@@ -7,8 +7,11 @@ import pandas as pd
 import pytest
 import torch
 
+from pipeline.evaluate.baselines import analogue_library
 from pipeline.evaluate.config import (
     ALL_SETTINGS,
+    ANALOGUE,
+    CONSTANT_VELOCITY,
     MEDOID,
     MULT_POLICIES,
     MULT_POLICIES_MEAN,
@@ -19,18 +22,25 @@ from pipeline.evaluate.config import (
     ONE_POLICY_MEDIAN,
     EvaluationConfig,
 )
+from pipeline.evaluate.plausibility import ACTUAL_FLIGHTS, actual_plausibility
+from pipeline.evaluate.report import build_report
+from pipeline.evaluate.rolling import Rolled
 from pipeline.evaluate.runs import (
     EvaluationInputError,
     PolicyBank,
     RouteTestSet,
+    build_starts,
     run_evaluation,
 )
+from pipeline.evaluate.scoring import ScoringQueue
+from pipeline.evaluate.stage import add_forecast_scores
 from pipeline.features import METAR_FEATURES
 from pipeline.gail.bc import behaviour_clone, new_policy
 from pipeline.gail.config import GailConfig
 from pipeline.gail.expert import expert_from_enriched
 from pipeline.gail.toyworld import toy_cube, toy_flights, toy_route
 from pipeline.gail.weather_torch import TorchWeather
+from pipeline.geo import GEOD, east_north_m
 from pipeline.predict.tracks import median_track
 
 torch.set_num_threads(1)
@@ -59,12 +69,14 @@ def world():
     metar = flights.groupby("flight_id")[list(METAR_FEATURES)].first()
     info = info.join(metar, on="flight_id")
     test = RouteTestSet(toy_route(), flights[flights["flight_id"].isin(test_ids)], info)
+    analogues = {"TOY-TOYD": analogue_library(toy_route(), train, 9260.0, 304.8)}
     return {"weather": TorchWeather(cube), "test": test, "cluster": bank, "one": one, "untrained": untrained,
-            "medoids": medoids}
+            "medoids": medoids, "analogues": analogues, "train": train}
 
 
 def evaluate(world, seed=0, settings=ALL_SETTINGS, one=None):
-    bank = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": one or world["one"]}, medoids=world["medoids"])
+    bank = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": one or world["one"]}, medoids=world["medoids"],
+                      analogues=world["analogues"])
     cfg = EvaluationConfig(n_runs=3, start_fractions=(0.0, 0.5), settings=settings, seed=seed, max_steps=400)
     return run_evaluation([world["test"]], bank, world["weather"], cfg)
 
@@ -76,6 +88,7 @@ def test_runs_layout_start_states_and_scores(world):
     assert per[MULT_POLICIES] == 2 * 2 * 3 and per[MEDOID] == 2 * 2 * 1
     assert per[MULT_POLICIES_MEAN] == per[ONE_POLICY_MEAN] == 2 * 2 * 1  # deterministic: one run per start
     assert per[MULT_POLICIES_MEDIAN] == per[ONE_POLICY_MEDIAN] == 2 * 2 * 1
+    assert per[ANALOGUE] == per[CONSTANT_VELOCITY] == 2 * 2 * 1
     assert np.isfinite(metrics["rmse_3d_m"]).all() and (metrics["n_pred_points"] > 0).all()
     # step 0 of every run is the actual state at k = round(M (n - 1))
     traj = world["test"].trajectories
@@ -245,3 +258,61 @@ def test_dropping_finished_runs_gives_the_same_evaluation(world):
     pd.testing.assert_frame_equal(out[0.0], out[0.75], rtol=1e-5, atol=0.01)  # metres, seconds
     with pytest.raises(ValueError, match="rollout_compact_below"):
         EvaluationConfig(rollout_compact_below=2.0)
+
+
+def test_baselines_and_forecast_scores_on_the_toy_world(world):
+    """Analogue and ConstantVelocity go through the same runs and scoring as every setting; every setting gets
+    probabilistic scores per start and plausibility counts per run, and the report shows them."""
+    settings = (ONE_POLICY, ONE_POLICY_MEDIAN, MEDOID, ANALOGUE, CONSTANT_VELOCITY)
+    preds, metrics, _ = evaluate(world, seed=2, settings=settings)
+    test = world["test"]
+    starts = build_starts(test, (0.0, 0.5))
+    lib = world["analogues"]["TOY-TOYD"]
+    for _, row in starts.table.iterrows():
+        got = preds[(preds["setting"] == ANALOGUE) & (preds["flight_id"] == row["flight_id"])
+                    & np.isclose(preds["M"], row["M"])].sort_values("step")[["lon_deg", "lat_deg", "alt_m"]].to_numpy()
+        start = row[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float)
+        track, fid = lib.forecast(start, row["elapsed_s"])
+        assert fid in set(world["train"]["flight_id"]) and np.allclose(got, np.vstack([start, track]))
+    cv = preds[preds["setting"] == CONSTANT_VELOCITY]
+    first = cv[cv["step"] <= 1].groupby(["flight_id", "M"], observed=True)
+    for (fid, m), g in first:  # the first step keeps the start's ground speed
+        row = starts.table[(starts.table["flight_id"] == fid) & np.isclose(starts.table["M"], m)].iloc[0]
+        p = g.sort_values("step")[["lon_deg", "lat_deg"]].to_numpy()
+        assert GEOD.inv(p[0, 0], p[0, 1], p[1, 0], p[1, 1])[2] == pytest.approx(row["gs_mps"] * 5.0, rel=1e-6)
+    metrics, ensemble = add_forecast_scores(preds, metrics, [test], EvaluationConfig(start_fractions=(0.0, 0.5)))
+    assert len(ensemble) == len(settings) * len(starts.table)
+    stochastic = ensemble[ensemble["setting"] == ONE_POLICY]
+    assert stochastic["lateral_cover_80"].between(0, 1).all() and (stochastic["corridor_width_m"] > 0).all()
+    single = ensemble[ensemble["setting"] != ONE_POLICY]
+    assert single["lateral_cover_80"].isna().all() and (single["energy_score_m"] > 0).all()
+    # for one run the energy score is the mean time-aligned 3-D distance to the actual points
+    med = ensemble[(ensemble["setting"] == MEDOID)].iloc[0]
+    i = starts.table.index[(starts.table["flight_id"] == med["flight_id"]) & np.isclose(starts.table["M"], med["M"])][0]
+    track = preds[(preds["setting"] == MEDOID) & (preds["flight_id"] == med["flight_id"]) & np.isclose(preds["M"], med["M"])
+                  & (preds["step"] > 0)].sort_values("step")[["lon_deg", "lat_deg", "alt_m"]].to_numpy()
+    future = starts.future[i]
+    held = np.vstack([track, np.repeat(track[-1:], max(0, len(future) - len(track)), axis=0)])[:len(future)]
+    e, n = east_north_m(held[:, 0], held[:, 1], future[:, 0], future[:, 1])
+    assert med["energy_score_m"] == pytest.approx(np.sqrt(e**2 + n**2 + (held[:, 2] - future[:, 2]) ** 2).mean(), rel=1e-9)
+    assert {"n_below_floor", "n_overspeed", "n_vertical_rate", "n_turn_rate"} <= set(metrics.columns)
+    reference = actual_plausibility([test], EvaluationConfig(start_fractions=(0.0, 0.5)))
+    assert (reference["setting"] == ACTUAL_FLIGHTS).all() and len(reference) == len(starts.table)
+    assert reference["n_pred_points"].tolist() == [len(f) for f in starts.future]
+    rep = build_report(metrics, ensemble=ensemble, plausibility_reference=reference)
+    assert ACTUAL_FLIGHTS in set(rep.plausibility["setting"])
+    assert "calibration.png" in rep.images and "## Probabilistic scores" in rep.markdown
+    assert "## Physical plausibility" in rep.markdown and set(rep.plausibility["setting"]) == {*settings, ACTUAL_FLIGHTS}
+    assert set(rep.probabilistic.reset_index()["setting"]) == set(settings)
+    assert {ANALOGUE, CONSTANT_VELOCITY} <= set(rep.summary["setting"])
+
+
+def test_a_setting_that_reuses_runs_cannot_be_scored_before_its_base(world):
+    test = world["test"]
+    starts = build_starts(test, (0.0,))
+    n = len(starts.table)
+    reuse = Rolled(MULT_POLICIES_TRUE_CLUSTER, np.full(n, "k"), [f[:3] for f in starts.future], np.ones(n, bool), 1,
+                   shared_from=MULT_POLICIES, shared=np.ones(n, bool))
+    with ScoringQueue(EvaluationConfig(scoring_workers=0)) as queue, pytest.raises(EvaluationInputError,
+                                                                                   match="submit MultPolicies first"):
+        queue.submit(test, starts, reuse)
