@@ -60,6 +60,8 @@ class LakeInputs:
     classifier_accuracy: dict[str, float]
     training: dict[str, pd.DataFrame] = field(default_factory=dict)
     """Route name → its training flights' trajectory rows (``train_test_split`` train rows), for the analogues."""
+    cluster_names: dict[str, str] = field(default_factory=dict)
+    """Cluster key → its name (entry direction and final course, ``trajectory_clusters``)."""
 
 
 def load_test_sets(lake: DataLake, routes: list[RouteConfig], max_test_flights: int | None) -> LakeInputs:
@@ -94,7 +96,8 @@ def load_test_sets(lake: DataLake, routes: list[RouteConfig], max_test_flights: 
     if not tests:
         raise LakeError(f"{lake.warehouse}: no test flights with clusters for routes {[r.name for r in routes]}")
     months = wh.months(ENRICHED_TRAJECTORIES)
-    return LakeInputs(tests, traj, clusters, months, accuracy, training)
+    names = {k: v for r in wh.cluster_summary().values() for k, v in r.get("names", {}).items()}
+    return LakeInputs(tests, traj, clusters, months, accuracy, training, names)
 
 
 def analogue_libraries(inputs: LakeInputs, config: EvaluationConfig) -> dict[str, AnalogueLibrary]:

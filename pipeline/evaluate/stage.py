@@ -82,6 +82,8 @@ def report_for_lake(predictions: pd.DataFrame, metrics: pd.DataFrame, skipped: d
     cmap = plots.cluster_map_png(inputs.trajectories[inputs.trajectories["flight_id"].isin(train_ids)],
                                  inputs.clusters, inputs.tests[0].route.bbox)
     notes = [f"Setting {s} not run: {why}." for s, why in skipped.items()]
+    if inputs.cluster_names:
+        notes.append("Clusters: " + "; ".join(f"{k} = {v}" for k, v in sorted(inputs.cluster_names.items())) + ".")
     for test in inputs.tests:
         acc = float((test.flights["predicted_cluster"] == test.flights["true_cluster"]).mean())
         notes.append(f"{test.route.name}: classifier picked the true cluster for {100 * acc:.0f} % of the "
