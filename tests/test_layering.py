@@ -45,3 +45,21 @@ def test_scanner_catches_a_dagster_import(tmp_path):
     bad = tmp_path / "bad.py"
     bad.write_text("def f():\n    from dagster import asset\n    import importlib; importlib.import_module('dagster')\n")
     assert "dagster" in imported_roots(bad)
+
+
+def _imported_modules(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text(), filename=str(path))
+    mods = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            mods |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            mods.add(node.module)
+    return mods
+
+
+def test_the_prediction_core_does_not_depend_on_the_evaluation():
+    """Clients point down: ``pipeline/evaluate`` imports the prediction core, never the other way round."""
+    offenders = {str(f.relative_to(ROOT)): sorted(m for m in _imported_modules(f) if m.startswith("pipeline.evaluate"))
+                 for f in sorted((ROOT / "pipeline" / "predict").rglob("*.py"))}
+    assert not {f: m for f, m in offenders.items() if m}, offenders
