@@ -24,7 +24,7 @@ from assets.jobs import FETCH_JOB
 from assets.partitions import MONTHS
 from assets.settings import ENVIRONMENT
 from pipeline.lake import month_of_partition_key, partition_key_of_month
-from resources.lake import DataLakeResource
+from resources.lake import DataLakeResource, SettingsResource
 
 MONTHLY = dg.AssetSelection.groups("landing", "ingest")
 """Monthly-partitioned assets: most calendar months have no data, so their missing partitions never block."""
@@ -95,7 +95,7 @@ def _new_month_sensor(job) -> dg.SensorDefinition:
         description="Starts the monthly ingest when a complete month (radar, GRIB2 and METAR) appears in the "
         "landing zone. The cursor remembers which months were already requested.",
     )
-    def new_month_sensor(context: dg.SensorEvaluationContext, lake: DataLakeResource):
+    def new_month_sensor(context: dg.SensorEvaluationContext, lake: DataLakeResource, settings: SettingsResource):
         dl = lake.lake()
         if context.cursor:
             seen = set(json.loads(context.cursor))
@@ -103,7 +103,7 @@ def _new_month_sensor(job) -> dg.SensorDefinition:
             done = context.instance.get_materialized_partitions(dg.AssetKey("landing_inventory"))
             seen = {month_of_partition_key(k) for k in done}
         fetching = months_being_fetched(context.instance)
-        ready = [m for m in dl.landing_months() if m not in seen and m not in fetching and dl.is_month_complete(m)]
+        ready = [m for m in dl.landing_months() if m not in seen and m not in fetching and dl.is_month_complete(m, settings.ingest_config().weather_source)]
         if not ready:
             waiting = f"; still fetching: {sorted(fetching)}" if fetching else ""
             return dg.SkipReason(f"no new complete month in {dl.landing} (already requested: {sorted(seen)}{waiting})")
@@ -124,11 +124,12 @@ def _monthly_schedule(job) -> dg.ScheduleDefinition:
         description="On the 2nd of each month at 03:00 UTC, ingest the month that just ended if it is complete "
         "in the landing zone (otherwise skip and say what is missing).",
     )
-    def monthly_ingest_schedule(context: dg.ScheduleEvaluationContext, lake: DataLakeResource):
+    def monthly_ingest_schedule(context: dg.ScheduleEvaluationContext, lake: DataLakeResource,
+                                settings: SettingsResource):
         now: datetime = context.scheduled_execution_time
         month = (now.replace(day=1) - timedelta(days=1)).strftime("%Y-%m")
         dl = lake.lake()
-        if not dl.is_month_complete(month):
+        if not dl.is_month_complete(month, settings.ingest_config().weather_source):
             return dg.SkipReason(f"month {month} is not complete in {dl.landing} (need radar, GRIB2 and METAR)")
         return dg.RunRequest(partition_key=partition_key_of_month(month), run_key=f"ingest-{month}")
 

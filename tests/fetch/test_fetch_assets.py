@@ -19,7 +19,7 @@ from assets.fetch import FETCH_ASSET_KEYS
 from assets.jobs import FETCH_JOB, build_jobs
 from pipeline.fetch import FetchError
 from resources.fetch import CdsResource, FetchResource, OpenSkyResource
-from resources.lake import DataLakeResource
+from resources.lake import DataLakeResource, SettingsResource
 
 SECRET = "s3cr3t-Pa55word"
 
@@ -65,7 +65,8 @@ def _fetch_job(resources):
 
 def _sensor_tick(lake, instance, cursor=None):
     sensor = defs.resolve_sensor_def("new_month_sensor")
-    with dg.build_sensor_context(instance=instance, cursor=cursor, resources={"lake": DataLakeResource(root=str(lake.root))},
+    with dg.build_sensor_context(instance=instance, cursor=cursor, resources={"lake": DataLakeResource(root=str(lake.root)),
+                                                                                  "settings": SettingsResource(preset="ci")},
                                  definitions=defs) as ctx:
         return sensor.evaluate_tick(ctx)
 
