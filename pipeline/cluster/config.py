@@ -40,6 +40,19 @@ class ClusterConfig:
     """Use dtaidistance's OpenMP C implementation in parallel."""
     approach_window_s: float = 300.0
     """Final-approach course of a medoid is measured over its last this-many seconds (label order)."""
+    exact_max_flights: int = 2000
+    """Largest route clustered exactly (full nDTW matrix, Ward, silhouette); a bigger route is clustered on a
+    hash-drawn sample of this many flights and every other flight is assigned to its nearest prototype."""
+    prototypes_per_cluster: int = 3
+    """Prototypes a flight is compared with per cluster: the medoid, plus medoids of a Ward sub-cut."""
+    outlier_quantile: float = 0.99
+    """Assignment distances of the clustered flights above this quantile mark an outlier (drift test)."""
+    drift_median_ratio: float = 1.5
+    """Re-cluster when new flights' median assignment nDTW exceeds this multiple of the clustering's."""
+    drift_outlier_fraction: float = 0.1
+    """Re-cluster when more than this fraction of new flights lie beyond the outlier threshold."""
+    force_recluster: bool = False
+    """Re-cluster even without drift (a scheduled re-clustering); keys still matched to the old clusters."""
     rf_default_params: dict = field(default_factory=lambda: dict(PAPER_RF_PARAMS))
     """Random-forest hyper-parameters used as default (paper optimum); always in the grid, first."""
     rf_grid: dict = field(
@@ -74,6 +87,16 @@ class ClusterConfig:
             raise ValueError("dtw_features must name at least one per-point column")
         if self.dtw_window_frac is not None and not 0 < self.dtw_window_frac <= 1:
             raise ValueError(f"dtw_window_frac must be in (0, 1], got {self.dtw_window_frac}")
+        if self.exact_max_flights <= self.k_max:
+            raise ValueError(f"exact_max_flights must exceed k_max={self.k_max}, got {self.exact_max_flights}")
+        if self.prototypes_per_cluster < 1:
+            raise ValueError(f"prototypes_per_cluster must be ≥ 1, got {self.prototypes_per_cluster}")
+        if not 0 < self.outlier_quantile < 1:
+            raise ValueError(f"outlier_quantile must be in (0, 1), got {self.outlier_quantile}")
+        if self.drift_median_ratio <= 1:
+            raise ValueError(f"drift_median_ratio must exceed 1, got {self.drift_median_ratio}")
+        if not 0 < self.drift_outlier_fraction < 1:
+            raise ValueError(f"drift_outlier_fraction must be in (0, 1), got {self.drift_outlier_fraction}")
         if self.cv_folds < 2:
             raise ValueError(f"cv_folds must be ≥ 2, got {self.cv_folds}")
 

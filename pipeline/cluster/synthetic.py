@@ -95,3 +95,50 @@ def two_family_flights(
              "duration_s": duration, "n_points": n, **metar, "family": int(fam)}
         )
     return pd.concat(point_frames, ignore_index=True), pd.DataFrame(flight_rows)
+
+
+def family_flights(
+    n_flights: int,
+    rng: np.random.Generator,
+    *,
+    n_families: int = 4,
+    route: str = "LEBL-LEMD",
+    dt_s: float = 5.0,
+    mean_points: int = 700,
+    t0_s: float = 1_459_468_800.0,
+    fix_noise_deg: float = 0.08,
+    first_index: int = 0,
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """``n_families`` approach families (positions only, ``trajectories`` layout), for scale tests and benches.
+
+    Family ``f`` enters the terminal area through a fix on a 1° circle around Madrid at bearing
+    ``30° + f · 300° / n_families`` (an arrival stream each), with per-flight variation: the entry fix
+    (``fix_noise_deg``), the en-route midpoint (0.05°), 2 m-scale track noise, length ±10 % and the
+    altitude profile (top of climb/descent, cruise level). Families are drawn uniformly; ``flights.family``
+    is the truth.
+    """
+    if n_families < 1:
+        raise ValueError(f"n_families must be ≥ 1, got {n_families}")
+    bearing = np.radians(30.0 + np.arange(n_families) * 300.0 / n_families)
+    fixes = np.column_stack([LEMD_LON_LAT[0] + 1.0 * np.sin(bearing) / np.cos(np.radians(LEMD_LON_LAT[1])),
+                             LEMD_LON_LAT[1] + 1.0 * np.cos(bearing)])
+    families = rng.integers(0, n_families, n_flights)
+    lengths = (mean_points * rng.uniform(0.9, 1.1, n_flights)).astype(int)
+    starts = t0_s + rng.uniform(0, 24 * 86400, n_flights)
+    cols = {k: [] for k in ("lon_deg", "lat_deg", "alt_m")}
+    for fam, n in zip(families, lengths, strict=True):
+        fix = fixes[fam] + rng.normal(0, fix_noise_deg, 2)
+        mid = np.array([-0.5, 41.0]) + rng.normal(0, 0.05, 2)
+        xy = _polyline(np.array([LEBL_LON_LAT, mid, fix, LEMD_LON_LAT]), int(n)) + rng.normal(0, 0.002, (n, 2))
+        cols["lon_deg"].append(xy[:, 0])
+        cols["lat_deg"].append(xy[:, 1])
+        cols["alt_m"].append(_altitude_profile_m(int(n), rng))
+    ids = np.array([f"{route}-{first_index + i:06d}" for i in range(n_flights)])
+    steps = np.concatenate([np.arange(n, dtype=np.int32) for n in lengths])
+    points = pd.DataFrame({
+        "flight_id": np.repeat(ids, lengths), "route": route, "step": steps,
+        "time_s": np.repeat(starts, lengths) + steps * dt_s,
+        **{k: np.concatenate(v) for k, v in cols.items()}})
+    flights = pd.DataFrame({"flight_id": ids, "route": route, "t0_s": starts, "n_points": lengths,
+                            "duration_s": (lengths - 1) * dt_s, "family": families})
+    return points, flights
