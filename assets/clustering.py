@@ -10,14 +10,16 @@ equal to the current cluster keys.
 import time
 
 import dagster as dg
+import numpy as np
 import pandas as pd
 
 from assets.metadata import png_md
 from assets.partitions import CLUSTERS
+from pipeline.cluster.assign import sample_mask
 from pipeline.cluster.classifier import train_cluster_classifier
-from pipeline.cluster.clustering import cluster_trajectories
 from pipeline.cluster.distances import compute_route_distances
-from pipeline.cluster.plot import cluster_map_png
+from pipeline.cluster.incremental import outlier_rows, route_dtw_inputs, update_clusters
+from pipeline.cluster.plot import cluster_map_png, map_flight_ids
 from pipeline.cluster.split import update_split
 from pipeline.features import METAR_FEATURES, POSITION_FEATURES
 from pipeline.warehouse import (
@@ -34,11 +36,14 @@ ALL_MONTHS_OF_ENRICHED = dg.AssetDep(ENRICHED_TRAJECTORIES, partition_mapping=dg
 FLIGHT_COLUMNS = ["flight_id", "route", "duration_s", *METAR_FEATURES]
 
 
-def _dtw_points(wh: Warehouse, features: tuple[str, ...], extra: list[str]):
-    """The DTW inputs: positions come from ``trajectories``; other per-point features (a configured choice)
-    need the weather-enriched table."""
-    asset = TRAJECTORIES if set(features) <= set(POSITION_FEATURES) else ENRICHED_TRAJECTORIES
-    return wh.read_months(asset, columns=list(dict.fromkeys(["flight_id", "route", "step", *extra, *features])))
+def _dtw_asset(features: tuple[str, ...]) -> str:
+    """Positions come from ``trajectories``; other per-point features (a configured choice) need the
+    weather-enriched table."""
+    return TRAJECTORIES if set(features) <= set(POSITION_FEATURES) else ENRICHED_TRAJECTORIES
+
+
+def _points_of(wh: Warehouse, columns: list[str]):
+    return lambda ids: wh.read_months(TRAJECTORIES, columns=columns, filters=[("flight_id", "in", sorted(ids))])
 
 
 @dg.asset(
@@ -68,22 +73,28 @@ def train_test_split(lake: DataLakeResource, settings: SettingsResource) -> dg.M
 
 @dg.asset(
     group_name="clustering",
-    code_version="2",
+    code_version="3",
     deps=[ALL_MONTHS_OF_TRAJECTORIES],
-    description="Normalised DTW (paper §4.1, DTW/sqrt(d·max(|Ti|,|Tj|))) between all flights of each route on "
-    "standardised features, dtaidistance C/OpenMP; incremental: a new month computes only its new pairs.",
+    description="Normalised DTW (paper §4.1, DTW/sqrt(d·max(|Ti|,|Tj|))) between the flights of each route on "
+    "standardised features, dtaidistance C/OpenMP: all flights up to exact_max_flights, beyond it a seeded-hash "
+    "sample of that many; incremental: a new month computes only its new pairs.",
 )
 def trajectory_distances(
     context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource
 ) -> dg.MaterializeResult:
     wh, config = lake.warehouse(), settings.cluster_config()
-    points = _dtw_points(wh, tuple(config.dtw_features), [])
+    features = tuple(config.dtw_features)
+    flights = wh.route_flight_ids(_dtw_asset(features))
     per_route = {}
-    for route, group in points.groupby("route", sort=True):
+    for route, group in flights.groupby("route", sort=True):
         t0 = time.perf_counter()
-        dist, stats = compute_route_distances(group, str(route), config, wh.distances_if_any(str(route)))
+        ids = np.sort(group["flight_id"].to_numpy(dtype=str))
+        sample = ids[sample_mask(ids, config)]
+        points = wh.read_months(_dtw_asset(features), columns=["flight_id", "route", "step", *features],
+                                filters=[("flight_id", "in", list(sample))])
+        dist, stats = compute_route_distances(points, str(route), config, wh.distances_if_any(str(route)))
         wh.write_distances(str(route), dist)
-        per_route[str(route)] = {**stats, "seconds": round(time.perf_counter() - t0, 2)}
+        per_route[str(route)] = {**stats, "n_route_flights": len(ids), "seconds": round(time.perf_counter() - t0, 2)}
         context.log.info(f"{route}: {per_route[str(route)]}")
     return dg.MaterializeResult(
         metadata={
@@ -91,7 +102,8 @@ def trajectory_distances(
             "n_pairs_reused": dg.MetadataValue.int(sum(r["n_pairs_reused"] for r in per_route.values())),
             "per_route": dg.MetadataValue.json(per_route),
             "settings": dg.MetadataValue.json({"features": list(config.dtw_features), "stride": config.dtw_stride,
-                                               "window_frac": config.dtw_window_frac}),
+                                               "window_frac": config.dtw_window_frac,
+                                               "exact_max_flights": config.exact_max_flights}),
         }
     )
 
@@ -109,28 +121,39 @@ def _sync_cluster_partitions(context: dg.AssetExecutionContext, keys: list[str])
 
 @dg.asset(
     group_name="clustering",
-    code_version="2",
+    code_version="3",
     deps=[trajectory_distances, train_test_split, ALL_MONTHS_OF_TRAJECTORIES],
     description="Ward agglomerative clusters of the nDTW matrix with K chosen by maximum silhouette (paper §4.1), "
-    "over train and test flights; labels ordered by the medoid's final-approach course, each cluster named by "
-    "its entry direction and final course (e.g. 'from NE, final 322°'). Registers the keys "
+    "over train and test flights; beyond exact_max_flights the sample is clustered and every other flight goes to "
+    "the cluster of its nearest prototype (lower-bound pruned DTW), its nDTW kept as assignment_ndtw (outlier "
+    "score). A new month is assigned to the existing clusters unless drift is detected; a re-clustering keeps the "
+    "old keys by Hungarian matching of medoids. Labels first ordered by the medoid's final-approach course, each "
+    "cluster named by its entry direction and final course (e.g. 'from NE, final 322°'). Registers the keys "
     "'{route}-c{k}' as dynamic partitions 'clusters' and removes vanished ones.",
 )
 def trajectory_clusters(
     context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource
 ) -> dg.MaterializeResult:
     wh, config = lake.warehouse(), settings.cluster_config()
-    points = wh.read_months(TRAJECTORIES, columns=["flight_id", "route", "step", "time_s", "lon_deg", "lat_deg"])
-    distances = {str(r): wh.distances(str(r)) for r in sorted(points["route"].unique())}
+    features = tuple(config.dtw_features)
+    distances = {str(r): wh.distances(str(r)) for r in sorted(wh.route_flight_ids(_dtw_asset(features))["route"].unique())}
+    inputs = route_dtw_inputs(wh.iter_months(_dtw_asset(features), ["flight_id", "route", "step", *features]),
+                              distances, config)
+    points_of = _points_of(wh, ["flight_id", "route", "step", "time_s", "lon_deg", "lat_deg"])
+    models = {r: wh.cluster_model_if_any(r) for r in distances}
     routes = {r.name: r for r in lake.routes()} if wh.lake.routes_path.is_file() else {}
-    table, summary = cluster_trajectories(distances, points, config,
-                                          destinations={n: r.destination for n, r in routes.items()})
+    table, summary, models = update_clusters(
+        inputs, distances, points_of, config, models, wh.clusters_if_any() if any(models.values()) else None,
+        destinations={n: r.destination for n, r in routes.items()})
     path = wh.write_clusters(table, summary)
+    for route, model in models.items():
+        wh.write_cluster_model(route, model)
     maps = {}
     for route in summary:
         box = routes[route].bbox if route in routes else None
+        route_table = table[table["route"] == route]
         png = cluster_map_png(
-            points[points["route"] == route], table[table["route"] == route], title=f"{route}: K={summary[route]['k']}",
+            points_of(map_flight_ids(route_table)), route_table, title=f"{route}: K={summary[route]['k']}",
             bbox=None if box is None else (box.lon_min, box.lon_max, box.lat_min, box.lat_max),
             names=summary[route].get("names"),
         )
@@ -146,6 +169,12 @@ def trajectory_clusters(
             "silhouette_by_k": dg.MetadataValue.json({r: s["silhouette_by_k"] for r, s in summary.items()}),
             "medoid_ids": dg.MetadataValue.json({k: v for s in summary.values() for k, v in s["medoid_ids"].items()}),
             "cluster_names": dg.MetadataValue.json({k: v for s in summary.values() for k, v in s.get("names", {}).items()}),
+            "reclustered": dg.MetadataValue.json({r: s["recluster_reason"] for r, s in summary.items()}),
+            "drift": dg.MetadataValue.json({r: s["drift"] for r, s in summary.items()}),
+            "keys_vanished": dg.MetadataValue.json({r: s["keys_vanished"] for r, s in summary.items()}),
+            "assignment": dg.MetadataValue.json({r: s["assignment"] for r, s in summary.items()}),
+            "n_outliers": dg.MetadataValue.json({r: s["n_outliers"] for r, s in summary.items()}),
+            "assignment_ndtw_top_outliers": dg.MetadataValue.md(outlier_rows(table).to_markdown(index=False)),
             "partitions_added": dg.MetadataValue.json(added),
             "partitions_removed": dg.MetadataValue.json(removed),
             "path": dg.MetadataValue.path(str(path)),

@@ -48,7 +48,7 @@ BC_OF = {CLUSTER_POLICY: BC_CLUSTER_POLICY, ONE_POLICY: BC_ONE_POLICY}
 """GAIL policy asset → the asset of its behavioural-cloning warm start."""
 
 SPLIT_COLUMNS = ["flight_id", "route", "split"]
-CLUSTER_COLUMNS = ["flight_id", "route", "cluster_key", "is_medoid"]
+CLUSTER_COLUMNS = ["flight_id", "route", "cluster_key", "is_medoid", "assignment_ndtw"]
 
 
 class MissingTableError(LakeError):
@@ -127,6 +127,18 @@ class Warehouse:
         parts = [pd.read_parquet(f, columns=columns, filters=filters) for f in files]
         nonempty = [p for p in parts if len(p)]
         return pd.concat(nonempty, ignore_index=True) if nonempty else parts[0]
+
+    def iter_months(self, asset: str, columns: list[str] | None = None):
+        """Every month of a monthly table in the training window, one table at a time (bounded memory)."""
+        for month in self.months(asset):
+            yield self.read_month(asset, month, columns=columns)
+
+    def route_flight_ids(self, asset: str) -> pd.DataFrame:
+        """``flight_id, route`` of every flight of a monthly per-point table, read month by month."""
+        parts = [t.drop_duplicates("flight_id") for t in self.iter_months(asset, ["flight_id", "route"])]
+        if not parts:
+            raise MissingTableError(f"{self.lake.asset_dir(asset)}: no monthly parquet files (materialise {asset} first)")
+        return pd.concat(parts, ignore_index=True).drop_duplicates("flight_id", ignore_index=True)
 
     def flight_points(self, month: str) -> pd.DataFrame:
         """The kept flights' raw points of a month (the ``flights`` asset's second table)."""
@@ -212,8 +224,30 @@ class Warehouse:
         return self.path(TRAJECTORY_CLUSTERS, "clusters")
 
     def clusters(self) -> pd.DataFrame:
-        """``flight_id, route, cluster_key, is_medoid`` for every clustered flight (train and test)."""
-        return pd.read_parquet(_require(self.clusters_path, TRAJECTORY_CLUSTERS))[CLUSTER_COLUMNS]
+        """``flight_id, route, cluster_key, is_medoid, assignment_ndtw`` for every clustered flight (train and
+        test); ``assignment_ndtw`` is the flight's nDTW to its cluster's nearest prototype (an outlier score)."""
+        table = pd.read_parquet(_require(self.clusters_path, TRAJECTORY_CLUSTERS))
+        missing = [c for c in CLUSTER_COLUMNS if c not in table.columns]
+        if missing:
+            raise LakeError(f"{self.clusters_path}: lacks columns {missing} (written by an older version; "
+                            f"materialise {TRAJECTORY_CLUSTERS} again)")
+        return table[CLUSTER_COLUMNS]
+
+    def clusters_if_any(self) -> pd.DataFrame | None:
+        return self.clusters() if self.clusters_path.is_file() else None
+
+    def cluster_model_path(self, route: str) -> Path:
+        return self.path(TRAJECTORY_CLUSTERS, f"{route}.prototypes", "npz")
+
+    def cluster_model_if_any(self, route: str):
+        """The route's cluster prototypes and assignment state (``pipeline.cluster.incremental``), or None."""
+        from pipeline.cluster.incremental import ClusterModel
+
+        path = self.cluster_model_path(route)
+        return ClusterModel.from_bytes(path.read_bytes()) if path.is_file() else None
+
+    def write_cluster_model(self, route: str, model) -> Path:
+        return write_bytes(self.cluster_model_path(route), model.to_bytes())
 
     def cluster_summary(self) -> dict:
         """Per route: ``k``, ``sizes``, ``silhouette_by_k``, ``medoid_ids``, ``names`` …"""

@@ -321,3 +321,30 @@ def _summary(model: ClusterModel, table: pd.DataFrame, dist: DistanceMatrix, rea
                                                         destination), model.approach_course_deg[c])
             for c, m in ((c, model.medoid_ids[c]) for c in order) if m in first.index}
     return summary
+
+
+# ---- every route -----------------------------------------------------------------------------------------------
+def update_clusters(
+    inputs: dict[str, RouteDtwInputs],
+    distances: dict[str, DistanceMatrix],
+    points_of: Callable[[list[str]], pd.DataFrame],
+    config: ClusterConfig,
+    previous_models: dict[str, ClusterModel | None],
+    previous_table: pd.DataFrame | None,
+    destinations: dict | None = None,
+) -> tuple[pd.DataFrame, dict[str, dict], dict[str, ClusterModel]]:
+    """:func:`update_route_clusters` for every route of ``distances``: the clusters table, the per-route
+    summary (JSON-able) and the models to store for the next run."""
+    tables, summary, models = [], {}, {}
+    for route in sorted(distances):
+        prev_rows = None if previous_table is None else previous_table[previous_table["route"] == route]
+        result = update_route_clusters(inputs[route], distances[route], points_of, config,
+                                       previous_models.get(route), prev_rows, (destinations or {}).get(route))
+        tables.append(result.table)
+        summary[route], models[route] = result.summary, result.model
+    return pd.concat(tables, ignore_index=True), summary, models
+
+
+def outlier_rows(table: pd.DataFrame, n: int = 20) -> pd.DataFrame:
+    """The ``n`` flights farthest from their cluster's prototypes (largest assignment nDTW)."""
+    return table.nlargest(n, "assignment_ndtw")[["flight_id", "cluster_key", "assignment_ndtw"]]

@@ -48,3 +48,11 @@ def cluster_map_png(
     fig.savefig(buf, format="png", bbox_inches="tight")
     plt.close(fig)
     return buf.getvalue()
+
+
+def map_flight_ids(clusters: pd.DataFrame, max_tracks_per_cluster: int = 300) -> list[str]:
+    """The flights :func:`cluster_map_png` draws (the first members of each cluster and the medoids), so that
+    only their points need reading for a large route."""
+    first = clusters.groupby("cluster_key", sort=False).head(max_tracks_per_cluster)["flight_id"]
+    medoids = clusters.loc[clusters["is_medoid"], "flight_id"]
+    return sorted(set(first) | set(medoids))

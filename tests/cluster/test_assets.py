@@ -60,6 +60,11 @@ def test_clustering_assets_end_to_end_and_new_month(tmp_path):
         assert Warehouse(lake).cluster_map_path("LEBL-LEMD").read_bytes()[:4] == b"\x89PNG"
         md = result.asset_materializations_for_node("trajectory_clusters")[0].metadata
         assert md["k"].value == {"LEBL-LEMD": 2} and "data:image/png;base64," in md["map_LEBL-LEMD"].value
+        assert md["reclustered"].value == {"LEBL-LEMD": "first clustering"}
+        assert "assignment_ndtw" in md["assignment_ndtw_top_outliers"].value
+        assert np.isfinite(clusters["assignment_ndtw"]).all() and (clusters.loc[clusters["is_medoid"],
+                                                                                "assignment_ndtw"] == 0).all()
+        assert Warehouse(lake).cluster_model_if_any("LEBL-LEMD").keys == tuple(keys)
         clf = load_classifier(Warehouse(lake).classifier_dir("LEBL-LEMD"))
         assert clf.cluster_keys == tuple(keys)
         split_before = Warehouse(lake).split()
@@ -74,6 +79,13 @@ def test_clustering_assets_end_to_end_and_new_month(tmp_path):
         merged = split_before.merge(split_after, on="flight_id", suffixes=("_a", "_b"))
         assert len(merged) == 30 and (merged["split_a"] == merged["split_b"]).all()
         assert instance.get_dynamic_partitions(CLUSTERS.name) == ["LEBL-LEMD-c0", "LEBL-LEMD-c1"]
+        md = result.asset_materializations_for_node("trajectory_clusters")[0].metadata
+        assert md["reclustered"].value == {"LEBL-LEMD": None}  # the new month was assigned, not re-clustered
+        assert md["drift"].value["LEBL-LEMD"]["n_new_flights"] == 10
+        assert md["assignment"].value["LEBL-LEMD"]["n_flights"] == 10
+        after = Warehouse(lake).clusters()
+        kept = clusters.merge(after, on="flight_id", suffixes=("_a", "_b"))
+        assert len(kept) == 30 and (kept["cluster_key_a"] == kept["cluster_key_b"]).all()
 
 
 def test_small_cluster_gate_blocks_the_classifier(tmp_path):

@@ -46,7 +46,8 @@ def lake(tmp_path_factory):
     pd.DataFrame({"flight_id": ids, "route": "LEBL-LEMD", "split": ["test"] * 2 + ["train"] * 12}).to_parquet(
         dl.table_path("train_test_split", "split"))
     pd.DataFrame({"flight_id": ids, "route": "LEBL-LEMD",
-                  "cluster_key": [f"LEBL-LEMD-c{i % 2}" for i in range(14)], "is_medoid": False}).to_parquet(
+                  "cluster_key": [f"LEBL-LEMD-c{i % 2}" for i in range(14)], "is_medoid": False,
+                  "assignment_ndtw": 0.0}).to_parquet(
         dl.table_path("trajectory_clusters", "clusters"))
     return root
 
