@@ -128,17 +128,24 @@ class Warehouse:
         nonempty = [p for p in parts if len(p)]
         return pd.concat(nonempty, ignore_index=True) if nonempty else parts[0]
 
-    def iter_months(self, asset: str, columns: list[str] | None = None):
-        """Every month of a monthly table in the training window, one table at a time (bounded memory)."""
-        for month in self.months(asset):
-            yield self.read_month(asset, month, columns=columns)
+    def iter_months(self, asset: str, columns: list[str]):
+        """Every month of a monthly table in the training window, one table at a time (bounded memory);
+        ``flight_id`` and ``route`` come as categoricals (a month of points repeats each id hundreds of times)."""
+        dictionary = [c for c in ("flight_id", "route") if c in columns]
+        for path in self.lake.monthly_tables(asset):
+            yield pd.read_parquet(path, columns=columns, read_dictionary=dictionary)
 
     def route_flight_ids(self, asset: str) -> pd.DataFrame:
-        """``flight_id, route`` of every flight of a monthly per-point table, read month by month."""
-        parts = [t.drop_duplicates("flight_id") for t in self.iter_months(asset, ["flight_id", "route"])]
-        if not parts:
+        """``flight_id, route`` of every flight of a monthly per-point table (deduplicated in Arrow, per month)."""
+        import pyarrow.parquet as pq
+
+        files = self.lake.monthly_tables(asset)
+        if not files:
             raise MissingTableError(f"{self.lake.asset_dir(asset)}: no monthly parquet files (materialise {asset} first)")
-        return pd.concat(parts, ignore_index=True).drop_duplicates("flight_id", ignore_index=True)
+        parts = [pq.read_table(f, columns=["flight_id", "route"]).group_by(["flight_id", "route"]).aggregate([])
+                 .to_pandas() for f in files]
+        return (pd.concat(parts, ignore_index=True).drop_duplicates("flight_id")
+                .sort_values(["route", "flight_id"], ignore_index=True))
 
     def flight_points(self, month: str) -> pd.DataFrame:
         """The kept flights' raw points of a month (the ``flights`` asset's second table)."""

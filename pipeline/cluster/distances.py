@@ -85,24 +85,33 @@ def dtw_settings(config: ClusterConfig) -> dict:
 
 
 def route_series(points: pd.DataFrame, features: tuple[str, ...]) -> tuple[np.ndarray, list[np.ndarray]]:
-    """Per flight (sorted ids), the (n_points, d) float64 array of ``features`` in step order."""
+    """Per flight (sorted ids), the (n_points, d) float64 array of ``features`` in step order.
+
+    Works on integer codes of the flight ids (no per-row string copies), so a month of points of a large route
+    fits in memory a few times over."""
     missing = [c for c in ("flight_id", "step", *features) if c not in points.columns]
     if missing:
         raise DistanceInputError(f"enriched trajectories lack columns {missing}")
-    pts = points.sort_values(["flight_id", "step"], kind="stable")
-    values = pts[list(features)].to_numpy(dtype=np.float64)
+    fid = pd.Categorical(points["flight_id"])
+    names = np.asarray(fid.categories, dtype=str)
+    rank = np.empty(len(names), dtype=np.int64)
+    rank[np.argsort(names, kind="stable")] = np.arange(len(names))  # codes in sorted-id order
+    codes = rank[fid.codes]
+    order = np.lexsort((points["step"].to_numpy(), codes))
+    values = points[list(features)].to_numpy(dtype=np.float64)[order]
     bad = ~np.isfinite(values)
     if bad.any():
         row, col = np.argwhere(bad)[0]
-        fid = pts["flight_id"].iloc[row]
         n_bad = int(bad.any(axis=1).sum())
         raise DistanceInputError(
-            f"flight {fid}: non-finite {features[col]} at step {int(pts['step'].iloc[row])} "
-            f"({n_bad} bad points in the route); DTW needs complete features"
+            f"flight {points['flight_id'].iloc[order[row]]}: non-finite {features[col]} at step "
+            f"{int(points['step'].iloc[order[row]])} ({n_bad} bad points in the route); DTW needs complete features"
         )
-    ids, starts = np.unique(pts["flight_id"].to_numpy(dtype=str), return_index=True)
-    bounds = list(starts[1:]) + [len(pts)]
-    series = [np.ascontiguousarray(values[a:b]) for a, b in zip(starts, bounds, strict=True)]
+    c = codes[order]
+    starts = np.flatnonzero(np.r_[True, c[1:] != c[:-1]])
+    ids = np.sort(names)[c[starts]]
+    bounds = list(starts[1:]) + [len(c)]
+    series = [values[a:b] for a, b in zip(starts, bounds, strict=True)]  # contiguous views of one array
     return ids, series
 
 

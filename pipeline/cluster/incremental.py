@@ -139,9 +139,10 @@ def route_dtw_inputs(
     parts: dict[str, list] = {r: [] for r in standardisation}
     seen: set[str] = set()
     for chunk in point_chunks:
-        for route, group in chunk.groupby("route", sort=True):
-            if route not in standardisation:
-                continue
+        routes = [str(r) for r in pd.unique(chunk["route"]) if str(r) in standardisation]
+        for route in sorted(routes):
+            # one route (the common case) is used in place: a copy of a month of points is what memory cannot afford
+            group = chunk if len(routes) == chunk["route"].nunique() == 1 else chunk[chunk["route"] == route]
             dist = standardisation[str(route)]
             ids, raw = route_series(group, tuple(config.dtw_features))
             dup = seen.intersection(ids)
