@@ -175,28 +175,34 @@ def _reference(dist_ndtw: np.ndarray, is_proto: np.ndarray, config: ClusterConfi
     return float(np.median(d)), float(np.quantile(d, config.outlier_quantile))
 
 
-def _match_keys(route: str, new_medoids: list[np.ndarray], previous: ClusterModel,
-                window_frac: float | None) -> tuple[list[str], int, list[str]]:
-    """Keys of the new clusters (in their order), the next free index, and the vanished old keys."""
-    old = previous.medoid_series()
-    cost = np.array([[ndtw_pair(a, b, window_frac) for b in old] for a in new_medoids])
-    rows, cols = linear_sum_assignment(cost)
+def _match_keys(route: str, new_medoids: list[np.ndarray], old_keys: list[str], old_medoids: list[np.ndarray],
+                max_ndtw: float, next_index: int, window_frac: float | None) -> tuple[list[str], int]:
+    """Keys of the new clusters (in their order) and the next free index: Hungarian assignment on the
+    medoid-to-medoid nDTW; a pair farther apart than ``max_ndtw`` is not the same cluster."""
     keys: list[str | None] = [None] * len(new_medoids)
-    for r, c in zip(rows, cols, strict=True):
-        # a partner farther than an outlier is not the same cluster: it gets a new key
-        if cost[r, c] <= previous.outlier_ndtw:
-            keys[r] = previous.keys[c]
-    nxt = previous.next_index
+    if old_medoids:
+        cost = np.array([[ndtw_pair(a, b, window_frac) for b in old_medoids] for a in new_medoids])
+        for r, c in zip(*linear_sum_assignment(cost), strict=True):
+            if cost[r, c] <= max_ndtw:
+                keys[r] = old_keys[c]
     for i, k in enumerate(keys):
         if k is None:
-            keys[i] = cluster_key(route, nxt)
-            nxt += 1
-    vanished = [k for k in previous.keys if k not in keys]
-    return keys, nxt, vanished
+            keys[i] = cluster_key(route, next_index)
+            next_index += 1
+    return keys, next_index
+
+
+def _old_medoids(previous: ClusterModel, compatible: bool, by_id: dict) -> tuple[list[str], list[np.ndarray]]:
+    """The previous clusters' keys and medoid series in today's standardisation: the stored series when
+    nothing changed, else the medoid flights' current series (a medoid no longer in the data is dropped)."""
+    if compatible:
+        return list(previous.keys), previous.medoid_series()
+    present = [(k, m) for k, m in zip(previous.keys, previous.medoid_ids, strict=True) if m in by_id]
+    return [k for k, _ in present], [by_id[m] for _, m in present]
 
 
 def _recluster(inputs: RouteDtwInputs, dist: DistanceMatrix, points_of: Callable, config: ClusterConfig,
-               previous: ClusterModel | None, stats: AssignStats) -> tuple[np.ndarray, np.ndarray, ClusterModel, dict]:
+               previous: ClusterModel | None, compatible: bool, stats: AssignStats) -> tuple[np.ndarray, np.ndarray, ClusterModel, dict]:
     """Exact clustering of the sample, prototypes, assignment of the rest, keys matched to ``previous``."""
     route = inputs.route
     exact = cluster_route(dist, points_of(list(dist.flight_ids)), config)
@@ -220,13 +226,17 @@ def _recluster(inputs: RouteDtwInputs, dist: DistanceMatrix, points_of: Callable
     rest = np.flatnonzero(~in_sample)
     labels[rest], score[rest], _ = assign_to_prototypes([inputs.series[i] for i in rest], index, stats=stats)
 
+    is_proto = np.isin(inputs.flight_ids, dist.flight_ids[proto_idx])
+    median, outlier = _reference(score, is_proto, config)
     if previous is None:
         keys, nxt, vanished = exact.keys, exact.k, []
     else:
         new_medoids = [index.series[int(np.flatnonzero(proto_cluster == c)[0])] for c in range(exact.k)]
-        keys, nxt, vanished = _match_keys(route, new_medoids, previous, config.dtw_window_frac)
-    is_proto = np.isin(inputs.flight_ids, dist.flight_ids[proto_idx])
-    median, outlier = _reference(score, is_proto, config)
+        old_keys, old_medoids = _old_medoids(previous, compatible, by_id)
+        keys, nxt = _match_keys(route, new_medoids, old_keys, old_medoids,
+                                previous.outlier_ndtw if compatible else outlier, previous.next_index,
+                                config.dtw_window_frac)
+        vanished = [k for k in previous.keys if k not in keys]
     model = ClusterModel(
         route=route, keys=tuple(keys), medoid_ids=exact.medoid_ids, approach_course_deg=exact.approach_course_deg,
         silhouette_by_k=exact.silhouette_by_k, proto_ids=tuple(str(dist.flight_ids[i]) for i in proto_idx),
@@ -256,8 +266,9 @@ def update_route_clusters(
     ``previous``/``previous_table`` are the last run's model and clusters rows of this route."""
     route = inputs.route
     stats = AssignStats()
-    compatible = _compatible(previous, dist) and previous_table is not None
-    reason, drift = "first clustering" if previous is None else "settings or standardisation changed", {}
+    series_ok = _compatible(previous, dist)
+    compatible = series_ok and previous_table is not None
+    reason, drift = "first clustering" if previous is None else "settings, standardisation or table changed", {}
     if compatible:
         known_sha = dict(zip(previous.flight_ids, previous.flight_sha, strict=True))
         prev_rows = previous_table.set_index("flight_id")
@@ -284,8 +295,7 @@ def update_route_clusters(
         extra = {"keys_vanished": []}
     else:
         stats = AssignStats()  # the drift test's work is not the re-clustering's
-        labels, score, model, extra = _recluster(inputs, dist, points_of, config,
-                                                 previous if compatible else None, stats)
+        labels, score, model, extra = _recluster(inputs, dist, points_of, config, previous, series_ok, stats)
         keys = np.array(model.keys, dtype=object)[labels]
     table = pd.DataFrame({"flight_id": inputs.flight_ids, "route": route, "cluster_key": keys,
                           "is_medoid": np.isin(inputs.flight_ids, model.medoid_ids), "assignment_ndtw": score})

@@ -171,3 +171,18 @@ def test_model_round_trips(four_families):
     assert back.keys == model.keys and back.proto_ids == model.proto_ids and back.settings == model.settings
     assert all(np.array_equal(a, b) for a, b in zip(back.proto_series, model.proto_series, strict=True))
     np.testing.assert_array_equal(back.flight_sha, model.flight_sha)
+
+
+def test_changed_dtw_settings_recluster_and_still_keep_keys():
+    first, second, _ = _two_months()
+    before, _ = _run(first, ClusterConfig(dtw_stride=2, exact_max_flights=80))
+    rename = dict(zip(before.model.keys, ["LEBL-LEMD-c3", "LEBL-LEMD-c1", "LEBL-LEMD-c6", "LEBL-LEMD-c4"],
+                      strict=True))
+    old_model = replace(before.model, keys=tuple(rename[k] for k in before.model.keys), next_index=7)
+    old_table = before.table.assign(cluster_key=before.table["cluster_key"].map(rename))
+    # another stride: the stored prototype series are useless, the old medoids' current series are not
+    after, _ = _run(pd.concat([first, second]), ClusterConfig(dtw_stride=3, exact_max_flights=80), old_model, old_table)
+    assert after.summary["recluster_reason"] == "settings, standardisation or table changed"
+    assert set(after.summary["sizes"]) == set(rename.values())
+    merged = old_table.merge(after.table, on="flight_id", suffixes=("_a", "_b"))
+    assert (merged["cluster_key_a"] == merged["cluster_key_b"]).mean() >= 0.98
