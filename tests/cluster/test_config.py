@@ -24,7 +24,8 @@ def test_smaller_presets(name):
 
 @pytest.mark.parametrize(
     "kwargs", [{"test_size": 0}, {"k_max": 1}, {"dtw_stride": 0}, {"dtw_features": ()}, {"dtw_window_frac": 0.0},
-               {"cv_folds": 1}]
+               {"cv_folds": 1}, {"exact_max_flights": 8}, {"prototypes_per_cluster": 0}, {"outlier_quantile": 1.0},
+               {"drift_median_ratio": 1.0}, {"drift_outlier_fraction": 0.0}]
 )
 def test_invalid_settings(kwargs):
     with pytest.raises(ValueError):
