@@ -12,7 +12,7 @@ in reasonable time. Then, each in a fresh child process (so the peak RSS is its 
 * **exact** (only up to ``--exact-up-to``): the full n × n nDTW matrix and Ward + silhouette of every flight,
   the reference the sampled labels are scored against (adjusted Rand index).
 
-Printed per size: wall time per phase, peak RSS (``ru_maxrss``), the ratios sampled/exact, the ARI against the
+Printed per size: wall time per phase, peak RSS (``VmHWM`` of the child), the ratios sampled/exact, the ARI against the
 exact clustering and against the generating family, and how many exact DTWs the pruning avoided.
 
     .venv/bin/python bench/scale.py --quick     # 600 and 3,000 flights, exact at 600, sample 300 (< 2 min)
@@ -50,6 +50,14 @@ POINT_COLUMNS = ["flight_id", "route", "step", "time_s", "lon_deg", "lat_deg", "
 
 
 def peak_rss_mib() -> float:
+    """This process's peak resident memory. ``VmHWM`` belongs to the address space made at exec, whereas
+    ``ru_maxrss`` of a spawned child also carries the parent's size at fork; the latter is only the fallback."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux reports KiB
 
 
