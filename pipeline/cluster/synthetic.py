@@ -113,7 +113,7 @@ def family_flights(
 
     Family ``f`` enters the terminal area through a fix on a 1° circle around Madrid at bearing
     ``30° + f · 300° / n_families`` (an arrival stream each), with per-flight variation: the entry fix
-    (``fix_noise_deg``), the en-route midpoint (0.05°), 2 m-scale track noise, length ±10 % and the
+    (``fix_noise_deg``), the en-route midpoint (0.05°), 0.002° (~200 m) track noise, length ±10 % and the
     altitude profile (top of climb/descent, cruise level). Families are drawn uniformly; ``flights.family``
     is the truth.
     """
