@@ -86,7 +86,7 @@ def flights(context: dg.AssetExecutionContext, lake: DataLakeResource, settings:
     dl, cfg = lake.lake(), settings.ingest_config()
     wh = Warehouse(dl)
     routes = lake.routes()
-    n_in, n_kept, reasons, per_route, near = 0, 0, Counter(), Counter(), []
+    n_in, n_kept, reasons, per_route, near, trimmed = 0, 0, Counter(), Counter(), [], Counter()
     for month in _months(context):
         sel = select_route_flights(wh.read_month(SURVEILLANCE_POINTS, month), routes, cfg)
         wh.write_flights(month, sel.summary, sel.points)
@@ -95,12 +95,14 @@ def flights(context: dg.AssetExecutionContext, lake: DataLakeResource, settings:
         reasons.update(sel.rejections)
         per_route.update(kept["route"].tolist())
         near.append(sel.with_status("near_destination"))
+        trimmed.update(sel.trimmed_points)
     near_df = pd.concat(near, ignore_index=True)
     listing = near_df[[c for c in ("flight_id", "callsign", "last_dist_to_arp_m", "last_height_above_field_m",
                                    "final_course_deg") if c in near_df.columns]].head(200)
     return dg.MaterializeResult(metadata={
         "flights_in": n_in, "flights_kept": n_kept, "rejections": reasons_table(reasons, "flights"),
         "kept_per_route": dg.MetadataValue.json(dict(per_route)),
+        "points_not_part_of_a_flight": reasons_table(trimmed, "points"),
         "near_destination": dg.MetadataValue.md(listing.to_markdown(index=False) if len(listing) else "none")})
 
 

@@ -60,6 +60,12 @@ class IngestConfig:
     landing_max_distance_m: float = 10000.0
     """The last airborne point lies within this distance of the airport's reference point. Generous on
     purpose: thresholds of 3–4 km runways lie 5–6 km from the reference point at large airports."""
+    ground_roll_alt_m: float = 15.0
+    """A kept landing's trailing points within this of its final altitude are at ground level; among them, the
+    roll-out (``ground_roll_speed_ratio``) is not part of the flight."""
+    ground_roll_speed_ratio: float = 0.85
+    """Ground-level points after the first one slower than this fraction of the approach speed (the median
+    ground speed 60–5 s before the ground-level run) are a roll-out reported airborne; a flare keeps its speed."""
     neighbour_landing_radius_m: float = 3000.0
     """A final descent that ends within this distance of another aerodrome of the database, and nearer to it
     than to the configured airport's reference point, is a landing at that neighbour (business jets landing at

@@ -60,6 +60,9 @@ class FlightSelection:
     """One row per segment (``SUMMARY_COLUMNS``): ids, times, airports, route ("" if none), status ("kept" or
     the reason it was dropped) and the final-descent measures."""
     rejections: Counter
+    trimmed_points: Counter = None
+    """Airborne-flagged points that are not part of a flight, by reason: ``frozen_tail`` (a repeated last
+    position, any segment) and ``ground_roll`` (a kept landing's roll-out after touchdown)."""
 
     def with_status(self, *statuses: str) -> pd.DataFrame:
         """The summary rows of the given statuses (e.g. ``near_destination`` for the metadata listing)."""
@@ -160,8 +163,9 @@ def segment_flights(points: pd.DataFrame, cfg: IngestConfig) -> pd.DataFrame:
         brk[1:] |= long_ground[1:] != long_ground[:-1]
     p["segment"] = np.cumsum(brk) - 1
     p = p.loc[~ground].reset_index(drop=True)
-    p = p.loc[~frozen_tail(p["segment"].to_numpy(), p["lon_deg"].to_numpy(), p["lat_deg"].to_numpy())]
-    p = p.reset_index(drop=True)
+    frozen = frozen_tail(p["segment"].to_numpy(), p["lon_deg"].to_numpy(), p["lat_deg"].to_numpy())
+    p = p.loc[~frozen].reset_index(drop=True)
+    p.attrs["frozen_tail_points"] = int(frozen.sum())
     p["segment"] = _split_slow_ends(p, cfg)
     # The callsign at arrival names the flight (an early one may be the previous flight's).
     p["callsign"] = p.groupby("segment", sort=False)["callsign"].transform("last").to_numpy()
@@ -299,7 +303,7 @@ def _empty_selection() -> FlightSelection:
     empty = pd.DataFrame({c: pd.Series(dtype=object if c in ("flight_id", "route", "icao24", "callsign")
                                        else np.float64) for c in FLIGHT_POINT_COLUMNS})
     summary = pd.DataFrame({c: pd.Series(dtype=object) for c in SUMMARY_COLUMNS})
-    return FlightSelection(empty, summary, Counter())
+    return FlightSelection(empty, summary, Counter(), Counter())
 
 
 def select_route_flights(points: pd.DataFrame, routes: list[RouteConfig], cfg: IngestConfig) -> FlightSelection:
@@ -410,7 +414,45 @@ def select_route_flights(points: pd.DataFrame, routes: list[RouteConfig], cfg: I
     out["route"] = route_of[f_of]
     out = out.rename(columns={"alt_baro_m": "alt_m"})
     out = out[list(FLIGHT_POINT_COLUMNS)].sort_values(["flight_id", "time_s"], kind="stable", ignore_index=True)
-    return FlightSelection(points=out, summary=summary, rejections=reasons)
+    roll = ground_roll(out, cfg)
+    trimmed = Counter({"frozen_tail": seg.attrs.get("frozen_tail_points", 0), "ground_roll": int(roll.sum())})
+    out = out.loc[~roll].reset_index(drop=True)
+    return FlightSelection(points=out, summary=summary, rejections=reasons, trimmed_points=trimmed)
+
+
+def ground_roll(points: pd.DataFrame, cfg: IngestConfig) -> np.ndarray:
+    """Points of a landing's roll-out that the feed reported airborne: after the first point of the trailing
+    ground-level run (altitude within ``ground_roll_alt_m`` of the final altitude) whose ground speed has
+    fallen below ``ground_roll_speed_ratio`` × the approach speed just before that run. A flight whose feed
+    flags touchdown ends at its flare, keeps every point, and so does one whose speed does not drop."""
+    n = len(points)
+    out = np.zeros(n, dtype=bool)
+    if n < 3:
+        return out
+    fid = points["flight_id"].to_numpy()
+    t = points["time_s"].to_numpy(dtype=np.float64)
+    alt = points["alt_m"].to_numpy(dtype=np.float64)
+    gs = points["gs_mps"].to_numpy(dtype=np.float64)
+    starts = np.flatnonzero(group_starts(fid))
+    seg = np.repeat(np.arange(len(starts)), np.diff(np.append(starts, n)))
+    gs = np.where(np.isfinite(gs), gs, _point_speed_mps(seg, t, points["lon_deg"].to_numpy(dtype=np.float64),
+                                                         points["lat_deg"].to_numpy(dtype=np.float64)))
+    idx = np.arange(n)
+    ends = np.append(starts[1:], n) - 1
+    ok = np.isfinite(alt)
+    final_alt = (pd.DataFrame({"seg": seg[ok], "alt": alt[ok]}).groupby("seg").tail(3).groupby("seg")["alt"]
+                 .median().reindex(range(len(starts))).to_numpy())
+    with np.errstate(invalid="ignore"):
+        high = alt > final_alt[seg] + cfg.ground_roll_alt_m  # missing altitudes (surface messages) are not high
+    last_high = np.maximum.reduceat(np.where(high, idx, -1), starts)
+    g0 = np.maximum(last_high + 1, starts)  # first point of the trailing ground-level run
+    t_g0 = t[np.minimum(g0, ends)]
+    before = (t >= t_g0[seg] - 60.0) & (t < t_g0[seg] - 5.0)
+    ref = pd.Series(np.where(before, gs, np.nan)).groupby(seg).median().to_numpy()
+    with np.errstate(invalid="ignore"):
+        slow = (idx >= g0[seg]) & (gs < cfg.ground_roll_speed_ratio * ref[seg])
+    first_slow = np.minimum.reduceat(np.where(slow, idx, n), starts)
+    return idx > first_slow[seg]
 
 
 def _reference_measures(summary, final: _Final, landed_at, routes, ref_dist, ref_height, lon_last, lat_last) -> None:

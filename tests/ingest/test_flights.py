@@ -209,3 +209,24 @@ def test_a_parked_transponder_without_speed_merged_into_the_departure_is_split_o
     sel, _ = _select(gate, flight)
     assert sel.summary.sort_values("t_first_s")["status"].tolist() == ["implausible_altitude_on_ground", "kept"]
     assert len(sel.points) == len(flight)
+
+
+def test_a_roll_out_reported_airborne_is_cut_at_touchdown():
+    """A landing whose feed keeps the airborne flag through the roll-out ends where the speed falls below 85 %
+    of the approach speed; a landing without roll-out points keeps every point."""
+    import pandas as pd
+
+    from pipeline.ingest.flights import ground_roll
+
+    t = np.arange(0.0, 160.0, 1.0)
+    approach = t < 100
+    alt = np.where(approach, 700.0 - 1.0 * t, 600.0)          # 3.5 m/s-ish descent, then the runway
+    gs = np.where(approach, 70.0, np.maximum(70.0 - 2.0 * (t - 100), 10.0))  # braking from touchdown
+    alt[110:] = np.nan                                       # surface messages carry no altitude
+    flight = pd.DataFrame({"flight_id": "A", "time_s": t, "lon_deg": -3.5 + 1e-4 * t, "lat_deg": 40.5,
+                           "alt_m": alt, "gs_mps": gs})
+    cut = ground_roll(flight, IngestConfig())
+    first_slow = int(np.flatnonzero((t >= 100) & (gs < 0.85 * 70.0))[0])
+    assert not cut[:first_slow + 1].any() and cut[first_slow + 1:].all()
+    no_roll = flight[approach].assign(flight_id="B")
+    assert not ground_roll(no_roll, IngestConfig()).any()

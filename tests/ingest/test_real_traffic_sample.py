@@ -80,3 +80,8 @@ def test_landings_at_le_bourget_are_not_landings_at_cdg(selection):
     assert "kept" not in set(s["status"]) and "near_destination" not in set(s["status"])
     landing = s.sort_values("n_points").groupby("icao24").tail(1)
     assert (landing["status"] == "other_traffic").all() and (landing["final_descent_m"] > 400).all()
+
+
+def test_points_that_are_not_part_of_a_flight_are_counted(selection):
+    sel, _ = selection
+    assert sel.trimmed_points["frozen_tail"] > 500  # minutes of repeated positions after several landings
