@@ -1,6 +1,7 @@
 """The data-lake contract (docs/architecture.md): where users drop files and where the pipeline writes.
 
-``DATA_ROOT/landing`` is only ever read; everything written goes under ``DATA_ROOT/warehouse``.
+The pipeline only reads ``DATA_ROOT/landing`` (the optional ``pipeline.fetch`` commands add files there and
+never rewrite one); everything it writes goes under ``DATA_ROOT/warehouse``.
 """
 
 from __future__ import annotations
