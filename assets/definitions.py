@@ -36,7 +36,8 @@ defs = dg.Definitions(
         "lake": DataLakeResource(root=env.data_root, training_window_months=env.training_window_months),
         "settings": SettingsResource(preset=env.preset, training_seed=env.training_seed,
                                      training_box_margin_deg=env.training_box_margin_deg,
-                                     weather_source=env.weather_source),
+                                     weather_source=env.weather_source,
+                                     training_configuration=env.training_configuration),
         "device": TorchDeviceResource(device=env.torch_device),
         # The fetch group's services; the accounts' secrets stay in the environment (dg.EnvVar).
         "fetch": FetchResource(),

@@ -29,6 +29,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from pipeline.gail.config import CONFIGURATIONS
 from pipeline.lake import WEATHER_SOURCES, DataLake, partition_key_of_month
 from pipeline.presets import PRESET_NAMES
 
@@ -187,6 +188,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="persistent Dagster instance folder (default ./.dagster_home)")
     ap.add_argument("--weather-source", default=os.environ.get("WEATHER_SOURCE") or "gfs", choices=WEATHER_SOURCES,
                     help="where the weather features come from: landing/gfs (default) or landing/era5")
+    ap.add_argument("--configuration", default=os.environ.get("TRAINING_CONFIGURATION") or "paper",
+                    choices=tuple(CONFIGURATIONS),
+                    help="training configuration: paper (the paper's fixed σ, default) or forecast (learned σ)")
     ap.add_argument("--stages", default=",".join(STAGES),
                     help=f"comma-separated subset of {','.join(STAGES)} (default: all, in order)")
     args = ap.parse_args(argv)
@@ -208,7 +212,7 @@ def main(argv: list[str] | None = None) -> int:
     for note in notes:
         console.say(note)
     env = {**os.environ, "DATA_ROOT": str(data_root), "PRESET": args.preset, "DAGSTER_HOME": str(dagster_home),
-           "WEATHER_SOURCE": args.weather_source}
+           "WEATHER_SOURCE": args.weather_source, "TRAINING_CONFIGURATION": args.configuration}
     t0 = time.monotonic()
     month_range = {"dagster/asset_partition_range_start": partition_key_of_month(months[0]),
                    "dagster/asset_partition_range_end": partition_key_of_month(months[-1])}

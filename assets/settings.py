@@ -11,6 +11,7 @@
 | ``TRAINING_SEED`` | 0 | N > 0 trains an independent replicate of every policy |
 | ``TRAINING_BOX_MARGIN_DEG`` | (preset) | training region: route box + this margin; 0 = the paper's box |
 | ``WEATHER_SOURCE`` | (preset) | ``gfs`` or ``era5`` |
+| ``TRAINING_CONFIGURATION`` | ``paper`` | ``paper`` (the paper's fixed σ) or ``forecast`` (learned σ) |
 
 Assets never read the environment; they receive resources built from :data:`ENVIRONMENT`.
 """
@@ -22,6 +23,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+from pipeline.gail.config import CONFIGURATIONS
 from pipeline.lake import WEATHER_SOURCES, DataLake
 from pipeline.presets import check_preset
 
@@ -68,6 +70,7 @@ class Environment:
     training_seed: int
     training_box_margin_deg: float | None
     weather_source: str | None
+    training_configuration: str = "paper"
 
     @classmethod
     def read(cls, env: Mapping[str, str] | None = None) -> Environment:
@@ -81,6 +84,9 @@ class Environment:
         weather = env.get("WEATHER_SOURCE", "").strip() or None
         if weather is not None and weather not in WEATHER_SOURCES:
             raise SettingsError(f"WEATHER_SOURCE must be one of {WEATHER_SOURCES}, got {weather!r}")
+        configuration = env.get("TRAINING_CONFIGURATION", "").strip() or "paper"
+        if configuration not in CONFIGURATIONS:
+            raise SettingsError(f"TRAINING_CONFIGURATION must be one of {tuple(CONFIGURATIONS)}, got {configuration!r}")
         return cls(
             data_root=data_root,
             preset=preset,
@@ -91,6 +97,7 @@ class Environment:
             training_seed=_int(env, "TRAINING_SEED", 0),
             training_box_margin_deg=_margin(env),
             weather_source=weather,
+            training_configuration=configuration,
         )
 
 

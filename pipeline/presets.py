@@ -42,8 +42,10 @@ class Preset:
     evaluation: object
 
 
-def load_preset(name: str, *, gail_overrides: dict | None = None) -> Preset:
-    """All stages' configs of preset ``name``; ``gail_overrides`` are run options such as the training region."""
+def load_preset(name: str, *, configuration: str = "paper", gail_overrides: dict | None = None) -> Preset:
+    """All stages' configs of preset ``name``; ``configuration`` is the training configuration
+    (``pipeline.gail.config.CONFIGURATIONS``: ``paper`` or ``forecast``); ``gail_overrides`` are run options such
+    as the training region."""
     from pipeline.cluster.config import ClusterConfig
     from pipeline.evaluate.config import EvaluationConfig
     from pipeline.gail.config import GailConfig
@@ -51,4 +53,4 @@ def load_preset(name: str, *, gail_overrides: dict | None = None) -> Preset:
 
     check_preset(name)
     return Preset(name, IngestConfig.from_preset(name), ClusterConfig.from_preset(name),
-                  GailConfig.from_preset(name, **(gail_overrides or {})), EvaluationConfig.from_preset(name))
+                  GailConfig.from_preset(name, configuration, **(gail_overrides or {})), EvaluationConfig.from_preset(name))

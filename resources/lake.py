@@ -43,13 +43,17 @@ class SettingsResource(dg.ConfigurableResource):
     weather_source: str | None = None
     """``gfs`` or ``era5`` (``WEATHER_SOURCE``; None = the preset's ``IngestConfig.weather_source``)."""
 
+    training_configuration: str = "paper"
+    """``paper`` (the paper's fixed σ) or ``forecast`` (learned σ): ``pipeline.gail.config.CONFIGURATIONS``
+    (``TRAINING_CONFIGURATION``). Each policy records it."""
+
     def checked_preset(self) -> str:
         return check_preset(self.preset)
 
     def configs(self) -> Preset:
         """Every stage's config of the preset, with this run's overrides."""
         gail = {} if self.training_box_margin_deg is None else {"box_margin_deg": self.training_box_margin_deg}
-        p = load_preset(self.checked_preset(), gail_overrides=gail)
+        p = load_preset(self.checked_preset(), configuration=self.training_configuration, gail_overrides=gail)
         if self.weather_source is not None:
             from dataclasses import replace
 

@@ -5,7 +5,15 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from pipeline.predict.settings import MULT_POLICIES, ONE_POLICY
+from pipeline.predict.settings import (
+    MEDOID,
+    MULT_POLICIES,
+    MULT_POLICIES_MEAN,
+    MULT_POLICIES_MEDIAN,
+    ONE_POLICY,
+    ONE_POLICY_MEAN,
+    ONE_POLICY_MEDIAN,
+)
 from pipeline.presets import from_registry
 
 MULT_POLICIES_BC = "MultPolicies-BC"
@@ -14,10 +22,6 @@ ONE_POLICY_BC = "OnePolicy-BC"
 """Baseline: OnePolicy's behavioural-cloning warm start."""
 MULT_POLICIES_TRUE_CLUSTER = "MultPolicies-TrueCluster"
 """Baseline: MultPolicies with the flight's true cluster (removes the classification error)."""
-MEDOID = "Medoid"
-"""Baseline: the predicted cluster's medoid trajectory after its point nearest the start state (not shifted:
-its first point follows the medoid, not the start state), re-timed from the start time (deterministic: one
-run)."""
 ANALOGUE = "Analogue"
 """Baseline: the nearest-neighbour analogue — the route's training flight whose state at some point is closest
 to the start state (``pipeline.evaluate.baselines``), continued from that point, translated to start exactly
@@ -26,16 +30,6 @@ CONSTANT_VELOCITY = "ConstantVelocity"
 """Baseline: great-circle dead reckoning of the start velocity with a constant vertical rate, kept above the
 destination's field elevation, until arrival, the point cap or the region's edge (deterministic: one run)."""
 
-MULT_POLICIES_MEAN = "MultPolicies-MeanAction"
-"""Diagnostic: MultPolicies rolled out with the mean action (no sampling; one run). The paper samples every
-step from N(mean, e^0.9) in normalised units; this separates what the policy learned from that fixed noise."""
-ONE_POLICY_MEAN = "OnePolicy-MeanAction"
-"""Diagnostic: OnePolicy rolled out with the mean action (one run)."""
-MULT_POLICIES_MEDIAN = "MultPolicies-MedianTrack"
-"""What ``pipeline.predict`` hands a user: the per-step median of MultPolicies' n_runs stochastic runs (arrived
-runs held at their last point, cut at the median run length), scored as one prediction. Reuses those runs."""
-ONE_POLICY_MEDIAN = "OnePolicy-MedianTrack"
-"""The per-step median track of OnePolicy's runs (one prediction)."""
 MEDIAN_OF: dict[str, str] = {MULT_POLICIES_MEDIAN: MULT_POLICIES, ONE_POLICY_MEDIAN: ONE_POLICY}
 """Median-track setting → the stochastic setting whose runs it summarises."""
 

@@ -37,7 +37,7 @@ from pipeline.evaluate.starts import EvaluationInputError, RouteTestSet, Starts
 from pipeline.features import METAR_FEATURES
 from pipeline.gail.rollout import StartBatch
 from pipeline.predict.policies import DEFAULT_MAX_POINTS, roll_policy
-from pipeline.predict.tracks import median_track
+from pipeline.predict.tracks import median_track, medoid_continuation
 
 
 @dataclass(frozen=True)
@@ -200,7 +200,7 @@ def _place(setting: str, test: RouteTestSet, starts: Starts, keys: np.ndarray, s
     table = starts.table
     xyz = table[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float)
     if setting == MEDOID:  # a medoid ends at the destination by construction: its flight arrived
-        tracks = [_medoid_prediction(np.asarray(source[key], dtype=float), s) for key, s in zip(keys, xyz, strict=True)]
+        tracks = [medoid_continuation(np.asarray(source[key], dtype=float), s) for key, s in zip(keys, xyz, strict=True)]
         return tracks, np.ones(len(tracks), dtype=bool)
     if setting == ANALOGUE:
         lib = source[test.route.name]
@@ -210,14 +210,3 @@ def _place(setting: str, test: RouteTestSet, starts: Starts, keys: np.ndarray, s
         tracks = constant_velocity_tracks(table, test.route, region, config.max_steps or DEFAULT_MAX_POINTS,
                                           floor_m=test.route.destination.elevation_m)
     return tracks, np.array([arrived(t, test.route) for t in tracks], dtype=bool)
-
-
-def _medoid_prediction(medoid: np.ndarray, start: np.ndarray) -> np.ndarray:
-    """The medoid's points after its point nearest (3-D, metres, locally) to the start state."""
-    lat0 = np.radians(start[1])
-    dx = (medoid[:, 0] - start[0]) * 111_320.0 * np.cos(lat0)
-    dy = (medoid[:, 1] - start[1]) * 110_540.0
-    dz = medoid[:, 2] - start[2]
-    j = int(np.argmin(dx**2 + dy**2 + dz**2))
-    rest = medoid[j + 1:]
-    return rest if len(rest) else medoid[-1:]

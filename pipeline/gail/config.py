@@ -37,7 +37,16 @@ class GailConfig:
     hidden_sizes: tuple[int, ...] = (100, 100)
     """Hidden layer widths of G, D and the value critic (paper: two tanh layers of 100)."""
     log_std: float = 0.9
-    """Fixed log standard deviation of the Gaussian policy, in normalised action units (paper: 0.9)."""
+    """Fixed log standard deviation of the Gaussian policy, in normalised action units (paper: 0.9). With
+    ``policy_std="learned"`` the starting value of each component before BC sets it."""
+    policy_std: str = "fixed"
+    """``fixed``: the paper's one fixed log std (§5.1). ``learned``: one log std per action component, set by BC
+    to the log RMS of its training residuals (the maximum-likelihood σ for BC's mean) and then updated by TRPO
+    with the full Gaussian KL in the trust region, as standard TRPO/GAIL implementations do (not in the paper;
+    the ``forecast`` configuration, ``CONFIGURATIONS``)."""
+    log_std_min: float = -2.5
+    """Lower bound of a learned log std (normalised action units): σ ≥ 8 % of the expert action's spread, so the
+    policy cannot collapse to a deterministic one that D separates by its missing noise."""
 
     # ---- behavioural cloning warm start (§4.3, §5.1) ----
     bc_epochs: int = 100
@@ -137,6 +146,8 @@ class GailConfig:
             raise ValueError(f"GailConfig.fvp_subsample must be in (0, 1], got {self.fvp_subsample}")
         if not self.box_margin_deg >= 0.0:
             raise ValueError(f"GailConfig.box_margin_deg must be ≥ 0, got {self.box_margin_deg}")
+        if self.policy_std not in ("fixed", "learned"):
+            raise ValueError(f"GailConfig.policy_std must be 'fixed' or 'learned', got {self.policy_std!r}")
         if self.bc_folds < 2:
             raise ValueError(f"GailConfig.bc_folds must be ≥ 2, got {self.bc_folds}")
         object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
@@ -147,9 +158,18 @@ class GailConfig:
         return -(-self.samples_per_iteration // self.n_envs)
 
     @classmethod
-    def from_preset(cls, name: str, **overrides) -> GailConfig:
-        """``paper`` (1500 × 50,000), ``quick`` (a few minutes on CPU) or ``ci`` (tiny, for tests)."""
-        return from_registry(PRESETS, name, **overrides)
+    def from_preset(cls, name: str, configuration: str = "paper", **overrides) -> GailConfig:
+        """``paper`` (1500 × 50,000), ``quick`` (a few minutes on CPU) or ``ci`` (tiny, for tests), in the
+        training ``configuration`` (``CONFIGURATIONS``: the paper's model or the project's forecast model)."""
+        return from_registry(PRESETS, name, **(configuration_overrides(configuration) | overrides))
+
+    @property
+    def configuration(self) -> str:
+        """The name in ``CONFIGURATIONS`` whose model fields this config has (``custom`` if none)."""
+        for name, fields in CONFIGURATIONS.items():
+            if all(getattr(self, k) == v for k, v in fields.items()):
+                return name
+        return "custom"
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -180,3 +200,20 @@ PRESETS: dict[str, GailConfig] = {
         log_every=1, min_reach_fraction=0.0, check_rollouts=16, d_warmup_iterations=1,
     ),
 }
+
+
+CONFIGURATIONS: dict[str, dict] = {
+    "paper": {"policy_std": "fixed"},
+    "forecast": {"policy_std": "learned", "max_kl": 0.01},
+}
+"""Training configurations, orthogonal to the budget presets: ``paper`` reproduces the paper's model (fixed log
+std 0.9, δ = 0.001); ``forecast`` is the project's forecasting model: a learned per-component log std and Ho &
+Ermon's δ = 0.01 (with σ near the expert residuals, ~0.3 instead of e^0.9 ≈ 2.5 normalised units, the same δ
+would let the mean move ~8× less per iteration). docs/decisions.md has the measurements behind it."""
+
+
+def configuration_overrides(name: str) -> dict:
+    """The GailConfig fields of training configuration ``name``; a clear error for an unknown name."""
+    if name not in CONFIGURATIONS:
+        raise ValueError(f"unknown training configuration {name!r}; choose one of {tuple(CONFIGURATIONS)}")
+    return dict(CONFIGURATIONS[name])

@@ -2,7 +2,8 @@
 
 All inputs are normalised with statistics of the expert data (Ho & Ermon's ``obsnorm_mode=expertdata``);
 the statistics live in buffers, so they travel with the ``state_dict``. Actions are handled in normalised
-units ``a_n = (a - mean) / std`` of the expert actions; the policy's fixed log std is in those units.
+units ``a_n = (a - mean) / std`` of the expert actions; the policy's log std is in those units: one fixed
+scalar in the paper (§5.1), or one learned value per action component (``GailConfig.policy_std``).
 """
 
 from __future__ import annotations
@@ -79,13 +80,17 @@ def _forward(net: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
 
 
 class GaussianPolicy(nn.Module):
-    """G: state → mean of a Gaussian over normalised (Δlon, Δlat, Δalt) per Δt, fixed log std (§5.1).
+    """G: state → mean of a Gaussian over normalised (Δlon, Δlat, Δalt) per Δt (§5.1).
 
     ``obs_names`` is the observation layout (raw units, in order); ``uses_metar`` is True for OnePolicy,
-    whose observation adds the five destination METAR features.
+    whose observation adds the five destination METAR features. ``log_std``: a float is the paper's fixed
+    scalar log std (a 0-d buffer); a sequence of three is a per-component log std (a [3] buffer) that BC sets
+    to its residuals and TRPO learns (``learned_std``). Either way it is a buffer, not an autograd parameter:
+    both BC and the hand-written TRPO step update it explicitly.
     """
 
-    def __init__(self, obs_names: tuple[str, ...], hidden: tuple[int, ...] = (100, 100), log_std: float = 0.9,
+    def __init__(self, obs_names: tuple[str, ...], hidden: tuple[int, ...] = (100, 100),
+                 log_std: float | tuple[float, ...] | list[float] = 0.9,
                  generator: torch.Generator | None = None):
         super().__init__()
         self.obs_names = tuple(obs_names)
@@ -94,7 +99,18 @@ class GaussianPolicy(nn.Module):
         self.obs_norm = Normaliser(len(obs_names))
         self.act_norm = Normaliser(3)
         self.net = mlp(len(obs_names), self.hidden, 3, generator)
-        self.register_buffer("log_std", torch.tensor(float(log_std)))
+        if isinstance(log_std, (int, float)):
+            self.register_buffer("log_std", torch.tensor(float(log_std)))
+        else:
+            values = [float(v) for v in log_std]
+            if len(values) != 3:
+                raise ValueError(f"GaussianPolicy: a per-component log std needs 3 values, got {values}")
+            self.register_buffer("log_std", torch.tensor(values))
+
+    @property
+    def learned_std(self) -> bool:
+        """True for a per-component (learned) log std, False for the paper's fixed scalar."""
+        return self.log_std.dim() == 1
 
     @property
     def obs_dim(self) -> int:
@@ -136,6 +152,8 @@ class GaussianPolicy(nn.Module):
         noise = torch.randn(acts[-1].shape, generator=generator, device=obs.device, dtype=acts[-1].dtype)
         if out is None:
             a_n = acts[-1] + torch.exp(self.log_std) * noise
+        elif self.learned_std:
+            a_n = torch.addcmul(acts[-1], noise, torch.exp(self.log_std), out=out[-1])
         else:
             a_n = torch.add(acts[-1], noise, alpha=float(torch.exp(self.log_std)), out=out[-1])
         return self.act_norm.inverse(a_n), a_n, acts

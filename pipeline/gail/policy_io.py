@@ -1,7 +1,7 @@
 """Policies on disk: ``policy.pt`` (a ``state_dict``, loaded with ``weights_only=True``) + ``policy.json``.
 
 ``policy.json`` holds what is needed to rebuild the network and to read it without torch: the observation
-layout (``obs_names``, ``uses_metar``), hidden sizes, fixed log std, the expert normalisation statistics, and
+layout (``obs_names``, ``uses_metar``), hidden sizes, log std (a number when fixed, three when learned), the expert normalisation statistics, and
 free-form metadata (route, Δt, preset, BC/GAIL summary). Used for ``cluster_policy``, ``one_policy`` and the
 BC policies alike (docs/architecture.md).
 """
@@ -32,7 +32,7 @@ def save_policy(policy: GaussianPolicy, model_dir: str | Path, meta: dict | None
         "uses_metar": policy.uses_metar,
         "action_names": list(ACTION_NAMES),
         "hidden_sizes": list(policy.hidden),
-        "log_std": float(policy.log_std),
+        "log_std": policy.log_std.tolist(),
         "obs_mean": state["obs_norm.mean"].tolist(),
         "obs_std": state["obs_norm.std"].tolist(),
         "act_mean": state["act_norm.mean"].tolist(),
@@ -58,7 +58,9 @@ def load_policy(model_dir: str | Path, device: str | torch.device = "cpu") -> Ga
     doc = json.loads(js.read_text())
     if doc.get("format_version") != FORMAT_VERSION or doc.get("kind") != "GaussianPolicy":
         raise ValueError(f"{js}: unsupported policy format {doc.get('kind')!r} v{doc.get('format_version')!r}")
-    policy = GaussianPolicy(tuple(doc["obs_names"]), tuple(doc["hidden_sizes"]), float(doc["log_std"]))
+    log_std = doc["log_std"]
+    policy = GaussianPolicy(tuple(doc["obs_names"]), tuple(doc["hidden_sizes"]),
+                            float(log_std) if isinstance(log_std, (int, float)) else tuple(log_std))
     state = torch.load(pt, map_location="cpu", weights_only=True)
     policy.load_state_dict(state)
     policy.meta = dict(doc.get("meta", {}))

@@ -191,6 +191,7 @@ def _metrics_row(it: int, seg: Segment, rewards: torch.Tensor, d_stats: dict[str
         "policy/line_search_ok": trpo["line_search_ok"],
         "policy/step_fraction": trpo.get("step_fraction", 0.0),
         "policy/cg_rel_residual": trpo.get("cg_rel_residual", float("nan")),
+        "policy/log_std_mean": trpo.get("log_std_mean", float("nan")),
         "critic/loss": v_loss,
         "reward/mean": float(rewards.mean()),
         "episodes/finished": n_done,

@@ -1,4 +1,4 @@
-"""TRPO policy step (paper §4.3; Schulman et al. 2015, Appendix C) for the fixed-std Gaussian policy.
+"""TRPO policy step (paper §4.3; Schulman et al. 2015, Appendix C) for the Gaussian policy.
 
 Natural gradient by conjugate gradient on damped Fisher-vector products, step scaled to the KL bound δ, then a
 backtracking line search that accepts only when the mean KL is within δ *and* the surrogate improves by at
@@ -6,6 +6,10 @@ least a fraction of its linear prediction; otherwise the parameters are restored
 KL test alone, or keeping a rejected one, are known pitfalls of public TRPO implementations). With a fixed log std σ the KL between two policies is
 Σ (μ_old − μ)² / 2σ², so the Fisher matrix is Jᵀ J / σ² with J = ∂μ/∂θ: one tangent pass and one
 back-propagation per product, on a random subsample of the batch (Ho & Ermon use 10 %).
+
+With a learned per-component log std s (``GaussianPolicy.learned_std``) the parameters are (θ, s), the KL is
+Σ_d [s_d − s_old,d + (σ_old,d² + Δμ_d²) / 2σ_d² − ½], and at θ_old the Fisher matrix is block diagonal:
+Jᵀ diag(1/σ²) J for θ and 2·I for s (``trpo_step_learned_std``).
 """
 
 from __future__ import annotations
@@ -46,10 +50,18 @@ def _conjugate_gradient(avp: Callable[[torch.Tensor], torch.Tensor], b: torch.Te
     return x, r
 
 
-def mean_kl(policy: GaussianPolicy, obs_n: torch.Tensor, old_mean_n: torch.Tensor) -> torch.Tensor:
-    """Mean KL(π_old ‖ π) over states, from normalised inputs (fixed, shared std)."""
+def mean_kl(policy: GaussianPolicy, obs_n: torch.Tensor, old_mean_n: torch.Tensor,
+            old_log_std: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean KL(π_old ‖ π) over states, from normalised inputs; ``old_log_std`` None = π_old has π's std."""
     mu = policy.net(obs_n)
-    return ((old_mean_n - mu) ** 2).sum(-1).mean() / (2 * torch.exp(2 * policy.log_std))
+    if old_log_std is None and not policy.learned_std:
+        return ((old_mean_n - mu) ** 2).sum(-1).mean() / (2 * torch.exp(2 * policy.log_std))
+    return gaussian_kl(old_mean_n, policy.log_std if old_log_std is None else old_log_std, mu, policy.log_std)
+
+
+def gaussian_kl(mu0: torch.Tensor, s0: torch.Tensor, mu: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+    """Mean over rows of KL(N(μ0, e^{2 s0}) ‖ N(μ, e^{2 s})) for diagonal Gaussians (log stds s0, s)."""
+    return (s - s0 + (torch.exp(2 * s0) + (mu0 - mu) ** 2) / (2 * torch.exp(2 * s)) - 0.5).sum(-1).mean()
 
 
 def _mean(policy: GaussianPolicy, obs_n: torch.Tensor) -> torch.Tensor:
@@ -93,7 +105,9 @@ def fisher_vector_product(policy: GaussianPolicy, obs_n: torch.Tensor, damping: 
     acts = acts[:len(linears)]
     with torch.no_grad():
         slopes = [_tanh_slope(a) for a in acts[1:]]
-    scale = float(torch.exp(-2 * policy.log_std)) / obs_n.shape[0]
+    # 1/σ² per output component: a float for the fixed scalar, a [3] row (broadcast over the batch) when learned
+    scale = (torch.exp(-2 * policy.log_std) / obs_n.shape[0] if policy.learned_std
+             else float(torch.exp(-2 * policy.log_std)) / obs_n.shape[0])
     sizes = [n for lin in linears for n in (lin.weight.numel(), lin.bias.numel())]
 
     @torch.no_grad()
@@ -118,7 +132,7 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
               line_search_steps: int, shrink: float, accept_ratio: float,
               generator: torch.Generator | None = None,
               anchor: tuple[torch.Tensor, torch.Tensor, float] | None = None,
-              acts: list[torch.Tensor] | None = None) -> dict[str, float]:
+              acts: list[torch.Tensor] | None = None, log_std_min: float = -2.5) -> dict[str, float]:
     """One KL-constrained natural-gradient step on the surrogate E[π/π_old · A] (maximised).
 
     ``anchor = (expert_obs, expert_act_n, w)`` adds w · E_expert[log π(a_E | s_E)] to the surrogate: the
@@ -136,6 +150,12 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
     ``line_search_ok`` (1/0), ``cg_rel_residual`` (‖g − F x‖ / ‖g‖ of the CG solution; absent when the step
     stopped before CG).
     """
+    if policy.learned_std:
+        return trpo_step_learned_std(policy, obs, act_n, advantages, max_kl=max_kl, cg_iters=cg_iters,
+                                     cg_damping=cg_damping, fvp_subsample=fvp_subsample,
+                                     line_search_steps=line_search_steps, shrink=shrink,
+                                     accept_ratio=accept_ratio, log_std_min=log_std_min, generator=generator,
+                                     anchor=anchor, acts=acts)
     params = list(policy.net.parameters())
     linears = _linears(policy.net)
     if acts is None:
@@ -171,14 +191,7 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
         return reverted
 
     # ---- natural gradient direction by CG on the Fisher matrix ----
-    n = obs_n.shape[0]
-    m = max(1, int(round(fvp_subsample * n)))
-    if m < n:
-        sub = torch.randperm(n, generator=generator, device=generator.device if generator else "cpu")[:m]
-        sub = sub.to(obs_n.device)
-        acts_sub = [a[sub] for a in acts[:-1]]
-    else:
-        acts_sub = acts[:-1]
+    acts_sub = _fvp_subsample(acts, fvp_subsample, generator)
     fvp = fisher_vector_product(policy, acts_sub[0], cg_damping, acts=acts_sub)
     step_dir, residual = _conjugate_gradient(fvp, g, cg_iters)
     shs = float(step_dir @ (g - residual))  # xᵀ F x, with F x = g − r from CG's own residual
@@ -202,4 +215,107 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
                         "line_search_ok": 1.0, "cg_rel_residual": reverted["cg_rel_residual"]}
             frac *= shrink
         vector_to_parameters(theta0, params)
+    return reverted | {"expected_gain": expected}
+
+
+def _fvp_subsample(acts: list[torch.Tensor], fraction: float, generator: torch.Generator | None
+                   ) -> list[torch.Tensor]:
+    """The layer inputs of a random ``fraction`` of the batch's rows (all rows when it is 1)."""
+    n = acts[0].shape[0]
+    m = max(1, int(round(fraction * n)))
+    if m >= n:
+        return acts[:-1]
+    sub = torch.randperm(n, generator=generator, device=generator.device if generator else "cpu")[:m]
+    sub = sub.to(acts[0].device)
+    return [a[sub] for a in acts[:-1]]
+
+
+def trpo_step_learned_std(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor,
+                          advantages: torch.Tensor, *, max_kl: float, cg_iters: int, cg_damping: float,
+                          fvp_subsample: float, line_search_steps: int, shrink: float, accept_ratio: float,
+                          log_std_min: float = -2.5, generator: torch.Generator | None = None,
+                          anchor: tuple[torch.Tensor, torch.Tensor, float] | None = None,
+                          acts: list[torch.Tensor] | None = None) -> dict[str, float]:
+    """``trpo_step`` for a policy with a learned per-component log std s: one natural-gradient step on (θ, s).
+
+    The likelihood now carries −Σ s_d, so the surrogate's gradient in s at θ_old is E[A · ((a − μ)²/σ² − 1)]
+    (and w · E_expert[(a_E − μ_E)²/σ² − 1] from the anchor, which pulls σ toward the RMS of the expert
+    residuals); CG runs on the block-diagonal Fisher matrix (``fisher_vector_product`` for θ, 2·I for s); the
+    line search tests the full Gaussian KL (``gaussian_kl``). s stays ≥ ``log_std_min``. Same stats as
+    ``trpo_step``, plus ``log_std_mean``.
+    """
+    params = list(policy.net.parameters())
+    linears = _linears(policy.net)
+    if acts is None:
+        acts = mlp_activations(policy.net, policy.obs_norm(obs))
+    obs_n, old_mean = acts[0], acts[-1]
+    s0 = policy.log_std.detach().clone()
+    var0 = torch.exp(2 * s0)
+
+    def loglik(a: torch.Tensor, mu: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+        return (-0.5 * (a - mu) ** 2 / torch.exp(2 * s) - s).sum(-1)
+
+    old_logp = loglik(act_n, old_mean, s0)
+    if anchor is not None:
+        a_obs_n, a_act_n, a_w = policy.obs_norm(anchor[0]).detach(), anchor[1], float(anchor[2])
+
+    def surrogate(mu: torch.Tensor, s: torch.Tensor, mu_anchor: torch.Tensor | None = None) -> torch.Tensor:
+        surr = (torch.exp(loglik(act_n, mu, s) - old_logp) * advantages).mean()
+        if mu_anchor is not None:
+            surr = surr + a_w * loglik(a_act_n, mu_anchor, s).mean()
+        return surr
+
+    with torch.no_grad():
+        slopes = [_tanh_slope(a) for a in acts[1:-1]]
+        resid = act_n - old_mean
+        g_net = _vjp(linears, acts, slopes, advantages.unsqueeze(-1) * resid / (var0 * obs_n.shape[0]))
+        g_s = (advantages.unsqueeze(-1) * (resid ** 2 / var0 - 1)).mean(0)
+        mu_anchor0 = None
+        if anchor is not None:
+            a_acts = mlp_activations(policy.net, a_obs_n)
+            mu_anchor0 = a_acts[-1]
+            a_slopes = [_tanh_slope(a) for a in a_acts[1:-1]]
+            a_resid = a_act_n - mu_anchor0
+            g_net = g_net + _vjp(linears, a_acts, a_slopes, a_w * a_resid / (var0 * a_obs_n.shape[0]))
+            g_s = g_s + a_w * (a_resid ** 2 / var0 - 1).mean(0)
+        surr0 = float(surrogate(old_mean, s0, mu_anchor0))
+    g = torch.cat([g_net, g_s])
+    n_net = g_net.numel()
+    theta0 = torch.cat([parameters_to_vector(params).detach(), s0])
+    reverted = {"kl": 0.0, "surrogate_gain": 0.0, "expected_gain": 0.0, "step_fraction": 0.0, "line_search_ok": 0.0,
+                "log_std_mean": float(s0.mean())}
+    if not torch.isfinite(g).all() or float(g.abs().max()) < 1e-10:
+        return reverted
+
+    acts_sub = _fvp_subsample(acts, fvp_subsample, generator)
+    fvp_net = fisher_vector_product(policy, acts_sub[0], cg_damping, acts=acts_sub)
+
+    def fvp(v: torch.Tensor) -> torch.Tensor:
+        return torch.cat([fvp_net(v[:n_net]), (2.0 + cg_damping) * v[n_net:]])
+
+    step_dir, residual = _conjugate_gradient(fvp, g, cg_iters)
+    shs = float(step_dir @ (g - residual))
+    if not (shs > 0 and torch.isfinite(step_dir).all()):
+        return reverted
+    reverted["cg_rel_residual"] = float(torch.linalg.vector_norm(residual) / torch.linalg.vector_norm(g))
+    full_step = step_dir * (2 * max_kl / shs) ** 0.5
+    expected = float(g @ full_step)
+
+    frac = 1.0
+    with torch.no_grad():
+        for _ in range(line_search_steps):
+            theta = theta0 + frac * full_step
+            vector_to_parameters(theta[:n_net], params)
+            s = theta[n_net:].clamp_min(log_std_min)
+            policy.log_std.copy_(s)
+            mu = _mean(policy, obs_n)
+            kl = float(gaussian_kl(old_mean, s0, mu, s))
+            gain = float(surrogate(mu, s, _mean(policy, a_obs_n) if anchor is not None else None)) - surr0
+            if kl <= max_kl and gain > 0 and gain > accept_ratio * frac * expected:
+                return {"kl": kl, "surrogate_gain": gain, "expected_gain": expected, "step_fraction": frac,
+                        "line_search_ok": 1.0, "cg_rel_residual": reverted["cg_rel_residual"],
+                        "log_std_mean": float(s.mean())}
+            frac *= shrink
+        vector_to_parameters(theta0[:n_net], params)
+        policy.log_std.copy_(s0)
     return reverted | {"expected_gain": expected}

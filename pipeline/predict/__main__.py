@@ -18,6 +18,7 @@ import pandas as pd
 
 from pipeline.config import ConfigError
 from pipeline.predict.api import PredictionError, StartState, predict_flight
+from pipeline.predict.estimators import ESTIMATORS
 from pipeline.predict.export import write_outputs
 from pipeline.predict.settings import MULT_POLICIES, ONE_POLICY
 from pipeline.predict.weather import WeatherInputError
@@ -47,6 +48,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     wx.add_argument("--metar", help="destination forecast as a METAR/TAF-like string")
     wx.add_argument("--features", help="five numbers: wind_dir_deg,wind_speed_kt,altimeter_inhg,visibility_mi,gust_kt")
     p.add_argument("--setting", choices=(MULT_POLICIES, ONE_POLICY), default=MULT_POLICIES)
+    p.add_argument("--estimator", choices=ESTIMATORS, default=None,
+                   help="the single track to hand out (default: the one the evaluation scored best)")
     p.add_argument("--runs", type=int, default=20, help="stochastic rollouts (default 20)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu")
@@ -73,7 +76,7 @@ def main(argv=None) -> int:
         else:
             weather = args.metar
         fc = predict_flight(args.data_root, args.route, start, weather, n_runs=args.runs, seed=args.seed,
-                            setting=args.setting, device=args.device)
+                            setting=args.setting, device=args.device, estimator=args.estimator)
         from pipeline.config import load_routes, route_by_name
         from pipeline.lake import DataLake
 
@@ -87,6 +90,7 @@ def main(argv=None) -> int:
     spread = fc.eta_s["p90"] - fc.eta_s["p10"]
     print(f"{fc.route} {fc.setting}: cluster {fc.cluster_key} (p = {fc.cluster_probability:.2f}), "
           f"ETA {eta:%Y-%m-%d %H:%M:%S} UTC (10–90 % spread {spread:.0f} s, {fc.eta_s['reached_fraction']:.0%} reached)")
+    print(f"  track: {fc.estimator} ({fc.estimator_reason})")
     for kind, path in paths.items():
         print(f"  {kind}: {path}")
     return 0

@@ -5,6 +5,10 @@ Start state: pre-tactical (take-off time; position = the origin airport, elapsed
 cluster's medoid at its point nearest the start). The destination's forecast weather (a METAR/TAF-like
 string or the five features) feeds the classifier (MultPolicies) or the policy itself (OnePolicy).
 The month's ``gfs_fields`` cube supplies the en-route weather (times past its end are clamped).
+
+The single track handed out is the estimator the evaluation scored best for the setting
+(``pipeline.predict.estimators``: the runs' median, the mean-action rollout or the cluster medoid), unless the
+caller names one; the forecast says which and why.
 """
 
 from __future__ import annotations
@@ -19,9 +23,17 @@ import torch
 from pipeline.cluster.classifier import ClassifierError
 from pipeline.config import ConfigError, load_routes, route_by_name
 from pipeline.lake import DataLake, LakeError
+from pipeline.predict.estimators import (
+    CANDIDATES,
+    MEAN_ACTION,
+    MEDIAN_TRACK,
+    EstimatorChoice,
+    choose_estimator,
+)
 from pipeline.predict.forecast import Forecast, summarise_runs
 from pipeline.predict.policies import load_pipeline_policy, policy_margin_deg, roll_policy
-from pipeline.predict.settings import MULT_POLICIES, PIPELINES
+from pipeline.predict.settings import MEDOID, MULT_POLICIES, PIPELINES
+from pipeline.predict.tracks import medoid_continuation
 from pipeline.predict.weather import features_from_report, features_from_values
 from pipeline.warehouse import Warehouse
 
@@ -67,12 +79,26 @@ def _medoid(wh: Warehouse, key: str) -> pd.DataFrame | None:
         return None
 
 
+def _estimator(wh: Warehouse, setting: str, route: str, wanted: str | None) -> EstimatorChoice:
+    if wanted is not None:
+        if wanted not in CANDIDATES[setting]:
+            raise PredictionError(f"estimator for {setting} must be one of {tuple(CANDIDATES[setting])}, got {wanted!r}")
+        return EstimatorChoice(wanted, "chosen by the caller")
+    try:
+        metrics = wh.prediction_metrics()
+    except LakeError:
+        metrics = None
+    return choose_estimator(metrics, setting, route)
+
+
 def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_runs: int = 20, seed: int = 0,
-                   setting: str = MULT_POLICIES, device: str = "cpu", max_steps: int | None = None) -> Forecast:
-    """N stochastic rollouts of the chosen setting; returns the median track, spread, cluster and ETA.
+                   setting: str = MULT_POLICIES, device: str = "cpu", max_steps: int | None = None,
+                   estimator: str | None = None) -> Forecast:
+    """N stochastic rollouts of the chosen setting; returns the track, its spread, cluster and ETA.
 
     Runs end on arrival, at the policy's point cap, or on leaving the region the policy was trained in
-    (``pipeline.predict.policies.roll_policy``, as in the evaluation)."""
+    (``pipeline.predict.policies.roll_policy``, as in the evaluation). ``estimator`` (None = the evaluation's
+    best, ``pipeline.predict.estimators``) picks the track handed out."""
     from pipeline.gail.rollout import StartBatch
     from pipeline.gail.weather_torch import TorchWeather
 
@@ -95,6 +121,7 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
                                   f"bounding box lon [{b.lon_min}, {b.lon_max}] lat [{b.lat_min}, {b.lat_max}]")
     elif route.origin is None:
         raise PredictionError(f"route {route.name} has origin 'any': give a tactical start (position and altitude)")
+    choice = _estimator(wh, setting, route.name, estimator)
     features = features_from_report(weather, start.time_s) if isinstance(weather, str) else features_from_values(weather)
     clf, key, probs, policy = _load_models(wh, route, setting, features, device)
     medoid = _medoid(wh, key)
@@ -121,7 +148,20 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
                        np.array([elapsed]), metar)
     gen = torch.Generator(device=device).manual_seed(int(seed))
     res = roll_policy(policy, tw, route, batch, n_runs, gen, max_steps=max_steps)
+    line = None
+    if choice.estimator == MEAN_ACTION:
+        mean = roll_policy(policy, tw, route, batch, 1, gen, max_steps=max_steps, deterministic=True)
+        n = int(mean.lengths[0]) - 1
+        line = mean.positions[0, 1:n + 1] if n else mean.positions[0, :1]
+    elif choice.estimator == MEDOID:
+        if medoid is None:
+            raise PredictionError(f"estimator Medoid: no medoid track for cluster {key} in the warehouse")
+        line = medoid_continuation(medoid[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float),
+                                   np.array([lon, lat, alt]))
     forecast = summarise_runs(res.positions, res.lengths - 1, res.reached, start_time_s=start.time_s,
                               dt_s=route.dt_s, route=route.name, setting=setting, cluster_key=key,
-                              cluster_probabilities=probs, weather=features)
-    return dataclasses.replace(forecast, box_margin_deg=policy_margin_deg(policy))
+                              cluster_probabilities=probs, weather=features, line=line,
+                              estimator=choice.estimator if line is not None else MEDIAN_TRACK,
+                              estimator_reason=choice.reason)
+    return dataclasses.replace(forecast, box_margin_deg=policy_margin_deg(policy),
+                               configuration=getattr(policy, "meta", {}).get("configuration"))

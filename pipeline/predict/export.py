@@ -28,6 +28,7 @@ def _properties(fc: Forecast) -> dict:
         "eta": _iso(fc.eta_s["median"]), "eta_p10": _iso(fc.eta_s["p10"]), "eta_p90": _iso(fc.eta_s["p90"]),
         "eta_spread_s": fc.eta_s["p90"] - fc.eta_s["p10"], "reached_fraction": fc.eta_s["reached_fraction"],
         "n_runs": int(fc.runs["run"].nunique()), "weather": fc.weather,
+        "estimator": fc.estimator, "estimator_reason": fc.estimator_reason, "configuration": fc.configuration,
     }
 
 
@@ -44,15 +45,19 @@ def _ring(fc: Forecast) -> list[list[float]]:
     return ring
 
 
+def _label(fc: Forecast) -> str:
+    return {"MedianTrack": "median", "MeanAction": "mean-action", "Medoid": "medoid"}.get(fc.estimator, fc.estimator)
+
+
 def to_geojson(fc: Forecast) -> dict:
-    """FeatureCollection: median track (LineString, [lon, lat, alt_m]), 10–90 % corridor (Polygon),
-    start and predicted arrival (Points)."""
+    """FeatureCollection: the forecast track (LineString, [lon, lat, alt_m]; ``estimator`` names which), 10–90 %
+    corridor (Polygon), start and predicted arrival (Points)."""
     s = fc.steps
     line = [[float(a), float(b), float(c)] for a, b, c in zip(s["lon_deg"], s["lat_deg"], s["alt_m"], strict=True)]
     props = _properties(fc)
     feats = [
         {"type": "Feature", "geometry": {"type": "LineString", "coordinates": line},
-         "properties": {**props, "kind": "median_track",
+         "properties": {**props, "kind": "track",
                         "times": [_iso(t) for t in s["time_s"]],
                         "alt_p10_m": [float(v) for v in s["alt_p10_m"]], "alt_p90_m": [float(v) for v in s["alt_p90_m"]]}},
         {"type": "Feature", "geometry": {"type": "Polygon", "coordinates": [_ring(fc)]},
@@ -67,7 +72,7 @@ def to_geojson(fc: Forecast) -> dict:
 
 
 def to_kml(fc: Forecast) -> str:
-    """KML 2.2 document: median track at absolute altitude, corridor polygon, start and arrival pins."""
+    """KML 2.2 document: the forecast track at absolute altitude, corridor polygon, start and arrival pins."""
     ET.register_namespace("", KML_NS)
     k = f"{{{KML_NS}}}"
     root = ET.Element(k + "kml")
@@ -84,7 +89,7 @@ def to_kml(fc: Forecast) -> str:
         ET.SubElement(pm, k + "name").text = name
         return pm
 
-    track = ET.SubElement(placemark("median track"), k + "LineString")
+    track = ET.SubElement(placemark(f"{_label(fc)} track"), k + "LineString")
     ET.SubElement(track, k + "altitudeMode").text = "absolute"
     ET.SubElement(track, k + "coordinates").text = " ".join(
         f"{a:.6f},{b:.6f},{c:.1f}" for a, b, c in zip(s["lon_deg"], s["lat_deg"], s["alt_m"], strict=True))
@@ -110,7 +115,7 @@ def to_csv(fc: Forecast) -> str:
 
 
 def plot_png(fc: Forecast, bbox=None, destination=None) -> bytes:
-    """Map of every run, the median track and its corridor, and the altitude band over time."""
+    """Map of every run, the forecast track and its corridor, and the altitude band over time."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -122,7 +127,7 @@ def plot_png(fc: Forecast, bbox=None, destination=None) -> bytes:
         ax.plot(r["lon_deg"], r["lat_deg"], color="tab:blue", lw=0.4, alpha=0.35)
     ring = np.array(_ring(fc))
     ax.fill(ring[:, 0], ring[:, 1], color="tab:orange", alpha=0.25, label="10–90 % corridor")
-    ax.plot(s["lon_deg"], s["lat_deg"], color="tab:orange", lw=1.8, label="median track")
+    ax.plot(s["lon_deg"], s["lat_deg"], color="tab:orange", lw=1.8, label=f"{_label(fc)} track")
     ax.plot(s["lon_deg"].iloc[0], s["lat_deg"].iloc[0], "k^", label="start")
     if destination is not None:
         ax.plot(destination.lon_deg, destination.lat_deg, "r*", ms=10, label=destination.icao)
@@ -134,7 +139,7 @@ def plot_png(fc: Forecast, bbox=None, destination=None) -> bytes:
     ax.legend(fontsize=7)
     minutes = (s["time_s"] - fc.start_time_s) / 60.0
     az.fill_between(minutes, s["alt_p10_m"], s["alt_p90_m"], color="tab:orange", alpha=0.3, label="10–90 % altitude")
-    az.plot(minutes, s["alt_m"], color="tab:orange", lw=1.5, label="median")
+    az.plot(minutes, s["alt_m"], color="tab:orange", lw=1.5, label=_label(fc))
     az.set_xlabel("minutes after start")
     az.set_ylabel("altitude (m)")
     az.legend(fontsize=7)

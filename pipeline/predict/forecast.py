@@ -5,6 +5,10 @@ possible aircraft are at that time". Per step: the median position (component-wi
 cross-track corridor about the median track (offsets of the runs perpendicular to its course), the
 10/90 % altitude band; the median track stops at the median arrival step. ETA = start + Δt × steps
 (paper §4), given as median and 10/90 % over the runs.
+
+The single track handed to the user may instead be another estimator's (``pipeline.predict.estimators``: the
+mean-action rollout or the cluster medoid); the corridor is then taken about that track, and the ETA's point
+value is that track's arrival while its 10/90 % interval stays the runs'.
 """
 
 from __future__ import annotations
@@ -43,6 +47,12 @@ class Forecast:
     weather: dict[str, float] = field(default_factory=dict)
     box_margin_deg: float | None = None
     """Margin of the region the runs went on in (the policy's training region, route box + this)."""
+    estimator: str = "MedianTrack"
+    """Which single track ``steps`` holds (``pipeline.predict.estimators.ESTIMATORS``)."""
+    estimator_reason: str = ""
+    """Why that estimator: the evaluated scores it was chosen by."""
+    configuration: str | None = None
+    """The training configuration of the policy (``paper`` or ``forecast``), from its metadata."""
 
 
 def runs_table(positions: np.ndarray, lengths: np.ndarray, start_time_s: float, dt_s: float) -> pd.DataFrame:
@@ -59,21 +69,26 @@ def runs_table(positions: np.ndarray, lengths: np.ndarray, start_time_s: float, 
 def summarise_runs(
     positions: np.ndarray, lengths: np.ndarray, reached: np.ndarray, *, start_time_s: float, dt_s: float,
     route: str, setting: str, cluster_key: str | None = None, cluster_probabilities: dict[str, float] | None = None,
-    weather: dict[str, float] | None = None,
+    weather: dict[str, float] | None = None, line: np.ndarray | None = None, estimator: str = "MedianTrack",
+    estimator_reason: str = "",
 ) -> Forecast:
-    """Median track, corridor, altitude band and ETA of one flight's runs (``positions`` [N, T+1, 3])."""
+    """Median track, corridor, altitude band and ETA of one flight's runs (``positions`` [N, T+1, 3]).
+
+    ``line`` (points after the start, (n, 3)): the single track to hand out instead of the runs' median
+    (``estimator`` names it); the corridor is taken about it and the ETA's point value is its arrival."""
     positions = np.asarray(positions, dtype=float)
     lengths = np.asarray(lengths, dtype=int)
     n_runs = len(lengths)
     if positions.ndim != 3 or positions.shape[0] != n_runs or positions.shape[2] != 3 or n_runs == 0:
         raise ValueError(f"summarise_runs: positions {positions.shape} do not match {n_runs} run lengths")
-    t_max = int(lengths.max())
-    # hold arrived runs at their last point
-    step_idx = np.minimum(np.arange(t_max + 1)[None, :], lengths[:, None])
-    held = np.take_along_axis(positions[:, : t_max + 1], step_idx[:, :, None], axis=1)  # [N, t_max+1, 3]
     # the start state, then the evaluation's median-track rule (``MultPolicies-MedianTrack`` scores this line)
     after = [positions[i, 1:n + 1] if n else positions[i, :1] for i, n in enumerate(lengths)]
-    med = np.vstack([np.median(held[:, :1], axis=0), median_track(after)])
+    track = median_track(after) if line is None else np.asarray(line, dtype=float).reshape(-1, 3)
+    t_max = max(int(lengths.max()), len(track))
+    # hold arrived runs at their last point
+    step_idx = np.minimum(np.arange(t_max + 1)[None, :], lengths[:, None])
+    held = np.take_along_axis(positions, step_idx[:, :, None], axis=1)  # [N, t_max+1, 3]
+    med = np.vstack([np.median(held[:, :1], axis=0), track])
     n_steps = len(med) - 1
     psi = course_deg(med[:, 0], med[:, 1])
     # cross-track offsets of every run about the median point (positive = right of the median course)
@@ -92,12 +107,14 @@ def summarise_runs(
         "n_flying": (lengths[:, None] >= np.maximum(steps, 1)[None, :]).sum(axis=0),
     })
     eta = start_time_s + dt_s * lengths
+    eta_point = float(np.median(eta)) if line is None else start_time_s + dt_s * n_steps
     probs = dict(cluster_probabilities or {})
     return Forecast(
         route=route, setting=setting, cluster_key=cluster_key,
         cluster_probability=probs.get(cluster_key) if cluster_key is not None else None,
         cluster_probabilities=probs, start_time_s=float(start_time_s), dt_s=float(dt_s), steps=table,
-        eta_s={"median": float(np.median(eta)), "p10": float(np.quantile(eta, 0.1)),
+        eta_s={"median": eta_point, "p10": float(np.quantile(eta, 0.1)),
                "p90": float(np.quantile(eta, 0.9)), "reached_fraction": float(np.mean(reached))},
         runs=runs_table(positions, lengths, start_time_s, dt_s), weather=dict(weather or {}),
+        estimator=estimator, estimator_reason=estimator_reason,
     )

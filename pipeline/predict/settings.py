@@ -8,3 +8,18 @@ ONE_POLICY = "OnePolicy"
 """One GAIL policy for all flights, with the five METAR features as extra inputs (paper §5.1 (b))."""
 
 PIPELINES: tuple[str, ...] = (MULT_POLICIES, ONE_POLICY)
+
+MEDOID = "Medoid"
+"""Baseline: the predicted cluster's medoid trajectory after its point nearest the start state (not shifted:
+its first point follows the medoid, not the start state), re-timed from the start time (deterministic: one
+run)."""
+MULT_POLICIES_MEAN = "MultPolicies-MeanAction"
+"""MultPolicies rolled out with the mean action (no sampling; one run). The paper samples every step from its
+Gaussian; this separates what the policy learned from the sampling noise."""
+ONE_POLICY_MEAN = "OnePolicy-MeanAction"
+"""OnePolicy rolled out with the mean action (one run)."""
+MULT_POLICIES_MEDIAN = "MultPolicies-MedianTrack"
+"""The per-step median of MultPolicies' n_runs stochastic runs (arrived runs held at their last point, cut at the
+median run length), scored as one prediction."""
+ONE_POLICY_MEDIAN = "OnePolicy-MedianTrack"
+"""The per-step median track of OnePolicy's runs (one prediction)."""

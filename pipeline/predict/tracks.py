@@ -19,6 +19,18 @@ def median_track(runs: list[np.ndarray]) -> np.ndarray:
     return np.median(held[:, :n], axis=0)
 
 
+def medoid_continuation(medoid: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """The medoid's points (n, 3: lon_deg, lat_deg, alt_m) after its point nearest (3-D, metres, locally) to the
+    start state (lon_deg, lat_deg, alt_m); its last point when the start is nearest to that."""
+    lat0 = np.radians(start[1])
+    dx = (medoid[:, 0] - start[0]) * 111_320.0 * np.cos(lat0)
+    dy = (medoid[:, 1] - start[1]) * 110_540.0
+    dz = medoid[:, 2] - start[2]
+    j = int(np.argmin(dx**2 + dy**2 + dz**2))
+    rest = medoid[j + 1:]
+    return rest if len(rest) else medoid[-1:]
+
+
 def cross_track_m(lon_deg, lat_deg, median_lon_deg, median_lat_deg, course_deg) -> np.ndarray:
     """Offsets (m) of points from the median track's points, perpendicular to its course there (positive = right
     of the course); the points broadcast against the per-step median and course arrays."""

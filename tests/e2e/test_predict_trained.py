@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from pipeline.lake import DataLake
 from pipeline.predict.__main__ import main as predict_main
@@ -97,3 +98,36 @@ def test_prediction_runs_in_the_region_the_policy_was_trained_in(trained_lake, t
     for _, run in fc.runs.groupby("run"):
         inner = run.iloc[:-1]
         assert np.asarray(box.contains(inner["lon_deg"], inner["lat_deg"])).all()
+
+
+def test_the_forecast_track_is_the_evaluations_best_estimator_or_the_one_asked_for(trained_lake):
+    from pipeline.predict.estimators import choose_estimator
+    from pipeline.predict.tracks import medoid_continuation
+
+    lake = DataLake(trained_lake.data_root)
+    wh = Warehouse(lake)
+    start = StartState(1459591200.0, 1.0, 41.2, 9000.0, 900.0)
+    features = [330, 8, 30.06, 6.21, 0]
+    best = choose_estimator(wh.prediction_metrics(), "MultPolicies", "LEBL-LEMD")
+    fc = predict_flight(lake.root, "LEBL-LEMD", start, features, n_runs=6, seed=1)
+    assert (fc.estimator, fc.estimator_reason) == (best.estimator, best.reason)
+    assert "lowest evaluated 3-D RMSE" in fc.estimator_reason
+    assert fc.configuration == "paper"
+
+    medoid = predict_flight(lake.root, "LEBL-LEMD", start, features, n_runs=6, seed=1, estimator="Medoid")
+    track = wh.medoid_tracks()[medoid.cluster_key][["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float)
+    expect = medoid_continuation(track, np.array([1.0, 41.2, 9000.0]))
+    got = medoid.steps[["lon_deg", "lat_deg", "alt_m"]].to_numpy()
+    np.testing.assert_allclose(got[0], [1.0, 41.2, 9000.0])
+    np.testing.assert_allclose(got[1:], expect)
+    assert medoid.eta_s["median"] == pytest.approx(start.time_s + 5.0 * len(expect))
+
+    means = [predict_flight(lake.root, "LEBL-LEMD", start, features, n_runs=6, seed=s, estimator="MeanAction")
+             for s in (1, 2)]
+    assert means[0].estimator == "MeanAction"
+    # the mean action does not depend on the sampling seed, the runs (and so the corridor) do
+    pd.testing.assert_frame_equal(means[0].steps[["lon_deg", "lat_deg", "alt_m"]],
+                                  means[1].steps[["lon_deg", "lat_deg", "alt_m"]])
+    assert not means[0].runs.equals(means[1].runs)
+    median = predict_flight(lake.root, "LEBL-LEMD", start, features, n_runs=6, seed=1, estimator="MedianTrack")
+    assert not np.allclose(median.steps["lon_deg"].to_numpy()[:5], means[0].steps["lon_deg"].to_numpy()[:5])

@@ -78,7 +78,7 @@ def test_geojson_follows_rfc7946_structure():
             assert 0.5 * np.sum(x[:-1] * y[1:] - x[1:] * y[:-1]) > 0  # exterior ring counter-clockwise
         else:
             pytest.fail(f"unexpected geometry {g['type']}")
-    assert kinds == {"median_track": "LineString", "lateral_corridor_p10_p90": "Polygon",
+    assert kinds == {"track": "LineString", "lateral_corridor_p10_p90": "Polygon",
                      "start": "Point", "predicted_arrival": "Point"}
 
 
