@@ -11,7 +11,7 @@
 | ``TRAINING_SEED`` | 0 | N > 0 trains an independent replicate of every policy |
 | ``TRAINING_BOX_MARGIN_DEG`` | (preset) | training region: route box + this margin; 0 = the paper's box |
 | ``WEATHER_SOURCE`` | (preset) | ``gfs`` or ``era5`` |
-| ``TRAINING_CONFIGURATION`` | ``paper`` | ``paper`` (the paper's fixed σ) or ``forecast`` (learned σ) |
+| ``TRAINING_CONFIGURATION`` | ``paper`` | ``paper`` (the paper's fixed σ) or ``learned_std`` (learned σ) |
 
 Assets never read the environment; they receive resources built from :data:`ENVIRONMENT`.
 """

@@ -44,7 +44,7 @@ class Preset:
 
 def load_preset(name: str, *, configuration: str = "paper", gail_overrides: dict | None = None) -> Preset:
     """All stages' configs of preset ``name``; ``configuration`` is the training configuration
-    (``pipeline.gail.config.CONFIGURATIONS``: ``paper`` or ``forecast``); ``gail_overrides`` are run options such
+    (``pipeline.gail.config.CONFIGURATIONS``: ``paper`` or ``learned_std``); ``gail_overrides`` are run options such
     as the training region."""
     from pipeline.cluster.config import ClusterConfig
     from pipeline.evaluate.config import EvaluationConfig

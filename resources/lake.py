@@ -44,7 +44,7 @@ class SettingsResource(dg.ConfigurableResource):
     """``gfs`` or ``era5`` (``WEATHER_SOURCE``; None = the preset's ``IngestConfig.weather_source``)."""
 
     training_configuration: str = "paper"
-    """``paper`` (the paper's fixed σ) or ``forecast`` (learned σ): ``pipeline.gail.config.CONFIGURATIONS``
+    """``paper`` (the paper's fixed σ) or ``learned_std`` (learned σ): ``pipeline.gail.config.CONFIGURATIONS``
     (``TRAINING_CONFIGURATION``). Each policy records it."""
 
     def checked_preset(self) -> str:

@@ -6,11 +6,16 @@ import dataclasses
 from dataclasses import dataclass
 
 from pipeline.predict.settings import (
+    FORECAST_LOG_STD,
     MEDOID,
     MULT_POLICIES,
+    MULT_POLICIES_FORECAST,
+    MULT_POLICIES_FORECAST_MEDIAN,
     MULT_POLICIES_MEAN,
     MULT_POLICIES_MEDIAN,
     ONE_POLICY,
+    ONE_POLICY_FORECAST,
+    ONE_POLICY_FORECAST_MEDIAN,
     ONE_POLICY_MEAN,
     ONE_POLICY_MEDIAN,
 )
@@ -30,13 +35,19 @@ CONSTANT_VELOCITY = "ConstantVelocity"
 """Baseline: great-circle dead reckoning of the start velocity with a constant vertical rate, kept above the
 destination's field elevation, until arrival, the point cap or the region's edge (deterministic: one run)."""
 
-MEDIAN_OF: dict[str, str] = {MULT_POLICIES_MEDIAN: MULT_POLICIES, ONE_POLICY_MEDIAN: ONE_POLICY}
+MEDIAN_OF: dict[str, str] = {MULT_POLICIES_MEDIAN: MULT_POLICIES, ONE_POLICY_MEDIAN: ONE_POLICY,
+                             MULT_POLICIES_FORECAST_MEDIAN: MULT_POLICIES_FORECAST,
+                             ONE_POLICY_FORECAST_MEDIAN: ONE_POLICY_FORECAST}
 """Median-track setting → the stochastic setting whose runs it summarises."""
 
 ALL_SETTINGS: tuple[str, ...] = (
     MULT_POLICIES, ONE_POLICY, MULT_POLICIES_BC, ONE_POLICY_BC, MULT_POLICIES_TRUE_CLUSTER, MEDOID,
     MULT_POLICIES_MEAN, ONE_POLICY_MEAN, MULT_POLICIES_MEDIAN, ONE_POLICY_MEDIAN, ANALOGUE, CONSTANT_VELOCITY,
+    MULT_POLICIES_FORECAST, ONE_POLICY_FORECAST, MULT_POLICIES_FORECAST_MEDIAN, ONE_POLICY_FORECAST_MEDIAN,
 )
+FORECAST_SETTINGS = frozenset({MULT_POLICIES_FORECAST, ONE_POLICY_FORECAST})
+"""Policy settings whose runs are sampled with ``EvaluationConfig.forecast_log_std`` instead of the policy's own
+log std: the forecast ``pipeline.predict`` hands out."""
 MODEL_FREE_SETTINGS = frozenset({MEDOID, ANALOGUE, CONSTANT_VELOCITY})
 """Settings whose prediction is placed or extrapolated from data, not rolled out by a policy."""
 DETERMINISTIC_SETTINGS = frozenset({*MODEL_FREE_SETTINGS, MULT_POLICIES_MEAN, ONE_POLICY_MEAN, *MEDIAN_OF})
@@ -102,6 +113,9 @@ class EvaluationConfig:
     """Steps shorter than this carry no reliable course and are left out of the turn-rate check."""
     n_sample_maps: int = 4
     """Test flights drawn in the report's predicted-vs-actual maps."""
+    forecast_log_std: float = FORECAST_LOG_STD
+    """Log std the ``…-Forecast`` settings sample their runs with (normalised action units; the paper's
+    settings keep the policy's own, e^0.9)."""
     seed: int = 0
     """Seed of the rollout generators (each setting × route derives its own stream from it)."""
 

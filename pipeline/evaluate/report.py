@@ -18,11 +18,14 @@ from pipeline.evaluate.config import (
     MEDOID,
     MULT_POLICIES,
     MULT_POLICIES_BC,
+    MULT_POLICIES_FORECAST,
+    MULT_POLICIES_FORECAST_MEDIAN,
     MULT_POLICIES_MEAN,
     MULT_POLICIES_MEDIAN,
     MULT_POLICIES_TRUE_CLUSTER,
     ONE_POLICY,
     ONE_POLICY_BC,
+    ONE_POLICY_FORECAST_MEDIAN,
     ONE_POLICY_MEAN,
     ONE_POLICY_MEDIAN,
 )
@@ -104,6 +107,10 @@ COMPARISONS: tuple[tuple[str, str, str], ...] = (
     (MULT_POLICIES_MEAN, ANALOGUE, "With the mean action MultPolicies beats the nearest-neighbour analogue"),
     (MULT_POLICIES_MEDIAN, CONSTANT_VELOCITY, "MultPolicies' median track beats constant-velocity extrapolation"),
     (ANALOGUE, MEDOID, "The nearest-neighbour analogue beats the medoid"),
+    (MULT_POLICIES_FORECAST, MULT_POLICIES, "Sampled with the forecast's narrower noise MultPolicies' error is lower"),
+    (MULT_POLICIES_FORECAST_MEDIAN, MEDOID, "The forecast's median track (MultPolicies) beats the medoid"),
+    (ONE_POLICY_FORECAST_MEDIAN, MEDOID, "The forecast's median track (OnePolicy) beats the medoid"),
+    (MULT_POLICIES_FORECAST_MEDIAN, ANALOGUE, "The forecast's median track (MultPolicies) beats the analogue"),
 )
 """(a, b, claim): the claim is that a's 3-D RMSE is below b's; each is tested per M by a paired bootstrap."""
 

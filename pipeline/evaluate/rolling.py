@@ -21,14 +21,17 @@ from pipeline.evaluate.baselines import AnalogueLibrary, arrived, constant_veloc
 from pipeline.evaluate.config import (
     ANALOGUE,
     CONSTANT_VELOCITY,
+    FORECAST_SETTINGS,
     MEDIAN_OF,
     MEDOID,
     MULT_POLICIES,
     MULT_POLICIES_BC,
+    MULT_POLICIES_FORECAST,
     MULT_POLICIES_MEAN,
     MULT_POLICIES_TRUE_CLUSTER,
     ONE_POLICY,
     ONE_POLICY_BC,
+    ONE_POLICY_FORECAST,
     ONE_POLICY_MEAN,
     STOCHASTIC_SETTINGS,
     EvaluationConfig,
@@ -63,6 +66,8 @@ _MODEL_OF: dict[str, tuple[str | None, str | None]] = {
     ONE_POLICY_BC: ("one_bc", None),
     MEDOID: ("medoids", "predicted_cluster"),
     MULT_POLICIES_MEAN: ("cluster", "predicted_cluster"),
+    MULT_POLICIES_FORECAST: ("cluster", "predicted_cluster"),
+    ONE_POLICY_FORECAST: ("one", None),
     ONE_POLICY_MEAN: ("one", None),
     ANALOGUE: ("analogues", None),
     CONSTANT_VELOCITY: (None, None),
@@ -184,7 +189,8 @@ def _roll(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, we
             sb = StartBatch(sub["lon_deg"].to_numpy(), sub["lat_deg"].to_numpy(), sub["alt_m"].to_numpy(),
                             sub["time_s"].to_numpy(), sub["elapsed_s"].to_numpy(), metar)
             res = roll_policy(policy, weather, test.route, sb, n_runs, gen, max_steps=config.max_steps,
-                              deterministic=setting in _MEAN_ACTION, compact_below=config.rollout_compact_below)
+                              deterministic=setting in _MEAN_ACTION, compact_below=config.rollout_compact_below,
+                              sampling_log_std=config.forecast_log_std if setting in FORECAST_SETTINGS else None)
             for local, i in enumerate(batch):
                 for r in range(n_runs):
                     row = local * n_runs + r

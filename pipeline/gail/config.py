@@ -43,7 +43,7 @@ class GailConfig:
     """``fixed``: the paper's one fixed log std (§5.1). ``learned``: one log std per action component, set by BC
     to the log RMS of its training residuals (the maximum-likelihood σ for BC's mean) and then updated by TRPO
     with the full Gaussian KL in the trust region, as standard TRPO/GAIL implementations do (not in the paper;
-    the ``forecast`` configuration, ``CONFIGURATIONS``)."""
+    the ``learned_std`` configuration, ``CONFIGURATIONS``)."""
     log_std_min: float = -2.5
     """Lower bound of a learned log std (normalised action units): σ ≥ 8 % of the expert action's spread, so the
     policy cannot collapse to a deterministic one that D separates by its missing noise."""
@@ -160,7 +160,7 @@ class GailConfig:
     @classmethod
     def from_preset(cls, name: str, configuration: str = "paper", **overrides) -> GailConfig:
         """``paper`` (1500 × 50,000), ``quick`` (a few minutes on CPU) or ``ci`` (tiny, for tests), in the
-        training ``configuration`` (``CONFIGURATIONS``: the paper's model or the project's forecast model)."""
+        training ``configuration`` (``CONFIGURATIONS``: the paper's model or the learned-σ variant)."""
         return from_registry(PRESETS, name, **(configuration_overrides(configuration) | overrides))
 
     @property
@@ -204,10 +204,10 @@ PRESETS: dict[str, GailConfig] = {
 
 CONFIGURATIONS: dict[str, dict] = {
     "paper": {"policy_std": "fixed"},
-    "forecast": {"policy_std": "learned", "max_kl": 0.01},
+    "learned_std": {"policy_std": "learned", "max_kl": 0.01},
 }
 """Training configurations, orthogonal to the budget presets: ``paper`` reproduces the paper's model (fixed log
-std 0.9, δ = 0.001); ``forecast`` is the project's forecasting model: a learned per-component log std and Ho &
+std 0.9, δ = 0.001); ``learned_std``: a learned per-component log std and Ho &
 Ermon's δ = 0.01 (with σ near the expert residuals, ~0.3 instead of e^0.9 ≈ 2.5 normalised units, the same δ
 would let the mean move ~8× less per iteration). docs/decisions.md has the measurements behind it."""
 

@@ -50,6 +50,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--setting", choices=(MULT_POLICIES, ONE_POLICY), default=MULT_POLICIES)
     p.add_argument("--estimator", choices=ESTIMATORS, default=None,
                    help="the single track to hand out (default: the one the evaluation scored best)")
+    p.add_argument("--paper-noise", action="store_true",
+                   help="sample the runs with the policy's own log std (the paper's e^0.9) instead of the forecast's")
     p.add_argument("--runs", type=int, default=20, help="stochastic rollouts (default 20)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu")
@@ -76,7 +78,8 @@ def main(argv=None) -> int:
         else:
             weather = args.metar
         fc = predict_flight(args.data_root, args.route, start, weather, n_runs=args.runs, seed=args.seed,
-                            setting=args.setting, device=args.device, estimator=args.estimator)
+                            setting=args.setting, device=args.device, estimator=args.estimator,
+                            **({"sampling_log_std": None} if args.paper_noise else {}))
         from pipeline.config import load_routes, route_by_name
         from pipeline.lake import DataLake
 

@@ -32,7 +32,7 @@ from pipeline.predict.estimators import (
 )
 from pipeline.predict.forecast import Forecast, summarise_runs
 from pipeline.predict.policies import load_pipeline_policy, policy_margin_deg, roll_policy
-from pipeline.predict.settings import MEDOID, MULT_POLICIES, PIPELINES
+from pipeline.predict.settings import FORECAST_LOG_STD, MEDOID, MULT_POLICIES, PIPELINES
 from pipeline.predict.tracks import medoid_continuation
 from pipeline.predict.weather import features_from_report, features_from_values
 from pipeline.warehouse import Warehouse
@@ -93,12 +93,13 @@ def _estimator(wh: Warehouse, setting: str, route: str, wanted: str | None) -> E
 
 def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_runs: int = 20, seed: int = 0,
                    setting: str = MULT_POLICIES, device: str = "cpu", max_steps: int | None = None,
-                   estimator: str | None = None) -> Forecast:
+                   estimator: str | None = None, sampling_log_std: float | None = FORECAST_LOG_STD) -> Forecast:
     """N stochastic rollouts of the chosen setting; returns the track, its spread, cluster and ETA.
 
     Runs end on arrival, at the policy's point cap, or on leaving the region the policy was trained in
     (``pipeline.predict.policies.roll_policy``, as in the evaluation). ``estimator`` (None = the evaluation's
-    best, ``pipeline.predict.estimators``) picks the track handed out."""
+    best, ``pipeline.predict.estimators``) picks the track handed out. The runs are sampled with
+    ``sampling_log_std`` (default: the forecast's ``FORECAST_LOG_STD``; None = the policy's own, the paper's)."""
     from pipeline.gail.rollout import StartBatch
     from pipeline.gail.weather_torch import TorchWeather
 
@@ -147,7 +148,7 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
     batch = StartBatch(np.array([lon]), np.array([lat]), np.array([alt]), np.array([start.time_s]),
                        np.array([elapsed]), metar)
     gen = torch.Generator(device=device).manual_seed(int(seed))
-    res = roll_policy(policy, tw, route, batch, n_runs, gen, max_steps=max_steps)
+    res = roll_policy(policy, tw, route, batch, n_runs, gen, max_steps=max_steps, sampling_log_std=sampling_log_std)
     line = None
     if choice.estimator == MEAN_ACTION:
         mean = roll_policy(policy, tw, route, batch, 1, gen, max_steps=max_steps, deterministic=True)
@@ -163,5 +164,6 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
                               cluster_probabilities=probs, weather=features, line=line,
                               estimator=choice.estimator if line is not None else MEDIAN_TRACK,
                               estimator_reason=choice.reason)
-    return dataclasses.replace(forecast, box_margin_deg=policy_margin_deg(policy),
+    return dataclasses.replace(forecast, box_margin_deg=policy_margin_deg(policy), sampling_log_std=(
+                                   float(policy.log_std.mean()) if sampling_log_std is None else float(sampling_log_std)),
                                configuration=getattr(policy, "meta", {}).get("configuration"))

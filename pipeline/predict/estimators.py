@@ -1,9 +1,10 @@
 """Which single track a forecast hands the user: the estimator the evaluation scored best.
 
-From one setting's stochastic runs three single tracks can be read: the per-step median of the runs
-(``MedianTrack``), the policy rolled out with its mean action (``MeanAction``), or — for MultPolicies, which
-picks a cluster — the predicted cluster's medoid continued from the start (``Medoid``). The evaluation scores
-all three on held-out flights (the settings ``…-MedianTrack``, ``…-MeanAction`` and ``Medoid``); the forecast
+The forecast samples its runs with ``FORECAST_LOG_STD`` (``pipeline.predict.settings``). Three single tracks can
+be read from a setting: the per-step median of those runs (``MedianTrack``), the policy rolled out with its mean
+action (``MeanAction``), or — for MultPolicies, which picks a cluster — the predicted cluster's medoid continued
+from the start (``Medoid``). The evaluation scores all three on held-out flights (the settings
+``…-Forecast-MedianTrack``, ``…-MeanAction`` and ``Medoid``); the forecast
 uses the one with the lowest 3-D RMSE averaged over the start fractions M, and says which and why. The runs
 still give the corridor, the altitude band and the ETA interval whichever track is chosen.
 """
@@ -17,11 +18,11 @@ import pandas as pd
 from pipeline.predict.settings import (
     MEDOID,
     MULT_POLICIES,
+    MULT_POLICIES_FORECAST_MEDIAN,
     MULT_POLICIES_MEAN,
-    MULT_POLICIES_MEDIAN,
     ONE_POLICY,
+    ONE_POLICY_FORECAST_MEDIAN,
     ONE_POLICY_MEAN,
-    ONE_POLICY_MEDIAN,
 )
 
 MEDIAN_TRACK = "MedianTrack"
@@ -30,8 +31,8 @@ ESTIMATORS: tuple[str, ...] = (MEDIAN_TRACK, MEAN_ACTION, MEDOID)
 """In the order ties are broken."""
 
 CANDIDATES: dict[str, dict[str, str]] = {
-    MULT_POLICIES: {MEDIAN_TRACK: MULT_POLICIES_MEDIAN, MEAN_ACTION: MULT_POLICIES_MEAN, MEDOID: MEDOID},
-    ONE_POLICY: {MEDIAN_TRACK: ONE_POLICY_MEDIAN, MEAN_ACTION: ONE_POLICY_MEAN},
+    MULT_POLICIES: {MEDIAN_TRACK: MULT_POLICIES_FORECAST_MEDIAN, MEAN_ACTION: MULT_POLICIES_MEAN, MEDOID: MEDOID},
+    ONE_POLICY: {MEDIAN_TRACK: ONE_POLICY_FORECAST_MEDIAN, MEAN_ACTION: ONE_POLICY_MEAN},
 }
 """Pipeline → estimator → the evaluation setting that scores it."""
 

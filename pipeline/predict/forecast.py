@@ -51,8 +51,10 @@ class Forecast:
     """Which single track ``steps`` holds (``pipeline.predict.estimators.ESTIMATORS``)."""
     estimator_reason: str = ""
     """Why that estimator: the evaluated scores it was chosen by."""
+    sampling_log_std: float | None = None
+    """Log std (normalised action units) the runs were sampled with."""
     configuration: str | None = None
-    """The training configuration of the policy (``paper`` or ``forecast``), from its metadata."""
+    """The training configuration of the policy (``paper`` or ``learned_std``), from its metadata."""
 
 
 def runs_table(positions: np.ndarray, lengths: np.ndarray, start_time_s: float, dt_s: float) -> pd.DataFrame:

@@ -51,11 +51,28 @@ def policy_max_points(policy) -> int:
     return int(getattr(policy, "meta", {}).get("max_points", DEFAULT_MAX_POINTS))
 
 
+def with_sampling_log_std(policy, log_std: float):
+    """A copy of ``policy`` that samples with ``log_std`` (normalised units, every component) instead of its own;
+    the same mean, observation layout and metadata."""
+    import copy
+
+    import torch
+
+    twin = copy.deepcopy(policy)
+    with torch.no_grad():
+        twin.log_std.fill_(float(log_std))
+    twin.meta = dict(getattr(policy, "meta", {}), sampling_log_std=float(log_std))
+    return twin
+
+
 def roll_policy(policy, weather, route: RouteConfig, start, n_runs: int, generator, *, deterministic: bool = False,
-                max_steps: int | None = None, compact_below: float = 0.75):
-    """``pipeline.gail.rollout.rollout`` in the policy's own training region and arrival test."""
+                max_steps: int | None = None, compact_below: float = 0.75, sampling_log_std: float | None = None):
+    """``pipeline.gail.rollout.rollout`` in the policy's own training region and arrival test;
+    ``sampling_log_std`` (None = the policy's own log std) is the noise the runs are sampled with."""
     from pipeline.gail.rollout import rollout
 
+    if sampling_log_std is not None and not deterministic:
+        policy = with_sampling_log_std(policy, sampling_log_std)
     return rollout(policy, weather, policy_route(policy, route), start, n_runs, generator,
                    max_steps=max_steps or policy_max_points(policy), deterministic=deterministic,
                    box=policy_region(policy, route), compact_below=compact_below)

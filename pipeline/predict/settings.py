@@ -23,3 +23,17 @@ MULT_POLICIES_MEDIAN = "MultPolicies-MedianTrack"
 median run length), scored as one prediction."""
 ONE_POLICY_MEDIAN = "OnePolicy-MedianTrack"
 """The per-step median track of OnePolicy's runs (one prediction)."""
+
+FORECAST_LOG_STD = 0.3
+"""Log std (normalised action units) the forecast samples its runs with, instead of the paper's e^0.9 ≈ 2.5
+expert standard deviations per step that the policies are trained with: the policy is trained under the
+paper's wide exploration noise, which shows it states far off the expert's, and predicted with a narrower one
+whose 10–90 % corridor covers about 80 % of actual points (docs/decisions.md has the sweep it was chosen by)."""
+MULT_POLICIES_FORECAST = "MultPolicies-Forecast"
+"""MultPolicies' runs sampled with ``FORECAST_LOG_STD``: what ``pipeline.predict`` draws its corridor from."""
+ONE_POLICY_FORECAST = "OnePolicy-Forecast"
+"""OnePolicy's runs sampled with ``FORECAST_LOG_STD``."""
+MULT_POLICIES_FORECAST_MEDIAN = "MultPolicies-Forecast-MedianTrack"
+"""The per-step median track of ``MultPolicies-Forecast``'s runs (one prediction)."""
+ONE_POLICY_FORECAST_MEDIAN = "OnePolicy-Forecast-MedianTrack"
+"""The per-step median track of ``OnePolicy-Forecast``'s runs (one prediction)."""

@@ -316,3 +316,30 @@ def test_a_setting_that_reuses_runs_cannot_be_scored_before_its_base(world):
     with ScoringQueue(EvaluationConfig(scoring_workers=0)) as queue, pytest.raises(EvaluationInputError,
                                                                                    match="submit MultPolicies first"):
         queue.submit(test, starts, reuse)
+
+
+def test_forecast_settings_sample_with_the_forecast_noise_and_leave_the_policy_alone(world):
+    """``…-Forecast`` rolls the same policy with ``forecast_log_std``: at ~zero noise its runs are the mean action,
+    the policy's own log std is untouched, and its median track is scored as one prediction per start."""
+    from pipeline.evaluate.config import ONE_POLICY_FORECAST, ONE_POLICY_FORECAST_MEDIAN
+
+    one = world["one"]
+    own = one.log_std.clone()
+    bank = PolicyBank(one={"TOY-TOYD": one})
+    base = dict(n_runs=3, start_fractions=(0.0, 0.5), seed=4, max_steps=400)
+    quiet = EvaluationConfig(settings=(ONE_POLICY_FORECAST, ONE_POLICY_MEAN, ONE_POLICY_FORECAST_MEDIAN),
+                             forecast_log_std=-30.0, **base)
+    _, m, _ = run_evaluation([world["test"]], bank, world["weather"], quiet)
+    assert torch.equal(one.log_std, own)
+    fc = m[m["setting"] == ONE_POLICY_FORECAST]
+    mean = m[m["setting"] == ONE_POLICY_MEAN].set_index(["flight_id", "M"])["rmse_3d_m"]
+    for _, g in fc.groupby("run"):
+        np.testing.assert_allclose(g.set_index(["flight_id", "M"])["rmse_3d_m"].reindex(mean.index), mean, rtol=1e-5)
+    assert (m.groupby("setting").size()[ONE_POLICY_FORECAST_MEDIAN]) == 2 * 2
+    # the first step's spread about the common start is the sampling noise itself: e^(0.3 − 0.9) ≈ 0.55 as wide
+    wide = EvaluationConfig(settings=(ONE_POLICY, ONE_POLICY_FORECAST), **dict(base, n_runs=40, max_steps=3))
+    p, _, _ = run_evaluation([world["test"]], bank, world["weather"], wide)
+    first = p[p["step"] == 1]
+    spread = first.groupby(["setting", "flight_id", "M"], observed=True)["lat_deg"].std().groupby("setting").mean()
+    ratio = spread[ONE_POLICY_FORECAST] / spread[ONE_POLICY]
+    assert ratio == pytest.approx(np.exp(wide.forecast_log_std - float(one.log_std)), rel=0.25), ratio

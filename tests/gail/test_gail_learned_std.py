@@ -1,4 +1,4 @@
-"""The learned per-component log std of the ``forecast`` configuration: BC sets it, TRPO moves it inside the
+"""The learned per-component log std of the ``learned_std`` configuration: BC sets it, TRPO moves it inside the
 full Gaussian trust region, policies keep it on disk, and the paper's fixed scalar path is untouched."""
 
 import copy
@@ -27,13 +27,13 @@ def _batch(log_std, seed=0, n=512, noise=(0.2, 0.5, 1.5)):
     return pol, obs, act_n, (adv - adv.mean()) / adv.std()
 
 
-def test_forecast_configuration_learns_the_std_and_paper_keeps_it_fixed():
+def test_learned_std_configuration_learns_the_std_and_paper_keeps_it_fixed():
     assert GailConfig.from_preset("ci").policy_std == "fixed"
     assert GailConfig.from_preset("ci").configuration == "paper"
-    fc = GailConfig.from_preset("quick", "forecast")
-    assert fc.policy_std == "learned" and fc.configuration == "forecast"
+    fc = GailConfig.from_preset("quick", "learned_std")
+    assert fc.policy_std == "learned" and fc.configuration == "learned_std"
     assert fc.n_iterations == GailConfig.from_preset("quick").n_iterations  # the budget stays the preset's
-    assert set(CONFIGURATIONS) == {"paper", "forecast"}
+    assert set(CONFIGURATIONS) == {"paper", "learned_std"}
     with pytest.raises(ValueError, match="unknown training configuration 'fast'"):
         GailConfig.from_preset("ci", "fast")
     with pytest.raises(ValueError, match="policy_std"):
@@ -94,7 +94,7 @@ def test_trpo_step_with_learned_std_respects_the_floor_and_reverts_fully():
 
 
 def test_bc_sets_each_sigma_to_its_cross_validated_residual_and_the_policy_round_trips(expert, tmp_path):
-    cfg = GailConfig.from_preset("ci", "forecast")
+    cfg = GailConfig.from_preset("ci", "learned_std")
     pol, report = behaviour_clone(expert, cfg, False, seed=0)
     assert pol.learned_std and pol.log_std.shape == (3,)
     expect = np.maximum(0.5 * np.log(report.val_mse_n_per_component), cfg.log_std_min)

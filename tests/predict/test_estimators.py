@@ -15,10 +15,10 @@ def _metrics(rows):
 def test_lowest_mean_rmse_over_m_wins_per_setting_and_route():
     rows = []
     for m in (0.0, 0.5):
-        rows += [("MultPolicies-MedianTrack", "A-B", m, 3000.0), ("MultPolicies-MeanAction", "A-B", m, 1500.0),
+        rows += [("MultPolicies-Forecast-MedianTrack", "A-B", m, 3000.0), ("MultPolicies-MeanAction", "A-B", m, 1500.0),
                  ("Medoid", "A-B", m, 1400.0 if m == 0.0 else 1700.0),  # mean 1550: mean action wins
-                 ("OnePolicy-MedianTrack", "A-B", m, 2000.0), ("OnePolicy-MeanAction", "A-B", m, 2500.0),
-                 ("Medoid", "C-D", m, 10.0), ("MultPolicies-MedianTrack", "C-D", m, 20.0)]
+                 ("OnePolicy-Forecast-MedianTrack", "A-B", m, 2000.0), ("OnePolicy-MeanAction", "A-B", m, 2500.0),
+                 ("Medoid", "C-D", m, 10.0), ("MultPolicies-Forecast-MedianTrack", "C-D", m, 20.0)]
     metrics = _metrics(rows)
     mult = choose_estimator(metrics, "MultPolicies", "A-B")
     assert mult.estimator == MEAN_ACTION
@@ -29,7 +29,7 @@ def test_lowest_mean_rmse_over_m_wins_per_setting_and_route():
 
 
 def test_an_estimator_missing_an_m_is_not_compared_and_no_evaluation_means_the_median():
-    rows = [("MultPolicies-MedianTrack", "A-B", m, 3000.0) for m in (0.0, 0.7)]
+    rows = [("MultPolicies-Forecast-MedianTrack", "A-B", m, 3000.0) for m in (0.0, 0.7)]
     rows += [("Medoid", "A-B", 0.0, 100.0)]  # scored only at the easy M
     choice = choose_estimator(_metrics(rows), "MultPolicies", "A-B")
     assert choice.estimator == MEDIAN_TRACK and set(choice.rmse_3d_m) == {MEDIAN_TRACK}
