@@ -145,8 +145,9 @@ def plot_png(fc: Forecast, bbox=None, destination=None) -> bytes:
     az.set_ylabel("altitude (m)")
     az.legend(fontsize=7)
     prob = "" if fc.cluster_probability is None else f" (p = {fc.cluster_probability:.2f})"
-    fig.suptitle(f"{fc.route} {fc.setting}: cluster {fc.cluster_key}{prob}; ETA {_iso(fc.eta_s['median'])} "
-                 f"[{_iso(fc.eta_s['p10'])[11:]} – {_iso(fc.eta_s['p90'])[11:]}]", fontsize=9)
+    fig.suptitle(f"{fc.route} {fc.setting}: cluster {fc.cluster_key}{prob}; track: {_label(fc)}; "
+                 f"ETA {_iso(fc.eta_s['median'])} [{_iso(fc.eta_s['p10'])[11:]} – {_iso(fc.eta_s['p90'])[11:]}]",
+                 fontsize=9)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
     plt.close(fig)
