@@ -20,17 +20,29 @@ import pandas as pd
 
 from pipeline.evaluate import stats, tables
 from pipeline.evaluate.config import (
+    ANALOGUE,
+    MEDOID,
     MULT_POLICIES,
+    MULT_POLICIES_FORECAST,
+    MULT_POLICIES_FORECAST_MEDIAN,
     MULT_POLICIES_MEAN,
     MULT_POLICIES_MEDIAN,
     ONE_POLICY,
+    ONE_POLICY_FORECAST,
+    ONE_POLICY_FORECAST_MEDIAN,
     ONE_POLICY_MEAN,
     ONE_POLICY_MEDIAN,
 )
 from pipeline.lake import DataLake
 from pipeline.warehouse import POLICY_ASSETS, MissingTableError, Warehouse
 
-PAIRS = [(MULT_POLICIES, ONE_POLICY), (MULT_POLICIES_MEDIAN, ONE_POLICY_MEDIAN), (MULT_POLICIES_MEAN, ONE_POLICY_MEAN)]
+PAIRS = [(MULT_POLICIES, ONE_POLICY), (MULT_POLICIES_MEDIAN, ONE_POLICY_MEDIAN), (MULT_POLICIES_MEAN, ONE_POLICY_MEAN),
+         (MULT_POLICIES_FORECAST, MULT_POLICIES), (ONE_POLICY_FORECAST, ONE_POLICY),
+         (MULT_POLICIES_FORECAST_MEDIAN, MEDOID), (ONE_POLICY_FORECAST_MEDIAN, MEDOID),
+         (MULT_POLICIES_FORECAST_MEDIAN, ANALOGUE)]
+"""(a, b): a's 3-D RMSE against b's; pairs whose settings a lake did not evaluate are left out."""
+ENERGY_PAIRS = [(MULT_POLICIES_FORECAST, MULT_POLICIES), (ONE_POLICY_FORECAST, ONE_POLICY)]
+"""(a, b): a's energy score against b's (the forecast's sampling noise against the paper's)."""
 
 
 class ReplicateError(ValueError):
@@ -45,6 +57,17 @@ def _training_seed(root: Path) -> int | None:
         if seed is not None:
             return int(seed)
     return None
+
+
+def load_ensemble_replicates(roots: list[str | Path]) -> pd.DataFrame | None:
+    """Concatenated ``ensemble_metrics`` with a ``replicate`` column; None when a lake has none."""
+    frames = []
+    for i, root in enumerate(roots):
+        e = Warehouse(DataLake(root)).ensemble_metrics_if_any()
+        if e is None:
+            return None
+        frames.append(e.assign(replicate=i))
+    return pd.concat(frames, ignore_index=True)
 
 
 def load_replicates(roots: list[str | Path]) -> pd.DataFrame:
@@ -85,8 +108,9 @@ def per_replicate_means(pooled: pd.DataFrame, settings: tuple[str, ...], column:
     return out
 
 
-def replicate_report(pooled: pd.DataFrame, pairs=PAIRS) -> str:
-    """Markdown: per-replicate means and the pooled paired comparisons."""
+def replicate_report(pooled: pd.DataFrame, pairs=PAIRS, ensemble: pd.DataFrame | None = None) -> str:
+    """Markdown: per-replicate means and the pooled paired comparisons (of the energy score too, given the
+    lakes' ``ensemble`` metrics)."""
     settings = tuple(dict.fromkeys(s for p in pairs for s in p))
     n_rep = pooled["replicate"].nunique()
     seeds = pooled.groupby("replicate")["training_seed"].first().to_dict()
@@ -96,6 +120,11 @@ def replicate_report(pooled: pd.DataFrame, pairs=PAIRS) -> str:
              tables.frame_markdown(per_replicate_means(pooled, settings), 0), "",
              "Pooled over replicates (each flight's mean over replicates × runs), paired bootstrap over flights:", "",
              tables.frame_markdown(cmp.set_index(["a", "b"]), 0)]
+    if ensemble is not None:
+        energy = stats.comparison_table(ensemble, ENERGY_PAIRS, column="energy_score_m")
+        if len(energy):
+            lines += ["", "Energy score (m), pooled the same way:", "",
+                      tables.frame_markdown(energy.set_index(["a", "b"]), 0)]
     return "\n".join(lines).rstrip("\n") + "\n"
 
 
@@ -108,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
         pooled = load_replicates(args.lakes)
     except ReplicateError as exc:
         raise SystemExit(f"replicates: {exc}") from None
-    text = replicate_report(pooled)
+    text = replicate_report(pooled, ensemble=load_ensemble_replicates(args.lakes))
     print(text)
     if args.out:
         Path(args.out).write_text(text)

@@ -68,3 +68,22 @@ def test_cli_prints_and_writes_the_markdown(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "Training replicates (2 lakes" in out and "| MultPolicies | OnePolicy | 0.2 | 30 |" in out
     assert (tmp_path / "rep.md").read_text() == out.rstrip("\n") + "\n"
+
+
+def test_energy_scores_of_the_forecast_are_pooled_when_every_lake_has_them(tmp_path, capsys):
+    from pipeline.evaluate.config import MULT_POLICIES_FORECAST
+
+    roots = [write_lake(tmp_path / n, s, 0.0, seed=s) for n, s in (("a", 0), ("b", 1))]
+    assert "Energy score" not in (main([str(r) for r in roots]) == 0 and capsys.readouterr().out)
+    rng = np.random.default_rng(5)
+    for root in roots:
+        rows = [{"setting": setting, "route": "LEBL-LEMD", "flight_id": f"f{f}", "M": 0.2,
+                 "energy_score_m": 3000.0 + f * 10 + off + rng.normal(0, 50)}
+                for f in range(30) for setting, off in ((MULT_POLICIES, 0.0), (MULT_POLICIES_FORECAST, -800.0))]
+        path = DataLake(root).table_path("ensemble_metrics", "ensemble_metrics")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        pd.DataFrame(rows).to_parquet(path)
+    assert main([str(r) for r in roots]) == 0
+    out = capsys.readouterr().out
+    section = out[out.index("Energy score"):]
+    assert "| MultPolicies-Forecast | MultPolicies | 0.2 | 30 |" in section and LOWER in section
