@@ -6,7 +6,9 @@ import dataclasses
 from dataclasses import dataclass
 
 from pipeline.predict.settings import (
+    FORECAST_FLOOR,
     FORECAST_LOG_STD,
+    FORECAST_NOISE_CORRELATION,
     MEDOID,
     MULT_POLICIES,
     MULT_POLICIES_FORECAST,
@@ -116,6 +118,11 @@ class EvaluationConfig:
     forecast_log_std: float = FORECAST_LOG_STD
     """Log std the ``…-Forecast`` settings sample their runs with (normalised action units; the paper's
     settings keep the policy's own, e^0.9)."""
+    forecast_noise_correlation: float = FORECAST_NOISE_CORRELATION
+    """Step-to-step correlation of the ``…-Forecast`` settings' sampling noise (``pipeline.gail.rollout``)."""
+    forecast_floor: bool = FORECAST_FLOOR
+    """Keep the ``…-Forecast`` settings' runs above the field's pressure altitude under the start's forecast QNH
+    within ``floor_radius_m`` of the destination."""
     seed: int = 0
     """Seed of the rollout generators (each setting × route derives its own stream from it)."""
 

@@ -30,24 +30,12 @@ from pipeline.config import RouteConfig
 from pipeline.evaluate.config import EvaluationConfig
 from pipeline.features import METAR_FEATURES
 from pipeline.geo import GEOD, haversine_m
-from pipeline.weather.isa import P0_HPA, alt_m_from_pressure_hpa, pressure_hpa_from_alt_m
+from pipeline.weather.isa import field_pressure_altitude_m
 
 RUN_KEYS = ["setting", "route", "flight_id", "M", "run"]
 VIOLATIONS = ("n_below_floor", "n_overspeed", "n_vertical_rate", "n_turn_rate")
-HPA_PER_INHG = 33.8639
 ALTIMETER = METAR_FEATURES[2]
 """The METAR feature holding the altimeter setting (QNH, inHg)."""
-
-
-def field_pressure_altitude_m(elevation_m, altimeter_inhg):
-    """Pressure altitude (m) of a field at ``elevation_m`` whose QNH is ``altimeter_inhg``: the ISA pressure at
-    that elevation in an atmosphere with QNH at sea level, read back as a pressure altitude. NaN QNH → the
-    elevation."""
-    qnh_hpa = np.asarray(altimeter_inhg, dtype=float) * HPA_PER_INHG
-    field_hpa = qnh_hpa * pressure_hpa_from_alt_m(elevation_m) / P0_HPA
-    with np.errstate(invalid="ignore"):
-        alt = alt_m_from_pressure_hpa(field_hpa)
-    return np.where(np.isfinite(alt), alt, np.asarray(elevation_m, dtype=float))
 
 
 def flight_floors_m(tests) -> dict[tuple[str, str], float]:

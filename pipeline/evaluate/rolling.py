@@ -41,6 +41,9 @@ from pipeline.features import METAR_FEATURES
 from pipeline.gail.rollout import StartBatch
 from pipeline.predict.policies import DEFAULT_MAX_POINTS, roll_policy
 from pipeline.predict.tracks import median_track, medoid_continuation
+from pipeline.weather.isa import field_pressure_altitude_m
+
+ALTIMETER = METAR_FEATURES[2]
 
 
 @dataclass(frozen=True)
@@ -190,7 +193,7 @@ def _roll(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, we
                             sub["time_s"].to_numpy(), sub["elapsed_s"].to_numpy(), metar)
             res = roll_policy(policy, weather, test.route, sb, n_runs, gen, max_steps=config.max_steps,
                               deterministic=setting in _MEAN_ACTION, compact_below=config.rollout_compact_below,
-                              sampling_log_std=config.forecast_log_std if setting in FORECAST_SETTINGS else None)
+                              **(_forecast_options(sub, test, config) if setting in FORECAST_SETTINGS else {}))
             for local, i in enumerate(batch):
                 for r in range(n_runs):
                     row = local * n_runs + r
@@ -198,6 +201,16 @@ def _roll(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, we
                     pred_tracks[i * n_runs + r] = res.positions[row, 1:n]
                     reached[i * n_runs + r] = bool(res.reached[row])
     return Rolled(setting, keys, pred_tracks, reached, n_runs)
+
+
+def _forecast_options(sub, test: RouteTestSet, config: EvaluationConfig) -> dict:
+    """``roll_policy`` options of the forecast settings for the starts ``sub``: sampling noise and the floor."""
+    floor = None
+    if config.forecast_floor:
+        qnh = sub[ALTIMETER].to_numpy(dtype=float) if ALTIMETER in sub else np.full(len(sub), np.nan)
+        floor = field_pressure_altitude_m(test.route.destination.elevation_m, qnh)
+    return {"sampling_log_std": config.forecast_log_std, "noise_correlation": config.forecast_noise_correlation,
+            "floor_m": floor}
 
 
 def _place(setting: str, test: RouteTestSet, starts: Starts, keys: np.ndarray, source: Mapping,

@@ -24,6 +24,7 @@ from pipeline.gail.env import (
 )
 from pipeline.gail.networks import GaussianPolicy
 from pipeline.gail.weather_torch import TorchWeather
+from pipeline.geo import haversine_m
 
 __all__ = ["StartBatch", "RolloutResult", "rollout", "REACHED", "LEFT_BOX", "TRUNCATED", "OUTCOME_NAMES"]
 
@@ -63,7 +64,8 @@ class RolloutResult:
 @torch.no_grad()
 def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, start: StartBatch, n_runs: int,
             generator: torch.Generator, max_steps: int = 1000, deterministic: bool = False,
-            box: BoundingBox | None = None, compact_below: float = 0.75) -> RolloutResult:
+            box: BoundingBox | None = None, compact_below: float = 0.75, noise_correlation: float = 0.0,
+            floor_m: np.ndarray | None = None, floor_radius_m: float = 30_000.0) -> RolloutResult:
     """Roll ``policy`` out ``n_runs`` times from each start; see ``RolloutResult`` for the layout.
 
     A run ends on arrival, at ``max_steps`` points, or on leaving ``box`` (default: the route's box;
@@ -76,6 +78,12 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, s
     may round its last bits differently).
 
     ``generator`` must live on ``weather.device`` (it draws the policy's Gaussian noise).
+
+    ``noise_correlation`` ρ makes each run's noise an AR(1) process, ε_k = ρ ε_{k−1} + √(1 − ρ²) z_k: the same
+    N(0, 1) marginal per step as the paper's independent draws (ρ = 0, those very draws), but consecutive steps
+    deviate the same way, as an aircraft off its nominal path stays off it, instead of zig-zagging about it.
+    ``floor_m`` (one value per start): within ``floor_radius_m`` of the destination no point goes below it (the
+    terrain at the aerodrome: its field pressure altitude); None = no floor (the paper's environment).
     """
     dev = weather.device
     n = len(start)
@@ -83,6 +91,8 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, s
         raise ValueError("this policy uses the five destination METAR features: pass StartBatch.metar [N, 5]")
     if not 0.0 <= compact_below <= 1.0:
         raise ValueError(f"compact_below must be in [0, 1], got {compact_below}")
+    if not 0.0 <= noise_correlation < 1.0:
+        raise ValueError(f"noise_correlation must be in [0, 1), got {noise_correlation}")
     policy = policy.to(dev)
 
     def rep(a, dtype=torch.float64):
@@ -92,6 +102,9 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, s
     time_s, elapsed = rep(start.time_s)[:, 0], rep(start.elapsed_s)[:, 0]
     metar = rep(start.metar, torch.float32) if policy.uses_metar else None
     m = n * n_runs
+    floor = None if floor_m is None else rep(floor_m)[:, 0]
+    dest = route.destination
+    prev_noise = None
     t0 = time_s.clone()
     first = torch.stack([lon, lat, alt], 1)
     outcome = torch.full((m,), RUNNING, dtype=torch.int8, device=dev)
@@ -109,12 +122,21 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, s
             rows, alive, obs = rows[keep], alive[keep], obs[keep]
             lon, lat, alt, time_s, elapsed = lon[keep], lat[keep], alt[keep], time_s[keep], elapsed[keep]
             metar = metar[keep] if metar is not None else None
+            floor = floor[keep] if floor is not None else None
         noise = None
         if not deterministic:
-            noise = torch.randn((m, 3), generator=generator, device=dev, dtype=obs.dtype)[rows]
+            z = torch.randn((m, 3), generator=generator, device=dev, dtype=obs.dtype)
+            if noise_correlation > 0.0:
+                z = z if prev_noise is None else torch.add(z * (1.0 - noise_correlation ** 2) ** 0.5, prev_noise,
+                                                           alpha=noise_correlation)
+                prev_noise = z
+            noise = z[rows]
         act_raw, _ = policy.act(obs, generator, deterministic, noise=noise)
         a = act_raw.to(torch.float64)
         lon, lat, alt = lon + a[:, 0], lat + a[:, 1], alt + a[:, 2]
+        if floor is not None:
+            near = haversine_m(lon, lat, torch.full_like(lon, dest.lon_deg), torch.full_like(lat, dest.lat_deg))
+            alt = torch.where(near <= floor_radius_m, torch.maximum(alt, floor), alt)
         time_s, elapsed = time_s + route.dt_s, elapsed + route.dt_s
         obs = build_obs(lon, lat, alt, elapsed, weather.sample(lon, lat, alt, time_s), metar)
         going = rows[alive]

@@ -22,6 +22,7 @@ import torch
 
 from pipeline.cluster.classifier import ClassifierError
 from pipeline.config import ConfigError, load_routes, route_by_name
+from pipeline.features import METAR_FEATURES
 from pipeline.lake import DataLake, LakeError
 from pipeline.predict.estimators import (
     CANDIDATES,
@@ -32,10 +33,18 @@ from pipeline.predict.estimators import (
 )
 from pipeline.predict.forecast import Forecast, summarise_runs
 from pipeline.predict.policies import load_pipeline_policy, policy_margin_deg, roll_policy
-from pipeline.predict.settings import FORECAST_LOG_STD, MEDOID, MULT_POLICIES, PIPELINES
+from pipeline.predict.settings import (
+    FORECAST_FLOOR,
+    FORECAST_LOG_STD,
+    FORECAST_NOISE_CORRELATION,
+    MEDOID,
+    MULT_POLICIES,
+    PIPELINES,
+)
 from pipeline.predict.tracks import medoid_continuation
 from pipeline.predict.weather import features_from_report, features_from_values
 from pipeline.warehouse import Warehouse
+from pipeline.weather.isa import field_pressure_altitude_m
 
 
 class PredictionError(ValueError):
@@ -93,13 +102,16 @@ def _estimator(wh: Warehouse, setting: str, route: str, wanted: str | None) -> E
 
 def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_runs: int = 20, seed: int = 0,
                    setting: str = MULT_POLICIES, device: str = "cpu", max_steps: int | None = None,
-                   estimator: str | None = None, sampling_log_std: float | None = FORECAST_LOG_STD) -> Forecast:
+                   estimator: str | None = None, sampling_log_std: float | None = FORECAST_LOG_STD,
+                   noise_correlation: float = FORECAST_NOISE_CORRELATION, floor: bool = FORECAST_FLOOR) -> Forecast:
     """N stochastic rollouts of the chosen setting; returns the track, its spread, cluster and ETA.
 
     Runs end on arrival, at the policy's point cap, or on leaving the region the policy was trained in
     (``pipeline.predict.policies.roll_policy``, as in the evaluation). ``estimator`` (None = the evaluation's
     best, ``pipeline.predict.estimators``) picks the track handed out. The runs are sampled with
-    ``sampling_log_std`` (default: the forecast's ``FORECAST_LOG_STD``; None = the policy's own, the paper's)."""
+    ``sampling_log_std`` (default: the forecast's ``FORECAST_LOG_STD``; None = the policy's own, the paper's),
+    ``noise_correlation`` and, with ``floor``, kept above the field's pressure altitude under the forecast QNH
+    near the destination (``pipeline.gail.rollout``)."""
     from pipeline.gail.rollout import StartBatch
     from pipeline.gail.weather_torch import TorchWeather
 
@@ -148,10 +160,13 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
     batch = StartBatch(np.array([lon]), np.array([lat]), np.array([alt]), np.array([start.time_s]),
                        np.array([elapsed]), metar)
     gen = torch.Generator(device=device).manual_seed(int(seed))
-    res = roll_policy(policy, tw, route, batch, n_runs, gen, max_steps=max_steps, sampling_log_std=sampling_log_std)
+    floor_m = (field_pressure_altitude_m(route.destination.elevation_m, np.array([features[METAR_FEATURES[2]]]))
+               if floor else None)
+    res = roll_policy(policy, tw, route, batch, n_runs, gen, max_steps=max_steps, sampling_log_std=sampling_log_std,
+                      noise_correlation=noise_correlation, floor_m=floor_m)
     line = None
     if choice.estimator == MEAN_ACTION:
-        mean = roll_policy(policy, tw, route, batch, 1, gen, max_steps=max_steps, deterministic=True)
+        mean = roll_policy(policy, tw, route, batch, 1, gen, max_steps=max_steps, deterministic=True, floor_m=floor_m)
         n = int(mean.lengths[0]) - 1
         line = mean.positions[0, 1:n + 1] if n else mean.positions[0, :1]
     elif choice.estimator == MEDOID:

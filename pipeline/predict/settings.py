@@ -29,6 +29,12 @@ FORECAST_LOG_STD = 0.3
 expert standard deviations per step that the policies are trained with: the policy is trained under the
 paper's wide exploration noise, which shows it states far off the expert's, and predicted with a narrower one
 whose 10–90 % corridor covers about 80 % of actual points (docs/decisions.md has the sweep it was chosen by)."""
+FORECAST_NOISE_CORRELATION = 0.0
+"""Step-to-step correlation ρ of the forecast's sampling noise (``pipeline.gail.rollout``; 0 = independent draws,
+the paper's)."""
+FORECAST_FLOOR = False
+"""Whether the forecast's runs are kept above the destination's field pressure altitude (under the forecast QNH)
+within 30 km of it: the terrain at the aerodrome, which the paper's environment does not model."""
 MULT_POLICIES_FORECAST = "MultPolicies-Forecast"
 """MultPolicies' runs sampled with ``FORECAST_LOG_STD``: what ``pipeline.predict`` draws its corridor from."""
 ONE_POLICY_FORECAST = "OnePolicy-Forecast"

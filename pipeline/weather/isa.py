@@ -32,3 +32,17 @@ def alt_m_from_pressure_hpa(p_hpa):
     tropo = T0_K / LAPSE_K_PER_M * (1.0 - np.power(p_hpa / P0_HPA, 1.0 / _EXPONENT))
     strat = TROPOPAUSE_M - _SCALE_HEIGHT_STRAT_M * np.log(p_hpa / P_TROPOPAUSE_HPA)
     return np.where(p_hpa >= P_TROPOPAUSE_HPA, tropo, strat)
+
+
+HPA_PER_INHG = 33.8639
+
+
+def field_pressure_altitude_m(elevation_m, altimeter_inhg):
+    """Pressure altitude (m) of a field at ``elevation_m`` whose QNH is ``altimeter_inhg``: the ISA pressure at
+    that elevation in an atmosphere with QNH at sea level, read back as a pressure altitude. NaN QNH → the
+    elevation."""
+    qnh_hpa = np.asarray(altimeter_inhg, dtype=float) * HPA_PER_INHG
+    field_hpa = qnh_hpa * pressure_hpa_from_alt_m(elevation_m) / P0_HPA
+    with np.errstate(invalid="ignore"):
+        alt = alt_m_from_pressure_hpa(field_hpa)
+    return np.where(np.isfinite(alt), alt, np.asarray(elevation_m, dtype=float))

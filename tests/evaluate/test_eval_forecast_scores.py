@@ -9,14 +9,13 @@ from pipeline.evaluate.baselines import analogue_library, constant_velocity_trac
 from pipeline.evaluate.config import EvaluationConfig
 from pipeline.evaluate.ensemble import energy_score_m, score_start
 from pipeline.evaluate.plausibility import (
-    HPA_PER_INHG,
-    field_pressure_altitude_m,
     plausibility_counts,
     summarise_plausibility,
     with_plausibility,
 )
 from pipeline.gail.toyworld import toy_route
 from pipeline.geo import haversine_m
+from pipeline.weather.isa import HPA_PER_INHG, field_pressure_altitude_m
 
 G = Geod(ellps="WGS84")
 ROUTE = toy_route()

@@ -174,3 +174,49 @@ def test_dropping_finished_runs_from_the_batch_changes_no_run(expert, weather, r
         np.testing.assert_allclose(res[c].positions, res[0.0].positions, rtol=0, atol=1e-7, equal_nan=True)
     with pytest.raises(ValueError, match="compact_below"):
         rollout(pol, weather, route, start, 1, torch.Generator(), compact_below=1.5)
+
+
+def _stepwise_noise(res, pol):
+    """The normalised noise each run was drawn with, read back from its steps (a policy whose mean is 0)."""
+    steps = np.diff(res.positions, axis=1)  # [runs, T, 3] raw actions
+    return (steps - pol.act_norm.mean.numpy()) / pol.act_norm.std.numpy() / float(torch.exp(pol.log_std))
+
+
+def test_correlated_noise_keeps_the_marginal_and_correlates_consecutive_steps(expert, weather, route):
+    pol = new_policy(expert, False, GailConfig.from_preset("ci"), seed=0)
+    with torch.no_grad():  # mean action 0 (normalised): every step is the noise itself
+        for p in pol.net.parameters():
+            p.zero_()
+        pol.log_std.fill_(-3.0)  # small steps: no run leaves the box or arrives in 40 steps
+    o = expert.offsets[:-1][:1]
+    start = StartBatch(expert.lon_deg[o], expert.lat_deg[o], expert.alt_m[o], expert.time_s[o], expert.elapsed_s[o])
+    kw = dict(max_steps=40, compact_below=0.0)
+    iid = rollout(pol, weather, route, start, 400, torch.Generator().manual_seed(3), **kw)
+    same = rollout(pol, weather, route, start, 400, torch.Generator().manual_seed(3), noise_correlation=0.0, **kw)
+    np.testing.assert_array_equal(iid.positions, same.positions)  # ρ = 0 is the paper's draws exactly
+    ar = rollout(pol, weather, route, start, 400, torch.Generator().manual_seed(3), noise_correlation=0.8, **kw)
+    assert (ar.lengths == 40).all() and (iid.lengths == 40).all()
+    for res, rho in ((iid, 0.0), (ar, 0.8)):
+        e = _stepwise_noise(res, pol)[:, :, 1]
+        assert e.std() == pytest.approx(1.0, rel=0.05)
+        lag1 = np.corrcoef(e[:, 1:].ravel(), e[:, :-1].ravel())[0, 1]
+        assert lag1 == pytest.approx(rho, abs=0.05)
+    with pytest.raises(ValueError, match="noise_correlation"):
+        rollout(pol, weather, route, start, 1, torch.Generator(), noise_correlation=1.0)
+
+
+def test_the_floor_holds_near_the_destination_only(expert, weather, route):
+    pol = new_policy(expert, False, GailConfig.from_preset("ci"), seed=0)
+    with torch.no_grad():  # every step descends 200 m straight toward the destination
+        for p in pol.net.parameters():
+            p.zero_()
+    dest = route.destination
+    lon = np.array([dest.lon_deg + 0.1, dest.lon_deg + 1.0])  # ~8 km and ~85 km east of it
+    start = StartBatch(lon, np.full(2, dest.lat_deg), np.full(2, 1500.0), np.full(2, expert.time_s[0]), np.zeros(2))
+    with torch.no_grad():
+        pol.act_norm.mean.copy_(torch.tensor([0.0, 0.0, -200.0]))
+    res = rollout(pol, weather, route, start, 1, torch.Generator(), max_steps=30, deterministic=True,
+                  floor_m=np.array([dest.elevation_m + 100.0] * 2))
+    near, far = res.positions[0, : res.lengths[0]], res.positions[1, : res.lengths[1]]
+    assert near[:, 2].min() == pytest.approx(dest.elevation_m + 100.0)  # held at the floor, never below
+    assert far[:, 2].min() < dest.elevation_m  # 85 km out nothing holds it (the paper's environment)
