@@ -131,3 +131,25 @@ def test_the_forecast_track_is_the_evaluations_best_estimator_or_the_one_asked_f
     assert not means[0].runs.equals(means[1].runs)
     median = predict_flight(lake.root, "LEBL-LEMD", start, features, n_runs=6, seed=1, estimator="MedianTrack")
     assert not np.allclose(median.steps["lon_deg"].to_numpy()[:5], means[0].steps["lon_deg"].to_numpy()[:5])
+
+
+def test_the_floor_and_correlated_noise_reach_the_forecast_runs(trained_lake):
+    from pipeline.config import load_routes
+    from pipeline.geo import haversine_m
+    from pipeline.weather.isa import field_pressure_altitude_m
+
+    lake = DataLake(trained_lake.data_root)
+    dest = load_routes(lake.routes_path)[0].destination
+    start = StartState(1459591200.0, -3.3, 40.6, 1500.0, 2400.0)  # low, ~25 km from Madrid
+    features = [330, 8, 30.06, 6.21, 0]
+    floor = float(field_pressure_altitude_m(dest.elevation_m, 30.06))
+    kw = dict(n_runs=8, seed=2, estimator="MedianTrack", max_steps=60)
+    held = predict_flight(lake.root, "LEBL-LEMD", start, features, floor=True, **kw).runs
+    free = predict_flight(lake.root, "LEBL-LEMD", start, features, floor=False, **kw).runs
+    for runs in (held, free):
+        runs["near"] = haversine_m(runs["lon_deg"], runs["lat_deg"], dest.lon_deg, dest.lat_deg) <= 30_000.0
+    assert (held.loc[held["near"] & (held["step"] > 0), "alt_m"] >= floor - 1e-6).all()
+    assert (free.loc[free["near"], "alt_m"] < floor).any()  # without the floor these runs go below the field
+    smooth = predict_flight(lake.root, "LEBL-LEMD", start, features, noise_correlation=0.9, **kw)
+    assert not smooth.runs[["lon_deg", "lat_deg"]].equals(
+        predict_flight(lake.root, "LEBL-LEMD", start, features, **kw).runs[["lon_deg", "lat_deg"]])
