@@ -340,6 +340,6 @@ def test_forecast_settings_sample_with_the_forecast_noise_and_leave_the_policy_a
     wide = EvaluationConfig(settings=(ONE_POLICY, ONE_POLICY_FORECAST), **dict(base, n_runs=40, max_steps=3))
     p, _, _ = run_evaluation([world["test"]], bank, world["weather"], wide)
     first = p[p["step"] == 1]
-    spread = first.groupby(["setting", "flight_id", "M"], observed=True)["lat_deg"].std().groupby("setting").mean()
+    spread = first.groupby(["setting", "flight_id", "M"], observed=True)["lat_deg"].std().groupby("setting", observed=True).mean()
     ratio = spread[ONE_POLICY_FORECAST] / spread[ONE_POLICY]
     assert ratio == pytest.approx(np.exp(wide.forecast_log_std - float(one.log_std)), rel=0.25), ratio
