@@ -27,8 +27,9 @@ ONE_POLICY_MEDIAN = "OnePolicy-MedianTrack"
 FORECAST_LOG_STD = 0.3
 """Log std (normalised action units) the forecast samples its runs with, instead of the paper's e^0.9 ≈ 2.5
 expert standard deviations per step that the policies are trained with: the policy is trained under the
-paper's wide exploration noise, which shows it states far off the expert's, and predicted with a narrower one
-whose 10–90 % corridor covers about 80 % of actual points (docs/decisions.md has the sweep it was chosen by)."""
+paper's wide exploration noise, which shows it states far off the expert's, and predicted with a narrower one,
+which lowers the runs' error and energy score (docs/decisions.md has the sweep it was chosen by and its
+measurements over three training seeds; its corridor is narrower than the actual spread)."""
 FORECAST_NOISE_CORRELATION = 0.0
 """Step-to-step correlation ρ of the forecast's sampling noise (``pipeline.gail.rollout``; 0 = independent draws,
 the paper's)."""
