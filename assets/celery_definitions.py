@@ -14,8 +14,20 @@ from dagster_celery import celery_executor
 
 from assets import definitions as local
 
+CONFIG_SOURCE = {
+    # late acknowledgement + prefetch 1: a one-thread worker takes a step only when it can start it, so the
+    # next training step goes to an idle worker instead of waiting behind a busy one
+    "task_acks_late": True,
+    "worker_prefetch_multiplier": 1,
+    # Redis redelivers an unacknowledged task after visibility_timeout s; longer than any training step
+    "broker_transport_options": {"visibility_timeout": 172800, "max_retries": 3, "interval_start": 0,
+                                 "interval_step": 0.2, "interval_max": 0.5},
+}
+"""Celery settings of the runs' executor; the workers read the same block from run_config/celery_worker.yaml."""
+
 CELERY_EXECUTOR = celery_executor.configured(
-    {"broker": {"env": "CELERY_BROKER_URL"}, "backend": {"env": "CELERY_BACKEND_URL"}},
+    {"broker": {"env": "CELERY_BROKER_URL"}, "backend": {"env": "CELERY_BACKEND_URL"},
+     "config_source": CONFIG_SOURCE},
     name="celery_redis",
 )
 

@@ -8,6 +8,8 @@ only exists so the trainer can be built and tested without ingest.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 
@@ -103,3 +105,45 @@ def toy_flights(cube: WeatherCube, n_flights: int, rng: np.random.Generator, max
             df[k] = v
         rows.append(df)
     return pd.concat(rows, ignore_index=True)
+
+
+def write_training_lake(root: Path, n_flights: int, cluster_keys: list[str], rng: np.random.Generator,
+                        n_test: int = 2) -> Path:
+    """A data lake holding exactly what the training stage reads, for route ``LEBL-LEMD``.
+
+    The toy route ends at Madrid-Barajas (so ``routes.yaml`` names real airports) and the warehouse gets
+    ``enriched_trajectories`` and ``gfs_fields`` of April 2016, a ``train_test_split`` with ``n_test`` test
+    flights, and ``trajectory_clusters`` dealing the flights round-robin to ``cluster_keys`` — the tables
+    the cluster and OnePolicy training assets load, without running ingest and clustering first.
+    """
+    import yaml
+
+    from pipeline.airports import airport
+    from pipeline.lake import DataLake
+
+    if n_flights < n_test + len(cluster_keys):
+        raise ValueError(f"{n_flights} flights cannot give {n_test} test flights and one per cluster {cluster_keys}")
+    route = toy_route(airport("LEMD"), name="LEBL-LEMD")
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    (root / "routes.yaml").write_text(yaml.safe_dump({"routes": [{
+        "name": route.name, "origin": "LEBL", "destination": "LEMD", "bbox": toy_bbox_yaml(route),
+        "arrival_radius_km": 5.0, "dt_s": route.dt_s}]}))
+    cube = toy_cube(route)
+    df = toy_flights(cube, n_flights, rng, route=route)
+    lake = DataLake(root)
+    paths = {"enriched": lake.table_path("enriched_trajectories", "2016-04"),
+             "gfs": lake.table_path("gfs_fields", "2016-04", "nc"),
+             "split": lake.table_path("train_test_split", "split"),
+             "clusters": lake.table_path("trajectory_clusters", "clusters")}
+    for p in paths.values():
+        p.parent.mkdir(parents=True, exist_ok=True)
+    df.to_parquet(paths["enriched"])
+    cube.save(paths["gfs"])
+    ids = sorted(df["flight_id"].unique())
+    pd.DataFrame({"flight_id": ids, "route": route.name,
+                  "split": ["test"] * n_test + ["train"] * (len(ids) - n_test)}).to_parquet(paths["split"])
+    pd.DataFrame({"flight_id": ids, "route": route.name,
+                  "cluster_key": [cluster_keys[i % len(cluster_keys)] for i in range(len(ids))],
+                  "is_medoid": False, "assignment_ndtw": 0.0}).to_parquet(paths["clusters"])
+    return root

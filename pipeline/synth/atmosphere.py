@@ -63,6 +63,40 @@ class Regimes:
     """Designed surface wind at LEMD (m/s) at each knot."""
 
 
+def _spaced_episodes(rng: np.random.Generator, start_s: float, end_s: float, n_days: float,
+                     arrivals_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Southerly episodes placed by random spacings, each gap at least 12 h by construction.
+
+    Over a few months or more, about one episode per five days at independent uniform starts nearly always
+    puts two of them closer than 12 h, so the rejection draw of :func:`design_regimes` never succeeds there.
+    Here the free time (the period less the episodes and the 12 h minimum gaps) is split at random among the
+    gaps, which gives the same spread of episodes over the period without rejecting on the gap rule.
+    """
+    best = None
+    for _attempt in range(500):
+        n_ep = int(max(1, round(n_days / 5.0) + rng.integers(-1, 2)))
+        share = rng.uniform(0.17, 0.23)
+        dur_s = np.maximum(6.0, rng.dirichlet(np.full(n_ep, 2.0)) * share * n_days * 24.0) * 3600.0
+        min_gap_s = 12 * 3600.0
+        slack_s = (end_s - start_s) - dur_s.sum() - (n_ep - 1) * min_gap_s
+        if slack_s <= 0.0:
+            continue
+        gaps_s = rng.dirichlet(np.ones(n_ep + 1)) * slack_s  # before the first, between, after the last
+        lead_s = gaps_s[:-1] + np.r_[0.0, np.full(n_ep - 1, min_gap_s)]
+        starts = start_s + np.cumsum(lead_s) + np.r_[0.0, np.cumsum(dur_s)[:-1]]
+        ends = starts + dur_s
+        in_south = np.zeros(arrivals_s.shape, dtype=bool)
+        for a, b in zip(starts, ends, strict=True):
+            in_south |= (arrivals_s >= a + 1800.0) & (arrivals_s <= b)
+        frac = in_south.mean() if arrivals_s.size else share
+        best = (starts, ends)
+        if 0.15 <= frac <= 0.25:
+            break
+    if best is None:
+        raise ValueError(f"cannot place southerly episodes with 12 h gaps in {n_days:.1f} days")
+    return best
+
+
 def design_regimes(rng: np.random.Generator, start_s: float, end_s: float, arrivals_s: np.ndarray) -> Regimes:
     """Place southerly episodes so that 15–25 % of the expected LEBL→LEMD arrivals fall in them."""
     knots = np.arange(start_s - 12 * 3600.0, end_s + 13 * 3600.0, 3600.0)
@@ -83,6 +117,8 @@ def design_regimes(rng: np.random.Generator, start_s: float, end_s: float, arriv
         best = (starts, ends)
         if 0.15 <= frac <= 0.25:
             break
+    if best is None:
+        best = _spaced_episodes(rng, start_s, end_s, n_days, arrivals_s)
     starts, ends = best
     south = np.zeros(knots.shape)
     for a, b in zip(starts, ends, strict=False):
