@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -42,6 +43,25 @@ def wait_port(port: int, timeout_s: float) -> None:
                 return
         time.sleep(0.2)
     raise TimeoutError(f"nothing listens on 127.0.0.1:{port}")
+
+
+def _stop_group(proc: subprocess.Popen) -> None:
+    """SIGTERM to the worker's process group: ``dagster-celery worker start`` runs ``celery`` as its child,
+    which would outlive a signal sent to the wrapper alone; celery's warm shutdown then stops its pool."""
+    try:
+        os.killpg(proc.pid, signal.SIGTERM)
+    except ProcessLookupError:
+        return
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        proc.poll()  # reap the wrapper so a zombie does not keep the group alive
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
 
 
 def _stop(proc: subprocess.Popen | None) -> None:
@@ -88,7 +108,7 @@ class LocalCelery:
                 self._workers.append(subprocess.Popen(
                     ["dagster-celery", "worker", "start", "-A", "dagster_celery.app", "-n", name, "-y",
                      str(WORKER_CONFIG), "-q", self.queues, "-l", "info", "--", "-c", "1"],
-                    cwd=ROOT, env=self.env, stdout=open(log, "w"), stderr=subprocess.STDOUT))
+                    cwd=ROOT, env=self.env, stdout=open(log, "w"), stderr=subprocess.STDOUT, start_new_session=True))
             self._wait_ready()
         except BaseException:
             self.__exit__(None, None, None)
@@ -105,8 +125,19 @@ class LocalCelery:
 
     def __exit__(self, *exc) -> None:
         for proc in self._workers:
-            _stop(proc)
+            _stop_group(proc)
         _stop(self._redis)
+
+    def worker_groups_alive(self) -> list[int]:
+        """Process groups of the workers that still have a live process (empty once the cluster stopped)."""
+        alive = []
+        for proc in self._workers:
+            try:
+                os.killpg(proc.pid, 0)
+                alive.append(proc.pid)
+            except ProcessLookupError:
+                pass
+        return alive
 
     def worker_log_text(self) -> str:
         return "\n".join(f"--- {log.name} ---\n{log.read_text()[-3000:]}" for log in self.worker_logs if log.exists())

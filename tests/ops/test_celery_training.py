@@ -46,6 +46,8 @@ def test_two_cluster_partitions_train_at_once_on_two_workers(tmp_path):
             steps = step_executions(instance, "cluster_training_job")
             trained = instance.get_materialized_partitions(dg.AssetKey("cluster_policy"))
         worker_logs = cluster.worker_log_text()
+        assert len(cluster.worker_groups_alive()) == 2
+    assert cluster.worker_groups_alive() == []  # no worker outlives the cluster
     assert set(trained) == set(KEYS)
     lake = DataLake(Path(env["DATA_ROOT"]))
     for key in KEYS:  # both partitions' policies were written, each under its own key
