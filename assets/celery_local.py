@@ -97,6 +97,8 @@ class LocalCelery:
         self._redis: subprocess.Popen | None = None
         self._workers: list[subprocess.Popen] = []
 
+    # ``-i CELERY_MODULE``: the worker imports the definitions (torch, the assets) once at start-up, before its
+    # pool process forks, instead of in the first step it is given; that step would otherwise start late.
     def __enter__(self) -> LocalCelery:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         try:
@@ -107,7 +109,7 @@ class LocalCelery:
             for name, log in zip(self.names, self.worker_logs, strict=True):
                 self._workers.append(subprocess.Popen(
                     ["dagster-celery", "worker", "start", "-A", "dagster_celery.app", "-n", name, "-y",
-                     str(WORKER_CONFIG), "-q", self.queues, "-l", "info", "--", "-c", "1"],
+                     str(WORKER_CONFIG), "-q", self.queues, "-i", CELERY_MODULE, "-l", "info", "--", "-c", "1"],
                     cwd=ROOT, env=self.env, stdout=open(log, "w"), stderr=subprocess.STDOUT, start_new_session=True))
             self._wait_ready()
         except BaseException:
@@ -151,6 +153,7 @@ class PartitionRuns:
     returncodes: tuple[int, ...]
     logs: tuple[str, ...]
     wall_s: float
+    started_epoch_s: float
 
     @property
     def ok(self) -> bool:
@@ -160,7 +163,7 @@ class PartitionRuns:
 def run_partitions_concurrently(job: str, keys: Sequence[str], env: Mapping[str, str],
                                 timeout_s: float = 600.0) -> PartitionRuns:
     """``dagster job execute`` of ``job`` once per partition key, all in flight at once, via the celery executor."""
-    t0 = time.monotonic()
+    t0, started = time.monotonic(), time.time()
     procs = [subprocess.Popen(
         ["dagster", "job", "execute", "-m", CELERY_MODULE, "-j", job, "--tags", json.dumps({"dagster/partition": k})],
         cwd=ROOT, env=dict(env), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for k in keys]
@@ -173,7 +176,7 @@ def run_partitions_concurrently(job: str, keys: Sequence[str], env: Mapping[str,
             out, _ = proc.communicate()
         logs.append(out)
         codes.append(proc.returncode)
-    return PartitionRuns(tuple(keys), tuple(codes), tuple(logs), time.monotonic() - t0)
+    return PartitionRuns(tuple(keys), tuple(codes), tuple(logs), time.monotonic() - t0, started)
 
 
 @dataclass(frozen=True)
@@ -186,6 +189,11 @@ class StepExecution:
     worker: str
     start_s: float
     end_s: float
+    submitted_s: float
+    """When the run's executor put the step on its queue."""
+    picked_s: float
+    """When a worker began the task (before it loads the job and builds the plan: ``start_s`` minus this is
+    the worker's set-up per step)."""
 
 
 def step_executions(instance, job: str) -> list[StepExecution]:
@@ -195,7 +203,7 @@ def step_executions(instance, job: str) -> list[StepExecution]:
 
     out = []
     for run in instance.get_runs(filters=dg.RunsFilter(job_name=job)):
-        worker, start, end = {}, {}, {}
+        worker, start, end, submitted, picked = {}, {}, {}, {}, {}
         for entry in instance.all_logs(run.run_id):
             ev, step = entry.dagster_event, entry.step_key
             if ev is None or step is None:
@@ -205,13 +213,17 @@ def step_executions(instance, job: str) -> list[StepExecution]:
                 md = ev.engine_event_data.metadata or {}
                 if "Celery worker" in md:
                     worker[step] = str(getattr(md["Celery worker"], "value", md["Celery worker"]))
+                    picked[step] = entry.timestamp
+                elif entry.user_message.startswith("Submitting celery task"):
+                    submitted[step] = entry.timestamp
             elif kind == "STEP_START":
                 start[step] = entry.timestamp
             elif kind in ("STEP_SUCCESS", "STEP_FAILURE"):
                 end[step] = entry.timestamp
         for step in start.keys() & end.keys():
             out.append(StepExecution(run.run_id, run.tags.get("dagster/partition", ""), step,
-                                     worker.get(step, ""), start[step], end[step]))
+                                     worker.get(step, ""), start[step], end[step],
+                                     submitted.get(step, float("nan")), picked.get(step, float("nan"))))
     return sorted(out, key=lambda s: s.start_s)
 
 

@@ -6,9 +6,10 @@ a local Redis and the workers start (``assets.celery_local.LocalCelery``: ``-c 1
 one ``cluster_training_job`` run per cluster partition is submitted at once through the celery executor
 (BC warm start, GAIL and the reach check of the ``--preset``). Timed: from the submissions to the last
 run's exit. Baseline in the same process: the single worker. Printed per worker count: the wall time, the
-summed step time (the work), the steps each worker ran, and the speed-up wall(1) / wall(N). The ideal is
-min(N, partitions, free cores); the run processes' own start-up (Dagster import, one per partition) is in
-both walls.
+summed step time (the work), the overlap of steps on different workers, the time steps waited in the queue
+and the workers' set-up per step; then the training span (first step start to last step end) and the
+speed-up wall(1) / wall(N). The ideal is min(N, partitions, free cores); the run processes' own start-up
+(Dagster import, one per partition) is in both walls but not in the span.
 
     .venv/bin/python bench/celery_training.py                       # 4 partitions, ci preset, 1 vs 2 workers
     .venv/bin/python bench/celery_training.py --partitions 2 --workers 2
@@ -52,6 +53,10 @@ def one_setting(base: Path, n_workers: int, keys: list[str], flights: int, prese
     with dg.DagsterInstance.from_config(str(home)) as instance:
         steps = step_executions(instance, JOB)
     return {"wall_s": runs.wall_s, "step_s": sum(s.end_s - s.start_s for s in steps),
+            "span_s": max(s.end_s for s in steps) - min(s.start_s for s in steps),
+            "queued_s": sum(s.picked_s - s.submitted_s for s in steps),
+            "setup_s": sum(s.start_s - s.picked_s for s in steps),
+            "first_submit_s": min(s.submitted_s for s in steps) - runs.started_epoch_s,
             "per_worker": Counter(s.worker.split("@")[0] for s in steps),
             "overlap_s": sum(o for _, _, o in concurrent_pairs(steps))}
 
@@ -77,6 +82,11 @@ def main() -> None:
             print(f"{n} worker(s): wall {r['wall_s']:6.1f} s (with start-up {time.perf_counter() - t0:5.1f} s), "
                   f"steps {r['step_s']:6.1f} s summed, overlap {r['overlap_s']:5.1f} s, "
                   f"steps per worker {dict(sorted(r['per_worker'].items()))}")
+            print(f"             summed over steps: queued {r['queued_s']:6.1f} s, worker set-up (load job, plan) "
+                  f"{r['setup_s']:6.1f} s; first step submitted {r['first_submit_s']:5.1f} s after the runs started")
+    print(f"training span (first step start to last step end): 1 worker {results[1]['span_s']:.1f} s, "
+          f"{a.workers} workers {results[a.workers]['span_s']:.1f} s, ratio "
+          f"{results[1]['span_s'] / results[a.workers]['span_s']:.2f}")
     print(f"speed-up wall(1) / wall({a.workers}): {results[1]['wall_s'] / results[a.workers]['wall_s']:.2f} "
           f"(ideal {min(a.workers, a.partitions, os.cpu_count() or 1)}), "
           f"load average now {os.getloadavg()[0]:.2f}")
