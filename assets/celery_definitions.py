@@ -2,11 +2,13 @@
 
     export CELERY_BROKER_URL=redis://127.0.0.1:6379/0 CELERY_BACKEND_URL=redis://127.0.0.1:6379/1
     dagster-celery worker start -A dagster_celery.app -y assets/run_config/celery_worker.yaml -q dagster   # CPU
-    dagster-celery worker start -A dagster_celery.app -y assets/run_config/celery_worker.yaml -q gpu       # GPU box
+    dagster-celery worker start -A dagster_celery.app -y assets/run_config/celery_worker.yaml -q gpu \
+        -i assets.celery_definitions -- -c 1                                                               # GPU box
     dagster job execute -m assets.celery_definitions -j ingest_job --tags '{"dagster/partition": "2016-04-01"}'
 
 Steps go to the ``dagster`` queue; training steps carry the op tag ``dagster-celery/queue: gpu`` and go to
-the ``gpu`` queue, served by workers on GPU machines. Workers need the same DAGSTER_HOME storage and DATA_ROOT.
+the ``gpu`` queue, served by workers on GPU machines (one step at a time each: ``-c 1``; ``-i`` imports the
+definitions at start-up). Workers need the same DAGSTER_HOME storage and DATA_ROOT; docs/scaling.md says more.
 """
 
 import dagster as dg
