@@ -78,7 +78,8 @@ def _stop(proc: subprocess.Popen | None) -> None:
 class LocalCelery:
     """Redis on a free port of 127.0.0.1 and ``n_workers`` one-thread dagster-celery workers (a context manager).
 
-    ``env`` must carry DAGSTER_HOME and DATA_ROOT (shared by the workers and the runs); logs go to ``log_dir``.
+    ``env`` (the caller's environment, PATH included) must carry DAGSTER_HOME and DATA_ROOT (shared by the workers
+    and the runs); logs go to ``log_dir``.
     """
 
     def __init__(self, redis_server: str, n_workers: int, env: Mapping[str, str], log_dir: Path,
@@ -89,7 +90,7 @@ class LocalCelery:
         self.env = {**env, **ONE_THREAD,
                     "CELERY_BROKER_URL": f"redis://127.0.0.1:{self.port}/0",
                     "CELERY_BACKEND_URL": f"redis://127.0.0.1:{self.port}/1",
-                    "PATH": f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', os.environ.get('PATH', ''))}"}
+                    "PATH": f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"}
         self.redis_server, self.n_workers, self.queues = redis_server, n_workers, queues
         self.log_dir, self.ready_timeout_s = Path(log_dir), ready_timeout_s
         self.names = [f"worker{i + 1}-{self.port}" for i in range(n_workers)]
