@@ -1,0 +1,75 @@
+"""Benchmark (accuracy): the forecast's sampling options on one trained warehouse, evaluation only.
+
+For each ``LOG_STD:RHO:FLOOR`` (sampling log std in normalised action units, step-to-step noise correlation,
+floor at the field's pressure altitude near the destination 0/1) the forecast settings are evaluated on the
+warehouse's test flights (``EvaluationConfig`` of ``--preset``) and printed per setting: 3-D RMSE per M (km),
+lateral and altitude coverage of the 10–90 % band, energy score per M (km) and the share of runs with an
+implausible point; the first option is the baseline every later row's mean RMSE and energy score are divided by.
+The policies are not retrained. docs/decisions.md has the sweep that chose ``FORECAST_LOG_STD``.
+
+    .venv/bin/python bench/forecast_noise.py DATA_ROOT 0.9:0:0 0.3:0:0 0.3:0:1 -1.0:0.9:1
+
+Without arguments: ``./data`` (``make demo``'s lake), the paper's 0.9 against the forecast's 0.3; a lake without
+trained policies is reported and skipped (exit 0), so ``make bench`` runs on a fresh checkout.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import pandas as pd
+
+from pipeline.config import load_routes
+from pipeline.evaluate.config import (
+    MULT_POLICIES_FORECAST,
+    MULT_POLICIES_FORECAST_MEDIAN,
+    ONE_POLICY_FORECAST,
+    ONE_POLICY_FORECAST_MEDIAN,
+    EvaluationConfig,
+)
+from pipeline.evaluate.plausibility import VIOLATIONS
+from pipeline.evaluate.stage import evaluate_lake
+from pipeline.lake import DataLake
+
+SETTINGS = (MULT_POLICIES_FORECAST, MULT_POLICIES_FORECAST_MEDIAN, ONE_POLICY_FORECAST, ONE_POLICY_FORECAST_MEDIAN)
+
+
+def _per_m(frame: pd.DataFrame, column: str, scale: float = 1.0, digits: int = 1) -> str:
+    return "/".join(f"{v * scale:.{digits}f}" for v in frame.groupby("M")[column].mean())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("data_root", nargs="?", default="data", help="a lake with trained policies (default ./data)")
+    ap.add_argument("options", nargs="*", default=["0.9:0:0", "0.3:0:0"],
+                    help="LOG_STD:RHO:FLOOR, e.g. 0.3:0:0 (the first is the baseline; default 0.9:0:0 0.3:0:0)")
+    ap.add_argument("--preset", default="quick", help="EvaluationConfig preset (default quick)")
+    a = ap.parse_args()
+    lake = DataLake(a.data_root)
+    if not any(lake.asset_dir("models").glob("*/*/policy.pt")):
+        print(f"skipped: no trained policies under {lake.root} (run make demo, or pass a trained DATA_ROOT)")
+        return
+    routes = load_routes(lake.routes_path)
+    rows, base = [], {}
+    for option in a.options:
+        log_std, rho, floor = (float(x) for x in option.split(":"))
+        cfg = EvaluationConfig.from_preset(a.preset, settings=SETTINGS, forecast_log_std=log_std,
+                                           forecast_noise_correlation=rho, forecast_floor=bool(floor))
+        _, metrics, _, _, ensemble = evaluate_lake(lake, routes, cfg)
+        for setting, g in metrics.groupby("setting"):
+            e = ensemble[ensemble["setting"] == setting]
+            rmse, energy = float(g["rmse_3d_m"].mean()), float(e["energy_score_m"].mean())
+            base.setdefault(setting, (rmse, energy))
+            rows.append({"option": option, "setting": setting, "rmse_km": _per_m(g, "rmse_3d_m", 1e-3),
+                         "rmse_ratio": round(rmse / base[setting][0], 3),
+                         "lateral_80": _per_m(e, "lateral_cover_80", digits=2),
+                         "alt_80": _per_m(e, "alt_cover_80", digits=2),
+                         "energy_km": _per_m(e, "energy_score_m", 1e-3),
+                         "energy_ratio": round(energy / base[setting][1], 3),
+                         "runs_violating": round(float((g[list(VIOLATIONS)].sum(axis=1) > 0).mean()), 3)})
+        print(f"done {option}", flush=True)
+    print(pd.DataFrame(rows).to_string(index=False))
+
+
+if __name__ == "__main__":
+    main()
