@@ -193,29 +193,56 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
     # ---- natural gradient direction by CG on the Fisher matrix ----
     acts_sub = _fvp_subsample(acts, fvp_subsample, generator)
     fvp = fisher_vector_product(policy, acts_sub[0], cg_damping, acts=acts_sub)
+    natural = _natural_step(fvp, g, cg_iters, max_kl)
+    if natural is None:
+        return reverted
+    full_step, expected, reverted["cg_rel_residual"] = natural
+
+    # ---- backtracking line search; revert on failure ----
+    def try_step(frac: float) -> tuple[float, float, dict]:
+        vector_to_parameters(theta0 + frac * full_step, params)
+        mu = _mean(policy, obs_n)  # one forward gives both the KL and the surrogate
+        kl = float(((old_mean - mu) ** 2).sum(-1).mean() / (2 * var))
+        gain = float(surrogate(mu, _mean(policy, a_obs_n) if anchor is not None else None)) - surr0
+        return kl, gain, {}
+
+    def restore() -> None:
+        vector_to_parameters(theta0, params)
+
+    accepted = _line_search(try_step, restore, expected, max_kl, line_search_steps, shrink, accept_ratio)
+    if accepted is None:
+        return reverted | {"expected_gain": expected}
+    return accepted | {"cg_rel_residual": reverted["cg_rel_residual"]}
+
+
+def _natural_step(fvp: Callable[[torch.Tensor], torch.Tensor], g: torch.Tensor, cg_iters: int, max_kl: float
+                  ) -> tuple[torch.Tensor, float, float] | None:
+    """The natural-gradient step scaled to the KL bound: (full step, its linear gain gᵀ step, CG's relative
+    residual ‖g − F x‖ / ‖g‖), or None when CG gives no usable direction."""
     step_dir, residual = _conjugate_gradient(fvp, g, cg_iters)
     shs = float(step_dir @ (g - residual))  # xᵀ F x, with F x = g − r from CG's own residual
     if not (shs > 0 and torch.isfinite(step_dir).all()):
-        return reverted
-    # ‖g − F x‖ / ‖g‖ after cg_iters: how far CG is from the exact natural gradient
-    reverted["cg_rel_residual"] = float(torch.linalg.vector_norm(residual) / torch.linalg.vector_norm(g))
+        return None
+    rel_residual = float(torch.linalg.vector_norm(residual) / torch.linalg.vector_norm(g))
     full_step = step_dir * (2 * max_kl / shs) ** 0.5
-    expected = float(g @ full_step)
+    return full_step, float(g @ full_step), rel_residual
 
-    # ---- backtracking line search; revert on failure ----
+
+def _line_search(try_step: Callable[[float], tuple[float, float, dict]], restore: Callable[[], None],
+                 expected: float, max_kl: float, steps: int, shrink: float, accept_ratio: float) -> dict | None:
+    """Backtracking from the full step: ``try_step(frac)`` sets the parameters to θ_old + frac · step and returns
+    (mean KL, surrogate gain, extra stats); the first fraction within the KL bound whose gain is positive and at
+    least ``accept_ratio`` × frac × ``expected`` is kept and its stats returned; otherwise ``restore()`` and None."""
     frac = 1.0
     with torch.no_grad():
-        for _ in range(line_search_steps):
-            vector_to_parameters(theta0 + frac * full_step, params)
-            mu = _mean(policy, obs_n)  # one forward gives both the KL and the surrogate
-            kl = float(((old_mean - mu) ** 2).sum(-1).mean() / (2 * var))
-            gain = float(surrogate(mu, _mean(policy, a_obs_n) if anchor is not None else None)) - surr0
+        for _ in range(steps):
+            kl, gain, extra = try_step(frac)
             if kl <= max_kl and gain > 0 and gain > accept_ratio * frac * expected:
                 return {"kl": kl, "surrogate_gain": gain, "expected_gain": expected, "step_fraction": frac,
-                        "line_search_ok": 1.0, "cg_rel_residual": reverted["cg_rel_residual"]}
+                        "line_search_ok": 1.0, **extra}
             frac *= shrink
-        vector_to_parameters(theta0, params)
-    return reverted | {"expected_gain": expected}
+        restore()
+    return None
 
 
 def _fvp_subsample(acts: list[torch.Tensor], fraction: float, generator: torch.Generator | None
@@ -293,29 +320,26 @@ def trpo_step_learned_std(policy: GaussianPolicy, obs: torch.Tensor, act_n: torc
     def fvp(v: torch.Tensor) -> torch.Tensor:
         return torch.cat([fvp_net(v[:n_net]), (2.0 + cg_damping) * v[n_net:]])
 
-    step_dir, residual = _conjugate_gradient(fvp, g, cg_iters)
-    shs = float(step_dir @ (g - residual))
-    if not (shs > 0 and torch.isfinite(step_dir).all()):
+    natural = _natural_step(fvp, g, cg_iters, max_kl)
+    if natural is None:
         return reverted
-    reverted["cg_rel_residual"] = float(torch.linalg.vector_norm(residual) / torch.linalg.vector_norm(g))
-    full_step = step_dir * (2 * max_kl / shs) ** 0.5
-    expected = float(g @ full_step)
+    full_step, expected, reverted["cg_rel_residual"] = natural
 
-    frac = 1.0
-    with torch.no_grad():
-        for _ in range(line_search_steps):
-            theta = theta0 + frac * full_step
-            vector_to_parameters(theta[:n_net], params)
-            s = theta[n_net:].clamp_min(log_std_min)
-            policy.log_std.copy_(s)
-            mu = _mean(policy, obs_n)
-            kl = float(gaussian_kl(old_mean, s0, mu, s))
-            gain = float(surrogate(mu, s, _mean(policy, a_obs_n) if anchor is not None else None)) - surr0
-            if kl <= max_kl and gain > 0 and gain > accept_ratio * frac * expected:
-                return {"kl": kl, "surrogate_gain": gain, "expected_gain": expected, "step_fraction": frac,
-                        "line_search_ok": 1.0, "cg_rel_residual": reverted["cg_rel_residual"],
-                        "log_std_mean": float(s.mean())}
-            frac *= shrink
+    def try_step(frac: float) -> tuple[float, float, dict]:
+        theta = theta0 + frac * full_step
+        vector_to_parameters(theta[:n_net], params)
+        s = theta[n_net:].clamp_min(log_std_min)
+        policy.log_std.copy_(s)
+        mu = _mean(policy, obs_n)
+        kl = float(gaussian_kl(old_mean, s0, mu, s))
+        gain = float(surrogate(mu, s, _mean(policy, a_obs_n) if anchor is not None else None)) - surr0
+        return kl, gain, {"log_std_mean": float(s.mean())}
+
+    def restore() -> None:
         vector_to_parameters(theta0[:n_net], params)
         policy.log_std.copy_(s0)
-    return reverted | {"expected_gain": expected}
+
+    accepted = _line_search(try_step, restore, expected, max_kl, line_search_steps, shrink, accept_ratio)
+    if accepted is None:
+        return reverted | {"expected_gain": expected}
+    return accepted | {"cg_rel_residual": reverted["cg_rel_residual"]}

@@ -63,6 +63,15 @@ class Regimes:
     """Designed surface wind at LEMD (m/s) at each knot."""
 
 
+def _southerly_share(starts: np.ndarray, ends: np.ndarray, arrivals_s: np.ndarray, default: float) -> float:
+    """Fraction of the arrivals that land inside a southerly episode (from 30 min after its start to its end);
+    ``default`` when there are no arrivals."""
+    in_south = np.zeros(arrivals_s.shape, dtype=bool)
+    for a, b in zip(starts, ends, strict=True):
+        in_south |= (arrivals_s >= a + 1800.0) & (arrivals_s <= b)
+    return float(in_south.mean()) if arrivals_s.size else default
+
+
 def _spaced_episodes(rng: np.random.Generator, start_s: float, end_s: float, n_days: float,
                      arrivals_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Southerly episodes placed by random spacings, each gap at least 12 h by construction.
@@ -85,10 +94,7 @@ def _spaced_episodes(rng: np.random.Generator, start_s: float, end_s: float, n_d
         lead_s = gaps_s[:-1] + np.r_[0.0, np.full(n_ep - 1, min_gap_s)]
         starts = start_s + np.cumsum(lead_s) + np.r_[0.0, np.cumsum(dur_s)[:-1]]
         ends = starts + dur_s
-        in_south = np.zeros(arrivals_s.shape, dtype=bool)
-        for a, b in zip(starts, ends, strict=True):
-            in_south |= (arrivals_s >= a + 1800.0) & (arrivals_s <= b)
-        frac = in_south.mean() if arrivals_s.size else share
+        frac = _southerly_share(starts, ends, arrivals_s, share)
         best = (starts, ends)
         if 0.15 <= frac <= 0.25:
             break
@@ -110,10 +116,7 @@ def design_regimes(rng: np.random.Generator, start_s: float, end_s: float, arriv
         ends = starts + dur_h * 3600.0
         if n_ep > 1 and np.any(starts[1:] - ends[:-1] < 12 * 3600.0):
             continue
-        in_south = np.zeros(arrivals_s.shape, dtype=bool)
-        for a, b in zip(starts, ends, strict=False):
-            in_south |= (arrivals_s >= a + 1800.0) & (arrivals_s <= b)
-        frac = in_south.mean() if arrivals_s.size else share
+        frac = _southerly_share(starts, ends, arrivals_s, share)
         best = (starts, ends)
         if 0.15 <= frac <= 0.25:
             break
