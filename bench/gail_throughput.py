@@ -32,8 +32,9 @@ import torch
 from torch import nn
 
 from pipeline.gail.bc import fit_bc, new_policy
-from pipeline.gail.config import GailConfig
+from pipeline.gail.config import MATMUL_DTYPES, GailConfig
 from pipeline.gail.expert import expert_from_enriched
+from pipeline.gail.precision import matmul_dtype
 from pipeline.gail.toyworld import toy_cube, toy_flights, toy_route
 from pipeline.gail.trainer import train_gail
 from pipeline.gail.weather_torch import TorchWeather
@@ -181,12 +182,13 @@ _OURS_KEYS = dict(zip(PHASES, ("time/rollout_s", "time/disc_s", "time/gae_s", "t
                       strict=True))
 
 
-def bench_ours_and_reference(expert, weather, route, iterations: int
+def bench_ours_and_reference(expert, weather, route, iterations: int, matmul_dtype: str = "float32"
                              ) -> tuple[dict[str, float], dict[str, float], int]:
     """Median phase seconds of ``train_gail`` (paper preset) and of ``ReferenceGail``, one reference iteration
     run after each of ours (from the progress callback, outside ours' timed phases), so both see the same
     machine load; the first iteration of each is a warm-up. Medians, because a shared machine adds spikes."""
-    cfg = GailConfig.from_preset("paper", d_warmup_iterations=0, checkpoint_every=10**9, log_every=1)
+    cfg = GailConfig.from_preset("paper", d_warmup_iterations=0, checkpoint_every=10**9, log_every=1,
+                                 matmul_dtype=matmul_dtype)
     pol = new_policy(expert, False, cfg, seed=0)
     fit_bc(pol, torch.as_tensor(expert.observations(False)), torch.as_tensor(expert.actions()), 3, 1e-3, 2048,
            torch.Generator().manual_seed(0))
@@ -289,6 +291,8 @@ def main() -> None:
                     help="torch threads (0 = torch's default); ours and the reference use the same. With another "
                          "process busy on a core, 2 spinning OpenMP threads can collapse (OMP_WAIT_POLICY=PASSIVE "
                          "helps); 1 thread is steadier on a shared machine")
+    ap.add_argument("--matmul-dtype", choices=MATMUL_DTYPES, default=GailConfig().matmul_dtype,
+                    help="GailConfig.matmul_dtype of ours (the reference is float32 whatever this is)")
     ap.add_argument("--skip-imitation", action="store_true")
     args = ap.parse_args()
     if args.iterations < 2:
@@ -300,9 +304,11 @@ def main() -> None:
     cube, expert, route = world(args.flights)
     weather = TorchWeather(cube, device=device)
     rss_start_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
-    parts, ref_parts, batch = bench_ours_and_reference(expert, weather, route, args.iterations)
+    parts, ref_parts, batch = bench_ours_and_reference(expert, weather, route, args.iterations, args.matmul_dtype)
     peak_rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
     ours, ref = batch / sum(parts.values()), SAMPLES / sum(ref_parts.values())
+    print(f"ours (matmul_dtype {args.matmul_dtype} = {matmul_dtype(args.matmul_dtype, device)}): "
+          f"{ours:,.0f} samples/s")
     print(f"ours:      {ours:>9,.0f} samples/s; median seconds per iteration: {_phases(parts)}")
     print(f"reference: {ref:>9,.0f} samples/s; median seconds per iteration: {_phases(ref_parts)}")
     print(f"ratio ours / reference: {ours / ref:.2f}x   (target >= 4x)")

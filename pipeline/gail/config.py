@@ -28,6 +28,9 @@ from dataclasses import dataclass
 from pipeline.config import REGION_MARGIN_DEG
 from pipeline.presets import from_registry
 
+MATMUL_DTYPES = ("float32", "bfloat16", "auto")
+"""Values of ``GailConfig.matmul_dtype``."""
+
 
 @dataclass(frozen=True)
 class GailConfig:
@@ -129,6 +132,14 @@ class GailConfig:
     bc_anchor_samples: int = 10_000
     """Expert pairs drawn per iteration for that term."""
 
+    # ---- arithmetic ----
+    matmul_dtype: str = "float32"
+    """Precision of GAIL's matrix products (``pipeline.gail.precision``): ``float32``; ``bfloat16`` (mixed
+    precision: every product of G, D and the critic in bfloat16 with float32 accumulation, while parameters,
+    optimiser states, tanh, outputs, losses, advantages and the conjugate-gradient solve with its Fisher-vector
+    products stay float32); ``auto`` = bfloat16 where the device multiplies bfloat16 natively (a CUDA card of
+    compute capability ≥ 8, a CPU with AMX or AVX-512 BF16), else float32. BC and prediction stay float32."""
+
     # ---- bookkeeping ----
     checkpoint_every: int = 25
     """Iterations between checkpoints (a killed run resumes from the last one)."""
@@ -148,6 +159,8 @@ class GailConfig:
             raise ValueError(f"GailConfig.box_margin_deg must be ≥ 0, got {self.box_margin_deg}")
         if self.policy_std not in ("fixed", "learned"):
             raise ValueError(f"GailConfig.policy_std must be 'fixed' or 'learned', got {self.policy_std!r}")
+        if self.matmul_dtype not in MATMUL_DTYPES:
+            raise ValueError(f"GailConfig.matmul_dtype must be one of {MATMUL_DTYPES}, got {self.matmul_dtype!r}")
         if self.bc_folds < 2:
             raise ValueError(f"GailConfig.bc_folds must be ≥ 2, got {self.bc_folds}")
         object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))

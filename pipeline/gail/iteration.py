@@ -19,6 +19,7 @@ from pipeline.gail.config import GailConfig
 from pipeline.gail.env import LEFT_BOX, REACHED, RUNNING, TrajectoryEnv
 from pipeline.gail.gae import gae_advantages
 from pipeline.gail.networks import Discriminator, GaussianPolicy, ValueCritic
+from pipeline.gail.precision import matmul_dtype
 from pipeline.gail.reward import box_exit_reward, step_reward
 from pipeline.gail.trpo import trpo_step
 
@@ -52,14 +53,17 @@ class Segment:
 
 
 @torch.no_grad()
-def sample_segment(env: TrajectoryEnv, policy: GaussianPolicy, n_steps: int, gen: torch.Generator) -> Segment:
+def sample_segment(env: TrajectoryEnv, policy: GaussianPolicy, n_steps: int, gen: torch.Generator,
+                   dtype: torch.dtype = torch.float32) -> Segment:
     """Step the environment ``n_steps`` times with stochastic actions of ``policy`` (Algorithm 1, line 5).
 
     The policy writes its activations straight into the segment's buffers, so the TRPO step reuses them
-    without a copy or a second forward pass."""
+    without a copy or a second forward pass; ``dtype`` is the precision of its matrix products, in which the
+    layer inputs are kept (μ and the actions are float32)."""
     n, dev = env.n_envs, env.device
     widths = [policy.obs_dim, *policy.hidden, 3]
-    acts = [torch.empty(n_steps, n, w, device=dev) for w in widths]  # obs_n, hidden…, μ
+    acts = [torch.empty(n_steps, n, w, device=dev, dtype=dtype if i < len(widths) - 1 else torch.float32)
+            for i, w in enumerate(widths)]  # obs_n, hidden…, μ
     act_n = torch.empty(n_steps, n, 3, device=dev)
     obs = torch.empty(n_steps, n, policy.obs_dim, device=dev)
     progress = torch.empty(n_steps, n, device=dev)
@@ -69,7 +73,8 @@ def sample_segment(env: TrajectoryEnv, policy: GaussianPolicy, n_steps: int, gen
     for t in range(n_steps):
         obs[t] = env.state.obs
         progress[t] = env.progress
-        act_raw, _, _ = policy.act_with_activations(env.state.obs, gen, out=[a[t] for a in acts] + [act_n[t]])
+        act_raw, _, _ = policy.act_with_activations(env.state.obs, gen, out=[a[t] for a in acts] + [act_n[t]],
+                                                    dtype=dtype)
         res = env.step(act_raw)
         outcome[t] = res.outcome
         n_points[t] = res.final_progress * env.max_points
@@ -96,6 +101,7 @@ def update_discriminator(disc: Discriminator, d_opt: torch.optim.Optimizer, seg:
     of the paper's 100 epochs over the batch (``pipeline.gail.config``). Expert and policy pairs of a
     minibatch go through D in one forward pass."""
     dev = seg.obs.device
+    dtype = matmul_dtype(cfg.matmul_dtype, dev)
     n_pol, n_exp = seg.obs.shape[0], exp_obs.shape[0]
     per_epoch = n_pol if cfg.d_samples_per_epoch <= 0 else min(cfg.d_samples_per_epoch, n_pol)
     losses, acc_e, acc_p = [], [], []
@@ -109,7 +115,8 @@ def update_discriminator(disc: Discriminator, d_opt: torch.optim.Optimizer, seg:
                 # Departure from the paper (expert action noise): D sees expert actions with the policy's own
                 # fixed Gaussian noise, so it cannot separate the two by the noise alone
                 ea = ea + torch.exp(policy.log_std) * torch.randn(ea.shape, generator=gen, device=dev)
-            logits = disc.logit_expert_is_high(torch.cat([exp_obs[ei], seg.obs[pi]]), torch.cat([ea, seg.act_n[pi]]))
+            logits = disc.logit_expert_is_high(torch.cat([exp_obs[ei], seg.obs[pi]]), torch.cat([ea, seg.act_n[pi]]),
+                                               dtype)
             le, lp = logits[:pi.numel()], logits[pi.numel():]
             loss = 0.5 * (F.binary_cross_entropy_with_logits(le, torch.ones_like(le))
                           + F.binary_cross_entropy_with_logits(lp, torch.zeros_like(lp)))
@@ -131,16 +138,18 @@ def estimate_advantages(disc: Discriminator, critic: ValueCritic, seg: Segment, 
 
     ``first_batch``: the critic's return standardisation is set from these returns instead of followed."""
     n_t, n = seg.outcome.shape
-    rewards = step_reward(disc.logit_expert_is_high(seg.obs, seg.act_n), cfg.reward_clip).view(n_t, n)
+    dtype = matmul_dtype(cfg.matmul_dtype, seg.obs.device)
+    rewards = step_reward(disc.logit_expert_is_high(seg.obs, seg.act_n, dtype), cfg.reward_clip).view(n_t, n)
     left = seg.outcome == LEFT_BOX
     # Departure from the paper (box-exit reward): leaving the region is an absorbing, maximally policy-like
     # state worth the worst discounted return the episode could still have had (pipeline.gail.reward)
     rewards = torch.where(left, rewards + box_exit_reward(seg.n_points, cfg.max_points, cfg.gamma,
                                                           cfg.reward_clip), rewards)
-    values = critic.value(seg.obs, seg.progress).view(n_t, n)
+    values = critic.value(seg.obs, seg.progress, dtype).view(n_t, n)
     # V after each transition: the next row's value, except after the segment (bootstrapped from the states
     # it stopped in) and where an episode ended (its final state, before the reset); one critic pass for both
-    tail = critic.value(torch.cat([seg.last_obs, seg.ended_obs]), torch.cat([seg.last_progress, seg.ended_progress]))
+    tail = critic.value(torch.cat([seg.last_obs, seg.ended_obs]), torch.cat([seg.last_progress, seg.ended_progress]),
+                        dtype)
     next_values = torch.cat([values[1:], tail[:n].unsqueeze(0)])
     next_values.view(-1)[seg.ended_rows] = tail[n:]
     terminated = (seg.outcome == REACHED) | left
@@ -163,6 +172,7 @@ def fit_critic(critic: ValueCritic, v_opt: torch.optim.Optimizer, seg: Segment, 
                cfg: GailConfig, gen: torch.Generator) -> float:
     """Adam on the MSE between the critic and the standardised λ-returns; returns the mean loss."""
     n_pol = seg.obs.shape[0]
+    dtype = matmul_dtype(cfg.matmul_dtype, seg.obs.device)
     ret_f = ret.reshape(-1)
     per_epoch = n_pol if cfg.vf_samples_per_epoch <= 0 else min(cfg.vf_samples_per_epoch, n_pol)
     losses = []
@@ -170,7 +180,7 @@ def fit_critic(critic: ValueCritic, v_opt: torch.optim.Optimizer, seg: Segment, 
         perm = torch.randperm(n_pol, generator=gen, device=ret.device)[:per_epoch]
         for i in range(0, per_epoch, cfg.vf_minibatch_size):
             j = perm[i:i + cfg.vf_minibatch_size]
-            pred = critic(seg.obs[j], seg.progress[j])
+            pred = critic(seg.obs[j], seg.progress[j], dtype)
             loss = ((pred - (ret_f[j] - critic.ret_mean) / critic.ret_std) ** 2).mean()
             v_opt.zero_grad(set_to_none=True)
             loss.backward()

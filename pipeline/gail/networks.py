@@ -37,6 +37,10 @@ class Normaliser(nn.Module):
         return x_n * self.std + self.mean
 
 
+LOW_PRECISION = (torch.bfloat16, torch.float16)
+"""Dtypes whose matrix products run in mixed precision (``mlp_activations``)."""
+
+
 def mlp(n_in: int, hidden: tuple[int, ...], n_out: int, generator: torch.Generator | None = None) -> nn.Sequential:
     """tanh MLP; with a generator the weights are drawn from it (U(±1/√fan_in), like torch's default)."""
     layers: list[nn.Module] = []
@@ -55,14 +59,20 @@ def mlp(n_in: int, hidden: tuple[int, ...], n_out: int, generator: torch.Generat
     return net
 
 
-def mlp_activations(net: nn.Sequential, obs_n: torch.Tensor, out: list[torch.Tensor] | None = None
-                    ) -> list[torch.Tensor]:
+def mlp_activations(net: nn.Sequential, obs_n: torch.Tensor, out: list[torch.Tensor] | None = None,
+                    dtype: torch.dtype = torch.float32) -> list[torch.Tensor]:
     """Inputs of every linear layer of the tanh MLP ``net`` followed by its output: ``[obs_n, h1, …, μ]``.
 
     Computed without autograd, the same values as ``net(obs_n)``; the GAIL rollout keeps them so that the
     TRPO step needs no forward pass at θ_old (``pipeline.gail.trpo``). ``out``: tensors of those shapes to
-    write the hidden activations and the output into (the rollout's buffers), instead of new ones."""
+    write the hidden activations and the output into (the rollout's buffers), instead of new ones.
+
+    ``dtype`` bfloat16: mixed precision (``matmul_dtype``): the layer inputs are kept in bfloat16 and every
+    matrix product runs in bfloat16 (fp32 accumulation in the hardware), while the tanh and the output μ are
+    computed in float32; the returned layer inputs are bfloat16, μ float32."""
     linears = [m for m in net if isinstance(m, nn.Linear)]
+    if dtype in LOW_PRECISION:
+        return _mixed_activations(linears, obs_n, out, dtype)
     with torch.no_grad():
         acts = [obs_n]
         for i, lin in enumerate(linears):
@@ -73,10 +83,40 @@ def mlp_activations(net: nn.Sequential, obs_n: torch.Tensor, out: list[torch.Ten
     return acts
 
 
-def _forward(net: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
+@torch.no_grad()
+def _mixed_activations(linears: list[nn.Linear], x: torch.Tensor, out: list[torch.Tensor] | None,
+                       dtype: torch.dtype) -> list[torch.Tensor]:
+    acts = [x.to(dtype)]
+    last = len(linears) - 1
+    for i, lin in enumerate(linears):
+        z = torch.nn.functional.linear(acts[-1], lin.weight.to(dtype), lin.bias.to(dtype)).float()
+        h = z.tanh_() if i < last else z
+        if out is not None:
+            h = out[i].copy_(h)
+        elif i < last:
+            h = h.to(dtype)
+        acts.append(h)
+    return acts
+
+
+def mixed_forward(net: nn.Sequential, x: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    """``net(x)`` with autograd in mixed precision: each product in ``dtype`` (weights and inputs cast, gradients
+    flowing back through the casts to the float32 parameters), each tanh and the output in float32."""
+    linears = [m for m in net if isinstance(m, nn.Linear)]
+    h = x
+    for i, lin in enumerate(linears):
+        z = torch.nn.functional.linear(h.to(dtype), lin.weight.to(dtype), lin.bias.to(dtype)).float()
+        h = torch.tanh(z) if i < len(linears) - 1 else z
+    return h
+
+
+def _forward(net: nn.Sequential, x: torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
     """``net(x)`` for an ``mlp``; without autograd through ``mlp_activations`` (the same values, the tanh in
-    place, so a 50,000-row batch allocates one hidden activation per layer instead of two)."""
-    return net(x) if torch.is_grad_enabled() else mlp_activations(net, x)[-1]
+    place, so a 50,000-row batch allocates one hidden activation per layer instead of two); ``dtype`` the
+    matrix products' precision (``mlp_activations``)."""
+    if torch.is_grad_enabled():
+        return mixed_forward(net, x, dtype) if dtype in LOW_PRECISION else net(x)
+    return mlp_activations(net, x, dtype=dtype)[-1]
 
 
 class GaussianPolicy(nn.Module):
@@ -141,14 +181,15 @@ class GaussianPolicy(nn.Module):
 
     @torch.no_grad()
     def act_with_activations(self, obs: torch.Tensor, generator: torch.Generator | None = None,
-                             out: list[torch.Tensor] | None = None
+                             out: list[torch.Tensor] | None = None, dtype: torch.dtype = torch.float32
                              ) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
         """``act`` (stochastic, the same random draws) that also returns ``mlp_activations`` of the mean.
 
-        ``out`` = [normalised obs, hidden activations…, mean, normalised action]: tensors to write into."""
+        ``out`` = [normalised obs, hidden activations…, mean, normalised action]: tensors to write into (the
+        normalised obs and hidden activations in ``dtype``, the matrix products' precision)."""
         obs_n = self.obs_norm(obs) if out is None else torch.sub(obs, self.obs_norm.mean, out=out[0]).div_(
             self.obs_norm.std)
-        acts = mlp_activations(self.net, obs_n, None if out is None else out[1:-1])
+        acts = mlp_activations(self.net, obs_n, None if out is None else out[1:-1], dtype=dtype)
         noise = torch.randn(acts[-1].shape, generator=generator, device=obs.device, dtype=acts[-1].dtype)
         if out is None:
             a_n = acts[-1] + torch.exp(self.log_std) * noise
@@ -171,8 +212,10 @@ class Discriminator(nn.Module):
         self.obs_norm = Normaliser(obs_dim)
         self.net = mlp(obs_dim + 3, tuple(hidden), 1, generator)
 
-    def logit_expert_is_high(self, obs: torch.Tensor, act_n: torch.Tensor) -> torch.Tensor:
-        return _forward(self.net, torch.cat([self.obs_norm(obs), act_n], dim=-1)).squeeze(-1)
+    def logit_expert_is_high(self, obs: torch.Tensor, act_n: torch.Tensor, dtype: torch.dtype = torch.float32
+                             ) -> torch.Tensor:
+        """The logit; ``dtype`` the matrix products' precision (``mlp_activations``)."""
+        return _forward(self.net, torch.cat([self.obs_norm(obs), act_n], dim=-1), dtype).squeeze(-1)
 
 
 class ValueCritic(nn.Module):
@@ -192,13 +235,14 @@ class ValueCritic(nn.Module):
         self.register_buffer("ret_mean", torch.zeros(()))
         self.register_buffer("ret_std", torch.ones(()))
 
-    def forward(self, obs: torch.Tensor, progress: torch.Tensor) -> torch.Tensor:
-        """Value in standardised return units."""
-        return _forward(self.net, torch.cat([self.obs_norm(obs), progress.unsqueeze(-1)], dim=-1)).squeeze(-1)
+    def forward(self, obs: torch.Tensor, progress: torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+        """Value in standardised return units; ``dtype`` the matrix products' precision."""
+        return _forward(self.net, torch.cat([self.obs_norm(obs), progress.unsqueeze(-1)], dim=-1),
+                        dtype).squeeze(-1)
 
-    def value(self, obs: torch.Tensor, progress: torch.Tensor) -> torch.Tensor:
+    def value(self, obs: torch.Tensor, progress: torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
         """Value in reward units."""
-        return self.forward(obs, progress) * self.ret_std + self.ret_mean
+        return self.forward(obs, progress, dtype) * self.ret_std + self.ret_mean
 
     @torch.no_grad()
     def retarget(self, mean: float, std: float) -> None:

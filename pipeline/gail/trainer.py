@@ -40,6 +40,7 @@ from pipeline.gail.iteration import (
     update_discriminator,
 )
 from pipeline.gail.networks import Discriminator, GaussianPolicy, ValueCritic
+from pipeline.gail.precision import matmul_dtype
 from pipeline.gail.progress import ProgressBar
 from pipeline.gail.weather_torch import TorchWeather
 
@@ -135,11 +136,12 @@ def train_gail(expert: ExpertSet, weather: TorchWeather, route: RouteConfig, pol
     if progress_bar:
         on_progress = ProgressBar(total_iters, start_it, then=on_progress)
 
+    compute = matmul_dtype(cfg.matmul_dtype, device)  # the precision of every matrix product below
     t_run, samples = time.perf_counter(), 0
     for it in range(start_it, total_iters):  # Algorithm 1, line 4
         t0 = time.perf_counter()
         # ---- line 5: sample trajectories with the current policy ----
-        seg = sample_segment(env, policy, cfg.steps_per_iteration, gen)
+        seg = sample_segment(env, policy, cfg.steps_per_iteration, gen, compute)
         t_roll = time.perf_counter()
 
         # ---- lines 6-7: update D's parameters w (Adam on the cross-entropy, expert labelled high) ----

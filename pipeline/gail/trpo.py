@@ -20,7 +20,7 @@ import torch
 from torch import nn
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
-from pipeline.gail.networks import GaussianPolicy, mlp_activations
+from pipeline.gail.networks import LOW_PRECISION, GaussianPolicy, mlp_activations
 
 
 def conjugate_gradient(avp: Callable[[torch.Tensor], torch.Tensor], b: torch.Tensor, iters: int,
@@ -64,9 +64,10 @@ def gaussian_kl(mu0: torch.Tensor, s0: torch.Tensor, mu: torch.Tensor, s: torch.
     return (s - s0 + (torch.exp(2 * s0) + (mu0 - mu) ** 2) / (2 * torch.exp(2 * s)) - 0.5).sum(-1).mean()
 
 
-def _mean(policy: GaussianPolicy, obs_n: torch.Tensor) -> torch.Tensor:
-    """μ(obs_n) without autograd, the hidden layers' tanh in place (``policy.net(obs_n)``'s values)."""
-    return mlp_activations(policy.net, obs_n)[-1]
+def _mean(policy: GaussianPolicy, obs_n: torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """μ(obs_n) without autograd, the hidden layers' tanh in place (``policy.net(obs_n)``'s values), the matrix
+    products in ``dtype``."""
+    return mlp_activations(policy.net, obs_n, dtype=dtype)[-1]
 
 
 def _linears(net: nn.Sequential) -> list[nn.Linear]:
@@ -74,7 +75,8 @@ def _linears(net: nn.Sequential) -> list[nn.Linear]:
 
 
 def _tanh_slope(h: torch.Tensor) -> torch.Tensor:
-    """1 − h² (the derivative of tanh at its output h), in one pass over h."""
+    """1 − h² (the derivative of tanh at its output h), in one pass over h; float32 for low-precision h."""
+    h = h.float() if h.dtype in LOW_PRECISION else h
     return torch.addcmul(torch.ones((), dtype=h.dtype, device=h.device), h, h, value=-1.0)
 
 
@@ -82,12 +84,22 @@ def _tanh_slope(h: torch.Tensor) -> torch.Tensor:
 def _vjp(linears: list[nn.Linear], acts: list[torch.Tensor], slopes: list[torch.Tensor], g: torch.Tensor
          ) -> torch.Tensor:
     """Jᵀ g: back-propagation by hand of the output cotangent ``g`` [n, out] to the flat parameter vector
-    (the order of ``net.parameters()``), through the cached layer inputs ``acts`` and tanh slopes."""
+    (the order of ``net.parameters()``), through the cached layer inputs ``acts`` and tanh slopes (float32).
+
+    Layer inputs in bfloat16 (mixed precision, ``mlp_activations``): the two products per layer run in
+    bfloat16, the cotangents, the slopes and the result stay float32."""
     out: list[torch.Tensor] = []
+    low = acts[0].dtype
     for i in range(len(linears) - 1, -1, -1):
-        out = [(g.T @ acts[i]).reshape(-1), g.sum(0)] + out
+        if low not in LOW_PRECISION:
+            out = [(g.T @ acts[i]).reshape(-1), g.sum(0)] + out
+            if i > 0:
+                g = (g @ linears[i].weight).mul_(slopes[i - 1])
+            continue
+        g_low = g.to(low)
+        out = [(g_low.T @ acts[i]).float().reshape(-1), g.sum(0)] + out
         if i > 0:
-            g = (g @ linears[i].weight).mul_(slopes[i - 1])
+            g = (g_low @ linears[i].weight.to(low)).float().mul_(slopes[i - 1])
     return torch.cat(out)
 
 
@@ -180,7 +192,7 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
         g = _vjp(linears, acts, slopes, advantages.unsqueeze(-1) * (act_n - old_mean) / (var * obs_n.shape[0]))
         mu_anchor0 = None
         if anchor is not None:
-            a_acts = mlp_activations(policy.net, a_obs_n)
+            a_acts = mlp_activations(policy.net, a_obs_n, dtype=obs_n.dtype)
             mu_anchor0 = a_acts[-1]
             a_slopes = [_tanh_slope(a) for a in a_acts[1:-1]]
             g = g + _vjp(linears, a_acts, a_slopes, a_w * (a_act_n - mu_anchor0) / (var * a_obs_n.shape[0]))
@@ -201,9 +213,9 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
     # ---- backtracking line search; revert on failure ----
     def try_step(frac: float) -> tuple[float, float, dict]:
         vector_to_parameters(theta0 + frac * full_step, params)
-        mu = _mean(policy, obs_n)  # one forward gives both the KL and the surrogate
+        mu = _mean(policy, obs_n, obs_n.dtype)  # one forward gives both the KL and the surrogate
         kl = float(((old_mean - mu) ** 2).sum(-1).mean() / (2 * var))
-        gain = float(surrogate(mu, _mean(policy, a_obs_n) if anchor is not None else None)) - surr0
+        gain = float(surrogate(mu, _mean(policy, a_obs_n, obs_n.dtype) if anchor is not None else None)) - surr0
         return kl, gain, {}
 
     def restore() -> None:
@@ -247,14 +259,18 @@ def _line_search(try_step: Callable[[float], tuple[float, float, dict]], restore
 
 def _fvp_subsample(acts: list[torch.Tensor], fraction: float, generator: torch.Generator | None
                    ) -> list[torch.Tensor]:
-    """The layer inputs of a random ``fraction`` of the batch's rows (all rows when it is 1)."""
+    """The layer inputs of a random ``fraction`` of the batch's rows (all rows when it is 1), in float32: the
+    Fisher-vector products run in full precision whatever the rollout's."""
     n = acts[0].shape[0]
     m = max(1, int(round(fraction * n)))
+    def full(a: torch.Tensor) -> torch.Tensor:
+        return a.float() if a.dtype in LOW_PRECISION else a
+
     if m >= n:
-        return acts[:-1]
+        return [full(a) for a in acts[:-1]]
     sub = torch.randperm(n, generator=generator, device=generator.device if generator else "cpu")[:m]
     sub = sub.to(acts[0].device)
-    return [a[sub] for a in acts[:-1]]
+    return [full(a[sub]) for a in acts[:-1]]
 
 
 def trpo_step_learned_std(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor,
@@ -299,7 +315,7 @@ def trpo_step_learned_std(policy: GaussianPolicy, obs: torch.Tensor, act_n: torc
         g_s = (advantages.unsqueeze(-1) * (resid ** 2 / var0 - 1)).mean(0)
         mu_anchor0 = None
         if anchor is not None:
-            a_acts = mlp_activations(policy.net, a_obs_n)
+            a_acts = mlp_activations(policy.net, a_obs_n, dtype=obs_n.dtype)
             mu_anchor0 = a_acts[-1]
             a_slopes = [_tanh_slope(a) for a in a_acts[1:-1]]
             a_resid = a_act_n - mu_anchor0
@@ -330,9 +346,9 @@ def trpo_step_learned_std(policy: GaussianPolicy, obs: torch.Tensor, act_n: torc
         vector_to_parameters(theta[:n_net], params)
         s = theta[n_net:].clamp_min(log_std_min)
         policy.log_std.copy_(s)
-        mu = _mean(policy, obs_n)
+        mu = _mean(policy, obs_n, obs_n.dtype)
         kl = float(gaussian_kl(old_mean, s0, mu, s))
-        gain = float(surrogate(mu, s, _mean(policy, a_obs_n) if anchor is not None else None)) - surr0
+        gain = float(surrogate(mu, s, _mean(policy, a_obs_n, obs_n.dtype) if anchor is not None else None)) - surr0
         return kl, gain, {"log_std_mean": float(s.mean())}
 
     def restore() -> None:
