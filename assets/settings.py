@@ -12,6 +12,7 @@
 | ``TRAINING_BOX_MARGIN_DEG`` | (preset) | training region: route box + this margin; 0 = the paper's box |
 | ``WEATHER_SOURCE`` | (preset) | ``gfs`` or ``era5`` |
 | ``TRAINING_CONFIGURATION`` | ``paper`` | ``paper`` (the paper's fixed σ) or ``learned_std`` (learned σ) |
+| ``TRAINING_MATMUL_DTYPE`` | (preset) | GAIL's matrix products: ``float32``, ``bfloat16`` or ``auto`` |
 
 Assets never read the environment; they receive resources built from :data:`ENVIRONMENT`.
 """
@@ -23,7 +24,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from pipeline.gail.config import CONFIGURATIONS
+from pipeline.gail.config import CONFIGURATIONS, MATMUL_DTYPES
 from pipeline.lake import WEATHER_SOURCES, DataLake
 from pipeline.presets import check_preset
 
@@ -71,6 +72,7 @@ class Environment:
     training_box_margin_deg: float | None
     weather_source: str | None
     training_configuration: str = "paper"
+    training_matmul_dtype: str | None = None
 
     @classmethod
     def read(cls, env: Mapping[str, str] | None = None) -> Environment:
@@ -87,6 +89,9 @@ class Environment:
         configuration = env.get("TRAINING_CONFIGURATION", "").strip() or "paper"
         if configuration not in CONFIGURATIONS:
             raise SettingsError(f"TRAINING_CONFIGURATION must be one of {tuple(CONFIGURATIONS)}, got {configuration!r}")
+        matmul = env.get("TRAINING_MATMUL_DTYPE", "").strip() or None
+        if matmul is not None and matmul not in MATMUL_DTYPES:
+            raise SettingsError(f"TRAINING_MATMUL_DTYPE must be one of {MATMUL_DTYPES}, got {matmul!r}")
         return cls(
             data_root=data_root,
             preset=preset,
@@ -98,6 +103,7 @@ class Environment:
             training_box_margin_deg=_margin(env),
             weather_source=weather,
             training_configuration=configuration,
+            training_matmul_dtype=matmul,
         )
 
 

@@ -47,12 +47,18 @@ class SettingsResource(dg.ConfigurableResource):
     """``paper`` (the paper's fixed σ) or ``learned_std`` (learned σ): ``pipeline.gail.config.CONFIGURATIONS``
     (``TRAINING_CONFIGURATION``). Each policy records it."""
 
+    training_matmul_dtype: str | None = None
+    """Precision of GAIL's matrix products (``TRAINING_MATMUL_DTYPE``: ``float32``, ``bfloat16`` or ``auto``;
+    None = the preset's ``GailConfig.matmul_dtype``). Each policy records it."""
+
     def checked_preset(self) -> str:
         return check_preset(self.preset)
 
     def configs(self) -> Preset:
         """Every stage's config of the preset, with this run's overrides."""
         gail = {} if self.training_box_margin_deg is None else {"box_margin_deg": self.training_box_margin_deg}
+        if self.training_matmul_dtype is not None:
+            gail["matmul_dtype"] = self.training_matmul_dtype
         p = load_preset(self.checked_preset(), configuration=self.training_configuration, gail_overrides=gail)
         if self.weather_source is not None:
             from dataclasses import replace

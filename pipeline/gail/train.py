@@ -38,7 +38,7 @@ def policy_metadata(data: TrainingData, cfg: GailConfig, *, key: str, seed: int,
     plus the route, key, seeds and the caller's ``extra`` (preset, weather source, BC or GAIL summary)."""
     return {"route": data.route.name, "key": key, "seed": seed, "box_margin_deg": float(cfg.box_margin_deg),
             "arrival_radius_m": float(data.route.arrival_radius_m), "n_flights": int(data.expert.n_flights),
-            "configuration": cfg.configuration, "policy_std": cfg.policy_std,
+            "configuration": cfg.configuration, "policy_std": cfg.policy_std, "matmul_dtype": cfg.matmul_dtype,
             "months": list(data.months), **extra}
 
 

@@ -98,8 +98,8 @@ def _vjp(linears: list[nn.Linear], acts: list[torch.Tensor], slopes: list[torch.
             continue
         g_low = g.to(low)
         out = [(g_low.T @ acts[i]).float().reshape(-1), g.sum(0)] + out
-        if i > 0:
-            g = (g_low @ linears[i].weight.to(low)).float().mul_(slopes[i - 1])
+        if i > 0:  # bfloat16 product times the float32 slope: a float32 cotangent in one pass
+            g = torch.mul(g_low @ linears[i].weight.to(low), slopes[i - 1])
     return torch.cat(out)
 
 

@@ -127,3 +127,18 @@ def test_training_region_margin_from_the_environment():
     for bad in ("-0.1", "wide"):
         with pytest.raises(ValueError, match="TRAINING_BOX_MARGIN_DEG"):
             Environment.read({"TRAINING_BOX_MARGIN_DEG": bad})
+
+
+def test_matmul_precision_from_the_environment_reaches_the_policy(lake):
+    from assets.settings import Environment
+
+    assert Environment.read({}).training_matmul_dtype is None
+    assert SettingsResource(preset="ci").gail_config().matmul_dtype == "float32"
+    assert Environment.read({"TRAINING_MATMUL_DTYPE": "bfloat16"}).training_matmul_dtype == "bfloat16"
+    with pytest.raises(ValueError, match="TRAINING_MATMUL_DTYPE"):
+        Environment.read({"TRAINING_MATMUL_DTYPE": "fp8"})
+    res = {**_resources(lake), "settings": SettingsResource(preset="ci", training_matmul_dtype="bfloat16")}
+    assert dg.materialize([bc_one_policy, one_policy], resources=res).success
+    pol = load_policy(DataLake(lake).model_dir("one_policy", "LEBL-LEMD"))
+    assert pol.meta["matmul_dtype"] == "bfloat16"
+    assert all(p.dtype == torch.float32 for p in pol.net.parameters())
