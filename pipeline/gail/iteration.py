@@ -209,4 +209,5 @@ def policy_step(policy: GaussianPolicy, seg: Segment, adv: torch.Tensor, exp_obs
                      cg_damping=cfg.cg_damping, fvp_subsample=cfg.fvp_subsample,
                      line_search_steps=cfg.line_search_steps, shrink=cfg.line_search_shrink,
                      accept_ratio=cfg.line_search_accept_ratio, generator=gen, anchor=anchor,
-                     acts=seg.policy_acts, log_std_min=cfg.log_std_min)
+                     acts=seg.policy_acts, log_std_min=cfg.log_std_min,
+                     matmul_dtype=matmul_dtype(cfg.matmul_dtype, seg.obs.device))

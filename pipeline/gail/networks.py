@@ -99,6 +99,31 @@ def _mixed_activations(linears: list[nn.Linear], x: torch.Tensor, out: list[torc
     return acts
 
 
+def mlp_output(net: nn.Sequential, x: torch.Tensor, dtype: torch.dtype = torch.float32,
+               block_rows: int = 4096) -> torch.Tensor:
+    """``net(x)`` without autograd, one block of ``block_rows`` rows at a time, so that a block's hidden
+    activations stay in cache from one layer to the next instead of making a round trip to memory per layer
+    (a 50,000-row batch's are 20 MB a layer); ``dtype`` the products' precision (``mlp_activations``). Only
+    the output is kept."""
+    linears = [m for m in net if isinstance(m, nn.Linear)]
+    low = dtype in LOW_PRECISION
+    params = [(lin.weight.to(dtype), lin.bias.to(dtype)) if low else (lin.weight, lin.bias) for lin in linears]
+    if not low and x.dtype in LOW_PRECISION:
+        x = x.float()
+    last = len(params) - 1
+    with torch.no_grad():
+        out = torch.empty(x.shape[0], linears[-1].out_features, device=x.device,
+                          dtype=torch.float32 if low else x.dtype)
+        for r0 in range(0, x.shape[0], block_rows):
+            h = x[r0:r0 + block_rows]
+            for i, (w, b) in enumerate(params):
+                z = torch.nn.functional.linear(h.to(dtype) if low else h, w, b)
+                z = z.float() if low else z
+                h = z.tanh_() if i < last else z
+            out[r0:r0 + block_rows] = h
+    return out
+
+
 def mixed_forward(net: nn.Sequential, x: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
     """``net(x)`` with autograd in mixed precision: each product in ``dtype`` (weights and inputs cast, gradients
     flowing back through the casts to the float32 parameters), each tanh and the output in float32."""
@@ -111,12 +136,11 @@ def mixed_forward(net: nn.Sequential, x: torch.Tensor, dtype: torch.dtype) -> to
 
 
 def _forward(net: nn.Sequential, x: torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
-    """``net(x)`` for an ``mlp``; without autograd through ``mlp_activations`` (the same values, the tanh in
-    place, so a 50,000-row batch allocates one hidden activation per layer instead of two); ``dtype`` the
-    matrix products' precision (``mlp_activations``)."""
+    """``net(x)`` for an ``mlp``; without autograd through ``mlp_output`` (the same values, in cache-sized
+    blocks of rows); ``dtype`` the matrix products' precision (``mlp_activations``)."""
     if torch.is_grad_enabled():
         return mixed_forward(net, x, dtype) if dtype in LOW_PRECISION else net(x)
-    return mlp_activations(net, x, dtype=dtype)[-1]
+    return mlp_output(net, x, dtype)
 
 
 class GaussianPolicy(nn.Module):

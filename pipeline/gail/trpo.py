@@ -20,7 +20,7 @@ import torch
 from torch import nn
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
-from pipeline.gail.networks import LOW_PRECISION, GaussianPolicy, mlp_activations
+from pipeline.gail.networks import LOW_PRECISION, GaussianPolicy, mlp_activations, mlp_output
 
 
 def conjugate_gradient(avp: Callable[[torch.Tensor], torch.Tensor], b: torch.Tensor, iters: int,
@@ -67,7 +67,7 @@ def gaussian_kl(mu0: torch.Tensor, s0: torch.Tensor, mu: torch.Tensor, s: torch.
 def _mean(policy: GaussianPolicy, obs_n: torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
     """μ(obs_n) without autograd, the hidden layers' tanh in place (``policy.net(obs_n)``'s values), the matrix
     products in ``dtype``."""
-    return mlp_activations(policy.net, obs_n, dtype=dtype)[-1]
+    return mlp_output(policy.net, obs_n, dtype)
 
 
 def _linears(net: nn.Sequential) -> list[nn.Linear]:
@@ -101,6 +101,40 @@ def _vjp(linears: list[nn.Linear], acts: list[torch.Tensor], slopes: list[torch.
         if i > 0:  # bfloat16 product times the float32 slope: a float32 cotangent in one pass
             g = torch.mul(g_low @ linears[i].weight.to(low), slopes[i - 1])
     return torch.cat(out)
+
+
+BLOCK_ROWS = 4096
+"""Rows per block of the batch-wide passes (``_vjp_blocked``, ``pipeline.gail.networks.mlp_output``): a block's
+hidden activations (4096 × 100 float32 = 1.6 MB) stay in a core's cache between the layers."""
+
+
+@torch.no_grad()
+def _vjp_blocked(linears: list[nn.Linear], acts: list[torch.Tensor], g: torch.Tensor,
+                 dtype: torch.dtype = torch.float32, block_rows: int = BLOCK_ROWS) -> torch.Tensor:
+    """``_vjp`` over a whole batch, one block of rows at a time: the tanh slopes and the cotangents of a block
+    are made and used while they are in cache, and the parameter gradients are summed over the blocks in
+    float32. ``dtype`` bfloat16: the products in bfloat16 (the layer inputs cast per block)."""
+    low = dtype in LOW_PRECISION
+    weights = [lin.weight.to(dtype) if low else lin.weight for lin in linears]
+    grads_w = [torch.zeros_like(lin.weight) for lin in linears]
+    grads_b = [torch.zeros_like(lin.bias) for lin in linears]
+    n = g.shape[0]
+    for r0 in range(0, n, block_rows):
+        rows = slice(r0, min(n, r0 + block_rows))
+        gb = g[rows]
+        for i in range(len(linears) - 1, -1, -1):
+            a = acts[i][rows]
+            a = a.to(dtype) if low else a.to(g.dtype)
+            g_mm = gb.to(dtype) if low else gb
+            if low:
+                grads_w[i] += (g_mm.T @ a).float()
+            else:
+                grads_w[i].addmm_(g_mm.T, a)
+            grads_b[i] += gb.sum(0)
+            if i > 0:
+                h = acts[i][rows]
+                gb = torch.mul(g_mm @ weights[i], _tanh_slope(h if low else h.to(g.dtype)))
+    return torch.cat([t for w, b in zip(grads_w, grads_b, strict=True) for t in (w.reshape(-1), b)])
 
 
 def fisher_vector_product(policy: GaussianPolicy, obs_n: torch.Tensor, damping: float,
@@ -144,7 +178,8 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
               line_search_steps: int, shrink: float, accept_ratio: float,
               generator: torch.Generator | None = None,
               anchor: tuple[torch.Tensor, torch.Tensor, float] | None = None,
-              acts: list[torch.Tensor] | None = None, log_std_min: float = -2.5) -> dict[str, float]:
+              acts: list[torch.Tensor] | None = None, log_std_min: float = -2.5,
+              matmul_dtype: torch.dtype = torch.float32) -> dict[str, float]:
     """One KL-constrained natural-gradient step on the surrogate E[π/π_old · A] (maximised).
 
     ``anchor = (expert_obs, expert_act_n, w)`` adds w · E_expert[log π(a_E | s_E)] to the surrogate: the
@@ -167,7 +202,7 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
                                      cg_damping=cg_damping, fvp_subsample=fvp_subsample,
                                      line_search_steps=line_search_steps, shrink=shrink,
                                      accept_ratio=accept_ratio, log_std_min=log_std_min, generator=generator,
-                                     anchor=anchor, acts=acts)
+                                     anchor=anchor, acts=acts, matmul_dtype=matmul_dtype)
     params = list(policy.net.parameters())
     linears = _linears(policy.net)
     if acts is None:
@@ -188,14 +223,13 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
 
     # ---- gradient of the surrogate at θ_old (ratio 1): Jᵀ of ∂surrogate/∂μ ----
     with torch.no_grad():
-        slopes = [_tanh_slope(a) for a in acts[1:-1]]
-        g = _vjp(linears, acts, slopes, advantages.unsqueeze(-1) * (act_n - old_mean) / (var * obs_n.shape[0]))
+        g = _vjp_blocked(linears, acts, advantages.unsqueeze(-1) * (act_n - old_mean) / (var * obs_n.shape[0]),
+                         matmul_dtype)
         mu_anchor0 = None
         if anchor is not None:
-            a_acts = mlp_activations(policy.net, a_obs_n, dtype=obs_n.dtype)
+            a_acts = mlp_activations(policy.net, a_obs_n, dtype=matmul_dtype)
             mu_anchor0 = a_acts[-1]
-            a_slopes = [_tanh_slope(a) for a in a_acts[1:-1]]
-            g = g + _vjp(linears, a_acts, a_slopes, a_w * (a_act_n - mu_anchor0) / (var * a_obs_n.shape[0]))
+            g = g + _vjp_blocked(linears, a_acts, a_w * (a_act_n - mu_anchor0) / (var * a_obs_n.shape[0]), matmul_dtype)
         surr0 = float(surrogate(old_mean, mu_anchor0))
     theta0 = parameters_to_vector(params).detach().clone()
     reverted = {"kl": 0.0, "surrogate_gain": 0.0, "expected_gain": 0.0, "step_fraction": 0.0, "line_search_ok": 0.0}
@@ -213,9 +247,9 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
     # ---- backtracking line search; revert on failure ----
     def try_step(frac: float) -> tuple[float, float, dict]:
         vector_to_parameters(theta0 + frac * full_step, params)
-        mu = _mean(policy, obs_n, obs_n.dtype)  # one forward gives both the KL and the surrogate
+        mu = _mean(policy, obs_n, matmul_dtype)  # one forward gives both the KL and the surrogate
         kl = float(((old_mean - mu) ** 2).sum(-1).mean() / (2 * var))
-        gain = float(surrogate(mu, _mean(policy, a_obs_n, obs_n.dtype) if anchor is not None else None)) - surr0
+        gain = float(surrogate(mu, _mean(policy, a_obs_n, matmul_dtype) if anchor is not None else None)) - surr0
         return kl, gain, {}
 
     def restore() -> None:
@@ -278,7 +312,8 @@ def trpo_step_learned_std(policy: GaussianPolicy, obs: torch.Tensor, act_n: torc
                           fvp_subsample: float, line_search_steps: int, shrink: float, accept_ratio: float,
                           log_std_min: float = -2.5, generator: torch.Generator | None = None,
                           anchor: tuple[torch.Tensor, torch.Tensor, float] | None = None,
-                          acts: list[torch.Tensor] | None = None) -> dict[str, float]:
+                          acts: list[torch.Tensor] | None = None, matmul_dtype: torch.dtype = torch.float32
+                          ) -> dict[str, float]:
     """``trpo_step`` for a policy with a learned per-component log std s: one natural-gradient step on (θ, s).
 
     The likelihood now carries −Σ s_d, so the surrogate's gradient in s at θ_old is E[A · ((a − μ)²/σ² − 1)]
@@ -309,17 +344,15 @@ def trpo_step_learned_std(policy: GaussianPolicy, obs: torch.Tensor, act_n: torc
         return surr
 
     with torch.no_grad():
-        slopes = [_tanh_slope(a) for a in acts[1:-1]]
         resid = act_n - old_mean
-        g_net = _vjp(linears, acts, slopes, advantages.unsqueeze(-1) * resid / (var0 * obs_n.shape[0]))
+        g_net = _vjp_blocked(linears, acts, advantages.unsqueeze(-1) * resid / (var0 * obs_n.shape[0]), matmul_dtype)
         g_s = (advantages.unsqueeze(-1) * (resid ** 2 / var0 - 1)).mean(0)
         mu_anchor0 = None
         if anchor is not None:
-            a_acts = mlp_activations(policy.net, a_obs_n, dtype=obs_n.dtype)
+            a_acts = mlp_activations(policy.net, a_obs_n, dtype=matmul_dtype)
             mu_anchor0 = a_acts[-1]
-            a_slopes = [_tanh_slope(a) for a in a_acts[1:-1]]
             a_resid = a_act_n - mu_anchor0
-            g_net = g_net + _vjp(linears, a_acts, a_slopes, a_w * a_resid / (var0 * a_obs_n.shape[0]))
+            g_net = g_net + _vjp_blocked(linears, a_acts, a_w * a_resid / (var0 * a_obs_n.shape[0]), matmul_dtype)
             g_s = g_s + a_w * (a_resid ** 2 / var0 - 1).mean(0)
         surr0 = float(surrogate(old_mean, s0, mu_anchor0))
     g = torch.cat([g_net, g_s])
@@ -346,9 +379,9 @@ def trpo_step_learned_std(policy: GaussianPolicy, obs: torch.Tensor, act_n: torc
         vector_to_parameters(theta[:n_net], params)
         s = theta[n_net:].clamp_min(log_std_min)
         policy.log_std.copy_(s)
-        mu = _mean(policy, obs_n, obs_n.dtype)
+        mu = _mean(policy, obs_n, matmul_dtype)
         kl = float(gaussian_kl(old_mean, s0, mu, s))
-        gain = float(surrogate(mu, s, _mean(policy, a_obs_n, obs_n.dtype) if anchor is not None else None)) - surr0
+        gain = float(surrogate(mu, s, _mean(policy, a_obs_n, matmul_dtype) if anchor is not None else None)) - surr0
         return kl, gain, {"log_std_mean": float(s.mean())}
 
     def restore() -> None:

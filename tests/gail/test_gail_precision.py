@@ -98,7 +98,7 @@ def test_trpo_step_from_bfloat16_activations_stays_in_the_trust_region_and_follo
         acts = mlp_activations(pol.net, pol.obs_norm(obs), dtype=dtype)
         stats[dtype] = trpo.trpo_step(pol, obs, act, adv, max_kl=0.01, cg_iters=10, cg_damping=0.1, fvp_subsample=0.25,
                                       line_search_steps=10, shrink=0.5, accept_ratio=0.1,
-                                      generator=torch.Generator().manual_seed(3), acts=acts)
+                                      generator=torch.Generator().manual_seed(3), acts=acts, matmul_dtype=dtype)
         steps[dtype] = trpo.parameters_to_vector(pol.net.parameters()) - theta0
     low = stats[BF16]
     assert low["line_search_ok"] == 1.0 and 0 < low["kl"] <= 0.01 and low["surrogate_gain"] > 0
@@ -125,3 +125,28 @@ def test_bfloat16_training_runs_and_reproduces_bit_for_bit(expert, weather, rout
         "ci", n_envs=32, samples_per_iteration=320, d_warmup_iterations=1), seed=4, n_iterations=3)
     assert any(not torch.equal(a, b) for a, b in zip(full.policy.state_dict().values(),
                                                      runs[0].policy.state_dict().values(), strict=True))
+
+
+def test_blocked_passes_equal_the_whole_batch_ones():
+    """The cache-blocked forward and back-propagation give the whole-batch values (float64: to rounding),
+    with a last block shorter than the others."""
+    pol, obs, g = _policy_and_batch(1000)
+    pol = pol.double()
+    obs = obs.double()
+    obs_n = pol.obs_norm(obs)
+    from pipeline.gail.networks import mlp_output
+
+    with torch.no_grad():
+        torch.testing.assert_close(mlp_output(pol.net, obs_n, torch.float64, block_rows=128), pol.net(obs_n),
+                                   rtol=1e-12, atol=1e-12)
+    acts = mlp_activations(pol.net, obs_n)
+    cot = torch.randn(len(obs), 3, generator=g, dtype=torch.float64)
+    whole = trpo._vjp(trpo._linears(pol.net), acts, [trpo._tanh_slope(a) for a in acts[1:-1]], cot)
+    torch.testing.assert_close(trpo._vjp_blocked(trpo._linears(pol.net), acts, cot, torch.float64, block_rows=300),
+                               whole, rtol=1e-10, atol=1e-12)
+    # bfloat16 products from float32 layer inputs: the float32 gradient to bfloat16's rounding
+    pol32, obs32, _ = _policy_and_batch(1000)
+    acts32 = mlp_activations(pol32.net, pol32.obs_norm(obs32))
+    cot32 = cot.float()
+    full = trpo._vjp_blocked(trpo._linears(pol32.net), acts32, cot32)
+    assert _rel(trpo._vjp_blocked(trpo._linears(pol32.net), acts32, cot32, BF16, block_rows=300), full) < 3e-2
