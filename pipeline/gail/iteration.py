@@ -58,12 +58,11 @@ def sample_segment(env: TrajectoryEnv, policy: GaussianPolicy, n_steps: int, gen
     """Step the environment ``n_steps`` times with stochastic actions of ``policy`` (Algorithm 1, line 5).
 
     The policy writes its activations straight into the segment's buffers, so the TRPO step reuses them
-    without a copy or a second forward pass; ``dtype`` is the precision of its matrix products, in which the
-    layer inputs are kept (μ and the actions are float32)."""
+    without a copy or a second forward pass; ``dtype`` is the precision of its matrix products
+    (``pipeline.gail.networks.mlp_activations``)."""
     n, dev = env.n_envs, env.device
     widths = [policy.obs_dim, *policy.hidden, 3]
-    acts = [torch.empty(n_steps, n, w, device=dev, dtype=dtype if i < len(widths) - 1 else torch.float32)
-            for i, w in enumerate(widths)]  # obs_n, hidden…, μ
+    acts = [torch.empty(n_steps, n, w, device=dev) for w in widths]  # obs_n, hidden…, μ
     act_n = torch.empty(n_steps, n, 3, device=dev)
     obs = torch.empty(n_steps, n, policy.obs_dim, device=dev)
     progress = torch.empty(n_steps, n, device=dev)

@@ -38,7 +38,27 @@ class Normaliser(nn.Module):
 
 
 LOW_PRECISION = (torch.bfloat16, torch.float16)
-"""Dtypes whose matrix products run in mixed precision (``mlp_activations``)."""
+"""Dtypes the matrix products may run in (``GailConfig.matmul_dtype``)."""
+LOW_PRECISION_MIN_WIDTH = 32
+"""A layer's products run in the low precision only when both of its widths are at least this: the 100 × 100
+hidden layer (88 % of the paper networks' multiply-adds); the narrow input (10–16 features) and output (1–3)
+layers stay float32, where bfloat16 products are not faster and their rounding would touch every input or
+output directly."""
+
+
+def layer_dtype(lin: nn.Linear, dtype: torch.dtype) -> torch.dtype | None:
+    """The precision of ``lin``'s products under ``dtype``: the low precision or None (the inputs' own)."""
+    if dtype in LOW_PRECISION and min(lin.in_features, lin.out_features) >= LOW_PRECISION_MIN_WIDTH:
+        return dtype
+    return None
+
+
+def linear(h: torch.Tensor, lin: nn.Linear, low: torch.dtype | None) -> torch.Tensor:
+    """``lin(h)``; with ``low`` a bfloat16 product (inputs, weight and bias cast; float32 accumulation in the
+    hardware), its result back in float32. Differentiable: gradients reach the float32 parameters."""
+    if low is None:
+        return torch.nn.functional.linear(h, lin.weight, lin.bias)
+    return torch.addmm(lin.bias.to(low), h.to(low), lin.weight.to(low).T).float()
 
 
 def mlp(n_in: int, hidden: tuple[int, ...], n_out: int, generator: torch.Generator | None = None) -> nn.Sequential:
@@ -66,36 +86,22 @@ def mlp_activations(net: nn.Sequential, obs_n: torch.Tensor, out: list[torch.Ten
     Computed without autograd, the same values as ``net(obs_n)``; the GAIL rollout keeps them so that the
     TRPO step needs no forward pass at θ_old (``pipeline.gail.trpo``). ``out``: tensors of those shapes to
     write the hidden activations and the output into (the rollout's buffers), instead of new ones.
-
-    ``dtype`` bfloat16: mixed precision (``matmul_dtype``): the layer inputs are kept in bfloat16 and every
-    matrix product runs in bfloat16 (fp32 accumulation in the hardware), while the tanh and the output μ are
-    computed in float32; the returned layer inputs are bfloat16, μ float32."""
+    ``dtype`` bfloat16: mixed precision, the wide layers' products in bfloat16 (``layer_dtype``); every
+    activation is still computed and kept in float32."""
     linears = [m for m in net if isinstance(m, nn.Linear)]
-    if dtype in LOW_PRECISION:
-        return _mixed_activations(linears, obs_n, out, dtype)
     with torch.no_grad():
         acts = [obs_n]
         for i, lin in enumerate(linears):
+            low = layer_dtype(lin, dtype)
             dst = None if out is None else out[i]
-            h = torch.addmm(lin.bias, acts[-1], lin.weight.T, out=dst) if dst is not None \
-                else torch.nn.functional.linear(acts[-1], lin.weight, lin.bias)
+            if low is not None:
+                h = linear(acts[-1], lin, low)
+                h = h if dst is None else dst.copy_(h)
+            elif dst is not None:
+                h = torch.addmm(lin.bias, acts[-1], lin.weight.T, out=dst)
+            else:
+                h = torch.nn.functional.linear(acts[-1], lin.weight, lin.bias)
             acts.append(h.tanh_() if i < len(linears) - 1 else h)
-    return acts
-
-
-@torch.no_grad()
-def _mixed_activations(linears: list[nn.Linear], x: torch.Tensor, out: list[torch.Tensor] | None,
-                       dtype: torch.dtype) -> list[torch.Tensor]:
-    acts = [x.to(dtype)]
-    last = len(linears) - 1
-    for i, lin in enumerate(linears):
-        z = torch.nn.functional.linear(acts[-1], lin.weight.to(dtype), lin.bias.to(dtype)).float()
-        h = z.tanh_() if i < last else z
-        if out is not None:
-            h = out[i].copy_(h)
-        elif i < last:
-            h = h.to(dtype)
-        acts.append(h)
     return acts
 
 
@@ -106,31 +112,26 @@ def mlp_output(net: nn.Sequential, x: torch.Tensor, dtype: torch.dtype = torch.f
     (a 50,000-row batch's are 20 MB a layer); ``dtype`` the products' precision (``mlp_activations``). Only
     the output is kept."""
     linears = [m for m in net if isinstance(m, nn.Linear)]
-    low = dtype in LOW_PRECISION
-    params = [(lin.weight.to(dtype), lin.bias.to(dtype)) if low else (lin.weight, lin.bias) for lin in linears]
-    if not low and x.dtype in LOW_PRECISION:
-        x = x.float()
-    last = len(params) - 1
+    lows = [layer_dtype(lin, dtype) for lin in linears]
+    last = len(linears) - 1
     with torch.no_grad():
-        out = torch.empty(x.shape[0], linears[-1].out_features, device=x.device,
-                          dtype=torch.float32 if low else x.dtype)
+        out = torch.empty(x.shape[0], linears[-1].out_features, device=x.device, dtype=x.dtype)
         for r0 in range(0, x.shape[0], block_rows):
             h = x[r0:r0 + block_rows]
-            for i, (w, b) in enumerate(params):
-                z = torch.nn.functional.linear(h.to(dtype) if low else h, w, b)
-                z = z.float() if low else z
+            for i, (lin, low) in enumerate(zip(linears, lows, strict=True)):
+                z = linear(h, lin, low)
                 h = z.tanh_() if i < last else z
             out[r0:r0 + block_rows] = h
     return out
 
 
 def mixed_forward(net: nn.Sequential, x: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
-    """``net(x)`` with autograd in mixed precision: each product in ``dtype`` (weights and inputs cast, gradients
-    flowing back through the casts to the float32 parameters), each tanh and the output in float32."""
+    """``net(x)`` with autograd in mixed precision: the wide layers' products in ``dtype`` (``layer_dtype``;
+    gradients flow back through the casts to the float32 parameters), everything else in float32."""
     linears = [m for m in net if isinstance(m, nn.Linear)]
     h = x
     for i, lin in enumerate(linears):
-        z = torch.nn.functional.linear(h.to(dtype), lin.weight.to(dtype), lin.bias.to(dtype)).float()
+        z = linear(h, lin, layer_dtype(lin, dtype))
         h = torch.tanh(z) if i < len(linears) - 1 else z
     return h
 
@@ -209,8 +210,8 @@ class GaussianPolicy(nn.Module):
                              ) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
         """``act`` (stochastic, the same random draws) that also returns ``mlp_activations`` of the mean.
 
-        ``out`` = [normalised obs, hidden activations…, mean, normalised action]: tensors to write into (the
-        normalised obs and hidden activations in ``dtype``, the matrix products' precision)."""
+        ``out`` = [normalised obs, hidden activations…, mean, normalised action]: tensors to write into;
+        ``dtype`` the matrix products' precision (``mlp_activations``)."""
         obs_n = self.obs_norm(obs) if out is None else torch.sub(obs, self.obs_norm.mean, out=out[0]).div_(
             self.obs_norm.std)
         acts = mlp_activations(self.net, obs_n, None if out is None else out[1:-1], dtype=dtype)

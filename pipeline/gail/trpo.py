@@ -20,7 +20,7 @@ import torch
 from torch import nn
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
-from pipeline.gail.networks import LOW_PRECISION, GaussianPolicy, mlp_activations, mlp_output
+from pipeline.gail.networks import GaussianPolicy, layer_dtype, mlp_activations, mlp_output
 
 
 def conjugate_gradient(avp: Callable[[torch.Tensor], torch.Tensor], b: torch.Tensor, iters: int,
@@ -75,8 +75,7 @@ def _linears(net: nn.Sequential) -> list[nn.Linear]:
 
 
 def _tanh_slope(h: torch.Tensor) -> torch.Tensor:
-    """1 − h² (the derivative of tanh at its output h), in one pass over h; float32 for low-precision h."""
-    h = h.float() if h.dtype in LOW_PRECISION else h
+    """1 − h² (the derivative of tanh at its output h), in one pass over h."""
     return torch.addcmul(torch.ones((), dtype=h.dtype, device=h.device), h, h, value=-1.0)
 
 
@@ -84,22 +83,12 @@ def _tanh_slope(h: torch.Tensor) -> torch.Tensor:
 def _vjp(linears: list[nn.Linear], acts: list[torch.Tensor], slopes: list[torch.Tensor], g: torch.Tensor
          ) -> torch.Tensor:
     """Jᵀ g: back-propagation by hand of the output cotangent ``g`` [n, out] to the flat parameter vector
-    (the order of ``net.parameters()``), through the cached layer inputs ``acts`` and tanh slopes (float32).
-
-    Layer inputs in bfloat16 (mixed precision, ``mlp_activations``): the two products per layer run in
-    bfloat16, the cotangents, the slopes and the result stay float32."""
+    (the order of ``net.parameters()``), through the cached layer inputs ``acts`` and tanh slopes."""
     out: list[torch.Tensor] = []
-    low = acts[0].dtype
     for i in range(len(linears) - 1, -1, -1):
-        if low not in LOW_PRECISION:
-            out = [(g.T @ acts[i]).reshape(-1), g.sum(0)] + out
-            if i > 0:
-                g = (g @ linears[i].weight).mul_(slopes[i - 1])
-            continue
-        g_low = g.to(low)
-        out = [(g_low.T @ acts[i]).float().reshape(-1), g.sum(0)] + out
-        if i > 0:  # bfloat16 product times the float32 slope: a float32 cotangent in one pass
-            g = torch.mul(g_low @ linears[i].weight.to(low), slopes[i - 1])
+        out = [(g.T @ acts[i]).reshape(-1), g.sum(0)] + out
+        if i > 0:
+            g = (g @ linears[i].weight).mul_(slopes[i - 1])
     return torch.cat(out)
 
 
@@ -112,10 +101,10 @@ hidden activations (4096 × 100 float32 = 1.6 MB) stay in a core's cache between
 def _vjp_blocked(linears: list[nn.Linear], acts: list[torch.Tensor], g: torch.Tensor,
                  dtype: torch.dtype = torch.float32, block_rows: int = BLOCK_ROWS) -> torch.Tensor:
     """``_vjp`` over a whole batch, one block of rows at a time: the tanh slopes and the cotangents of a block
-    are made and used while they are in cache, and the parameter gradients are summed over the blocks in
-    float32. ``dtype`` bfloat16: the products in bfloat16 (the layer inputs cast per block)."""
-    low = dtype in LOW_PRECISION
-    weights = [lin.weight.to(dtype) if low else lin.weight for lin in linears]
+    are made and used while they are in cache, and the parameter gradients are summed over the blocks.
+    ``dtype`` bfloat16: the wide layers' two products in bfloat16 (``layer_dtype``), summed in float32."""
+    lows = [layer_dtype(lin, dtype) for lin in linears]
+    weights = [lin.weight if low is None else lin.weight.to(low) for lin, low in zip(linears, lows, strict=True)]
     grads_w = [torch.zeros_like(lin.weight) for lin in linears]
     grads_b = [torch.zeros_like(lin.bias) for lin in linears]
     n = g.shape[0]
@@ -123,17 +112,16 @@ def _vjp_blocked(linears: list[nn.Linear], acts: list[torch.Tensor], g: torch.Te
         rows = slice(r0, min(n, r0 + block_rows))
         gb = g[rows]
         for i in range(len(linears) - 1, -1, -1):
-            a = acts[i][rows]
-            a = a.to(dtype) if low else a.to(g.dtype)
-            g_mm = gb.to(dtype) if low else gb
-            if low:
-                grads_w[i] += (g_mm.T @ a).float()
+            low, a = lows[i], acts[i][rows]
+            g_mm = gb if low is None else gb.to(low)
+            if low is None:
+                grads_w[i].addmm_(gb.T, a)
             else:
-                grads_w[i].addmm_(g_mm.T, a)
+                grads_w[i] += (g_mm.T @ a.to(low)).float()
             grads_b[i] += gb.sum(0)
             if i > 0:
-                h = acts[i][rows]
-                gb = torch.mul(g_mm @ weights[i], _tanh_slope(h if low else h.to(g.dtype)))
+                back = g_mm @ weights[i]
+                gb = (back if low is None else back.float()).mul_(_tanh_slope(acts[i][rows]))
     return torch.cat([t for w, b in zip(grads_w, grads_b, strict=True) for t in (w.reshape(-1), b)])
 
 
@@ -293,18 +281,14 @@ def _line_search(try_step: Callable[[float], tuple[float, float, dict]], restore
 
 def _fvp_subsample(acts: list[torch.Tensor], fraction: float, generator: torch.Generator | None
                    ) -> list[torch.Tensor]:
-    """The layer inputs of a random ``fraction`` of the batch's rows (all rows when it is 1), in float32: the
-    Fisher-vector products run in full precision whatever the rollout's."""
+    """The layer inputs of a random ``fraction`` of the batch's rows (all rows when it is 1)."""
     n = acts[0].shape[0]
     m = max(1, int(round(fraction * n)))
-    def full(a: torch.Tensor) -> torch.Tensor:
-        return a.float() if a.dtype in LOW_PRECISION else a
-
     if m >= n:
-        return [full(a) for a in acts[:-1]]
+        return acts[:-1]
     sub = torch.randperm(n, generator=generator, device=generator.device if generator else "cpu")[:m]
     sub = sub.to(acts[0].device)
-    return [full(a[sub]) for a in acts[:-1]]
+    return [a[sub] for a in acts[:-1]]
 
 
 def trpo_step_learned_std(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor,

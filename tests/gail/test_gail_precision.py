@@ -40,15 +40,20 @@ def test_matmul_dtype_names():
 def test_mixed_activations_match_float32_within_bfloat16_rounding():
     pol, obs, _ = _policy_and_batch()
     obs_n = pol.obs_norm(obs)
+    from pipeline.gail.networks import layer_dtype, mlp_output
+
+    lins = [m for m in pol.net if isinstance(m, torch.nn.Linear)]
+    assert [layer_dtype(lin, BF16) for lin in lins] == [None, BF16, None]  # only the 100 × 100 layer
     full = mlp_activations(pol.net, obs_n)
     mixed = mlp_activations(pol.net, obs_n, dtype=BF16)
-    assert [a.dtype for a in mixed] == [BF16, BF16, BF16, torch.float32]  # layer inputs low, μ float32
-    assert _rel(mixed[-1], full[-1]) < 2e-2
-    assert _rel(mixed[1].float(), full[1]) < 1e-2
+    assert all(a.dtype == torch.float32 for a in mixed)
+    torch.testing.assert_close(mixed[1], full[1], rtol=0, atol=0)  # the input layer is float32
+    assert 0 < _rel(mixed[2], full[2]) < 1e-2 and 0 < _rel(mixed[-1], full[-1]) < 2e-2
+    torch.testing.assert_close(mlp_output(pol.net, obs_n, BF16, block_rows=1000), mixed[-1], rtol=1e-6, atol=1e-6)
     # the rollout's buffers receive the same values
-    out = [torch.empty(len(obs), 100, dtype=BF16), torch.empty(len(obs), 100, dtype=BF16), torch.empty(len(obs), 3)]
+    out = [torch.empty(len(obs), 100), torch.empty(len(obs), 100), torch.empty(len(obs), 3)]
     written = mlp_activations(pol.net, obs_n, out=out, dtype=BF16)
-    assert written[1].data_ptr() == out[0].data_ptr() and torch.equal(written[-1], mixed[-1])
+    assert written[2].data_ptr() == out[1].data_ptr() and torch.equal(written[-1], mixed[-1])
 
 
 def test_mixed_forward_gradients_reach_the_float32_parameters():
@@ -77,17 +82,13 @@ def test_hand_written_vjp_in_bfloat16_matches_float32():
     pol, obs, g = _policy_and_batch()
     lin = trpo._linears(pol.net)
     cot = torch.randn(len(obs), 3, generator=g)
-    out = {}
-    for dtype in (torch.float32, BF16):
-        acts = mlp_activations(pol.net, pol.obs_norm(obs), dtype=dtype)
-        slopes = [trpo._tanh_slope(a) for a in acts[1:-1]]
-        assert all(s.dtype == torch.float32 for s in slopes)
-        out[dtype] = trpo._vjp(lin, acts, slopes, cot)
-    assert out[BF16].dtype == torch.float32
-    assert _rel(out[BF16], out[torch.float32]) < 3e-2
+    acts = mlp_activations(pol.net, pol.obs_norm(obs))
+    full = trpo._vjp_blocked(lin, acts, cot)
+    low = trpo._vjp_blocked(lin, acts, cot, BF16, block_rows=1000)
+    assert low.dtype == torch.float32 and 0 < _rel(low, full) < 3e-2
 
 
-def test_trpo_step_from_bfloat16_activations_stays_in_the_trust_region_and_follows_float32():
+def test_trpo_step_in_bfloat16_stays_in_the_trust_region_and_follows_float32():
     pol, obs, g = _policy_and_batch(8000)
     act = torch.randn(len(obs), 3, generator=g) * 2
     adv = torch.randn(len(obs), generator=g)
@@ -144,9 +145,3 @@ def test_blocked_passes_equal_the_whole_batch_ones():
     whole = trpo._vjp(trpo._linears(pol.net), acts, [trpo._tanh_slope(a) for a in acts[1:-1]], cot)
     torch.testing.assert_close(trpo._vjp_blocked(trpo._linears(pol.net), acts, cot, torch.float64, block_rows=300),
                                whole, rtol=1e-10, atol=1e-12)
-    # bfloat16 products from float32 layer inputs: the float32 gradient to bfloat16's rounding
-    pol32, obs32, _ = _policy_and_batch(1000)
-    acts32 = mlp_activations(pol32.net, pol32.obs_norm(obs32))
-    cot32 = cot.float()
-    full = trpo._vjp_blocked(trpo._linears(pol32.net), acts32, cot32)
-    assert _rel(trpo._vjp_blocked(trpo._linears(pol32.net), acts32, cot32, BF16, block_rows=300), full) < 3e-2
