@@ -1,6 +1,8 @@
 """GAIL from BC on a small generated expert (paper Algorithm 1): rollouts get closer to held-out expert
 trajectories (DTW) than BC's, and a fresh discriminator separates the policy from the expert less well."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -70,9 +72,12 @@ def fresh_discriminator_accuracy(policy, expert, weather, route, seed=0) -> floa
 
 
 @pytest.mark.slow
-def test_gail_from_bc_beats_bc_and_fools_the_discriminator_more(tmp_path):
+@pytest.mark.parametrize("matmul_dtype", ["float32", "bfloat16"])
+def test_gail_from_bc_beats_bc_and_fools_the_discriminator_more(tmp_path, matmul_dtype):
     """Beats BC at a third, two thirds and the end of the run, and the end is not worse than the middle
-    (the drift of a long plain-GAIL run fails this: it beat BC early, then got worse)."""
+    (the drift of a long plain-GAIL run fails this: it beat BC early, then got worse); in float32 and in
+    mixed precision (``GailConfig.matmul_dtype``)."""
+    cfg = dataclasses.replace(CFG, matmul_dtype=matmul_dtype)
     cube = toy_cube()
     ex = expert_from_enriched(toy_flights(cube, 50, np.random.default_rng(1)))
     train, test = ex.subset(np.arange(35)), ex.subset(np.arange(35, 50))
@@ -81,13 +86,13 @@ def test_gail_from_bc_beats_bc_and_fools_the_discriminator_more(tmp_path):
     dtw_bc = mean_dtw(bc, test, weather, route)
     curve = []
     for stop in (CFG.n_iterations // 3, 2 * CFG.n_iterations // 3, CFG.n_iterations):  # one run, resumed
-        res = train_gail(train, weather, route, bc, CFG, seed=0, checkpoint_dir=tmp_path, n_iterations=stop)
+        res = train_gail(train, weather, route, bc, cfg, seed=0, checkpoint_dir=tmp_path, n_iterations=stop)
         curve.append(mean_dtw(res.policy, test, weather, route))
-    print(f"DTW bc {dtw_bc:.6f} gail at 1/3, 2/3, end: {curve}")
+    print(f"{matmul_dtype}: DTW bc {dtw_bc:.6f} gail at 1/3, 2/3, end: {curve}")
     assert all(d < 0.95 * dtw_bc for d in curve), (dtw_bc, curve)
     assert curve[-1] <= 1.05 * curve[1], (dtw_bc, curve)
     dtw_gail = curve[-1]
     acc_bc = fresh_discriminator_accuracy(bc, train, weather, route)
     acc_gail = fresh_discriminator_accuracy(res.policy, train, weather, route)
-    print(f"DTW bc {dtw_bc:.6f} gail {dtw_gail:.6f}; fresh-D accuracy bc {acc_bc:.3f} gail {acc_gail:.3f}")
+    print(f"{matmul_dtype}: DTW bc {dtw_bc:.6f} gail {dtw_gail:.6f}; fresh-D accuracy bc {acc_bc:.3f} gail {acc_gail:.3f}")
     assert 0.5 <= acc_gail < acc_bc, (acc_bc, acc_gail)
