@@ -13,6 +13,7 @@ from assets.metadata import png_md
 from assets.partitions import CLUSTERS
 from pipeline.gail.curves import training_curves_png
 from pipeline.gail.data import load_training_data, seed_of_key
+from pipeline.gail.precision import matmul_dtype
 from pipeline.gail.train import policy_health, policy_metadata, train_bc_policy, train_gail_policy
 from pipeline.warehouse import (
     BC_CLUSTER_POLICY,
@@ -83,8 +84,10 @@ def _gail(context, lake, settings, device, bc_asset: str, asset: str, key: str, 
     res = train_gail_policy(data, bc, cfg, seed, dev, checkpoint_dir=wh.checkpoint_dir(asset, key),
                             on_progress=_logger(context, key))
     last = res.history[-1]
+    products = str(matmul_dtype(cfg.matmul_dtype, dev)).removeprefix("torch.")
     path = wh.save_policy(asset, key, res.policy, policy_metadata(
-        data, cfg, key=key, seed=seed, iterations=len(res.history), final=last, **_run_meta(settings)))
+        data, cfg, key=key, seed=seed, iterations=len(res.history), final=last, **_run_meta(settings),
+        matmul_dtype_used=products))
     return dg.MaterializeResult(metadata={
         "training_curves": png_md(training_curves_png(res.history, key), f"{asset} {key}"),
         "samples_per_s": dg.MetadataValue.float(float(res.samples_per_s)),
@@ -97,6 +100,7 @@ def _gail(context, lake, settings, device, bc_asset: str, asset: str, key: str, 
         "disc_acc_policy": dg.MetadataValue.float(float(last["disc/acc_policy"])),
         "reached_fraction": dg.MetadataValue.float(float(last["episodes/reached_fraction"])),
         "device": dg.MetadataValue.text(str(dev)),
+        "matmul_dtype": dg.MetadataValue.text(products),
         "path": dg.MetadataValue.path(str(path)),
     })
 

@@ -140,5 +140,5 @@ def test_matmul_precision_from_the_environment_reaches_the_policy(lake):
     res = {**_resources(lake), "settings": SettingsResource(preset="ci", training_matmul_dtype="bfloat16")}
     assert dg.materialize([bc_one_policy, one_policy], resources=res).success
     pol = load_policy(DataLake(lake).model_dir("one_policy", "LEBL-LEMD"))
-    assert pol.meta["matmul_dtype"] == "bfloat16"
+    assert pol.meta["matmul_dtype"] == "bfloat16" and pol.meta["matmul_dtype_used"] == "bfloat16"
     assert all(p.dtype == torch.float32 for p in pol.net.parameters())
