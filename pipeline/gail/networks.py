@@ -37,6 +37,30 @@ class Normaliser(nn.Module):
         return x_n * self.std + self.mean
 
 
+LOW_PRECISION = (torch.bfloat16, torch.float16)
+"""Dtypes the matrix products may run in (``GailConfig.matmul_dtype``)."""
+LOW_PRECISION_MIN_WIDTH = 32
+"""A layer's products run in the low precision only when both of its widths are at least this: the 100 × 100
+hidden layer (88 % of the paper networks' multiply-adds); the narrow input (10–16 features) and output (1–3)
+layers stay float32, where bfloat16 products are not faster and their rounding would touch every input or
+output directly."""
+
+
+def layer_dtype(lin: nn.Linear, dtype: torch.dtype) -> torch.dtype | None:
+    """The precision of ``lin``'s products under ``dtype``: the low precision or None (the inputs' own)."""
+    if dtype in LOW_PRECISION and min(lin.in_features, lin.out_features) >= LOW_PRECISION_MIN_WIDTH:
+        return dtype
+    return None
+
+
+def linear(h: torch.Tensor, lin: nn.Linear, low: torch.dtype | None) -> torch.Tensor:
+    """``lin(h)``; with ``low`` a bfloat16 product (inputs, weight and bias cast; float32 accumulation in the
+    hardware), its result back in float32. Differentiable: gradients reach the float32 parameters."""
+    if low is None:
+        return torch.nn.functional.linear(h, lin.weight, lin.bias)
+    return torch.addmm(lin.bias.to(low), h.to(low), lin.weight.to(low).T).float()
+
+
 def mlp(n_in: int, hidden: tuple[int, ...], n_out: int, generator: torch.Generator | None = None) -> nn.Sequential:
     """tanh MLP; with a generator the weights are drawn from it (U(±1/√fan_in), like torch's default)."""
     layers: list[nn.Module] = []
@@ -55,28 +79,69 @@ def mlp(n_in: int, hidden: tuple[int, ...], n_out: int, generator: torch.Generat
     return net
 
 
-def mlp_activations(net: nn.Sequential, obs_n: torch.Tensor, out: list[torch.Tensor] | None = None
-                    ) -> list[torch.Tensor]:
+def mlp_activations(net: nn.Sequential, obs_n: torch.Tensor, out: list[torch.Tensor] | None = None,
+                    dtype: torch.dtype = torch.float32) -> list[torch.Tensor]:
     """Inputs of every linear layer of the tanh MLP ``net`` followed by its output: ``[obs_n, h1, …, μ]``.
 
     Computed without autograd, the same values as ``net(obs_n)``; the GAIL rollout keeps them so that the
     TRPO step needs no forward pass at θ_old (``pipeline.gail.trpo``). ``out``: tensors of those shapes to
-    write the hidden activations and the output into (the rollout's buffers), instead of new ones."""
+    write the hidden activations and the output into (the rollout's buffers), instead of new ones.
+    ``dtype`` bfloat16: mixed precision, the wide layers' products in bfloat16 (``layer_dtype``); every
+    activation is still computed and kept in float32."""
     linears = [m for m in net if isinstance(m, nn.Linear)]
     with torch.no_grad():
         acts = [obs_n]
         for i, lin in enumerate(linears):
+            low = layer_dtype(lin, dtype)
             dst = None if out is None else out[i]
-            h = torch.addmm(lin.bias, acts[-1], lin.weight.T, out=dst) if dst is not None \
-                else torch.nn.functional.linear(acts[-1], lin.weight, lin.bias)
+            if low is not None:
+                h = linear(acts[-1], lin, low)
+                h = h if dst is None else dst.copy_(h)
+            elif dst is not None:
+                h = torch.addmm(lin.bias, acts[-1], lin.weight.T, out=dst)
+            else:
+                h = torch.nn.functional.linear(acts[-1], lin.weight, lin.bias)
             acts.append(h.tanh_() if i < len(linears) - 1 else h)
     return acts
 
 
-def _forward(net: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
-    """``net(x)`` for an ``mlp``; without autograd through ``mlp_activations`` (the same values, the tanh in
-    place, so a 50,000-row batch allocates one hidden activation per layer instead of two)."""
-    return net(x) if torch.is_grad_enabled() else mlp_activations(net, x)[-1]
+def mlp_output(net: nn.Sequential, x: torch.Tensor, dtype: torch.dtype = torch.float32,
+               block_rows: int = 4096) -> torch.Tensor:
+    """``net(x)`` without autograd, one block of ``block_rows`` rows at a time, so that a block's hidden
+    activations stay in cache from one layer to the next instead of making a round trip to memory per layer
+    (a 50,000-row batch's are 20 MB a layer); ``dtype`` the products' precision (``mlp_activations``). Only
+    the output is kept."""
+    linears = [m for m in net if isinstance(m, nn.Linear)]
+    lows = [layer_dtype(lin, dtype) for lin in linears]
+    last = len(linears) - 1
+    with torch.no_grad():
+        out = torch.empty(x.shape[0], linears[-1].out_features, device=x.device, dtype=x.dtype)
+        for r0 in range(0, x.shape[0], block_rows):
+            h = x[r0:r0 + block_rows]
+            for i, (lin, low) in enumerate(zip(linears, lows, strict=True)):
+                z = linear(h, lin, low)
+                h = z.tanh_() if i < last else z
+            out[r0:r0 + block_rows] = h
+    return out
+
+
+def mixed_forward(net: nn.Sequential, x: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    """``net(x)`` with autograd in mixed precision: the wide layers' products in ``dtype`` (``layer_dtype``;
+    gradients flow back through the casts to the float32 parameters), everything else in float32."""
+    linears = [m for m in net if isinstance(m, nn.Linear)]
+    h = x
+    for i, lin in enumerate(linears):
+        z = linear(h, lin, layer_dtype(lin, dtype))
+        h = torch.tanh(z) if i < len(linears) - 1 else z
+    return h
+
+
+def _forward(net: nn.Sequential, x: torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """``net(x)`` for an ``mlp``; without autograd through ``mlp_output`` (the same values, in cache-sized
+    blocks of rows); ``dtype`` the matrix products' precision (``mlp_activations``)."""
+    if torch.is_grad_enabled():
+        return mixed_forward(net, x, dtype) if dtype in LOW_PRECISION else net(x)
+    return mlp_output(net, x, dtype)
 
 
 class GaussianPolicy(nn.Module):
@@ -141,14 +206,15 @@ class GaussianPolicy(nn.Module):
 
     @torch.no_grad()
     def act_with_activations(self, obs: torch.Tensor, generator: torch.Generator | None = None,
-                             out: list[torch.Tensor] | None = None
+                             out: list[torch.Tensor] | None = None, dtype: torch.dtype = torch.float32
                              ) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
         """``act`` (stochastic, the same random draws) that also returns ``mlp_activations`` of the mean.
 
-        ``out`` = [normalised obs, hidden activations…, mean, normalised action]: tensors to write into."""
+        ``out`` = [normalised obs, hidden activations…, mean, normalised action]: tensors to write into;
+        ``dtype`` the matrix products' precision (``mlp_activations``)."""
         obs_n = self.obs_norm(obs) if out is None else torch.sub(obs, self.obs_norm.mean, out=out[0]).div_(
             self.obs_norm.std)
-        acts = mlp_activations(self.net, obs_n, None if out is None else out[1:-1])
+        acts = mlp_activations(self.net, obs_n, None if out is None else out[1:-1], dtype=dtype)
         noise = torch.randn(acts[-1].shape, generator=generator, device=obs.device, dtype=acts[-1].dtype)
         if out is None:
             a_n = acts[-1] + torch.exp(self.log_std) * noise
@@ -171,8 +237,10 @@ class Discriminator(nn.Module):
         self.obs_norm = Normaliser(obs_dim)
         self.net = mlp(obs_dim + 3, tuple(hidden), 1, generator)
 
-    def logit_expert_is_high(self, obs: torch.Tensor, act_n: torch.Tensor) -> torch.Tensor:
-        return _forward(self.net, torch.cat([self.obs_norm(obs), act_n], dim=-1)).squeeze(-1)
+    def logit_expert_is_high(self, obs: torch.Tensor, act_n: torch.Tensor, dtype: torch.dtype = torch.float32
+                             ) -> torch.Tensor:
+        """The logit; ``dtype`` the matrix products' precision (``mlp_activations``)."""
+        return _forward(self.net, torch.cat([self.obs_norm(obs), act_n], dim=-1), dtype).squeeze(-1)
 
 
 class ValueCritic(nn.Module):
@@ -192,13 +260,14 @@ class ValueCritic(nn.Module):
         self.register_buffer("ret_mean", torch.zeros(()))
         self.register_buffer("ret_std", torch.ones(()))
 
-    def forward(self, obs: torch.Tensor, progress: torch.Tensor) -> torch.Tensor:
-        """Value in standardised return units."""
-        return _forward(self.net, torch.cat([self.obs_norm(obs), progress.unsqueeze(-1)], dim=-1)).squeeze(-1)
+    def forward(self, obs: torch.Tensor, progress: torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+        """Value in standardised return units; ``dtype`` the matrix products' precision."""
+        return _forward(self.net, torch.cat([self.obs_norm(obs), progress.unsqueeze(-1)], dim=-1),
+                        dtype).squeeze(-1)
 
-    def value(self, obs: torch.Tensor, progress: torch.Tensor) -> torch.Tensor:
+    def value(self, obs: torch.Tensor, progress: torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
         """Value in reward units."""
-        return self.forward(obs, progress) * self.ret_std + self.ret_mean
+        return self.forward(obs, progress, dtype) * self.ret_std + self.ret_mean
 
     @torch.no_grad()
     def retarget(self, mean: float, std: float) -> None:

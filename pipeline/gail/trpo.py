@@ -20,7 +20,7 @@ import torch
 from torch import nn
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
-from pipeline.gail.networks import GaussianPolicy, mlp_activations
+from pipeline.gail.networks import GaussianPolicy, layer_dtype, mlp_activations, mlp_output
 
 
 def conjugate_gradient(avp: Callable[[torch.Tensor], torch.Tensor], b: torch.Tensor, iters: int,
@@ -64,9 +64,10 @@ def gaussian_kl(mu0: torch.Tensor, s0: torch.Tensor, mu: torch.Tensor, s: torch.
     return (s - s0 + (torch.exp(2 * s0) + (mu0 - mu) ** 2) / (2 * torch.exp(2 * s)) - 0.5).sum(-1).mean()
 
 
-def _mean(policy: GaussianPolicy, obs_n: torch.Tensor) -> torch.Tensor:
-    """μ(obs_n) without autograd, the hidden layers' tanh in place (``policy.net(obs_n)``'s values)."""
-    return mlp_activations(policy.net, obs_n)[-1]
+def _mean(policy: GaussianPolicy, obs_n: torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """μ(obs_n) without autograd, the hidden layers' tanh in place (``policy.net(obs_n)``'s values), the matrix
+    products in ``dtype``."""
+    return mlp_output(policy.net, obs_n, dtype)
 
 
 def _linears(net: nn.Sequential) -> list[nn.Linear]:
@@ -89,6 +90,39 @@ def _vjp(linears: list[nn.Linear], acts: list[torch.Tensor], slopes: list[torch.
         if i > 0:
             g = (g @ linears[i].weight).mul_(slopes[i - 1])
     return torch.cat(out)
+
+
+BLOCK_ROWS = 4096
+"""Rows per block of the batch-wide passes (``_vjp_blocked``, ``pipeline.gail.networks.mlp_output``): a block's
+hidden activations (4096 × 100 float32 = 1.6 MB) stay in a core's cache between the layers."""
+
+
+@torch.no_grad()
+def _vjp_blocked(linears: list[nn.Linear], acts: list[torch.Tensor], g: torch.Tensor,
+                 dtype: torch.dtype = torch.float32, block_rows: int = BLOCK_ROWS) -> torch.Tensor:
+    """``_vjp`` over a whole batch, one block of rows at a time: the tanh slopes and the cotangents of a block
+    are made and used while they are in cache, and the parameter gradients are summed over the blocks.
+    ``dtype`` bfloat16: the wide layers' two products in bfloat16 (``layer_dtype``), summed in float32."""
+    lows = [layer_dtype(lin, dtype) for lin in linears]
+    weights = [lin.weight if low is None else lin.weight.to(low) for lin, low in zip(linears, lows, strict=True)]
+    grads_w = [torch.zeros_like(lin.weight) for lin in linears]
+    grads_b = [torch.zeros_like(lin.bias) for lin in linears]
+    n = g.shape[0]
+    for r0 in range(0, n, block_rows):
+        rows = slice(r0, min(n, r0 + block_rows))
+        gb = g[rows]
+        for i in range(len(linears) - 1, -1, -1):
+            low, a = lows[i], acts[i][rows]
+            g_mm = gb if low is None else gb.to(low)
+            if low is None:
+                grads_w[i].addmm_(gb.T, a)
+            else:
+                grads_w[i] += (g_mm.T @ a.to(low)).float()
+            grads_b[i] += gb.sum(0)
+            if i > 0:
+                back = g_mm @ weights[i]
+                gb = (back if low is None else back.float()).mul_(_tanh_slope(acts[i][rows]))
+    return torch.cat([t for w, b in zip(grads_w, grads_b, strict=True) for t in (w.reshape(-1), b)])
 
 
 def fisher_vector_product(policy: GaussianPolicy, obs_n: torch.Tensor, damping: float,
@@ -132,7 +166,8 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
               line_search_steps: int, shrink: float, accept_ratio: float,
               generator: torch.Generator | None = None,
               anchor: tuple[torch.Tensor, torch.Tensor, float] | None = None,
-              acts: list[torch.Tensor] | None = None, log_std_min: float = -2.5) -> dict[str, float]:
+              acts: list[torch.Tensor] | None = None, log_std_min: float = -2.5,
+              matmul_dtype: torch.dtype = torch.float32) -> dict[str, float]:
     """One KL-constrained natural-gradient step on the surrogate E[π/π_old · A] (maximised).
 
     ``anchor = (expert_obs, expert_act_n, w)`` adds w · E_expert[log π(a_E | s_E)] to the surrogate: the
@@ -155,7 +190,7 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
                                      cg_damping=cg_damping, fvp_subsample=fvp_subsample,
                                      line_search_steps=line_search_steps, shrink=shrink,
                                      accept_ratio=accept_ratio, log_std_min=log_std_min, generator=generator,
-                                     anchor=anchor, acts=acts)
+                                     anchor=anchor, acts=acts, matmul_dtype=matmul_dtype)
     params = list(policy.net.parameters())
     linears = _linears(policy.net)
     if acts is None:
@@ -176,14 +211,13 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
 
     # ---- gradient of the surrogate at θ_old (ratio 1): Jᵀ of ∂surrogate/∂μ ----
     with torch.no_grad():
-        slopes = [_tanh_slope(a) for a in acts[1:-1]]
-        g = _vjp(linears, acts, slopes, advantages.unsqueeze(-1) * (act_n - old_mean) / (var * obs_n.shape[0]))
+        g = _vjp_blocked(linears, acts, advantages.unsqueeze(-1) * (act_n - old_mean) / (var * obs_n.shape[0]),
+                         matmul_dtype)
         mu_anchor0 = None
         if anchor is not None:
-            a_acts = mlp_activations(policy.net, a_obs_n)
+            a_acts = mlp_activations(policy.net, a_obs_n, dtype=matmul_dtype)
             mu_anchor0 = a_acts[-1]
-            a_slopes = [_tanh_slope(a) for a in a_acts[1:-1]]
-            g = g + _vjp(linears, a_acts, a_slopes, a_w * (a_act_n - mu_anchor0) / (var * a_obs_n.shape[0]))
+            g = g + _vjp_blocked(linears, a_acts, a_w * (a_act_n - mu_anchor0) / (var * a_obs_n.shape[0]), matmul_dtype)
         surr0 = float(surrogate(old_mean, mu_anchor0))
     theta0 = parameters_to_vector(params).detach().clone()
     reverted = {"kl": 0.0, "surrogate_gain": 0.0, "expected_gain": 0.0, "step_fraction": 0.0, "line_search_ok": 0.0}
@@ -201,9 +235,9 @@ def trpo_step(policy: GaussianPolicy, obs: torch.Tensor, act_n: torch.Tensor, ad
     # ---- backtracking line search; revert on failure ----
     def try_step(frac: float) -> tuple[float, float, dict]:
         vector_to_parameters(theta0 + frac * full_step, params)
-        mu = _mean(policy, obs_n)  # one forward gives both the KL and the surrogate
+        mu = _mean(policy, obs_n, matmul_dtype)  # one forward gives both the KL and the surrogate
         kl = float(((old_mean - mu) ** 2).sum(-1).mean() / (2 * var))
-        gain = float(surrogate(mu, _mean(policy, a_obs_n) if anchor is not None else None)) - surr0
+        gain = float(surrogate(mu, _mean(policy, a_obs_n, matmul_dtype) if anchor is not None else None)) - surr0
         return kl, gain, {}
 
     def restore() -> None:
@@ -262,7 +296,8 @@ def trpo_step_learned_std(policy: GaussianPolicy, obs: torch.Tensor, act_n: torc
                           fvp_subsample: float, line_search_steps: int, shrink: float, accept_ratio: float,
                           log_std_min: float = -2.5, generator: torch.Generator | None = None,
                           anchor: tuple[torch.Tensor, torch.Tensor, float] | None = None,
-                          acts: list[torch.Tensor] | None = None) -> dict[str, float]:
+                          acts: list[torch.Tensor] | None = None, matmul_dtype: torch.dtype = torch.float32
+                          ) -> dict[str, float]:
     """``trpo_step`` for a policy with a learned per-component log std s: one natural-gradient step on (θ, s).
 
     The likelihood now carries −Σ s_d, so the surrogate's gradient in s at θ_old is E[A · ((a − μ)²/σ² − 1)]
@@ -293,17 +328,15 @@ def trpo_step_learned_std(policy: GaussianPolicy, obs: torch.Tensor, act_n: torc
         return surr
 
     with torch.no_grad():
-        slopes = [_tanh_slope(a) for a in acts[1:-1]]
         resid = act_n - old_mean
-        g_net = _vjp(linears, acts, slopes, advantages.unsqueeze(-1) * resid / (var0 * obs_n.shape[0]))
+        g_net = _vjp_blocked(linears, acts, advantages.unsqueeze(-1) * resid / (var0 * obs_n.shape[0]), matmul_dtype)
         g_s = (advantages.unsqueeze(-1) * (resid ** 2 / var0 - 1)).mean(0)
         mu_anchor0 = None
         if anchor is not None:
-            a_acts = mlp_activations(policy.net, a_obs_n)
+            a_acts = mlp_activations(policy.net, a_obs_n, dtype=matmul_dtype)
             mu_anchor0 = a_acts[-1]
-            a_slopes = [_tanh_slope(a) for a in a_acts[1:-1]]
             a_resid = a_act_n - mu_anchor0
-            g_net = g_net + _vjp(linears, a_acts, a_slopes, a_w * a_resid / (var0 * a_obs_n.shape[0]))
+            g_net = g_net + _vjp_blocked(linears, a_acts, a_w * a_resid / (var0 * a_obs_n.shape[0]), matmul_dtype)
             g_s = g_s + a_w * (a_resid ** 2 / var0 - 1).mean(0)
         surr0 = float(surrogate(old_mean, s0, mu_anchor0))
     g = torch.cat([g_net, g_s])
@@ -330,9 +363,9 @@ def trpo_step_learned_std(policy: GaussianPolicy, obs: torch.Tensor, act_n: torc
         vector_to_parameters(theta[:n_net], params)
         s = theta[n_net:].clamp_min(log_std_min)
         policy.log_std.copy_(s)
-        mu = _mean(policy, obs_n)
+        mu = _mean(policy, obs_n, matmul_dtype)
         kl = float(gaussian_kl(old_mean, s0, mu, s))
-        gain = float(surrogate(mu, s, _mean(policy, a_obs_n) if anchor is not None else None)) - surr0
+        gain = float(surrogate(mu, s, _mean(policy, a_obs_n, matmul_dtype) if anchor is not None else None)) - surr0
         return kl, gain, {"log_std_mean": float(s.mean())}
 
     def restore() -> None:
