@@ -7,6 +7,10 @@ value is its mean over replicates × runs, and the paired bootstrap over flights
 the methods' expected difference over training seeds. Per-replicate means are shown beside it.
 
     python -m pipeline.evaluate.replicates /data/rep0 /data/rep1 [--out replicates.md]
+        [--seed-ensemble MultPolicies-MeanAction]
+
+``--seed-ensemble SETTING`` adds the per-step mean of a deterministic setting's track over the lakes
+(``pipeline.evaluate.seed_ensemble``), compared with the setting itself, the medoid and the analogue.
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from pipeline.evaluate.config import (
     ONE_POLICY_MEAN,
     ONE_POLICY_MEDIAN,
 )
+from pipeline.evaluate.starts import EvaluationInputError
 from pipeline.lake import DataLake
 from pipeline.warehouse import POLICY_ASSETS, MissingTableError, Warehouse
 
@@ -108,9 +113,24 @@ def per_replicate_means(pooled: pd.DataFrame, settings: tuple[str, ...], column:
     return out
 
 
-def replicate_report(pooled: pd.DataFrame, pairs=PAIRS, ensemble: pd.DataFrame | None = None) -> str:
+def with_seed_ensembles(pooled: pd.DataFrame, roots: list[str | Path], settings: list[str]
+                        ) -> tuple[pd.DataFrame, list[tuple[str, str]]]:
+    """``pooled`` with the seed ensembles of ``settings`` over ``roots`` (``pipeline.evaluate.seed_ensemble``)
+    added as settings of their own, and the pairs that compare each with its setting, the medoid and the
+    analogue."""
+    from pipeline.evaluate.seed_ensemble import SUFFIX, seed_ensemble_metrics
+
+    frames, pairs = [pooled], []
+    for setting in settings:
+        frames.append(seed_ensemble_metrics(roots, setting).assign(replicate=0, training_seed=-1))
+        pairs += [(setting + SUFFIX, b) for b in (setting, MEDOID, ANALOGUE)]
+    return pd.concat(frames, ignore_index=True), pairs
+
+
+def replicate_report(pooled: pd.DataFrame, pairs=PAIRS, ensemble: pd.DataFrame | None = None,
+                     eta_pairs: list[tuple[str, str]] | None = None) -> str:
     """Markdown: per-replicate means and the pooled paired comparisons (of the energy score too, given the
-    lakes' ``ensemble`` metrics)."""
+    lakes' ``ensemble`` metrics; of the absolute ETA error for ``eta_pairs``)."""
     settings = tuple(dict.fromkeys(s for p in pairs for s in p))
     n_rep = pooled["replicate"].nunique()
     seeds = pooled.groupby("replicate")["training_seed"].first().to_dict()
@@ -120,6 +140,10 @@ def replicate_report(pooled: pd.DataFrame, pairs=PAIRS, ensemble: pd.DataFrame |
              tables.frame_markdown(per_replicate_means(pooled, settings), 0), "",
              "Pooled over replicates (each flight's mean over replicates × runs), paired bootstrap over flights:", "",
              tables.frame_markdown(cmp.set_index(["a", "b"]), 0)]
+    if eta_pairs:
+        eta = stats.comparison_table(pooled, eta_pairs, column="eta_abs_error_s")
+        lines += ["", "Absolute ETA error (s), pooled the same way:", "",
+                  tables.frame_markdown(eta.set_index(["a", "b"]), 0)]
     if ensemble is not None:
         energy = stats.comparison_table(ensemble, ENERGY_PAIRS, column="energy_score_m")
         if len(energy):
@@ -132,12 +156,20 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("lakes", nargs="+", help="DATA_ROOTs of the replicates (same landing data, own TRAINING_SEED)")
     ap.add_argument("--out", help="also write the Markdown here")
+    ap.add_argument("--seed-ensemble", action="append", default=[], metavar="SETTING",
+                    help="also score the per-step mean of this deterministic setting's track over the lakes "
+                         "(e.g. MultPolicies-MeanAction) against it, the medoid and the analogue; repeatable")
     args = ap.parse_args(argv)
     try:
         pooled = load_replicates(args.lakes)
-    except ReplicateError as exc:
+        pairs, eta_pairs = list(PAIRS), []
+        if args.seed_ensemble:
+            pooled, extra = with_seed_ensembles(pooled, args.lakes, args.seed_ensemble)
+            pairs += extra
+            eta_pairs = [p for p in extra if p[1] == MEDOID]
+    except (ReplicateError, EvaluationInputError) as exc:
         raise SystemExit(f"replicates: {exc}") from None
-    text = replicate_report(pooled, ensemble=load_ensemble_replicates(args.lakes))
+    text = replicate_report(pooled, pairs, ensemble=load_ensemble_replicates(args.lakes), eta_pairs=eta_pairs)
     print(text)
     if args.out:
         Path(args.out).write_text(text)

@@ -19,6 +19,16 @@ def median_track(runs: list[np.ndarray]) -> np.ndarray:
     return np.median(held[:, :n], axis=0)
 
 
+def mean_track(tracks: list[np.ndarray]) -> np.ndarray:
+    """Per-step component-wise mean of tracks that start together (points after the same start, (n_k, 3) each):
+    a track that ended is held at its last point, and the result is cut at the mean length."""
+    lengths = np.array([len(t) for t in tracks])
+    t_max = int(lengths.max())
+    held = np.stack([np.vstack([t, np.repeat(t[-1:], t_max - len(t), axis=0)]) for t in tracks])
+    n = max(1, int(np.round(lengths.mean())))
+    return held[:, :n].mean(axis=0)
+
+
 def medoid_continuation(medoid: np.ndarray, start: np.ndarray) -> np.ndarray:
     """The medoid's points (n, 3: lon_deg, lat_deg, alt_m) after its point nearest (3-D, metres, locally) to the
     start state (lon_deg, lat_deg, alt_m); its last point when the start is nearest to that."""
