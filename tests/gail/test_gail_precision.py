@@ -100,7 +100,7 @@ def test_trpo_step_in_bfloat16_stays_in_the_trust_region_and_follows_float32():
         stats[dtype] = trpo.trpo_step(pol, obs, act, adv, max_kl=0.01, cg_iters=10, cg_damping=0.1, fvp_subsample=0.25,
                                       line_search_steps=10, shrink=0.5, accept_ratio=0.1,
                                       generator=torch.Generator().manual_seed(3), acts=acts, matmul_dtype=dtype)
-        steps[dtype] = trpo.parameters_to_vector(pol.net.parameters()) - theta0
+        steps[dtype] = (trpo.parameters_to_vector(pol.net.parameters()) - theta0).detach()
     low = stats[BF16]
     assert low["line_search_ok"] == 1.0 and 0 < low["kl"] <= 0.01 and low["surrogate_gain"] > 0
     with torch.no_grad():  # the KL it reports is the float32 KL of the step it took, to bfloat16's rounding
