@@ -34,7 +34,7 @@ from pipeline.evaluate.config import EvaluationConfig
 from pipeline.evaluate.starts import EvaluationInputError, RouteTestSet, build_starts
 from pipeline.geo import course_deg, east_north_m
 from pipeline.predict.forecast import QUANTILES
-from pipeline.predict.tracks import cross_track_m
+from pipeline.predict.tracks import cross_track_m, held
 
 KEYS = ["setting", "route", "flight_id", "M"]
 
@@ -46,16 +46,6 @@ def level_name(q: float) -> str:
 
 def coverage_columns(levels) -> list[str]:
     return [f"{kind}_cover_{level_name(q)}" for kind in ("lateral", "alt", "eta") for q in levels]
-
-
-def held(runs: list[np.ndarray], n_steps: int) -> np.ndarray:
-    """(m, n_steps, 3): each run's points after the start, held at its last point, cut to ``n_steps``."""
-    out = np.empty((len(runs), n_steps, 3))
-    for r, p in enumerate(runs):
-        k = min(len(p), n_steps)
-        out[r, :k] = p[:k]
-        out[r, k:] = p[-1]
-    return out
 
 
 def _interval(samples: np.ndarray, q: float) -> tuple[np.ndarray, np.ndarray]:

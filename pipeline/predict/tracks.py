@@ -8,25 +8,29 @@ import numpy as np
 from pipeline.geo import east_north_m
 
 
+def held(runs: list[np.ndarray], n_steps: int) -> np.ndarray:
+    """(m, n_steps, 3): each run's points after the start, held at its last point, cut to ``n_steps``."""
+    out = np.empty((len(runs), n_steps, 3))
+    for r, p in enumerate(runs):
+        k = min(len(p), n_steps)
+        out[r, :k] = p[:k]
+        out[r, k:] = p[-1]
+    return out
+
+
 def median_track(runs: list[np.ndarray]) -> np.ndarray:
     """Per-step component-wise median of runs (points after the start, (n_r, 3) each): runs that ended are
     held at their last point — "where the N possible aircraft are at that time" — and the track is cut at
     the median run length."""
-    lengths = np.array([len(r) for r in runs])
-    t_max = int(lengths.max())
-    held = np.stack([np.vstack([r, np.repeat(r[-1:], t_max - len(r), axis=0)]) for r in runs])
-    n = max(1, int(np.round(np.median(lengths))))
-    return np.median(held[:, :n], axis=0)
+    n = max(1, int(np.round(np.median([len(r) for r in runs]))))
+    return np.median(held(runs, n), axis=0)
 
 
 def mean_track(tracks: list[np.ndarray]) -> np.ndarray:
     """Per-step component-wise mean of tracks that start together (points after the same start, (n_k, 3) each):
     a track that ended is held at its last point, and the result is cut at the mean length."""
-    lengths = np.array([len(t) for t in tracks])
-    t_max = int(lengths.max())
-    held = np.stack([np.vstack([t, np.repeat(t[-1:], t_max - len(t), axis=0)]) for t in tracks])
-    n = max(1, int(np.round(lengths.mean())))
-    return held[:, :n].mean(axis=0)
+    n = max(1, int(np.round(np.mean([len(t) for t in tracks]))))
+    return held(tracks, n).mean(axis=0)
 
 
 def medoid_continuation(medoid: np.ndarray, start: np.ndarray) -> np.ndarray:
