@@ -37,6 +37,7 @@ from pipeline.evaluate.config import (
     ONE_POLICY_MEAN,
     ONE_POLICY_MEDIAN,
 )
+from pipeline.evaluate.seed_ensemble import SUFFIX as SEED_ENSEMBLE
 from pipeline.evaluate.starts import EvaluationInputError
 from pipeline.lake import DataLake
 from pipeline.warehouse import POLICY_ASSETS, MissingTableError, Warehouse
@@ -118,12 +119,12 @@ def with_seed_ensembles(pooled: pd.DataFrame, roots: list[str | Path], settings:
     """``pooled`` with the seed ensembles of ``settings`` over ``roots`` (``pipeline.evaluate.seed_ensemble``)
     added as settings of their own, and the pairs that compare each with its setting, the medoid and the
     analogue."""
-    from pipeline.evaluate.seed_ensemble import SUFFIX, seed_ensemble_metrics
+    from pipeline.evaluate.seed_ensemble import seed_ensemble_metrics
 
     frames, pairs = [pooled], []
     for setting in settings:
         frames.append(seed_ensemble_metrics(roots, setting).assign(replicate=0, training_seed=-1))
-        pairs += [(setting + SUFFIX, b) for b in (setting, MEDOID, ANALOGUE)]
+        pairs += [(setting + SEED_ENSEMBLE, b) for b in (setting, MEDOID, ANALOGUE)]
     return pd.concat(frames, ignore_index=True), pairs
 
 
@@ -131,7 +132,8 @@ def replicate_report(pooled: pd.DataFrame, pairs=PAIRS, ensemble: pd.DataFrame |
                      eta_pairs: list[tuple[str, str]] | None = None) -> str:
     """Markdown: per-replicate means and the pooled paired comparisons (of the energy score too, given the
     lakes' ``ensemble`` metrics; of the absolute ETA error for ``eta_pairs``)."""
-    settings = tuple(dict.fromkeys(s for p in pairs for s in p))
+    # a seed ensemble is one prediction over all replicates, not a per-replicate value
+    settings = tuple(dict.fromkeys(s for p in pairs for s in p if not s.endswith(SEED_ENSEMBLE)))
     n_rep = pooled["replicate"].nunique()
     seeds = pooled.groupby("replicate")["training_seed"].first().to_dict()
     cmp = stats.comparison_table(pooled, list(pairs))

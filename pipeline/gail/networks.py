@@ -46,6 +46,11 @@ layers stay float32, where bfloat16 products are not faster and their rounding w
 output directly."""
 
 
+BLOCK_ROWS = 4096
+"""Rows per block of the batch-wide passes (``mlp_output``, ``pipeline.gail.trpo._vjp_blocked``): a block's hidden
+activations (4096 × 100 float32 = 1.6 MB) stay in a core's cache between the layers."""
+
+
 def layer_dtype(lin: nn.Linear, dtype: torch.dtype) -> torch.dtype | None:
     """The precision of ``lin``'s products under ``dtype``: the low precision or None (the inputs' own)."""
     if dtype in LOW_PRECISION and min(lin.in_features, lin.out_features) >= LOW_PRECISION_MIN_WIDTH:
@@ -106,7 +111,7 @@ def mlp_activations(net: nn.Sequential, obs_n: torch.Tensor, out: list[torch.Ten
 
 
 def mlp_output(net: nn.Sequential, x: torch.Tensor, dtype: torch.dtype = torch.float32,
-               block_rows: int = 4096) -> torch.Tensor:
+               block_rows: int = BLOCK_ROWS) -> torch.Tensor:
     """``net(x)`` without autograd, one block of ``block_rows`` rows at a time, so that a block's hidden
     activations stay in cache from one layer to the next instead of making a round trip to memory per layer
     (a 50,000-row batch's are 20 MB a layer); ``dtype`` the products' precision (``mlp_activations``). Only

@@ -20,7 +20,7 @@ import torch
 from torch import nn
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
-from pipeline.gail.networks import GaussianPolicy, layer_dtype, mlp_activations, mlp_output
+from pipeline.gail.networks import BLOCK_ROWS, GaussianPolicy, layer_dtype, mlp_activations, mlp_output
 
 
 def conjugate_gradient(avp: Callable[[torch.Tensor], torch.Tensor], b: torch.Tensor, iters: int,
@@ -90,11 +90,6 @@ def _vjp(linears: list[nn.Linear], acts: list[torch.Tensor], slopes: list[torch.
         if i > 0:
             g = (g @ linears[i].weight).mul_(slopes[i - 1])
     return torch.cat(out)
-
-
-BLOCK_ROWS = 4096
-"""Rows per block of the batch-wide passes (``_vjp_blocked``, ``pipeline.gail.networks.mlp_output``): a block's
-hidden activations (4096 × 100 float32 = 1.6 MB) stay in a core's cache between the layers."""
 
 
 @torch.no_grad()
