@@ -5,7 +5,11 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+from pipeline.predict.envelope import KinematicEnvelope
 from pipeline.predict.settings import (
+    CONSENSUS,
+    CONSENSUS_WEIGHTS,
+    FORECAST_ENVELOPE,
     FORECAST_FLOOR,
     FORECAST_LOG_STD,
     FORECAST_NOISE_CORRELATION,
@@ -46,15 +50,18 @@ ALL_SETTINGS: tuple[str, ...] = (
     MULT_POLICIES, ONE_POLICY, MULT_POLICIES_BC, ONE_POLICY_BC, MULT_POLICIES_TRUE_CLUSTER, MEDOID,
     MULT_POLICIES_MEAN, ONE_POLICY_MEAN, MULT_POLICIES_MEDIAN, ONE_POLICY_MEDIAN, ANALOGUE, CONSTANT_VELOCITY,
     MULT_POLICIES_FORECAST, ONE_POLICY_FORECAST, MULT_POLICIES_FORECAST_MEDIAN, ONE_POLICY_FORECAST_MEDIAN,
+    CONSENSUS,
 )
 FORECAST_SETTINGS = frozenset({MULT_POLICIES_FORECAST, ONE_POLICY_FORECAST})
 """Policy settings whose runs are sampled with ``EvaluationConfig.forecast_log_std`` instead of the policy's own
 log std: the forecast ``pipeline.predict`` hands out."""
 MODEL_FREE_SETTINGS = frozenset({MEDOID, ANALOGUE, CONSTANT_VELOCITY})
 """Settings whose prediction is placed or extrapolated from data, not rolled out by a policy."""
-DETERMINISTIC_SETTINGS = frozenset({*MODEL_FREE_SETTINGS, MULT_POLICIES_MEAN, ONE_POLICY_MEAN, *MEDIAN_OF})
-"""Settings with one prediction per start: the model-free baselines, the mean-action rollouts and the median
-tracks."""
+CONSENSUS_MEMBERS = frozenset({MEDOID, MULT_POLICIES_MEAN, ONE_POLICY_MEAN})
+"""Settings whose tracks the consensus may combine (``EvaluationConfig.consensus_weights``)."""
+DETERMINISTIC_SETTINGS = frozenset({*MODEL_FREE_SETTINGS, MULT_POLICIES_MEAN, ONE_POLICY_MEAN, *MEDIAN_OF, CONSENSUS})
+"""Settings with one prediction per start: the model-free baselines, the mean-action rollouts, the median
+tracks and the consensus."""
 STOCHASTIC_SETTINGS = frozenset(ALL_SETTINGS) - DETERMINISTIC_SETTINGS
 
 
@@ -123,6 +130,12 @@ class EvaluationConfig:
     forecast_floor: bool = FORECAST_FLOOR
     """Keep the ``…-Forecast`` settings' runs above the field's pressure altitude under the start's forecast QNH
     within ``floor_radius_m`` of the destination."""
+    forecast_envelope: bool = FORECAST_ENVELOPE
+    """Re-fly the ``…-Forecast`` settings' runs and the consensus track within the airliner envelope the
+    plausibility checks use (``envelope()``; ``pipeline.predict.envelope``), the floor near the destination
+    included."""
+    consensus_weights: tuple[tuple[str, float], ...] = CONSENSUS_WEIGHTS
+    """(setting, weight) of the ``Consensus`` setting's members; the medoid is the reference and must be one."""
     seed: int = 0
     """Seed of the rollout generators (each setting × route derives its own stream from it)."""
 
@@ -145,9 +158,21 @@ class EvaluationConfig:
         if min(self.analogue_horizontal_scale_m, self.analogue_vertical_scale_m,
                self.analogue_elapsed_scale_s or 1.0) <= 0:
             raise ValueError("EvaluationConfig.analogue_*_scale must be positive")
+        weights = tuple((str(k), float(w)) for k, w in self.consensus_weights)
+        names = [k for k, _ in weights]
+        if (set(names) - CONSENSUS_MEMBERS or MEDOID not in names or len(set(names)) != len(names)
+                or any(w < 0 for _, w in weights) or abs(sum(w for _, w in weights) - 1.0) > 1e-9):
+            raise ValueError(f"EvaluationConfig.consensus_weights: distinct settings from {sorted(CONSENSUS_MEMBERS)}, "
+                             f"the medoid among them, weights ≥ 0 summing to 1; got {self.consensus_weights}")
+        object.__setattr__(self, "consensus_weights", weights)
         object.__setattr__(self, "coverage_levels", tuple(float(q) for q in self.coverage_levels))
         object.__setattr__(self, "start_fractions", tuple(float(m) for m in self.start_fractions))
         object.__setattr__(self, "settings", tuple(self.settings))
+
+    def envelope(self) -> KinematicEnvelope:
+        """The kinematic envelope of the plausibility checks, which the forecast's tracks are flown within."""
+        return KinematicEnvelope(self.max_ground_speed_mps, self.max_vertical_rate_mps, self.max_turn_rate_deg_s,
+                                 self.min_turn_step_m)
 
     @classmethod
     def from_preset(cls, name: str, **overrides) -> EvaluationConfig:

@@ -25,6 +25,7 @@ import pandas as pd
 from pipeline.evaluate import stats, tables
 from pipeline.evaluate.config import (
     ANALOGUE,
+    CONSENSUS,
     MEDOID,
     MULT_POLICIES,
     MULT_POLICIES_FORECAST,
@@ -45,8 +46,13 @@ from pipeline.warehouse import POLICY_ASSETS, MissingTableError, Warehouse
 PAIRS = [(MULT_POLICIES, ONE_POLICY), (MULT_POLICIES_MEDIAN, ONE_POLICY_MEDIAN), (MULT_POLICIES_MEAN, ONE_POLICY_MEAN),
          (MULT_POLICIES_FORECAST, MULT_POLICIES), (ONE_POLICY_FORECAST, ONE_POLICY),
          (MULT_POLICIES_FORECAST_MEDIAN, MEDOID), (ONE_POLICY_FORECAST_MEDIAN, MEDOID),
-         (MULT_POLICIES_FORECAST_MEDIAN, ANALOGUE)]
+         (MULT_POLICIES_FORECAST_MEDIAN, ANALOGUE), (CONSENSUS, MEDOID), (CONSENSUS, ANALOGUE),
+         (CONSENSUS, MULT_POLICIES_MEAN)]
 """(a, b): a's 3-D RMSE against b's; pairs whose settings a lake did not evaluate are left out."""
+FORECAST_PAIRS = [(CONSENSUS, MEDOID), (CONSENSUS, ANALOGUE)]
+"""(a, b): the forecast's track against the baselines, compared in every replicate on its own too."""
+ETA_PAIRS = [(CONSENSUS, MEDOID)]
+"""(a, b): a's absolute ETA error against b's."""
 ENERGY_PAIRS = [(MULT_POLICIES_FORECAST, MULT_POLICIES), (ONE_POLICY_FORECAST, ONE_POLICY)]
 """(a, b): a's energy score against b's (the forecast's sampling noise against the paper's)."""
 
@@ -114,6 +120,20 @@ def per_replicate_means(pooled: pd.DataFrame, settings: tuple[str, ...], column:
     return out
 
 
+def per_replicate_comparisons(frame: pd.DataFrame, pairs, column: str = "rmse_3d_m") -> pd.DataFrame:
+    """The paired bootstrap of ``pairs`` within each replicate: one row per (a, b, M), one column per replicate
+    holding "difference [95 % CI] verdict"."""
+    rows: dict[tuple, dict[str, str]] = {}
+    for rep, part in frame.groupby("replicate", sort=True):
+        for r in stats.comparison_table(part, list(pairs), column=column).itertuples(index=False):
+            rows.setdefault((r.a, r.b, r.M), {})[f"r{rep}"] = (
+                f"{r.diff_a_minus_b:+,.0f} [{r.ci95_low:+,.0f}, {r.ci95_high:+,.0f}] {r.verdict}")
+    out = pd.DataFrame.from_dict(rows, orient="index")
+    if len(out):
+        out.index = pd.MultiIndex.from_tuples(out.index, names=["a", "b", "M"])
+    return out
+
+
 def with_seed_ensembles(pooled: pd.DataFrame, roots: list[str | Path], settings: list[str]
                         ) -> tuple[pd.DataFrame, list[tuple[str, str]]]:
     """``pooled`` with the seed ensembles of ``settings`` over ``roots`` (``pipeline.evaluate.seed_ensemble``)
@@ -142,15 +162,26 @@ def replicate_report(pooled: pd.DataFrame, pairs=PAIRS, ensemble: pd.DataFrame |
              tables.frame_markdown(per_replicate_means(pooled, settings), 0), "",
              "Pooled over replicates (each flight's mean over replicates × runs), paired bootstrap over flights:", "",
              tables.frame_markdown(cmp.set_index(["a", "b"]), 0)]
-    if eta_pairs:
-        eta = stats.comparison_table(pooled, eta_pairs, column="eta_abs_error_s")
+    own = pooled[pooled["training_seed"] != -1]  # a seed ensemble has no replicate of its own
+    per = per_replicate_comparisons(own, FORECAST_PAIRS)
+    if len(per):
+        lines += ["", "The forecast's track against the baselines in each replicate (3-D RMSE, m; paired bootstrap "
+                  "over flights):", "", tables.frame_markdown(per, 0)]
+    eta_pairs = list(dict.fromkeys([*ETA_PAIRS, *(eta_pairs or [])]))
+    eta = stats.comparison_table(pooled, eta_pairs, column="eta_abs_error_s")
+    if len(eta):
         lines += ["", "Absolute ETA error (s), pooled the same way:", "",
                   tables.frame_markdown(eta.set_index(["a", "b"]), 0)]
+        per = per_replicate_comparisons(own, ETA_PAIRS, column="eta_abs_error_s")
+        if len(per):
+            lines += ["", "and in each replicate:", "", tables.frame_markdown(per, 0)]
     if ensemble is not None:
         energy = stats.comparison_table(ensemble, ENERGY_PAIRS, column="energy_score_m")
         if len(energy):
             lines += ["", "Energy score (m), pooled the same way:", "",
                       tables.frame_markdown(energy.set_index(["a", "b"]), 0)]
+            per = per_replicate_comparisons(ensemble, ENERGY_PAIRS, column="energy_score_m")
+            lines += ["", "and in each replicate:", "", tables.frame_markdown(per, 0)]
     return "\n".join(lines).rstrip("\n") + "\n"
 
 

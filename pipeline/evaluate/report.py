@@ -14,6 +14,7 @@ import pandas as pd
 from pipeline.evaluate import plots, stats, tables
 from pipeline.evaluate.config import (
     ANALOGUE,
+    CONSENSUS,
     CONSTANT_VELOCITY,
     MEDOID,
     MULT_POLICIES,
@@ -111,6 +112,9 @@ COMPARISONS: tuple[tuple[str, str, str], ...] = (
     (MULT_POLICIES_FORECAST_MEDIAN, MEDOID, "The forecast's median track (MultPolicies) beats the medoid"),
     (ONE_POLICY_FORECAST_MEDIAN, MEDOID, "The forecast's median track (OnePolicy) beats the medoid"),
     (MULT_POLICIES_FORECAST_MEDIAN, ANALOGUE, "The forecast's median track (MultPolicies) beats the analogue"),
+    (CONSENSUS, MEDOID, "The consensus track beats the medoid"),
+    (CONSENSUS, ANALOGUE, "The consensus track beats the nearest-neighbour analogue"),
+    (CONSENSUS, MULT_POLICIES_MEAN, "The consensus track beats MultPolicies' mean action"),
 )
 """(a, b, claim): the claim is that a's 3-D RMSE is below b's; each is tested per M by a paired bootstrap."""
 

@@ -20,6 +20,7 @@ from pipeline.config import REGION_MARGIN_DEG
 from pipeline.evaluate.baselines import AnalogueLibrary, arrived, constant_velocity_tracks
 from pipeline.evaluate.config import (
     ANALOGUE,
+    CONSENSUS,
     CONSTANT_VELOCITY,
     FORECAST_SETTINGS,
     MEDIAN_OF,
@@ -39,6 +40,8 @@ from pipeline.evaluate.config import (
 from pipeline.evaluate.starts import EvaluationInputError, RouteTestSet, Starts
 from pipeline.features import METAR_FEATURES
 from pipeline.gail.rollout import StartBatch
+from pipeline.predict.consensus import consensus_track
+from pipeline.predict.envelope import fly_within, rollout_within
 from pipeline.predict.policies import DEFAULT_MAX_POINTS, roll_policy
 from pipeline.predict.tracks import median_track, medoid_continuation
 from pipeline.weather.isa import field_pressure_altitude_m
@@ -76,6 +79,7 @@ _MODEL_OF: dict[str, tuple[str | None, str | None]] = {
     CONSTANT_VELOCITY: (None, None),
 }
 _MODEL_OF.update({median: _MODEL_OF[base] for median, base in MEDIAN_OF.items()})
+_MODEL_OF[CONSENSUS] = ("medoids", "predicted_cluster")  # and its members' models (``_needs``)
 _MEAN_ACTION = frozenset({MULT_POLICIES_MEAN, ONE_POLICY_MEAN})
 
 
@@ -100,17 +104,66 @@ def available_settings(bank: PolicyBank, wanted) -> tuple[list[str], dict[str, s
     """Settings that have models, and the reason each other wanted setting is skipped."""
     ok, skipped = [], {}
     for s in wanted:
-        attr, _ = _MODEL_OF[s]
-        if attr is None or getattr(bank, attr):
-            ok.append(s)
+        missing = [a for a in _needs(s) if not getattr(bank, a)]
+        if missing:
+            skipped[s] = f"no {' or '.join(missing)} models in the warehouse"
         else:
-            skipped[s] = f"no {attr} models in the warehouse"
+            ok.append(s)
     return ok, skipped
+
+
+def _needs(setting: str) -> list[str]:
+    """The bank attributes a setting's tracks need (the consensus: its reference's and every member's)."""
+    if setting == CONSENSUS:
+        return sorted({a for m in (MEDOID, MULT_POLICIES_MEAN, ONE_POLICY_MEAN) for a in _needs(m)})
+    attr = _MODEL_OF[setting][0]
+    return [] if attr is None else [attr]
+
+
+def consensus_of(members: Mapping[str, Rolled], test: RouteTestSet, starts: Starts,
+                 config: EvaluationConfig) -> Rolled:
+    """``Consensus``: per start, the medoid's track with the other members' tracks aligned onto it and averaged
+    with ``config.consensus_weights`` (``pipeline.predict.consensus``), re-flown within the envelope from the
+    start state when ``config.forecast_envelope``. It reaches the destination when the medoid does."""
+    weights = dict(config.consensus_weights)
+    others = [s for s in weights if s != MEDOID]
+    for s in weights:
+        if s not in members or members[s].n_runs != 1:
+            raise EvaluationInputError(f"{CONSENSUS}: needs the single tracks of {s}")
+    ref = members[MEDOID]
+    tracks = [consensus_track(ref.tracks[i], [members[s].tracks[i] for s in others], [weights[s] for s in others],
+                              weights[MEDOID]) for i in range(len(ref.tracks))]
+    if config.forecast_envelope:
+        tracks = _within_envelope(tracks, starts.table, test, config)
+    return Rolled(CONSENSUS, ref.keys, tracks, ref.reached.copy(), 1)
+
+
+def _floors(sub, test: RouteTestSet) -> np.ndarray:
+    """The destination's field pressure altitude under each start's forecast QNH (the floor near it)."""
+    qnh = sub[ALTIMETER].to_numpy(dtype=float) if ALTIMETER in sub else np.full(len(sub), np.nan)
+    return field_pressure_altitude_m(test.route.destination.elevation_m, qnh)
+
+
+def _within_envelope(tracks: list[np.ndarray], table, test: RouteTestSet, config: EvaluationConfig) -> list[np.ndarray]:
+    """One track per start (``table`` order) re-flown within ``config.envelope()`` from its start state."""
+    n = max(len(t) for t in tracks)
+    padded = np.full((len(tracks), n, 3), np.nan)
+    for i, t in enumerate(tracks):
+        padded[i, :len(t)] = t
+    dest = test.route.destination
+    flown = fly_within(table[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float), padded, test.route.dt_s,
+                       config.envelope(), destination_lon_lat=(dest.lon_deg, dest.lat_deg),
+                       floor_m=_floors(table, test), floor_radius_m=config.floor_radius_m)
+    return [flown[i, :len(t)] for i, t in enumerate(tracks)]
 
 
 def roll_setting(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, weather,
                  config: EvaluationConfig, device: str = "cpu") -> Rolled:
-    """One setting's tracks for every start: rolled out (batched per policy) or placed by a baseline."""
+    """One setting's tracks for every start: rolled out (batched per policy), placed by a baseline, or (the
+    consensus) combined from its members' tracks, rolled out here."""
+    if setting == CONSENSUS:
+        members = {m: roll_setting(m, test, starts, bank, weather, config, device) for m, _ in config.consensus_weights}
+        return consensus_of(members, test, starts, config)
     rolled = _roll(setting, test, starts, bank, weather, config, device, None)
     _check_tracks(setting, rolled.tracks)
     return rolled
@@ -194,6 +247,9 @@ def _roll(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, we
             res = roll_policy(policy, weather, test.route, sb, n_runs, gen, max_steps=config.max_steps,
                               deterministic=setting in _MEAN_ACTION, compact_below=config.rollout_compact_below,
                               **(_forecast_options(sub, test, config) if setting in FORECAST_SETTINGS else {}))
+            if setting in FORECAST_SETTINGS and config.forecast_envelope:
+                res = rollout_within(res, test.route, config.envelope(), np.repeat(_floors(sub, test), n_runs),
+                                     config.floor_radius_m)
             for local, i in enumerate(batch):
                 for r in range(n_runs):
                     row = local * n_runs + r
@@ -205,10 +261,7 @@ def _roll(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, we
 
 def _forecast_options(sub, test: RouteTestSet, config: EvaluationConfig) -> dict:
     """``roll_policy`` options of the forecast settings for the starts ``sub``: sampling noise and the floor."""
-    floor = None
-    if config.forecast_floor:
-        qnh = sub[ALTIMETER].to_numpy(dtype=float) if ALTIMETER in sub else np.full(len(sub), np.nan)
-        floor = field_pressure_altitude_m(test.route.destination.elevation_m, qnh)
+    floor = _floors(sub, test) if config.forecast_floor else None
     return {"sampling_log_std": config.forecast_log_std, "noise_correlation": config.forecast_noise_correlation,
             "floor_m": floor}
 

@@ -12,11 +12,18 @@ from collections.abc import Callable
 import pandas as pd
 import torch
 
-from pipeline.evaluate.config import MEDIAN_OF, MULT_POLICIES, MULT_POLICIES_TRUE_CLUSTER, EvaluationConfig
+from pipeline.evaluate.config import (
+    CONSENSUS,
+    MEDIAN_OF,
+    MULT_POLICIES,
+    MULT_POLICIES_TRUE_CLUSTER,
+    EvaluationConfig,
+)
 from pipeline.evaluate.rolling import (
     PolicyBank,
     Rolled,
     available_settings,
+    consensus_of,
     median_of,
     roll_setting,
     share_true_cluster_runs,
@@ -39,9 +46,11 @@ def run_setting(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBa
 def route_settings(test: RouteTestSet, starts: Starts, settings: list[str], bank: PolicyBank, weather,
                    config: EvaluationConfig, device: str = "cpu"):
     """Yield every setting's ``Rolled`` of one route in ``settings`` order, each base's runs rolled out once:
-    a median-track setting summarises its base's runs (rolled out here if the base was not asked for), and
-    ``MultPolicies-TrueCluster`` reuses ``MultPolicies``' runs when that setting came before it."""
-    done: dict[str, Rolled] = {}  # runs kept for a median track or for the true-cluster reuse
+    a median-track setting summarises its base's runs (rolled out here if the base was not asked for),
+    ``MultPolicies-TrueCluster`` reuses ``MultPolicies``' runs when that setting came before it, and the
+    consensus combines its members' tracks (rolled out here if they were not asked for)."""
+    done: dict[str, Rolled] = {}  # runs kept for a median track, the true-cluster reuse or the consensus
+    members = [m for m, _ in config.consensus_weights]
     yielded: set[str] = set()
     for s in settings:
         yielded.add(s)
@@ -52,9 +61,14 @@ def route_settings(test: RouteTestSet, starts: Starts, settings: list[str], bank
             yield median_of(s, done[base])
         elif s == MULT_POLICIES_TRUE_CLUSTER and MULT_POLICIES in yielded:
             yield share_true_cluster_runs(test, starts, bank, weather, config, done[MULT_POLICIES], device)
+        elif s == CONSENSUS:
+            for m in members:
+                if m not in done:
+                    done[m] = roll_setting(m, test, starts, bank, weather, config, device)
+            yield consensus_of({m: done[m] for m in members}, test, starts, config)
         else:
             rolled = roll_setting(s, test, starts, bank, weather, config, device)
-            if s in MEDIAN_OF.values() or s == MULT_POLICIES:
+            if s in MEDIAN_OF.values() or s == MULT_POLICIES or (s in members and CONSENSUS in settings):
                 done[s] = rolled
             yield rolled
 

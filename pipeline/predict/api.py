@@ -7,8 +7,10 @@ string or the five features) feeds the classifier (MultPolicies) or the policy i
 The month's ``gfs_fields`` cube supplies the en-route weather (times past its end are clamped).
 
 The single track handed out is the estimator the evaluation scored best for the setting
-(``pipeline.predict.estimators``: the runs' median, the mean-action rollout or the cluster medoid), unless the
-caller names one; the forecast says which and why.
+(``pipeline.predict.estimators``: the runs' median, the mean-action rollout, the cluster medoid or their
+consensus), unless the caller names one; the forecast says which and why. With ``envelope`` (the default) the
+runs and the consensus are flown within the airliner envelope of the evaluation's plausibility checks
+(``pipeline.predict.envelope``).
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ from pipeline.cluster.classifier import ClassifierError
 from pipeline.config import ConfigError, load_routes, route_by_name
 from pipeline.features import METAR_FEATURES
 from pipeline.lake import DataLake, LakeError
+from pipeline.predict.consensus import consensus_track
+from pipeline.predict.envelope import KinematicEnvelope, fly_within, rollout_within
 from pipeline.predict.estimators import (
     CANDIDATES,
     MEAN_ACTION,
@@ -34,11 +38,17 @@ from pipeline.predict.estimators import (
 from pipeline.predict.forecast import Forecast, summarise_runs
 from pipeline.predict.policies import load_pipeline_policy, policy_margin_deg, roll_policy
 from pipeline.predict.settings import (
+    CONSENSUS,
+    CONSENSUS_WEIGHTS,
+    FORECAST_ENVELOPE,
     FORECAST_FLOOR,
     FORECAST_LOG_STD,
     FORECAST_NOISE_CORRELATION,
     MEDOID,
     MULT_POLICIES,
+    MULT_POLICIES_MEAN,
+    ONE_POLICY,
+    ONE_POLICY_MEAN,
     PIPELINES,
 )
 from pipeline.predict.tracks import medoid_continuation
@@ -103,7 +113,9 @@ def _estimator(wh: Warehouse, setting: str, route: str, wanted: str | None) -> E
 def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_runs: int = 20, seed: int = 0,
                    setting: str = MULT_POLICIES, device: str = "cpu", max_steps: int | None = None,
                    estimator: str | None = None, sampling_log_std: float | None = FORECAST_LOG_STD,
-                   noise_correlation: float = FORECAST_NOISE_CORRELATION, floor: bool = FORECAST_FLOOR) -> Forecast:
+                   noise_correlation: float = FORECAST_NOISE_CORRELATION, floor: bool = FORECAST_FLOOR,
+                   envelope: bool = FORECAST_ENVELOPE,
+                   consensus_weights: tuple[tuple[str, float], ...] = CONSENSUS_WEIGHTS) -> Forecast:
     """N stochastic rollouts of the chosen setting; returns the track, its spread, cluster and ETA.
 
     Runs end on arrival, at the policy's point cap, or on leaving the region the policy was trained in
@@ -111,7 +123,9 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
     best, ``pipeline.predict.estimators``) picks the track handed out. The runs are sampled with
     ``sampling_log_std`` (default: the forecast's ``FORECAST_LOG_STD``; None = the policy's own, the paper's),
     ``noise_correlation`` and, with ``floor``, kept above the field's pressure altitude under the forecast QNH
-    near the destination (``pipeline.gail.rollout``)."""
+    near the destination (``pipeline.gail.rollout``). ``envelope`` re-flies the runs and the consensus within
+    ``KinematicEnvelope()`` and above that floor near the destination; ``consensus_weights`` as in
+    ``pipeline.evaluate.config.EvaluationConfig``."""
     from pipeline.gail.rollout import StartBatch
     from pipeline.gail.weather_torch import TorchWeather
 
@@ -164,16 +178,33 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
                if floor else None)
     res = roll_policy(policy, tw, route, batch, n_runs, gen, max_steps=max_steps, sampling_log_std=sampling_log_std,
                       noise_correlation=noise_correlation, floor_m=floor_m)
+    qnh_floor_m = field_pressure_altitude_m(route.destination.elevation_m, np.array([features[METAR_FEATURES[2]]]))
+    if envelope:
+        res = rollout_within(res, route, KinematicEnvelope(), np.repeat(qnh_floor_m, n_runs))
+    start_xyz = np.array([lon, lat, alt])
+
+    def mean_action(p, b) -> np.ndarray:
+        mean = roll_policy(p, tw, route, b, 1, gen, max_steps=max_steps, deterministic=True, floor_m=floor_m)
+        n = int(mean.lengths[0]) - 1
+        return mean.positions[0, 1:n + 1] if n else mean.positions[0, :1]
+
+    def medoid_line() -> np.ndarray:
+        if medoid is None:
+            raise PredictionError(f"estimator {choice.estimator}: no medoid track for cluster {key} in the warehouse")
+        return medoid_continuation(medoid[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float), start_xyz)
+
     line = None
     if choice.estimator == MEAN_ACTION:
-        mean = roll_policy(policy, tw, route, batch, 1, gen, max_steps=max_steps, deterministic=True, floor_m=floor_m)
-        n = int(mean.lengths[0]) - 1
-        line = mean.positions[0, 1:n + 1] if n else mean.positions[0, :1]
+        line = mean_action(policy, batch)
     elif choice.estimator == MEDOID:
-        if medoid is None:
-            raise PredictionError(f"estimator Medoid: no medoid track for cluster {key} in the warehouse")
-        line = medoid_continuation(medoid[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float),
-                                   np.array([lon, lat, alt]))
+        line = medoid_line()
+    elif choice.estimator == CONSENSUS:
+        line = _consensus(wh, route, key, features, batch, policy, dict(consensus_weights), medoid_line, mean_action,
+                          device)
+        if envelope:
+            dest = route.destination
+            line = fly_within(start_xyz[None], line[None], route.dt_s, KinematicEnvelope(),
+                              destination_lon_lat=(dest.lon_deg, dest.lat_deg), floor_m=qnh_floor_m)[0]
     forecast = summarise_runs(res.positions, res.lengths - 1, res.reached, start_time_s=start.time_s,
                               dt_s=route.dt_s, route=route.name, setting=setting, cluster_key=key,
                               cluster_probabilities=probs, weather=features, line=line,
@@ -182,3 +213,28 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
     return dataclasses.replace(forecast, box_margin_deg=policy_margin_deg(policy), sampling_log_std=(
                                    float(policy.log_std.mean()) if sampling_log_std is None else float(sampling_log_std)),
                                configuration=getattr(policy, "meta", {}).get("configuration"))
+
+
+def _consensus(wh: Warehouse, route, key: str, features: dict, batch, cluster_policy, weights: dict[str, float],
+               medoid_line, mean_action, device: str) -> np.ndarray:
+    """The consensus track (``pipeline.predict.consensus``) of the medoid and the members ``weights`` names."""
+    from pipeline.gail.rollout import StartBatch
+
+    if MEDOID not in weights or set(weights) - {MEDOID, MULT_POLICIES_MEAN, ONE_POLICY_MEAN}:
+        raise PredictionError(f"consensus_weights must name the medoid and mean-action settings, got {weights}")
+    members, member_weights = [], []
+    for name, w in weights.items():
+        if name == MULT_POLICIES_MEAN:
+            members.append(mean_action(cluster_policy, batch))
+        elif name == ONE_POLICY_MEAN:
+            try:
+                one = load_pipeline_policy(wh, ONE_POLICY, route.name, device)
+            except (LakeError, FileNotFoundError) as exc:
+                raise PredictionError(f"estimator {CONSENSUS} needs the OnePolicy model: {exc}") from None
+            metar = np.array([[features[c] for c in METAR_FEATURES]]) if one.uses_metar else None
+            members.append(mean_action(one, StartBatch(batch.lon_deg, batch.lat_deg, batch.alt_m, batch.time_s,
+                                                       batch.elapsed_s, metar)))
+        else:
+            continue
+        member_weights.append(w)
+    return consensus_track(medoid_line(), members, member_weights, weights[MEDOID])

@@ -1,12 +1,13 @@
 """Which single track a forecast hands the user: the estimator the evaluation scored best.
 
-The forecast samples its runs with ``FORECAST_LOG_STD`` (``pipeline.predict.settings``). Three single tracks can
+The forecast samples its runs with ``FORECAST_LOG_STD`` (``pipeline.predict.settings``). Four single tracks can
 be read from a setting: the per-step median of those runs (``MedianTrack``), the policy rolled out with its mean
 action (``MeanAction``), or — for MultPolicies, which picks a cluster — the predicted cluster's medoid continued
-from the start (``Medoid``). The evaluation scores all three on held-out flights (the settings
-``…-Forecast-MedianTrack``, ``…-MeanAction`` and ``Medoid``); the forecast
-uses the one with the lowest 3-D RMSE averaged over the start fractions M, and says which and why. The runs
-still give the corridor, the altitude band and the ETA interval whichever track is chosen.
+from the start (``Medoid``) and the consensus of that medoid with both pipelines' mean-action tracks
+(``Consensus``, ``pipeline.predict.consensus``). The evaluation scores them on held-out flights (the settings
+``…-Forecast-MedianTrack``, ``…-MeanAction``, ``Medoid`` and ``Consensus``); the forecast uses the one with the
+lowest 3-D RMSE averaged over the start fractions M, and says which and why. The runs still give the corridor,
+the altitude band and the ETA interval whichever track is chosen.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from dataclasses import dataclass, field
 import pandas as pd
 
 from pipeline.predict.settings import (
+    CONSENSUS,
     MEDOID,
     MULT_POLICIES,
     MULT_POLICIES_FORECAST_MEDIAN,
@@ -27,11 +29,12 @@ from pipeline.predict.settings import (
 
 MEDIAN_TRACK = "MedianTrack"
 MEAN_ACTION = "MeanAction"
-ESTIMATORS: tuple[str, ...] = (MEDIAN_TRACK, MEAN_ACTION, MEDOID)
+ESTIMATORS: tuple[str, ...] = (MEDIAN_TRACK, MEAN_ACTION, MEDOID, CONSENSUS)
 """In the order ties are broken."""
 
 CANDIDATES: dict[str, dict[str, str]] = {
-    MULT_POLICIES: {MEDIAN_TRACK: MULT_POLICIES_FORECAST_MEDIAN, MEAN_ACTION: MULT_POLICIES_MEAN, MEDOID: MEDOID},
+    MULT_POLICIES: {MEDIAN_TRACK: MULT_POLICIES_FORECAST_MEDIAN, MEAN_ACTION: MULT_POLICIES_MEAN, MEDOID: MEDOID,
+                    CONSENSUS: CONSENSUS},
     ONE_POLICY: {MEDIAN_TRACK: ONE_POLICY_FORECAST_MEDIAN, MEAN_ACTION: ONE_POLICY_MEAN},
 }
 """Pipeline → estimator → the evaluation setting that scores it."""

@@ -44,3 +44,13 @@ MULT_POLICIES_FORECAST_MEDIAN = "MultPolicies-Forecast-MedianTrack"
 """The per-step median track of ``MultPolicies-Forecast``'s runs (one prediction)."""
 ONE_POLICY_FORECAST_MEDIAN = "OnePolicy-Forecast-MedianTrack"
 """The per-step median track of ``OnePolicy-Forecast``'s runs (one prediction)."""
+FORECAST_ENVELOPE = True
+"""Whether the forecast's runs and its consensus track are re-flown within an airliner's kinematic envelope
+(``pipeline.predict.envelope``: ground speed, vertical rate, turn rate, and the field's pressure altitude near
+the destination), the limits the evaluation's plausibility checks use."""
+CONSENSUS = "Consensus"
+"""The medoid of the predicted cluster with MultPolicies' and OnePolicy's mean-action tracks aligned onto it by DTW
+and averaged (``pipeline.predict.consensus``), re-flown within the envelope (one prediction; the medoid's timing)."""
+CONSENSUS_WEIGHTS: tuple[tuple[str, float], ...] = ((MEDOID, 0.5), (MULT_POLICIES_MEAN, 0.35), (ONE_POLICY_MEAN, 0.15))
+"""Setting → weight in the consensus; the medoid is the reference the others are aligned onto. Chosen on three
+training seeds of the paper month (docs/decisions.md: the grid, and a cross-fitted check of the choice)."""
