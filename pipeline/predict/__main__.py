@@ -20,7 +20,13 @@ from pipeline.config import ConfigError
 from pipeline.predict.api import PredictionError, StartState, predict_flight
 from pipeline.predict.estimators import ESTIMATORS
 from pipeline.predict.export import write_outputs
-from pipeline.predict.settings import FORECAST_FLOOR, FORECAST_NOISE_CORRELATION, MULT_POLICIES, ONE_POLICY
+from pipeline.predict.settings import (
+    FORECAST_ENVELOPE,
+    FORECAST_FLOOR,
+    FORECAST_NOISE_CORRELATION,
+    MULT_POLICIES,
+    ONE_POLICY,
+)
 from pipeline.predict.weather import WeatherInputError
 
 
@@ -56,6 +62,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help=f"step-to-step correlation of the runs' noise, 0 ≤ ρ < 1 (default {FORECAST_NOISE_CORRELATION})")
     p.add_argument("--floor", action=argparse.BooleanOptionalAction, default=FORECAST_FLOOR,
                    help="keep the runs above the destination's field pressure altitude within 30 km of it")
+    p.add_argument("--envelope", action=argparse.BooleanOptionalAction, default=FORECAST_ENVELOPE,
+                   help="fly the runs and the consensus track within an airliner's speed, climb and turn limits "
+                        "and above the field near the destination")
     p.add_argument("--runs", type=int, default=20, help="stochastic rollouts (default 20)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu")
@@ -84,6 +93,7 @@ def main(argv=None) -> int:
         fc = predict_flight(args.data_root, args.route, start, weather, n_runs=args.runs, seed=args.seed,
                             setting=args.setting, device=args.device, estimator=args.estimator,
                             noise_correlation=args.noise_correlation, floor=args.floor,
+                            envelope=args.envelope,
                             **({"sampling_log_std": None} if args.paper_noise else {}))
         from pipeline.config import load_routes, route_by_name
         from pipeline.lake import DataLake

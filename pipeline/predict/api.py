@@ -27,7 +27,7 @@ from pipeline.config import ConfigError, load_routes, route_by_name
 from pipeline.features import METAR_FEATURES
 from pipeline.lake import DataLake, LakeError
 from pipeline.predict.consensus import consensus_track
-from pipeline.predict.envelope import KinematicEnvelope, fly_within, rollout_within
+from pipeline.predict.envelope import KinematicEnvelope, fly_within
 from pipeline.predict.estimators import (
     CANDIDATES,
     MEAN_ACTION,
@@ -174,13 +174,11 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
     batch = StartBatch(np.array([lon]), np.array([lat]), np.array([alt]), np.array([start.time_s]),
                        np.array([elapsed]), metar)
     gen = torch.Generator(device=device).manual_seed(int(seed))
-    floor_m = (field_pressure_altitude_m(route.destination.elevation_m, np.array([features[METAR_FEATURES[2]]]))
-               if floor else None)
-    res = roll_policy(policy, tw, route, batch, n_runs, gen, max_steps=max_steps, sampling_log_std=sampling_log_std,
-                      noise_correlation=noise_correlation, floor_m=floor_m)
     qnh_floor_m = field_pressure_altitude_m(route.destination.elevation_m, np.array([features[METAR_FEATURES[2]]]))
-    if envelope:
-        res = rollout_within(res, route, KinematicEnvelope(), np.repeat(qnh_floor_m, n_runs))
+    floor_m = qnh_floor_m if floor else None
+    res = roll_policy(policy, tw, route, batch, n_runs, gen, max_steps=max_steps, sampling_log_std=sampling_log_std,
+                      noise_correlation=noise_correlation, floor_m=qnh_floor_m if floor or envelope else None,
+                      envelope=KinematicEnvelope() if envelope else None)
     start_xyz = np.array([lon, lat, alt])
 
     def mean_action(p, b) -> np.ndarray:

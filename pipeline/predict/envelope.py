@@ -7,38 +7,17 @@ turn rate capped at ``safety`` × the envelope's limits and, within ``floor_radi
 below the floor. Where a track is feasible the result is that track; where it is not, the re-flown track
 pursues it and rejoins it as soon as the limits allow. The number of points (so the ETA) is unchanged.
 
-Distances and courses are WGS84 geodesics (``pipeline.geo.GEOD``), the definitions of the plausibility checks
-(``pipeline.evaluate.plausibility``): ground speed = the geodesic length of a step / Δt, turn rate = the change
-of the step's forward azimuth between consecutive steps / Δt, checked only where both steps are at least
-``min_turn_step_m`` long.
+Each step is ``pipeline.gail.envelope.envelope_step``: WGS84 geodesics, the definitions of the evaluation's
+plausibility checks (``pipeline.evaluate.plausibility``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
-from pipeline.geo import GEOD, haversine_m
+from pipeline.gail.envelope import KinematicEnvelope, envelope_step
 
-
-@dataclass(frozen=True)
-class KinematicEnvelope:
-    """Limits a predicted step must respect (the defaults are the evaluation's plausibility limits)."""
-
-    max_ground_speed_mps: float = 320.0
-    max_vertical_rate_mps: float = 25.0
-    max_turn_rate_deg_s: float = 6.0
-    min_turn_step_m: float = 50.0
-    """Steps shorter than this carry no course: the turn limit applies between two longer steps."""
-    safety: float = 0.98
-    """Fraction of each limit the re-flown track uses (headroom for rounding)."""
-
-    def __post_init__(self) -> None:
-        if min(self.max_ground_speed_mps, self.max_vertical_rate_mps, self.max_turn_rate_deg_s) <= 0:
-            raise ValueError(f"KinematicEnvelope: limits must be positive, got {self}")
-        if not 0.0 < self.safety <= 1.0:
-            raise ValueError(f"KinematicEnvelope.safety must be in (0, 1], got {self.safety}")
+__all__ = ["KinematicEnvelope", "envelope_step", "fly_within"]
 
 
 def fly_within(start_xyz: np.ndarray, points: np.ndarray, dt_s: float, envelope: KinematicEnvelope, *,
@@ -56,10 +35,6 @@ def fly_within(start_xyz: np.ndarray, points: np.ndarray, dt_s: float, envelope:
         raise ValueError(f"fly_within: points {pts.shape} do not match {len(start)} start states")
     if dt_s <= 0:
         raise ValueError(f"fly_within: dt_s must be positive, got {dt_s}")
-    e = envelope
-    step_max_m = e.safety * e.max_ground_speed_mps * dt_s
-    climb_max_m = e.safety * e.max_vertical_rate_mps * dt_s
-    turn_max_deg = e.safety * e.max_turn_rate_deg_s * dt_s
     n_rows, n_steps = pts.shape[:2]
     floor = None
     if floor_m is not None:
@@ -67,41 +42,16 @@ def fly_within(start_xyz: np.ndarray, points: np.ndarray, dt_s: float, envelope:
             raise ValueError("fly_within: a floor needs the destination's position")
         floor = np.broadcast_to(np.asarray(floor_m, dtype=float), (n_rows,))
     out = np.full_like(pts, np.nan)
-    lon, lat, alt = start[:, 0].copy(), start[:, 1].copy(), start[:, 2].copy()
+    here = start.copy()
     prev_az = np.full(n_rows, np.nan)  # forward azimuth of the previous step where it was long enough
     for k in range(n_steps):
-        target = pts[:, k]
-        go = np.isfinite(target).all(axis=1)
+        go = np.isfinite(pts[:, k]).all(axis=1)
         if not go.any():
             break
         idx = np.flatnonzero(go)
-        x0, y0, z0 = lon[idx], lat[idx], alt[idx]
-        az, _, dist = GEOD.inv(x0, y0, target[idx, 0], target[idx, 1])
-        az, dist = np.asarray(az, dtype=float), np.minimum(np.asarray(dist, dtype=float), step_max_m)
-        turn = (az - prev_az[idx] + 180.0) % 360.0 - 180.0
-        sharp = np.isfinite(turn) & (np.abs(turn) > turn_max_deg)
-        az = np.where(sharp, prev_az[idx] + np.sign(turn) * turn_max_deg, az)
-        x1, y1, _ = GEOD.fwd(x0, y0, az, dist)
-        x1, y1 = np.asarray(x1, dtype=float), np.asarray(y1, dtype=float)
-        z1 = z0 + np.clip(target[idx, 2] - z0, -climb_max_m, climb_max_m)
-        if floor is not None:
-            near = haversine_m(x1, y1, destination_lon_lat[0], destination_lon_lat[1]) <= floor_radius_m
-            z1 = np.where(near, np.maximum(z1, np.minimum(floor[idx], z0 + climb_max_m)), z1)
-        lon[idx], lat[idx], alt[idx] = x1, y1, z1
-        # a short step carries no course (the turn check skips it); the next turn is then unconstrained
-        prev_az[idx] = np.where(dist >= e.min_turn_step_m, az, np.nan)
-        out[idx, k] = np.column_stack([x1, y1, z1])
+        here[idx], prev_az[idx] = envelope_step(here[idx], pts[idx, k], prev_az[idx], dt_s, envelope,
+                                                destination_lon_lat, None if floor is None else floor[idx],
+                                                floor_radius_m)
+        out[idx, k] = here[idx]
     return out
 
-
-def rollout_within(result, route, envelope: KinematicEnvelope, floor_m=None, floor_radius_m: float = 30_000.0):
-    """A ``pipeline.gail.rollout.RolloutResult`` with every run re-flown within ``envelope`` (``fly_within``)
-    from its start point; ``floor_m`` (one value or one per run) near ``route``'s destination. Lengths, outcomes
-    and start times are the rollout's."""
-    import dataclasses
-
-    pos = np.asarray(result.positions, dtype=float)
-    dest = route.destination
-    flown = fly_within(pos[:, 0], pos[:, 1:], route.dt_s, envelope, destination_lon_lat=(dest.lon_deg, dest.lat_deg),
-                       floor_m=floor_m, floor_radius_m=floor_radius_m)
-    return dataclasses.replace(result, positions=np.concatenate([pos[:, :1], flown], axis=1))

@@ -144,8 +144,8 @@ def test_the_floor_and_correlated_noise_reach_the_forecast_runs(trained_lake):
     features = [330, 8, 30.06, 6.21, 0]
     floor = float(field_pressure_altitude_m(dest.elevation_m, 30.06))
     kw = dict(n_runs=8, seed=2, estimator="MedianTrack", max_steps=60)
-    held = predict_flight(lake.root, "LEBL-LEMD", start, features, floor=True, **kw).runs
-    free = predict_flight(lake.root, "LEBL-LEMD", start, features, floor=False, **kw).runs
+    held = predict_flight(lake.root, "LEBL-LEMD", start, features, floor=True, envelope=False, **kw).runs
+    free = predict_flight(lake.root, "LEBL-LEMD", start, features, floor=False, envelope=False, **kw).runs
     for runs in (held, free):
         runs["near"] = haversine_m(runs["lon_deg"], runs["lat_deg"], dest.lon_deg, dest.lat_deg) <= 30_000.0
     assert (held.loc[held["near"] & (held["step"] > 0), "alt_m"] >= floor - 1e-6).all()
@@ -153,3 +153,34 @@ def test_the_floor_and_correlated_noise_reach_the_forecast_runs(trained_lake):
     smooth = predict_flight(lake.root, "LEBL-LEMD", start, features, noise_correlation=0.9, **kw)
     assert not smooth.runs[["lon_deg", "lat_deg"]].equals(
         predict_flight(lake.root, "LEBL-LEMD", start, features, **kw).runs[["lon_deg", "lat_deg"]])
+
+
+def test_the_consensus_forecast_and_its_runs_fly_within_the_envelope(trained_lake):
+    """The consensus track has the medoid's points (its timing); it and the runs pass every plausibility check of
+    the evaluation, which the runs without the envelope do not."""
+    from pipeline.config import load_routes
+    from pipeline.evaluate.config import EvaluationConfig
+    from pipeline.evaluate.plausibility import point_violations
+    from pipeline.weather.isa import field_pressure_altitude_m
+
+    lake = DataLake(trained_lake.data_root)
+    route = load_routes(lake.routes_path)[0]
+    start = StartState(1459591200.0, 1.0, 41.2, 9000.0, 900.0)
+    features = [330, 8, 30.06, 6.21, 0]
+    floor = float(field_pressure_altitude_m(route.destination.elevation_m, 30.06))
+    kw = dict(n_runs=6, seed=1, sampling_log_std=0.9)
+    fc = predict_flight(lake.root, "LEBL-LEMD", start, features, estimator="Consensus", **kw)
+    medoid = predict_flight(lake.root, "LEBL-LEMD", start, features, estimator="Medoid", **kw)
+    assert fc.estimator == "Consensus" and len(fc.steps) == len(medoid.steps)
+    assert not np.allclose(fc.steps["lon_deg"], medoid.steps["lon_deg"])
+
+    def flagged(track: pd.DataFrame) -> int:
+        first = (track["step"] == 0).to_numpy()
+        v = point_violations(track["lon_deg"], track["lat_deg"], track["alt_m"], track["time_s"], first, route,
+                             EvaluationConfig(), floor)
+        return int(sum(x.sum() for x in v.values()))
+
+    assert flagged(fc.steps) == 0
+    assert flagged(fc.runs.sort_values(["run", "step"])) == 0
+    free = predict_flight(lake.root, "LEBL-LEMD", start, features, estimator="Consensus", envelope=False, **kw)
+    assert flagged(free.runs.sort_values(["run", "step"])) > 0

@@ -326,7 +326,7 @@ def test_forecast_settings_sample_with_the_forecast_noise_and_leave_the_policy_a
     one = world["one"]
     own = one.log_std.clone()
     bank = PolicyBank(one={"TOY-TOYD": one})
-    base = dict(n_runs=3, start_fractions=(0.0, 0.5), seed=4, max_steps=400)
+    base = dict(n_runs=3, start_fractions=(0.0, 0.5), seed=4, max_steps=400, forecast_envelope=False)  # the noise alone
     quiet = EvaluationConfig(settings=(ONE_POLICY_FORECAST, ONE_POLICY_MEAN, ONE_POLICY_FORECAST_MEDIAN),
                              forecast_log_std=-30.0, **base)
     _, m, _ = run_evaluation([world["test"]], bank, world["weather"], quiet)
@@ -343,3 +343,42 @@ def test_forecast_settings_sample_with_the_forecast_noise_and_leave_the_policy_a
     spread = first.groupby(["setting", "flight_id", "M"], observed=True)["lat_deg"].std().groupby("setting", observed=True).mean()
     ratio = spread[ONE_POLICY_FORECAST] / spread[ONE_POLICY]
     assert ratio == pytest.approx(np.exp(wide.forecast_log_std - float(one.log_std)), rel=0.25), ratio
+
+
+def test_consensus_combines_its_members_and_the_forecast_flies_within_the_envelope(world):
+    """``Consensus`` is one track per start with the medoid's points (its timing); with the envelope it and the
+    forecast's runs pass every plausibility check, which the unconstrained runs do not; with the medoid as its
+    only member and no envelope it is the medoid."""
+    from pipeline.evaluate.config import CONSENSUS, MULT_POLICIES_FORECAST
+    from pipeline.evaluate.plausibility import VIOLATIONS, flight_floors_m, plausibility_counts
+
+    bank = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": world["one"]}, medoids=world["medoids"])
+    test = world["test"]
+    base = dict(n_runs=4, start_fractions=(0.0, 0.5), seed=2, max_steps=400, forecast_log_std=0.9)
+    cfg = EvaluationConfig(settings=(CONSENSUS, MULT_POLICIES_FORECAST, MEDOID), **base)
+    p, m, _ = run_evaluation([test], bank, world["weather"], cfg)
+    per = m.groupby("setting").size()
+    assert per[CONSENSUS] == 2 * 2 and set(m["setting"]) == {CONSENSUS, MULT_POLICIES_FORECAST, MEDOID}
+    n = m.set_index(["setting", "flight_id", "M"])["n_pred_points"]
+    assert (n[CONSENSUS] == n[MEDOID]).all()
+    counts = plausibility_counts(p, {test.route.name: test.route}, cfg, flight_floors_m([test]))
+    flagged = counts.groupby("setting", observed=True)[list(VIOLATIONS)].sum().sum(axis=1)
+    assert flagged[CONSENSUS] == 0 and flagged[MULT_POLICIES_FORECAST] == 0
+    free = EvaluationConfig(settings=(MULT_POLICIES_FORECAST,), forecast_envelope=False, **base)
+    p_free, _, _ = run_evaluation([test], bank, world["weather"], free)
+    assert plausibility_counts(p_free, {test.route.name: test.route}, free)[list(VIOLATIONS)].to_numpy().sum() > 0
+    only = EvaluationConfig(settings=(MEDOID, CONSENSUS), consensus_weights=((MEDOID, 1.0),), forecast_envelope=False,
+                            **base)
+    p1, _, _ = run_evaluation([test], PolicyBank(medoids=world["medoids"], cluster=world["cluster"],
+                                                 one={"TOY-TOYD": world["one"]}), world["weather"], only)
+    keys = ["flight_id", "M", "step"]
+    a = p1[p1["setting"] == CONSENSUS].sort_values(keys)[["lon_deg", "lat_deg", "alt_m"]].to_numpy()
+    b = p1[p1["setting"] == MEDOID].sort_values(keys)[["lon_deg", "lat_deg", "alt_m"]].to_numpy()
+    np.testing.assert_allclose(a, b, atol=1e-9)
+
+
+def test_consensus_weights_are_checked():
+    with pytest.raises(ValueError, match="consensus_weights"):
+        EvaluationConfig(consensus_weights=((MULT_POLICIES_MEAN, 1.0),))  # no medoid to align onto
+    with pytest.raises(ValueError, match="consensus_weights"):
+        EvaluationConfig(consensus_weights=((MEDOID, 0.5), (ONE_POLICY_MEAN, 0.4)))

@@ -1,0 +1,103 @@
+"""Re-flying tracks within the kinematic envelope, checked by the evaluation's own plausibility checks."""
+
+import numpy as np
+import pytest
+
+from pipeline.evaluate.config import EvaluationConfig
+from pipeline.evaluate.plausibility import point_violations
+from pipeline.gail.toyworld import toy_route
+from pipeline.geo import GEOD
+from pipeline.predict.envelope import KinematicEnvelope, fly_within
+
+DT_S = 5.0
+
+
+def _violations(start, points, route, floor_m=None):
+    """Per-check counts of the plausibility checks over tracks start + points (NaN rows dropped)."""
+    cfg = EvaluationConfig()
+    totals = dict.fromkeys(("n_below_floor", "n_overspeed", "n_vertical_rate", "n_turn_rate"), 0)
+    for s, p in zip(start, points, strict=True):
+        p = p[np.isfinite(p).all(axis=1)]
+        xyz = np.vstack([s[None], p])
+        first = np.zeros(len(xyz), dtype=bool)
+        first[0] = True
+        v = point_violations(xyz[:, 0], xyz[:, 1], xyz[:, 2], DT_S * np.arange(len(xyz)), first, route, cfg, floor_m)
+        for k in totals:
+            totals[k] += int(v[k].sum())
+    return totals
+
+
+def _straight(lon0, lat0, alt0, az_deg, speed_mps, climb_mps, n):
+    lon, lat, _ = GEOD.fwd(np.full(n, lon0), np.full(n, lat0), np.full(n, az_deg), speed_mps * DT_S * np.arange(1, n + 1))
+    return np.column_stack([lon, lat, alt0 + climb_mps * DT_S * np.arange(1, n + 1)])
+
+
+def test_a_feasible_track_is_flown_as_it_is():
+    route = toy_route()
+    start = np.array([[-3.0, 40.0, 8000.0]])
+    track = _straight(-3.0, 40.0, 8000.0, 60.0, 220.0, -8.0, 80)[None]
+    flown = fly_within(start, track, DT_S, KinematicEnvelope())
+    assert np.allclose(flown, track, atol=1e-9, rtol=0)
+    assert sum(_violations(start, track, route).values()) == 0
+
+
+def test_an_implausible_track_is_pursued_without_a_single_violation():
+    route = toy_route()
+    rng = np.random.default_rng(3)
+    start = np.array([[-3.0, 40.0, 8000.0], [-2.9, 40.1, 3000.0]])
+    base = np.stack([_straight(-3.0, 40.0, 8000.0, 90.0, 230.0, -10.0, 120),
+                     _straight(-2.9, 40.1, 3000.0, 200.0, 180.0, 5.0, 120)])
+    noisy = base.copy()
+    noisy[..., :2] += rng.normal(0.0, 0.02, size=noisy[..., :2].shape)  # ±2 km jumps every 5 s
+    noisy[..., 2] += rng.normal(0.0, 400.0, size=noisy[..., 2].shape)
+    noisy[1, 80:] = np.nan  # a track that ended early
+    before = _violations(start, noisy, route)
+    assert before["n_overspeed"] > 20 and before["n_vertical_rate"] > 20 and before["n_turn_rate"] > 20
+    flown = fly_within(start, noisy, DT_S, KinematicEnvelope())
+    assert np.isnan(flown[1, 80:]).all() and np.isfinite(flown[1, :80]).all() and np.isfinite(flown[0]).all()
+    assert _violations(start, flown, route) == dict.fromkeys(before, 0)
+    # it pursues the track: on average within the noise of the path the noisy points scatter about
+    _, _, dist = GEOD.inv(flown[0, :, 0], flown[0, :, 1], base[0, :, 0], base[0, :, 1])
+    _, _, noise = GEOD.inv(noisy[0, :, 0], noisy[0, :, 1], base[0, :, 0], base[0, :, 1])
+    assert np.mean(dist) < np.mean(noise)
+
+
+def test_a_start_far_from_the_track_is_joined_within_the_limits():
+    route = toy_route()
+    start = np.array([[-3.0, 40.0, 6000.0]])
+    track = _straight(-3.0, 40.05, 7000.0, 90.0, 200.0, 0.0, 100)[None]  # 5.5 km north, 1 km higher
+    flown = fly_within(start, track, DT_S, KinematicEnvelope())
+    assert sum(_violations(start, flown, route).values()) == 0
+    _, _, dist = GEOD.inv(flown[0, -20:, 0], flown[0, -20:, 1], track[0, -20:, 0], track[0, -20:, 1])
+    assert dist.max() < 1.0 and np.allclose(flown[0, -20:, 2], 7000.0)  # rejoined
+
+
+def test_the_floor_holds_near_the_destination_only():
+    route = toy_route()
+    dest = route.destination
+    floor = dest.elevation_m + 500.0
+    # descend straight onto the destination, ending 300 m below the floor
+    lon, lat = np.linspace(dest.lon_deg - 0.4, dest.lon_deg, 60), np.full(60, dest.lat_deg)
+    alt = np.linspace(floor + 1500.0, floor - 300.0, 60)
+    track = np.column_stack([lon[1:], lat[1:], alt[1:]])[None]
+    start = np.array([[lon[0], lat[0], alt[0]]])
+    flown = fly_within(start, track, DT_S, KinematicEnvelope(), destination_lon_lat=(dest.lon_deg, dest.lat_deg),
+                       floor_m=floor, floor_radius_m=30_000.0)
+    assert flown[0, :, 2].min() >= floor - 1e-6
+    assert _violations(start, flown, route, floor) == dict.fromkeys(
+        ("n_below_floor", "n_overspeed", "n_vertical_rate", "n_turn_rate"), 0)
+    far = fly_within(start, track, DT_S, KinematicEnvelope(), destination_lon_lat=(dest.lon_deg, dest.lat_deg),
+                     floor_m=floor, floor_radius_m=100.0)
+    assert far[0, -5:, 2].min() < floor  # the floor only holds within its radius
+
+
+def test_bad_inputs_are_named():
+    start, pts = np.zeros((2, 3)), np.zeros((3, 4, 3))
+    with pytest.raises(ValueError, match="do not match"):
+        fly_within(start, pts, DT_S, KinematicEnvelope())
+    with pytest.raises(ValueError, match="dt_s"):
+        fly_within(start, pts[:2], 0.0, KinematicEnvelope())
+    with pytest.raises(ValueError, match="destination"):
+        fly_within(start, pts[:2], DT_S, KinematicEnvelope(), floor_m=600.0)
+    with pytest.raises(ValueError, match="positive"):
+        KinematicEnvelope(max_turn_rate_deg_s=0.0)
