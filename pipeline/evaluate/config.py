@@ -13,6 +13,7 @@ from pipeline.predict.settings import (
     FORECAST_FLOOR,
     FORECAST_LOG_STD,
     FORECAST_NOISE_CORRELATION,
+    FORECAST_SMOOTH_POINTS,
     MEDOID,
     MULT_POLICIES,
     MULT_POLICIES_FORECAST,
@@ -134,6 +135,8 @@ class EvaluationConfig:
     """Re-fly the ``…-Forecast`` settings' runs and the consensus track within the airliner envelope the
     plausibility checks use (``envelope()``; ``pipeline.predict.envelope``), the floor near the destination
     included."""
+    forecast_smooth_points: int = FORECAST_SMOOTH_POINTS
+    """Centred moving average (points, odd) each ``…-Forecast`` run is smoothed with before the envelope."""
     consensus_weights: tuple[tuple[str, float], ...] = CONSENSUS_WEIGHTS
     """(setting, weight) of the ``Consensus`` setting's members; the medoid is the reference and must be one."""
     seed: int = 0
@@ -158,6 +161,8 @@ class EvaluationConfig:
         if min(self.analogue_horizontal_scale_m, self.analogue_vertical_scale_m,
                self.analogue_elapsed_scale_s or 1.0) <= 0:
             raise ValueError("EvaluationConfig.analogue_*_scale must be positive")
+        if self.forecast_smooth_points < 1 or self.forecast_smooth_points % 2 == 0:
+            raise ValueError(f"EvaluationConfig.forecast_smooth_points must be odd and ≥ 1, got {self.forecast_smooth_points}")
         weights = tuple((str(k), float(w)) for k, w in self.consensus_weights)
         names = [k for k, _ in weights]
         if (set(names) - CONSENSUS_MEMBERS or MEDOID not in names or len(set(names)) != len(names)

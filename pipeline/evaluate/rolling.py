@@ -41,7 +41,7 @@ from pipeline.evaluate.starts import EvaluationInputError, RouteTestSet, Starts
 from pipeline.features import METAR_FEATURES
 from pipeline.gail.rollout import StartBatch
 from pipeline.predict.consensus import consensus_track
-from pipeline.predict.envelope import fly_within
+from pipeline.predict.envelope import fly_within, runs_within
 from pipeline.predict.policies import DEFAULT_MAX_POINTS, roll_policy
 from pipeline.predict.tracks import median_track, medoid_continuation
 from pipeline.weather.isa import field_pressure_altitude_m
@@ -247,6 +247,9 @@ def _roll(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, we
             res = roll_policy(policy, weather, test.route, sb, n_runs, gen, max_steps=config.max_steps,
                               deterministic=setting in _MEAN_ACTION, compact_below=config.rollout_compact_below,
                               **(_forecast_options(sub, test, config) if setting in FORECAST_SETTINGS else {}))
+            if setting in FORECAST_SETTINGS and config.forecast_envelope:
+                res = runs_within(res, test.route, config.envelope(), np.repeat(_floors(sub, test), n_runs),
+                                  config.floor_radius_m, config.forecast_smooth_points)
             for local, i in enumerate(batch):
                 for r in range(n_runs):
                     row = local * n_runs + r
@@ -258,10 +261,9 @@ def _roll(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, we
 
 def _forecast_options(sub, test: RouteTestSet, config: EvaluationConfig) -> dict:
     """``roll_policy`` options of the forecast settings for the starts ``sub``: sampling noise and the floor."""
-    floor = _floors(sub, test) if config.forecast_floor or config.forecast_envelope else None
+    floor = _floors(sub, test) if config.forecast_floor else None
     return {"sampling_log_std": config.forecast_log_std, "noise_correlation": config.forecast_noise_correlation,
-            "floor_m": floor, "floor_radius_m": config.floor_radius_m,
-            "envelope": config.envelope() if config.forecast_envelope else None}
+            "floor_m": floor}
 
 
 def _place(setting: str, test: RouteTestSet, starts: Starts, keys: np.ndarray, source: Mapping,

@@ -22,7 +22,6 @@ from pipeline.gail.env import (
     build_obs,
     outcome_after_step,
 )
-from pipeline.gail.envelope import KinematicEnvelope, envelope_step
 from pipeline.gail.networks import GaussianPolicy
 from pipeline.gail.weather_torch import TorchWeather
 from pipeline.geo import haversine_m
@@ -66,8 +65,7 @@ class RolloutResult:
 def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, start: StartBatch, n_runs: int,
             generator: torch.Generator, max_steps: int = 1000, deterministic: bool = False,
             box: BoundingBox | None = None, compact_below: float = 0.75, noise_correlation: float = 0.0,
-            floor_m: np.ndarray | None = None, floor_radius_m: float = 30_000.0,
-            envelope: KinematicEnvelope | None = None) -> RolloutResult:
+            floor_m: np.ndarray | None = None, floor_radius_m: float = 30_000.0) -> RolloutResult:
     """Roll ``policy`` out ``n_runs`` times from each start; see ``RolloutResult`` for the layout.
 
     A run ends on arrival, at ``max_steps`` points, or on leaving ``box`` (default: the route's box;
@@ -86,9 +84,6 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, s
     deviate the same way, as an aircraft off its nominal path stays off it, instead of zig-zagging about it.
     ``floor_m`` (one value per start): within ``floor_radius_m`` of the destination no point goes below it (the
     terrain at the aerodrome: its field pressure altitude); None = no floor (the paper's environment).
-    ``envelope``: every step is flown within it (``pipeline.gail.envelope.envelope_step``: the policy's
-    displacement with its ground speed, vertical rate and turn rate capped, and the floor held), and the policy
-    acts from where the aircraft then is; None = the paper's transition, position += action.
     """
     dev = weather.device
     n = len(start)
@@ -110,7 +105,6 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, s
     floor = None if floor_m is None else rep(floor_m)[:, 0]
     dest = route.destination
     prev_noise = None
-    prev_az = np.full(m, np.nan)  # per batch row: forward azimuth of its last step (``envelope``)
     t0 = time_s.clone()
     first = torch.stack([lon, lat, alt], 1)
     outcome = torch.full((m,), RUNNING, dtype=torch.int8, device=dev)
@@ -129,7 +123,6 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, s
             lon, lat, alt, time_s, elapsed = lon[keep], lat[keep], alt[keep], time_s[keep], elapsed[keep]
             metar = metar[keep] if metar is not None else None
             floor = floor[keep] if floor is not None else None
-            prev_az = prev_az[keep.cpu().numpy()]
         noise = None
         if not deterministic:
             z = torch.randn((m, 3), generator=generator, device=dev, dtype=obs.dtype)
@@ -140,16 +133,8 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, s
             noise = z[rows]
         act_raw, _ = policy.act(obs, generator, deterministic, noise=noise)
         a = act_raw.to(torch.float64)
-        if envelope is not None:
-            here = torch.stack([lon, lat, alt], 1)
-            flown, prev_az = envelope_step(here.cpu().numpy(), (here + a).cpu().numpy(), prev_az, route.dt_s, envelope,
-                                           (dest.lon_deg, dest.lat_deg),
-                                           None if floor is None else floor.cpu().numpy(), floor_radius_m)
-            flown = torch.as_tensor(flown, dtype=torch.float64, device=dev)
-            lon, lat, alt = flown[:, 0], flown[:, 1], flown[:, 2]
-        else:
-            lon, lat, alt = lon + a[:, 0], lat + a[:, 1], alt + a[:, 2]
-        if floor is not None and envelope is None:
+        lon, lat, alt = lon + a[:, 0], lat + a[:, 1], alt + a[:, 2]
+        if floor is not None:
             near = haversine_m(lon, lat, torch.full_like(lon, dest.lon_deg), torch.full_like(lat, dest.lat_deg))
             alt = torch.where(near <= floor_radius_m, torch.maximum(alt, floor), alt)
         time_s, elapsed = time_s + route.dt_s, elapsed + route.dt_s

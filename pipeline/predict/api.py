@@ -27,7 +27,7 @@ from pipeline.config import ConfigError, load_routes, route_by_name
 from pipeline.features import METAR_FEATURES
 from pipeline.lake import DataLake, LakeError
 from pipeline.predict.consensus import consensus_track
-from pipeline.predict.envelope import KinematicEnvelope, fly_within
+from pipeline.predict.envelope import KinematicEnvelope, fly_within, runs_within
 from pipeline.predict.estimators import (
     CANDIDATES,
     MEAN_ACTION,
@@ -44,6 +44,7 @@ from pipeline.predict.settings import (
     FORECAST_FLOOR,
     FORECAST_LOG_STD,
     FORECAST_NOISE_CORRELATION,
+    FORECAST_SMOOTH_POINTS,
     MEDOID,
     MULT_POLICIES,
     MULT_POLICIES_MEAN,
@@ -114,7 +115,7 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
                    setting: str = MULT_POLICIES, device: str = "cpu", max_steps: int | None = None,
                    estimator: str | None = None, sampling_log_std: float | None = FORECAST_LOG_STD,
                    noise_correlation: float = FORECAST_NOISE_CORRELATION, floor: bool = FORECAST_FLOOR,
-                   envelope: bool = FORECAST_ENVELOPE,
+                   envelope: bool = FORECAST_ENVELOPE, smooth_points: int = FORECAST_SMOOTH_POINTS,
                    consensus_weights: tuple[tuple[str, float], ...] = CONSENSUS_WEIGHTS) -> Forecast:
     """N stochastic rollouts of the chosen setting; returns the track, its spread, cluster and ETA.
 
@@ -123,8 +124,8 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
     best, ``pipeline.predict.estimators``) picks the track handed out. The runs are sampled with
     ``sampling_log_std`` (default: the forecast's ``FORECAST_LOG_STD``; None = the policy's own, the paper's),
     ``noise_correlation`` and, with ``floor``, kept above the field's pressure altitude under the forecast QNH
-    near the destination (``pipeline.gail.rollout``). ``envelope`` re-flies the runs and the consensus within
-    ``KinematicEnvelope()`` and above that floor near the destination; ``consensus_weights`` as in
+    near the destination (``pipeline.gail.rollout``). ``envelope`` re-flies the runs (smoothed over ``smooth_points``) and the
+    consensus within ``KinematicEnvelope()`` and above that floor near the destination; ``consensus_weights`` as in
     ``pipeline.evaluate.config.EvaluationConfig``."""
     from pipeline.gail.rollout import StartBatch
     from pipeline.gail.weather_torch import TorchWeather
@@ -177,8 +178,9 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
     qnh_floor_m = field_pressure_altitude_m(route.destination.elevation_m, np.array([features[METAR_FEATURES[2]]]))
     floor_m = qnh_floor_m if floor else None
     res = roll_policy(policy, tw, route, batch, n_runs, gen, max_steps=max_steps, sampling_log_std=sampling_log_std,
-                      noise_correlation=noise_correlation, floor_m=qnh_floor_m if floor or envelope else None,
-                      envelope=KinematicEnvelope() if envelope else None)
+                      noise_correlation=noise_correlation, floor_m=floor_m)
+    if envelope:
+        res = runs_within(res, route, KinematicEnvelope(), np.repeat(qnh_floor_m, n_runs), smooth_points=smooth_points)
     start_xyz = np.array([lon, lat, alt])
 
     def mean_action(p, b) -> np.ndarray:

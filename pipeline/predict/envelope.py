@@ -7,17 +7,42 @@ turn rate capped at ``safety`` × the envelope's limits and, within ``floor_radi
 below the floor. Where a track is feasible the result is that track; where it is not, the re-flown track
 pursues it and rejoins it as soon as the limits allow. The number of points (so the ETA) is unchanged.
 
-Each step is ``pipeline.gail.envelope.envelope_step``: WGS84 geodesics, the definitions of the evaluation's
-plausibility checks (``pipeline.evaluate.plausibility``).
+A policy's sampled runs zig-zag from step to step (the sampling noise is drawn independently per step), so
+``runs_within`` first smooths each run with a centred moving average of ``smooth_points`` points and then re-flies
+it: the zig-zag goes, the run's course and its spread from the other runs stay.
+
+Distances and courses are WGS84 geodesics (``pipeline.geo.GEOD``), the definitions of the evaluation's
+plausibility checks (``pipeline.evaluate.plausibility``): ground speed = the geodesic length of a step / Δt, turn
+rate = the change of the step's forward azimuth between consecutive steps / Δt, checked only where both steps are
+at least ``min_turn_step_m`` long.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from pipeline.gail.envelope import KinematicEnvelope, envelope_step
+from pipeline.geo import GEOD, haversine_m
 
-__all__ = ["KinematicEnvelope", "envelope_step", "fly_within"]
+
+@dataclass(frozen=True)
+class KinematicEnvelope:
+    """Limits a predicted step must respect (the defaults are the evaluation's plausibility limits)."""
+
+    max_ground_speed_mps: float = 320.0
+    max_vertical_rate_mps: float = 25.0
+    max_turn_rate_deg_s: float = 6.0
+    min_turn_step_m: float = 50.0
+    """Steps shorter than this carry no course: the turn limit applies between two longer steps."""
+    safety: float = 0.98
+    """Fraction of each limit the re-flown track uses (headroom for rounding)."""
+
+    def __post_init__(self) -> None:
+        if min(self.max_ground_speed_mps, self.max_vertical_rate_mps, self.max_turn_rate_deg_s) <= 0:
+            raise ValueError(f"KinematicEnvelope: limits must be positive, got {self}")
+        if not 0.0 < self.safety <= 1.0:
+            raise ValueError(f"KinematicEnvelope.safety must be in (0, 1], got {self.safety}")
 
 
 def fly_within(start_xyz: np.ndarray, points: np.ndarray, dt_s: float, envelope: KinematicEnvelope, *,
@@ -55,3 +80,64 @@ def fly_within(start_xyz: np.ndarray, points: np.ndarray, dt_s: float, envelope:
         out[idx, k] = here[idx]
     return out
 
+
+def envelope_step(here_xyz: np.ndarray, target_xyz: np.ndarray, prev_az_deg: np.ndarray, dt_s: float,
+                  envelope: KinematicEnvelope, destination_lon_lat: tuple[float, float] | None = None, floor_m=None,
+                  floor_radius_m: float = 30_000.0) -> tuple[np.ndarray, np.ndarray]:
+    """One step of ``fly_within`` for many aircraft: from ``here_xyz`` [N, 3] toward ``target_xyz`` [N, 3], the
+    previous step's forward azimuth ``prev_az_deg`` [N] (NaN: no course, the turn is free). Returns the new
+    points [N, 3] and the azimuth to pass to the next step (NaN after a step shorter than ``min_turn_step_m``)."""
+    e = envelope
+    x0, y0, z0 = here_xyz[:, 0], here_xyz[:, 1], here_xyz[:, 2]
+    az, _, dist = GEOD.inv(x0, y0, target_xyz[:, 0], target_xyz[:, 1])
+    az = np.asarray(az, dtype=float)
+    dist = np.minimum(np.asarray(dist, dtype=float), e.safety * e.max_ground_speed_mps * dt_s)
+    turn_max_deg = e.safety * e.max_turn_rate_deg_s * dt_s
+    turn = (az - prev_az_deg + 180.0) % 360.0 - 180.0
+    sharp = np.isfinite(turn) & (np.abs(turn) > turn_max_deg)
+    az = np.where(sharp, prev_az_deg + np.sign(turn) * turn_max_deg, az)
+    x1, y1, _ = GEOD.fwd(x0, y0, az, dist)
+    x1, y1 = np.asarray(x1, dtype=float), np.asarray(y1, dtype=float)
+    climb_max_m = e.safety * e.max_vertical_rate_mps * dt_s
+    z1 = z0 + np.clip(target_xyz[:, 2] - z0, -climb_max_m, climb_max_m)
+    if floor_m is not None:
+        near = haversine_m(x1, y1, destination_lon_lat[0], destination_lon_lat[1]) <= floor_radius_m
+        z1 = np.where(near, np.maximum(z1, np.minimum(floor_m, z0 + climb_max_m)), z1)
+    # a short step carries no course (the turn check skips it); the next turn is then unconstrained
+    return np.column_stack([x1, y1, z1]), np.where(dist >= e.min_turn_step_m, az, np.nan)
+
+
+def smoothed(points: np.ndarray, n_points: int) -> np.ndarray:
+    """Centred moving average of ``n_points`` (odd) points along each track of ``points`` [R, T, 3] (NaN after a
+    track's end, kept); each track's ends are padded with its first and last point. 1 = unchanged."""
+    if n_points < 1 or n_points % 2 == 0:
+        raise ValueError(f"smoothed: n_points must be odd and ≥ 1, got {n_points}")
+    pts = np.asarray(points, dtype=float)
+    if n_points == 1:
+        return pts.copy()
+    half = n_points // 2
+    out = np.full_like(pts, np.nan)
+    lengths = np.isfinite(pts).all(axis=2).sum(axis=1)
+    for r, n in enumerate(lengths):
+        if n == 0:
+            continue
+        track = pts[r, :n]
+        padded = np.vstack([np.repeat(track[:1], half, 0), track, np.repeat(track[-1:], half, 0)])
+        c = np.cumsum(np.vstack([np.zeros((1, 3)), padded]), axis=0)
+        out[r, :n] = (c[n_points:] - c[:-n_points]) / n_points
+    return out
+
+
+def runs_within(result, route, envelope: KinematicEnvelope, floor_m=None, floor_radius_m: float = 30_000.0,
+                smooth_points: int = 1):
+    """A ``pipeline.gail.rollout.RolloutResult`` with every run smoothed (``smoothed``) and re-flown within
+    ``envelope`` (``fly_within``) from its start point; ``floor_m`` (one value or one per run) near ``route``'s
+    destination. Lengths, outcomes and start times are the rollout's."""
+    import dataclasses
+
+    pos = np.asarray(result.positions, dtype=float)
+    dest = route.destination
+    flown = fly_within(pos[:, 0], smoothed(pos[:, 1:], smooth_points), route.dt_s, envelope,
+                       destination_lon_lat=(dest.lon_deg, dest.lat_deg), floor_m=floor_m,
+                       floor_radius_m=floor_radius_m)
+    return dataclasses.replace(result, positions=np.concatenate([pos[:, :1], flown], axis=1))

@@ -48,6 +48,9 @@ FORECAST_ENVELOPE = True
 """Whether the forecast's runs and its consensus track are re-flown within an airliner's kinematic envelope
 (``pipeline.predict.envelope``: ground speed, vertical rate, turn rate, and the field's pressure altitude near
 the destination), the limits the evaluation's plausibility checks use."""
+FORECAST_SMOOTH_POINTS = 5
+"""Points of the centred moving average each forecast run is smoothed with before it is re-flown within the
+envelope (1 = none); docs/decisions.md has the measurements it was chosen by."""
 CONSENSUS = "Consensus"
 """The medoid of the predicted cluster with MultPolicies' and OnePolicy's mean-action tracks aligned onto it by DTW
 and averaged (``pipeline.predict.consensus``), re-flown within the envelope (one prediction; the medoid's timing)."""

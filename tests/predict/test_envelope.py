@@ -101,3 +101,19 @@ def test_bad_inputs_are_named():
         fly_within(start, pts[:2], DT_S, KinematicEnvelope(), floor_m=600.0)
     with pytest.raises(ValueError, match="positive"):
         KinematicEnvelope(max_turn_rate_deg_s=0.0)
+
+
+def test_smoothing_keeps_a_straight_track_and_the_padding():
+    from pipeline.predict.envelope import smoothed
+
+    line = _straight(-3.0, 40.0, 8000.0, 60.0, 220.0, -8.0, 30)
+    pts = np.stack([line, line])
+    pts[1, 20:] = np.nan
+    out = smoothed(pts, 5)
+    np.testing.assert_allclose(out[0, 2:-2], line[2:-2], atol=1e-5)  # a uniform line is its own average (to 1 m)
+    assert np.isnan(out[1, 20:]).all() and np.isfinite(out[1, :20]).all()
+    zigzag = line.copy()
+    zigzag[::2, 1] += 0.01
+    assert np.abs(np.diff(smoothed(zigzag[None], 5)[0, 2:-2, 1], 2)).max() < np.abs(np.diff(zigzag[2:-2, 1], 2)).max() / 4
+    with pytest.raises(ValueError, match="odd"):
+        smoothed(pts, 4)
