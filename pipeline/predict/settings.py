@@ -24,12 +24,14 @@ median run length), scored as one prediction."""
 ONE_POLICY_MEDIAN = "OnePolicy-MedianTrack"
 """The per-step median track of OnePolicy's runs (one prediction)."""
 
-FORECAST_LOG_STD = 0.3
+FORECAST_LOG_STD = 0.7
 """Log std (normalised action units) the forecast samples its runs with, instead of the paper's e^0.9 ≈ 2.5
 expert standard deviations per step that the policies are trained with: the policy is trained under the
-paper's wide exploration noise, which shows it states far off the expert's, and predicted with a narrower one,
-which lowers the runs' error and energy score (docs/decisions.md has the sweep it was chosen by and its
-measurements over three training seeds; its corridor is narrower than the actual spread)."""
+paper's wide exploration noise, which shows it states far off the expert's, and predicted with a narrower one.
+Since the runs are smoothed and flown within the envelope and the forecast's track is the consensus, the runs
+are there for the corridor and the probabilistic scores, and σ is chosen by them: 0.7 gives a lower energy score
+than the paper's σ at every M and the 80 % corridor nearest its nominal coverage (docs/decisions.md has both
+sweeps)."""
 FORECAST_NOISE_CORRELATION = 0.0
 """Step-to-step correlation ρ of the forecast's sampling noise (``pipeline.gail.rollout``; 0 = independent draws,
 the paper's)."""
