@@ -12,6 +12,8 @@ from pipeline.predict.settings import (
     FORECAST_ENVELOPE,
     FORECAST_FLOOR,
     FORECAST_LOG_STD,
+    FORECAST_NEAR_LOG_STD,
+    FORECAST_NEAR_RADIUS_M,
     FORECAST_NOISE_CORRELATION,
     FORECAST_SMOOTH_POINTS,
     MEDOID,
@@ -135,6 +137,11 @@ class EvaluationConfig:
     """Re-fly the ``…-Forecast`` settings' runs and the consensus track within the airliner envelope the
     plausibility checks use (``envelope()``; ``pipeline.predict.envelope``), the floor near the destination
     included."""
+    forecast_near_log_std: float | None = FORECAST_NEAR_LOG_STD
+    """Log std of the ``…-Forecast`` runs' steps within ``forecast_near_radius_m`` of the destination (None = the
+    same ``forecast_log_std`` everywhere)."""
+    forecast_near_radius_m: float = FORECAST_NEAR_RADIUS_M
+    """Radius about the destination where ``forecast_near_log_std`` applies."""
     forecast_smooth_points: int = FORECAST_SMOOTH_POINTS
     """Centred moving average (points, odd) each ``…-Forecast`` run is smoothed with before the envelope."""
     consensus_weights: tuple[tuple[str, float], ...] = CONSENSUS_WEIGHTS

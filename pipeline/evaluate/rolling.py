@@ -9,6 +9,7 @@ velocity) place one track per start. The predicted points of a run are its point
 
 from __future__ import annotations
 
+import math
 import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -262,8 +263,10 @@ def _roll(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, we
 def _forecast_options(sub, test: RouteTestSet, config: EvaluationConfig) -> dict:
     """``roll_policy`` options of the forecast settings for the starts ``sub``: sampling noise and the floor."""
     floor = _floors(sub, test) if config.forecast_floor else None
+    near = (None if config.forecast_near_log_std is None else
+            (config.forecast_near_radius_m, math.exp(config.forecast_near_log_std - config.forecast_log_std)))
     return {"sampling_log_std": config.forecast_log_std, "noise_correlation": config.forecast_noise_correlation,
-            "floor_m": floor}
+            "floor_m": floor, "near_noise": near}
 
 
 def _place(setting: str, test: RouteTestSet, starts: Starts, keys: np.ndarray, source: Mapping,

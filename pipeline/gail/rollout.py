@@ -65,7 +65,8 @@ class RolloutResult:
 def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, start: StartBatch, n_runs: int,
             generator: torch.Generator, max_steps: int = 1000, deterministic: bool = False,
             box: BoundingBox | None = None, compact_below: float = 0.75, noise_correlation: float = 0.0,
-            floor_m: np.ndarray | None = None, floor_radius_m: float = 30_000.0) -> RolloutResult:
+            floor_m: np.ndarray | None = None, floor_radius_m: float = 30_000.0,
+            near_noise: tuple[float, float] | None = None) -> RolloutResult:
     """Roll ``policy`` out ``n_runs`` times from each start; see ``RolloutResult`` for the layout.
 
     A run ends on arrival, at ``max_steps`` points, or on leaving ``box`` (default: the route's box;
@@ -84,6 +85,8 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, s
     deviate the same way, as an aircraft off its nominal path stays off it, instead of zig-zagging about it.
     ``floor_m`` (one value per start): within ``floor_radius_m`` of the destination no point goes below it (the
     terrain at the aerodrome: its field pressure altitude); None = no floor (the paper's environment).
+    ``near_noise`` (radius_m, factor): a run whose position lies within radius_m of the destination draws its
+    step's noise × factor (its log std + ln factor there); None = the same noise everywhere.
     """
     dev = weather.device
     n = len(start)
@@ -131,6 +134,9 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, s
                                                            alpha=noise_correlation)
                 prev_noise = z
             noise = z[rows]
+            if near_noise is not None:
+                near = haversine_m(lon, lat, torch.full_like(lon, dest.lon_deg), torch.full_like(lat, dest.lat_deg))
+                noise = noise * torch.where(near <= near_noise[0], near_noise[1], 1.0).to(noise.dtype)[:, None]
         act_raw, _ = policy.act(obs, generator, deterministic, noise=noise)
         a = act_raw.to(torch.float64)
         lon, lat, alt = lon + a[:, 0], lat + a[:, 1], alt + a[:, 2]

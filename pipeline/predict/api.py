@@ -43,6 +43,8 @@ from pipeline.predict.settings import (
     FORECAST_ENVELOPE,
     FORECAST_FLOOR,
     FORECAST_LOG_STD,
+    FORECAST_NEAR_LOG_STD,
+    FORECAST_NEAR_RADIUS_M,
     FORECAST_NOISE_CORRELATION,
     FORECAST_SMOOTH_POINTS,
     MEDOID,
@@ -116,13 +118,15 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
                    estimator: str | None = None, sampling_log_std: float | None = FORECAST_LOG_STD,
                    noise_correlation: float = FORECAST_NOISE_CORRELATION, floor: bool = FORECAST_FLOOR,
                    envelope: bool = FORECAST_ENVELOPE, smooth_points: int = FORECAST_SMOOTH_POINTS,
+                   near_log_std: float | None = FORECAST_NEAR_LOG_STD, near_radius_m: float = FORECAST_NEAR_RADIUS_M,
                    consensus_weights: tuple[tuple[str, float], ...] = CONSENSUS_WEIGHTS) -> Forecast:
     """N stochastic rollouts of the chosen setting; returns the track, its spread, cluster and ETA.
 
     Runs end on arrival, at the policy's point cap, or on leaving the region the policy was trained in
     (``pipeline.predict.policies.roll_policy``, as in the evaluation). ``estimator`` (None = the evaluation's
     best, ``pipeline.predict.estimators``) picks the track handed out. The runs are sampled with
-    ``sampling_log_std`` (default: the forecast's ``FORECAST_LOG_STD``; None = the policy's own, the paper's),
+    ``sampling_log_std`` (default: the forecast's ``FORECAST_LOG_STD``; None = the policy's own, the paper's;
+    ``near_log_std`` within ``near_radius_m`` of the destination, unless the paper's noise is asked for),
     ``noise_correlation`` and, with ``floor``, kept above the field's pressure altitude under the forecast QNH
     near the destination (``pipeline.gail.rollout``). ``envelope`` re-flies the runs (smoothed over ``smooth_points``) and the
     consensus within ``KinematicEnvelope()`` and above that floor near the destination; ``consensus_weights`` as in
@@ -178,7 +182,9 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
     qnh_floor_m = field_pressure_altitude_m(route.destination.elevation_m, np.array([features[METAR_FEATURES[2]]]))
     floor_m = qnh_floor_m if floor else None
     res = roll_policy(policy, tw, route, batch, n_runs, gen, max_steps=max_steps, sampling_log_std=sampling_log_std,
-                      noise_correlation=noise_correlation, floor_m=floor_m)
+                      noise_correlation=noise_correlation, floor_m=floor_m,
+                      near_noise=None if sampling_log_std is None or near_log_std is None else
+                      (near_radius_m, float(np.exp(near_log_std - sampling_log_std))))
     if envelope:
         res = runs_within(res, route, KinematicEnvelope(), np.repeat(qnh_floor_m, n_runs), smooth_points=smooth_points)
     start_xyz = np.array([lon, lat, alt])

@@ -24,14 +24,20 @@ median run length), scored as one prediction."""
 ONE_POLICY_MEDIAN = "OnePolicy-MedianTrack"
 """The per-step median track of OnePolicy's runs (one prediction)."""
 
-FORECAST_LOG_STD = 0.7
-"""Log std (normalised action units) the forecast samples its runs with, instead of the paper's e^0.9 ≈ 2.5
-expert standard deviations per step that the policies are trained with: the policy is trained under the
-paper's wide exploration noise, which shows it states far off the expert's, and predicted with a narrower one.
-Since the runs are smoothed and flown within the envelope and the forecast's track is the consensus, the runs
-are there for the corridor and the probabilistic scores, and σ is chosen by them: 0.7 gives a lower energy score
-than the paper's σ at every M and the 80 % corridor nearest its nominal coverage (docs/decisions.md has both
-sweeps)."""
+FORECAST_LOG_STD = 0.9
+"""Log std (normalised action units) the forecast samples its runs with away from the destination: the paper's
+e^0.9 ≈ 2.5 expert standard deviations per step, which the policies are trained with. Since the runs are smoothed
+and flown within the envelope and the forecast's track is the consensus, the runs are there for the corridor and
+the probabilistic scores, and σ is chosen by them, together with ``FORECAST_NEAR_LOG_STD`` near the destination
+(docs/decisions.md has the sweeps: one σ everywhere cannot hold the 80 % corridor near 80 % at every M)."""
+FORECAST_NEAR_LOG_STD: float | None = 0.3
+"""Log std of the forecast's steps within ``FORECAST_NEAR_RADIUS_M`` of the destination (None = ``FORECAST_LOG_STD``
+there too). The 80 % corridor's coverage depends on the distance to the destination, not on how far ahead the
+step is: with one σ it held ~90 % of actual points within 60 km of Madrid and ~70 % beyond 100 km, the same at
+every start fraction M. So the runs are sampled with less noise near the destination, where the approaches are
+flown alike, and more far from it (docs/decisions.md has the sweep)."""
+FORECAST_NEAR_RADIUS_M = 60_000.0
+"""Radius about the destination within which ``FORECAST_NEAR_LOG_STD`` applies."""
 FORECAST_NOISE_CORRELATION = 0.0
 """Step-to-step correlation ρ of the forecast's sampling noise (``pipeline.gail.rollout``; 0 = independent draws,
 the paper's)."""

@@ -326,7 +326,8 @@ def test_forecast_settings_sample_with_the_forecast_noise_and_leave_the_policy_a
     one = world["one"]
     own = one.log_std.clone()
     bank = PolicyBank(one={"TOY-TOYD": one})
-    base = dict(n_runs=3, start_fractions=(0.0, 0.5), seed=4, max_steps=400, forecast_envelope=False)  # the noise alone
+    base = dict(n_runs=3, start_fractions=(0.0, 0.5), seed=4, max_steps=400, forecast_envelope=False,  # the noise alone
+                forecast_near_log_std=None)
     quiet = EvaluationConfig(settings=(ONE_POLICY_FORECAST, ONE_POLICY_MEAN, ONE_POLICY_FORECAST_MEDIAN),
                              forecast_log_std=-30.0, **base)
     _, m, _ = run_evaluation([world["test"]], bank, world["weather"], quiet)
@@ -337,7 +338,8 @@ def test_forecast_settings_sample_with_the_forecast_noise_and_leave_the_policy_a
         np.testing.assert_allclose(g.set_index(["flight_id", "M"])["rmse_3d_m"].reindex(mean.index), mean, rtol=1e-5)
     assert (m.groupby("setting").size()[ONE_POLICY_FORECAST_MEDIAN]) == 2 * 2
     # the first step's spread about the common start is the sampling noise itself: e^(0.3 − 0.9) ≈ 0.55 as wide
-    wide = EvaluationConfig(settings=(ONE_POLICY, ONE_POLICY_FORECAST), **dict(base, n_runs=40, max_steps=3))
+    wide = EvaluationConfig(settings=(ONE_POLICY, ONE_POLICY_FORECAST), forecast_log_std=0.3,
+                            **dict(base, n_runs=40, max_steps=3))
     p, _, _ = run_evaluation([world["test"]], bank, world["weather"], wide)
     first = p[p["step"] == 1]
     spread = first.groupby(["setting", "flight_id", "M"], observed=True)["lat_deg"].std().groupby("setting", observed=True).mean()
@@ -382,3 +384,24 @@ def test_consensus_weights_are_checked():
         EvaluationConfig(consensus_weights=((MULT_POLICIES_MEAN, 1.0),))  # no medoid to align onto
     with pytest.raises(ValueError, match="consensus_weights"):
         EvaluationConfig(consensus_weights=((MEDOID, 0.5), (ONE_POLICY_MEAN, 0.4)))
+
+
+def test_the_forecast_noise_near_the_destination_has_its_own_log_std(world):
+    """``forecast_near_log_std`` replaces the runs' noise within ``forecast_near_radius_m`` of the destination: near
+    zero everywhere (a radius wider than the world) the runs are the mean action; a zero radius changes nothing."""
+    from pipeline.evaluate.config import ONE_POLICY_FORECAST
+
+    bank = PolicyBank(one={"TOY-TOYD": world["one"]})
+    base = dict(n_runs=3, start_fractions=(0.0, 0.5), seed=4, max_steps=400, forecast_envelope=False,
+                forecast_log_std=0.3)
+    quiet = EvaluationConfig(settings=(ONE_POLICY_FORECAST, ONE_POLICY_MEAN), forecast_near_log_std=-30.0,
+                             forecast_near_radius_m=1e8, **base)
+    _, m, _ = run_evaluation([world["test"]], bank, world["weather"], quiet)
+    mean = m[m["setting"] == ONE_POLICY_MEAN].set_index(["flight_id", "M"])["rmse_3d_m"]
+    for _, g in m[m["setting"] == ONE_POLICY_FORECAST].groupby("run"):
+        np.testing.assert_allclose(g.set_index(["flight_id", "M"])["rmse_3d_m"].reindex(mean.index), mean, rtol=1e-5)
+    plain, _, _ = run_evaluation([world["test"]], bank, world["weather"], EvaluationConfig(
+        settings=(ONE_POLICY_FORECAST,), forecast_near_log_std=None, **base))
+    nowhere, _, _ = run_evaluation([world["test"]], bank, world["weather"], EvaluationConfig(
+        settings=(ONE_POLICY_FORECAST,), forecast_near_log_std=-30.0, forecast_near_radius_m=0.0, **base))
+    pd.testing.assert_frame_equal(plain, nowhere)
