@@ -37,9 +37,13 @@ class KinematicEnvelope:
     """Steps shorter than this carry no course: the turn limit applies between two longer steps."""
     safety: float = 0.98
     """Fraction of each limit the re-flown track uses (headroom for rounding)."""
+    floor_hold_factor: float = 2.0
+    """The floor is held within this multiple of the radius it is checked in, so that a track that went below it
+    outside that radius has climbed back before it enters."""
 
     def __post_init__(self) -> None:
-        if min(self.max_ground_speed_mps, self.max_vertical_rate_mps, self.max_turn_rate_deg_s) <= 0:
+        if min(self.max_ground_speed_mps, self.max_vertical_rate_mps, self.max_turn_rate_deg_s) <= 0 or \
+                self.floor_hold_factor < 1.0:
             raise ValueError(f"KinematicEnvelope: limits must be positive, got {self}")
         if not 0.0 < self.safety <= 1.0:
             raise ValueError(f"KinematicEnvelope.safety must be in (0, 1], got {self.safety}")
@@ -52,8 +56,8 @@ def fly_within(start_xyz: np.ndarray, points: np.ndarray, dt_s: float, envelope:
 
     ``start_xyz`` [R, 3] (lon_deg, lat_deg, alt_m) are the start states, ``points`` [R, T, 3] the points after
     them (NaN rows after a track's end stay NaN). ``floor_m`` (one value or one per track) with
-    ``destination_lon_lat``: within ``floor_radius_m`` of the destination no point goes below it (climbing to
-    it within the vertical-rate limit). Returns the re-flown points, same shape."""
+    ``destination_lon_lat``: within ``floor_radius_m`` (× ``envelope.floor_hold_factor``) of the destination no
+    point goes below it (climbing to it within the vertical-rate limit). Returns the re-flown points, same shape."""
     start = np.asarray(start_xyz, dtype=float).reshape(-1, 3)
     pts = np.asarray(points, dtype=float)
     if pts.ndim != 3 or pts.shape[0] != len(start) or pts.shape[2] != 3:
@@ -101,7 +105,7 @@ def envelope_step(here_xyz: np.ndarray, target_xyz: np.ndarray, prev_az_deg: np.
     climb_max_m = e.safety * e.max_vertical_rate_mps * dt_s
     z1 = z0 + np.clip(target_xyz[:, 2] - z0, -climb_max_m, climb_max_m)
     if floor_m is not None:
-        near = haversine_m(x1, y1, destination_lon_lat[0], destination_lon_lat[1]) <= floor_radius_m
+        near = haversine_m(x1, y1, destination_lon_lat[0], destination_lon_lat[1]) <= floor_radius_m * e.floor_hold_factor
         z1 = np.where(near, np.maximum(z1, np.minimum(floor_m, z0 + climb_max_m)), z1)
     # a short step carries no course (the turn check skips it); the next turn is then unconstrained
     return np.column_stack([x1, y1, z1]), np.where(dist >= e.min_turn_step_m, az, np.nan)

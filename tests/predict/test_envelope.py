@@ -117,3 +117,19 @@ def test_smoothing_keeps_a_straight_track_and_the_padding():
     assert np.abs(np.diff(smoothed(zigzag[None], 5)[0, 2:-2, 1], 2)).max() < np.abs(np.diff(zigzag[2:-2, 1], 2)).max() / 4
     with pytest.raises(ValueError, match="odd"):
         smoothed(pts, 4)
+
+
+def test_a_track_that_dips_below_the_floor_outside_the_radius_enters_it_above_the_floor():
+    route = toy_route()
+    dest = route.destination
+    floor = dest.elevation_m + 500.0
+    # at 40 km from the destination, 400 m below the floor, flying straight at it
+    lon0 = dest.lon_deg - 40_000.0 / (111_320.0 * np.cos(np.radians(dest.lat_deg)))
+    track = _straight(lon0, dest.lat_deg, floor - 400.0, 90.0, 200.0, 0.0, 45)[None]
+    start = np.array([[lon0, dest.lat_deg, floor - 400.0]])
+    flown = fly_within(start, track, DT_S, KinematicEnvelope(), destination_lon_lat=(dest.lon_deg, dest.lat_deg),
+                       floor_m=floor, floor_radius_m=30_000.0)
+    assert _violations(start, flown, route, floor) == dict.fromkeys(
+        ("n_below_floor", "n_overspeed", "n_vertical_rate", "n_turn_rate"), 0)
+    with pytest.raises(ValueError, match="positive"):
+        KinematicEnvelope(floor_hold_factor=0.5)
