@@ -128,9 +128,9 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
     ``sampling_log_std`` (default: the forecast's ``FORECAST_LOG_STD``; None = the policy's own, the paper's;
     ``near_log_std`` within ``near_radius_m`` of the destination, unless the paper's noise is asked for),
     ``noise_correlation`` and, with ``floor``, kept above the field's pressure altitude under the forecast QNH
-    near the destination (``pipeline.gail.rollout``). ``envelope`` re-flies the runs (smoothed over ``smooth_points``) and the
-    consensus within ``KinematicEnvelope()`` and above that floor near the destination; ``consensus_weights`` as in
-    ``pipeline.evaluate.config.EvaluationConfig``."""
+    near the destination (``pipeline.gail.rollout``). ``envelope`` re-flies the runs (smoothed over
+    ``smooth_points``) and the consensus within ``KinematicEnvelope()`` and above that floor near the destination;
+    ``consensus_weights`` as in ``pipeline.evaluate.config.EvaluationConfig``."""
     from pipeline.gail.rollout import StartBatch
     from pipeline.gail.weather_torch import TorchWeather
 

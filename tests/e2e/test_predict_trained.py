@@ -92,8 +92,9 @@ def test_prediction_runs_in_the_region_the_policy_was_trained_in(trained_lake, t
         doc["meta"]["box_margin_deg"] = 0.0
         meta.write_text(json.dumps(doc))
     box = load_routes(lake.routes_path)[0].bbox
+    # the rollout's own region: the envelope (off here) re-flies the points afterwards, toward the same ones
     fc = predict_flight(root, "LEBL-LEMD", StartState(1459591200.0, 1.0, 41.2, 9000.0, 900.0),
-                        [330, 8, 30.06, 6.21, 0], n_runs=12, seed=1)
+                        [330, 8, 30.06, 6.21, 0], n_runs=12, seed=1, envelope=False)
     assert fc.box_margin_deg == 0.0
     for _, run in fc.runs.groupby("run"):
         inner = run.iloc[:-1]
