@@ -1,16 +1,18 @@
 """Benchmark (accuracy): the forecast's sampling options on one trained warehouse, evaluation only.
 
-For each ``LOG_STD:RHO:FLOOR[:ENVELOPE]`` (sampling log std in normalised action units, step-to-step noise
-correlation, floor at the field's pressure altitude near the destination 0/1, runs smoothed and flown within the
-airliner envelope 0/1, default 1) the forecast settings are evaluated on the
+For each ``LOG_STD:RHO:FLOOR[:ENVELOPE[:NEAR_LOG_STD:NEAR_RADIUS_KM]]`` (sampling log std in normalised action
+units, step-to-step noise correlation, floor at the field's pressure altitude near the destination 0/1, runs
+smoothed and flown within the airliner envelope 0/1 (default 1), and the log std within NEAR_RADIUS_KM of the
+destination (default: LOG_STD there too)) the forecast settings are evaluated on the
 warehouse's test flights (``EvaluationConfig`` of ``--preset``) and printed per setting: 3-D RMSE per M (km),
 lateral and altitude coverage of the 10–90 % band, energy score per M (km) and the share of runs with an
 implausible point; the first option is the baseline every later row's mean RMSE and energy score are divided by.
 The policies are not retrained. docs/decisions.md has the sweep that chose ``FORECAST_LOG_STD``.
 
-    .venv/bin/python bench/forecast_noise.py DATA_ROOT 0.9:0:0:0 0.3:0:0 0.5:0:0 0.7:0:0 --preset paper
+    .venv/bin/python bench/forecast_noise.py DATA_ROOT 0.9:0:0:0 0.7:0:0 0.9:0:0:1:0.3:60 --preset paper
 
-Without arguments: ``./data`` (``make demo``'s lake), the paper's 0.9 unconstrained against the forecast's 0.7; a lake without
+Without arguments: ``./data`` (``make demo``'s lake), the paper's 0.9 unconstrained against the forecast's (0.9,
+0.3 within 60 km, envelope); a lake without
 trained policies is reported and skipped (exit 0), so ``make bench`` runs on a fresh checkout.
 """
 
@@ -42,9 +44,9 @@ def _per_m(frame: pd.DataFrame, column: str, scale: float = 1.0, digits: int = 1
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("data_root", nargs="?", default="data", help="a lake with trained policies (default ./data)")
-    ap.add_argument("options", nargs="*", default=["0.9:0:0:0", "0.7:0:0"],
-                    help="LOG_STD:RHO:FLOOR[:ENVELOPE], e.g. 0.7:0:0 (the first is the baseline; default the paper's "
-                         "0.9:0:0:0 against the forecast's 0.7:0:0)")
+    ap.add_argument("options", nargs="*", default=["0.9:0:0:0", "0.9:0:0:1:0.3:60"],
+                    help="LOG_STD:RHO:FLOOR[:ENVELOPE[:NEAR_LOG_STD:NEAR_RADIUS_KM]] (the first is the baseline; "
+                         "default the paper's 0.9:0:0:0 against the forecast's 0.9:0:0:1:0.3:60)")
     ap.add_argument("--preset", default="quick", help="EvaluationConfig preset (default quick)")
     a = ap.parse_args()
     lake = DataLake(a.data_root)
@@ -54,13 +56,19 @@ def main() -> None:
     routes = load_routes(lake.routes_path)
     rows, base = [], {}
     for option in a.options:
-        parts = [float(x) for x in option.split(":")]
-        if len(parts) not in (3, 4):
-            raise SystemExit(f"option {option!r}: expected LOG_STD:RHO:FLOOR[:ENVELOPE]")
-        log_std, rho, floor, envelope = (*parts, 1.0) if len(parts) == 3 else parts
+        try:
+            parts = [float(x) for x in option.split(":")]
+        except ValueError:
+            parts = []
+        if len(parts) not in (3, 4, 6):
+            raise SystemExit(f"option {option!r}: expected LOG_STD:RHO:FLOOR[:ENVELOPE[:NEAR_LOG_STD:NEAR_RADIUS_KM]]")
+        log_std, rho, floor = parts[:3]
+        envelope = parts[3] if len(parts) > 3 else 1.0
+        near_log_std, near_km = (parts[4], parts[5]) if len(parts) == 6 else (None, 60.0)
         cfg = EvaluationConfig.from_preset(a.preset, settings=SETTINGS, forecast_log_std=log_std,
                                            forecast_noise_correlation=rho, forecast_floor=bool(floor),
-                                           forecast_envelope=bool(envelope))
+                                           forecast_envelope=bool(envelope), forecast_near_log_std=near_log_std,
+                                           forecast_near_radius_m=near_km * 1000.0)
         _, metrics, _, _, ensemble = evaluate_lake(lake, routes, cfg)
         for setting, g in metrics.groupby("setting"):
             e = ensemble[ensemble["setting"] == setting]
