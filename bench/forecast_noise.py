@@ -19,6 +19,7 @@ trained policies is reported and skipped (exit 0), so ``make bench`` runs on a f
 from __future__ import annotations
 
 import argparse
+import zlib
 
 import pandas as pd
 
@@ -48,13 +49,16 @@ def main() -> None:
                     help="LOG_STD:RHO:FLOOR[:ENVELOPE[:NEAR_LOG_STD:NEAR_RADIUS_KM]] (the first is the baseline; "
                          "default the paper's 0.9:0:0:0 against the forecast's 0.9:0:0:1:0.3:60)")
     ap.add_argument("--preset", default="quick", help="EvaluationConfig preset (default quick)")
+    ap.add_argument("--cross-fit", action="store_true",
+                    help="also choose an option on one half of the test flights (80 %% lateral coverage nearest 0.80, "
+                         "mean over M; MultPolicies-Forecast) and print the other half's scores, both ways")
     a = ap.parse_args()
     lake = DataLake(a.data_root)
     if not any(lake.asset_dir("models").glob("*/*/policy.pt")):
         print(f"skipped: no trained policies under {lake.root} (run make demo, or pass a trained DATA_ROOT)")
         return
     routes = load_routes(lake.routes_path)
-    rows, base = [], {}
+    rows, base, per_flight = [], {}, []
     for option in a.options:
         try:
             parts = [float(x) for x in option.split(":")]
@@ -70,6 +74,7 @@ def main() -> None:
                                            forecast_envelope=bool(envelope), forecast_near_log_std=near_log_std,
                                            forecast_near_radius_m=near_km * 1000.0)
         _, metrics, _, _, ensemble = evaluate_lake(lake, routes, cfg)
+        per_flight.append(ensemble[ensemble["setting"] == MULT_POLICIES_FORECAST].assign(option=option))
         for setting, g in metrics.groupby("setting"):
             e = ensemble[ensemble["setting"] == setting]
             rmse, energy = float(g["rmse_3d_m"].mean()), float(e["energy_score_m"].mean())
@@ -83,6 +88,23 @@ def main() -> None:
                          "runs_violating": round(float((g[list(VIOLATIONS)].sum(axis=1) > 0).mean()), 3)})
         print(f"done {option}", flush=True)
     print(pd.DataFrame(rows).to_string(index=False))
+    if a.cross_fit:
+        cross_fit(pd.concat(per_flight, ignore_index=True))
+
+
+def cross_fit(ensemble: pd.DataFrame) -> None:
+    """Choose the option on one half of the flights by coverage, score it on the other half (and vice versa)."""
+    e = ensemble.assign(fold=ensemble["flight_id"].astype(str).map(lambda f: zlib.crc32(f.encode()) % 2))
+    held = []
+    for fold in (0, 1):
+        cal = e[e["fold"] != fold]
+        miss = cal.groupby(["option", "M"])["lateral_cover_80"].mean().sub(0.8).abs().groupby("option").mean()
+        best = miss.idxmin()
+        print(f"flights of fold {fold}: option chosen on the other fold: {best} (mean |coverage − 0.80| {miss[best]:.3f})")
+        held.append(e[(e["fold"] == fold) & (e["option"] == best)])
+    out = pd.concat(held)
+    print("cross-fitted MultPolicies-Forecast per M: 80 % lateral coverage", _per_m(out, "lateral_cover_80", digits=3),
+          "| energy score (km)", _per_m(out, "energy_score_m", 1e-3, digits=3))
 
 
 if __name__ == "__main__":
