@@ -188,14 +188,17 @@ def share_true_cluster_runs(test: RouteTestSet, starts: Starts, bank: PolicyBank
     return Rolled(MULT_POLICIES_TRUE_CLUSTER, own.keys, tracks, reached, k, MULT_POLICIES, shared)
 
 
-def median_of(setting: str, base: Rolled) -> Rolled:
+def median_of(setting: str, base: Rolled, test: RouteTestSet, starts: Starts, config: EvaluationConfig) -> Rolled:
     """The median track of ``base``'s runs per start as one prediction (``MEDIAN_OF``); it counts as reached
-    when at least half of the runs reached the destination."""
+    when at least half of the runs reached the destination. The median of a forecast setting's runs is flown
+    within the envelope too when ``config.forecast_envelope`` (a median of feasible runs need not be feasible)."""
     n_start = len(base.keys)
     if len(base.tracks) != n_start * base.n_runs:
         raise EvaluationInputError(f"{setting}: {len(base.tracks)} runs of {base.setting} for {n_start} starts")
     k = base.n_runs
     tracks = [median_track(base.tracks[i * k:(i + 1) * k]) for i in range(n_start)]
+    if base.setting in FORECAST_SETTINGS and config.forecast_envelope:
+        tracks = _within_envelope(tracks, starts.table, test, config)
     reached = base.reached.reshape(n_start, k).mean(axis=1) >= 0.5
     return Rolled(setting, base.keys, tracks, reached, 1)
 

@@ -58,7 +58,7 @@ def route_settings(test: RouteTestSet, starts: Starts, settings: list[str], bank
             base = MEDIAN_OF[s]
             if base not in done:
                 done[base] = roll_setting(base, test, starts, bank, weather, config, device)
-            yield median_of(s, done[base])
+            yield median_of(s, done[base], test, starts, config)
         elif s == MULT_POLICIES_TRUE_CLUSTER and MULT_POLICIES in yielded:
             yield share_true_cluster_runs(test, starts, bank, weather, config, done[MULT_POLICIES], device)
         elif s == CONSENSUS:

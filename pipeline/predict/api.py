@@ -54,7 +54,7 @@ from pipeline.predict.settings import (
     ONE_POLICY_MEAN,
     PIPELINES,
 )
-from pipeline.predict.tracks import medoid_continuation
+from pipeline.predict.tracks import median_track, medoid_continuation
 from pipeline.predict.weather import features_from_report, features_from_values
 from pipeline.warehouse import Warehouse
 from pipeline.weather.isa import field_pressure_altitude_m
@@ -200,7 +200,12 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
         return medoid_continuation(medoid[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float), start_xyz)
 
     line = None
-    if choice.estimator == MEAN_ACTION:
+    if choice.estimator == MEDIAN_TRACK and envelope:  # the median of feasible runs need not be feasible
+        after = [res.positions[i, 1:n + 1] if n else res.positions[i, :1] for i, n in enumerate(res.lengths - 1)]
+        dest = route.destination
+        line = fly_within(start_xyz[None], median_track(after)[None], route.dt_s, KinematicEnvelope(),
+                          destination_lon_lat=(dest.lon_deg, dest.lat_deg), floor_m=qnh_floor_m)[0]
+    elif choice.estimator == MEAN_ACTION:
         line = mean_action(policy, batch)
     elif choice.estimator == MEDOID:
         line = medoid_line()

@@ -183,5 +183,7 @@ def test_the_consensus_forecast_and_its_runs_fly_within_the_envelope(trained_lak
 
     assert flagged(fc.steps) == 0
     assert flagged(fc.runs.sort_values(["run", "step"])) == 0
+    median = predict_flight(lake.root, "LEBL-LEMD", start, features, estimator="MedianTrack", **kw)
+    assert median.estimator == "MedianTrack" and flagged(median.steps) == 0
     free = predict_flight(lake.root, "LEBL-LEMD", start, features, estimator="Consensus", envelope=False, **kw)
     assert flagged(free.runs.sort_values(["run", "step"])) > 0

@@ -351,21 +351,22 @@ def test_consensus_combines_its_members_and_the_forecast_flies_within_the_envelo
     """``Consensus`` is one track per start with the medoid's points (its timing); with the envelope it and the
     forecast's runs pass every plausibility check, which the unconstrained runs do not; with the medoid as its
     only member and no envelope it is the medoid."""
-    from pipeline.evaluate.config import CONSENSUS, MULT_POLICIES_FORECAST
+    from pipeline.evaluate.config import CONSENSUS, MULT_POLICIES_FORECAST, MULT_POLICIES_FORECAST_MEDIAN
     from pipeline.evaluate.plausibility import VIOLATIONS, flight_floors_m, plausibility_counts
 
     bank = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": world["one"]}, medoids=world["medoids"])
     test = world["test"]
     base = dict(n_runs=4, start_fractions=(0.0, 0.5), seed=2, max_steps=400, forecast_log_std=0.9)
-    cfg = EvaluationConfig(settings=(CONSENSUS, MULT_POLICIES_FORECAST, MEDOID), **base)
+    cfg = EvaluationConfig(settings=(CONSENSUS, MULT_POLICIES_FORECAST, MULT_POLICIES_FORECAST_MEDIAN, MEDOID), **base)
     p, m, _ = run_evaluation([test], bank, world["weather"], cfg)
     per = m.groupby("setting").size()
-    assert per[CONSENSUS] == 2 * 2 and set(m["setting"]) == {CONSENSUS, MULT_POLICIES_FORECAST, MEDOID}
+    assert per[CONSENSUS] == 2 * 2 and set(m["setting"]) == {CONSENSUS, MULT_POLICIES_FORECAST,
+                                                               MULT_POLICIES_FORECAST_MEDIAN, MEDOID}
     n = m.set_index(["setting", "flight_id", "M"])["n_pred_points"]
     assert (n[CONSENSUS] == n[MEDOID]).all()
     counts = plausibility_counts(p, {test.route.name: test.route}, cfg, flight_floors_m([test]))
     flagged = counts.groupby("setting", observed=True)[list(VIOLATIONS)].sum().sum(axis=1)
-    assert flagged[CONSENSUS] == 0 and flagged[MULT_POLICIES_FORECAST] == 0
+    assert flagged[CONSENSUS] == 0 and flagged[MULT_POLICIES_FORECAST] == 0 and flagged[MULT_POLICIES_FORECAST_MEDIAN] == 0
     free = EvaluationConfig(settings=(MULT_POLICIES_FORECAST,), forecast_envelope=False, **base)
     p_free, _, _ = run_evaluation([test], bank, world["weather"], free)
     assert plausibility_counts(p_free, {test.route.name: test.route}, free)[list(VIOLATIONS)].to_numpy().sum() > 0
