@@ -22,6 +22,7 @@ from pipeline.evaluate.baselines import AnalogueLibrary, arrived, constant_veloc
 from pipeline.evaluate.config import (
     ANALOGUE,
     CONSENSUS,
+    CONSENSUS_MEMBERS,
     CONSTANT_VELOCITY,
     FORECAST_SETTINGS,
     MEDIAN_OF,
@@ -80,7 +81,6 @@ _MODEL_OF: dict[str, tuple[str | None, str | None]] = {
     CONSTANT_VELOCITY: (None, None),
 }
 _MODEL_OF.update({median: _MODEL_OF[base] for median, base in MEDIAN_OF.items()})
-_MODEL_OF[CONSENSUS] = ("medoids", "predicted_cluster")  # and its members' models (``_needs``)
 _MEAN_ACTION = frozenset({MULT_POLICIES_MEAN, ONE_POLICY_MEAN})
 
 
@@ -114,9 +114,9 @@ def available_settings(bank: PolicyBank, wanted) -> tuple[list[str], dict[str, s
 
 
 def _needs(setting: str) -> list[str]:
-    """The bank attributes a setting's tracks need (the consensus: its reference's and every member's)."""
+    """The bank attributes a setting's tracks need (the consensus: every possible member's)."""
     if setting == CONSENSUS:
-        return sorted({a for m in (MEDOID, MULT_POLICIES_MEAN, ONE_POLICY_MEAN) for a in _needs(m)})
+        return sorted({a for m in CONSENSUS_MEMBERS for a in _needs(m)})
     attr = _MODEL_OF[setting][0]
     return [] if attr is None else [attr]
 
