@@ -27,6 +27,7 @@ from pipeline.config import load_routes
 from pipeline.evaluate.config import (
     MULT_POLICIES_FORECAST,
     MULT_POLICIES_FORECAST_MEDIAN,
+    MULTI_MODEL_FORECAST,
     ONE_POLICY_FORECAST,
     ONE_POLICY_FORECAST_MEDIAN,
     EvaluationConfig,
@@ -35,7 +36,8 @@ from pipeline.evaluate.plausibility import VIOLATIONS
 from pipeline.evaluate.stage import evaluate_lake
 from pipeline.lake import DataLake
 
-SETTINGS = (MULT_POLICIES_FORECAST, MULT_POLICIES_FORECAST_MEDIAN, ONE_POLICY_FORECAST, ONE_POLICY_FORECAST_MEDIAN)
+SETTINGS = (MULT_POLICIES_FORECAST, MULT_POLICIES_FORECAST_MEDIAN, ONE_POLICY_FORECAST, ONE_POLICY_FORECAST_MEDIAN,
+            MULTI_MODEL_FORECAST)
 
 
 def _per_m(frame: pd.DataFrame, column: str, scale: float = 1.0, digits: int = 1) -> str:
@@ -51,7 +53,10 @@ def main() -> None:
     ap.add_argument("--preset", default="quick", help="EvaluationConfig preset (default quick)")
     ap.add_argument("--cross-fit", action="store_true",
                     help="also choose an option on one half of the test flights (80 %% lateral coverage nearest 0.80, "
-                         "mean over M; MultPolicies-Forecast) and print the other half's scores, both ways")
+                         "mean over M; of --cross-fit-setting) and print the other half's scores, both ways")
+    ap.add_argument("--cross-fit-setting", default=MULTI_MODEL_FORECAST, choices=(MULT_POLICIES_FORECAST,
+                    ONE_POLICY_FORECAST, MULTI_MODEL_FORECAST),
+                    help=f"the ensemble the cross-fit chooses by (default {MULTI_MODEL_FORECAST}, the forecast's)")
     a = ap.parse_args()
     lake = DataLake(a.data_root)
     if not any(lake.asset_dir("models").glob("*/*/policy.pt")):
@@ -74,7 +79,7 @@ def main() -> None:
                                            forecast_envelope=bool(envelope), forecast_near_log_std=near_log_std,
                                            forecast_near_radius_m=near_km * 1000.0)
         _, metrics, _, _, ensemble = evaluate_lake(lake, routes, cfg)
-        per_flight.append(ensemble[ensemble["setting"] == MULT_POLICIES_FORECAST].assign(option=option))
+        per_flight.append(ensemble[ensemble["setting"] == a.cross_fit_setting].assign(option=option))
         for setting, g in metrics.groupby("setting"):
             e = ensemble[ensemble["setting"] == setting]
             rmse, energy = float(g["rmse_3d_m"].mean()), float(e["energy_score_m"].mean())
@@ -83,16 +88,16 @@ def main() -> None:
                          "rmse_ratio": round(rmse / base[setting][0], 3),
                          "lateral_80": _per_m(e, "lateral_cover_80", digits=2),
                          "alt_80": _per_m(e, "alt_cover_80", digits=2),
-                         "energy_km": _per_m(e, "energy_score_m", 1e-3),
+                         "energy_km": _per_m(e, "energy_score_m", 1e-3, digits=3),
                          "energy_ratio": round(energy / base[setting][1], 3),
                          "runs_violating": round(float((g[list(VIOLATIONS)].sum(axis=1) > 0).mean()), 3)})
         print(f"done {option}", flush=True)
     print(pd.DataFrame(rows).to_string(index=False))
     if a.cross_fit:
-        cross_fit(pd.concat(per_flight, ignore_index=True))
+        cross_fit(pd.concat(per_flight, ignore_index=True), a.cross_fit_setting)
 
 
-def cross_fit(ensemble: pd.DataFrame) -> None:
+def cross_fit(ensemble: pd.DataFrame, setting: str) -> None:
     """Choose the option on one half of the flights by coverage, score it on the other half (and vice versa)."""
     e = ensemble.assign(fold=ensemble["flight_id"].astype(str).map(lambda f: zlib.crc32(f.encode()) % 2))
     held = []
@@ -103,7 +108,7 @@ def cross_fit(ensemble: pd.DataFrame) -> None:
         print(f"flights of fold {fold}: option chosen on the other fold: {best} (mean |coverage − 0.80| {miss[best]:.3f})")
         held.append(e[(e["fold"] == fold) & (e["option"] == best)])
     out = pd.concat(held)
-    print("cross-fitted MultPolicies-Forecast per M: 80 % lateral coverage", _per_m(out, "lateral_cover_80", digits=3),
+    print(f"cross-fitted {setting} per M: 80 % lateral coverage", _per_m(out, "lateral_cover_80", digits=3),
           "| energy score (km)", _per_m(out, "energy_score_m", 1e-3, digits=3))
 
 

@@ -22,6 +22,8 @@ from pipeline.predict.settings import (
     MULT_POLICIES_FORECAST_MEDIAN,
     MULT_POLICIES_MEAN,
     MULT_POLICIES_MEDIAN,
+    MULTI_MODEL_FORECAST,
+    MULTI_MODEL_MEMBERS,
     ONE_POLICY,
     ONE_POLICY_FORECAST,
     ONE_POLICY_FORECAST_MEDIAN,
@@ -53,11 +55,11 @@ ALL_SETTINGS: tuple[str, ...] = (
     MULT_POLICIES, ONE_POLICY, MULT_POLICIES_BC, ONE_POLICY_BC, MULT_POLICIES_TRUE_CLUSTER, MEDOID,
     MULT_POLICIES_MEAN, ONE_POLICY_MEAN, MULT_POLICIES_MEDIAN, ONE_POLICY_MEDIAN, ANALOGUE, CONSTANT_VELOCITY,
     MULT_POLICIES_FORECAST, ONE_POLICY_FORECAST, MULT_POLICIES_FORECAST_MEDIAN, ONE_POLICY_FORECAST_MEDIAN,
-    CONSENSUS,
+    CONSENSUS, MULTI_MODEL_FORECAST,
 )
 FORECAST_SETTINGS = frozenset({MULT_POLICIES_FORECAST, ONE_POLICY_FORECAST})
 """Policy settings whose runs are sampled with ``EvaluationConfig.forecast_log_std`` instead of the policy's own
-log std: the forecast ``pipeline.predict`` hands out."""
+log std: the forecast ``pipeline.predict`` hands out (their runs pooled: ``MultiModel-Forecast``)."""
 MODEL_FREE_SETTINGS = frozenset({MEDOID, ANALOGUE, CONSTANT_VELOCITY})
 """Settings whose prediction is placed or extrapolated from data, not rolled out by a policy."""
 CONSENSUS_MEMBERS = frozenset({MEDOID, MULT_POLICIES_MEAN, ONE_POLICY_MEAN})

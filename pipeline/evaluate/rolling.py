@@ -32,6 +32,8 @@ from pipeline.evaluate.config import (
     MULT_POLICIES_FORECAST,
     MULT_POLICIES_MEAN,
     MULT_POLICIES_TRUE_CLUSTER,
+    MULTI_MODEL_FORECAST,
+    MULTI_MODEL_MEMBERS,
     ONE_POLICY,
     ONE_POLICY_BC,
     ONE_POLICY_FORECAST,
@@ -82,6 +84,9 @@ _MODEL_OF: dict[str, tuple[str | None, str | None]] = {
 }
 _MODEL_OF.update({median: _MODEL_OF[base] for median, base in MEDIAN_OF.items()})
 _MEAN_ACTION = frozenset({MULT_POLICIES_MEAN, ONE_POLICY_MEAN})
+_COMBINED: dict[str, frozenset[str] | tuple[str, ...]] = {CONSENSUS: CONSENSUS_MEMBERS,
+                                                         MULTI_MODEL_FORECAST: MULTI_MODEL_MEMBERS}
+"""Settings made from other settings' tracks → the settings they may combine."""
 
 
 @dataclass
@@ -115,8 +120,8 @@ def available_settings(bank: PolicyBank, wanted) -> tuple[list[str], dict[str, s
 
 def _needs(setting: str) -> list[str]:
     """The bank attributes a setting's tracks need (the consensus: every possible member's)."""
-    if setting == CONSENSUS:
-        return sorted({a for m in CONSENSUS_MEMBERS for a in _needs(m)})
+    if setting in _COMBINED:
+        return sorted({a for m in _COMBINED[setting] for a in _needs(m)})
     attr = _MODEL_OF[setting][0]
     return [] if attr is None else [attr]
 
@@ -137,6 +142,29 @@ def consensus_of(members: Mapping[str, Rolled], test: RouteTestSet, starts: Star
     if config.forecast_envelope:
         tracks = _within_envelope(tracks, starts.table, test, config)
     return Rolled(CONSENSUS, ref.keys, tracks, ref.reached.copy(), 1)
+
+
+def pooled_of(members: Mapping[str, Rolled]) -> Rolled:
+    """``MultiModel-Forecast``: per start, the runs of every ``MULTI_MODEL_MEMBERS`` setting in that order (their
+    tracks as they are, already flown within the envelope); the keys are the first member's."""
+    rolled = []
+    for s in MULTI_MODEL_MEMBERS:
+        if s not in members:
+            raise EvaluationInputError(f"{MULTI_MODEL_FORECAST}: needs the runs of {s}")
+        rolled.append(members[s])
+    n_start = len(rolled[0].keys)
+    for r in rolled:
+        if len(r.keys) != n_start or len(r.tracks) != n_start * r.n_runs:
+            raise EvaluationInputError(f"{MULTI_MODEL_FORECAST}: {r.setting} has {len(r.tracks)} runs for "
+                                       f"{len(r.keys)} starts, expected {n_start} starts")
+    tracks, reached = [], []
+    for i in range(n_start):
+        for r in rolled:
+            k = r.n_runs
+            tracks += r.tracks[i * k:(i + 1) * k]
+            reached.append(r.reached[i * k:(i + 1) * k])
+    return Rolled(MULTI_MODEL_FORECAST, rolled[0].keys, tracks, np.concatenate(reached),
+                  sum(r.n_runs for r in rolled))
 
 
 def _floors(sub, test: RouteTestSet) -> np.ndarray:
@@ -161,10 +189,12 @@ def _within_envelope(tracks: list[np.ndarray], table, test: RouteTestSet, config
 def roll_setting(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, weather,
                  config: EvaluationConfig, device: str = "cpu") -> Rolled:
     """One setting's tracks for every start: rolled out (batched per policy), placed by a baseline, or (the
-    consensus) combined from its members' tracks, rolled out here."""
+    consensus, the multi-model ensemble) combined from its members' tracks, rolled out here."""
     if setting == CONSENSUS:
         members = {m: roll_setting(m, test, starts, bank, weather, config, device) for m, _ in config.consensus_weights}
         return consensus_of(members, test, starts, config)
+    if setting == MULTI_MODEL_FORECAST:
+        return pooled_of({m: roll_setting(m, test, starts, bank, weather, config, device) for m in MULTI_MODEL_MEMBERS})
     rolled = _roll(setting, test, starts, bank, weather, config, device, None)
     _check_tracks(setting, rolled.tracks)
     return rolled

@@ -17,6 +17,8 @@ from pipeline.evaluate.config import (
     MEDIAN_OF,
     MULT_POLICIES,
     MULT_POLICIES_TRUE_CLUSTER,
+    MULTI_MODEL_FORECAST,
+    MULTI_MODEL_MEMBERS,
     EvaluationConfig,
 )
 from pipeline.evaluate.rolling import (
@@ -25,6 +27,7 @@ from pipeline.evaluate.rolling import (
     available_settings,
     consensus_of,
     median_of,
+    pooled_of,
     roll_setting,
     share_true_cluster_runs,
 )
@@ -48,9 +51,13 @@ def route_settings(test: RouteTestSet, starts: Starts, settings: list[str], bank
     """Yield every setting's ``Rolled`` of one route in ``settings`` order, each base's runs rolled out once:
     a median-track setting summarises its base's runs (rolled out here if the base was not asked for),
     ``MultPolicies-TrueCluster`` reuses ``MultPolicies``' runs when that setting came before it, and the
-    consensus combines its members' tracks (rolled out here if they were not asked for)."""
-    done: dict[str, Rolled] = {}  # runs kept for a median track, the true-cluster reuse or the consensus
+    consensus and the multi-model ensemble combine their members' tracks (rolled out here if they were not asked
+    for)."""
+    done: dict[str, Rolled] = {}  # runs kept for a median track, the true-cluster reuse or a combination
     members = [m for m, _ in config.consensus_weights]
+    kept = set(MEDIAN_OF.values()) | {MULT_POLICIES}
+    kept |= set(members) if CONSENSUS in settings else set()
+    kept |= set(MULTI_MODEL_MEMBERS) if MULTI_MODEL_FORECAST in settings else set()
     yielded: set[str] = set()
     for s in settings:
         yielded.add(s)
@@ -66,9 +73,14 @@ def route_settings(test: RouteTestSet, starts: Starts, settings: list[str], bank
                 if m not in done:
                     done[m] = roll_setting(m, test, starts, bank, weather, config, device)
             yield consensus_of({m: done[m] for m in members}, test, starts, config)
+        elif s == MULTI_MODEL_FORECAST:
+            for m in MULTI_MODEL_MEMBERS:
+                if m not in done:
+                    done[m] = roll_setting(m, test, starts, bank, weather, config, device)
+            yield pooled_of({m: done[m] for m in MULTI_MODEL_MEMBERS})
         else:
             rolled = roll_setting(s, test, starts, bank, weather, config, device)
-            if s in MEDIAN_OF.values() or s == MULT_POLICIES or (s in members and CONSENSUS in settings):
+            if s in kept:
                 done[s] = rolled
             yield rolled
 

@@ -52,6 +52,13 @@ MULT_POLICIES_FORECAST_MEDIAN = "MultPolicies-Forecast-MedianTrack"
 """The per-step median track of ``MultPolicies-Forecast``'s runs (one prediction)."""
 ONE_POLICY_FORECAST_MEDIAN = "OnePolicy-Forecast-MedianTrack"
 """The per-step median track of ``OnePolicy-Forecast``'s runs (one prediction)."""
+MULTI_MODEL_FORECAST = "MultiModel-Forecast"
+"""``MultPolicies-Forecast``'s and ``OnePolicy-Forecast``'s runs of a start pooled into one ensemble (twice the runs):
+a multi-model ensemble of the two pipelines, what ``pipeline.predict`` draws its corridor from. The two policies
+err differently (one was trained on the predicted cluster's flights, the other on all of them with the METAR
+inputs), so their pooled runs cover what either misses; docs/decisions.md has the measurements."""
+MULTI_MODEL_MEMBERS: tuple[str, ...] = (MULT_POLICIES_FORECAST, ONE_POLICY_FORECAST)
+"""The settings whose runs ``MultiModel-Forecast`` pools, in run order."""
 FORECAST_ENVELOPE = True
 """Whether the forecast's runs and its consensus track are re-flown within an airliner's kinematic envelope
 (``pipeline.predict.envelope``: ground speed, vertical rate, turn rate, and the field's pressure altitude near
