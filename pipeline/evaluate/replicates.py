@@ -32,6 +32,7 @@ from pipeline.evaluate.config import (
     MULT_POLICIES_FORECAST_MEDIAN,
     MULT_POLICIES_MEAN,
     MULT_POLICIES_MEDIAN,
+    MULTI_MODEL_FORECAST,
     ONE_POLICY,
     ONE_POLICY_FORECAST,
     ONE_POLICY_FORECAST_MEDIAN,
@@ -53,8 +54,9 @@ FORECAST_PAIRS = [(CONSENSUS, MEDOID), (CONSENSUS, ANALOGUE)]
 """(a, b): the forecast's track against the baselines, compared in every replicate on its own too."""
 ETA_PAIRS = [(CONSENSUS, MEDOID)]
 """(a, b): a's absolute ETA error against b's."""
-ENERGY_PAIRS = [(MULT_POLICIES_FORECAST, MULT_POLICIES), (ONE_POLICY_FORECAST, ONE_POLICY)]
-"""(a, b): a's energy score against b's (the forecast's sampling noise against the paper's)."""
+ENERGY_PAIRS = [(MULTI_MODEL_FORECAST, MULT_POLICIES), (MULT_POLICIES_FORECAST, MULT_POLICIES),
+                (ONE_POLICY_FORECAST, ONE_POLICY)]
+"""(a, b): a's energy score against b's (the forecast's ensemble and sampling noise against the paper's)."""
 
 
 class ReplicateError(ValueError):

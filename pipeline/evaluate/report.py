@@ -24,6 +24,7 @@ from pipeline.evaluate.config import (
     MULT_POLICIES_MEAN,
     MULT_POLICIES_MEDIAN,
     MULT_POLICIES_TRUE_CLUSTER,
+    MULTI_MODEL_FORECAST,
     ONE_POLICY,
     ONE_POLICY_BC,
     ONE_POLICY_FORECAST_MEDIAN,
@@ -115,6 +116,8 @@ COMPARISONS: tuple[tuple[str, str, str], ...] = (
     (CONSENSUS, MEDOID, "The consensus track beats the medoid"),
     (CONSENSUS, ANALOGUE, "The consensus track beats the nearest-neighbour analogue"),
     (CONSENSUS, MULT_POLICIES_MEAN, "The consensus track beats MultPolicies' mean action"),
+    (MULTI_MODEL_FORECAST, MULT_POLICIES,
+     "The forecast's runs (both pipelines' pooled, the forecast's noise) have a lower error than MultPolicies'"),
 )
 """(a, b, claim): the claim is that a's 3-D RMSE is below b's; each is tested per M by a paired bootstrap."""
 

@@ -33,7 +33,6 @@ from pipeline.evaluate.config import (
     MULT_POLICIES_MEAN,
     MULT_POLICIES_TRUE_CLUSTER,
     MULTI_MODEL_FORECAST,
-    MULTI_MODEL_MEMBERS,
     ONE_POLICY,
     ONE_POLICY_BC,
     ONE_POLICY_FORECAST,
@@ -47,6 +46,7 @@ from pipeline.gail.rollout import StartBatch
 from pipeline.predict.consensus import consensus_track
 from pipeline.predict.envelope import fly_within, runs_within
 from pipeline.predict.policies import DEFAULT_MAX_POINTS, roll_policy
+from pipeline.predict.settings import MULTI_MODEL_MEMBERS
 from pipeline.predict.tracks import median_track, medoid_continuation
 from pipeline.weather.isa import field_pressure_altitude_m
 

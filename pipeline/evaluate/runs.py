@@ -18,7 +18,6 @@ from pipeline.evaluate.config import (
     MULT_POLICIES,
     MULT_POLICIES_TRUE_CLUSTER,
     MULTI_MODEL_FORECAST,
-    MULTI_MODEL_MEMBERS,
     EvaluationConfig,
 )
 from pipeline.evaluate.rolling import (
@@ -33,6 +32,7 @@ from pipeline.evaluate.rolling import (
 )
 from pipeline.evaluate.scoring import PREDICTION_COLUMNS, ScoringQueue, SettingResult, score_setting
 from pipeline.evaluate.starts import EvaluationInputError, RouteTestSet, Starts, build_starts
+from pipeline.predict.settings import MULTI_MODEL_MEMBERS
 
 __all__ = [
     "PREDICTION_COLUMNS", "EvaluationInputError", "PolicyBank", "RouteTestSet", "SettingResult", "Starts",

@@ -23,6 +23,7 @@ from pipeline.predict.export import write_outputs
 from pipeline.predict.settings import (
     FORECAST_ENVELOPE,
     FORECAST_FLOOR,
+    FORECAST_MULTI_MODEL,
     FORECAST_NOISE_CORRELATION,
     MULT_POLICIES,
     ONE_POLICY,
@@ -65,7 +66,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--envelope", action=argparse.BooleanOptionalAction, default=FORECAST_ENVELOPE,
                    help="fly the runs and the consensus track within an airliner's speed, climb and turn limits "
                         "and above the field near the destination")
-    p.add_argument("--runs", type=int, default=20, help="stochastic rollouts (default 20)")
+    p.add_argument("--multi-model", action=argparse.BooleanOptionalAction, default=FORECAST_MULTI_MODEL,
+                   help="draw the spread from both pipelines' runs pooled (--runs of each; default on with the "
+                        "forecast's noise; --no-multi-model: the chosen setting's runs alone)")
+    p.add_argument("--runs", type=int, default=20, help="stochastic rollouts (default 20; of each pipeline with "
+                   "--multi-model)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu")
     p.add_argument("--out", default="prediction", help="output prefix (writes PREFIX.geojson/.kml/.csv)")
@@ -93,7 +98,7 @@ def main(argv=None) -> int:
         fc = predict_flight(args.data_root, args.route, start, weather, n_runs=args.runs, seed=args.seed,
                             setting=args.setting, device=args.device, estimator=args.estimator,
                             noise_correlation=args.noise_correlation, floor=args.floor,
-                            envelope=args.envelope,
+                            envelope=args.envelope, multi_model=args.multi_model,
                             **({"sampling_log_std": None} if args.paper_noise else {}))
         from pipeline.config import load_routes, route_by_name
         from pipeline.lake import DataLake
@@ -109,6 +114,7 @@ def main(argv=None) -> int:
     print(f"{fc.route} {fc.setting}: cluster {fc.cluster_key} (p = {fc.cluster_probability:.2f}), "
           f"ETA {eta:%Y-%m-%d %H:%M:%S} UTC (10–90 % spread {spread:.0f} s, {fc.eta_s['reached_fraction']:.0%} reached)")
     print(f"  track: {fc.estimator} ({fc.estimator_reason})")
+    print(f"  spread: {fc.ensemble} ({fc.runs['run'].nunique()} runs)")
     for kind, path in paths.items():
         print(f"  {kind}: {path}")
     return 0

@@ -43,6 +43,7 @@ from pipeline.predict.settings import (
     FORECAST_ENVELOPE,
     FORECAST_FLOOR,
     FORECAST_LOG_STD,
+    FORECAST_MULTI_MODEL,
     FORECAST_NEAR_LOG_STD,
     FORECAST_NEAR_RADIUS_M,
     FORECAST_NOISE_CORRELATION,
@@ -50,6 +51,7 @@ from pipeline.predict.settings import (
     MEDOID,
     MULT_POLICIES,
     MULT_POLICIES_MEAN,
+    MULTI_MODEL_FORECAST,
     ONE_POLICY,
     ONE_POLICY_MEAN,
     PIPELINES,
@@ -119,7 +121,8 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
                    noise_correlation: float = FORECAST_NOISE_CORRELATION, floor: bool = FORECAST_FLOOR,
                    envelope: bool = FORECAST_ENVELOPE, smooth_points: int = FORECAST_SMOOTH_POINTS,
                    near_log_std: float | None = FORECAST_NEAR_LOG_STD, near_radius_m: float = FORECAST_NEAR_RADIUS_M,
-                   consensus_weights: tuple[tuple[str, float], ...] = CONSENSUS_WEIGHTS) -> Forecast:
+                   consensus_weights: tuple[tuple[str, float], ...] = CONSENSUS_WEIGHTS,
+                   multi_model: bool = FORECAST_MULTI_MODEL) -> Forecast:
     """N stochastic rollouts of the chosen setting; returns the track, its spread, cluster and ETA.
 
     Runs end on arrival, at the policy's point cap, or on leaving the region the policy was trained in
@@ -130,7 +133,9 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
     ``noise_correlation`` and, with ``floor``, kept above the field's pressure altitude under the forecast QNH
     near the destination (``pipeline.gail.rollout``). ``envelope`` re-flies the runs (smoothed over
     ``smooth_points``) and the consensus within ``KinematicEnvelope()`` and above that floor near the destination;
-    ``consensus_weights`` as in ``pipeline.evaluate.config.EvaluationConfig``."""
+    ``consensus_weights`` as in ``pipeline.evaluate.config.EvaluationConfig``. ``multi_model`` (with the forecast's
+    noise, not the paper's) adds ``n_runs`` runs of the other pipeline's policy, sampled and flown the same way,
+    and the spread is that of all 2 × ``n_runs`` (``MultiModel-Forecast``); ``Forecast.ensemble`` says which."""
     from pipeline.gail.rollout import StartBatch
     from pipeline.gail.weather_torch import TorchWeather
 
@@ -181,12 +186,21 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
     gen = torch.Generator(device=device).manual_seed(int(seed))
     qnh_floor_m = field_pressure_altitude_m(route.destination.elevation_m, np.array([features[METAR_FEATURES[2]]]))
     floor_m = qnh_floor_m if floor else None
-    res = roll_policy(policy, tw, route, batch, n_runs, gen, max_steps=max_steps, sampling_log_std=sampling_log_std,
-                      noise_correlation=noise_correlation, floor_m=floor_m,
-                      near_noise=None if sampling_log_std is None or near_log_std is None else
-                      (near_radius_m, float(np.exp(near_log_std - sampling_log_std))))
-    if envelope:
-        res = runs_within(res, route, KinematicEnvelope(), np.repeat(qnh_floor_m, n_runs), smooth_points=smooth_points)
+    def sampled_runs(p, b):
+        runs = roll_policy(p, tw, route, b, n_runs, gen, max_steps=max_steps, sampling_log_std=sampling_log_std,
+                           noise_correlation=noise_correlation, floor_m=floor_m,
+                           near_noise=None if sampling_log_std is None or near_log_std is None else
+                           (near_radius_m, float(np.exp(near_log_std - sampling_log_std))))
+        if envelope:
+            runs = runs_within(runs, route, KinematicEnvelope(), np.repeat(qnh_floor_m, n_runs),
+                               smooth_points=smooth_points)
+        return runs
+
+    res = sampled_runs(policy, batch)
+    pooled = multi_model and sampling_log_std is not None
+    if pooled:
+        other, other_batch = _other_pipeline(wh, route, setting, key, features, batch, device)
+        res = pool_runs(res, sampled_runs(other, other_batch))
     start_xyz = np.array([lon, lat, alt])
 
     def mean_action(p, b) -> np.ndarray:
@@ -221,9 +235,36 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
                               cluster_probabilities=probs, weather=features, line=line,
                               estimator=choice.estimator if line is not None else MEDIAN_TRACK,
                               estimator_reason=choice.reason)
-    return dataclasses.replace(forecast, box_margin_deg=policy_margin_deg(policy), sampling_log_std=(
+    return dataclasses.replace(forecast, ensemble=MULTI_MODEL_FORECAST if pooled else setting, box_margin_deg=policy_margin_deg(policy), sampling_log_std=(
                                    float(policy.log_std.mean()) if sampling_log_std is None else float(sampling_log_std)),
                                configuration=getattr(policy, "meta", {}).get("configuration"))
+
+
+def pool_runs(a, b):
+    """Two ``RolloutResult``s of one start as one: ``a``'s runs then ``b``'s (positions NaN-padded to one width)."""
+    width = max(a.positions.shape[1], b.positions.shape[1])
+
+    def padded(p: np.ndarray) -> np.ndarray:
+        return np.pad(p, ((0, 0), (0, width - p.shape[1]), (0, 0)), constant_values=np.nan)
+
+    return dataclasses.replace(a, positions=np.concatenate([padded(a.positions), padded(b.positions)]),
+                               lengths=np.concatenate([a.lengths, b.lengths]),
+                               outcome=np.concatenate([a.outcome, b.outcome]), time_s=np.concatenate([a.time_s, b.time_s]))
+
+
+def _other_pipeline(wh: Warehouse, route, setting: str, key: str, features: dict, batch, device: str):
+    """The other pipeline's policy (OnePolicy for MultPolicies, the predicted cluster's for OnePolicy) and the start
+    batch for it (with or without the METAR inputs)."""
+    from pipeline.gail.rollout import StartBatch
+
+    other = ONE_POLICY if setting == MULT_POLICIES else MULT_POLICIES
+    try:
+        policy = load_pipeline_policy(wh, other, key if other == MULT_POLICIES else route.name, device)
+    except (LakeError, FileNotFoundError) as exc:
+        raise PredictionError(f"the multi-model forecast needs the {other} model ({exc}); "
+                              "or ask for the single-pipeline one (multi_model=False, --no-multi-model)") from None
+    metar = np.array([[features[c] for c in METAR_FEATURES]]) if policy.uses_metar else None
+    return policy, StartBatch(batch.lon_deg, batch.lat_deg, batch.alt_m, batch.time_s, batch.elapsed_s, metar)
 
 
 def _consensus(wh: Warehouse, route, key: str, features: dict, batch, cluster_policy, weights: dict[str, float],

@@ -55,6 +55,8 @@ class Forecast:
     """Log std (normalised action units) the runs were sampled with."""
     configuration: str | None = None
     """The training configuration of the policy (``paper`` or ``learned_std``), from its metadata."""
+    ensemble: str | None = None
+    """Whose runs the spread comes from: the setting's own, or ``MultiModel-Forecast`` (both pipelines' pooled)."""
 
 
 def runs_table(positions: np.ndarray, lengths: np.ndarray, start_time_s: float, dt_s: float) -> pd.DataFrame:

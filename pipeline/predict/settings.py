@@ -59,6 +59,10 @@ err differently (one was trained on the predicted cluster's flights, the other o
 inputs), so their pooled runs cover what either misses; docs/decisions.md has the measurements."""
 MULTI_MODEL_MEMBERS: tuple[str, ...] = (MULT_POLICIES_FORECAST, ONE_POLICY_FORECAST)
 """The settings whose runs ``MultiModel-Forecast`` pools, in run order."""
+FORECAST_MULTI_MODEL = True
+"""Whether ``pipeline.predict`` draws the forecast's corridor, altitude band and ETA interval from both pipelines'
+runs pooled (``MultiModel-Forecast``: n runs of the chosen pipeline's policy and n of the other's) rather than
+from the chosen pipeline's runs alone."""
 FORECAST_ENVELOPE = True
 """Whether the forecast's runs and its consensus track are re-flown within an airliner's kinematic envelope
 (``pipeline.predict.envelope``: ground speed, vertical rate, turn rate, and the field's pressure altitude near

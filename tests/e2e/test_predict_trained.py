@@ -94,7 +94,7 @@ def test_prediction_runs_in_the_region_the_policy_was_trained_in(trained_lake, t
     box = load_routes(lake.routes_path)[0].bbox
     # the rollout's own region: the envelope (off here) re-flies the points afterwards, toward the same ones
     fc = predict_flight(root, "LEBL-LEMD", StartState(1459591200.0, 1.0, 41.2, 9000.0, 900.0),
-                        [330, 8, 30.06, 6.21, 0], n_runs=12, seed=1, envelope=False)
+                        [330, 8, 30.06, 6.21, 0], n_runs=12, seed=1, envelope=False, multi_model=False)
     assert fc.box_margin_deg == 0.0
     for _, run in fc.runs.groupby("run"):
         inner = run.iloc[:-1]
@@ -187,3 +187,23 @@ def test_the_consensus_forecast_and_its_runs_fly_within_the_envelope(trained_lak
     assert median.estimator == "MedianTrack" and flagged(median.steps) == 0
     free = predict_flight(lake.root, "LEBL-LEMD", start, features, estimator="Consensus", envelope=False, **kw)
     assert flagged(free.runs.sort_values(["run", "step"])) > 0
+
+
+def test_the_forecast_spread_pools_both_pipelines_runs(trained_lake):
+    """By default the runs are the chosen pipeline's then the other pipeline's (``MultiModel-Forecast``); the first
+    half are the single-pipeline forecast's runs; with the paper's noise the spread is the setting's own."""
+    lake = DataLake(trained_lake.data_root)
+    start = StartState(1459591200.0, 1.0, 41.2, 9000.0, 900.0)
+    features = [330, 8, 30.06, 6.21, 0]
+    kw = dict(n_runs=5, seed=3, estimator="MedianTrack")
+    pooled = predict_flight(lake.root, "LEBL-LEMD", start, features, **kw)
+    single = predict_flight(lake.root, "LEBL-LEMD", start, features, multi_model=False, **kw)
+    paper = predict_flight(lake.root, "LEBL-LEMD", start, features, sampling_log_std=None, **kw)
+    assert (pooled.ensemble, single.ensemble, paper.ensemble) == ("MultiModel-Forecast", "MultPolicies", "MultPolicies")
+    assert pooled.runs["run"].nunique() == 10 and single.runs["run"].nunique() == paper.runs["run"].nunique() == 5
+    first = pooled.runs[pooled.runs["run"] < 5].reset_index(drop=True)
+    pd.testing.assert_frame_equal(first, single.runs.reset_index(drop=True))
+    other = pooled.runs[pooled.runs["run"] >= 5]
+    assert not np.allclose(other.groupby("run")["lon_deg"].last().to_numpy()[:1], first.groupby("run")["lon_deg"].last().to_numpy()[:1])
+    one = predict_flight(lake.root, "LEBL-LEMD", start, features, setting="OnePolicy", **kw)
+    assert one.ensemble == "MultiModel-Forecast" and one.runs["run"].nunique() == 10

@@ -406,3 +406,41 @@ def test_the_forecast_noise_near_the_destination_has_its_own_log_std(world):
     nowhere, _, _ = run_evaluation([world["test"]], bank, world["weather"], EvaluationConfig(
         settings=(ONE_POLICY_FORECAST,), forecast_near_log_std=-30.0, forecast_near_radius_m=0.0, **base))
     pd.testing.assert_frame_equal(plain, nowhere)
+
+
+def test_the_multi_model_forecast_pools_both_forecast_settings_runs(world):
+    """``MultiModel-Forecast`` holds, per start, ``MultPolicies-Forecast``'s runs then ``OnePolicy-Forecast``'s, the
+    same tracks and scores whether or not the members were asked for; asked for alone it rolls them out itself."""
+    from pipeline.evaluate.config import MULT_POLICIES_FORECAST, MULTI_MODEL_FORECAST, ONE_POLICY_FORECAST
+    from pipeline.evaluate.ensemble import ensemble_scores
+    from pipeline.evaluate.rolling import pooled_of
+
+    bank = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": world["one"]})
+    test = world["test"]
+    base = dict(n_runs=3, start_fractions=(0.0, 0.5), seed=5, max_steps=300)
+    members = (MULT_POLICIES_FORECAST, ONE_POLICY_FORECAST)
+    cfg = EvaluationConfig(settings=(*members, MULTI_MODEL_FORECAST), **base)
+    p, m, _ = run_evaluation([test], bank, world["weather"], cfg)
+    n_starts = len(build_starts(test, cfg.start_fractions).table)
+    assert m.groupby("setting").size().to_dict() == {MULT_POLICIES_FORECAST: 3 * n_starts,
+                                                     ONE_POLICY_FORECAST: 3 * n_starts, MULTI_MODEL_FORECAST: 6 * n_starts}
+    keys = ["flight_id", "M", "step"]
+    pooled = p[p["setting"] == MULTI_MODEL_FORECAST]
+    for k, s in enumerate(members):
+        own = p[p["setting"] == s].sort_values(["flight_id", "M", "run", "step"])
+        part = pooled[pooled["run"].between(3 * k, 3 * k + 2)].sort_values(["flight_id", "M", "run", "step"])
+        np.testing.assert_array_equal(part[["lon_deg", "lat_deg", "alt_m"]].to_numpy(),
+                                      own[["lon_deg", "lat_deg", "alt_m"]].to_numpy())
+    mm = m[m["setting"] == MULTI_MODEL_FORECAST].sort_values(["flight_id", "M", "run"])["rmse_3d_m"].to_numpy()
+    parts = [m[m["setting"] == s].sort_values(["flight_id", "M", "run"]) for s in members]
+    both = pd.concat([parts[0], parts[1].assign(run=parts[1]["run"] + 3)]).sort_values(["flight_id", "M", "run"])
+    np.testing.assert_allclose(mm, both["rmse_3d_m"].to_numpy())
+    alone, _, _ = run_evaluation([test], bank, world["weather"], EvaluationConfig(settings=(MULTI_MODEL_FORECAST,), **base))
+    pd.testing.assert_frame_equal(alone.sort_values(["run", *keys]).reset_index(drop=True)[["lon_deg", "lat_deg"]],
+                                  pooled.sort_values(["run", *keys]).reset_index(drop=True)[["lon_deg", "lat_deg"]])
+    # pooling two ensembles widens the corridor at least as much as the narrower member's
+    e = ensemble_scores(p, [test], cfg).groupby("setting")["corridor_width_m"].mean()
+    assert e[MULTI_MODEL_FORECAST] >= min(e[MULT_POLICIES_FORECAST], e[ONE_POLICY_FORECAST])
+    with pytest.raises(EvaluationInputError, match="needs the runs of"):
+        pooled_of({MULT_POLICIES_FORECAST: Rolled(MULT_POLICIES_FORECAST, np.array(["k"]), [np.zeros((1, 3))],
+                                                  np.array([True]), 1)})
