@@ -8,8 +8,10 @@ and against the `imitation` library.
   iteration is a warm-up and is not timed.
 * reference: ``ReferenceGail`` below, a plain batched torch GAIL iteration of the same size written without
   any optimisation (see its docstring for what it does and leaves out). It runs in this process, with the
-  same torch thread count, one of its iterations after each of ours, so both see the same machine load. It
-  always runs on the CPU; on a CUDA machine the ratio compares the card with the CPU.
+  same torch thread count, in alternating blocks with ours (``--layout blocks``, ``--rounds`` × ``--iterations``
+  of each, the first of every block a warm-up), so both are timed in their steady state and see the same machine
+  over the run; ``--layout interleaved`` runs one of its iterations after each of ours instead. It always runs
+  on the CPU; on a CUDA machine the ratio compares the card with the CPU.
 * imitation: ``imitation.algorithms.adversarial.gail.GAIL`` with an sb3-contrib ``TRPO`` generator, the same
   environment as a gymnasium env (one episode per env, written in numpy because torch at N=1 is slower per
   step; ``DummyVecEnv`` of ``--n-gym-envs``), budget ``--budget`` env steps (default one paper batch).
@@ -18,7 +20,7 @@ and against the `imitation` library.
 Prints samples/s, the median seconds of each phase of ours and of the reference (samples/s = batch / the sum
 of the medians), ours / reference, ours / imitation and the peak resident memory of the process.
 
-    .venv/bin/python bench/gail_throughput.py [--iterations 6] [--threads 2] [--skip-imitation]
+    .venv/bin/python bench/gail_throughput.py [--iterations 6] [--threads 2] [--layout blocks] [--skip-imitation]
 """
 
 from __future__ import annotations
@@ -182,22 +184,41 @@ _OURS_KEYS = dict(zip(PHASES, ("time/rollout_s", "time/disc_s", "time/gae_s", "t
                       strict=True))
 
 
-def bench_ours_and_reference(expert, weather, route, iterations: int, matmul_dtype: str = "float32"
+LAYOUTS = ("blocks", "interleaved")
+
+
+def bench_ours_and_reference(expert, weather, route, iterations: int, matmul_dtype: str = "float32",
+                             layout: str = "blocks", rounds: int = 2
                              ) -> tuple[dict[str, float], dict[str, float], int]:
-    """Median phase seconds of ``train_gail`` (paper preset) and of ``ReferenceGail``, one reference iteration
-    run after each of ours (from the progress callback, outside ours' timed phases), so both see the same
-    machine load; the first iteration of each is a warm-up. Medians, because a shared machine adds spikes."""
+    """Median phase seconds of ``train_gail`` (paper preset) and of ``ReferenceGail`` in one process.
+
+    ``blocks``: ``rounds`` × (``iterations`` of ours, then ``iterations`` of the reference), the first iteration of
+    each block a warm-up: each loop is timed in its steady state, back to back as it runs when it trains, and the
+    alternation lets both see the same machine over the run. ``interleaved``: one reference iteration after each
+    of ours (from the progress callback, outside ours' timed phases); every iteration of either then starts
+    with the other's data in the caches and the allocator. Medians, because a shared machine adds spikes."""
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
     cfg = GailConfig.from_preset("paper", d_warmup_iterations=0, checkpoint_every=10**9, log_every=1,
                                  matmul_dtype=matmul_dtype)
     pol = new_policy(expert, False, cfg, seed=0)
     fit_bc(pol, torch.as_tensor(expert.observations(False)), torch.as_tensor(expert.actions()), 3, 1e-3, 2048,
            torch.Generator().manual_seed(0))
     ref = ReferenceGail(seed=0)
+    ours_rows: list[dict[str, float]] = []
     ref_rows: list[dict[str, float]] = []
-    res = train_gail(expert, weather, route, pol, cfg, seed=0, n_iterations=iterations,
-                     on_progress=lambda row: ref_rows.append(ref.iteration()))
-    ours = {p: float(np.median([r[k] for r in res.history[1:]])) for p, k in _OURS_KEYS.items()}
-    theirs = {p: float(np.median([r[p] for r in ref_rows[1:]])) for p in PHASES}
+    if layout == "interleaved":
+        block: list[dict[str, float]] = []
+        res = train_gail(expert, weather, route, pol, cfg, seed=0, n_iterations=iterations,
+                         on_progress=lambda row: block.append(ref.iteration()))
+        ours_rows, ref_rows = res.history[1:], block[1:]
+    else:
+        for r in range(rounds):
+            res = train_gail(expert, weather, route, pol, cfg, seed=r, n_iterations=iterations)
+            ours_rows += res.history[1:]
+            ref_rows += [ref.iteration() for _ in range(iterations)][1:]
+    ours = {p: float(np.median([r[k] for r in ours_rows])) for p, k in _OURS_KEYS.items()}
+    theirs = {p: float(np.median([r[p] for r in ref_rows])) for p in PHASES}
     return ours, theirs, cfg.steps_per_iteration * cfg.n_envs
 
 
@@ -293,18 +314,27 @@ def main() -> None:
                          "helps); 1 thread is steadier on a shared machine")
     ap.add_argument("--matmul-dtype", choices=MATMUL_DTYPES, default=GailConfig().matmul_dtype,
                     help="GailConfig.matmul_dtype of ours (the reference is float32 whatever this is)")
+    ap.add_argument("--layout", choices=LAYOUTS, default="blocks",
+                    help="blocks (default): --rounds × (--iterations of ours, then of the reference), each timed in "
+                         "its steady state; interleaved: one reference iteration after each of ours")
+    ap.add_argument("--rounds", type=int, default=2, help="alternations of the blocks layout (default 2)")
     ap.add_argument("--skip-imitation", action="store_true")
     args = ap.parse_args()
     if args.iterations < 2:
         ap.error("--iterations must be >= 2 (the first one is a warm-up)")
+    if args.rounds < 1:
+        ap.error("--rounds must be >= 1")
     if args.threads:
         torch.set_num_threads(args.threads)
     device = "cuda" if torch.cuda.is_available() else "cpu"
-    print(f"device {device}, torch threads {torch.get_num_threads()}, {args.iterations - 1} timed iterations each")
+    timed = (args.iterations - 1) * (args.rounds if args.layout == "blocks" else 1)
+    print(f"device {device}, torch threads {torch.get_num_threads()}, layout {args.layout}, {timed} timed iterations "
+          "each")
     cube, expert, route = world(args.flights)
     weather = TorchWeather(cube, device=device)
     rss_start_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
-    parts, ref_parts, batch = bench_ours_and_reference(expert, weather, route, args.iterations, args.matmul_dtype)
+    parts, ref_parts, batch = bench_ours_and_reference(expert, weather, route, args.iterations, args.matmul_dtype,
+                                                       args.layout, args.rounds)
     peak_rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
     ours, ref = batch / sum(parts.values()), SAMPLES / sum(ref_parts.values())
     print(f"ours (matmul_dtype {args.matmul_dtype} = {matmul_dtype(args.matmul_dtype, device)}): "

@@ -85,11 +85,18 @@ def _vjp(linears: list[nn.Linear], acts: list[torch.Tensor], slopes: list[torch.
     """Jᵀ g: back-propagation by hand of the output cotangent ``g`` [n, out] to the flat parameter vector
     (the order of ``net.parameters()``), through the cached layer inputs ``acts`` and tanh slopes."""
     out: list[torch.Tensor] = []
+    ones = g.new_ones(g.shape[0])
     for i in range(len(linears) - 1, -1, -1):
-        out = [(g.T @ acts[i]).reshape(-1), g.sum(0)] + out
+        out = [(g.T @ acts[i]).reshape(-1), _column_sums(g, ones)] + out
         if i > 0:
             g = (g @ linears[i].weight).mul_(slopes[i - 1])
     return torch.cat(out)
+
+
+def _column_sums(g: torch.Tensor, ones: torch.Tensor) -> torch.Tensor:
+    """g.sum(0) as the matrix-vector product gᵀ 1 (a bias gradient): one streaming pass instead of a reduction
+    along the strided axis, several times faster on these [rows, 100] blocks."""
+    return torch.mv(g.T, ones[:g.shape[0]])
 
 
 @torch.no_grad()
@@ -103,6 +110,7 @@ def _vjp_blocked(linears: list[nn.Linear], acts: list[torch.Tensor], g: torch.Te
     grads_w = [torch.zeros_like(lin.weight) for lin in linears]
     grads_b = [torch.zeros_like(lin.bias) for lin in linears]
     n = g.shape[0]
+    ones = g.new_ones(min(n, block_rows))
     for r0 in range(0, n, block_rows):
         rows = slice(r0, min(n, r0 + block_rows))
         gb = g[rows]
@@ -113,7 +121,7 @@ def _vjp_blocked(linears: list[nn.Linear], acts: list[torch.Tensor], g: torch.Te
                 grads_w[i].addmm_(gb.T, a)
             else:
                 grads_w[i] += (g_mm.T @ a.to(low)).float()
-            grads_b[i] += gb.sum(0)
+            grads_b[i].addmv_(gb.T, ones[:gb.shape[0]])
             if i > 0:
                 back = g_mm @ weights[i]
                 gb = (back if low is None else back.float()).mul_(_tanh_slope(acts[i][rows]))
@@ -126,7 +134,9 @@ def fisher_vector_product(policy: GaussianPolicy, obs_n: torch.Tensor, damping: 
 
     Forward-mode tangent then back-propagation by hand through the cached activations: four
     hidden-width GEMMs per product (about four forward passes), no autograd graph. ``acts`` (from
-    ``mlp_activations`` at these parameters and inputs) saves the forward pass.
+    ``mlp_activations`` at these parameters and inputs) saves the forward pass. The layer inputs get a
+    column of ones once, so a layer's weight and bias tangents enter in one product and its weight and bias
+    gradients come out of one (no bias broadcast and no column sum per product).
     """
     linears = _linears(policy.net)
     if acts is None:
@@ -134,24 +144,33 @@ def fisher_vector_product(policy: GaussianPolicy, obs_n: torch.Tensor, damping: 
     acts = acts[:len(linears)]
     with torch.no_grad():
         slopes = [_tanh_slope(a) for a in acts[1:]]
+        ones = acts[0].new_ones(acts[0].shape[0], 1)
+        inputs = [torch.cat([a, ones], dim=1) for a in acts]  # [rows, in + 1]
     # 1/σ² per output component: a float for the fixed scalar, a [3] row (broadcast over the batch) when learned
     scale = (torch.exp(-2 * policy.log_std) / obs_n.shape[0] if policy.learned_std
              else float(torch.exp(-2 * policy.log_std)) / obs_n.shape[0])
     sizes = [n for lin in linears for n in (lin.weight.numel(), lin.bias.numel())]
+    last = len(linears) - 1
 
     @torch.no_grad()
     def fvp(v: torch.Tensor) -> torch.Tensor:
         parts = torch.split(v, sizes)
-        dws = [parts[2 * i].view_as(lin.weight) for i, lin in enumerate(linears)]
-        dbs = [parts[2 * i + 1] for i in range(len(linears))]
         dh = None
         for i, lin in enumerate(linears):  # tangent of the pre-activations
-            dz = torch.addmm(dbs[i], acts[i], dws[i].T)
+            d_wb = torch.cat([parts[2 * i].view_as(lin.weight), parts[2 * i + 1].unsqueeze(1)], dim=1)
+            dz = inputs[i] @ d_wb.T
             if dh is not None:
                 dz = dz.addmm_(dh, lin.weight.T)
-            if i < len(linears) - 1:
+            if i < last:
                 dh = dz.mul_(slopes[i])  # dz itself is not needed again
-        return _vjp(linears, acts, slopes, dz * scale) + damping * v
+        g = dz * scale
+        out: list[torch.Tensor] = []
+        for i in range(last, -1, -1):  # back-propagation: [∂W | ∂b] of a layer in one product
+            grad = g.T @ inputs[i]
+            out = [grad[:, :-1].reshape(-1), grad[:, -1]] + out
+            if i > 0:
+                g = (g @ linears[i].weight).mul_(slopes[i - 1])
+        return torch.cat(out).add_(v, alpha=damping)
 
     return fvp
 

@@ -24,13 +24,15 @@ median run length), scored as one prediction."""
 ONE_POLICY_MEDIAN = "OnePolicy-MedianTrack"
 """The per-step median track of OnePolicy's runs (one prediction)."""
 
-FORECAST_LOG_STD = 0.9
-"""Log std (normalised action units) the forecast samples its runs with away from the destination: the paper's
-e^0.9 ≈ 2.5 expert standard deviations per step, which the policies are trained with. Since the runs are smoothed
-and flown within the envelope and the forecast's track is the consensus, the runs are there for the corridor and
-the probabilistic scores, and σ is chosen by them, together with ``FORECAST_NEAR_LOG_STD`` near the destination
-(docs/decisions.md has the sweeps: one σ everywhere cannot hold the 80 % corridor near 80 % at every M)."""
-FORECAST_NEAR_LOG_STD: float | None = 0.3
+FORECAST_LOG_STD = 0.7
+"""Log std (normalised action units) the forecast samples its runs with away from the destination: e^0.7 ≈ 2.0
+expert standard deviations per step, below the paper's e^0.9 ≈ 2.5 that the policies are trained with. Since the
+runs are smoothed and flown within the envelope and the forecast's track is the consensus, the runs are there for
+the corridor and the probabilistic scores, and σ is chosen by them, together with ``FORECAST_NEAR_LOG_STD`` near
+the destination, for the pooled ensemble of both pipelines (``MultiModel-Forecast``), whose two policies' spread
+adds to the sampling noise's (docs/decisions.md has the sweeps: one σ everywhere cannot hold the 80 % corridor
+near 80 % at every M)."""
+FORECAST_NEAR_LOG_STD: float | None = 0.0
 """Log std of the forecast's steps within ``FORECAST_NEAR_RADIUS_M`` of the destination (None = ``FORECAST_LOG_STD``
 there too). The 80 % corridor's coverage depends on the distance to the destination, not on how far ahead the
 step is: with one σ it held ~90 % of actual points within 60 km of Madrid and ~70 % beyond 100 km, the same at
