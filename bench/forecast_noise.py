@@ -11,8 +11,8 @@ The policies are not retrained. docs/decisions.md has the sweep that chose ``FOR
 
     .venv/bin/python bench/forecast_noise.py DATA_ROOT 0.9:0:0:0 0.7:0:0 0.9:0:0:1:0.3:60 --preset paper
 
-Without arguments: ``./data`` (``make demo``'s lake), the paper's 0.9 unconstrained against the forecast's (0.9,
-0.3 within 60 km, envelope); a lake without
+Without arguments: ``./data`` (``make demo``'s lake), the paper's 0.9 unconstrained against the forecast's (0.7,
+0.0 within 60 km, envelope); ``MultiModel-Forecast`` is the two forecast settings' runs pooled; a lake without
 trained policies is reported and skipped (exit 0), so ``make bench`` runs on a fresh checkout.
 """
 
@@ -47,9 +47,9 @@ def _per_m(frame: pd.DataFrame, column: str, scale: float = 1.0, digits: int = 1
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("data_root", nargs="?", default="data", help="a lake with trained policies (default ./data)")
-    ap.add_argument("options", nargs="*", default=["0.9:0:0:0", "0.9:0:0:1:0.3:60"],
+    ap.add_argument("options", nargs="*", default=["0.9:0:0:0", "0.7:0:0:1:0.0:60"],
                     help="LOG_STD:RHO:FLOOR[:ENVELOPE[:NEAR_LOG_STD:NEAR_RADIUS_KM]] (the first is the baseline; "
-                         "default the paper's 0.9:0:0:0 against the forecast's 0.9:0:0:1:0.3:60)")
+                         "default the paper's 0.9:0:0:0 against the forecast's 0.7:0:0:1:0.0:60)")
     ap.add_argument("--preset", default="quick", help="EvaluationConfig preset (default quick)")
     ap.add_argument("--cross-fit", action="store_true",
                     help="also choose an option on one half of the test flights (80 %% lateral coverage nearest 0.80, "

@@ -20,10 +20,7 @@ the runs (numpy's linear rule):
   distribution (Gneiting & Raftery 2007), lower is better; for one run it is the 3-D distance ‖x − y‖, so
   deterministic settings are scored on the same scale;
 * ``corridor_width_m``, ``alt_band_width_m``, ``eta_width_s``: sharpness, the mean width of the 10–90 %
-  intervals;
-* ``line_cover_Q`` (``MultiModel-Forecast`` only, when the consensus was evaluated too): the lateral coverage of the
-  corridor as ``pipeline.predict`` draws it, the runs' cross-track offsets about the handed-out ``Consensus`` line
-  (held at its last point) and its course instead of about the runs' median.
+  intervals.
 
 Coverage and sharpness need at least two runs; with one they are NaN.
 """
@@ -33,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from pipeline.evaluate.config import CONSENSUS, MULTI_MODEL_FORECAST, EvaluationConfig
+from pipeline.evaluate.config import EvaluationConfig
 from pipeline.evaluate.starts import EvaluationInputError, RouteTestSet, build_starts
 from pipeline.geo import course_deg, east_north_m
 from pipeline.predict.forecast import QUANTILES
@@ -48,11 +45,7 @@ def level_name(q: float) -> str:
 
 
 def coverage_columns(levels) -> list[str]:
-    return [f"{kind}_cover_{level_name(q)}" for kind in ("lateral", "alt", "eta", "line") for q in levels]
-
-
-LINE_OF = {MULTI_MODEL_FORECAST: CONSENSUS}
-"""Ensemble setting → the setting whose single track ``pipeline.predict`` hands out with it (``line_cover_Q``)."""
+    return [f"{kind}_cover_{level_name(q)}" for kind in ("lateral", "alt", "eta") for q in levels]
 
 
 def _interval(samples: np.ndarray, q: float) -> tuple[np.ndarray, np.ndarray]:
@@ -78,9 +71,8 @@ def energy_score_m(runs_xyz: np.ndarray, actual_xyz: np.ndarray) -> np.ndarray:
 
 
 def score_start(runs: list[np.ndarray], start_xyz: np.ndarray, actual: np.ndarray, start_time_s: float,
-                arrival_time_s: float, dt_s: float, levels, line: np.ndarray | None = None) -> dict[str, float]:
-    """The module's scores for the runs of one start against the actual points after it; ``line`` (points after
-    the start) the track handed out with them, about which ``line_cover_Q`` is measured."""
+                arrival_time_s: float, dt_s: float, levels) -> dict[str, float]:
+    """The module's scores for the runs of one start against the actual points after it."""
     n_steps = len(actual)
     if n_steps == 0 or not runs or any(len(p) == 0 for p in runs):
         raise EvaluationInputError("score_start: empty runs or no actual point after the start")
@@ -105,14 +97,6 @@ def score_start(runs: list[np.ndarray], start_xyz: np.ndarray, actual: np.ndarra
         out[f"alt_cover_{name}"] = float(((actual[:, 2] >= lo) & (actual[:, 2] <= hi)).mean())
         lo, hi = _interval(eta, q)
         out[f"eta_cover_{name}"] = float(lo <= arrival_time_s <= hi)
-    if line is not None and len(line):
-        about = held([np.asarray(line, dtype=float)], n_steps)[0]
-        psi_line = course_deg(*np.vstack([start_xyz[None, :], about])[:, :2].T)[1:]
-        off = cross_track_m(x[..., 0], x[..., 1], about[:, 0], about[:, 1], psi_line)
-        off_actual = cross_track_m(actual[:, 0], actual[:, 1], about[:, 0], about[:, 1], psi_line)
-        for q in levels:
-            lo, hi = _interval(off, q)
-            out[f"line_cover_{level_name(q)}"] = float(((off_actual >= lo) & (off_actual <= hi)).mean())
     lo, hi = np.quantile(cross, QUANTILES, axis=0)
     out["corridor_width_m"] = float((hi - lo).mean())
     lo, hi = np.quantile(x[..., 2], QUANTILES, axis=0)
@@ -142,23 +126,15 @@ def ensemble_scores(predictions: pd.DataFrame, tests: list[RouteTestSet], config
     for k in keys:
         change[1:] |= k[1:] != k[:-1]
     bounds = np.r_[np.flatnonzero(change), len(order)]
-    groups = []
-    lines: dict[tuple, np.ndarray] = {}  # (setting, route, flight, M) → its single track, for LINE_OF
+    rows = []
     for a, b in zip(bounds[:-1], bounds[1:], strict=True):
         setting, route, fid, m = (k[a] for k in keys)
         key = (str(route), str(fid), round(float(m), 6))
         if key not in actual:
             raise EvaluationInputError(f"predictions of {setting} for flight {fid} at M={m:g} on route {route}: "
                                        "no such test flight and start")
-        parts = np.split(xyz[a:b], np.flatnonzero(step[a:b] == 0)[1:])
-        groups.append((str(setting), key, float(m), parts))
-        if str(setting) in LINE_OF.values():
-            lines[(str(setting), *key)] = parts[0][1:]
-    rows = []
-    for setting, key, m, parts in groups:
         future, t0, arrival, dt_s = actual[key]
-        line = lines.get((LINE_OF[setting], *key)) if setting in LINE_OF else None
-        scores = score_start([q[1:] for q in parts], parts[0][0], future, t0, arrival, dt_s, config.coverage_levels,
-                             line)
-        rows.append({"setting": setting, "route": key[0], "flight_id": key[1], "M": m, **scores})
+        parts = np.split(xyz[a:b], np.flatnonzero(step[a:b] == 0)[1:])
+        scores = score_start([q[1:] for q in parts], parts[0][0], future, t0, arrival, dt_s, config.coverage_levels)
+        rows.append({"setting": str(setting), "route": str(route), "flight_id": str(fid), "M": float(m), **scores})
     return pd.DataFrame(rows)

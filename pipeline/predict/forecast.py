@@ -7,8 +7,11 @@ cross-track corridor about the median track (offsets of the runs perpendicular t
 (paper §4), given as median and 10/90 % over the runs.
 
 The single track handed to the user may instead be another estimator's (``pipeline.predict.estimators``: the
-mean-action rollout or the cluster medoid); the corridor is then taken about that track, and the ETA's point
-value is that track's arrival while its 10/90 % interval stays the runs'.
+consensus, the mean-action rollout or the cluster medoid); the ETA's point value is then that track's arrival
+while its 10/90 % interval stays the runs', and the corridor and the altitude band stay the runs' own, about their
+median at each step: the band the evaluation's coverage measures (``pipeline.evaluate.ensemble``), drawn along the
+handed-out track's steps. (Offsets about the handed-out track instead over-covered by up to 10 points late in the
+flight, where it turns at other times than the runs; docs/decisions.md.)
 """
 
 from __future__ import annotations
@@ -38,8 +41,9 @@ class Forecast:
     start_time_s: float
     dt_s: float
     steps: pd.DataFrame
-    """step, time_s, lon_deg, lat_deg, alt_m, alt_p10_m, alt_p90_m, cross_p10_m, cross_p90_m,
-    left_lon_deg, left_lat_deg, right_lon_deg, right_lat_deg, n_flying."""
+    """step, time_s, lon_deg, lat_deg, alt_m (the handed-out track), alt_p10_m, alt_p90_m, cross_p10_m, cross_p90_m
+    (the corridor's edges as cross-track offsets about the runs' median point of the step, positive = right of its
+    course), left_lon_deg, left_lat_deg, right_lon_deg, right_lat_deg (the edges' positions), n_flying."""
     eta_s: dict[str, float]
     """median, p10, p90 (epoch s) and reached_fraction."""
     runs: pd.DataFrame = field(repr=False)
@@ -79,7 +83,8 @@ def summarise_runs(
     """Median track, corridor, altitude band and ETA of one flight's runs (``positions`` [N, T+1, 3]).
 
     ``line`` (points after the start, (n, 3)): the single track to hand out instead of the runs' median
-    (``estimator`` names it); the corridor is taken about it and the ETA's point value is its arrival."""
+    (``estimator`` names it); the table has its steps and the ETA's point value is its arrival, while the corridor
+    and the altitude band at each step are the runs' own, about their median point."""
     positions = np.asarray(positions, dtype=float)
     lengths = np.asarray(lengths, dtype=int)
     n_runs = len(lengths)
@@ -94,14 +99,15 @@ def summarise_runs(
     held = np.take_along_axis(positions, step_idx[:, :, None], axis=1)  # [N, t_max+1, 3]
     med = np.vstack([np.median(held[:, :1], axis=0), track])
     n_steps = len(med) - 1
-    psi = course_deg(med[:, 0], med[:, 1])
-    # cross-track offsets of every run about the median point (positive = right of the median course)
-    cross = cross_track_m(held[:, : n_steps + 1, 0], held[:, : n_steps + 1, 1], med[None, :, 0], med[None, :, 1],
-                          psi[None, :])
+    centre = np.median(held[:, : n_steps + 1], axis=0)  # the runs' median point per step (``med`` without a line)
+    psi = course_deg(centre[:, 0], centre[:, 1])
+    # cross-track offsets of every run about the runs' median point (positive = right of its course)
+    cross = cross_track_m(held[:, : n_steps + 1, 0], held[:, : n_steps + 1, 1], centre[None, :, 0],
+                          centre[None, :, 1], psi[None, :])
     c_lo, c_hi = np.quantile(cross, QUANTILES, axis=0)
     a_lo, a_hi = np.quantile(held[:, : n_steps + 1, 2], QUANTILES, axis=0)
-    right_lon, right_lat, _ = GEOD.fwd(med[:, 0], med[:, 1], psi + 90.0, c_hi)
-    left_lon, left_lat, _ = GEOD.fwd(med[:, 0], med[:, 1], psi + 90.0, c_lo)  # c_lo ≤ 0 usually: a left offset
+    right_lon, right_lat, _ = GEOD.fwd(centre[:, 0], centre[:, 1], psi + 90.0, c_hi)
+    left_lon, left_lat, _ = GEOD.fwd(centre[:, 0], centre[:, 1], psi + 90.0, c_lo)  # c_lo ≤ 0 usually: left
     steps = np.arange(n_steps + 1)
     table = pd.DataFrame({
         "step": steps, "time_s": start_time_s + dt_s * steps,

@@ -172,26 +172,6 @@ def test_energy_score_is_lower_for_a_sharper_correct_ensemble_and_is_the_distanc
     assert row["energy_score_m"] == pytest.approx(np.hypot(500.0, 120.0), rel=0.01)
 
 
-def test_coverage_about_the_handed_out_line():
-    """``line_cover_Q`` measures the corridor about a given line and its course: about a line along the runs' path
-    it is the median corridor's coverage (near nominal for a calibrated ensemble, far below for an overconfident
-    one); no line, no score."""
-    rng = np.random.default_rng(5)
-    start = np.array([-1.0, 40.5, 8000.0])
-    rows = {"calibrated": [], "narrow": [], "plain": []}
-    for _ in range(40):
-        actual = ensemble(rng, 1, 80, 1000.0, 100.0)[0]
-        line = ensemble(rng, 1, 80, 0.0, 0.0)[0]
-        for kind, sigma in (("calibrated", 1000.0), ("narrow", 300.0)):
-            runs = ensemble(rng, 60, 80, sigma, sigma / 10)
-            rows[kind].append(score_start(runs, start, actual, 0.0, 0.0, 5.0, (0.8,), line)["line_cover_80"])
-        rows["plain"].append(score_start(runs, start, actual, 0.0, 0.0, 5.0, (0.8,)))
-    assert np.mean(rows["calibrated"]) == pytest.approx(0.8, abs=0.05)
-    assert np.mean(rows["narrow"]) < 0.5
-    assert np.mean(rows["narrow"]) == pytest.approx(np.mean([p["lateral_cover_80"] for p in rows["plain"]]), abs=0.03)
-    assert all(np.isnan(p["line_cover_80"]) for p in rows["plain"])
-
-
 # ---- plausibility ----------------------------------------------------------------------------------------------
 
 def predictions_of(tracks):

@@ -441,15 +441,6 @@ def test_the_multi_model_forecast_pools_both_forecast_settings_runs(world):
     # pooling two ensembles widens the corridor at least as much as the narrower member's
     e = ensemble_scores(p, [test], cfg).groupby("setting")["corridor_width_m"].mean()
     assert e[MULTI_MODEL_FORECAST] >= min(e[MULT_POLICIES_FORECAST], e[ONE_POLICY_FORECAST])
-    assert e.index.size == 3 and ensemble_scores(p, [test], cfg)["line_cover_80"].isna().all()  # no consensus run
-    from pipeline.evaluate.config import CONSENSUS
-
-    with_line = EvaluationConfig(settings=(MULTI_MODEL_FORECAST, CONSENSUS), **base)
-    p2, _, _ = run_evaluation([test], PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": world["one"]},
-                                                 medoids=world["medoids"]), world["weather"], with_line)
-    e2 = ensemble_scores(p2, [test], with_line).set_index("setting")
-    assert e2.loc[MULTI_MODEL_FORECAST, "line_cover_80"].between(0, 1).all()
-    assert e2.loc[CONSENSUS, "line_cover_80"].isna().all()
     with pytest.raises(EvaluationInputError, match="needs the runs of"):
         pooled_of({MULT_POLICIES_FORECAST: Rolled(MULT_POLICIES_FORECAST, np.array(["k"]), [np.zeros((1, 3))],
                                                   np.array([True]), 1)})

@@ -49,6 +49,25 @@ def test_summary_median_band_and_eta():
     assert fc.cluster_probability == 0.8
 
 
+def test_a_handed_out_line_keeps_the_runs_own_corridor_and_band():
+    """With a line (another estimator's track) the table follows the line and the ETA is its arrival, while the
+    corridor's edges and the altitude band are the runs' own, about their median: where the runs are."""
+    pos, lengths = fan_of_runs()
+    kw = dict(start_time_s=1.46e9, dt_s=5.0, route="LEBL-LEMD", setting="MultPolicies")
+    plain = summarise_runs(pos, lengths, np.ones(len(lengths), bool), **kw).steps
+    n = len(plain) - 1
+    lo, la, _ = G.fwd(plain["lon_deg"].to_numpy()[1:], plain["lat_deg"].to_numpy()[1:], np.full(n, 0.0),
+                      np.full(n, 3000.0))
+    line = np.column_stack([lo, la, plain["alt_m"].to_numpy()[1:] + 400.0])
+    fc = summarise_runs(pos, lengths, np.ones(len(lengths), bool), line=line, estimator="Consensus", **kw)
+    s = fc.steps
+    np.testing.assert_allclose(s[["lon_deg", "lat_deg", "alt_m"]].to_numpy()[1:], line)
+    edges = ["left_lon_deg", "left_lat_deg", "right_lon_deg", "right_lat_deg", "alt_p10_m", "alt_p90_m",
+             "cross_p10_m", "cross_p90_m"]
+    np.testing.assert_allclose(s[edges].to_numpy(), plain[edges].to_numpy())
+    assert fc.eta_s["median"] == pytest.approx(1.46e9 + 5.0 * n) and fc.estimator == "Consensus"
+
+
 def _check_position(c):
     assert isinstance(c, list) and len(c) in (2, 3) and all(isinstance(v, float) for v in c)
     assert -180 <= c[0] <= 180 and -90 <= c[1] <= 90
