@@ -19,6 +19,9 @@ the runs (numpy's linear rule):
   and y the actual 3-D position in metres (east, north, altitude) — a proper score of the ensemble as a
   distribution (Gneiting & Raftery 2007), lower is better; for one run it is the 3-D distance ‖x − y‖, so
   deterministic settings are scored on the same scale;
+* ``fair_energy_score_m``: the same with 1/(2m(m − 1)) for the spread term (Ferro 2014): an unbiased estimate of
+  the score of the distribution the runs are drawn from, whatever m, so ensembles of different sizes compare
+  fairly (the plain ES of m runs exceeds it by the mean run-to-run distance / 2m); for one run, the distance;
 * ``corridor_width_m``, ``alt_band_width_m``, ``eta_width_s``: sharpness, the mean width of the 10–90 %
   intervals.
 
@@ -53,8 +56,9 @@ def _interval(samples: np.ndarray, q: float) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
-def energy_score_m(runs_xyz: np.ndarray, actual_xyz: np.ndarray) -> np.ndarray:
-    """Energy score per step of runs [m, n, 3] (lon_deg, lat_deg, alt_m) against actual [n, 3], in metres.
+def energy_score_m(runs_xyz: np.ndarray, actual_xyz: np.ndarray, fair: bool = False) -> np.ndarray:
+    """Energy score per step of runs [m, n, 3] (lon_deg, lat_deg, alt_m) against actual [n, 3], in metres;
+    ``fair``: the spread term over the m(m − 1) pairs of distinct runs instead of m² (for one run, the distance).
 
     Positions are east/north/up metres about the actual point of the step (``east_north_m``: local radii,
     first order in the offset, < 0.1 % error below 50 km), so the run-to-run distances are differences there."""
@@ -67,7 +71,7 @@ def energy_score_m(runs_xyz: np.ndarray, actual_xyz: np.ndarray) -> np.ndarray:
     spread = np.zeros(local.shape[1])
     for r in range(m - 1):  # each unordered pair once: Σ_r Σ_s = 2 Σ_{r<s}
         spread += np.linalg.norm(local[r + 1:] - local[r], axis=-1).sum(axis=0)
-    return to_actual - spread / (m * m)
+    return to_actual - spread / (m * (m - 1) if fair else m * m)
 
 
 def score_start(runs: list[np.ndarray], start_xyz: np.ndarray, actual: np.ndarray, start_time_s: float,
@@ -78,7 +82,8 @@ def score_start(runs: list[np.ndarray], start_xyz: np.ndarray, actual: np.ndarra
         raise EvaluationInputError("score_start: empty runs or no actual point after the start")
     x = held(runs, n_steps)
     out: dict[str, float] = {"n_runs": len(runs), "n_steps": n_steps,
-                             "energy_score_m": float(energy_score_m(x, actual).mean())}
+                             "energy_score_m": float(energy_score_m(x, actual).mean()),
+                             "fair_energy_score_m": float(energy_score_m(x, actual, fair=True).mean())}
     cols = {c: np.nan for c in coverage_columns(levels)}
     cols.update(corridor_width_m=np.nan, alt_band_width_m=np.nan, eta_width_s=np.nan)
     out.update(cols)

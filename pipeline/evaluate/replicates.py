@@ -178,12 +178,16 @@ def replicate_report(pooled: pd.DataFrame, pairs=PAIRS, ensemble: pd.DataFrame |
         if len(per):
             lines += ["", "and in each replicate:", "", tables.frame_markdown(per, 0)]
     if ensemble is not None:
-        energy = stats.comparison_table(ensemble, ENERGY_PAIRS, column="energy_score_m")
-        if len(energy):
-            lines += ["", "Energy score (m), pooled the same way:", "",
-                      tables.frame_markdown(energy.set_index(["a", "b"]), 0)]
-            per = per_replicate_comparisons(ensemble, ENERGY_PAIRS, column="energy_score_m")
-            lines += ["", "and in each replicate:", "", tables.frame_markdown(per, 0)]
+        for column, title in (("energy_score_m", "Energy score (m)"),
+                              ("fair_energy_score_m", "Fair energy score (m; unbiased whatever the number of runs)")):
+            if column not in ensemble.columns:
+                continue
+            energy = stats.comparison_table(ensemble, ENERGY_PAIRS, column=column)
+            if len(energy):
+                lines += ["", f"{title}, pooled the same way:", "",
+                          tables.frame_markdown(energy.set_index(["a", "b"]), 0)]
+                per = per_replicate_comparisons(ensemble, ENERGY_PAIRS, column=column)
+                lines += ["", "and in each replicate:", "", tables.frame_markdown(per, 0)]
     return "\n".join(lines).rstrip("\n") + "\n"
 
 

@@ -133,7 +133,7 @@ def by_true_cluster(metrics: pd.DataFrame, column: str = "rmse_3d_m") -> pd.Data
     return g
 
 
-PROBABILISTIC_EXTRA = ("energy_score_m", "corridor_width_m", "alt_band_width_m", "eta_width_s")
+PROBABILISTIC_EXTRA = ("energy_score_m", "fair_energy_score_m", "corridor_width_m", "alt_band_width_m", "eta_width_s")
 
 
 def coverage_levels_of(ensemble: pd.DataFrame) -> list[float]:

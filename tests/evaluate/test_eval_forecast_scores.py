@@ -172,6 +172,24 @@ def test_energy_score_is_lower_for_a_sharper_correct_ensemble_and_is_the_distanc
     assert row["energy_score_m"] == pytest.approx(np.hypot(500.0, 120.0), rel=0.01)
 
 
+def test_the_fair_energy_score_does_not_reward_a_larger_ensemble_of_the_same_distribution():
+    """Runs drawn like the actual flight: the plain energy score of 5 runs exceeds that of 60 by about the mean
+    run-to-run distance × (1/10 − 1/120); the fair one is the same for both sizes; one run: both are the distance."""
+    rng = np.random.default_rng(8)
+    plain, fair = {5: [], 60: []}, {5: [], 60: []}
+    for _ in range(300):
+        actual = ensemble(rng, 1, 10, 1000.0, 100.0)[0]
+        for m in (5, 60):
+            runs = np.stack(ensemble(rng, m, 10, 1000.0, 100.0))
+            plain[m].append(energy_score_m(runs, actual).mean())
+            fair[m].append(energy_score_m(runs, actual, fair=True).mean())
+    spread = 2 * 1000.0 / np.sqrt(np.pi) * 1.005  # E|X − X'| of N(0, 1 km) offsets (altitude adds ~0.5 %)
+    assert np.mean(plain[5]) - np.mean(plain[60]) == pytest.approx(spread * (1 / 10 - 1 / 120), rel=0.25)
+    assert np.mean(fair[5]) == pytest.approx(np.mean(fair[60]), rel=0.03)
+    one = np.stack(ensemble(rng, 1, 10, 1000.0, 100.0))
+    np.testing.assert_allclose(energy_score_m(one, actual, fair=True), energy_score_m(one, actual))
+
+
 # ---- plausibility ----------------------------------------------------------------------------------------------
 
 def predictions_of(tracks):
