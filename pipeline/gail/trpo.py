@@ -80,30 +80,13 @@ def _tanh_slope(h: torch.Tensor) -> torch.Tensor:
 
 
 @torch.no_grad()
-def _vjp(linears: list[nn.Linear], acts: list[torch.Tensor], slopes: list[torch.Tensor], g: torch.Tensor
-         ) -> torch.Tensor:
-    """Jᵀ g: back-propagation by hand of the output cotangent ``g`` [n, out] to the flat parameter vector
-    (the order of ``net.parameters()``), through the cached layer inputs ``acts`` and tanh slopes."""
-    out: list[torch.Tensor] = []
-    ones = g.new_ones(g.shape[0])
-    for i in range(len(linears) - 1, -1, -1):
-        out = [(g.T @ acts[i]).reshape(-1), _column_sums(g, ones)] + out
-        if i > 0:
-            g = (g @ linears[i].weight).mul_(slopes[i - 1])
-    return torch.cat(out)
-
-
-def _column_sums(g: torch.Tensor, ones: torch.Tensor) -> torch.Tensor:
-    """g.sum(0) as the matrix-vector product gᵀ 1 (a bias gradient): one streaming pass instead of a reduction
-    along the strided axis, several times faster on these [rows, 100] blocks."""
-    return torch.mv(g.T, ones[:g.shape[0]])
-
-
-@torch.no_grad()
 def _vjp_blocked(linears: list[nn.Linear], acts: list[torch.Tensor], g: torch.Tensor,
                  dtype: torch.dtype = torch.float32, block_rows: int = BLOCK_ROWS) -> torch.Tensor:
-    """``_vjp`` over a whole batch, one block of rows at a time: the tanh slopes and the cotangents of a block
-    are made and used while they are in cache, and the parameter gradients are summed over the blocks.
+    """Jᵀ g: back-propagation by hand of the output cotangent ``g`` [n, out] to the flat parameter vector (the
+    order of ``net.parameters()``), through the cached layer inputs ``acts``, one block of rows at a time: the tanh
+    slopes and the cotangents of a block are made and used while they are in cache, and the parameter gradients
+    are summed over the blocks. A bias gradient, a column sum of the block's cotangent, is the matrix-vector
+    product gᵀ·1: one streaming pass instead of a reduction along the strided axis.
     ``dtype`` bfloat16: the wide layers' two products in bfloat16 (``layer_dtype``), summed in float32."""
     lows = [layer_dtype(lin, dtype) for lin in linears]
     weights = [lin.weight if low is None else lin.weight.to(low) for lin, low in zip(linears, lows, strict=True)]

@@ -142,6 +142,6 @@ def test_blocked_passes_equal_the_whole_batch_ones():
                                    rtol=1e-12, atol=1e-12)
     acts = mlp_activations(pol.net, obs_n)
     cot = torch.randn(len(obs), 3, generator=g, dtype=torch.float64)
-    whole = trpo._vjp(trpo._linears(pol.net), acts, [trpo._tanh_slope(a) for a in acts[1:-1]], cot)
+    whole = trpo._vjp_blocked(trpo._linears(pol.net), acts, cot, torch.float64, block_rows=len(obs))
     torch.testing.assert_close(trpo._vjp_blocked(trpo._linears(pol.net), acts, cot, torch.float64, block_rows=300),
                                whole, rtol=1e-10, atol=1e-12)

@@ -111,7 +111,7 @@ def test_fisher_vector_product_equals_autograd_hessian_of_kl():
 
 def test_analytic_surrogate_gradient_equals_autograd_and_rollout_activations_change_nothing():
     from pipeline.gail.networks import mlp_activations
-    from pipeline.gail.trpo import _linears, _tanh_slope, _vjp
+    from pipeline.gail.trpo import _linears, _vjp_blocked
 
     pol, obs, act_n, adv = _policy_and_batch(seed=3)
     pol = pol.double()
@@ -123,8 +123,8 @@ def test_analytic_surrogate_gradient_equals_autograd_and_rollout_activations_cha
     g_auto = torch.cat([p.reshape(-1) for p in torch.autograd.grad(surr, list(pol.net.parameters()))])
     acts = mlp_activations(pol.net, pol.obs_norm(obs))
     torch.testing.assert_close(acts[-1], mu.detach(), rtol=0, atol=1e-12)
-    g_hand = _vjp(_linears(pol.net), acts, [_tanh_slope(a) for a in acts[1:-1]],
-                  adv.unsqueeze(-1) * (act_n - acts[-1]) / (var * obs.shape[0]))
+    g_hand = _vjp_blocked(_linears(pol.net), acts, adv.unsqueeze(-1) * (act_n - acts[-1]) / (var * obs.shape[0]),
+                          torch.float64, block_rows=7)
     torch.testing.assert_close(g_hand, g_auto, rtol=1e-9, atol=1e-12)
 
     twin = copy.deepcopy(pol)
