@@ -235,7 +235,8 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
                               cluster_probabilities=probs, weather=features, line=line,
                               estimator=choice.estimator if line is not None else MEDIAN_TRACK,
                               estimator_reason=choice.reason)
-    return dataclasses.replace(forecast, ensemble=MULTI_MODEL_FORECAST if pooled else setting, box_margin_deg=policy_margin_deg(policy), sampling_log_std=(
+    return dataclasses.replace(forecast, ensemble=MULTI_MODEL_FORECAST if pooled else setting,
+                               box_margin_deg=policy_margin_deg(policy), sampling_log_std=(
                                    float(policy.log_std.mean()) if sampling_log_std is None else float(sampling_log_std)),
                                configuration=getattr(policy, "meta", {}).get("configuration"))
 
