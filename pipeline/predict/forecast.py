@@ -10,8 +10,7 @@ The single track handed to the user may instead be another estimator's (``pipeli
 consensus, the mean-action rollout or the cluster medoid); the ETA's point value is then that track's arrival
 while its 10/90 % interval stays the runs', and the corridor and the altitude band stay the runs' own, about their
 median at each step: the band the evaluation's coverage measures (``pipeline.evaluate.ensemble``), drawn along the
-handed-out track's steps. (Offsets about the handed-out track instead over-covered by up to 10 points late in the
-flight, where it turns at other times than the runs; docs/decisions.md.)
+handed-out track's steps.
 """
 
 from __future__ import annotations

@@ -204,6 +204,8 @@ def test_the_forecast_spread_pools_both_pipelines_runs(trained_lake):
     first = pooled.runs[pooled.runs["run"] < 5].reset_index(drop=True)
     pd.testing.assert_frame_equal(first, single.runs.reset_index(drop=True))
     other = pooled.runs[pooled.runs["run"] >= 5]
-    assert not np.allclose(other.groupby("run")["lon_deg"].last().to_numpy()[:1], first.groupby("run")["lon_deg"].last().to_numpy()[:1])
+    # the second half is the other pipeline's policy: not a copy of the first half's runs
+    assert not np.allclose(np.sort(other.groupby("run")["lon_deg"].last().to_numpy()),
+                           np.sort(first.groupby("run")["lon_deg"].last().to_numpy()))
     one = predict_flight(lake.root, "LEBL-LEMD", start, features, setting="OnePolicy", **kw)
     assert one.ensemble == "MultiModel-Forecast" and one.runs["run"].nunique() == 10
