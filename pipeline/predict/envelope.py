@@ -8,8 +8,9 @@ below the floor. Where a track is feasible the result is that track; where it is
 pursues it and rejoins it as soon as the limits allow. The number of points (so the ETA) is unchanged.
 
 A policy's sampled runs zig-zag from step to step (the sampling noise is drawn independently per step), so
-``runs_within`` first smooths each run with a centred moving average of ``smooth_points`` points and then re-flies
-it: the zig-zag goes, the run's course and its spread from the other runs stay.
+``runs_within`` first smooths each run, its start point included and kept, with a centred moving average of
+``smooth_points`` points and then re-flies it: the zig-zag goes, the run's course, its speed from the first step on
+and its spread from the other runs stay.
 
 Distances and courses are WGS84 geodesics (``pipeline.geo.GEOD``), the definitions of the evaluation's
 plausibility checks (``pipeline.evaluate.plausibility``): ground speed = the geodesic length of a step / Δt, turn
@@ -113,7 +114,10 @@ def envelope_step(here_xyz: np.ndarray, target_xyz: np.ndarray, prev_az_deg: np.
 
 def smoothed(points: np.ndarray, n_points: int) -> np.ndarray:
     """Centred moving average of ``n_points`` (odd) points along each track of ``points`` [R, T, 3] (NaN after a
-    track's end, kept); each track's ends are padded with its first and last point. 1 = unchanged."""
+    track's end, kept). Each track's ends are padded by point reflection about its first and last point
+    (2·p₀ − p_k), so both end points stay where they are and a track flown at constant velocity is its own average
+    to its ends: padding with copies of the end point would pull the first points forward (the first step of a
+    uniform track 1.6 × as long with 5 points). 1 = unchanged."""
     if n_points < 1 or n_points % 2 == 0:
         raise ValueError(f"smoothed: n_points must be odd and ≥ 1, got {n_points}")
     pts = np.asarray(points, dtype=float)
@@ -126,7 +130,10 @@ def smoothed(points: np.ndarray, n_points: int) -> np.ndarray:
         if n == 0:
             continue
         track = pts[r, :n]
-        padded = np.vstack([np.repeat(track[:1], half, 0), track, np.repeat(track[-1:], half, 0)])
+        if n == 1:
+            out[r, :1] = track
+            continue
+        padded = np.pad(track, ((half, half), (0, 0)), mode="reflect", reflect_type="odd")
         c = np.cumsum(np.vstack([np.zeros((1, 3)), padded]), axis=0)
         out[r, :n] = (c[n_points:] - c[:-n_points]) / n_points
     return out
@@ -141,7 +148,7 @@ def runs_within(result, route, envelope: KinematicEnvelope, floor_m=None, floor_
 
     pos = np.asarray(result.positions, dtype=float)
     dest = route.destination
-    flown = fly_within(pos[:, 0], smoothed(pos[:, 1:], smooth_points), route.dt_s, envelope,
+    flown = fly_within(pos[:, 0], smoothed(pos, smooth_points)[:, 1:], route.dt_s, envelope,
                        destination_lon_lat=(dest.lon_deg, dest.lat_deg), floor_m=floor_m,
                        floor_radius_m=floor_radius_m)
     return dataclasses.replace(result, positions=np.concatenate([pos[:, :1], flown], axis=1))

@@ -6,7 +6,7 @@ import pytest
 from pipeline.evaluate.config import EvaluationConfig
 from pipeline.evaluate.plausibility import point_violations
 from pipeline.gail.toyworld import toy_route
-from pipeline.geo import GEOD
+from pipeline.geo import GEOD, east_north_m
 from pipeline.predict.envelope import KinematicEnvelope, fly_within
 
 DT_S = 5.0
@@ -103,20 +103,41 @@ def test_bad_inputs_are_named():
         KinematicEnvelope(max_turn_rate_deg_s=0.0)
 
 
-def test_smoothing_keeps_a_straight_track_and_the_padding():
+def test_smoothing_keeps_a_straight_track_to_its_ends_and_the_padding():
     from pipeline.predict.envelope import smoothed
 
     line = _straight(-3.0, 40.0, 8000.0, 60.0, 220.0, -8.0, 30)
     pts = np.stack([line, line])
     pts[1, 20:] = np.nan
     out = smoothed(pts, 5)
-    np.testing.assert_allclose(out[0, 2:-2], line[2:-2], atol=1e-5)  # a uniform line is its own average (to 1 m)
-    assert np.isnan(out[1, 20:]).all() and np.isfinite(out[1, :20]).all()
+    # a uniform line is its own average (to 1 m) up to both ends: the ends are point-reflected, not repeated
+    np.testing.assert_allclose(out[0], line, atol=1e-5)
+    np.testing.assert_allclose(out[1, :20], line[:20], atol=1e-5)
+    assert np.isnan(out[1, 20:]).all()
+    step_m = np.hypot(*east_north_m(out[0, 1:, 0], out[0, 1:, 1], out[0, :-1, 0], out[0, :-1, 1]))
+    np.testing.assert_allclose(step_m, 220.0 * DT_S, rtol=1e-3)  # the first step is as long as the others
+    two = smoothed(line[None, :2], 5)  # shorter than the window: still its own average
+    np.testing.assert_allclose(two[0], line[:2], atol=1e-5)
     zigzag = line.copy()
     zigzag[::2, 1] += 0.01
     assert np.abs(np.diff(smoothed(zigzag[None], 5)[0, 2:-2, 1], 2)).max() < np.abs(np.diff(zigzag[2:-2, 1], 2)).max() / 4
     with pytest.raises(ValueError, match="odd"):
         smoothed(pts, 4)
+
+
+def test_runs_within_keeps_a_uniform_run_from_its_first_step():
+    from pipeline.gail.rollout import RolloutResult
+    from pipeline.predict.envelope import runs_within
+
+    route = toy_route()
+    start = np.array([-3.0, 40.0, 8000.0])
+    pos = np.full((1, 41, 3), np.nan)
+    pos[0, 0] = start
+    pos[0, 1:31] = _straight(*start, 60.0, 220.0, -8.0, 30)
+    result = RolloutResult(pos, np.array([31]), np.array([3], dtype=np.int8), np.array([0.0]))
+    out = runs_within(result, route, KinematicEnvelope(), smooth_points=5)
+    np.testing.assert_allclose(out.positions[0, :31], pos[0, :31], atol=1e-5)
+    assert np.isnan(out.positions[0, 31:]).all()
 
 
 def test_a_track_that_dips_below_the_floor_outside_the_radius_enters_it_above_the_floor():
