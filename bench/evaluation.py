@@ -67,7 +67,13 @@ def build_world(n_test: int, n_train: int, seed: int = 0):
 def lake_world(root: str, n_test: int):
     """Test flights, policies and weather of a trained warehouse (as ``pipeline.evaluate.stage``)."""
     from pipeline.config import load_routes
-    from pipeline.evaluate.inputs import analogue_libraries, load_policy_bank, load_test_sets, medoid_tracks
+    from pipeline.evaluate.inputs import (
+        analogue_libraries,
+        approach_schedules,
+        load_policy_bank,
+        load_test_sets,
+        medoid_tracks,
+    )
     from pipeline.lake import DataLake
     from pipeline.warehouse import Warehouse
 
@@ -76,7 +82,8 @@ def lake_world(root: str, n_test: int):
     inputs = load_test_sets(lake, routes, n_test)
     keys = sorted(inputs.clusters["cluster_key"].unique())
     bank = load_policy_bank(lake, routes, keys, medoid_tracks(inputs.trajectories, inputs.clusters), "cpu",
-                            analogues=analogue_libraries(inputs, EvaluationConfig()))
+                            analogues=analogue_libraries(inputs, EvaluationConfig()),
+                            approach_speeds=approach_schedules(inputs))
     return inputs.tests[0], bank, TorchWeather(Warehouse(lake).weather_cube(inputs.months))
 
 

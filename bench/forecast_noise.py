@@ -76,7 +76,8 @@ def main() -> None:
         near_log_std, near_km = (parts[4], parts[5]) if len(parts) == 6 else (None, 60.0)
         cfg = EvaluationConfig.from_preset(a.preset, settings=SETTINGS, forecast_log_std=log_std,
                                            forecast_noise_correlation=rho, forecast_floor=bool(floor),
-                                           forecast_envelope=bool(envelope), forecast_near_log_std=near_log_std,
+                                           forecast_envelope=bool(envelope), forecast_approach=bool(envelope),
+                                           forecast_near_log_std=near_log_std,
                                            forecast_near_radius_m=near_km * 1000.0)
         _, metrics, _, _, ensemble = evaluate_lake(lake, routes, cfg)
         per_flight.append(ensemble[ensemble["setting"] == a.cross_fit_setting].assign(option=option))

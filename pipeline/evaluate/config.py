@@ -9,6 +9,7 @@ from pipeline.predict.envelope import KinematicEnvelope
 from pipeline.predict.settings import (
     CONSENSUS,
     CONSENSUS_WEIGHTS,
+    FORECAST_APPROACH,
     FORECAST_ENVELOPE,
     FORECAST_FLOOR,
     FORECAST_LOG_STD,
@@ -145,6 +146,11 @@ class EvaluationConfig:
     """Radius about the destination where ``forecast_near_log_std`` applies."""
     forecast_smooth_points: int = FORECAST_SMOOTH_POINTS
     """Centred moving average (points, odd) each ``…-Forecast`` run is smoothed with before the envelope."""
+    forecast_approach: bool = FORECAST_APPROACH
+    """Re-time the ``…-Forecast`` settings' runs on the approach to the predicted cluster's speed schedule and fly
+    those that arrived on along its medoid to where its flights end (``pipeline.predict.approach``); needs
+    ``forecast_envelope`` (the schedule is compared with the smoothed runs' speeds, and the result is flown
+    within the envelope again)."""
     consensus_weights: tuple[tuple[str, float], ...] = CONSENSUS_WEIGHTS
     """(setting, weight) of the ``Consensus`` setting's members; the medoid is the reference and must be one."""
     seed: int = 0
@@ -171,6 +177,9 @@ class EvaluationConfig:
             raise ValueError("EvaluationConfig.analogue_*_scale must be positive")
         if self.forecast_smooth_points < 1 or self.forecast_smooth_points % 2 == 0:
             raise ValueError(f"EvaluationConfig.forecast_smooth_points must be odd and ≥ 1, got {self.forecast_smooth_points}")
+        if self.forecast_approach and not self.forecast_envelope:
+            raise ValueError("EvaluationConfig.forecast_approach needs forecast_envelope: the approach schedule is "
+                             "compared with the smoothed runs' speeds")
         weights = tuple((str(k), float(w)) for k, w in self.consensus_weights)
         names = [k for k, _ in weights]
         if (set(names) - CONSENSUS_MEMBERS or MEDOID not in names or len(set(names)) != len(names)

@@ -21,6 +21,7 @@ from pipeline.evaluate.starts import RouteTestSet
 from pipeline.features import METAR_FEATURES
 from pipeline.ingest.enrich import destination_metar
 from pipeline.lake import DataLake, LakeError
+from pipeline.predict.approach import cluster_speed_schedule
 from pipeline.predict.policies import policy_asset
 from pipeline.predict.settings import MULT_POLICIES, ONE_POLICY
 from pipeline.warehouse import ENRICHED_TRAJECTORIES, METAR_OBSERVATIONS, Warehouse
@@ -29,9 +30,11 @@ METAR_MAX_AGE_S = 3 * 3600.0
 
 
 def load_policy_bank(lake: DataLake, routes: list[RouteConfig], cluster_keys: list[str], medoids: dict[str, np.ndarray],
-                     device: str = "cpu", analogues: dict[str, AnalogueLibrary] | None = None) -> PolicyBank:
+                     device: str = "cpu", analogues: dict[str, AnalogueLibrary] | None = None,
+                     approach_speeds: dict[str, np.ndarray] | None = None) -> PolicyBank:
     """Every model present in the warehouse; absent ones leave their setting to be skipped (and reported).
-    ``analogues`` (``analogue_libraries``) are the analogue baseline's training flights per route."""
+    ``analogues`` (``analogue_libraries``) are the analogue baseline's training flights per route,
+    ``approach_speeds`` (``approach_schedules``) the clusters' approach speed schedules."""
     wh = Warehouse(lake)
     banks = {"cluster": {}, "cluster_bc": {}, "one": {}, "one_bc": {}}
     wanted = [(MULT_POLICIES, k) for k in cluster_keys] + [(ONE_POLICY, r.name) for r in routes]
@@ -47,7 +50,7 @@ def load_policy_bank(lake: DataLake, routes: list[RouteConfig], cluster_keys: li
             missing = sorted(set(cluster_keys) - set(banks[name]))
             raise LakeError(f"{lake.warehouse / 'models'}: {name} policies missing for clusters {missing} "
                             f"(materialise {policy_asset(MULT_POLICIES)} for every cluster partition)")
-    return PolicyBank(**banks, medoids=medoids, analogues=analogues or {})
+    return PolicyBank(**banks, medoids=medoids, analogues=analogues or {}, approach_speeds=approach_speeds or {})
 
 
 @dataclass
@@ -109,6 +112,20 @@ def analogue_libraries(inputs: LakeInputs, config: EvaluationConfig) -> dict[str
         if train is not None and len(train):
             out[test.route.name] = analogue_library(test.route, train, config.analogue_horizontal_scale_m,
                                                     config.analogue_vertical_scale_m, config.analogue_elapsed_scale_s)
+    return out
+
+
+def approach_schedules(inputs: LakeInputs) -> dict[str, np.ndarray]:
+    """Cluster key → the approach speed schedule of its training flights (``pipeline.predict.approach``), for every
+    cluster of a tested route; the test flights are left out."""
+    out = {}
+    routes = {t.route.name: t.route for t in inputs.tests}
+    for key, group in inputs.clusters.groupby("cluster_key"):
+        route = routes.get(str(group["route"].iat[0]))
+        train = inputs.training.get(route.name) if route is not None else None
+        if train is None:
+            continue
+        out[str(key)] = cluster_speed_schedule(train, set(group["flight_id"]), route)
     return out
 
 

@@ -43,6 +43,7 @@ from pipeline.evaluate.config import (
 from pipeline.evaluate.starts import EvaluationInputError, RouteTestSet, Starts
 from pipeline.features import METAR_FEATURES
 from pipeline.gail.rollout import StartBatch
+from pipeline.predict.approach import medoid_tail, result_on_approach
 from pipeline.predict.consensus import consensus_track
 from pipeline.predict.envelope import fly_within, runs_within
 from pipeline.predict.policies import DEFAULT_MAX_POINTS, roll_policy
@@ -65,6 +66,9 @@ class PolicyBank:
     """Cluster key → medoid trajectory (n, 3) lon_deg, lat_deg, alt_m."""
     analogues: Mapping[str, AnalogueLibrary] = field(default_factory=dict)
     """Route name → its training flights indexed for the analogue search."""
+    approach_speeds: Mapping[str, np.ndarray] = field(default_factory=dict)
+    """Cluster key → its training flights' approach speed schedule (``pipeline.predict.approach``), which the
+    forecast settings' runs are re-timed to."""
 
 
 # setting → (bank attribute, starts column holding the key; None = the route name); no attribute = needs no model
@@ -282,8 +286,12 @@ def _roll(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, we
                               deterministic=setting in _MEAN_ACTION, compact_below=config.rollout_compact_below,
                               **(_forecast_options(sub, test, config) if setting in FORECAST_SETTINGS else {}))
             if setting in FORECAST_SETTINGS and config.forecast_envelope:
-                res = runs_within(res, test.route, config.envelope(), np.repeat(_floors(sub, test), n_runs),
-                                  config.floor_radius_m, config.forecast_smooth_points)
+                floors = np.repeat(_floors(sub, test), n_runs)
+                res = runs_within(res, test.route, config.envelope(), floors, config.floor_radius_m,
+                                  config.forecast_smooth_points)
+                if config.forecast_approach:
+                    res = _on_approach(res, sub, test, bank, n_runs, setting)
+                    res = runs_within(res, test.route, config.envelope(), floors, config.floor_radius_m, 1)
             for local, i in enumerate(batch):
                 for r in range(n_runs):
                     row = local * n_runs + r
@@ -291,6 +299,19 @@ def _roll(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, we
                     pred_tracks[i * n_runs + r] = res.positions[row, 1:n]
                     reached[i * n_runs + r] = bool(res.reached[row])
     return Rolled(setting, keys, pred_tracks, reached, n_runs)
+
+
+def _on_approach(res, sub, test: RouteTestSet, bank: PolicyBank, n_runs: int, setting: str):
+    """The forecast runs of the starts ``sub`` re-timed to their predicted cluster's approach schedule and flown
+    on along its medoid (``pipeline.predict.approach.result_on_approach``)."""
+    clusters = sub["predicted_cluster"].astype(str).tolist()
+    missing = sorted({k for k in clusters if k not in bank.approach_speeds or k not in bank.medoids})
+    if missing:
+        raise EvaluationInputError(f"{setting}: no approach speed schedule or medoid for clusters {missing} (route "
+                                   f"{test.route.name}); set EvaluationConfig.forecast_approach=False to keep the "
+                                   "runs' own timing")
+    return result_on_approach(res, test.route, n_runs, [bank.approach_speeds[k] for k in clusters],
+                              [medoid_tail(bank.medoids[k], test.route) for k in clusters])
 
 
 def _forecast_options(sub, test: RouteTestSet, config: EvaluationConfig) -> dict:

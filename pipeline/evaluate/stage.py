@@ -14,6 +14,7 @@ from pipeline.evaluate.ensemble import ensemble_scores
 from pipeline.evaluate.inputs import (
     LakeInputs,
     analogue_libraries,
+    approach_schedules,
     load_policy_bank,
     load_test_sets,
     medoid_tracks,
@@ -41,7 +42,7 @@ def evaluate_lake(lake: DataLake, routes: list[RouteConfig], config: EvaluationC
     inputs = load_test_sets(lake, routes, config.max_test_flights)
     keys = sorted(inputs.clusters["cluster_key"].unique())
     bank = load_policy_bank(lake, routes, keys, medoid_tracks(inputs.trajectories, inputs.clusters), device,
-                            analogues=analogue_libraries(inputs, config))
+                            analogues=analogue_libraries(inputs, config), approach_speeds=approach_schedules(inputs))
     weather = TorchWeather(Warehouse(lake).weather_cube(inputs.months), device)
     preds, metrics, skipped = run_evaluation(inputs.tests, bank, weather, config, device, on_progress)
     metrics, ensemble = add_forecast_scores(preds, metrics, inputs.tests, config)

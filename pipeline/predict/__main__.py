@@ -66,6 +66,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--envelope", action=argparse.BooleanOptionalAction, default=FORECAST_ENVELOPE,
                    help="fly the runs and the consensus track within an airliner's speed, climb and turn limits "
                         "and above the field near the destination")
+    p.add_argument("--approach", action=argparse.BooleanOptionalAction, default=None,
+                   help="re-time the runs on the approach to the predicted cluster's speed schedule and fly them on "
+                        "to where its flights end (default: on with --envelope)")
     p.add_argument("--multi-model", action=argparse.BooleanOptionalAction, default=FORECAST_MULTI_MODEL,
                    help="draw the spread from both pipelines' runs pooled (--runs of each; default on with the "
                         "forecast's noise; --no-multi-model: the chosen setting's runs alone)")
@@ -99,6 +102,7 @@ def main(argv=None) -> int:
                             setting=args.setting, device=args.device, estimator=args.estimator,
                             noise_correlation=args.noise_correlation, floor=args.floor,
                             envelope=args.envelope, multi_model=args.multi_model,
+                            approach=args.approach,
                             **({"sampling_log_std": None} if args.paper_noise else {}))
         from pipeline.config import load_routes, route_by_name
         from pipeline.lake import DataLake
@@ -114,7 +118,8 @@ def main(argv=None) -> int:
     print(f"{fc.route} {fc.setting}: cluster {fc.cluster_key} (p = {fc.cluster_probability:.2f}), "
           f"ETA {eta:%Y-%m-%d %H:%M:%S} UTC (10–90 % spread {spread:.0f} s, {fc.eta_s['reached_fraction']:.0%} reached)")
     print(f"  track: {fc.estimator} ({fc.estimator_reason})")
-    print(f"  spread: {fc.ensemble} ({fc.runs['run'].nunique()} runs)")
+    print(f"  spread: {fc.ensemble} ({fc.runs['run'].nunique()} runs"
+          + (f"; re-timed on the approach to cluster {fc.cluster_key}'s speeds)" if fc.approach else ")"))
     for kind, path in paths.items():
         print(f"  {kind}: {path}")
     return 0

@@ -26,6 +26,7 @@ from pipeline.cluster.classifier import ClassifierError
 from pipeline.config import ConfigError, load_routes, route_by_name
 from pipeline.features import METAR_FEATURES
 from pipeline.lake import DataLake, LakeError
+from pipeline.predict.approach import cluster_speed_schedule, medoid_tail, result_on_approach
 from pipeline.predict.consensus import consensus_track
 from pipeline.predict.envelope import KinematicEnvelope, fly_within, runs_within
 from pipeline.predict.estimators import (
@@ -40,6 +41,7 @@ from pipeline.predict.policies import load_pipeline_policy, policy_margin_deg, r
 from pipeline.predict.settings import (
     CONSENSUS,
     CONSENSUS_WEIGHTS,
+    FORECAST_APPROACH,
     FORECAST_ENVELOPE,
     FORECAST_FLOOR,
     FORECAST_LOG_STD,
@@ -58,7 +60,7 @@ from pipeline.predict.settings import (
 )
 from pipeline.predict.tracks import median_track, medoid_continuation
 from pipeline.predict.weather import features_from_report, features_from_values
-from pipeline.warehouse import Warehouse
+from pipeline.warehouse import ENRICHED_TRAJECTORIES, TRAIN_TEST_SPLIT, TRAJECTORY_CLUSTERS, Warehouse
 from pipeline.weather.isa import field_pressure_altitude_m
 
 
@@ -122,7 +124,7 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
                    envelope: bool = FORECAST_ENVELOPE, smooth_points: int = FORECAST_SMOOTH_POINTS,
                    near_log_std: float | None = FORECAST_NEAR_LOG_STD, near_radius_m: float = FORECAST_NEAR_RADIUS_M,
                    consensus_weights: tuple[tuple[str, float], ...] = CONSENSUS_WEIGHTS,
-                   multi_model: bool = FORECAST_MULTI_MODEL) -> Forecast:
+                   multi_model: bool = FORECAST_MULTI_MODEL, approach: bool | None = None) -> Forecast:
     """N stochastic rollouts of the chosen setting; returns the track, its spread, cluster and ETA.
 
     Runs end on arrival, at the policy's point cap, or on leaving the region the policy was trained in
@@ -135,7 +137,10 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
     ``smooth_points``) and the consensus within ``KinematicEnvelope()`` and above that floor near the destination;
     ``consensus_weights`` as in ``pipeline.evaluate.config.EvaluationConfig``. ``multi_model`` (with the forecast's
     noise, not the paper's) adds ``n_runs`` runs of the other pipeline's policy, sampled and flown the same way,
-    and the spread is that of all 2 × ``n_runs`` (``MultiModel-Forecast``); ``Forecast.ensemble`` says which."""
+    and the spread is that of all 2 × ``n_runs`` (``MultiModel-Forecast``); ``Forecast.ensemble`` says which.
+    ``approach`` (needs ``envelope``; None = ``FORECAST_APPROACH`` when ``envelope``, else off) re-times the runs on
+    the approach to the predicted cluster's speed schedule and flies those that arrive on along its medoid to where
+    its flights end (``pipeline.predict.approach``), then within the envelope again."""
     from pipeline.gail.rollout import StartBatch
     from pipeline.gail.weather_torch import TorchWeather
 
@@ -145,6 +150,10 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
         raise PredictionError(f"setting must be one of {PIPELINES}, got {setting!r}")
     if n_runs < 1:
         raise PredictionError(f"n_runs must be ≥ 1, got {n_runs}")
+    if approach is None:
+        approach = FORECAST_APPROACH and envelope
+    if approach and not envelope:
+        raise PredictionError("the approach re-timing needs the envelope (envelope=True), or ask for approach=False")
     try:
         route = route_by_name(load_routes(lake.routes_path), route_name)
     except ConfigError as exc:
@@ -192,9 +201,14 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
                            near_noise=None if sampling_log_std is None or near_log_std is None else
                            (near_radius_m, float(np.exp(near_log_std - sampling_log_std))))
         if envelope:
-            runs = runs_within(runs, route, KinematicEnvelope(), np.repeat(qnh_floor_m, n_runs),
-                               smooth_points=smooth_points)
+            floors = np.repeat(qnh_floor_m, n_runs)
+            runs = runs_within(runs, route, KinematicEnvelope(), floors, smooth_points=smooth_points)
+            if approach:
+                runs = result_on_approach(runs, route, n_runs, [schedule], [tail])
+                runs = runs_within(runs, route, KinematicEnvelope(), floors)
         return runs
+
+    schedule, tail = _approach(wh, route, key, medoid) if approach else (None, None)
 
     res = sampled_runs(policy, batch)
     pooled = multi_model and sampling_log_std is not None
@@ -235,10 +249,28 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
                               cluster_probabilities=probs, weather=features, line=line,
                               estimator=choice.estimator if line is not None else MEDIAN_TRACK,
                               estimator_reason=choice.reason)
-    return dataclasses.replace(forecast, ensemble=MULTI_MODEL_FORECAST if pooled else setting,
+    return dataclasses.replace(forecast, ensemble=MULTI_MODEL_FORECAST if pooled else setting, approach=approach,
                                box_margin_deg=policy_margin_deg(policy), sampling_log_std=(
                                    float(policy.log_std.mean()) if sampling_log_std is None else float(sampling_log_std)),
                                configuration=getattr(policy, "meta", {}).get("configuration"))
+
+
+def _approach(wh: Warehouse, route, key: str, medoid: pd.DataFrame | None) -> tuple[np.ndarray, np.ndarray]:
+    """The approach speed schedule of cluster ``key``'s training flights and its medoid's tail
+    (``pipeline.predict.approach``)."""
+    clusters, split = wh.clusters_if_any(), wh.split_if_any()
+    if clusters is None or split is None or medoid is None:
+        raise PredictionError(f"the approach re-timing needs {TRAJECTORY_CLUSTERS}, {TRAIN_TEST_SPLIT} and the "
+                              f"medoid of cluster {key}; or ask for approach=False (--no-approach)")
+    members = set(clusters.loc[clusters["cluster_key"] == key, "flight_id"])
+    ids = sorted(members & set(split.loc[split["split"] == "train", "flight_id"]))
+    rows = wh.read_months(ENRICHED_TRAJECTORIES, ["flight_id", "step", "lon_deg", "lat_deg", "alt_m"],
+                          filters=[("flight_id", "in", ids)]) if ids else None
+    schedule = cluster_speed_schedule(rows, set(ids), route) if rows is not None and len(rows) else None
+    if schedule is None or not np.isfinite(schedule).any():
+        raise PredictionError(f"cluster {key}: no training flight reaches the approach bands; "
+                              "ask for approach=False (--no-approach)")
+    return schedule, medoid_tail(medoid[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float), route)
 
 
 def pool_runs(a, b):

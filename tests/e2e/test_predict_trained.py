@@ -209,3 +209,32 @@ def test_the_forecast_spread_pools_both_pipelines_runs(trained_lake):
                            np.sort(first.groupby("run")["lon_deg"].last().to_numpy()))
     one = predict_flight(lake.root, "LEBL-LEMD", start, features, setting="OnePolicy", **kw)
     assert one.ensemble == "MultiModel-Forecast" and one.runs["run"].nunique() == 10
+
+
+def test_the_forecast_runs_are_retimed_only_on_the_approach(trained_lake):
+    """By default the runs are re-timed to the cluster's approach speeds within the last band of distance to go:
+    before a run first comes that near, it is the run without the re-timing; the re-timing needs the envelope."""
+    from pipeline.config import load_routes
+    from pipeline.geo import haversine_m
+    from pipeline.predict.api import PredictionError
+    from pipeline.predict.approach import APPROACH_BANDS_M
+
+    lake = DataLake(trained_lake.data_root)
+    dest = load_routes(lake.routes_path)[0].destination
+    start = StartState(1459591200.0, -2.9, 40.7, 3000.0, 2400.0)  # ~60 km from Madrid
+    features = [330, 8, 30.06, 6.21, 0]
+    kw = dict(n_runs=6, seed=4, estimator="MedianTrack", multi_model=False)
+    on = predict_flight(lake.root, "LEBL-LEMD", start, features, **kw)
+    off = predict_flight(lake.root, "LEBL-LEMD", start, features, approach=False, **kw)
+    assert on.approach and not off.approach
+    changed = 0
+    for run, b in off.runs.groupby("run"):
+        a = on.runs[on.runs["run"] == run]
+        near = haversine_m(b["lon_deg"], b["lat_deg"], dest.lon_deg, dest.lat_deg) <= APPROACH_BANDS_M[-1] + 5_000.0
+        n_far = int(np.argmax(near)) if near.any() else len(b)
+        cols = ["lon_deg", "lat_deg", "alt_m"]
+        np.testing.assert_allclose(a[cols].to_numpy()[:n_far], b[cols].to_numpy()[:n_far], atol=1e-9)
+        changed += int(near.any() and (len(a) != len(b) or not np.allclose(a[cols].to_numpy(), b[cols].to_numpy())))
+    assert changed > 0
+    with pytest.raises(PredictionError, match="envelope"):
+        predict_flight(lake.root, "LEBL-LEMD", start, features, approach=True, envelope=False, **kw)

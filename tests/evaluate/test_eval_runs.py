@@ -40,7 +40,8 @@ from pipeline.gail.config import GailConfig
 from pipeline.gail.expert import expert_from_enriched
 from pipeline.gail.toyworld import toy_cube, toy_flights, toy_route
 from pipeline.gail.weather_torch import TorchWeather
-from pipeline.geo import GEOD, east_north_m
+from pipeline.geo import GEOD, east_north_m, haversine_m
+from pipeline.predict.approach import cluster_speed_schedule
 from pipeline.predict.tracks import median_track
 
 torch.set_num_threads(1)
@@ -70,12 +71,15 @@ def world():
     info = info.join(metar, on="flight_id")
     test = RouteTestSet(toy_route(), flights[flights["flight_id"].isin(test_ids)], info)
     analogues = {"TOY-TOYD": analogue_library(toy_route(), train, 9260.0, 304.8)}
+    approach = {k: cluster_speed_schedule(train, set(labels.loc[labels["true_cluster"] == k, "flight_id"]), toy_route())
+                for k in bank}
     return {"weather": TorchWeather(cube), "test": test, "cluster": bank, "one": one, "untrained": untrained,
-            "medoids": medoids, "analogues": analogues, "train": train}
+            "medoids": medoids, "analogues": analogues, "train": train, "approach": approach}
 
 
 def evaluate(world, seed=0, settings=ALL_SETTINGS, one=None):
     bank = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": one or world["one"]}, medoids=world["medoids"],
+                      approach_speeds=world["approach"],
                       analogues=world["analogues"])
     cfg = EvaluationConfig(n_runs=3, start_fractions=(0.0, 0.5), settings=settings, seed=seed, max_steps=400)
     return run_evaluation([world["test"]], bank, world["weather"], cfg)
@@ -192,7 +196,8 @@ def test_runs_end_at_the_region_each_policy_was_trained_in(world):
 
 
 def test_scoring_in_a_worker_process_gives_the_same_results(world):
-    bank = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": world["one"]}, medoids=world["medoids"])
+    bank = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": world["one"]}, medoids=world["medoids"],
+                      approach_speeds=world["approach"])
     out = []
     for workers in (0, 2):  # two workers: each setting's runs are scored in two chunks
         cfg = EvaluationConfig(n_runs=2, start_fractions=(0.0, 0.5), seed=3, max_steps=300, scoring_workers=workers,
@@ -327,7 +332,7 @@ def test_forecast_settings_sample_with_the_forecast_noise_and_leave_the_policy_a
     own = one.log_std.clone()
     bank = PolicyBank(one={"TOY-TOYD": one})
     base = dict(n_runs=3, start_fractions=(0.0, 0.5), seed=4, max_steps=400, forecast_envelope=False,  # the noise alone
-                forecast_near_log_std=None)
+                forecast_approach=False, forecast_near_log_std=None)
     quiet = EvaluationConfig(settings=(ONE_POLICY_FORECAST, ONE_POLICY_MEAN, ONE_POLICY_FORECAST_MEDIAN),
                              forecast_log_std=-30.0, **base)
     _, m, _ = run_evaluation([world["test"]], bank, world["weather"], quiet)
@@ -354,7 +359,8 @@ def test_consensus_combines_its_members_and_the_forecast_flies_within_the_envelo
     from pipeline.evaluate.config import CONSENSUS, MULT_POLICIES_FORECAST, MULT_POLICIES_FORECAST_MEDIAN
     from pipeline.evaluate.plausibility import VIOLATIONS, flight_floors_m, plausibility_counts
 
-    bank = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": world["one"]}, medoids=world["medoids"])
+    bank = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": world["one"]}, medoids=world["medoids"],
+                      approach_speeds=world["approach"])
     test = world["test"]
     base = dict(n_runs=4, start_fractions=(0.0, 0.5), seed=2, max_steps=400, forecast_log_std=0.9)
     cfg = EvaluationConfig(settings=(CONSENSUS, MULT_POLICIES_FORECAST, MULT_POLICIES_FORECAST_MEDIAN, MEDOID), **base)
@@ -367,11 +373,11 @@ def test_consensus_combines_its_members_and_the_forecast_flies_within_the_envelo
     counts = plausibility_counts(p, {test.route.name: test.route}, cfg, flight_floors_m([test]))
     flagged = counts.groupby("setting", observed=True)[list(VIOLATIONS)].sum().sum(axis=1)
     assert flagged[CONSENSUS] == 0 and flagged[MULT_POLICIES_FORECAST] == 0 and flagged[MULT_POLICIES_FORECAST_MEDIAN] == 0
-    free = EvaluationConfig(settings=(MULT_POLICIES_FORECAST,), forecast_envelope=False, **base)
+    free = EvaluationConfig(settings=(MULT_POLICIES_FORECAST,), forecast_envelope=False, forecast_approach=False, **base)
     p_free, _, _ = run_evaluation([test], bank, world["weather"], free)
     assert plausibility_counts(p_free, {test.route.name: test.route}, free)[list(VIOLATIONS)].to_numpy().sum() > 0
     only = EvaluationConfig(settings=(MEDOID, CONSENSUS), consensus_weights=((MEDOID, 1.0),), forecast_envelope=False,
-                            **base)
+                            forecast_approach=False, **base)
     p1, _, _ = run_evaluation([test], PolicyBank(medoids=world["medoids"], cluster=world["cluster"],
                                                  one={"TOY-TOYD": world["one"]}), world["weather"], only)
     keys = ["flight_id", "M", "step"]
@@ -394,7 +400,7 @@ def test_the_forecast_noise_near_the_destination_has_its_own_log_std(world):
 
     bank = PolicyBank(one={"TOY-TOYD": world["one"]})
     base = dict(n_runs=3, start_fractions=(0.0, 0.5), seed=4, max_steps=400, forecast_envelope=False,
-                forecast_log_std=0.3)
+                forecast_approach=False, forecast_log_std=0.3)
     quiet = EvaluationConfig(settings=(ONE_POLICY_FORECAST, ONE_POLICY_MEAN), forecast_near_log_std=-30.0,
                              forecast_near_radius_m=1e8, **base)
     _, m, _ = run_evaluation([world["test"]], bank, world["weather"], quiet)
@@ -415,7 +421,8 @@ def test_the_multi_model_forecast_pools_both_forecast_settings_runs(world):
     from pipeline.evaluate.ensemble import ensemble_scores
     from pipeline.evaluate.rolling import pooled_of
 
-    bank = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": world["one"]})
+    bank = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": world["one"]}, medoids=world["medoids"],
+                      approach_speeds=world["approach"])
     test = world["test"]
     base = dict(n_runs=3, start_fractions=(0.0, 0.5), seed=5, max_steps=300)
     members = (MULT_POLICIES_FORECAST, ONE_POLICY_FORECAST)
@@ -444,3 +451,46 @@ def test_the_multi_model_forecast_pools_both_forecast_settings_runs(world):
     with pytest.raises(EvaluationInputError, match="needs the runs of"):
         pooled_of({MULT_POLICIES_FORECAST: Rolled(MULT_POLICIES_FORECAST, np.array(["k"]), [np.zeros((1, 3))],
                                                   np.array([True]), 1)})
+
+
+def test_the_forecast_runs_are_retimed_on_the_approach_and_flown_on_to_the_medoids_end(world):
+    """With ``forecast_approach`` the forecast's runs are the same far from the destination; a run that arrived
+    within the arrival radius of where its predicted cluster's medoid entered the circle flies on past the
+    circle towards the medoid's end, one that arrived farther from it (another side: the always wrong classifier makes many) stops
+    where it reached the circle; without a schedule for the cluster it is an error."""
+    from pipeline.evaluate.config import MULT_POLICIES_FORECAST
+    from pipeline.predict.approach import APPROACH_BANDS_M, medoid_tail
+
+    bank = PolicyBank(cluster=world["cluster"], medoids=world["medoids"], approach_speeds=world["approach"])
+    wrong = world["test"]
+    right = RouteTestSet(wrong.route, wrong.trajectories,
+                         wrong.flights.assign(predicted_cluster=wrong.flights["true_cluster"]))
+    dest = wrong.route.destination
+    base = dict(n_runs=3, start_fractions=(0.0, 0.5), seed=6, max_steps=400, settings=(MULT_POLICIES_FORECAST,))
+    counts = {True: 0, False: 0}
+    for test in (right, wrong):
+        p_on, m_on, _ = run_evaluation([test], bank, world["weather"], EvaluationConfig(**base))
+        p_off, _, _ = run_evaluation([test], bank, world["weather"], EvaluationConfig(forecast_approach=False, **base))
+        predicted = test.flights.set_index("flight_id")["predicted_cluster"]
+        for (fid, m, run), on in p_on.groupby(["flight_id", "M", "run"], observed=True):
+            off = p_off[(p_off["flight_id"] == fid) & (p_off["M"] == m) & (p_off["run"] == run)].sort_values("step")
+            a, b = (t[["lon_deg", "lat_deg", "alt_m"]].to_numpy() for t in (on.sort_values("step"), off))
+            far = haversine_m(b[:, 0], b[:, 1], dest.lon_deg, dest.lat_deg) > APPROACH_BANDS_M[-1] + 5_000.0
+            n_far = int(np.argmin(far)) if not far.all() else len(b)
+            np.testing.assert_allclose(a[:n_far], b[:n_far], atol=1e-9)
+            row = m_on[(m_on["flight_id"] == fid) & (m_on["M"] == m) & (m_on["run"] == run)]
+            if bool(row["reached"].iat[0]):
+                medoid = world["medoids"][predicted[fid]]
+                entry = medoid_tail(medoid, test.route)[0]
+                flies_on = haversine_m(b[-1, 0], b[-1, 1], entry[0], entry[1]) <= test.route.arrival_radius_m
+                if flies_on:  # on from the circle (how far the envelope lets it turn towards the medoid's end)
+                    assert len(a) >= len(b) and haversine_m(a[-1, 0], a[-1, 1], b[-1, 0], b[-1, 1]) > 100.0
+                else:
+                    np.testing.assert_allclose(a[-1], b[-1], atol=1e-9)
+                counts[flies_on] += 1
+    assert counts[True] > 0 and counts[False] > 0, counts
+    with pytest.raises(EvaluationInputError, match="approach speed schedule"):
+        run_evaluation([wrong], PolicyBank(cluster=world["cluster"], medoids=world["medoids"]), world["weather"],
+                       EvaluationConfig(**base))
+    with pytest.raises(ValueError, match="forecast_approach needs forecast_envelope"):
+        EvaluationConfig(forecast_envelope=False)
