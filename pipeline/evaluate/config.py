@@ -147,10 +147,9 @@ class EvaluationConfig:
     forecast_smooth_points: int = FORECAST_SMOOTH_POINTS
     """Centred moving average (points, odd) each ``…-Forecast`` run is smoothed with before the envelope."""
     forecast_approach: bool = FORECAST_APPROACH
-    """Re-time the ``…-Forecast`` settings' runs on the approach to the predicted cluster's speed schedule and fly
-    those that arrived on along its medoid to where its flights end (``pipeline.predict.approach``); needs
-    ``forecast_envelope`` (the schedule is compared with the smoothed runs' speeds, and the result is flown
-    within the envelope again)."""
+    """Re-time the ``…-Forecast`` settings' runs on the approach to the predicted cluster's speed schedule
+    (``pipeline.predict.approach``); needs ``forecast_envelope`` (the schedule is compared with the smoothed runs'
+    speeds, and the result is flown within the envelope again)."""
     consensus_weights: tuple[tuple[str, float], ...] = CONSENSUS_WEIGHTS
     """(setting, weight) of the ``Consensus`` setting's members; the medoid is the reference and must be one."""
     seed: int = 0

@@ -43,7 +43,7 @@ from pipeline.evaluate.config import (
 from pipeline.evaluate.starts import EvaluationInputError, RouteTestSet, Starts
 from pipeline.features import METAR_FEATURES
 from pipeline.gail.rollout import StartBatch
-from pipeline.predict.approach import medoid_tail, result_on_approach
+from pipeline.predict.approach import result_on_approach
 from pipeline.predict.consensus import consensus_track
 from pipeline.predict.envelope import fly_within, runs_within
 from pipeline.predict.policies import DEFAULT_MAX_POINTS, roll_policy
@@ -302,16 +302,15 @@ def _roll(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, we
 
 
 def _on_approach(res, sub, test: RouteTestSet, bank: PolicyBank, n_runs: int, setting: str):
-    """The forecast runs of the starts ``sub`` re-timed to their predicted cluster's approach schedule and flown
-    on along its medoid (``pipeline.predict.approach.result_on_approach``)."""
+    """The forecast runs of the starts ``sub`` re-timed to their predicted cluster's approach speed schedule
+    (``pipeline.predict.approach.result_on_approach``)."""
     clusters = sub["predicted_cluster"].astype(str).tolist()
-    missing = sorted({k for k in clusters if k not in bank.approach_speeds or k not in bank.medoids})
+    missing = sorted({k for k in clusters if k not in bank.approach_speeds})
     if missing:
-        raise EvaluationInputError(f"{setting}: no approach speed schedule or medoid for clusters {missing} (route "
+        raise EvaluationInputError(f"{setting}: no approach speed schedule for clusters {missing} (route "
                                    f"{test.route.name}); set EvaluationConfig.forecast_approach=False to keep the "
                                    "runs' own timing")
-    return result_on_approach(res, test.route, n_runs, [bank.approach_speeds[k] for k in clusters],
-                              [medoid_tail(bank.medoids[k], test.route) for k in clusters])
+    return result_on_approach(res, test.route, n_runs, [bank.approach_speeds[k] for k in clusters])
 
 
 def _forecast_options(sub, test: RouteTestSet, config: EvaluationConfig) -> dict:

@@ -67,8 +67,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="fly the runs and the consensus track within an airliner's speed, climb and turn limits "
                         "and above the field near the destination")
     p.add_argument("--approach", action=argparse.BooleanOptionalAction, default=None,
-                   help="re-time the runs on the approach to the predicted cluster's speed schedule and fly them on "
-                        "to where its flights end (default: on with --envelope)")
+                   help="re-time the runs on the approach to the predicted cluster's speed schedule "
+                        "(default: on with --envelope)")
     p.add_argument("--multi-model", action=argparse.BooleanOptionalAction, default=FORECAST_MULTI_MODEL,
                    help="draw the spread from both pipelines' runs pooled (--runs of each; default on with the "
                         "forecast's noise; --no-multi-model: the chosen setting's runs alone)")

@@ -26,7 +26,7 @@ from pipeline.cluster.classifier import ClassifierError
 from pipeline.config import ConfigError, load_routes, route_by_name
 from pipeline.features import METAR_FEATURES
 from pipeline.lake import DataLake, LakeError
-from pipeline.predict.approach import cluster_speed_schedule, medoid_tail, result_on_approach
+from pipeline.predict.approach import cluster_speed_schedule, result_on_approach
 from pipeline.predict.consensus import consensus_track
 from pipeline.predict.envelope import KinematicEnvelope, fly_within, runs_within
 from pipeline.predict.estimators import (
@@ -139,8 +139,8 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
     noise, not the paper's) adds ``n_runs`` runs of the other pipeline's policy, sampled and flown the same way,
     and the spread is that of all 2 × ``n_runs`` (``MultiModel-Forecast``); ``Forecast.ensemble`` says which.
     ``approach`` (needs ``envelope``; None = ``FORECAST_APPROACH`` when ``envelope``, else off) re-times the runs on
-    the approach to the predicted cluster's speed schedule and flies those that arrive on along its medoid to where
-    its flights end (``pipeline.predict.approach``), then within the envelope again."""
+    the approach to the predicted cluster's speed schedule (``pipeline.predict.approach``), then flies them within
+    the envelope again."""
     from pipeline.gail.rollout import StartBatch
     from pipeline.gail.weather_torch import TorchWeather
 
@@ -204,11 +204,11 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
             floors = np.repeat(qnh_floor_m, n_runs)
             runs = runs_within(runs, route, KinematicEnvelope(), floors, smooth_points=smooth_points)
             if approach:
-                runs = result_on_approach(runs, route, n_runs, [schedule], [tail])
+                runs = result_on_approach(runs, route, n_runs, [schedule])
                 runs = runs_within(runs, route, KinematicEnvelope(), floors)
         return runs
 
-    schedule, tail = _approach(wh, route, key, medoid) if approach else (None, None)
+    schedule = _approach_schedule(wh, route, key) if approach else None
 
     res = sampled_runs(policy, batch)
     pooled = multi_model and sampling_log_std is not None
@@ -255,13 +255,12 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
                                configuration=getattr(policy, "meta", {}).get("configuration"))
 
 
-def _approach(wh: Warehouse, route, key: str, medoid: pd.DataFrame | None) -> tuple[np.ndarray, np.ndarray]:
-    """The approach speed schedule of cluster ``key``'s training flights and its medoid's tail
-    (``pipeline.predict.approach``)."""
+def _approach_schedule(wh: Warehouse, route, key: str) -> np.ndarray:
+    """The approach speed schedule of cluster ``key``'s training flights (``pipeline.predict.approach``)."""
     clusters, split = wh.clusters_if_any(), wh.split_if_any()
-    if clusters is None or split is None or medoid is None:
-        raise PredictionError(f"the approach re-timing needs {TRAJECTORY_CLUSTERS}, {TRAIN_TEST_SPLIT} and the "
-                              f"medoid of cluster {key}; or ask for approach=False (--no-approach)")
+    if clusters is None or split is None:
+        raise PredictionError(f"the approach re-timing needs {TRAJECTORY_CLUSTERS} and {TRAIN_TEST_SPLIT}; "
+                              "or ask for approach=False (--no-approach)")
     members = set(clusters.loc[clusters["cluster_key"] == key, "flight_id"])
     ids = sorted(members & set(split.loc[split["split"] == "train", "flight_id"]))
     rows = wh.read_months(ENRICHED_TRAJECTORIES, ["flight_id", "step", "lon_deg", "lat_deg", "alt_m"],
@@ -270,7 +269,7 @@ def _approach(wh: Warehouse, route, key: str, medoid: pd.DataFrame | None) -> tu
     if schedule is None or not np.isfinite(schedule).any():
         raise PredictionError(f"cluster {key}: no training flight reaches the approach bands; "
                               "ask for approach=False (--no-approach)")
-    return schedule, medoid_tail(medoid[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float), route)
+    return schedule
 
 
 def pool_runs(a, b):

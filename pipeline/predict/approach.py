@@ -1,11 +1,11 @@
-"""The forecast's runs on the approach: re-timed to the predicted cluster's speed schedule, and flown on to
-where the cluster's flights end.
+"""The forecast's runs on the approach: re-timed to the predicted cluster's speed schedule.
 
 The policies' state is position, time and weather (paper §3), not their own speed, and they fly the last
 20 km to the destination faster than the flights they learnt from: on the paper month about 100–108 m/s where the
-flights slow from 89 to 76 m/s, so their runs arrive about 55 s early at every start fraction M
-(docs/decisions.md). Approach speeds are set by procedure (speed limits on the arrival and the final approach),
-so the flights of the predicted cluster — one runway configuration and entry — give the schedule:
+flights slow from 89 to 76 m/s, so their runs arrive about 55 s early at every start fraction M; beyond 20 km their
+speeds are the flights' to a few per cent (docs/decisions.md). Approach speeds are set by procedure (speed limits
+on the arrival and the final approach), so the flights of the predicted cluster — one runway configuration and
+entry — give the schedule:
 
 * ``speed_schedule_mps``: the median ground speed of a set of tracks' steps in each band of distance to go
   (``APPROACH_BANDS_M``; a step's distance is its midpoint's great-circle distance to the destination);
@@ -14,12 +14,6 @@ so the flights of the predicted cluster — one runway configuration and entry �
   speed is mapped onto the cluster's, each run keeps its speed relative to the others and its geometry, and it
   is resampled every Δt along the new times (linear in lon, lat and altitude). Steps beyond the last band, or in
   a band without enough steps on either side, keep Δt.
-* ``flown_to_end``: the environment ends an episode on the arrival circle (``RouteConfig.arrival_radius_m``) while
-  the recorded flights go on to their last surveillance point nearer the runway; a run that arrived is continued
-  along the cluster medoid's points after its own first point within the circle, the offset between the run's end
-  and that point fading linearly to zero at the medoid's last point. A run that reached the circle farther than
-  the arrival radius from where the medoid did came in from elsewhere (another runway's side), and is left as
-  it is.
 """
 
 from __future__ import annotations
@@ -33,7 +27,7 @@ from pipeline.airports import Airport
 from pipeline.config import RouteConfig
 from pipeline.geo import haversine_m
 
-APPROACH_BANDS_M: tuple[float, ...] = (0.0, 5_000.0, 10_000.0, 15_000.0, 20_000.0, 30_000.0, 40_000.0)
+APPROACH_BANDS_M: tuple[float, ...] = (0.0, 5_000.0, 10_000.0, 15_000.0, 20_000.0)
 """Edges of the bands of distance to go (m) the approach speeds are compared in; beyond the last edge a run's
 timing is its own."""
 MIN_STEPS_PER_BAND = 5
@@ -121,50 +115,20 @@ def approach_retimed(runs: list[np.ndarray], cluster_schedule_mps: np.ndarray, d
     return out
 
 
-def medoid_tail(medoid: np.ndarray, route: RouteConfig) -> np.ndarray:
-    """The medoid's points from its first point within the arrival circle to its end ((k, 3); k = 1 when that is
-    its last point or it never enters the circle: nothing to fly on)."""
-    m = np.asarray(medoid, dtype=float)
-    d = route.destination
-    inside = haversine_m(m[:, 0], m[:, 1], d.lon_deg, d.lat_deg) <= route.arrival_radius_m
-    return m[int(np.argmax(inside)):] if inside.any() else m[-1:]
-
-
-def flown_to_end(points: np.ndarray, tail: np.ndarray) -> np.ndarray:
-    """A run's points after the start, continued along ``tail`` (``medoid_tail``) from its last point: the tail's
-    points after its first, shifted by (run end − tail start) × a weight falling linearly from 1 to 0 at the
-    tail's end. The run is returned as it is when the tail has one point."""
-    p, tail = np.asarray(points, dtype=float), np.asarray(tail, dtype=float)
-    if len(tail) < 2 or len(p) == 0:
-        return p
-    offset = p[-1] - tail[0]
-    weight = np.linspace(1.0, 0.0, len(tail))[1:, None]
-    return np.vstack([p, tail[1:] + weight * offset])
-
-
-def result_on_approach(result, route: RouteConfig, n_runs: int, schedules: Sequence[np.ndarray | None],
-                       tails: Sequence[np.ndarray | None]):
+def result_on_approach(result, route: RouteConfig, n_runs: int, schedules: Sequence[np.ndarray | None]):
     """A ``pipeline.gail.rollout.RolloutResult`` of len(schedules) starts × ``n_runs`` with each start's runs
-    re-timed on the approach to ``schedules[i]`` (``approach_retimed``; None = as they are) and each run that
-    reached the destination within the arrival radius of ``tails[i]``'s first point flown on along it
-    (``flown_to_end``; None = not). Outcomes and start times are the rollout's; lengths and positions are the new
-    runs'."""
+    re-timed on the approach to ``schedules[i]`` (``approach_retimed``; None = as they are). Outcomes and start
+    times are the rollout's; lengths and positions are the new runs'."""
     pos = np.asarray(result.positions, dtype=float)
     lengths = np.asarray(result.lengths)
-    if len(schedules) * n_runs != len(pos) or len(tails) != len(schedules):
-        raise ValueError(f"result_on_approach: {len(pos)} rows for {len(schedules)} starts × {n_runs} runs "
-                         f"and {len(tails)} tails")
+    if len(schedules) * n_runs != len(pos):
+        raise ValueError(f"result_on_approach: {len(pos)} rows for {len(schedules)} starts × {n_runs} runs")
     new: list[np.ndarray] = []
-    for i, (schedule, tail) in enumerate(zip(schedules, tails, strict=True)):
-        rows = range(i * n_runs, (i + 1) * n_runs)
-        runs = [pos[r, :int(lengths[r])] for r in rows]
+    for i, schedule in enumerate(schedules):
+        runs = [pos[r, :int(lengths[r])] for r in range(i * n_runs, (i + 1) * n_runs)]
         after = (approach_retimed(runs, schedule, route.destination, route.dt_s) if schedule is not None
                  else [x[1:] for x in runs])
-        for r, x in zip(rows, after, strict=True):
-            if (tail is not None and bool(result.reached[r]) and len(x)
-                    and haversine_m(x[-1, 0], x[-1, 1], tail[0, 0], tail[0, 1]) <= route.arrival_radius_m):
-                x = flown_to_end(x, tail)
-            new.append(np.vstack([pos[r, :1], x]))
+        new.extend(np.vstack([x[:1], y]) for x, y in zip(runs, after, strict=True))
     n_max = max(len(x) for x in new)
     out = np.full((len(new), n_max, 3), np.nan)
     for r, x in enumerate(new):

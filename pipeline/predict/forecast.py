@@ -61,8 +61,7 @@ class Forecast:
     ensemble: str | None = None
     """Whose runs the spread comes from: the setting's own, or ``MultiModel-Forecast`` (both pipelines' pooled)."""
     approach: bool = False
-    """Whether the runs were re-timed on the approach to the cluster's speed schedule and flown on to where its
-    flights end (``pipeline.predict.approach``)."""
+    """Whether the runs were re-timed on the approach to the cluster's speed schedule (``pipeline.predict.approach``)."""
 
 
 def runs_table(positions: np.ndarray, lengths: np.ndarray, start_time_s: float, dt_s: float) -> pd.DataFrame:

@@ -73,10 +73,9 @@ FORECAST_SMOOTH_POINTS = 5
 """Points of the centred moving average each forecast run is smoothed with before it is re-flown within the
 envelope (1 = none); docs/decisions.md has the measurements it was chosen by."""
 FORECAST_APPROACH = True
-"""Whether the forecast's runs are re-timed on the approach to the predicted cluster's speed schedule and flown on
-from the arrival circle to where the cluster's flights end (``pipeline.predict.approach``; after the envelope,
-and flown within it again): the policies fly the last 20 km faster than the flights they learnt from and stop on
-the arrival circle, so their runs arrive early (docs/decisions.md has the measurements)."""
+"""Whether the forecast's runs are re-timed on the approach to the predicted cluster's speed schedule
+(``pipeline.predict.approach``; after the envelope, and flown within it again): the policies fly the last 20 km
+faster than the flights they learnt from, so their runs arrive early (docs/decisions.md has the measurements)."""
 CONSENSUS = "Consensus"
 """The medoid of the predicted cluster with MultPolicies' and OnePolicy's mean-action tracks aligned onto it by DTW
 and averaged (``pipeline.predict.consensus``), re-flown within the envelope (one prediction; the medoid's timing)."""

@@ -453,44 +453,29 @@ def test_the_multi_model_forecast_pools_both_forecast_settings_runs(world):
                                                   np.array([True]), 1)})
 
 
-def test_the_forecast_runs_are_retimed_on_the_approach_and_flown_on_to_the_medoids_end(world):
-    """With ``forecast_approach`` the forecast's runs are the same far from the destination; a run that arrived
-    within the arrival radius of where its predicted cluster's medoid entered the circle flies on past the
-    circle towards the medoid's end, one that arrived farther from it (another side: the always wrong classifier makes many) stops
-    where it reached the circle; without a schedule for the cluster it is an error."""
+def test_the_forecast_runs_are_retimed_on_the_approach_only(world):
+    """With ``forecast_approach`` the forecast's runs are the same until they first come within the approach bands
+    of the destination, and there they are their predicted cluster's schedule's re-timing
+    (``result_on_approach`` of the enveloped runs); without a schedule for the cluster it is an error."""
     from pipeline.evaluate.config import MULT_POLICIES_FORECAST
-    from pipeline.predict.approach import APPROACH_BANDS_M, medoid_tail
+    from pipeline.predict.approach import APPROACH_BANDS_M
 
-    bank = PolicyBank(cluster=world["cluster"], medoids=world["medoids"], approach_speeds=world["approach"])
-    wrong = world["test"]
-    right = RouteTestSet(wrong.route, wrong.trajectories,
-                         wrong.flights.assign(predicted_cluster=wrong.flights["true_cluster"]))
-    dest = wrong.route.destination
+    bank = PolicyBank(cluster=world["cluster"], approach_speeds=world["approach"])
+    test = world["test"]
+    dest = test.route.destination
     base = dict(n_runs=3, start_fractions=(0.0, 0.5), seed=6, max_steps=400, settings=(MULT_POLICIES_FORECAST,))
-    counts = {True: 0, False: 0}
-    for test in (right, wrong):
-        p_on, m_on, _ = run_evaluation([test], bank, world["weather"], EvaluationConfig(**base))
-        p_off, _, _ = run_evaluation([test], bank, world["weather"], EvaluationConfig(forecast_approach=False, **base))
-        predicted = test.flights.set_index("flight_id")["predicted_cluster"]
-        for (fid, m, run), on in p_on.groupby(["flight_id", "M", "run"], observed=True):
-            off = p_off[(p_off["flight_id"] == fid) & (p_off["M"] == m) & (p_off["run"] == run)].sort_values("step")
-            a, b = (t[["lon_deg", "lat_deg", "alt_m"]].to_numpy() for t in (on.sort_values("step"), off))
-            far = haversine_m(b[:, 0], b[:, 1], dest.lon_deg, dest.lat_deg) > APPROACH_BANDS_M[-1] + 5_000.0
-            n_far = int(np.argmin(far)) if not far.all() else len(b)
-            np.testing.assert_allclose(a[:n_far], b[:n_far], atol=1e-9)
-            row = m_on[(m_on["flight_id"] == fid) & (m_on["M"] == m) & (m_on["run"] == run)]
-            if bool(row["reached"].iat[0]):
-                medoid = world["medoids"][predicted[fid]]
-                entry = medoid_tail(medoid, test.route)[0]
-                flies_on = haversine_m(b[-1, 0], b[-1, 1], entry[0], entry[1]) <= test.route.arrival_radius_m
-                if flies_on:  # on from the circle (how far the envelope lets it turn towards the medoid's end)
-                    assert len(a) >= len(b) and haversine_m(a[-1, 0], a[-1, 1], b[-1, 0], b[-1, 1]) > 100.0
-                else:
-                    np.testing.assert_allclose(a[-1], b[-1], atol=1e-9)
-                counts[flies_on] += 1
-    assert counts[True] > 0 and counts[False] > 0, counts
+    p_on, _, _ = run_evaluation([test], bank, world["weather"], EvaluationConfig(**base))
+    p_off, _, _ = run_evaluation([test], bank, world["weather"], EvaluationConfig(forecast_approach=False, **base))
+    changed = 0
+    for (fid, m, run), on in p_on.groupby(["flight_id", "M", "run"], observed=True):
+        off = p_off[(p_off["flight_id"] == fid) & (p_off["M"] == m) & (p_off["run"] == run)].sort_values("step")
+        a, b = (t[["lon_deg", "lat_deg", "alt_m"]].to_numpy() for t in (on.sort_values("step"), off))
+        near = haversine_m(b[:, 0], b[:, 1], dest.lon_deg, dest.lat_deg) <= APPROACH_BANDS_M[-1] + 2_000.0
+        n_far = int(np.argmax(near)) if near.any() else len(b)
+        np.testing.assert_allclose(a[:n_far], b[:n_far], atol=1e-9)
+        changed += int(near.any() and (len(a) != len(b) or not np.allclose(a, b)))
+    assert changed > 0
     with pytest.raises(EvaluationInputError, match="approach speed schedule"):
-        run_evaluation([wrong], PolicyBank(cluster=world["cluster"], medoids=world["medoids"]), world["weather"],
-                       EvaluationConfig(**base))
+        run_evaluation([test], PolicyBank(cluster=world["cluster"]), world["weather"], EvaluationConfig(**base))
     with pytest.raises(ValueError, match="forecast_approach needs forecast_envelope"):
         EvaluationConfig(forecast_envelope=False)

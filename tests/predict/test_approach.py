@@ -1,4 +1,4 @@
-"""Re-timing forecast runs on the approach and flying them on to where the cluster's flights end."""
+"""Re-timing forecast runs on the approach to the cluster's speed schedule."""
 
 import numpy as np
 import pandas as pd
@@ -11,8 +11,6 @@ from pipeline.predict.approach import (
     APPROACH_BANDS_M,
     approach_retimed,
     cluster_speed_schedule,
-    flown_to_end,
-    medoid_tail,
     result_on_approach,
     retimed,
     speed_schedule_mps,
@@ -34,8 +32,12 @@ def _inbound(route, distance_m: float, speeds_mps, bearing_deg: float = 270.0, a
     return np.column_stack([lon, lat, alt])
 
 
+NEAR_M = 10_000.0
+"""Inside this distance to go the test tracks fly their near speed, beyond it their far speed."""
+
+
 def _speed_profile(distance_m: np.ndarray, near_mps: float, far_mps: float) -> np.ndarray:
-    return np.where(distance_m < 20_000.0, near_mps, far_mps)
+    return np.where(distance_m < NEAR_M, near_mps, far_mps)
 
 
 def _track_with_profile(route, start_m: float, near_mps: float, far_mps: float, bearing_deg: float = 270.0):
@@ -52,10 +54,11 @@ def test_the_schedule_is_the_median_speed_per_band_of_distance_to_go():
     tracks = [_track_with_profile(route, 60_000.0, 80.0 + k, 150.0 + k) for k in range(3)]
     schedule = speed_schedule_mps(tracks, route.destination, DT_S)
     assert schedule.shape == (len(APPROACH_BANDS_M) - 1,)
-    near = np.asarray(APPROACH_BANDS_M[1:]) <= 20_000.0
-    # the band that holds the last steps before the arrival circle (5-10 km) and those inside 20 km
-    np.testing.assert_allclose(schedule[1:][near[1:]], 81.0, atol=1.0)
-    np.testing.assert_allclose(schedule[~near], 151.0, atol=1.0)
+    lo, hi = np.asarray(APPROACH_BANDS_M[:-1]), np.asarray(APPROACH_BANDS_M[1:])
+    near, far = (hi <= NEAR_M) & (lo >= route.arrival_radius_m), lo >= NEAR_M
+    assert near.any() and far.any()
+    np.testing.assert_allclose(schedule[near], 81.0, atol=1.0)
+    np.testing.assert_allclose(schedule[far], 151.0, atol=1.0)
     assert np.isnan(schedule[0])  # nobody flies inside the arrival circle: no steps in the 0-5 km band
     s, d = step_speeds(tracks[0], route.destination, DT_S)
     assert s.shape == d.shape == (len(tracks[0]) - 1,) and (np.diff(d) < 0).all()
@@ -63,26 +66,25 @@ def test_the_schedule_is_the_median_speed_per_band_of_distance_to_go():
 
 
 def test_runs_too_fast_on_the_approach_take_the_clusters_time_there_and_keep_their_path():
-    """Runs that fly the last 20 km at 110 m/s where the cluster flies 80 take 110/80 as long there; beyond the
+    """Runs that fly the last 10 km at 110 m/s where the cluster flies 80 take 110/80 as long there; beyond the
     last band nothing changes; each run keeps its geometry and its speed relative to the other runs."""
     route = toy_route()
     cluster = speed_schedule_mps([_track_with_profile(route, 60_000.0, 80.0, 150.0)], route.destination, DT_S)
     runs = [_track_with_profile(route, 60_000.0, 110.0 * f, 150.0 * f) for f in (0.95, 1.0, 1.05)]
     out = approach_retimed(runs, cluster, route.destination, DT_S)
+    dest = route.destination
     for run, new in zip(runs, out, strict=True):
         assert len(new) > len(run) - 1  # it takes longer
-        # the path is the same: every new point lies on the old track (within interpolation error)
-        d_old = haversine_m(run[:, 0], run[:, 1], route.destination.lon_deg, route.destination.lat_deg)
-        d_new = haversine_m(new[:, 0], new[:, 1], route.destination.lon_deg, route.destination.lat_deg)
         np.testing.assert_allclose(new[-1], run[-1], atol=1e-9)
-        far_old = d_old[1:] > APPROACH_BANDS_M[-1] + 2_000.0
-        n_far = int(far_old.sum())
+        d_old = haversine_m(run[:, 0], run[:, 1], dest.lon_deg, dest.lat_deg)
+        d_new = haversine_m(new[:, 0], new[:, 1], dest.lon_deg, dest.lat_deg)
+        n_far = int((d_old[1:] > APPROACH_BANDS_M[-1] + 2_000.0).sum())
         np.testing.assert_allclose(new[:n_far], run[1:n_far + 1], atol=1e-9)  # untouched before the bands
-        alt_on_path = np.interp(-d_new, -d_old, run[:, 2])
-        np.testing.assert_allclose(new[:, 2], alt_on_path, atol=1.0)
+        # the path is the same: every new point lies on the old track, its altitude the old one there
+        np.testing.assert_allclose(new[:, 2], np.interp(-d_new, -d_old, run[:, 2]), atol=1.0)
     s, d = step_speeds(np.vstack([runs[1][:1], out[1]]), route.destination, DT_S)
-    inside = (d < 18_000.0) & (d > 7_000.0)
-    assert np.median(s[inside]) == pytest.approx(80.0, rel=0.03)
+    assert np.median(s[(d < NEAR_M - 500.0) & (d > route.arrival_radius_m + 500.0)]) == pytest.approx(80.0, rel=0.03)
+    assert np.median(s[(d > NEAR_M + 500.0) & (d < APPROACH_BANDS_M[-1] - 500.0)]) == pytest.approx(150.0, rel=0.03)
     # the runs' order in speed is kept: the faster run still arrives first
     assert len(out[2]) < len(out[1]) < len(out[0])
 
@@ -97,7 +99,7 @@ def test_a_band_without_enough_steps_keeps_the_runs_timing():
     slow = np.full(len(APPROACH_BANDS_M) - 1, 110.0 / 4.0)
     out = approach_retimed(runs, slow, route.destination, DT_S)
     s, d = step_speeds(np.vstack([runs[0][:1], out[0]]), route.destination, DT_S)
-    assert np.median(s[(d < 18_000.0) & (d > 7_000.0)]) == pytest.approx(55.0, rel=0.03)
+    assert np.median(s[(d < NEAR_M - 500.0) & (d > route.arrival_radius_m + 500.0)]) == pytest.approx(55.0, rel=0.03)
 
 
 def test_retimed_resamples_every_step_and_ends_on_the_last_point():
@@ -108,54 +110,27 @@ def test_retimed_resamples_every_step_and_ends_on_the_last_point():
     np.testing.assert_allclose(out[:, 0], [2.0, 4.0])
 
 
-def test_an_arrived_run_flies_on_along_the_medoid_to_its_end():
+def test_result_on_approach_retimes_each_starts_runs_and_keeps_outcomes():
     route = toy_route()
-    medoid = _track_with_profile(route, 40_000.0, 80.0, 120.0, bearing_deg=260.0)
-    d = route.destination
-    # the medoid goes on past the arrival circle to 3 km from the destination
-    lon, lat, _ = GEOD.fwd(np.full(5, medoid[-1, 0]), np.full(5, medoid[-1, 1]), np.full(5, 80.0),
-                          np.arange(1, 6) * 80.0 * DT_S)
-    inside = np.column_stack([lon, lat, np.full(5, medoid[-1, 2])])
-    medoid = np.vstack([medoid, inside])
-    tail = medoid_tail(medoid, route)
-    assert haversine_m(tail[0, 0], tail[0, 1], d.lon_deg, d.lat_deg) <= route.arrival_radius_m
-    assert len(tail) >= 5
-    run = _track_with_profile(route, 40_000.0, 80.0, 120.0, bearing_deg=275.0)[1:]
-    flown = flown_to_end(run, tail)
-    assert len(flown) == len(run) + len(tail) - 1
-    np.testing.assert_allclose(flown[:len(run)], run)
-    np.testing.assert_allclose(flown[-1], tail[-1], atol=1e-9)  # ends where the medoid ends
-    # a medoid that never enters the circle (or ends on entering it) gives nothing to fly on
-    assert len(medoid_tail(medoid[:3], route)) == 1
-    np.testing.assert_allclose(flown_to_end(run, medoid[-1:]), run)
-
-
-def test_result_on_approach_keeps_outcomes_and_flies_on_only_arrived_runs():
-    route = toy_route()
-    medoid = _track_with_profile(route, 40_000.0, 80.0, 120.0)
-    lon, lat, _ = GEOD.fwd(np.full(3, medoid[-1, 0]), np.full(3, medoid[-1, 1]), np.full(3, 90.0),
-                          np.arange(1, 4) * 400.0)
-    medoid = np.vstack([medoid, np.column_stack([lon, lat, np.full(3, medoid[-1, 2])])])
-    tail = medoid_tail(medoid, route)
-    schedule = speed_schedule_mps([medoid], route.destination, DT_S)
+    schedule = speed_schedule_mps([_track_with_profile(route, 40_000.0, 80.0, 120.0)], route.destination, DT_S)
     runs = [_track_with_profile(route, 40_000.0, 100.0, 120.0), _track_with_profile(route, 40_000.0, 105.0, 120.0)]
     n = max(len(r) for r in runs)
     pos = np.full((2, n, 3), np.nan)
     for i, r in enumerate(runs):
         pos[i, :len(r)] = r
     res = RolloutResult(pos, np.array([len(r) for r in runs]), np.array([1, 3], dtype=np.int8), np.zeros(2))
-    out = result_on_approach(res, route, 2, [schedule], [tail])
+    out = result_on_approach(res, route, 2, [schedule])
     assert (out.outcome == res.outcome).all() and (out.time_s == res.time_s).all()
-    np.testing.assert_allclose(out.positions[:, 0], pos[:, 0])  # the start stays
-    first, second = (out.positions[i, :out.lengths[i]] for i in range(2))
-    np.testing.assert_allclose(first[-1], tail[-1], atol=1e-9)  # reached: flown on
-    np.testing.assert_allclose(second[-1], runs[1][-1], atol=1e-9)  # truncated: not
-    assert out.lengths[0] > res.lengths[0] and out.lengths[1] > res.lengths[1]
-    assert np.isnan(out.positions[1, out.lengths[1]:]).all()
-    kept = result_on_approach(res, route, 2, [None], [None])
+    expected = approach_retimed(runs, schedule, route.destination, DT_S)
+    for i in range(2):
+        assert out.lengths[i] == len(expected[i]) + 1 > res.lengths[i]
+        np.testing.assert_allclose(out.positions[i, 0], pos[i, 0])  # the start stays
+        np.testing.assert_allclose(out.positions[i, 1:out.lengths[i]], expected[i])
+        assert np.isnan(out.positions[i, out.lengths[i]:]).all()
+    kept = result_on_approach(res, route, 2, [None])
     np.testing.assert_allclose(np.nan_to_num(kept.positions), np.nan_to_num(pos))
     with pytest.raises(ValueError, match="starts"):
-        result_on_approach(res, route, 1, [schedule], [tail])
+        result_on_approach(res, route, 1, [schedule])
 
 
 def test_cluster_schedule_reads_the_named_flights_only():
@@ -167,5 +142,5 @@ def test_cluster_schedule_reads_the_named_flights_only():
                                   "lat_deg": t[:, 1], "alt_m": t[:, 2]}))
     table = pd.concat(rows).sample(frac=1.0, random_state=0)  # row order must not matter
     ab = cluster_speed_schedule(table, {"a", "b"}, route)
-    assert 79.0 < ab[2] < 82.5  # a's and b's steps, not c's
-    assert cluster_speed_schedule(table, {"c"}, route)[2] == pytest.approx(140.0, rel=0.01)
+    assert 79.0 < ab[1] < 82.5  # a's and b's steps, not c's
+    assert cluster_speed_schedule(table, {"c"}, route)[1] == pytest.approx(140.0, rel=0.01)
