@@ -32,7 +32,7 @@ the corridor and the probabilistic scores, and σ is chosen by them, together wi
 the destination, for the pooled ensemble of both pipelines (``MultiModel-Forecast``), whose two policies' spread
 adds to the sampling noise's (docs/decisions.md has the sweeps: one σ everywhere cannot hold the 80 % corridor
 near 80 % at every M)."""
-FORECAST_NEAR_LOG_STD: float | None = 0.0
+FORECAST_NEAR_LOG_STD: float | None = -0.2
 """Log std of the forecast's steps within ``FORECAST_NEAR_RADIUS_M`` of the destination (None = ``FORECAST_LOG_STD``
 there too). The 80 % corridor's coverage depends on the distance to the destination, not on how far ahead the
 step is: with one σ it held ~90 % of actual points within 60 km of Madrid and ~70 % beyond 100 km, the same at
