@@ -47,9 +47,9 @@ def _per_m(frame: pd.DataFrame, column: str, scale: float = 1.0, digits: int = 1
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("data_root", nargs="?", default="data", help="a lake with trained policies (default ./data)")
-    ap.add_argument("options", nargs="*", default=["0.9:0:0:0", "0.7:0:0:1:0.0:60"],
+    ap.add_argument("options", nargs="*", default=["0.9:0:0:0", "0.7:0:0:1:-0.2:60"],
                     help="LOG_STD:RHO:FLOOR[:ENVELOPE[:NEAR_LOG_STD:NEAR_RADIUS_KM]] (the first is the baseline; "
-                         "default the paper's 0.9:0:0:0 against the forecast's 0.7:0:0:1:0.0:60)")
+                         "default the paper's 0.9:0:0:0 against the forecast's 0.7:0:0:1:-0.2:60)")
     ap.add_argument("--preset", default="quick", help="EvaluationConfig preset (default quick)")
     ap.add_argument("--cross-fit", action="store_true",
                     help="also choose an option on one half of the test flights (80 %% lateral coverage nearest 0.80, "
