@@ -34,6 +34,7 @@ from pipeline.gail.config import GailConfig
 from pipeline.gail.expert import expert_from_enriched
 from pipeline.gail.toyworld import toy_cube, toy_flights, toy_route
 from pipeline.gail.weather_torch import TorchWeather
+from pipeline.predict.approach import cluster_speed_schedule
 
 
 def build_world(n_test: int, n_train: int, seed: int = 0):
@@ -59,8 +60,10 @@ def build_world(n_test: int, n_train: int, seed: int = 0):
     test = RouteTestSet(toy_route(), flights[flights["flight_id"].isin(test_ids)], info)
     analogues = {"TOY-TOYD": analogue_library(toy_route(), train, EvaluationConfig.analogue_horizontal_scale_m,
                                               EvaluationConfig.analogue_vertical_scale_m)}
+    approach = {k: cluster_speed_schedule(train, set(labels.loc[labels["true_cluster"] == k, "flight_id"]), toy_route())
+                for k in cluster}
     bank = PolicyBank(cluster=cluster, cluster_bc=cluster, one={"TOY-TOYD": one}, one_bc={"TOY-TOYD": one},
-                      medoids=medoids, analogues=analogues)
+                      medoids=medoids, analogues=analogues, approach_speeds=approach)
     return test, bank, TorchWeather(cube)
 
 
