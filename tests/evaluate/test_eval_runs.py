@@ -421,8 +421,7 @@ def test_the_multi_model_forecast_pools_both_forecast_settings_runs(world):
     from pipeline.evaluate.ensemble import ensemble_scores
     from pipeline.evaluate.rolling import pooled_of
 
-    bank = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": world["one"]}, medoids=world["medoids"],
-                      approach_speeds=world["approach"])
+    bank = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": world["one"]}, approach_speeds=world["approach"])
     test = world["test"]
     base = dict(n_runs=3, start_fractions=(0.0, 0.5), seed=5, max_steps=300)
     members = (MULT_POLICIES_FORECAST, ONE_POLICY_FORECAST)
