@@ -2,7 +2,8 @@
 
 For each ``LOG_STD:RHO:FLOOR[:ENVELOPE[:NEAR_LOG_STD:NEAR_RADIUS_KM]]`` (sampling log std in normalised action
 units, step-to-step noise correlation, floor at the field's pressure altitude near the destination 0/1, runs
-smoothed and flown within the airliner envelope 0/1 (default 1), and the log std within NEAR_RADIUS_KM of the
+smoothed and flown within the airliner envelope 0/1 (default 1; with it the approach re-timing and the runs' timing
+and altitude spread of the defaults, without them none), and the log std within NEAR_RADIUS_KM of the
 destination (default: LOG_STD there too)) the forecast settings are evaluated on the
 warehouse's test flights (``EvaluationConfig`` of ``--preset``) and printed per setting: 3-D RMSE per M (km),
 lateral and altitude coverage of the 10–90 % band, energy score per M (km) and the share of runs with an
@@ -78,7 +79,9 @@ def main() -> None:
                                            forecast_noise_correlation=rho, forecast_floor=bool(floor),
                                            forecast_envelope=bool(envelope), forecast_approach=bool(envelope),
                                            forecast_near_log_std=near_log_std,
-                                           forecast_near_radius_m=near_km * 1000.0)
+                                           forecast_near_radius_m=near_km * 1000.0,
+                                           **({} if envelope else {"forecast_time_spread": 1.0,
+                                                                   "forecast_alt_spread": 1.0}))
         _, metrics, _, _, ensemble = evaluate_lake(lake, routes, cfg)
         per_flight.append(ensemble[ensemble["setting"] == a.cross_fit_setting].assign(option=option))
         for setting, g in metrics.groupby("setting"):

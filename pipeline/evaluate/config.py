@@ -8,7 +8,9 @@ from dataclasses import dataclass
 from pipeline.predict.envelope import KinematicEnvelope
 from pipeline.predict.settings import (
     CONSENSUS,
+    CONSENSUS_ETA_HALF_S,
     CONSENSUS_WEIGHTS,
+    FORECAST_ALT_SPREAD,
     FORECAST_APPROACH,
     FORECAST_ENVELOPE,
     FORECAST_FLOOR,
@@ -17,6 +19,7 @@ from pipeline.predict.settings import (
     FORECAST_NEAR_RADIUS_M,
     FORECAST_NOISE_CORRELATION,
     FORECAST_SMOOTH_POINTS,
+    FORECAST_TIME_SPREAD,
     MEDOID,
     MULT_POLICIES,
     MULT_POLICIES_FORECAST,
@@ -150,8 +153,18 @@ class EvaluationConfig:
     """Re-time the ``…-Forecast`` settings' runs on the approach to the predicted cluster's speed schedule
     (``pipeline.predict.approach``); needs ``forecast_envelope`` (the schedule is compared with the smoothed runs'
     speeds, and the result is flown within the envelope again)."""
+    forecast_time_spread: float = FORECAST_TIME_SPREAD
+    """Factor on each ``…-Forecast`` run's deviation from its start's runs' median number of steps
+    (``pipeline.predict.spread.timing_spread``; 1 = none); needs ``forecast_envelope`` unless 1."""
+    forecast_alt_spread: float = FORECAST_ALT_SPREAD
+    """Factor on each ``…-Forecast`` run's altitude deviation from its start's runs' median altitude
+    (``pipeline.predict.spread.altitude_spread``; 1 = none); needs ``forecast_envelope`` unless 1."""
     consensus_weights: tuple[tuple[str, float], ...] = CONSENSUS_WEIGHTS
     """(setting, weight) of the ``Consensus`` setting's members; the medoid is the reference and must be one."""
+    consensus_eta_half_s: float | None = CONSENSUS_ETA_HALF_S
+    """Re-time the ``Consensus`` track towards the ``MultiModel-Forecast`` runs' median arrival, the runs weighing
+    as much as the medoid's timing at this remaining flight time (s; ``pipeline.predict.consensus.timed_consensus``);
+    None = the medoid's timing."""
     seed: int = 0
     """Seed of the rollout generators (each setting × route derives its own stream from it)."""
 
@@ -179,6 +192,14 @@ class EvaluationConfig:
         if self.forecast_approach and not self.forecast_envelope:
             raise ValueError("EvaluationConfig.forecast_approach needs forecast_envelope: the approach schedule is "
                              "compared with the smoothed runs' speeds")
+        if not (self.forecast_time_spread > 0 and self.forecast_alt_spread > 0):
+            raise ValueError("EvaluationConfig.forecast_time_spread and forecast_alt_spread must be > 0, got "
+                             f"{self.forecast_time_spread} and {self.forecast_alt_spread}")
+        if (self.forecast_time_spread, self.forecast_alt_spread) != (1.0, 1.0) and not self.forecast_envelope:
+            raise ValueError("EvaluationConfig.forecast_time_spread / forecast_alt_spread need forecast_envelope: the "
+                             "spread runs are flown within the envelope again")
+        if self.consensus_eta_half_s is not None and not self.consensus_eta_half_s > 0:
+            raise ValueError(f"EvaluationConfig.consensus_eta_half_s must be > 0 or None, got {self.consensus_eta_half_s}")
         weights = tuple((str(k), float(w)) for k, w in self.consensus_weights)
         names = [k for k, _ in weights]
         if (set(names) - CONSENSUS_MEMBERS or MEDOID not in names or len(set(names)) != len(names)

@@ -44,10 +44,11 @@ from pipeline.evaluate.starts import EvaluationInputError, RouteTestSet, Starts
 from pipeline.features import METAR_FEATURES
 from pipeline.gail.rollout import StartBatch
 from pipeline.predict.approach import result_on_approach
-from pipeline.predict.consensus import consensus_track
+from pipeline.predict.consensus import consensus_track, timed_consensus
 from pipeline.predict.envelope import fly_within, runs_within
 from pipeline.predict.policies import DEFAULT_MAX_POINTS, roll_policy
 from pipeline.predict.settings import MULTI_MODEL_MEMBERS
+from pipeline.predict.spread import result_spread
 from pipeline.predict.tracks import median_track, medoid_continuation
 from pipeline.weather.isa import field_pressure_altitude_m
 
@@ -131,10 +132,11 @@ def _needs(setting: str) -> list[str]:
 
 
 def consensus_of(members: Mapping[str, Rolled], test: RouteTestSet, starts: Starts,
-                 config: EvaluationConfig) -> Rolled:
+                 config: EvaluationConfig, timing: Rolled | None = None) -> Rolled:
     """``Consensus``: per start, the medoid's track with the other members' tracks aligned onto it and averaged
-    with ``config.consensus_weights`` (``pipeline.predict.consensus``), re-flown within the envelope from the
-    start state when ``config.forecast_envelope``. It reaches the destination when the medoid does."""
+    with ``config.consensus_weights`` (``pipeline.predict.consensus``), re-timed towards the median arrival of
+    ``timing``'s runs when ``config.consensus_eta_half_s`` (``timed_consensus``), re-flown within the envelope
+    from the start state when ``config.forecast_envelope``. It reaches the destination when the medoid does."""
     weights = dict(config.consensus_weights)
     others = [s for s in weights if s != MEDOID]
     for s in weights:
@@ -143,6 +145,15 @@ def consensus_of(members: Mapping[str, Rolled], test: RouteTestSet, starts: Star
     ref = members[MEDOID]
     tracks = [consensus_track(ref.tracks[i], [members[s].tracks[i] for s in others], [weights[s] for s in others],
                               weights[MEDOID]) for i in range(len(ref.tracks))]
+    if config.consensus_eta_half_s is not None:
+        if timing is None or len(timing.tracks) != len(tracks) * timing.n_runs:
+            raise EvaluationInputError(f"{CONSENSUS}: the re-timing (consensus_eta_half_s) needs the runs of "
+                                       f"{MULTI_MODEL_FORECAST} for every start; set consensus_eta_half_s=None to "
+                                       "keep the medoid's timing")
+        xyz = starts.table[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float)
+        k = timing.n_runs
+        tracks = [timed_consensus(xyz[i], t, [len(r) for r in timing.tracks[i * k:(i + 1) * k]],
+                                  config.consensus_eta_half_s, test.route.dt_s) for i, t in enumerate(tracks)]
     if config.forecast_envelope:
         tracks = _within_envelope(tracks, starts.table, test, config)
     return Rolled(CONSENSUS, ref.keys, tracks, ref.reached.copy(), 1)
@@ -196,7 +207,9 @@ def roll_setting(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyB
     consensus, the multi-model ensemble) combined from its members' tracks, rolled out here."""
     if setting == CONSENSUS:
         members = {m: roll_setting(m, test, starts, bank, weather, config, device) for m, _ in config.consensus_weights}
-        return consensus_of(members, test, starts, config)
+        timing = (roll_setting(MULTI_MODEL_FORECAST, test, starts, bank, weather, config, device)
+                  if config.consensus_eta_half_s is not None else None)
+        return consensus_of(members, test, starts, config, timing)
     if setting == MULTI_MODEL_FORECAST:
         return pooled_of({m: roll_setting(m, test, starts, bank, weather, config, device) for m in MULTI_MODEL_MEMBERS})
     rolled = _roll(setting, test, starts, bank, weather, config, device, None)
@@ -291,6 +304,11 @@ def _roll(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, we
                                   config.forecast_smooth_points)
                 if config.forecast_approach:
                     res = _on_approach(res, sub, test, bank, n_runs, setting)
+                spread = (config.forecast_time_spread, config.forecast_alt_spread) != (1.0, 1.0)
+                if spread:
+                    res = result_spread(res, n_runs, config.forecast_time_spread, config.forecast_alt_spread,
+                                        test.route.dt_s)
+                if config.forecast_approach or spread:
                     res = runs_within(res, test.route, config.envelope(), floors, config.floor_radius_m, 1)
             for local, i in enumerate(batch):
                 for r in range(n_runs):

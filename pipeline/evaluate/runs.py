@@ -52,12 +52,14 @@ def route_settings(test: RouteTestSet, starts: Starts, settings: list[str], bank
     a median-track setting summarises its base's runs (rolled out here if the base was not asked for),
     ``MultPolicies-TrueCluster`` reuses ``MultPolicies``' runs when that setting came before it, and the
     consensus and the multi-model ensemble combine their members' tracks (rolled out here if they were not asked
-    for)."""
+    for), and the consensus is re-timed by the multi-model ensemble's runs when ``config.consensus_eta_half_s``. A
+    setting rolled out earlier for another is not rolled out again (the rollouts are seeded per setting)."""
     done: dict[str, Rolled] = {}  # runs kept for a median track, the true-cluster reuse or a combination
     members = [m for m, _ in config.consensus_weights]
     kept = set(MEDIAN_OF.values()) | {MULT_POLICIES}
     kept |= set(members) if CONSENSUS in settings else set()
-    kept |= set(MULTI_MODEL_MEMBERS) if MULTI_MODEL_FORECAST in settings else set()
+    timed = CONSENSUS in settings and config.consensus_eta_half_s is not None
+    kept |= set(MULTI_MODEL_MEMBERS) if MULTI_MODEL_FORECAST in settings or timed else set()
     yielded: set[str] = set()
     for s in settings:
         yielded.add(s)
@@ -69,17 +71,18 @@ def route_settings(test: RouteTestSet, starts: Starts, settings: list[str], bank
         elif s == MULT_POLICIES_TRUE_CLUSTER and MULT_POLICIES in yielded:
             yield share_true_cluster_runs(test, starts, bank, weather, config, done[MULT_POLICIES], device)
         elif s == CONSENSUS:
-            for m in members:
+            for m in [*members, *(MULTI_MODEL_MEMBERS if timed else ())]:
                 if m not in done:
                     done[m] = roll_setting(m, test, starts, bank, weather, config, device)
-            yield consensus_of({m: done[m] for m in members}, test, starts, config)
+            timing = pooled_of({m: done[m] for m in MULTI_MODEL_MEMBERS}) if timed else None
+            yield consensus_of({m: done[m] for m in members}, test, starts, config, timing)
         elif s == MULTI_MODEL_FORECAST:
             for m in MULTI_MODEL_MEMBERS:
                 if m not in done:
                     done[m] = roll_setting(m, test, starts, bank, weather, config, device)
             yield pooled_of({m: done[m] for m in MULTI_MODEL_MEMBERS})
         else:
-            rolled = roll_setting(s, test, starts, bank, weather, config, device)
+            rolled = done[s] if s in done else roll_setting(s, test, starts, bank, weather, config, device)
             if s in kept:
                 done[s] = rolled
             yield rolled

@@ -69,6 +69,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--approach", action=argparse.BooleanOptionalAction, default=None,
                    help="re-time the runs on the approach to the predicted cluster's speed schedule "
                         "(default: on with --envelope)")
+    p.add_argument("--timed-consensus", action=argparse.BooleanOptionalAction, default=True,
+                   help="re-time the consensus track towards the runs' median arrival, the more the longer the flight "
+                        "left (default on; --no-timed-consensus: the medoid's timing)")
     p.add_argument("--multi-model", action=argparse.BooleanOptionalAction, default=FORECAST_MULTI_MODEL,
                    help="draw the spread from both pipelines' runs pooled (--runs of each; default on with the "
                         "forecast's noise; --no-multi-model: the chosen setting's runs alone)")
@@ -103,6 +106,7 @@ def main(argv=None) -> int:
                             noise_correlation=args.noise_correlation, floor=args.floor,
                             envelope=args.envelope, multi_model=args.multi_model,
                             approach=args.approach,
+                            **({} if args.timed_consensus else {"consensus_eta_half_s": None}),
                             **({"sampling_log_std": None} if args.paper_noise else {}))
         from pipeline.config import load_routes, route_by_name
         from pipeline.lake import DataLake
@@ -118,8 +122,14 @@ def main(argv=None) -> int:
     print(f"{fc.route} {fc.setting}: cluster {fc.cluster_key} (p = {fc.cluster_probability:.2f}), "
           f"ETA {eta:%Y-%m-%d %H:%M:%S} UTC (10–90 % spread {spread:.0f} s, {fc.eta_s['reached_fraction']:.0%} reached)")
     print(f"  track: {fc.estimator} ({fc.estimator_reason})")
-    print(f"  spread: {fc.ensemble} ({fc.runs['run'].nunique()} runs"
-          + (f"; re-timed on the approach to cluster {fc.cluster_key}'s speeds)" if fc.approach else ")"))
+    if fc.track_runs_weight is not None:
+        print(f"  timing: the track's arrival weighs the runs' median {fc.track_runs_weight:.2f} and the medoid's "
+              f"{1 - fc.track_runs_weight:.2f}")
+    notes = [f"{fc.runs['run'].nunique()} runs"]
+    notes += ([f"re-timed on the approach to cluster {fc.cluster_key}'s speeds"] if fc.approach else [])
+    notes += ([f"arrivals widened ×{fc.time_spread:g} about their median"] if fc.time_spread != 1.0 else [])
+    notes += ([f"altitudes widened ×{fc.alt_spread:g} about their median"] if fc.alt_spread != 1.0 else [])
+    print(f"  spread: {fc.ensemble} ({'; '.join(notes)})")
     for kind, path in paths.items():
         print(f"  {kind}: {path}")
     return 0

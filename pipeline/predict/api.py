@@ -27,7 +27,7 @@ from pipeline.config import ConfigError, load_routes, route_by_name
 from pipeline.features import METAR_FEATURES
 from pipeline.lake import DataLake, LakeError
 from pipeline.predict.approach import cluster_speed_schedule, result_on_approach
-from pipeline.predict.consensus import consensus_track
+from pipeline.predict.consensus import consensus_track, runs_eta_weight, timed_consensus
 from pipeline.predict.envelope import KinematicEnvelope, fly_within, runs_within
 from pipeline.predict.estimators import (
     CANDIDATES,
@@ -40,7 +40,9 @@ from pipeline.predict.forecast import Forecast, summarise_runs
 from pipeline.predict.policies import load_pipeline_policy, policy_margin_deg, roll_policy
 from pipeline.predict.settings import (
     CONSENSUS,
+    CONSENSUS_ETA_HALF_S,
     CONSENSUS_WEIGHTS,
+    FORECAST_ALT_SPREAD,
     FORECAST_APPROACH,
     FORECAST_ENVELOPE,
     FORECAST_FLOOR,
@@ -50,6 +52,7 @@ from pipeline.predict.settings import (
     FORECAST_NEAR_RADIUS_M,
     FORECAST_NOISE_CORRELATION,
     FORECAST_SMOOTH_POINTS,
+    FORECAST_TIME_SPREAD,
     MEDOID,
     MULT_POLICIES,
     MULT_POLICIES_MEAN,
@@ -58,6 +61,7 @@ from pipeline.predict.settings import (
     ONE_POLICY_MEAN,
     PIPELINES,
 )
+from pipeline.predict.spread import result_spread
 from pipeline.predict.tracks import median_track, medoid_continuation
 from pipeline.predict.weather import features_from_report, features_from_values
 from pipeline.warehouse import ENRICHED_TRAJECTORIES, TRAIN_TEST_SPLIT, TRAJECTORY_CLUSTERS, Warehouse
@@ -124,7 +128,9 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
                    envelope: bool = FORECAST_ENVELOPE, smooth_points: int = FORECAST_SMOOTH_POINTS,
                    near_log_std: float | None = FORECAST_NEAR_LOG_STD, near_radius_m: float = FORECAST_NEAR_RADIUS_M,
                    consensus_weights: tuple[tuple[str, float], ...] = CONSENSUS_WEIGHTS,
-                   multi_model: bool = FORECAST_MULTI_MODEL, approach: bool | None = None) -> Forecast:
+                   multi_model: bool = FORECAST_MULTI_MODEL, approach: bool | None = None,
+                   consensus_eta_half_s: float | None = CONSENSUS_ETA_HALF_S,
+                   time_spread: float | None = None, alt_spread: float | None = None) -> Forecast:
     """N stochastic rollouts of the chosen setting; returns the track, its spread, cluster and ETA.
 
     Runs end on arrival, at the policy's point cap, or on leaving the region the policy was trained in
@@ -135,12 +141,16 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
     ``noise_correlation`` and, with ``floor``, kept above the field's pressure altitude under the forecast QNH
     near the destination (``pipeline.gail.rollout``). ``envelope`` re-flies the runs (smoothed over
     ``smooth_points``) and the consensus within ``KinematicEnvelope()`` and above that floor near the destination;
-    ``consensus_weights`` as in ``pipeline.evaluate.config.EvaluationConfig``. ``multi_model`` (with the forecast's
+    ``consensus_weights`` and ``consensus_eta_half_s`` (the consensus re-timed towards the runs' median arrival,
+    ``pipeline.predict.consensus.timed_consensus``; None = the medoid's timing) as in
+    ``pipeline.evaluate.config.EvaluationConfig``. ``multi_model`` (with the forecast's
     noise, not the paper's) adds ``n_runs`` runs of the other pipeline's policy, sampled and flown the same way,
     and the spread is that of all 2 × ``n_runs`` (``MultiModel-Forecast``); ``Forecast.ensemble`` says which.
     ``approach`` (needs ``envelope``; None = ``FORECAST_APPROACH`` when ``envelope``, else off) re-times the runs on
     the approach to the predicted cluster's speed schedule (``pipeline.predict.approach``), then flies them within
-    the envelope again."""
+    the envelope again. ``time_spread`` and ``alt_spread`` (need ``envelope``; None = ``FORECAST_TIME_SPREAD`` /
+    ``FORECAST_ALT_SPREAD`` when ``envelope``, else 1) widen the runs' arrival times and
+    altitudes about their median (``pipeline.predict.spread``), then fly them within the envelope again."""
     from pipeline.gail.rollout import StartBatch
     from pipeline.gail.weather_torch import TorchWeather
 
@@ -154,6 +164,15 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
         approach = FORECAST_APPROACH and envelope
     if approach and not envelope:
         raise PredictionError("the approach re-timing needs the envelope (envelope=True), or ask for approach=False")
+    if time_spread is None:
+        time_spread = FORECAST_TIME_SPREAD if envelope else 1.0
+    if alt_spread is None:
+        alt_spread = FORECAST_ALT_SPREAD if envelope else 1.0
+    if not (time_spread > 0 and alt_spread > 0):
+        raise PredictionError(f"time_spread and alt_spread must be > 0, got {time_spread} and {alt_spread}")
+    if (time_spread, alt_spread) != (1.0, 1.0) and not envelope:
+        raise PredictionError("the runs' spread factors need the envelope (envelope=True), or ask for time_spread=1 "
+                              "and alt_spread=1")
     try:
         route = route_by_name(load_routes(lake.routes_path), route_name)
     except ConfigError as exc:
@@ -205,6 +224,10 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
             runs = runs_within(runs, route, KinematicEnvelope(), floors, smooth_points=smooth_points)
             if approach:
                 runs = result_on_approach(runs, route, n_runs, [schedule])
+            spread = (time_spread, alt_spread) != (1.0, 1.0)
+            if spread:
+                runs = result_spread(runs, n_runs, time_spread, alt_spread, route.dt_s)
+            if approach or spread:
                 runs = runs_within(runs, route, KinematicEnvelope(), floors)
         return runs
 
@@ -227,7 +250,7 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
             raise PredictionError(f"estimator {choice.estimator}: no medoid track for cluster {key} in the warehouse")
         return medoid_continuation(medoid[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float), start_xyz)
 
-    line = None
+    line, runs_weight = None, None
     if choice.estimator == MEDIAN_TRACK and envelope:  # the median of feasible runs need not be feasible
         after = [res.positions[i, 1:n + 1] if n else res.positions[i, :1] for i, n in enumerate(res.lengths - 1)]
         dest = route.destination
@@ -240,6 +263,9 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
     elif choice.estimator == CONSENSUS:
         line = _consensus(wh, route, key, features, batch, policy, dict(consensus_weights), medoid_line, mean_action,
                           device)
+        if consensus_eta_half_s is not None:
+            runs_weight = runs_eta_weight(len(line) * route.dt_s, consensus_eta_half_s)
+            line = timed_consensus(start_xyz, line, res.lengths - 1, consensus_eta_half_s, route.dt_s)
         if envelope:
             dest = route.destination
             line = fly_within(start_xyz[None], line[None], route.dt_s, KinematicEnvelope(),
@@ -250,6 +276,8 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
                               estimator=choice.estimator if line is not None else MEDIAN_TRACK,
                               estimator_reason=choice.reason)
     return dataclasses.replace(forecast, ensemble=MULTI_MODEL_FORECAST if pooled else setting, approach=approach,
+                               track_runs_weight=runs_weight, time_spread=float(time_spread),
+                               alt_spread=float(alt_spread),
                                box_margin_deg=policy_margin_deg(policy), sampling_log_std=(
                                    float(policy.log_std.mean()) if sampling_log_std is None else float(sampling_log_std)),
                                configuration=getattr(policy, "meta", {}).get("configuration"))

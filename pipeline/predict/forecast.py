@@ -62,6 +62,13 @@ class Forecast:
     """Whose runs the spread comes from: the setting's own, or ``MultiModel-Forecast`` (both pipelines' pooled)."""
     approach: bool = False
     """Whether the runs were re-timed on the approach to the cluster's speed schedule (``pipeline.predict.approach``)."""
+    time_spread: float = 1.0
+    """Factor the runs' arrival deviations from their median were widened by (``pipeline.predict.spread``)."""
+    alt_spread: float = 1.0
+    """Factor the runs' altitude deviations from their median were widened by (``pipeline.predict.spread``)."""
+    track_runs_weight: float | None = None
+    """Weight of the runs' median arrival in the handed-out consensus track's timing
+    (``pipeline.predict.consensus.timed_consensus``); None = the track keeps its own timing."""
 
 
 def runs_table(positions: np.ndarray, lengths: np.ndarray, start_time_s: float, dt_s: float) -> pd.DataFrame:

@@ -76,9 +76,20 @@ FORECAST_APPROACH = True
 """Whether the forecast's runs are re-timed on the approach to the predicted cluster's speed schedule
 (``pipeline.predict.approach``; after the envelope, and flown within it again): the policies fly the last 20 km
 faster than the flights they learnt from, so their runs arrive early (docs/decisions.md has the measurements)."""
+FORECAST_TIME_SPREAD = 1.5
+"""Factor on each forecast run's deviation from the runs' median number of steps (``pipeline.predict.spread``;
+1 = as flown); docs/decisions.md has the measurements it was chosen by."""
+FORECAST_ALT_SPREAD = 1.5
+"""Factor on each forecast run's altitude deviation from the runs' median altitude at each step
+(``pipeline.predict.spread``; 1 = as flown); docs/decisions.md has the measurements it was chosen by."""
 CONSENSUS = "Consensus"
 """The medoid of the predicted cluster with MultPolicies' and OnePolicy's mean-action tracks aligned onto it by DTW
-and averaged (``pipeline.predict.consensus``), re-flown within the envelope (one prediction; the medoid's timing)."""
+and averaged (``pipeline.predict.consensus``), re-timed towards the forecast runs' median arrival
+(``CONSENSUS_ETA_HALF_S``) and re-flown within the envelope (one prediction)."""
 CONSENSUS_WEIGHTS: tuple[tuple[str, float], ...] = ((MEDOID, 0.5), (MULT_POLICIES_MEAN, 0.35), (ONE_POLICY_MEAN, 0.15))
 """Setting → weight in the consensus; the medoid is the reference the others are aligned onto. Chosen on three
 training seeds of the paper month (docs/decisions.md: the grid, and a cross-fitted check of the choice)."""
+CONSENSUS_ETA_HALF_S: float | None = 1800.0
+"""Remaining flight time (s) at which the consensus's arrival weighs the forecast runs' median arrival and the
+medoid's equally (``pipeline.predict.consensus.timed_consensus``; None = the medoid's timing). Chosen on three
+training seeds of the paper month (docs/decisions.md)."""

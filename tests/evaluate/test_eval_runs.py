@@ -46,6 +46,9 @@ from pipeline.predict.tracks import median_track
 
 torch.set_num_threads(1)
 
+NO_SPREAD = dict(forecast_time_spread=1.0, forecast_alt_spread=1.0)
+"""The runs as flown: the spread factors need the envelope."""
+
 
 @pytest.fixture(scope="module")
 def world():
@@ -332,7 +335,7 @@ def test_forecast_settings_sample_with_the_forecast_noise_and_leave_the_policy_a
     own = one.log_std.clone()
     bank = PolicyBank(one={"TOY-TOYD": one})
     base = dict(n_runs=3, start_fractions=(0.0, 0.5), seed=4, max_steps=400, forecast_envelope=False,  # the noise alone
-                forecast_approach=False, forecast_near_log_std=None)
+                forecast_approach=False, forecast_near_log_std=None, **NO_SPREAD)
     quiet = EvaluationConfig(settings=(ONE_POLICY_FORECAST, ONE_POLICY_MEAN, ONE_POLICY_FORECAST_MEDIAN),
                              forecast_log_std=-30.0, **base)
     _, m, _ = run_evaluation([world["test"]], bank, world["weather"], quiet)
@@ -363,7 +366,8 @@ def test_consensus_combines_its_members_and_the_forecast_flies_within_the_envelo
                       approach_speeds=world["approach"])
     test = world["test"]
     base = dict(n_runs=4, start_fractions=(0.0, 0.5), seed=2, max_steps=400, forecast_log_std=0.9)
-    cfg = EvaluationConfig(settings=(CONSENSUS, MULT_POLICIES_FORECAST, MULT_POLICIES_FORECAST_MEDIAN, MEDOID), **base)
+    cfg = EvaluationConfig(settings=(CONSENSUS, MULT_POLICIES_FORECAST, MULT_POLICIES_FORECAST_MEDIAN, MEDOID),
+                           consensus_eta_half_s=None, **base)
     p, m, _ = run_evaluation([test], bank, world["weather"], cfg)
     per = m.groupby("setting").size()
     assert per[CONSENSUS] == 2 * 2 and set(m["setting"]) == {CONSENSUS, MULT_POLICIES_FORECAST,
@@ -373,17 +377,75 @@ def test_consensus_combines_its_members_and_the_forecast_flies_within_the_envelo
     counts = plausibility_counts(p, {test.route.name: test.route}, cfg, flight_floors_m([test]))
     flagged = counts.groupby("setting", observed=True)[list(VIOLATIONS)].sum().sum(axis=1)
     assert flagged[CONSENSUS] == 0 and flagged[MULT_POLICIES_FORECAST] == 0 and flagged[MULT_POLICIES_FORECAST_MEDIAN] == 0
-    free = EvaluationConfig(settings=(MULT_POLICIES_FORECAST,), forecast_envelope=False, forecast_approach=False, **base)
+    free = EvaluationConfig(settings=(MULT_POLICIES_FORECAST,), forecast_envelope=False, forecast_approach=False, **NO_SPREAD, **base)
     p_free, _, _ = run_evaluation([test], bank, world["weather"], free)
     assert plausibility_counts(p_free, {test.route.name: test.route}, free)[list(VIOLATIONS)].to_numpy().sum() > 0
     only = EvaluationConfig(settings=(MEDOID, CONSENSUS), consensus_weights=((MEDOID, 1.0),), forecast_envelope=False,
-                            forecast_approach=False, **base)
+                            forecast_approach=False, consensus_eta_half_s=None, **NO_SPREAD, **base)
     p1, _, _ = run_evaluation([test], PolicyBank(medoids=world["medoids"], cluster=world["cluster"],
                                                  one={"TOY-TOYD": world["one"]}), world["weather"], only)
     keys = ["flight_id", "M", "step"]
     a = p1[p1["setting"] == CONSENSUS].sort_values(keys)[["lon_deg", "lat_deg", "alt_m"]].to_numpy()
     b = p1[p1["setting"] == MEDOID].sort_values(keys)[["lon_deg", "lat_deg", "alt_m"]].to_numpy()
     np.testing.assert_allclose(a, b, atol=1e-9)
+
+
+def test_the_consensus_is_retimed_towards_the_forecast_runs_arrival(world):
+    """With ``consensus_eta_half_s`` the consensus keeps its path and arrives at the weighted mean of its own arrival
+    and the ``MultiModel-Forecast`` runs' median one (the runs weigh all with a tiny τ½, nothing with a huge one),
+    within the envelope; the runs it is timed by are the setting's own, rolled out once."""
+    from pipeline.evaluate.config import CONSENSUS, MULTI_MODEL_FORECAST
+    from pipeline.evaluate.plausibility import VIOLATIONS, flight_floors_m, plausibility_counts
+    from pipeline.predict.consensus import timed_consensus
+
+    bank = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": world["one"]}, medoids=world["medoids"],
+                      approach_speeds=world["approach"])
+    test = world["test"]
+    base = dict(n_runs=4, start_fractions=(0.0, 0.5), seed=2, max_steps=400, forecast_log_std=0.9)
+    keys = ["setting", "flight_id", "M"]
+
+    def evaluated(half, **kw):
+        cfg = EvaluationConfig(settings=(CONSENSUS, MULTI_MODEL_FORECAST, MEDOID), consensus_eta_half_s=half,
+                               **base, **kw)
+        p, m, _ = run_evaluation([test], bank, world["weather"], cfg)
+        return cfg, p, m.set_index(keys)["n_pred_points"]
+
+    _, p_own, n_own = evaluated(None)
+    cfg, p_all, n_all = evaluated(1e-3)
+    runs_median = n_all[MULTI_MODEL_FORECAST].groupby(level=["flight_id", "M"]).median()
+    assert (n_own[CONSENSUS] == n_own[MEDOID]).all()
+    assert (np.abs(n_all[CONSENSUS] - runs_median.reindex(n_all[CONSENSUS].index)) <= 0.5).all()
+    assert (n_all[CONSENSUS] != n_own[CONSENSUS]).any()
+    counts = plausibility_counts(p_all, {test.route.name: test.route}, cfg, flight_floors_m([test]))
+    assert counts.groupby("setting", observed=True)[list(VIOLATIONS)].sum().loc[CONSENSUS].sum() == 0
+    _, p_none, _ = evaluated(1e12)
+    order = ["flight_id", "M", "step"]
+    a = p_none[p_none["setting"] == CONSENSUS].sort_values(order)[["lon_deg", "lat_deg", "alt_m"]].to_numpy()
+    b = p_own[p_own["setting"] == CONSENSUS].sort_values(order)[["lon_deg", "lat_deg", "alt_m"]].to_numpy()
+    np.testing.assert_array_equal(a, b)
+    # without the envelope, the timed track is the own one re-timed by the runs' lengths, flight by flight
+    _, p_free_own, _ = evaluated(None, forecast_envelope=False, forecast_approach=False, **NO_SPREAD)
+    _, p_free, _ = evaluated(600.0, forecast_envelope=False, forecast_approach=False, **NO_SPREAD)
+    starts = build_starts(test, base["start_fractions"]).table
+    for (fid, m), g in p_free[p_free["setting"] == CONSENSUS].groupby(["flight_id", "M"], observed=True):
+        own = p_free_own[(p_free_own["setting"] == CONSENSUS) & (p_free_own["flight_id"] == fid) & (p_free_own["M"] == m)]
+        runs = p_free[(p_free["setting"] == MULTI_MODEL_FORECAST) & (p_free["flight_id"] == fid) & (p_free["M"] == m)]
+        row = starts[(starts["flight_id"] == fid) & np.isclose(starts["M"], m)].iloc[0]
+        want = timed_consensus(row[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float),
+                               own.sort_values("step")[["lon_deg", "lat_deg", "alt_m"]].to_numpy()[1:],
+                               (runs.groupby("run").size() - 1).to_numpy(), 600.0, test.route.dt_s)
+        np.testing.assert_allclose(g.sort_values("step")[["lon_deg", "lat_deg", "alt_m"]].to_numpy()[1:], want,
+                                   atol=1e-9)
+
+
+def test_the_consensus_timing_needs_the_forecast_runs():
+    from pipeline.evaluate.rolling import Rolled, consensus_of
+
+    with pytest.raises(ValueError, match="consensus_eta_half_s"):
+        EvaluationConfig(consensus_eta_half_s=0.0)
+    members = {MEDOID: Rolled(MEDOID, np.array(["a"]), [np.zeros((3, 3))], np.array([True]), 1)}
+    with pytest.raises(EvaluationInputError, match="MultiModel-Forecast"):
+        consensus_of(members, None, None, EvaluationConfig(consensus_weights=((MEDOID, 1.0),)))
 
 
 def test_consensus_weights_are_checked():
@@ -400,7 +462,7 @@ def test_the_forecast_noise_near_the_destination_has_its_own_log_std(world):
 
     bank = PolicyBank(one={"TOY-TOYD": world["one"]})
     base = dict(n_runs=3, start_fractions=(0.0, 0.5), seed=4, max_steps=400, forecast_envelope=False,
-                forecast_approach=False, forecast_log_std=0.3)
+                forecast_approach=False, forecast_log_std=0.3, **NO_SPREAD)
     quiet = EvaluationConfig(settings=(ONE_POLICY_FORECAST, ONE_POLICY_MEAN), forecast_near_log_std=-30.0,
                              forecast_near_radius_m=1e8, **base)
     _, m, _ = run_evaluation([world["test"]], bank, world["weather"], quiet)
@@ -452,6 +514,46 @@ def test_the_multi_model_forecast_pools_both_forecast_settings_runs(world):
                                                   np.array([True]), 1)})
 
 
+def test_the_forecast_runs_spread_about_their_median_in_time_and_altitude(world):
+    """``forecast_time_spread`` widens each start's runs' numbers of steps about their median by its factor, and
+    ``forecast_alt_spread`` their altitudes about the per-step median (``pipeline.predict.spread``), within the
+    envelope: no plausibility violation."""
+    from pipeline.evaluate.config import MULT_POLICIES_FORECAST
+    from pipeline.evaluate.plausibility import VIOLATIONS, flight_floors_m, plausibility_counts
+
+    bank = PolicyBank(cluster=world["cluster"], approach_speeds=world["approach"])
+    test = world["test"]
+    base = dict(n_runs=6, start_fractions=(0.0, 0.5), seed=3, max_steps=400, settings=(MULT_POLICIES_FORECAST,),
+                forecast_log_std=0.9)
+
+    def evaluated(t, a):
+        cfg = EvaluationConfig(forecast_time_spread=t, forecast_alt_spread=a, **base)
+        p, _, _ = run_evaluation([test], bank, world["weather"], cfg)
+        counts = plausibility_counts(p, {test.route.name: test.route}, cfg, flight_floors_m([test]))
+        assert counts[list(VIOLATIONS)].to_numpy().sum() == 0
+        return p
+
+    def steps(p):
+        return p.groupby(["flight_id", "M", "run"], observed=True)["step"].max()
+
+    p1, p_t, p_a = evaluated(1.0, 1.0), evaluated(2.0, 1.0), evaluated(1.0, 2.0)
+    n1, nt = steps(p1), steps(p_t)
+    dev1 = n1 - n1.groupby(level=["flight_id", "M"], observed=True).transform("median")
+    devt = nt - nt.groupby(level=["flight_id", "M"], observed=True).transform("median")
+    assert (dev1 != 0).any()
+    np.testing.assert_allclose(devt, 2.0 * dev1, atol=1.0)
+    assert (steps(p_a) == n1).all()
+
+    def alt_spread(p):
+        return p[p["step"] > 0].groupby(["flight_id", "M", "step"], observed=True)["alt_m"].std().mean()
+
+    assert 1.4 < alt_spread(p_a) / alt_spread(p1) <= 2.0 + 1e-6
+    with pytest.raises(ValueError, match="need forecast_envelope"):
+        EvaluationConfig(forecast_alt_spread=1.5, forecast_envelope=False, forecast_approach=False)
+    with pytest.raises(ValueError, match="must be > 0"):
+        EvaluationConfig(forecast_time_spread=0.0)
+
+
 def test_the_forecast_runs_are_retimed_on_the_approach_only(world):
     """With ``forecast_approach`` the forecast's runs are the same until they first come within the approach bands
     of the destination, and there they are their predicted cluster's schedule's re-timing
@@ -462,7 +564,8 @@ def test_the_forecast_runs_are_retimed_on_the_approach_only(world):
     bank = PolicyBank(cluster=world["cluster"], approach_speeds=world["approach"])
     test = world["test"]
     dest = test.route.destination
-    base = dict(n_runs=3, start_fractions=(0.0, 0.5), seed=6, max_steps=400, settings=(MULT_POLICIES_FORECAST,))
+    base = dict(n_runs=3, start_fractions=(0.0, 0.5), seed=6, max_steps=400, settings=(MULT_POLICIES_FORECAST,),
+                forecast_time_spread=1.0, forecast_alt_spread=1.0)
     p_on, _, _ = run_evaluation([test], bank, world["weather"], EvaluationConfig(**base))
     p_off, _, _ = run_evaluation([test], bank, world["weather"], EvaluationConfig(forecast_approach=False, **base))
     changed = 0
