@@ -79,7 +79,7 @@ faster than the flights they learnt from, so their runs arrive early (docs/decis
 FORECAST_TIME_SPREAD = 1.5
 """Factor on each forecast run's deviation from the runs' median number of steps (``pipeline.predict.spread``;
 1 = as flown); docs/decisions.md has the measurements it was chosen by."""
-FORECAST_ALT_SPREAD = 1.5
+FORECAST_ALT_SPREAD = 1.3
 """Factor on each forecast run's altitude deviation from the runs' median altitude at each step
 (``pipeline.predict.spread``; 1 = as flown); docs/decisions.md has the measurements it was chosen by."""
 CONSENSUS = "Consensus"

@@ -9,6 +9,8 @@ import pytest
 from pipeline.lake import DataLake
 from pipeline.predict.__main__ import main as predict_main
 from pipeline.predict.api import StartState, predict_flight
+from pipeline.predict.consensus import runs_eta_weight
+from pipeline.predict.settings import CONSENSUS_ETA_HALF_S
 from pipeline.warehouse import Warehouse
 
 FEATURES = ["metar_wind_dir_deg", "metar_wind_speed_kt", "metar_altimeter_inhg", "metar_visibility_mi", "metar_gust_kt"]
@@ -157,8 +159,9 @@ def test_the_floor_and_correlated_noise_reach_the_forecast_runs(trained_lake):
 
 
 def test_the_consensus_forecast_and_its_runs_fly_within_the_envelope(trained_lake):
-    """The consensus track has the medoid's points (its timing); it and the runs pass every plausibility check of
-    the evaluation, which the runs without the envelope do not."""
+    """The consensus track has the medoid's points (its timing), and by default it is re-timed towards the runs'
+    median arrival; it and the runs pass every plausibility check of the evaluation, which the runs without the
+    envelope do not."""
     from pipeline.config import load_routes
     from pipeline.evaluate.config import EvaluationConfig
     from pipeline.evaluate.plausibility import point_violations
@@ -170,10 +173,18 @@ def test_the_consensus_forecast_and_its_runs_fly_within_the_envelope(trained_lak
     features = [330, 8, 30.06, 6.21, 0]
     floor = float(field_pressure_altitude_m(route.destination.elevation_m, 30.06))
     kw = dict(n_runs=6, seed=1, sampling_log_std=0.9)
-    fc = predict_flight(lake.root, "LEBL-LEMD", start, features, estimator="Consensus", **kw)
+    own = predict_flight(lake.root, "LEBL-LEMD", start, features, estimator="Consensus", consensus_eta_half_s=None,
+                         **kw)
     medoid = predict_flight(lake.root, "LEBL-LEMD", start, features, estimator="Medoid", **kw)
-    assert fc.estimator == "Consensus" and len(fc.steps) == len(medoid.steps)
-    assert not np.allclose(fc.steps["lon_deg"], medoid.steps["lon_deg"])
+    assert own.estimator == "Consensus" and len(own.steps) == len(medoid.steps) and own.track_runs_weight is None
+    assert not np.allclose(own.steps["lon_deg"], medoid.steps["lon_deg"])
+    fc = predict_flight(lake.root, "LEBL-LEMD", start, features, estimator="Consensus", **kw)
+    n_own = len(own.steps) - 1
+    w = runs_eta_weight(n_own * route.dt_s, CONSENSUS_ETA_HALF_S)
+    assert fc.track_runs_weight == pytest.approx(w) and 0.0 < w < 1.0
+    run_steps = fc.runs.groupby("run")["step"].max()
+    assert len(fc.steps) - 1 == round(w * float(np.median(run_steps)) + (1.0 - w) * n_own)
+    assert fc.eta_s["median"] == pytest.approx(start.time_s + route.dt_s * (len(fc.steps) - 1))
 
     def flagged(track: pd.DataFrame) -> int:
         first = (track["step"] == 0).to_numpy()
@@ -223,7 +234,7 @@ def test_the_forecast_runs_are_retimed_only_on_the_approach(trained_lake):
     dest = load_routes(lake.routes_path)[0].destination
     start = StartState(1459591200.0, -2.9, 40.7, 3000.0, 2400.0)  # ~60 km from Madrid
     features = [330, 8, 30.06, 6.21, 0]
-    kw = dict(n_runs=6, seed=4, estimator="MedianTrack", multi_model=False)
+    kw = dict(n_runs=6, seed=4, estimator="MedianTrack", multi_model=False, time_spread=1.0, alt_spread=1.0)
     on = predict_flight(lake.root, "LEBL-LEMD", start, features, **kw)
     off = predict_flight(lake.root, "LEBL-LEMD", start, features, approach=False, **kw)
     assert on.approach and not off.approach
@@ -238,3 +249,29 @@ def test_the_forecast_runs_are_retimed_only_on_the_approach(trained_lake):
     assert changed > 0
     with pytest.raises(PredictionError, match="envelope"):
         predict_flight(lake.root, "LEBL-LEMD", start, features, approach=True, envelope=False, **kw)
+
+
+def test_the_forecast_runs_arrivals_and_altitudes_spread_about_their_median(trained_lake):
+    """By default (with the envelope) the runs' numbers of steps and altitudes are widened about their median by
+    ``FORECAST_TIME_SPREAD`` / ``FORECAST_ALT_SPREAD``; a factor of 2 doubles each run's deviation in steps; the
+    factors need the envelope."""
+    from pipeline.predict.api import PredictionError
+    from pipeline.predict.settings import FORECAST_ALT_SPREAD, FORECAST_TIME_SPREAD
+
+    lake = DataLake(trained_lake.data_root)
+    start = StartState(1459591200.0, 1.0, 41.2, 9000.0, 900.0)
+    features = [330, 8, 30.06, 6.21, 0]
+    kw = dict(n_runs=6, seed=5, estimator="MedianTrack", multi_model=False, sampling_log_std=0.9)
+    flat = predict_flight(lake.root, "LEBL-LEMD", start, features, time_spread=1.0, alt_spread=1.0, **kw)
+    wide = predict_flight(lake.root, "LEBL-LEMD", start, features, time_spread=2.0, alt_spread=1.0, **kw)
+    default = predict_flight(lake.root, "LEBL-LEMD", start, features, **kw)
+    assert (default.time_spread, default.alt_spread) == (FORECAST_TIME_SPREAD, FORECAST_ALT_SPREAD)
+    assert (wide.time_spread, wide.alt_spread) == (2.0, 1.0)
+    n, m = (f.runs.groupby("run")["step"].max() for f in (flat, wide))
+    assert (n != n.median()).any()
+    np.testing.assert_allclose(m - m.median(), 2.0 * (n - n.median()), atol=1.0)
+    tall = predict_flight(lake.root, "LEBL-LEMD", start, features, time_spread=1.0, alt_spread=2.0, **kw)
+    spread = [f.runs[f.runs["step"] > 0].groupby("step")["alt_m"].std().mean() for f in (flat, tall)]
+    assert spread[1] > 1.3 * spread[0]
+    with pytest.raises(PredictionError, match="envelope"):
+        predict_flight(lake.root, "LEBL-LEMD", start, features, alt_spread=1.5, envelope=False, **kw)
