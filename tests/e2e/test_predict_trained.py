@@ -64,6 +64,18 @@ def test_tactical_prediction_follows_the_flights_cluster(trained_lake):
     assert followed >= max(1, int(np.ceil(0.75 * tried))), f"followed its cluster in {followed}/{tried}"
 
 
+def test_the_cli_says_how_the_consensus_is_timed_and_the_runs_spread(trained_lake, tmp_path, capsys):
+    lake = DataLake(trained_lake.data_root)
+    args = ["--data-root", str(lake.root), "--route", "LEBL-LEMD", "--takeoff", "2016-04-02T10:00Z",
+            "--features", "330,8,30.06,6.21,0", "--runs", "4", "--estimator", "Consensus", "--formats", "csv"]
+    assert predict_main([*args, "--out", str(tmp_path / "a")]) == 0
+    out = capsys.readouterr().out
+    assert "timing: the track's arrival weighs the runs' median" in out
+    assert "arrivals widened ×1.5 about their median; altitudes widened ×1.3 about their median" in out
+    assert predict_main([*args, "--no-timed-consensus", "--out", str(tmp_path / "b")]) == 0
+    assert "timing:" not in capsys.readouterr().out
+
+
 def test_same_seed_same_output_and_cli_files(trained_lake, tmp_path):
     lake = DataLake(trained_lake.data_root)
     args = ["--data-root", str(lake.root), "--route", "LEBL-LEMD", "--takeoff", "2016-04-02T10:00Z",
