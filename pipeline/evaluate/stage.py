@@ -9,7 +9,14 @@ import pandas as pd
 
 from pipeline.config import RouteConfig
 from pipeline.evaluate import plots
-from pipeline.evaluate.config import MULT_POLICIES, EvaluationConfig
+from pipeline.evaluate.config import (
+    CONSENSUS,
+    FORECAST_SETTINGS,
+    MEDIAN_OF,
+    MULT_POLICIES,
+    MULTI_MODEL_FORECAST,
+    EvaluationConfig,
+)
 from pipeline.evaluate.ensemble import ensemble_scores
 from pipeline.evaluate.inputs import (
     LakeInputs,
@@ -29,6 +36,7 @@ from pipeline.evaluate.report import EvaluationReport, build_report
 from pipeline.evaluate.runs import run_evaluation
 from pipeline.evaluate.starts import RouteTestSet
 from pipeline.lake import DataLake
+from pipeline.predict.approach import MIN_STEPS_PER_BAND, missing_bands
 from pipeline.warehouse import Warehouse
 
 
@@ -76,6 +84,32 @@ def sample_maps(predictions: pd.DataFrame, inputs: LakeInputs, n_flights: int, m
     return out
 
 
+def _rolls_forecast_runs(config: EvaluationConfig) -> bool:
+    """Whether ``config.settings`` roll out the forecast settings' runs (themselves, pooled, their median tracks,
+    or to time the consensus)."""
+    wanted = set(config.settings)
+    return bool(wanted & FORECAST_SETTINGS or MULTI_MODEL_FORECAST in wanted
+                or any(MEDIAN_OF[s] in FORECAST_SETTINGS for s in wanted & set(MEDIAN_OF))
+                or (CONSENSUS in wanted and config.consensus_eta_half_s is not None))
+
+
+def approach_notes(schedules: dict[str, np.ndarray], tests: list[RouteTestSet]) -> list[str]:
+    """One note per predicted cluster of the test flights whose approach speed schedule lacks a band: its forecast
+    runs keep their own timing there (``pipeline.predict.approach``), with the number of test flights concerned."""
+    notes = []
+    for test in tests:
+        counts = test.flights["predicted_cluster"].astype(str).value_counts()
+        for key in sorted(counts.index):
+            if key not in schedules:
+                continue
+            gaps = missing_bands(schedules[key])
+            if gaps:
+                notes.append(f"Approach re-timing: cluster {key} ({test.route.name}) has fewer than "
+                             f"{MIN_STEPS_PER_BAND} training steps within {', '.join(gaps)} of the destination; the "
+                             f"forecast runs of its {counts[key]} test flights keep their own timing there.")
+    return notes
+
+
 def report_for_lake(predictions: pd.DataFrame, metrics: pd.DataFrame, skipped: dict[str, str], inputs: LakeInputs,
                     config: EvaluationConfig, ensemble: pd.DataFrame | None = None) -> EvaluationReport:
     """The report with the cluster map, sample maps and notes on skipped settings and the classifier."""
@@ -83,6 +117,8 @@ def report_for_lake(predictions: pd.DataFrame, metrics: pd.DataFrame, skipped: d
     cmap = plots.cluster_map_png(inputs.trajectories[inputs.trajectories["flight_id"].isin(train_ids)],
                                  inputs.clusters, inputs.tests[0].route.bbox)
     notes = [f"Setting {s} not run: {why}." for s, why in skipped.items()]
+    if config.forecast_approach and _rolls_forecast_runs(config):
+        notes += approach_notes(approach_schedules(inputs), inputs.tests)
     if inputs.cluster_names:
         notes.append("Clusters: " + "; ".join(f"{k} = {v}" for k, v in sorted(inputs.cluster_names.items())) + ".")
     for test in inputs.tests:

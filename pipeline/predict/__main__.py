@@ -130,6 +130,8 @@ def main(argv=None) -> int:
     notes += ([f"arrivals widened ×{fc.time_spread:g} about their median"] if fc.time_spread != 1.0 else [])
     notes += ([f"altitudes widened ×{fc.alt_spread:g} about their median"] if fc.alt_spread != 1.0 else [])
     print(f"  spread: {fc.ensemble} ({'; '.join(notes)})")
+    for note in fc.notes:
+        print(f"  note: {note}")
     for kind, path in paths.items():
         print(f"  {kind}: {path}")
     return 0

@@ -26,7 +26,13 @@ from pipeline.cluster.classifier import ClassifierError
 from pipeline.config import ConfigError, load_routes, route_by_name
 from pipeline.features import METAR_FEATURES
 from pipeline.lake import DataLake, LakeError
-from pipeline.predict.approach import cluster_speed_schedule, result_on_approach
+from pipeline.predict.approach import (
+    APPROACH_BANDS_M,
+    MIN_STEPS_PER_BAND,
+    cluster_speed_schedule,
+    missing_bands,
+    result_on_approach,
+)
 from pipeline.predict.consensus import consensus_track, runs_eta_weight, timed_consensus
 from pipeline.predict.envelope import KinematicEnvelope, fly_within, runs_within
 from pipeline.predict.estimators import (
@@ -148,7 +154,8 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
     and the spread is that of all 2 × ``n_runs`` (``MultiModel-Forecast``); ``Forecast.ensemble`` says which.
     ``approach`` (needs ``envelope``; None = ``FORECAST_APPROACH`` when ``envelope``, else off) re-times the runs on
     the approach to the predicted cluster's speed schedule (``pipeline.predict.approach``), then flies them within
-    the envelope again. ``time_spread`` and ``alt_spread`` (need ``envelope``; None = ``FORECAST_TIME_SPREAD`` /
+    the envelope again; where the cluster's training flights give no schedule, True is an error and None keeps the
+    runs' own timing and says so in ``Forecast.notes``. ``time_spread`` and ``alt_spread`` (need ``envelope``; None = ``FORECAST_TIME_SPREAD`` /
     ``FORECAST_ALT_SPREAD`` when ``envelope``, else 1) widen the runs' arrival times and
     altitudes about their median (``pipeline.predict.spread``), then fly them within the envelope again."""
     from pipeline.gail.rollout import StartBatch
@@ -160,6 +167,7 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
         raise PredictionError(f"setting must be one of {PIPELINES}, got {setting!r}")
     if n_runs < 1:
         raise PredictionError(f"n_runs must be ≥ 1, got {n_runs}")
+    asked_approach = bool(approach)
     if approach is None:
         approach = FORECAST_APPROACH and envelope
     if approach and not envelope:
@@ -231,7 +239,18 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
                 runs = runs_within(runs, route, KinematicEnvelope(), floors)
         return runs
 
-    schedule = _approach_schedule(wh, route, key) if approach else None
+    schedule, notes = None, []
+    if approach:
+        schedule, why = _approach_schedule(wh, route, key)
+        if schedule is None and asked_approach:
+            raise PredictionError(f"{why}; or ask for approach=False (--no-approach)")
+        if schedule is None:
+            approach = False
+            notes.append(f"the runs keep their own timing on the approach: {why}")
+        elif missing_bands(schedule):
+            notes.append(f"the runs keep their own timing within {', '.join(missing_bands(schedule))} of "
+                         f"{route.destination.icao}: cluster {key}'s training flights have fewer than "
+                         f"{MIN_STEPS_PER_BAND} steps there")
 
     res = sampled_runs(policy, batch)
     pooled = multi_model and sampling_log_std is not None
@@ -276,28 +295,28 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
                               estimator=choice.estimator if line is not None else MEDIAN_TRACK,
                               estimator_reason=choice.reason)
     return dataclasses.replace(forecast, ensemble=MULTI_MODEL_FORECAST if pooled else setting, approach=approach,
-                               track_runs_weight=runs_weight, time_spread=float(time_spread),
+                               track_runs_weight=runs_weight, notes=tuple(notes), time_spread=float(time_spread),
                                alt_spread=float(alt_spread),
                                box_margin_deg=policy_margin_deg(policy), sampling_log_std=(
                                    float(policy.log_std.mean()) if sampling_log_std is None else float(sampling_log_std)),
                                configuration=getattr(policy, "meta", {}).get("configuration"))
 
 
-def _approach_schedule(wh: Warehouse, route, key: str) -> np.ndarray:
-    """The approach speed schedule of cluster ``key``'s training flights (``pipeline.predict.approach``)."""
+def _approach_schedule(wh: Warehouse, route, key: str) -> tuple[np.ndarray | None, str]:
+    """(the approach speed schedule of cluster ``key``'s training flights, ``pipeline.predict.approach``; or None
+    and why there is none)."""
     clusters, split = wh.clusters_if_any(), wh.split_if_any()
     if clusters is None or split is None:
-        raise PredictionError(f"the approach re-timing needs {TRAJECTORY_CLUSTERS} and {TRAIN_TEST_SPLIT}; "
-                              "or ask for approach=False (--no-approach)")
+        return None, f"the approach re-timing needs {TRAJECTORY_CLUSTERS} and {TRAIN_TEST_SPLIT} in the warehouse"
     members = set(clusters.loc[clusters["cluster_key"] == key, "flight_id"])
     ids = sorted(members & set(split.loc[split["split"] == "train", "flight_id"]))
     rows = wh.read_months(ENRICHED_TRAJECTORIES, ["flight_id", "step", "lon_deg", "lat_deg", "alt_m"],
                           filters=[("flight_id", "in", ids)]) if ids else None
     schedule = cluster_speed_schedule(rows, set(ids), route) if rows is not None and len(rows) else None
     if schedule is None or not np.isfinite(schedule).any():
-        raise PredictionError(f"cluster {key}: no training flight reaches the approach bands; "
-                              "ask for approach=False (--no-approach)")
-    return schedule
+        return None, (f"cluster {key}: no training flight has {MIN_STEPS_PER_BAND} steps in any approach band "
+                      f"(within {APPROACH_BANDS_M[-1] / 1000:g} km of {route.destination.icao})")
+    return schedule, ""
 
 
 def pool_runs(a, b):

@@ -73,6 +73,12 @@ def speed_schedule_mps(tracks: Iterable[np.ndarray], destination: Airport, dt_s:
     return out
 
 
+def missing_bands(schedule_mps: np.ndarray, edges: tuple[float, ...] = APPROACH_BANDS_M) -> list[str]:
+    """The bands (e.g. ``"0–5 km"``) where ``schedule_mps`` has no speed, so a run keeps its own timing there."""
+    v = np.asarray(schedule_mps, dtype=float)
+    return [f"{edges[k] / 1000:g}–{edges[k + 1] / 1000:g} km" for k in range(len(edges) - 1) if not np.isfinite(v[k])]
+
+
 def cluster_speed_schedule(trajectories, flight_ids, route: RouteConfig,
                            edges: tuple[float, ...] = APPROACH_BANDS_M) -> np.ndarray:
     """``speed_schedule_mps`` of the flights ``flight_ids`` among ``trajectories`` (rows: flight_id, step, lon_deg,

@@ -62,6 +62,8 @@ class Forecast:
     """Whose runs the spread comes from: the setting's own, or ``MultiModel-Forecast`` (both pipelines' pooled)."""
     approach: bool = False
     """Whether the runs were re-timed on the approach to the cluster's speed schedule (``pipeline.predict.approach``)."""
+    notes: tuple[str, ...] = ()
+    """What the forecast could not do as configured, and what it did instead (e.g. no approach schedule)."""
     time_spread: float = 1.0
     """Factor the runs' arrival deviations from their median were widened by (``pipeline.predict.spread``)."""
     alt_spread: float = 1.0

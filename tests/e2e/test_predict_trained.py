@@ -287,3 +287,29 @@ def test_the_forecast_runs_arrivals_and_altitudes_spread_about_their_median(trai
     assert spread[1] > 1.3 * spread[0]
     with pytest.raises(PredictionError, match="envelope"):
         predict_flight(lake.root, "LEBL-LEMD", start, features, alt_spread=1.5, envelope=False, **kw)
+
+
+def test_without_an_approach_schedule_the_default_keeps_the_runs_timing_and_says_so(trained_lake, tmp_path):
+    """A cluster with no training flight gives no approach schedule: by default the runs keep their own timing and
+    the forecast notes why; asking for the re-timing explicitly is an error naming the switch."""
+    import shutil
+
+    from pipeline.predict.api import PredictionError
+
+    root = tmp_path / "lake"
+    shutil.copytree(trained_lake.data_root, root)
+    wh = Warehouse(DataLake(root))
+    split = wh.split()
+    wh.write_split(split.assign(split="test"), wh.split_meta() or {})  # no training flight left in any cluster
+    start = StartState(1459591200.0, -2.9, 40.7, 3000.0, 2400.0)
+    features = [330, 8, 30.06, 6.21, 0]
+    kw = dict(n_runs=4, seed=4, estimator="MedianTrack", multi_model=False, time_spread=1.0, alt_spread=1.0)
+    fc = predict_flight(root, "LEBL-LEMD", start, features, **kw)
+    assert not fc.approach and len(fc.notes) == 1
+    assert "keep their own timing on the approach" in fc.notes[0] and fc.cluster_key in fc.notes[0]
+    own = predict_flight(trained_lake.data_root, "LEBL-LEMD", start, features, approach=False, **kw)
+    pd.testing.assert_frame_equal(fc.runs, own.runs)
+    with pytest.raises(PredictionError, match="no-approach"):
+        predict_flight(root, "LEBL-LEMD", start, features, approach=True, **kw)
+    full = predict_flight(trained_lake.data_root, "LEBL-LEMD", start, features, **kw)
+    assert full.approach and all("approach" not in n for n in full.notes)

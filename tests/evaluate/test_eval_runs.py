@@ -581,3 +581,16 @@ def test_the_forecast_runs_are_retimed_on_the_approach_only(world):
         run_evaluation([test], PolicyBank(cluster=world["cluster"]), world["weather"], EvaluationConfig(**base))
     with pytest.raises(ValueError, match="forecast_approach needs forecast_envelope"):
         EvaluationConfig(forecast_envelope=False)
+
+
+def test_the_report_notes_clusters_without_approach_speeds_in_a_band(world):
+    from pipeline.evaluate.stage import approach_notes
+
+    test = world["test"]
+    assert approach_notes(world["approach"], [test]) == []
+    key = str(test.flights["predicted_cluster"].iat[0])
+    n = int((test.flights["predicted_cluster"].astype(str) == key).sum())
+    gappy = {k: v.copy() for k, v in world["approach"].items()}
+    gappy[key][0] = np.nan
+    notes = approach_notes(gappy, [test])
+    assert len(notes) == 1 and key in notes[0] and "0–5 km" in notes[0] and f"its {n} test flights" in notes[0]

@@ -144,3 +144,10 @@ def test_cluster_schedule_reads_the_named_flights_only():
     ab = cluster_speed_schedule(table, {"a", "b"}, route)
     assert 79.0 < ab[1] < 82.5  # a's and b's steps, not c's
     assert cluster_speed_schedule(table, {"c"}, route)[1] == pytest.approx(140.0, rel=0.01)
+
+
+def test_missing_bands_names_the_bands_without_a_speed():
+    from pipeline.predict.approach import missing_bands
+
+    assert missing_bands(np.array([70.0, 80.0, 90.0, 95.0])) == []
+    assert missing_bands(np.array([np.nan, 80.0, np.nan, 95.0])) == ["0–5 km", "10–15 km"]
