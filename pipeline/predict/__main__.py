@@ -125,11 +125,11 @@ def main(argv=None) -> int:
     if fc.track_runs_weight is not None:
         print(f"  timing: the track's arrival weighs the runs' median {fc.track_runs_weight:.2f} and the medoid's "
               f"{1 - fc.track_runs_weight:.2f}")
-    notes = [f"{fc.runs['run'].nunique()} runs"]
-    notes += ([f"re-timed on the approach to cluster {fc.cluster_key}'s speeds"] if fc.approach else [])
-    notes += ([f"arrivals widened ×{fc.time_spread:g} about their median"] if fc.time_spread != 1.0 else [])
-    notes += ([f"altitudes widened ×{fc.alt_spread:g} about their median"] if fc.alt_spread != 1.0 else [])
-    print(f"  spread: {fc.ensemble} ({'; '.join(notes)})")
+    how = [f"{fc.runs['run'].nunique()} runs"]
+    how += [f"re-timed on the approach to cluster {fc.cluster_key}'s speeds"] if fc.approach else []
+    how += [f"arrivals widened ×{fc.time_spread:g} about their median"] if fc.time_spread != 1.0 else []
+    how += [f"altitudes widened ×{fc.alt_spread:g} about their median"] if fc.alt_spread != 1.0 else []
+    print(f"  spread: {fc.ensemble} ({'; '.join(how)})")
     for note in fc.notes:
         print(f"  note: {note}")
     for kind, path in paths.items():

@@ -155,9 +155,9 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
     ``approach`` (needs ``envelope``; None = ``FORECAST_APPROACH`` when ``envelope``, else off) re-times the runs on
     the approach to the predicted cluster's speed schedule (``pipeline.predict.approach``), then flies them within
     the envelope again; where the cluster's training flights give no schedule, True is an error and None keeps the
-    runs' own timing and says so in ``Forecast.notes``. ``time_spread`` and ``alt_spread`` (need ``envelope``; None = ``FORECAST_TIME_SPREAD`` /
-    ``FORECAST_ALT_SPREAD`` when ``envelope``, else 1) widen the runs' arrival times and
-    altitudes about their median (``pipeline.predict.spread``), then fly them within the envelope again."""
+    runs' own timing and says so in ``Forecast.notes``. ``time_spread`` and ``alt_spread`` (need ``envelope``;
+    None = ``FORECAST_TIME_SPREAD`` / ``FORECAST_ALT_SPREAD`` when ``envelope``, else 1) widen the runs' arrival
+    times and altitudes about their median (``pipeline.predict.spread``), then fly them within the envelope again."""
     from pipeline.gail.rollout import StartBatch
     from pipeline.gail.weather_torch import TorchWeather
 
