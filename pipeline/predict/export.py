@@ -29,7 +29,9 @@ def _properties(fc: Forecast) -> dict:
         "eta_spread_s": fc.eta_s["p90"] - fc.eta_s["p10"], "reached_fraction": fc.eta_s["reached_fraction"],
         "n_runs": int(fc.runs["run"].nunique()), "weather": fc.weather,
         "estimator": fc.estimator, "estimator_reason": fc.estimator_reason, "configuration": fc.configuration,
-        "sampling_log_std": fc.sampling_log_std,
+        "sampling_log_std": fc.sampling_log_std, "ensemble": fc.ensemble, "approach": fc.approach,
+        "time_spread": fc.time_spread, "alt_spread": fc.alt_spread, "track_runs_weight": fc.track_runs_weight,
+        "notes": list(fc.notes),
     }
 
 

@@ -1,5 +1,6 @@
 """Forecast summary, GeoJSON/KML/CSV writers and weather parsing of the predict command."""
 
+import dataclasses
 import json
 import xml.etree.ElementTree as ET
 
@@ -99,6 +100,13 @@ def test_geojson_follows_rfc7946_structure():
             pytest.fail(f"unexpected geometry {g['type']}")
     assert kinds == {"track": "LineString", "lateral_corridor_p10_p90": "Polygon",
                      "start": "Point", "predicted_arrival": "Point"}
+    # the track says how the forecast was made: the runs' spread factors, its timing, what it could not do
+    made = dataclasses.replace(fc, approach=True, time_spread=1.5, alt_spread=1.3, track_runs_weight=0.75,
+                               notes=("the runs keep their own timing within 0–5 km of LEMD",))
+    track = next(f for f in to_geojson(made)["features"] if f["properties"]["kind"] == "track")["properties"]
+    assert (track["approach"], track["time_spread"], track["alt_spread"], track["track_runs_weight"]) == (
+        True, 1.5, 1.3, 0.75)
+    assert track["notes"] == ["the runs keep their own timing within 0–5 km of LEMD"]
 
 
 def test_kml_and_csv_parse_back(tmp_path):
