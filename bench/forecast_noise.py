@@ -1,19 +1,21 @@
 """Benchmark (accuracy): the forecast's sampling options on one trained warehouse, evaluation only.
 
-For each ``LOG_STD:RHO:FLOOR[:ENVELOPE[:NEAR_LOG_STD:NEAR_RADIUS_KM]]`` (sampling log std in normalised action
-units, step-to-step noise correlation, floor at the field's pressure altitude near the destination 0/1, runs
+For each ``LOG_STD:RHO:FLOOR[:ENVELOPE[:NEAR_LOG_STD:NEAR_RADIUS_KM[:TIME_SPREAD:ALT_SPREAD]]]`` (sampling log std
+in normalised action units, step-to-step noise correlation, floor at the field's pressure altitude near the destination 0/1, runs
 smoothed and flown within the airliner envelope 0/1 (default 1; with it the approach re-timing and the runs' timing
 and altitude spread of the defaults, without them none), and the log std within NEAR_RADIUS_KM of the
-destination (default: LOG_STD there too)) the forecast settings are evaluated on the
+destination (default: LOG_STD there too), and the runs' spread factors in number of steps and altitude about
+their median (``pipeline.predict.spread``; default the forecast's)) the forecast settings are evaluated on the
 warehouse's test flights (``EvaluationConfig`` of ``--preset``) and printed per setting: 3-D RMSE per M (km),
-lateral and altitude coverage of the 10–90 % band, energy score per M (km) and the share of runs with an
+lateral, altitude and ETA coverage of the 10–90 % band, energy score per M (km) and the share of runs with an
 implausible point; the first option is the baseline every later row's mean RMSE and energy score are divided by.
-The policies are not retrained. docs/decisions.md has the sweep that chose ``FORECAST_LOG_STD``.
+The policies are not retrained. docs/decisions.md has the sweeps that chose ``FORECAST_LOG_STD`` and the spread
+factors.
 
     .venv/bin/python bench/forecast_noise.py DATA_ROOT 0.9:0:0:0 0.7:0:0 0.9:0:0:1:0.3:60 --preset paper
 
 Without arguments: ``./data`` (``make demo``'s lake), the paper's 0.9 unconstrained against the forecast's (0.7,
-0.0 within 60 km, envelope); ``MultiModel-Forecast`` is the two forecast settings' runs pooled; a lake without
+−0.2 within 60 km, envelope, the default spread); ``MultiModel-Forecast`` is the two forecast settings' runs pooled; a lake without
 trained policies is reported and skipped (exit 0), so ``make bench`` runs on a fresh checkout.
 """
 
@@ -49,7 +51,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("data_root", nargs="?", default="data", help="a lake with trained policies (default ./data)")
     ap.add_argument("options", nargs="*", default=["0.9:0:0:0", "0.7:0:0:1:-0.2:60"],
-                    help="LOG_STD:RHO:FLOOR[:ENVELOPE[:NEAR_LOG_STD:NEAR_RADIUS_KM]] (the first is the baseline; "
+                    help="LOG_STD:RHO:FLOOR[:ENVELOPE[:NEAR_LOG_STD:NEAR_RADIUS_KM[:TIME_SPREAD:ALT_SPREAD]]] (the first "
+                         "is the baseline; "
                          "default the paper's 0.9:0:0:0 against the forecast's 0.7:0:0:1:-0.2:60)")
     ap.add_argument("--preset", default="quick", help="EvaluationConfig preset (default quick)")
     ap.add_argument("--cross-fit", action="store_true",
@@ -70,18 +73,19 @@ def main() -> None:
             parts = [float(x) for x in option.split(":")]
         except ValueError:
             parts = []
-        if len(parts) not in (3, 4, 6):
-            raise SystemExit(f"option {option!r}: expected LOG_STD:RHO:FLOOR[:ENVELOPE[:NEAR_LOG_STD:NEAR_RADIUS_KM]]")
+        if len(parts) not in (3, 4, 6, 8):
+            raise SystemExit(f"option {option!r}: expected "
+                             "LOG_STD:RHO:FLOOR[:ENVELOPE[:NEAR_LOG_STD:NEAR_RADIUS_KM[:TIME_SPREAD:ALT_SPREAD]]]")
         log_std, rho, floor = parts[:3]
         envelope = parts[3] if len(parts) > 3 else 1.0
-        near_log_std, near_km = (parts[4], parts[5]) if len(parts) == 6 else (None, 60.0)
+        near_log_std, near_km = (parts[4], parts[5]) if len(parts) >= 6 else (None, 60.0)
+        spread = ({"forecast_time_spread": parts[6], "forecast_alt_spread": parts[7]} if len(parts) == 8 else
+                  {} if envelope else {"forecast_time_spread": 1.0, "forecast_alt_spread": 1.0})
         cfg = EvaluationConfig.from_preset(a.preset, settings=SETTINGS, forecast_log_std=log_std,
                                            forecast_noise_correlation=rho, forecast_floor=bool(floor),
                                            forecast_envelope=bool(envelope), forecast_approach=bool(envelope),
                                            forecast_near_log_std=near_log_std,
-                                           forecast_near_radius_m=near_km * 1000.0,
-                                           **({} if envelope else {"forecast_time_spread": 1.0,
-                                                                   "forecast_alt_spread": 1.0}))
+                                           forecast_near_radius_m=near_km * 1000.0, **spread)
         _, metrics, _, _, ensemble = evaluate_lake(lake, routes, cfg)
         per_flight.append(ensemble[ensemble["setting"] == a.cross_fit_setting].assign(option=option))
         for setting, g in metrics.groupby("setting"):
@@ -92,6 +96,7 @@ def main() -> None:
                          "rmse_ratio": round(rmse / base[setting][0], 3),
                          "lateral_80": _per_m(e, "lateral_cover_80", digits=2),
                          "alt_80": _per_m(e, "alt_cover_80", digits=2),
+                         "eta_80": _per_m(e, "eta_cover_80", digits=2),
                          "energy_km": _per_m(e, "energy_score_m", 1e-3, digits=3),
                          "energy_ratio": round(energy / base[setting][1], 3),
                          "runs_violating": round(float((g[list(VIOLATIONS)].sum(axis=1) > 0).mean()), 3)})
