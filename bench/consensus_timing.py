@@ -1,9 +1,9 @@
 """Benchmark (accuracy): the consensus track's timing on evaluated warehouses, a grid of τ½ and a cross-fitted check.
 
 The consensus has the medoid's points, so untimed it arrives when the medoid does; ``timed_consensus`` re-times it
-to round(w · m + (1 − w) · n) steps, n its own, m the median of the forecast runs' and w = τ² / (τ² + τ½²) at its
-remaining time τ = n · Δt (``pipeline.predict.consensus``; the envelope keeps the number of steps). For each lake
-(same data, own ``TRAINING_SEED``) the ETA error of that timing is computed from the evaluation's stored
+to round(w · m + (1 − w) · n) steps, n its own, m the median of the arrived forecast runs' and
+w = τ² / (τ² + τ½²) at its remaining time τ = n · Δt (``pipeline.predict.consensus``; the envelope keeps the
+number of steps). For each lake (same data, own ``TRAINING_SEED``) the ETA error of that timing is computed from the evaluation's stored
 ``Medoid`` and ``MultiModel-Forecast`` rows of ``prediction_metrics`` (no rollouts) for a grid of τ½, and printed
 as the mean absolute error per M pooled over the lakes, with the number of lakes whose error is above the
 medoid's at each M. The cross-fitted check chooses τ½ by mean absolute error on one half of the test flights and
@@ -32,15 +32,17 @@ KEYS = ["flight_id", "M"]
 
 
 def starts_table(metrics: pd.DataFrame, dt_s: float) -> pd.DataFrame:
-    """Per start: the medoid's steps and ETA error, the forecast runs' median steps."""
+    """Per start: the medoid's steps and ETA error, the median steps of the forecast runs that arrived (a start
+    with none keeps the medoid's timing: its runs' median is its own steps)."""
     m = metrics.assign(setting=metrics["setting"].astype(str), flight_id=metrics["flight_id"].astype(str))
     medoid = m[m["setting"] == MEDOID].set_index(KEYS)[["n_pred_points", "eta_error_s"]]
-    runs = m[m["setting"] == MULTI_MODEL_FORECAST].groupby(KEYS)["n_pred_points"].median()
+    forecast = m[m["setting"] == MULTI_MODEL_FORECAST]
+    runs = forecast[forecast["reached"].astype(bool)].groupby(KEYS)["n_pred_points"].median()
     if medoid.empty or runs.empty:
         raise MissingTableError(f"prediction_metrics has no {MEDOID} or {MULTI_MODEL_FORECAST} rows")
     out = medoid.rename(columns={"n_pred_points": "n_medoid", "eta_error_s": "medoid_error_s"})
-    out["runs_median_steps"] = runs.reindex(out.index)
-    return out.dropna().reset_index().assign(dt_s=dt_s)
+    out["runs_median_steps"] = runs.reindex(out.index).fillna(out["n_medoid"])
+    return out.reset_index().assign(dt_s=dt_s)
 
 
 def timed_error_s(t: pd.DataFrame, eta_half_s: float) -> np.ndarray:

@@ -135,8 +135,10 @@ def consensus_of(members: Mapping[str, Rolled], test: RouteTestSet, starts: Star
                  config: EvaluationConfig, timing: Rolled | None = None) -> Rolled:
     """``Consensus``: per start, the medoid's track with the other members' tracks aligned onto it and averaged
     with ``config.consensus_weights`` (``pipeline.predict.consensus``), re-timed towards the median arrival of
-    ``timing``'s runs when ``config.consensus_eta_half_s`` (``timed_consensus``), re-flown within the envelope
-    from the start state when ``config.forecast_envelope``. It reaches the destination when the medoid does."""
+    ``timing``'s runs that reached the destination when ``config.consensus_eta_half_s`` (``timed_consensus``; a
+    start none of whose runs arrived keeps the medoid's timing, which the report counts), re-flown within the
+    envelope from the start state when ``config.forecast_envelope``. It reaches the destination when the medoid
+    does."""
     weights = dict(config.consensus_weights)
     others = [s for s in weights if s != MEDOID]
     for s in weights:
@@ -152,8 +154,11 @@ def consensus_of(members: Mapping[str, Rolled], test: RouteTestSet, starts: Star
                                        "keep the medoid's timing")
         xyz = starts.table[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float)
         k = timing.n_runs
-        tracks = [timed_consensus(xyz[i], t, [len(r) for r in timing.tracks[i * k:(i + 1) * k]],
-                                  config.consensus_eta_half_s, test.route.dt_s) for i, t in enumerate(tracks)]
+        for i, t in enumerate(tracks):
+            arrived = [len(r) for r, ok in zip(timing.tracks[i * k:(i + 1) * k], timing.reached[i * k:(i + 1) * k],
+                                               strict=True) if ok]
+            if arrived:
+                tracks[i] = timed_consensus(xyz[i], t, arrived, config.consensus_eta_half_s, test.route.dt_s)
     if config.forecast_envelope:
         tracks = _within_envelope(tracks, starts.table, test, config)
     return Rolled(CONSENSUS, ref.keys, tracks, ref.reached.copy(), 1)

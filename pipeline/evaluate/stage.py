@@ -110,6 +110,22 @@ def approach_notes(schedules: dict[str, np.ndarray], tests: list[RouteTestSet]) 
     return notes
 
 
+def consensus_timing_notes(metrics: pd.DataFrame, config: EvaluationConfig) -> list[str]:
+    """A note counting the starts where the consensus kept the medoid's timing because none of the
+    ``MultiModel-Forecast`` runs reached the destination (``rolling.consensus_of``)."""
+    if CONSENSUS not in config.settings or config.consensus_eta_half_s is None:
+        return []
+    runs = metrics[metrics["setting"].astype(str) == MULTI_MODEL_FORECAST]
+    if runs.empty:
+        return []
+    arrived = runs.groupby(["route", "flight_id", "M"], observed=True)["reached"].any()
+    n = int((~arrived).sum())
+    if not n:
+        return []
+    return [f"Consensus timing: at {n} of {len(arrived)} starts no {MULTI_MODEL_FORECAST} run reached the "
+            "destination, so the consensus kept the medoid's timing there."]
+
+
 def report_for_lake(predictions: pd.DataFrame, metrics: pd.DataFrame, skipped: dict[str, str], inputs: LakeInputs,
                     config: EvaluationConfig, ensemble: pd.DataFrame | None = None) -> EvaluationReport:
     """The report with the cluster map, sample maps and notes on skipped settings and the classifier."""
@@ -119,6 +135,7 @@ def report_for_lake(predictions: pd.DataFrame, metrics: pd.DataFrame, skipped: d
     notes = [f"Setting {s} not run: {why}." for s, why in skipped.items()]
     if config.forecast_approach and _rolls_forecast_runs(config):
         notes += approach_notes(approach_schedules(inputs), inputs.tests)
+    notes += consensus_timing_notes(metrics, config)
     if inputs.cluster_names:
         notes.append("Clusters: " + "; ".join(f"{k} = {v}" for k, v in sorted(inputs.cluster_names.items())) + ".")
     for test in inputs.tests:

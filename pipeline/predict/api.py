@@ -282,9 +282,12 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
     elif choice.estimator == CONSENSUS:
         line = _consensus(wh, route, key, features, batch, policy, dict(consensus_weights), medoid_line, mean_action,
                           device)
-        if consensus_eta_half_s is not None:
+        arrived = (res.lengths - 1)[np.asarray(res.reached, dtype=bool)]
+        if consensus_eta_half_s is not None and len(arrived):
             runs_weight = runs_eta_weight(len(line) * route.dt_s, consensus_eta_half_s)
-            line = timed_consensus(start_xyz, line, res.lengths - 1, consensus_eta_half_s, route.dt_s)
+            line = timed_consensus(start_xyz, line, arrived, consensus_eta_half_s, route.dt_s)
+        elif consensus_eta_half_s is not None:
+            notes.append("no run reached the destination, so the consensus track keeps the medoid's timing")
         if envelope:
             dest = route.destination
             line = fly_within(start_xyz[None], line[None], route.dt_s, KinematicEnvelope(),

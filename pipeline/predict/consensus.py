@@ -10,9 +10,10 @@ al. 2011) started from the reference. The result has the reference's points, so 
 
 The medoid's timing is good over a short remaining flight and poor over a long one (the flight it was drawn from
 flew its own day); the forecast's runs err about as much at any horizon. ``timed_consensus`` therefore re-times
-the consensus uniformly along its path so that it arrives at a weighted mean of its own arrival and the runs'
-median arrival, the runs' weight τ² / (τ² + τ½²) growing with the consensus's own remaining time τ: the
-inverse-variance weight of two estimates whose errors are ∝ τ and constant, equal at τ = τ½.
+the consensus uniformly along its path so that it arrives at a weighted mean of its own arrival and the median
+arrival of the runs that reached the destination, the runs' weight τ² / (τ² + τ½²) growing with the consensus's
+own remaining time τ: the inverse-variance weight of two estimates whose errors are ∝ τ and constant, equal at
+τ = τ½.
 """
 
 from __future__ import annotations
@@ -77,8 +78,8 @@ def runs_eta_weight(remaining_s: float, eta_half_s: float) -> float:
 def timed_consensus(start_xyz: np.ndarray, track: np.ndarray, run_steps: Sequence[int], eta_half_s: float,
                     dt_s: float) -> np.ndarray:
     """The consensus ``track`` (its n points after ``start_xyz``, (n, 3) lon_deg, lat_deg, alt_m) re-timed
-    uniformly along its path to round(w · m + (1 − w) · n) steps, m the median of ``run_steps`` (the forecast's
-    runs' steps after the start) and w = ``runs_eta_weight(n · dt_s, eta_half_s)``; resampled every ``dt_s``, it
+    uniformly along its path to round(w · m + (1 − w) · n) steps, m the median of ``run_steps`` (the steps after
+    the start of the forecast's runs that reached the destination; the callers leave the others out) and w = ``runs_eta_weight(n · dt_s, eta_half_s)``; resampled every ``dt_s``, it
     ends at the track's last point."""
     x = np.asarray(track, dtype=float).reshape(-1, 3)
     steps = np.asarray(run_steps, dtype=float)

@@ -46,7 +46,7 @@ class Forecast:
     eta_s: dict[str, float]
     """median, p10, p90 (epoch s) and reached_fraction."""
     runs: pd.DataFrame = field(repr=False)
-    """run, step, time_s, lon_deg, lat_deg, alt_m of every rollout (unpadded)."""
+    """run, step, time_s, lon_deg, lat_deg, alt_m of every rollout (unpadded), and reached (whether the run arrived)."""
     weather: dict[str, float] = field(default_factory=dict)
     box_margin_deg: float | None = None
     """Margin of the region the runs went on in (the policy's training region, route box + this)."""
@@ -73,14 +73,17 @@ class Forecast:
     (``pipeline.predict.consensus.timed_consensus``); None = the track keeps its own timing."""
 
 
-def runs_table(positions: np.ndarray, lengths: np.ndarray, start_time_s: float, dt_s: float) -> pd.DataFrame:
-    """Long table of rollouts ``positions[r, 0..lengths[r]]`` (lon, lat, alt) with their times."""
+def runs_table(positions: np.ndarray, lengths: np.ndarray, start_time_s: float, dt_s: float,
+               reached: np.ndarray | None = None) -> pd.DataFrame:
+    """Long table of rollouts ``positions[r, 0..lengths[r]]`` (lon, lat, alt) with their times, and whether each
+    run reached the destination (``reached``, per run; absent when not given)."""
     rows = []
     for r, n in enumerate(np.asarray(lengths, dtype=int)):
         steps = np.arange(n + 1)
         p = positions[r, : n + 1]
         rows.append(pd.DataFrame({"run": r, "step": steps, "time_s": start_time_s + dt_s * steps,
-                                  "lon_deg": p[:, 0], "lat_deg": p[:, 1], "alt_m": p[:, 2]}))
+                                  "lon_deg": p[:, 0], "lat_deg": p[:, 1], "alt_m": p[:, 2],
+                                  **({} if reached is None else {"reached": bool(reached[r])})}))
     return pd.concat(rows, ignore_index=True)
 
 
@@ -135,6 +138,7 @@ def summarise_runs(
         cluster_probabilities=probs, start_time_s=float(start_time_s), dt_s=float(dt_s), steps=table,
         eta_s={"median": eta_point, "p10": float(np.quantile(eta, 0.1)),
                "p90": float(np.quantile(eta, 0.9)), "reached_fraction": float(np.mean(reached))},
-        runs=runs_table(positions, lengths, start_time_s, dt_s), weather=dict(weather or {}),
+        runs=runs_table(positions, lengths, start_time_s, dt_s, np.asarray(reached, dtype=bool)),
+        weather=dict(weather or {}),
         estimator=estimator, estimator_reason=estimator_reason,
     )

@@ -171,9 +171,9 @@ def test_the_floor_and_correlated_noise_reach_the_forecast_runs(trained_lake):
 
 
 def test_the_consensus_forecast_and_its_runs_fly_within_the_envelope(trained_lake):
-    """The consensus track has the medoid's points (its timing), and by default it is re-timed towards the runs'
-    median arrival; it and the runs pass every plausibility check of the evaluation, which the runs without the
-    envelope do not."""
+    """The consensus track has the medoid's points (its timing), and by default it is re-timed towards the median
+    arrival of the runs that arrived (none arrived: it keeps the medoid's and says so); it and the runs pass every
+    plausibility check of the evaluation, which the runs without the envelope do not."""
     from pipeline.config import load_routes
     from pipeline.evaluate.config import EvaluationConfig
     from pipeline.evaluate.plausibility import point_violations
@@ -191,12 +191,25 @@ def test_the_consensus_forecast_and_its_runs_fly_within_the_envelope(trained_lak
     assert own.estimator == "Consensus" and len(own.steps) == len(medoid.steps) and own.track_runs_weight is None
     assert not np.allclose(own.steps["lon_deg"], medoid.steps["lon_deg"])
     fc = predict_flight(lake.root, "LEBL-LEMD", start, features, estimator="Consensus", **kw)
-    n_own = len(own.steps) - 1
+    if fc.eta_s["reached_fraction"] == 0.0:  # no run arrived: nothing to time the track by, and it says so
+        assert fc.track_runs_weight is None and len(fc.steps) == len(own.steps)
+        assert any("keeps the medoid's timing" in n for n in fc.notes)
+    else:
+        assert fc.track_runs_weight is not None
+    # from take-off some runs arrive: the track's arrival is weighted with the median of theirs alone
+    takeoff = StartState(1459591200.0)
+    own_t = predict_flight(lake.root, "LEBL-LEMD", takeoff, features, estimator="Consensus",
+                           consensus_eta_half_s=None, **kw)
+    timed = predict_flight(lake.root, "LEBL-LEMD", takeoff, features, estimator="Consensus", **kw)
+    last = timed.runs.groupby("run").agg(steps=("step", "max"), reached=("reached", "first"))
+    arrived = last.loc[last["reached"], "steps"]
+    assert 0 < len(arrived) < len(last)  # a real mix, so counting the others would give another arrival
+    n_own = len(own_t.steps) - 1
     w = runs_eta_weight(n_own * route.dt_s, CONSENSUS_ETA_HALF_S)
-    assert fc.track_runs_weight == pytest.approx(w) and 0.0 < w < 1.0
-    run_steps = fc.runs.groupby("run")["step"].max()
-    assert len(fc.steps) - 1 == round(w * float(np.median(run_steps)) + (1.0 - w) * n_own)
-    assert fc.eta_s["median"] == pytest.approx(start.time_s + route.dt_s * (len(fc.steps) - 1))
+    assert timed.track_runs_weight == pytest.approx(w) and 0.0 < w < 1.0
+    assert len(timed.steps) - 1 == round(w * float(np.median(arrived)) + (1.0 - w) * n_own)
+    assert len(timed.steps) - 1 != round(w * float(np.median(last["steps"])) + (1.0 - w) * n_own)
+    assert timed.eta_s["median"] == pytest.approx(takeoff.time_s + route.dt_s * (len(timed.steps) - 1))
 
     def flagged(track: pd.DataFrame) -> int:
         first = (track["step"] == 0).to_numpy()

@@ -594,3 +594,55 @@ def test_the_report_notes_clusters_without_approach_speeds_in_a_band(world):
     gappy[key][0] = np.nan
     notes = approach_notes(gappy, [test])
     assert len(notes) == 1 and key in notes[0] and "0–5 km" in notes[0] and f"its {n} test flights" in notes[0]
+
+
+def test_the_consensus_is_timed_by_the_runs_that_arrived_and_the_report_counts_the_rest(world):
+    """Only the forecast runs that reached the destination time the consensus (a run that left the region or hit
+    the point cap says nothing of the arrival); a start with none keeps the medoid's timing, and the report counts
+    those starts."""
+    import dataclasses
+
+    from pipeline.evaluate.config import CONSENSUS, MULTI_MODEL_FORECAST
+    from pipeline.evaluate.rolling import consensus_of, roll_setting
+    from pipeline.evaluate.stage import consensus_timing_notes
+    from pipeline.predict.consensus import timed_consensus
+
+    bank = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": world["one"]}, medoids=world["medoids"],
+                      approach_speeds=world["approach"])
+    test = world["test"]
+    starts = build_starts(test, (0.0, 0.5))
+    cfg = EvaluationConfig(consensus_weights=((MEDOID, 1.0),), forecast_envelope=False, forecast_approach=False,
+                           consensus_eta_half_s=600.0, n_runs=4, start_fractions=(0.0, 0.5), seed=2, max_steps=400,
+                           **NO_SPREAD)
+    members = {MEDOID: roll_setting(MEDOID, test, starts, bank, world["weather"], cfg)}
+    runs = roll_setting(MULTI_MODEL_FORECAST, test, starts, bank, world["weather"], cfg)
+    k, xyz = runs.n_runs, starts.table[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float)
+    # the longest run of every start did not arrive: the median is the others'
+    reached = np.ones(len(runs.tracks), dtype=bool)
+    for i in range(len(xyz)):
+        lengths = [len(t) for t in runs.tracks[i * k:(i + 1) * k]]
+        reached[i * k + int(np.argmax(lengths))] = False
+    partly = consensus_of(members, test, starts, cfg, dataclasses.replace(runs, reached=reached))
+    for i, track in enumerate(partly.tracks):
+        arrived = [len(t) for t, ok in zip(runs.tracks[i * k:(i + 1) * k], reached[i * k:(i + 1) * k], strict=True)
+                   if ok]
+        np.testing.assert_allclose(track, timed_consensus(xyz[i], members[MEDOID].tracks[i], arrived, 600.0,
+                                                          test.route.dt_s))
+    none = consensus_of(members, test, starts, cfg, dataclasses.replace(runs, reached=np.zeros_like(reached)))
+    for a, b in zip(none.tracks, members[MEDOID].tracks, strict=True):
+        np.testing.assert_array_equal(a, b)
+    # the report's count, from the per-run metrics
+    full = EvaluationConfig(settings=(CONSENSUS, MULTI_MODEL_FORECAST), n_runs=3, start_fractions=(0.0, 0.5), seed=2,
+                            max_steps=400)
+    _, metrics, _ = run_evaluation([test], bank, world["weather"], full)
+    mm = metrics[metrics["setting"] == MULTI_MODEL_FORECAST]
+    per_start = mm.groupby(["flight_id", "M"], observed=True)["reached"].any()
+    assert per_start.any()  # some start has an arrived run, so the test below has one to take away
+    fid, m = next(k for k, ok in per_start.items() if ok)
+    lost = metrics.copy()
+    lost.loc[(lost["setting"] == MULTI_MODEL_FORECAST) & (lost["flight_id"] == fid) & (lost["M"] == m), "reached"] = False
+    notes = consensus_timing_notes(lost, full)
+    assert len(notes) == 1 and f"at {int((~per_start).sum()) + 1} of {len(per_start)} starts" in notes[0]
+    assert consensus_timing_notes(lost, dataclasses.replace(full, consensus_eta_half_s=None)) == []
+    everywhere = lost.assign(reached=True)
+    assert consensus_timing_notes(everywhere, full) == []
