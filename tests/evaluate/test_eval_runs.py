@@ -392,8 +392,9 @@ def test_consensus_combines_its_members_and_the_forecast_flies_within_the_envelo
 
 def test_the_consensus_is_retimed_towards_the_forecast_runs_arrival(world):
     """With ``consensus_eta_half_s`` the consensus keeps its path and arrives at the weighted mean of its own arrival
-    and the ``MultiModel-Forecast`` runs' median one (the runs weigh all with a tiny τ½, nothing with a huge one),
-    within the envelope; the runs it is timed by are the setting's own, rolled out once."""
+    and the median one of the ``MultiModel-Forecast`` runs that arrived (the runs weigh all with a tiny τ½, nothing
+    with a huge one; a start none of whose runs arrived keeps its own), within the envelope; the runs it is timed by
+    are the setting's own, rolled out once."""
     from pipeline.evaluate.config import CONSENSUS, MULTI_MODEL_FORECAST
     from pipeline.evaluate.plausibility import VIOLATIONS, flight_floors_m, plausibility_counts
     from pipeline.predict.consensus import timed_consensus
@@ -408,13 +409,22 @@ def test_the_consensus_is_retimed_towards_the_forecast_runs_arrival(world):
         cfg = EvaluationConfig(settings=(CONSENSUS, MULTI_MODEL_FORECAST, MEDOID), consensus_eta_half_s=half,
                                **base, **kw)
         p, m, _ = run_evaluation([test], bank, world["weather"], cfg)
-        return cfg, p, m.set_index(keys)["n_pred_points"]
+        return cfg, p, m
 
-    _, p_own, n_own = evaluated(None)
-    cfg, p_all, n_all = evaluated(1e-3)
-    runs_median = n_all[MULTI_MODEL_FORECAST].groupby(level=["flight_id", "M"]).median()
+    def arrived_steps(m):
+        """Per start, the steps of the forecast runs that reached the destination (the ones that time it)."""
+        r = m[(m["setting"] == MULTI_MODEL_FORECAST) & m["reached"].astype(bool)]
+        return {k: g["n_pred_points"].to_numpy() for k, g in r.groupby(["flight_id", "M"], observed=True)}
+
+    _, p_own, m_own = evaluated(None)
+    cfg, p_all, m_all = evaluated(1e-3)
+    n_own, n_all = (m.set_index(keys)["n_pred_points"] for m in (m_own, m_all))
     assert (n_own[CONSENSUS] == n_own[MEDOID]).all()
-    assert (np.abs(n_all[CONSENSUS] - runs_median.reindex(n_all[CONSENSUS].index)) <= 0.5).all()
+    arrived = arrived_steps(m_all)
+    assert arrived  # some start has an arrived run, so the re-timing is exercised
+    for (fid, m), n in n_all[CONSENSUS].items():
+        want = np.median(arrived[(fid, m)]) if (fid, m) in arrived else n_own[(CONSENSUS, fid, m)]
+        assert abs(n - want) <= 0.5, (fid, m, n, want)
     assert (n_all[CONSENSUS] != n_own[CONSENSUS]).any()
     counts = plausibility_counts(p_all, {test.route.name: test.route}, cfg, flight_floors_m([test]))
     assert counts.groupby("setting", observed=True)[list(VIOLATIONS)].sum().loc[CONSENSUS].sum() == 0
@@ -423,17 +433,17 @@ def test_the_consensus_is_retimed_towards_the_forecast_runs_arrival(world):
     a = p_none[p_none["setting"] == CONSENSUS].sort_values(order)[["lon_deg", "lat_deg", "alt_m"]].to_numpy()
     b = p_own[p_own["setting"] == CONSENSUS].sort_values(order)[["lon_deg", "lat_deg", "alt_m"]].to_numpy()
     np.testing.assert_array_equal(a, b)
-    # without the envelope, the timed track is the own one re-timed by the runs' lengths, flight by flight
+    # without the envelope, the timed track is the own one re-timed by the arrived runs' lengths, flight by flight
     _, p_free_own, _ = evaluated(None, forecast_envelope=False, forecast_approach=False, **NO_SPREAD)
-    _, p_free, _ = evaluated(600.0, forecast_envelope=False, forecast_approach=False, **NO_SPREAD)
+    _, p_free, m_free = evaluated(600.0, forecast_envelope=False, forecast_approach=False, **NO_SPREAD)
+    arrived = arrived_steps(m_free)
     starts = build_starts(test, base["start_fractions"]).table
     for (fid, m), g in p_free[p_free["setting"] == CONSENSUS].groupby(["flight_id", "M"], observed=True):
         own = p_free_own[(p_free_own["setting"] == CONSENSUS) & (p_free_own["flight_id"] == fid) & (p_free_own["M"] == m)]
-        runs = p_free[(p_free["setting"] == MULTI_MODEL_FORECAST) & (p_free["flight_id"] == fid) & (p_free["M"] == m)]
+        own_xyz = own.sort_values("step")[["lon_deg", "lat_deg", "alt_m"]].to_numpy()[1:]
         row = starts[(starts["flight_id"] == fid) & np.isclose(starts["M"], m)].iloc[0]
-        want = timed_consensus(row[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float),
-                               own.sort_values("step")[["lon_deg", "lat_deg", "alt_m"]].to_numpy()[1:],
-                               (runs.groupby("run").size() - 1).to_numpy(), 600.0, test.route.dt_s)
+        want = (timed_consensus(row[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float), own_xyz,
+                                arrived[(fid, m)], 600.0, test.route.dt_s) if (fid, m) in arrived else own_xyz)
         np.testing.assert_allclose(g.sort_values("step")[["lon_deg", "lat_deg", "alt_m"]].to_numpy()[1:], want,
                                    atol=1e-9)
 
