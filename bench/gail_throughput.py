@@ -18,7 +18,10 @@ and against the `imitation` library.
   Needs the ``bench`` extra (imitation, stable-baselines3, sb3-contrib, gymnasium); skipped when absent.
 
 Prints samples/s, the median seconds of each phase of ours and of the reference (samples/s = batch / the sum
-of the medians), ours / reference, ours / imitation and the peak resident memory of the process.
+of the medians), ours / reference, ours / imitation and the peak resident memory of the process; then, for
+each loop, the matrix products of one iteration counted from the operators it runs (GFLOP) and replayed alone
+on this machine (``products_floor``): the seconds the iteration would take if it did nothing else, and how many
+times that the iteration takes.
 
     .venv/bin/python bench/gail_throughput.py [--iterations 6] [--threads 2] [--layout blocks] [--skip-imitation]
 """
@@ -31,6 +34,7 @@ import time
 
 import numpy as np
 import torch
+from products_floor import ProductRecording, product_flops, record_products, replay_seconds
 from torch import nn
 
 from pipeline.gail.bc import fit_bc, new_policy
@@ -222,6 +226,33 @@ def bench_ours_and_reference(expert, weather, route, iterations: int, matmul_dty
     return ours, theirs, cfg.steps_per_iteration * cfg.n_envs
 
 
+def products_floor(expert, weather, route, matmul_dtype: str = "float32") -> dict[str, tuple[float, float]]:
+    """(GFLOP, products-only seconds) of one steady iteration of ours and of the reference
+    (``products_floor``): every matrix product an iteration runs, counted from the operators themselves, then
+    replayed alone in the same order on tensors of the same layouts. Recorded in untimed runs of their own
+    (the recording slows every operator), the third iteration of ours and the second of the reference."""
+    cfg = GailConfig.from_preset("paper", d_warmup_iterations=0, checkpoint_every=10**9, log_every=1,
+                                 matmul_dtype=matmul_dtype)
+    pol = new_policy(expert, False, cfg, seed=0)
+    fit_bc(pol, torch.as_tensor(expert.observations(False)), torch.as_tensor(expert.actions()), 3, 1e-3, 2048,
+           torch.Generator().manual_seed(0))
+    rec, done = ProductRecording(), []
+
+    def on_progress(row: dict) -> None:
+        done.append(row)
+        if len(done) == 2:
+            rec.start()
+        elif len(done) == 3:
+            rec.stop()
+
+    train_gail(expert, weather, route, pol, cfg, seed=0, n_iterations=3, on_progress=on_progress)
+    ref = ReferenceGail(seed=0)
+    ref.iteration()
+    ref_calls = record_products(ref.iteration)
+    return {name: (product_flops(calls) / 1e9, replay_seconds(calls))
+            for name, calls in (("ours", rec.calls), ("reference", ref_calls))}
+
+
 def _phases(parts: dict[str, float]) -> str:
     return "  ".join(f"{p} {parts[p]:.4f}" for p in PHASES) + f"  (sum {sum(parts.values()):.4f} s)"
 
@@ -342,6 +373,13 @@ def main() -> None:
     print(f"ours:      {ours:>9,.0f} samples/s; median seconds per iteration: {_phases(parts)}")
     print(f"reference: {ref:>9,.0f} samples/s; median seconds per iteration: {_phases(ref_parts)}")
     print(f"ratio ours / reference: {ours / ref:.2f}x   (target >= 4x)")
+    floor = products_floor(expert, weather, route, args.matmul_dtype)
+    for name, it_s in (("ours", sum(parts.values())), ("reference", sum(ref_parts.values()))):
+        gflop, alone_s = floor[name]
+        print(f"{name + ':':<10} matrix products {gflop:.1f} GFLOP per iteration, {alone_s:.4f} s replayed alone "
+              f"({gflop / alone_s:.0f} GFLOP/s); the iteration takes {it_s / alone_s:.2f}x its products alone")
+    print(f"4x the reference is {sum(ref_parts.values()) / 4:.4f} s per iteration: "
+          f"{sum(ref_parts.values()) / 4 / floor['ours'][1]:.2f}x ours' products alone")
     print(f"peak RSS of the process (ours and the reference) at the paper batch (50,000 samples/iteration): "
           f"{peak_rss_mib:,.0f} MiB ({rss_start_mib:,.0f} MiB before training: interpreter, torch, the toy world)")
     if args.skip_imitation:
