@@ -40,6 +40,7 @@ from torch import nn
 from pipeline.gail.bc import fit_bc, new_policy
 from pipeline.gail.config import MATMUL_DTYPES, GailConfig
 from pipeline.gail.expert import expert_from_enriched
+from pipeline.gail.networks import GaussianPolicy
 from pipeline.gail.precision import matmul_dtype
 from pipeline.gail.toyworld import toy_cube, toy_flights, toy_route
 from pipeline.gail.trainer import train_gail
@@ -191,6 +192,16 @@ _OURS_KEYS = dict(zip(PHASES, ("time/rollout_s", "time/disc_s", "time/gae_s", "t
 LAYOUTS = ("blocks", "interleaved")
 
 
+def _ours_setup(expert, matmul_dtype: str) -> tuple[GailConfig, GaussianPolicy]:
+    """The paper preset with the D warm-up off (every timed iteration takes a TRPO step) and a short BC fit."""
+    cfg = GailConfig.from_preset("paper", d_warmup_iterations=0, checkpoint_every=10**9, log_every=1,
+                                 matmul_dtype=matmul_dtype)
+    pol = new_policy(expert, False, cfg, seed=0)
+    fit_bc(pol, torch.as_tensor(expert.observations(False)), torch.as_tensor(expert.actions()), 3, 1e-3, 2048,
+           torch.Generator().manual_seed(0))
+    return cfg, pol
+
+
 def bench_ours_and_reference(expert, weather, route, iterations: int, matmul_dtype: str = "float32",
                              layout: str = "blocks", rounds: int = 2
                              ) -> tuple[dict[str, float], dict[str, float], int]:
@@ -203,11 +214,7 @@ def bench_ours_and_reference(expert, weather, route, iterations: int, matmul_dty
     with the other's data in the caches and the allocator. Medians, because a shared machine adds spikes."""
     if layout not in LAYOUTS:
         raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
-    cfg = GailConfig.from_preset("paper", d_warmup_iterations=0, checkpoint_every=10**9, log_every=1,
-                                 matmul_dtype=matmul_dtype)
-    pol = new_policy(expert, False, cfg, seed=0)
-    fit_bc(pol, torch.as_tensor(expert.observations(False)), torch.as_tensor(expert.actions()), 3, 1e-3, 2048,
-           torch.Generator().manual_seed(0))
+    cfg, pol = _ours_setup(expert, matmul_dtype)
     ref = ReferenceGail(seed=0)
     ours_rows: list[dict[str, float]] = []
     ref_rows: list[dict[str, float]] = []
@@ -231,11 +238,7 @@ def products_floor(expert, weather, route, matmul_dtype: str = "float32") -> dic
     (``products_floor``): every matrix product an iteration runs, counted from the operators themselves, then
     replayed alone in the same order on tensors of the same layouts. Recorded in untimed runs of their own
     (the recording slows every operator), the third iteration of ours and the second of the reference."""
-    cfg = GailConfig.from_preset("paper", d_warmup_iterations=0, checkpoint_every=10**9, log_every=1,
-                                 matmul_dtype=matmul_dtype)
-    pol = new_policy(expert, False, cfg, seed=0)
-    fit_bc(pol, torch.as_tensor(expert.observations(False)), torch.as_tensor(expert.actions()), 3, 1e-3, 2048,
-           torch.Generator().manual_seed(0))
+    cfg, pol = _ours_setup(expert, matmul_dtype)
     rec, done = ProductRecording(), []
 
     def on_progress(row: dict) -> None:
