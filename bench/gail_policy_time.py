@@ -23,7 +23,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pipeline.gail.config import GailConfig  # noqa: E402
+from pipeline.gail.config import MATMUL_DTYPES, GailConfig  # noqa: E402
 from pipeline.gail.data import TrainingData, load_training_data, seed_of_key  # noqa: E402
 from pipeline.gail.expert import expert_from_enriched  # noqa: E402
 from pipeline.gail.toyworld import toy_cube, toy_flights, toy_route  # noqa: E402
@@ -53,7 +53,8 @@ def main(argv=None) -> None:
     ap.add_argument("--data-root", default=None)
     ap.add_argument("--key", default=None, help="with --data-root: cluster key (MultPolicies) or route (OnePolicy)")
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch's default)")
-    ap.add_argument("--matmul-dtype", default=None, help="GailConfig.matmul_dtype (default: the preset's)")
+    ap.add_argument("--matmul-dtype", default=None, choices=MATMUL_DTYPES,
+                    help="GailConfig.matmul_dtype (default: the preset's)")
     a = ap.parse_args(argv)
     if (a.data_root is None) != (a.key is None):
         ap.error("--data-root and --key go together")

@@ -56,18 +56,14 @@ class ProductCall:
     @property
     def flops(self) -> int:
         """2 × multiply-adds of the product, from the shapes of its two factors."""
-        layouts = [a for a in self.args if isinstance(a, Layout)]
+        shapes = [a.shape for a in self.args if isinstance(a, Layout)]
         packet = self.op.overloadpacket
-        if packet in (aten.mm, aten.bmm):
-            a, b = layouts[0].shape, layouts[1].shape
-        elif packet in (aten.mv, aten.addmv, aten.addmv_):
-            a, b = (layouts[0].shape, layouts[1].shape) if packet is aten.mv else (layouts[1].shape, layouts[2].shape)
+        # the two factors: first in mm, bmm, mv; after the added term in addmm, baddbmm, addmv
+        a, b = shapes[:2] if packet in (aten.mm, aten.bmm, aten.mv) else shapes[1:3]
+        if len(b) == 1:  # matrix × vector
             return 2 * a[0] * a[1]
-        else:  # addmm, baddbmm: (input, mat1, mat2, ...)
-            a, b = layouts[1].shape, layouts[2].shape
         batch = a[0] if len(a) == 3 else 1
-        m, k, n = a[-2], a[-1], b[-1]
-        return 2 * batch * m * k * n
+        return 2 * batch * a[-2] * a[-1] * b[-1]
 
 
 def _freeze(x):
@@ -92,10 +88,13 @@ class _ProductRecorder(TorchDispatchMode):
 
 def record_products(fn: Callable[[], object]) -> list[ProductCall]:
     """Run ``fn()`` once and return every matrix product it ran, in order."""
-    rec = _ProductRecorder()
-    with rec:
+    rec = ProductRecording()
+    rec.start()
+    try:
         fn()
-    return rec.calls
+    finally:
+        calls = rec.stop()
+    return calls
 
 
 class ProductRecording:

@@ -7,6 +7,8 @@ import re
 import sys
 from pathlib import Path
 
+import pytest
+
 _PATH = Path(__file__).resolve().parents[2] / "bench" / "gail_policy_time.py"
 
 
@@ -30,8 +32,6 @@ def test_policy_time_trains_bc_and_gail_on_the_toy_world_and_reports_both(capsys
 
 
 def test_policy_time_needs_both_lake_arguments(capsys):
-    import pytest
-
     with pytest.raises(SystemExit):
         _load().main(["--data-root", "somewhere"])
     assert "--data-root and --key go together" in capsys.readouterr().err
