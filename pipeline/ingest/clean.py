@@ -10,6 +10,7 @@ All operations work on the whole month at once; flights never exchange points.
 
 from __future__ import annotations
 
+import warnings
 from collections import Counter
 
 import numpy as np
@@ -26,8 +27,10 @@ def _codes(flight_id: pd.Series) -> np.ndarray:
     return np.cumsum(group_starts(flight_id.to_numpy())) - 1
 
 
-def running_median(values: np.ndarray, codes: np.ndarray, window: int) -> np.ndarray:
-    """Centred running median that never mixes flights (NaN-aware), computed in chunks."""
+def running_median(values: np.ndarray, codes: np.ndarray, window: int, t: np.ndarray | None = None,
+                   max_half_span_s: float = np.inf) -> np.ndarray:
+    """Centred running median that never mixes flights (NaN-aware), computed in chunks; with ``t``, only over
+    the neighbours within ``max_half_span_s`` of the point."""
     h = window // 2
     n = len(values)
     out = np.empty(n)
@@ -38,7 +41,11 @@ def running_median(values: np.ndarray, codes: np.ndarray, window: int) -> np.nda
         inside = (idx >= 0) & (idx < n)
         idx_c = np.clip(idx, 0, n - 1)
         ok = inside & (codes[idx_c] == codes[lo:hi, None])
-        out[lo:hi] = np.nanmedian(np.where(ok, values[idx_c], np.nan), axis=1)
+        if t is not None:
+            ok &= np.abs(t[idx_c] - t[lo:hi, None]) <= max_half_span_s
+        with warnings.catch_warnings():  # a window of missing values has no median: NaN
+            warnings.simplefilter("ignore", RuntimeWarning)
+            out[lo:hi] = np.nanmedian(np.where(ok, values[idx_c], np.nan), axis=1)
     return out
 
 
@@ -46,11 +53,13 @@ def _det3(a11, a12, a13, a21, a22, a23, a31, a32, a33):
     return a11 * (a22 * a33 - a23 * a32) - a12 * (a21 * a33 - a23 * a31) + a13 * (a21 * a32 - a22 * a31)
 
 
-def smooth_local_quadratic(t: np.ndarray, values: list[np.ndarray], codes: np.ndarray, window: int) -> list[np.ndarray]:
+def smooth_local_quadratic(t: np.ndarray, values: list[np.ndarray], codes: np.ndarray, window: int,
+                           max_half_span_s: float = np.inf) -> list[np.ndarray]:
     """Value at each point of the least-squares quadratic in time fitted over a centred window.
 
-    Fits on offsets from the centre point (x_j − x_i against t_j − t_i) for precision. Points whose window has
-    fewer than three points of the same flight keep their raw value.
+    Fits on offsets from the centre point (x_j − x_i against t_j − t_i) for precision; only neighbours within
+    ``max_half_span_s`` of the point take part. Points whose window has fewer than three points of the same
+    flight keep their raw value.
     """
     h = window // 2
     n = len(t)
@@ -63,7 +72,7 @@ def smooth_local_quadratic(t: np.ndarray, values: list[np.ndarray], codes: np.nd
         j = np.arange(n) + k
         ok = (j >= 0) & (j < n)
         jc = np.clip(j, 0, n - 1)
-        ok &= codes[jc] == codes
+        ok &= (codes[jc] == codes) & (np.abs(t[jc] - t) <= max_half_span_s)
         tau = np.where(ok, (t[jc] - t) / scale, 0.0)
         w = ok.astype(np.float64)
         p = w.copy()
@@ -105,7 +114,7 @@ def clean_flights(points: pd.DataFrame, cfg: IngestConfig) -> tuple[pd.DataFrame
 
     codes = _codes(p["flight_id"])
     alt = p["alt_m"].to_numpy()
-    med = running_median(alt, codes, cfg.spike_window_points)
+    med = running_median(alt, codes, cfg.spike_window_points, p["time_s"].to_numpy(), cfg.window_max_half_span_s)
     drop(np.abs(alt - med) > cfg.spike_alt_m, "altitude_spike")
 
     drop(_position_spikes(p, cfg), "position_spike")
@@ -120,7 +129,7 @@ def clean_flights(points: pd.DataFrame, cfg: IngestConfig) -> tuple[pd.DataFrame
         codes = _codes(p["flight_id"])
         lon_s, lat_s, alt_s = smooth_local_quadratic(
             p["time_s"].to_numpy(), [p["lon_deg"].to_numpy(), p["lat_deg"].to_numpy(), p["alt_m"].to_numpy()],
-            codes, cfg.smooth_window_points)
+            codes, cfg.smooth_window_points, cfg.window_max_half_span_s)
         p["lon_deg"], p["lat_deg"], p["alt_m"] = lon_s, lat_s, alt_s
     return p, reasons
 

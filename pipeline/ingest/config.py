@@ -31,10 +31,31 @@ class IngestConfig:
     min_points: int = 10
     """Flights with fewer airborne points are dropped (reason ``too_few_points``)."""
     max_speed_mps: float = 350.0
-    """Implied speeds above this (≈680 kt) are not flown by airliners."""
-    inconsistent_jump_m: float = 5000.0
-    """A flight is inconsistent if it covers more than this at an implied speed above ``max_speed_mps``
-    (smaller jumps are stale-position artefacts, removed by cleaning)."""
+    """Implied speeds above this (≈680 kt) are not flown by airliners: the repair's absolute speed limit."""
+
+    # ---- point repair (pipeline.ingest.repair: the kinematics of an aircraft, at any sampling interval) ----
+    repair_speed_ratio: float = 1.15
+    """A leg may imply at most this times the reference speed (reported ground speed, or the running median of
+    the leg speeds) plus ``repair_speed_margin_mps``: timestamp jitter that makes a 230 m/s cruise look like
+    290 m/s or more is caught, an aircraft's own accelerations (≤ 3 m/s² at take-off) are not."""
+    repair_speed_margin_mps: float = 15.0
+    """Added to the relative speed limit (slow legs, turns, a reported speed that lags)."""
+    repair_position_tolerance_m: float = 200.0
+    """Distance any leg may exceed its speed limit by: position noise of both ends (radar plots σ ≈ 50–100 m)."""
+    max_turn_rate_deg_s: float = 5.0
+    """Fastest turn an aircraft flies (standard rate is 3 °/s; slow aircraft at 25–30° of bank reach 5 °/s):
+    a leg's direction may differ from the course at its ends by half the turn it allows over its Δt."""
+    repair_course_tolerance_deg: float = 30.0
+    """Added to the course limit (course noise of short legs, crab angle against a reported heading)."""
+    max_vertical_rate_mps: float = 40.0
+    """Largest vertical rate a leg may imply (≈ 7,900 ft/min; airliners stay below 6,000 ft/min)."""
+    repair_altitude_tolerance_m: float = 100.0
+    """Altitude change any leg may exceed its vertical limit by (25 ft encoding, pressure-altitude noise)."""
+    repair_reference_window_points: int = 7
+    """Centred running-median window over the leg speeds that gives a point its reference speed (odd)."""
+    max_repaired_fraction: float = 0.25
+    """A segment whose repair drops more than this fraction of its points is not a flight of one aircraft
+    (reason ``inconsistent_speed``): spoofed, two aircraft under one address, or a broken feed."""
 
     # ---- not-a-flight segments (parked, taxiing, post-landing transponders) ----
     stationary_radius_m: float = 300.0
@@ -79,13 +100,23 @@ class IngestConfig:
     """The flight descended at least this much between ``descent_window_s`` before its last point and the
     last point (a 3° glide descends ≈ 400–900 m over that span)."""
     descent_window_s: tuple[float, float] = (240.0, 120.0)
-    """(from, to) seconds before the last point over which the reference altitude (median) is taken."""
+    """(from, to) seconds before the last point over which the reference altitude (median) is taken; for a
+    feed sampled every Δt seconds at least (4Δt, 2Δt), so that the window holds points."""
+    final_altitude_span_s: float = 15.0
+    """The final altitude is the median of the last three altitudes that lie within this many seconds of the last
+    one (1 Hz ADS-B: three; 4–5 s radar: three; a 60 s export: the last altitude alone, not one 2 minutes up)."""
     final_window_s: float = 60.0
     """A landing's last this many seconds (≈ 4 km on final) are a straight final: the best-fitting straight
-    lines through the points of the window's two halves differ by at most ``final_max_turn_deg``."""
+    lines through the points of the window's two halves differ by at most ``final_max_turn_deg``. For a feed
+    sampled every Δt seconds the window is at least 3.5Δt, so that each half holds two points."""
     final_max_turn_deg: float = 15.0
     """Largest course change over the final window (≈ 3° of noise for 55 m radar plots every 4–5 s; a base
     turn or a curved approach inside the last minute gives far more)."""
+    landing_ground_evidence_s: float = 900.0
+    """A segment whose last airborne point is low and close to an aerodrome landed there also when the same
+    aircraft is next seen on the ground or at taxi speed within this many seconds and within
+    ``landing_max_distance_m`` of it: a coarse feed's last airborne point may be a minute before touchdown,
+    too few points for the straight-final test."""
     near_destination_m: float = 25000.0
     """A flight that is not a landing but ends within this distance of a route's destination is
     ``near_destination`` (a go-around, a track lost on approach, a late turn), never other traffic."""
@@ -98,6 +129,10 @@ class IngestConfig:
     smooth_window_points: int = 7
     """Centred local-quadratic smoothing window for positions/altitude before resampling (odd; 0 or 1 off).
     A local quadratic fit reproduces constant-velocity and constant-acceleration motion exactly."""
+    window_max_half_span_s: float = 45.0
+    """The spike median and the smoother use only neighbours within this many seconds of the point (a 7-point
+    window spans 6 s of 1 Hz ADS-B and 36 s of 12 s en-route radar; of a 60 s export it would span 6 minutes
+    and cut every turn)."""
 
     # ---- weather ----
     grid_margin_deg: float = 1.0

@@ -36,14 +36,17 @@ from pipeline.airports import airports_near
 from pipeline.config import RouteConfig
 from pipeline.ingest.config import IngestConfig
 from pipeline.ingest.geo import group_starts, haversine_m
+from pipeline.ingest.repair import repair_segments
 
 FLIGHT_POINT_COLUMNS = ("flight_id", "route", "icao24", "callsign", "time_s", "lon_deg", "lat_deg", "alt_m",
                         "gs_mps", "track_deg", "vrate_mps")
 
-SUMMARY_COLUMNS = ("flight_id", "icao24", "callsign", "t_first_s", "t_last_s", "n_points", "departure_icao",
+SUMMARY_COLUMNS = ("flight_id", "icao24", "callsign", "t_first_s", "t_last_s", "n_points", "repaired_points",
+                   "departure_icao",
                    "arrival_icao", "route", "status", "last_dist_to_arp_m", "last_height_above_field_m",
                    "final_descent_m", "final_course_deg", "final_turn_deg")
-"""``arrival_icao`` is the configured airport the flight landed at ("" if none). The ``last_*`` columns are
+"""``n_points`` counts the points left after the repair, ``repaired_points`` those it dropped
+(``pipeline.ingest.repair``). ``arrival_icao`` is the configured airport the flight landed at ("" if none). The ``last_*`` columns are
 measured against the route's destination for route flights, else the landing airport, else the nearest
 route destination; ``final_course_deg`` is the course over the last ``final_window_s`` and ``final_turn_deg``
 the course change between its two halves."""
@@ -63,6 +66,8 @@ class FlightSelection:
     trimmed_points: Counter = None
     """Airborne-flagged points that are not part of a flight, by reason: ``frozen_tail`` (a repeated last
     position, any segment) and ``ground_roll`` (a kept landing's roll-out after touchdown)."""
+    repaired_points: Counter = None
+    """Points the repair dropped from any segment, by reason (``pipeline.ingest.repair.REPAIR_REASONS``)."""
 
     def with_status(self, *statuses: str) -> pd.DataFrame:
         """The summary rows of the given statuses (e.g. ``near_destination`` for the metadata listing)."""
@@ -137,6 +142,25 @@ def frozen_tail(seg: np.ndarray, lon: np.ndarray, lat: np.ndarray) -> np.ndarray
     return moved & (idx > last_fresh)
 
 
+def _next_slow_point(p: pd.DataFrame, cfg: IngestConfig) -> None:
+    """Columns ``next_slow_t_s``, ``next_slow_lon_deg``, ``next_slow_lat_deg``: the same aircraft's next later
+    row that is on the ground or at taxi speed (NaN where none), on ``p`` sorted by (icao24, time_s). For the
+    last point of a segment it says where the aircraft was next seen rolling or standing."""
+    n = len(p)
+    gs = p["gs_mps"].to_numpy(dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        slow = p["on_ground"].to_numpy(dtype=bool) | (gs <= cfg.taxi_max_gs_mps)
+    idx = np.arange(n)
+    nxt = np.minimum.accumulate(np.where(slow, idx, n)[::-1])[::-1] if n else idx
+    nxt = np.r_[nxt[1:], n] if n else nxt
+    icao = p["icao24"].to_numpy()
+    j = np.minimum(nxt, max(n - 1, 0))
+    ok = (nxt < n) & (icao[j] == icao) if n else np.zeros(0, dtype=bool)
+    for col, src in (("next_slow_t_s", "time_s"), ("next_slow_lon_deg", "lon_deg"), ("next_slow_lat_deg", "lat_deg")):
+        v = p[src].to_numpy(dtype=np.float64)
+        p[col] = np.where(ok, v[j], np.nan) if n else np.zeros(0)
+
+
 def segment_flights(points: pd.DataFrame, cfg: IngestConfig) -> pd.DataFrame:
     """Airborne points with an integer ``segment`` column (one per segment), sorted by (icao24, time_s)."""
     p = points.sort_values(["icao24", "time_s"], kind="stable", ignore_index=True)
@@ -162,6 +186,7 @@ def segment_flights(points: pd.DataFrame, cfg: IngestConfig) -> pd.DataFrame:
         brk[1:] |= (cs_change & (gap >= cfg.callsign_split_gap_s)) | (gap > cfg.max_gap_s)
         brk[1:] |= long_ground[1:] != long_ground[:-1]
     p["segment"] = np.cumsum(brk) - 1
+    _next_slow_point(p, cfg)
     p = p.loc[~ground].reset_index(drop=True)
     frozen = frozen_tail(p["segment"].to_numpy(), p["lon_deg"].to_numpy(), p["lat_deg"].to_numpy())
     p = p.loc[~frozen].reset_index(drop=True)
@@ -189,31 +214,52 @@ class _Final:
     """Per-segment measures of the end of the track, independent of any airport."""
 
     alt_m: np.ndarray
-    """Median of the last three finite altitudes."""
+    """Median of the last three finite altitudes within ``final_altitude_span_s`` of the last one."""
     descent_m: np.ndarray
     """Median altitude in the descent window minus ``alt_m`` (NaN without points there)."""
     course_deg: np.ndarray
     turn_deg: np.ndarray
     """Angle between the principal axes of the final window's two halves (NaN below two points per half)."""
+    next_slow_dt_s: np.ndarray
+    """Seconds from the last point to the same aircraft's next row on the ground or at taxi speed (NaN: none)."""
+    next_slow_lon_deg: np.ndarray
+    next_slow_lat_deg: np.ndarray
+
+
+def sampling_interval_s(seg: np.ndarray, t: np.ndarray, nf: int, last_n: int = 10) -> np.ndarray:
+    """Per segment, the feed's sampling interval near its end: the median of its last ``last_n`` intervals."""
+    if len(t) < 2:
+        return np.full(nf, np.nan)
+    same = seg[1:] == seg[:-1]
+    s, dt = seg[1:][same], np.diff(t)[same]
+    tail = pd.DataFrame({"seg": s, "dt": dt}).groupby("seg", sort=False).tail(last_n)
+    return tail.groupby("seg")["dt"].median().reindex(range(nf)).to_numpy()
 
 
 def _final_measures(seg: np.ndarray, t: np.ndarray, lon, lat, alt, t_last: np.ndarray, nf: int,
-                    cfg: IngestConfig) -> _Final:
+                    cfg: IngestConfig, next_slow: tuple[np.ndarray, np.ndarray, np.ndarray]) -> _Final:
+    """The windows are scaled to each segment's own sampling interval (``sampling_interval_s``)."""
     t_end = t_last[seg]
+    dt_feed = np.nan_to_num(sampling_interval_s(seg, t, nf), nan=0.0)
     ok = np.isfinite(alt)
-    fin = pd.DataFrame({"seg": seg[ok], "alt": alt[ok]})
-    alt_last = fin.groupby("seg", sort=False).tail(3).groupby("seg")["alt"].median().reindex(range(nf)).to_numpy()
-    w0, w1 = cfg.descent_window_s
+    fin = pd.DataFrame({"seg": seg[ok], "alt": alt[ok], "t": t[ok]})
+    tail = fin.groupby("seg", sort=False).tail(3)
+    t_last_alt = tail.groupby("seg")["t"].transform("max")
+    tail = tail[tail["t"] >= t_last_alt - cfg.final_altitude_span_s]
+    alt_last = tail.groupby("seg")["alt"].median().reindex(range(nf)).to_numpy()
+    w0 = np.maximum(cfg.descent_window_s[0], 4.0 * dt_feed)[seg]
+    w1 = np.maximum(cfg.descent_window_s[1], 2.0 * dt_feed)[seg]
     in_w = ok & (t >= t_end - w0) & (t <= t_end - w1)
     alt_w = pd.Series(alt[in_w]).groupby(seg[in_w]).median().reindex(range(nf)).to_numpy()
     # Straight final: the principal axes (total least squares) of the window's two halves agree.
-    in_f = t >= t_end - cfg.final_window_s
+    win = np.maximum(cfg.final_window_s, 3.5 * dt_feed)[seg]
+    in_f = t >= t_end - win
     sf = seg[in_f]
     starts = np.flatnonzero(group_starts(seg))
     last_of = np.append(starts[1:] - 1, len(seg) - 1)[sf]  # coordinates relative to the last point
     x = (lon[in_f] - lon[last_of]) * np.cos(np.radians(lat[last_of])) * 111195.0
     y = (lat[in_f] - lat[last_of]) * 111195.0
-    half = (t[in_f] >= t_end[in_f] - cfg.final_window_s / 2).astype(np.int64)
+    half = (t[in_f] >= t_end[in_f] - win[in_f] / 2).astype(np.int64)
     theta_all, n_all = _principal_axis(sf, x, y, nf)
     theta_h, n_h = _principal_axis(sf * 2 + half, x, y, 2 * nf)
     d = np.abs(np.degrees(theta_h[1::2] - theta_h[0::2])) % 180.0
@@ -223,7 +269,8 @@ def _final_measures(seg: np.ndarray, t: np.ndarray, lon, lat, alt, t_last: np.nd
     along = ((fx["last"] - fx["first"]).to_numpy() * np.cos(theta_all)
              + (fy["last"] - fy["first"]).to_numpy() * np.sin(theta_all))
     course = np.where(n_all >= 2, (90.0 - np.degrees(theta_all) + np.where(along < 0, 180.0, 0.0)) % 360.0, np.nan)
-    return _Final(alt_last, alt_w - alt_last, course, turn)
+    nt, nlon, nlat = next_slow
+    return _Final(alt_last, alt_w - alt_last, course, turn, nt - t_last, nlon, nlat)
 
 
 def _principal_axis(key: np.ndarray, x: np.ndarray, y: np.ndarray, n_keys: int) -> tuple[np.ndarray, np.ndarray]:
@@ -238,13 +285,20 @@ def _principal_axis(key: np.ndarray, x: np.ndarray, y: np.ndarray, n_keys: int) 
     return 0.5 * np.arctan2(2.0 * cxy, cxx - cyy), np.nan_to_num(n)
 
 
-def _final_descent_to(final: _Final, dist: np.ndarray, elevation_m: float, cfg: IngestConfig) -> np.ndarray:
-    """The final-descent tests against one aerodrome: low above its field, descending, close, a straight final."""
-    height = final.alt_m - elevation_m
+def _final_descent_to(final: _Final, dist: np.ndarray, ap, cfg: IngestConfig) -> np.ndarray:
+    """The final-descent tests against one aerodrome: low above its field and close, then either descending
+    on a straight final, or next seen on the ground near it with nothing in the final descent against it."""
+    height = final.alt_m - ap.elevation_m
     with np.errstate(invalid="ignore"):
-        return ((dist <= cfg.landing_max_distance_m) & (height <= cfg.landing_max_height_m)
-                & (height >= -cfg.ground_alt_tolerance_m) & (final.descent_m >= cfg.landing_min_descent_m)
-                & (final.turn_deg <= cfg.final_max_turn_deg))
+        low_close = ((dist <= cfg.landing_max_distance_m) & (height <= cfg.landing_max_height_m)
+                     & (height >= -cfg.ground_alt_tolerance_m))
+        descended = final.descent_m >= cfg.landing_min_descent_m
+        straight = final.turn_deg <= cfg.final_max_turn_deg
+        on_ground_after = ((final.next_slow_dt_s <= cfg.landing_ground_evidence_s)
+                           & (haversine_m(final.next_slow_lon_deg, final.next_slow_lat_deg, ap.lon_deg, ap.lat_deg)
+                              <= cfg.landing_max_distance_m))
+        not_against = ~(final.descent_m < cfg.landing_min_descent_m) & ~(final.turn_deg > cfg.final_max_turn_deg)
+    return low_close & ((descended & straight) | (on_ground_after & not_against))
 
 
 def _landed(final: _Final, lon_last, lat_last, ap, cfg: IngestConfig
@@ -254,12 +308,12 @@ def _landed(final: _Final, lon_last, lat_last, ap, cfg: IngestConfig
     and nearer to it than to this one's reference point is a landing there, not here (Le Bourget lies 9.3 km
     from Paris-CDG, Torrejón 10.2 km from Madrid)."""
     dist = haversine_m(lon_last, lat_last, ap.lon_deg, ap.lat_deg)
-    here = _final_descent_to(final, dist, ap.elevation_m, cfg)
+    here = _final_descent_to(final, dist, ap, cfg)
     at_other = np.zeros(len(dist), dtype=bool)
     for other in airports_near(ap, cfg.landing_max_distance_m * 2):
         d_other = haversine_m(lon_last, lat_last, other.lon_deg, other.lat_deg)
         at_other |= ((d_other < dist) & (d_other <= cfg.neighbour_landing_radius_m)
-                     & _final_descent_to(final, d_other, other.elevation_m, cfg))
+                     & _final_descent_to(final, d_other, other, cfg))
     return here & ~at_other, dist, final.alt_m - ap.elevation_m, at_other
 
 
@@ -303,7 +357,7 @@ def _empty_selection() -> FlightSelection:
     empty = pd.DataFrame({c: pd.Series(dtype=object if c in ("flight_id", "route", "icao24", "callsign")
                                        else np.float64) for c in FLIGHT_POINT_COLUMNS})
     summary = pd.DataFrame({c: pd.Series(dtype=object) for c in SUMMARY_COLUMNS})
-    return FlightSelection(empty, summary, Counter(), Counter())
+    return FlightSelection(empty, summary, Counter(), Counter(), Counter())
 
 
 def select_route_flights(points: pd.DataFrame, routes: list[RouteConfig], cfg: IngestConfig) -> FlightSelection:
@@ -312,6 +366,13 @@ def select_route_flights(points: pd.DataFrame, routes: list[RouteConfig], cfg: I
     seg = segment_flights(points, cfg)
     if seg.empty:
         return _empty_selection()
+    sid = seg["segment"].to_numpy()
+    # Segment ids run 0..n-1 and the repair never empties a segment, so they stay the flight index.
+    n_before = np.bincount(sid)
+    rep = repair_segments(sid, *(seg[c].to_numpy(dtype=np.float64) for c in
+                                 ("time_s", "lon_deg", "lat_deg", "alt_baro_m", "gs_mps", "track_deg")), cfg)
+    repaired = np.bincount(sid, weights=rep.drop, minlength=len(n_before)).astype(np.int64)
+    seg = seg.loc[~rep.drop].reset_index(drop=True)
     sid = seg["segment"].to_numpy()
     first = np.flatnonzero(group_starts(sid))
     last = np.append(first[1:] - 1, len(sid) - 1)
@@ -324,11 +385,13 @@ def select_route_flights(points: pd.DataFrame, routes: list[RouteConfig], cfg: I
     summary = pd.DataFrame({
         "flight_id": _flight_ids(icao[first], seg["callsign"].to_numpy()[first], t[first]),
         "icao24": icao[first], "callsign": seg["callsign"].to_numpy()[first],
-        "t_first_s": t[first], "t_last_s": t[last], "n_points": n_pts.astype(np.int64),
+        "t_first_s": t[first], "t_last_s": t[last], "n_points": n_pts.astype(np.int64), "repaired_points": repaired,
     })
 
     # ---- landings at every configured airport ------------------------------------------------------
-    final = _final_measures(flight_of_point, t, lon, lat, alt, t[last], nf, cfg)
+    next_slow = tuple(seg[c].to_numpy(dtype=np.float64)[last]
+                      for c in ("next_slow_t_s", "next_slow_lon_deg", "next_slow_lat_deg"))
+    final = _final_measures(flight_of_point, t, lon, lat, alt, t[last], nf, cfg, next_slow)
     airports = {ap.icao: ap for r in routes for ap in (r.origin, r.destination) if ap is not None}
     arrival = np.full(nf, "", dtype=object)
     best = np.full(nf, np.inf)
@@ -347,14 +410,9 @@ def select_route_flights(points: pd.DataFrame, routes: list[RouteConfig], cfg: I
     status = _not_a_flight(flight_of_point, lon, lat, alt, gs, t, first, last, airports.values(), landed_any | elsewhere,
                            icao, cfg)
     status[(status == "") & (n_pts < cfg.min_points)] = "too_few_points"
-    d = haversine_m(lon[:-1], lat[:-1], lon[1:], lat[1:])
-    dt = np.diff(t)
-    same = flight_of_point[1:] == flight_of_point[:-1]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        jump = same & (d > cfg.inconsistent_jump_m) & (d > cfg.max_speed_mps * dt)
-    bad_flight = np.zeros(nf, dtype=bool)
-    bad_flight[flight_of_point[1:][jump]] = True
-    status[(status == "") & bad_flight] = "inconsistent_speed"
+    # A segment that the repair had to cut too much of is not the track of one flying aircraft (paper §5.1
+    # "inconsistent behavior").
+    status[(status == "") & (repaired > cfg.max_repaired_fraction * n_before)] = "inconsistent_speed"
 
     radius = max(r.origin_radius_m for r in routes)
     dep = np.full(nf, "", dtype=object)
@@ -417,7 +475,8 @@ def select_route_flights(points: pd.DataFrame, routes: list[RouteConfig], cfg: I
     roll = ground_roll(out, cfg)
     trimmed = Counter({"frozen_tail": seg.attrs.get("frozen_tail_points", 0), "ground_roll": int(roll.sum())})
     out = out.loc[~roll].reset_index(drop=True)
-    return FlightSelection(points=out, summary=summary, rejections=reasons, trimmed_points=trimmed)
+    return FlightSelection(points=out, summary=summary, rejections=reasons, trimmed_points=trimmed,
+                           repaired_points=rep.counts())
 
 
 def ground_roll(points: pd.DataFrame, cfg: IngestConfig) -> np.ndarray:

@@ -112,7 +112,8 @@ def arrival(icao24, end_bearing_from_arp_deg, end_dist_m, final_course_deg, *, e
     end = _point_at(LEMD.lon_deg, LEMD.lat_deg, end_bearing_from_arp_deg, end_dist_m)
     fix = _point_at(*end, final_course_deg + 180.0, 30000.0)  # 30 km final (about 7 min)
     enroute = linear_track(icao24, "IBE9", t_start_s, origin.lon_deg, origin.lat_deg, *fix, 2400.0, period_s=period_s,
-                           alt0_m=origin.elevation_m + 200.0, alt1_m=LEMD.elevation_m + 1580.0, land_elev_m=None)
+                           alt0_m=origin.elevation_m + 200.0, alt1_m=LEMD.elevation_m + end_height_m + 1570.0,
+                           land_elev_m=None)
     n = int(430 // period_s)
     t = enroute["time"].iloc[-1] + period_s * np.arange(1, n + 1)
     f = np.arange(1, n + 1) / n
