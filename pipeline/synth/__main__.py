@@ -8,7 +8,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from pipeline.synth.spec import WorldSpec
+from pipeline.synth.spec import FEEDS, WorldSpec
 from pipeline.synth.world import generate_world
 
 
@@ -44,21 +44,27 @@ def main(argv: list[str] | None = None) -> int:
                     help=f"parked transponders per airport and day reporting airborne (default {d.parked_per_day})")
     ap.add_argument("--taxi-after-landing", type=float, default=d.taxi_after_landing,
                     help=f"share of landings followed by a taxi reported airborne (default {d.taxi_after_landing})")
+    ap.add_argument("--feed", choices=FEEDS, default=d.feed,
+                    help="how the same flights are delivered: default (OpenSky state vectors, 1 Hz ADS-B and 4-12 s "
+                         "radar), tracking_export (a flight-tracking website's export, traffic layout, 20-60 s, "
+                         "jittered timestamps), adsb_noisy (1 Hz ADS-B with position jumps and time-shifted stretches) "
+                         f"or merged (two receivers merged: duplicates, out of order, split files) (default {d.feed})")
     ap.add_argument("--tiny", action="store_true",
-                    help="the tiny test world (3 days, 40 LEBL→LEMD flights); only --seed, --out and --weather-format apply")
+                    help="the tiny test world (3 days, 40 LEBL→LEMD flights); only --seed, --out, --feed and "
+                         "--weather-format apply")
     ap.add_argument("--force", action="store_true", help="write even if DATA_ROOT/landing already has files")
     ap.add_argument("--weather-format", choices=("gfs", "era5"), default=d.weather_format,
                     help="weather files: gfs (NCEP GRIB2 in landing/gfs) or era5 (ERA5-style GRIB1 with ensemble "
                          f"members and padding in landing/era5) (default {d.weather_format})")
     a = ap.parse_args(argv)
     if a.tiny:
-        spec = replace(WorldSpec.tiny(seed=a.seed), weather_format=a.weather_format)
+        spec = replace(WorldSpec.tiny(seed=a.seed, feed=a.feed), weather_format=a.weather_format)
     else:
         spec = WorldSpec(start=a.start, months=a.months, flights=a.flights, seed=a.seed, days=a.days,
                          other_per_day=a.other_per_day, adsb_fraction=a.adsb_fraction,
                          traffic_layout_day=a.traffic_layout_day or None, weather_format=a.weather_format,
                          origin="any" if a.arrivals_from_any_origin else "LEBL", runways=a.runways,
-                         parked_per_day=a.parked_per_day, taxi_after_landing=a.taxi_after_landing)
+                         parked_per_day=a.parked_per_day, taxi_after_landing=a.taxi_after_landing, feed=a.feed)
     landing = a.out / "landing"
     if landing.is_dir() and any(p.is_file() for p in landing.rglob("*")) and not a.force:
         print(f"{landing} already holds files; landing data is never overwritten (use --force, or another --out)",

@@ -9,6 +9,9 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+FEEDS = ("default", "tracking_export", "adsb_noisy", "merged")
+"""Feed profiles: the same truth and flight plans delivered as different real feeds (``pipeline.synth.feeds``)."""
+
 
 @dataclass(frozen=True)
 class WorldSpec:
@@ -43,6 +46,12 @@ class WorldSpec:
     """Parked transponders per airport (LEMD, LEBL) and day, reporting airborne with garbage altitudes."""
     taxi_after_landing: float = 0.25
     """Share of landings followed by the same aircraft's taxi reported airborne."""
+    feed: str = "default"
+    """How the same flights are delivered (``FEEDS``): ``default`` (OpenSky state vectors, 30 % 1 Hz ADS-B and
+    the rest 4–12 s radar), ``tracking_export`` (a flight-tracking website's export in the ``traffic`` layout,
+    20–60 s, jittered timestamps), ``adsb_noisy`` (every flight 1 Hz ADS-B with position jumps, time-shifted
+    stretches and more altitude spikes) or ``merged`` (two receivers' copies merged, out of order, split across
+    files). Every profile other than ``default`` draws from its own random stream, so the default is unchanged."""
 
     def __post_init__(self) -> None:
         if not re.fullmatch(r"\d{4}-(0[1-9]|1[0-2])", str(self.start)):
@@ -59,13 +68,15 @@ class WorldSpec:
             raise ValueError(f"WorldSpec.runways must be 'lemd' or 'long', got {self.runways!r}")
         if self.parked_per_day < 0 or not 0 <= self.taxi_after_landing <= 1:
             raise ValueError("WorldSpec.parked_per_day must be >= 0 and taxi_after_landing in [0, 1]")
+        if self.feed not in FEEDS:
+            raise ValueError(f"WorldSpec.feed must be one of {FEEDS}, got {self.feed!r}")
         if self.days is not None and not 1 <= self.days <= 28 * self.months:
             raise ValueError(f"WorldSpec.days must be in 1..{28 * self.months}, got {self.days}")
 
     @classmethod
-    def tiny(cls, seed: int = 0) -> WorldSpec:
+    def tiny(cls, seed: int = 0, feed: str = "default") -> WorldSpec:
         """Three days, 40 LEBL→LEMD flights plus other traffic: generates in a few seconds (tests, ``--tiny``)."""
-        return cls(start="2016-04", months=1, flights=40, seed=seed, days=3, other_per_day=10.0)
+        return cls(start="2016-04", months=1, flights=40, seed=seed, days=3, other_per_day=10.0, feed=feed)
 
     @classmethod
     def any_origin(cls, seed: int = 0, days: int = 4, flights: int = 100, runways: str = "long") -> WorldSpec:

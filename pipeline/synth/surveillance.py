@@ -46,8 +46,14 @@ def _sample_times(rng, t, dist_term_km, adsb: bool, t_first: float, t_last: floa
 
 
 def observe(rng: np.random.Generator, truth: Truth, metas: list[FlightMeta], prev_callsign: dict[str, str | None],
-            adsb_fraction: float) -> tuple[dict[str, np.ndarray], list[dict]]:
-    """Sample every flight and inject defects; returns OpenSky columns and per-flight defect counts."""
+            adsb_fraction: float, windows: list[tuple[float, float, str] | None] | None = None,
+            ) -> tuple[dict[str, np.ndarray], list[dict]]:
+    """Sample every flight and inject defects; returns OpenSky columns and per-flight defect counts.
+
+    Each flight's stats carry ``_window_s`` = (first, last, truncated): the span it is delivered over. Given
+    ``windows`` (one such span per flight, or None for a flight not delivered), the spans are taken from there
+    instead of drawn, so another feed of the same world delivers the same flights over the same spans.
+    """
     cols: dict[str, list] = {c: [] for c in COLUMNS}
     stats = []
     cov = COVERAGE
@@ -62,13 +68,18 @@ def observe(rng: np.random.Generator, truth: Truth, metas: list[FlightMeta], pre
         if not inside.any():
             continue
         t_first, t_last = t[np.argmax(inside)], t[len(inside) - 1 - np.argmax(inside[::-1])]
-        if meta.kind == "lebl_lemd" and rng.random() < TRUNCATED_RATE:
+        if windows is not None:
+            if windows[i] is None:
+                continue
+            t_first, t_last, st["truncated"] = windows[i]
+        elif meta.kind == "lebl_lemd" and rng.random() < TRUNCATED_RATE:
             if rng.random() < 0.5:
                 t_first += rng.uniform(600.0, 1500.0)
                 st["truncated"] = "start"
             else:
                 t_last -= rng.uniform(300.0, 1200.0)
                 st["truncated"] = "end"
+        st["_window_s"] = (float(t_first), float(t_last), st["truncated"])
         adsb = rng.random() < adsb_fraction
         st["sensor"] = "adsb" if adsb else "radar"
         d_term = np.minimum(haversine_m(lon, lat, 2.0785, 41.2971), haversine_m(lon, lat, -3.5668, 40.4936)) / 1000.0

@@ -16,6 +16,8 @@ from pipeline.lake import DataLake
 from pipeline.synth.arrivals import ANY_ORIGIN_BBOX, arrival_plan, build_arrivals
 from pipeline.synth.atmosphere import SynopticWeather
 from pipeline.synth.era5 import write_era5
+from pipeline.synth.feeds import deliver_feed
+from pipeline.synth.feeds.files import write_feed_files
 from pipeline.synth.ground import append_blocks, parked_transponders, post_landing_taxi
 from pipeline.synth.kinematics import build_geometry, fly
 from pipeline.synth.metar_synth import configuration_states, make_reports, write_iem_csv
@@ -23,7 +25,7 @@ from pipeline.synth.plans import lebl_lemd_departures, lebl_lemd_plan, other_pla
 from pipeline.synth.spec import WorldSpec, rng_for
 from pipeline.synth.surveillance import observe
 from pipeline.synth.traffic import OTHER_KINDS, build_traffic, other_traffic
-from pipeline.synth.writers import opensky_table, traffic_table, write_gfs, write_parquet
+from pipeline.synth.writers import write_gfs, write_parquet, write_radar_days
 
 TRUTH_DT_S = 5.0
 NOMINAL_BLOCK_S = 57 * 60.0
@@ -76,7 +78,8 @@ def _flight_truth_rows(truth, geoms, metas, stats) -> pd.DataFrame:
             first_time_s=float(t[0]), last_time_s=float(t[-1]), departure_time_s=t_dep, arrival_time_s=t_arr,
             airborne_s=t_arr - t_dep,
             cruise_ft=float(g.plan.cruise_ft), max_alt_ft=float(np.max(g.alt_ft)), holding=m.holding,
-            shortcut=m.shortcut, exits_box=exits, path_km=float(s[-1]), **{k: v for k, v in st.items() if k != "flight_id"},
+            shortcut=m.shortcut, exits_box=exits, path_km=float(s[-1]),
+            **{k: v for k, v in st.items() if k != "flight_id" and not k.startswith("_")},
         ))
     return pd.DataFrame(rows)
 
@@ -160,27 +163,17 @@ def generate_world(out_root: Path, spec: WorldSpec, on_progress: Callable[[dict]
                                                  spec.taxi_after_landing, end_s)
     parked_blocks, parked_rows = parked_transponders(rng_for(spec.seed, "parked"), ("LEMD", "LEBL"), start_s,
                                                      spec.n_days, spec.parked_per_day)
-    cols = append_blocks(cols, taxi_blocks + parked_blocks)
-    ground_rows += parked_rows
-    lap("surveillance")
-    # ---- landing: radar -------------------------------------------------------------------------------
-    order = np.lexsort((cols["icao24"].astype(str), cols["time"]))
-    cols = {k: v[order] for k, v in cols.items()}
-    day = cols["time"] // 86400
-    radar_files = []
-    for d in np.unique(day):
-        rows = np.flatnonzero(day == d)
-        date = pd.Timestamp(int(d) * 86400, unit="s", tz="UTC")
-        month = f"{date:%Y-%m}"
-        if not start_s <= d * 86400 < end_s:
-            continue  # a flight spilling past the period end: not delivered, like any archive cut
-        if spec.traffic_layout_day is not None and date.day == spec.traffic_layout_day:
-            p = lake.radar_dir(month) / f"traffic_{date:%Y-%m-%d}.parquet"
-            write_parquet(traffic_table(cols, rows), p)
-        else:
-            p = lake.radar_dir(month) / f"states_{date:%Y-%m-%d}.parquet"
-            write_parquet(opensky_table(cols, rows), p)
-        radar_files.append(p)
+    if spec.feed == "default":
+        cols = append_blocks(cols, taxi_blocks + parked_blocks)
+        ground_rows += parked_rows
+        lap("surveillance")
+        radar_files = write_radar_days(cols, lake.radar_dir, start_s, end_s, spec.traffic_layout_day)
+    else:  # the same flights re-delivered as another feed (its own random stream)
+        feed = deliver_feed(spec, truth, metas, prev_cs, t_land, append_blocks(cols, taxi_blocks + parked_blocks),
+                            stats, (taxi_blocks, ground_rows), (parked_blocks, parked_rows))
+        cols, stats, ground_rows = feed.cols, feed.stats, feed.ground_rows
+        lap("surveillance")
+        radar_files = write_feed_files(feed, lake.radar_dir, spec)
     lap("radar_files")
     # ---- landing: METAR (one IEM file per station and month) -----------------------------------------------
     metar_rows = 0
@@ -214,7 +207,8 @@ def generate_world(out_root: Path, spec: WorldSpec, on_progress: Callable[[dict]
     summary = dict(
         spec=dict(start=spec.start, months=spec.months, flights=spec.flights, seed=spec.seed, days=spec.days,
                   origin=spec.origin, runways=spec.runways, parked_per_day=spec.parked_per_day,
-                  taxi_after_landing=spec.taxi_after_landing),
+                  taxi_after_landing=spec.taxi_after_landing,
+                  **({} if spec.feed == "default" else {"feed": spec.feed})),  # the default's world.json as it was
         n_flights_total=int(flights["kind"].isin(CORE_KINDS + tuple(k for k, _ in OTHER_KINDS)).sum()),
         n_lebl_lemd=int((flights["kind"] == "lebl_lemd").sum()), n_core=int(len(core)),
         n_complete=int(core["is_complete"].sum()), n_parked=int((flights["kind"] == "parked").sum()),

@@ -6,10 +6,12 @@ order, GRIB with fixed simple packing, so the same seed gives byte-identical fil
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
@@ -65,6 +67,30 @@ def traffic_table(cols: dict[str, np.ndarray], rows: np.ndarray) -> pa.Table:
     }
     arrays = [pa.array(data[f.name], type=f.type, from_pandas=True) for f in TRAFFIC_SCHEMA]
     return pa.Table.from_arrays(arrays, schema=TRAFFIC_SCHEMA)
+
+
+def write_radar_days(cols: dict[str, np.ndarray], radar_dir: Callable[[str], Path], start_s: float, end_s: float,
+                     traffic_layout_day: int | None) -> list[Path]:
+    """One OpenSky-layout file per day of the period (``traffic_layout_day`` in the ``traffic`` layout), rows
+    ordered by time then aircraft; rows of days outside the period are not delivered (an archive cut)."""
+    order = np.lexsort((cols["icao24"].astype(str), cols["time"]))
+    cols = {k: v[order] for k, v in cols.items()}
+    day = cols["time"] // 86400
+    paths = []
+    for d in np.unique(day):
+        rows = np.flatnonzero(day == d)
+        date = pd.Timestamp(int(d) * 86400, unit="s", tz="UTC")
+        month = f"{date:%Y-%m}"
+        if not start_s <= d * 86400 < end_s:
+            continue  # a flight spilling past the period end: not delivered, like any archive cut
+        if traffic_layout_day is not None and date.day == traffic_layout_day:
+            p = radar_dir(month) / f"traffic_{date:%Y-%m-%d}.parquet"
+            write_parquet(traffic_table(cols, rows), p)
+        else:
+            p = radar_dir(month) / f"states_{date:%Y-%m-%d}.parquet"
+            write_parquet(opensky_table(cols, rows), p)
+        paths.append(p)
+    return paths
 
 
 def gfs_grids(w: SynopticWeather, valid_s: float) -> tuple[dict, dict]:
