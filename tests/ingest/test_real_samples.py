@@ -1,0 +1,201 @@
+"""Real public surveillance samples (tests/data/README.md) through the ingest with default settings.
+
+Per sample: what the reader does with it today (rows, layout, rejected rows by reason) and what its labels
+(``<sample>_labels.csv``, made by inspection) say; then the acceptance test: at least 95 % of the labelled
+complete landings kept in every runway direction, no kept 5 s trajectory with a step above 320 m/s or a
+vertical rate above 60 m/s, and no labelled non-landing kept. bench/real_sample.py prints the same scores and
+every labelled landing that is not kept."""
+
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline.config import load_routes
+from pipeline.ingest.clean import clean_flights
+from pipeline.ingest.config import IngestConfig
+from pipeline.ingest.flights import select_route_flights
+from pipeline.ingest.geo import KT_TO_MPS, haversine_m
+from pipeline.ingest.radar import read_radar_files
+from pipeline.ingest.resample import resample_flights
+
+DATA = Path(__file__).resolve().parents[1] / "data"
+NON_LANDING_KINDS = ("departure", "ground", "landing_elsewhere", "overflight")
+MIN_KEPT_SHARE = 0.95
+MAX_STEP_MPS = 320.0
+MAX_VRATE_MPS = 60.0
+
+SAMPLES = {  # file, destinations of the "origin: any" routes, their box (lon_min, lon_max, lat_min, lat_max)
+    "paris": ("traffic_quickstart_paris_excerpt.parquet", ("LFPG", "LFPO"), (0.8, 4.1, 47.7, 50.0)),
+    "egll_rt": ("trrrj_egll_rt_2017-08-02.parquet", ("EGLL",), (-1.8, 0.9, 50.7, 52.3)),
+    "egll_fr24": ("trrrj_egll_fr24_2017-08-02.parquet", ("EGLL",), (-1.8, 0.9, 50.7, 52.3)),
+    "zurich": ("traffic_noisy_zurich.parquet", ("LSZH",), (7.8, 9.4, 46.9, 48.3)),
+}
+
+
+def _path(key: str) -> Path:
+    return DATA / SAMPLES[key][0]
+
+
+def _labels(key: str) -> pd.DataFrame:
+    lab = pd.read_csv(DATA / f"{_path(key).stem}_labels.csv", dtype={"icao24": str, "runway": str},
+                      keep_default_na=False)
+    lab["complete_landing"] = lab["complete_landing"].astype(str).str.lower().eq("true")
+    for c in ("first_time", "last_time"):
+        lab[c + "_s"] = pd.to_datetime(lab[c], utc=True).astype("int64") / 1e9
+    return lab
+
+
+def _routes(key: str, tmp: Path):
+    lon_min, lon_max, lat_min, lat_max = SAMPLES[key][2]
+    path = tmp / f"{key}-routes.yaml"
+    path.write_text("routes:\n" + "".join(
+        f"  - name: ANY-{icao}\n    origin: any\n    destination: {icao}\n"
+        f"    bbox: {{lon_min: {lon_min}, lon_max: {lon_max}, lat_min: {lat_min}, lat_max: {lat_max}}}\n"
+        "    arrival_radius_km: 5.0\n    dt_s: 5.0\n    origin_radius_km: 30.0\n" for icao in SAMPLES[key][1]))
+    return load_routes(path)
+
+
+@pytest.fixture(scope="module")
+def chains(tmp_path_factory):
+    """The chain of the ingest assets on each sample, computed once."""
+    tmp = tmp_path_factory.mktemp("real-samples")
+    cache = {}
+
+    def run(key: str):
+        if key not in cache:
+            cfg = IngestConfig()
+            routes = _routes(key, tmp)
+            read = read_radar_files([_path(key)], cfg)
+            sel = select_route_flights(read.points, routes, cfg)
+            cleaned, _ = clean_flights(sel.points, cfg)
+            traj = resample_flights(cleaned, {r.name: r.dt_s for r in routes})
+            cache[key] = (read, sel, traj, {r.name: r.destination.icao for r in routes})
+        return cache[key]
+
+    return run
+
+
+# ---- what the reader does with each sample today ------------------------------------------------------------
+
+
+@pytest.mark.parametrize("key, rows, points, rejected", [
+    ("egll_rt", 18574, 17322, {"altitude_out_of_range": 1, "speed_out_of_range": 616, "duplicate_time": 635}),
+    ("egll_fr24", 12483, 12479, {"exact_duplicate": 4}),
+    ("zurich", 27928, 24889, {"exact_duplicate": 2763, "duplicate_time": 276}),
+])
+def test_the_reader_takes_the_sample_in_the_traffic_layout(key, rows, points, rejected):
+    read = read_radar_files([_path(key)], IngestConfig())
+    assert read.files == [{"file": _path(key).name, "layout": "traffic", "rows": rows}]
+    assert read.rows_in == rows and len(read.points) == points
+    assert read.rejections == Counter(rejected)
+    t, icao = read.points["time_s"].to_numpy(), read.points["icao24"].to_numpy()
+    same = icao[1:] == icao[:-1]
+    assert (np.diff(t)[same] > 0).all()  # sorted and one row per aircraft and second
+
+
+def test_reference_trajectories_hold_duplicate_records_and_broken_values():
+    """45 source flights of 39 aircraft: six aircraft have two records of one arrival, whose rows at the same
+    second are rejected as conflicting; -inf altitudes and negative or absurd ground speeds are out of range."""
+    raw = pd.read_parquet(_path("egll_rt"))
+    assert raw["flight_id"].nunique() == 45 and raw["icao24"].nunique() == 39
+    twice = raw.groupby("icao24")["flight_id"].nunique()
+    assert sorted(twice[twice == 2].index) == ["3c6449", "40087c", "4009f9", "4ca293", "740823", "780a66"]
+    assert np.isneginf(raw["altitude"]).sum() == 1
+    assert ((raw["groundspeed"] < 0) | (raw["groundspeed"] * KT_TO_MPS > IngestConfig().gs_max_mps)).sum() == 616
+    assert not raw["onground"].any()  # the source has no on-ground flag
+
+
+def test_the_flight_tracking_export_is_out_of_order_with_whole_flights():
+    raw = pd.read_parquet(_path("egll_fr24"))
+    assert raw["flight_id"].nunique() == raw["icao24"].nunique() == 37
+    assert not raw.groupby("flight_id")["timestamp"].apply(lambda s: s.is_monotonic_increasing).any()
+    assert raw["onground"].sum() == 850 and "track" not in raw.columns
+    dt = raw.sort_values(["flight_id", "timestamp"]).groupby("flight_id")["timestamp"].diff().dt.total_seconds()
+    assert dt.median() == 20.0
+
+
+def test_zurich_rows_are_timed_by_their_last_position_and_a_repeated_export_is_dropped():
+    read = read_radar_files([_path("zurich")], IngestConfig())
+    raw = pd.read_parquet(_path("zurich"))
+    landing = raw[raw["icao24"] == "3c664e"]  # noisy_landing carries last_position (epoch ms)
+    pts = read.points[read.points["icao24"] == "3c664e"]
+    # 848 state vectors, 681 distinct position times: a stale position repeats its time and is dropped.
+    assert len(landing) == 848 and landing["last_position"].nunique() == len(pts) == 681
+    assert np.allclose(pts["time_s"].to_numpy(), np.sort(landing["last_position"].unique()) / 1000.0)
+    vjt = raw[raw["icao24"] == "4d20cd"]  # every row twice in the source file
+    assert len(vjt) == 4594 and vjt.duplicated().sum() == 2297
+    assert (read.points["icao24"] == "4d20cd").sum() <= 2297
+
+
+# ---- the labels -----------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("key, kinds, landings", [
+    ("paris", {"landing": 9, "departure": 4, "landing_elsewhere": 2},
+     {("LFPG", "09"): 3, ("LFPG", "27"): 3, ("LFPO", "06"): 1, ("LFPO", "25"): 2}),
+    ("egll_rt", {"landing": 38, "landing_partial": 1}, {("EGLL", "27"): 38}),
+    ("egll_fr24", {"landing": 26, "landing_partial": 11}, {("EGLL", "27"): 26}),
+    ("zurich", {"landing": 3, "landing_partial": 3, "departure": 6, "ground": 2}, {("LSZH", "14"): 3}),
+])
+def test_every_track_of_the_sample_is_labelled(key, kinds, landings):
+    lab = _labels(key)
+    assert dict(Counter(lab["kind"])) == kinds
+    assert (lab["complete_landing"] == (lab["kind"] == "landing")).all()
+    comp = lab[lab["complete_landing"]]
+    assert dict(Counter(zip(comp["airport"], comp["runway"], strict=True))) == landings
+    # Each row of the file lies in exactly one labelled track of its aircraft.
+    raw = pd.read_parquet(_path(key), columns=["icao24", "timestamp"])
+    t = pd.to_datetime(raw["timestamp"], utc=True).astype("int64").to_numpy() / 1e9
+    hits = np.zeros(len(raw), dtype=int)
+    for row in lab.itertuples():
+        hits += ((raw["icao24"].to_numpy() == row.icao24) & (t >= row.first_time_s) & (t <= row.last_time_s))
+    assert (hits == 1).all()
+
+
+# ---- acceptance: the target of the ingest on real data ---------------------------------------------------------
+
+
+def _overlapping(summary: pd.DataFrame, row) -> pd.DataFrame:
+    s = summary
+    return s[(s["icao24"] == row.icao24) & (s["t_first_s"] <= row.last_time_s) & (s["t_last_s"] >= row.first_time_s)]
+
+
+def _why(summary: pd.DataFrame, row) -> str:
+    segs = _overlapping(summary, row)
+    if segs.empty:
+        return f"{row.icao24} {row.first_time} {row.callsign}: no segment"
+    seg = segs.sort_values("n_points").iloc[-1]
+    return (f"{row.icao24} {row.first_time} {row.callsign}: {seg['status']}, last point "
+            f"{seg['last_dist_to_arp_m'] / 1000:.1f} km / {seg['last_height_above_field_m']:.0f} m")
+
+
+@pytest.mark.parametrize("key", list(SAMPLES))
+def test_complete_landings_are_kept_in_every_runway_direction_and_nothing_else(chains, key):
+    read, sel, traj, route_to = chains(key)
+    lab = _labels(key)
+    kept = sel.summary[sel.summary["status"] == "kept"]
+    problems = []
+    for (ap, rwy), group in lab[lab["complete_landing"]].groupby(["airport", "runway"]):
+        missed = [r for r in group.itertuples()
+                  if not (_overlapping(kept, r)["route"].map(route_to) == ap).any()]
+        if (len(group) - len(missed)) / len(group) < MIN_KEPT_SHARE:
+            problems.append(f"{ap} {rwy}: {len(group) - len(missed)}/{len(group)} kept; not kept: "
+                            + "; ".join(_why(sel.summary, r) for r in missed))
+    false = [r for r in lab[lab["kind"].isin(NON_LANDING_KINDS)].itertuples() if len(_overlapping(kept, r))]
+    if false:
+        problems.append("non-landings kept: " + "; ".join(f"{r.icao24} {r.first_time} ({r.kind})" for r in false))
+    t = traj.sort_values(["flight_id", "time_s"], kind="stable")
+    fid = t["flight_id"].to_numpy()
+    same = fid[1:] == fid[:-1]
+    dt = np.where(same, np.diff(t["time_s"].to_numpy()), 1.0)
+    lon, lat = t["lon_deg"].to_numpy(), t["lat_deg"].to_numpy()
+    step = np.where(same, haversine_m(lon[:-1], lat[:-1], lon[1:], lat[1:]) / dt, 0.0)
+    vrate = np.where(same, np.abs(np.diff(t["alt_m"].to_numpy())) / dt, 0.0)
+    for name, v, limit in (("step speed", step, MAX_STEP_MPS), ("vertical rate", vrate, MAX_VRATE_MPS)):
+        if (v > limit).any():
+            bad = sorted(set(fid[1:][v > limit]))
+            problems.append(f"{name} up to {v.max():.0f} m/s (limit {limit:.0f}) in {bad}")
+    assert not problems, "\n".join(problems)
