@@ -24,6 +24,7 @@ from assets.jobs import FETCH_JOB
 from assets.partitions import MONTHS
 from assets.settings import ENVIRONMENT
 from pipeline.lake import month_of_partition_key, partition_key_of_month
+from pipeline.warehouse import LANDING_INVENTORY
 from resources.lake import DataLakeResource, SettingsResource
 
 MONTHLY = dg.AssetSelection.groups("landing", "ingest")
@@ -99,9 +100,10 @@ def _new_month_sensor(job) -> dg.SensorDefinition:
         dl = lake.lake()
         if context.cursor:
             seen = set(json.loads(context.cursor))
-        else:  # first tick: months already ingested (e.g. by a headless run) need no new run
+        else:  # first tick: months already ingested (e.g. by a headless run) need no new run; a gap month of
+            # an ingested range (no radar files then, so no inventory table) is not one of them
             done = context.instance.get_materialized_partitions(dg.AssetKey("landing_inventory"))
-            seen = {month_of_partition_key(k) for k in done}
+            seen = {m for m in map(month_of_partition_key, done) if dl.table_path(LANDING_INVENTORY, m).is_file()}
         fetching = months_being_fetched(context.instance)
         ready = [m for m in dl.landing_months() if m not in seen and m not in fetching and dl.is_month_complete(m, settings.ingest_config().weather_source)]
         if not ready:

@@ -16,15 +16,18 @@ import pandas as pd
 from assets.metadata import png_md
 from assets.partitions import CLUSTERS
 from pipeline.cluster.assign import sample_mask
-from pipeline.cluster.classifier import train_cluster_classifier
+from pipeline.cluster.classifier import ClassifierError, train_cluster_classifier
 from pipeline.cluster.distances import compute_route_distances
 from pipeline.cluster.incremental import outlier_rows, route_dtw_inputs, update_clusters
 from pipeline.cluster.plot import cluster_map_png, map_flight_ids
 from pipeline.cluster.split import update_split
 from pipeline.features import METAR_FEATURES, POSITION_FEATURES
+from pipeline.ingest.route_status import NoKeptFlightError, no_kept_flight_message
 from pipeline.warehouse import (
     ENRICHED_FLIGHTS,
     ENRICHED_TRAJECTORIES,
+    FLIGHTS,
+    TRAIN_TEST_SPLIT,
     TRAJECTORIES,
     Warehouse,
     write_bytes,
@@ -46,24 +49,65 @@ def _points_of(wh: Warehouse, columns: list[str]):
     return lambda ids: wh.read_months(TRAJECTORIES, columns=columns, filters=[("flight_id", "in", sorted(ids))])
 
 
+def _routes_without_flights(lake: DataLakeResource, wh: Warehouse, present: set[str]) -> dict[str, str]:
+    """Route of routes.yaml with no flight in ``trajectories`` → why (the ``flights`` tables' counts by status)."""
+    if not wh.lake.routes_path.is_file():
+        return {}
+    missing = [r for r in lake.routes() if r.name not in present]
+    if not missing:
+        return {}
+    summaries = {m: wh.read_month(FLIGHTS, m) for m in wh.months(FLIGHTS)}
+    where = str(wh.lake.asset_dir(FLIGHTS))
+    return {r.name: no_kept_flight_message(r, summaries, where) for r in missing}
+
+
+def _require_flights(lake: DataLakeResource, wh: Warehouse, flights: pd.DataFrame, asset: str) -> dict[str, str]:
+    """Routes without a flight → why; :class:`NoKeptFlightError` when no route has one (nothing to cluster)."""
+    missing = _routes_without_flights(lake, wh, set(flights["route"].astype(str)))
+    if flights.empty:
+        why = "; ".join(missing.values()) or (f"{wh.lake.asset_dir(TRAJECTORIES)} has no flight in months "
+                                              f"{wh.months(TRAJECTORIES)}")
+        raise NoKeptFlightError(f"{asset}: no flight of any route was kept, so there is nothing to split, cluster, "
+                                f"train or evaluate: {why}")
+    return missing
+
+
 @dg.asset(
     group_name="clustering",
-    code_version="2",
+    code_version="3",
     deps=[ALL_MONTHS_OF_TRAJECTORIES],
-    description="Held-out test flights per route (paper §5.1: 50 of 528), drawn by a seeded hash of the flight "
-    "id so that a new month never moves an old flight between train and test.",
+    description="Held-out test flights per route, drawn by a seeded hash of the flight id so that a new month "
+    "never moves an old flight between train and test. How many at a route's first split scales with its size: "
+    "test_fraction of its flights, at least test_min, at most test_max (the paper month: 50 of 528); a route too "
+    "small for the floor holds none out (it clusters and trains; the held-out accuracy and the evaluation skip "
+    "it). A route of routes.yaml without any kept flight is listed with the flights table's counts by status; "
+    "with no flight at all the stage stops saying why.",
 )
-def train_test_split(lake: DataLakeResource, settings: SettingsResource) -> dg.MaterializeResult:
+def train_test_split(context: dg.AssetExecutionContext, lake: DataLakeResource,
+                     settings: SettingsResource) -> dg.MaterializeResult:
     wh, config = lake.warehouse(), settings.cluster_config()
     flights = wh.read_months(TRAJECTORIES, columns=["flight_id", "route"]).drop_duplicates("flight_id")
-    table, meta = update_split(flights, test_size=config.test_size, seed=config.seed, previous=wh.split_if_any(),
+    without_flights = _require_flights(lake, wh, flights, TRAIN_TEST_SPLIT)
+    for why in without_flights.values():
+        context.log.warning(f"{why}; its clustering, training and evaluation do not run")
+    rule = config.holdout()
+    table, meta = update_split(flights, holdout=rule, seed=config.seed, previous=wh.split_if_any(),
                                previous_meta=wh.split_meta())
-    path = wh.write_split(table, meta)
+    path = wh.write_split(table, {**meta, "routes_without_flights": without_flights})
+    no_test = {r: meta["notes"].get(r, f"route {r}: no test flight") for r, n in meta["n_test"].items() if n == 0}
+    for why in no_test.values():
+        context.log.warning(why)
     counts = table.groupby(["route", "split"]).size().unstack(fill_value=0).reset_index()
     return dg.MaterializeResult(
         metadata={
             "n_flights": dg.MetadataValue.int(len(table)),
             "n_test": dg.MetadataValue.int(int((table["split"] == "test").sum())),
+            "held_out": dg.MetadataValue.json({r: {"flights": meta["n_flights"][r], "test": meta["n_test"][r]}
+                                               for r in meta["n_flights"]}),
+            "held_out_rule": dg.MetadataValue.text(rule.describe()),
+            "held_out_notes": dg.MetadataValue.json(meta["notes"]),
+            "routes_without_test_set": dg.MetadataValue.json(no_test),
+            "routes_without_flights": dg.MetadataValue.json(without_flights),
             "reused_previous_split": dg.MetadataValue.bool(meta["reused_previous"]),
             "per_route": dg.MetadataValue.md(counts.to_markdown(index=False)),
             "path": dg.MetadataValue.path(str(path)),
@@ -85,6 +129,7 @@ def trajectory_distances(
     wh, config = lake.warehouse(), settings.cluster_config()
     features = tuple(config.dtw_features)
     flights = wh.route_flight_ids(_dtw_asset(features))
+    _require_flights(lake, wh, flights, "trajectory_distances")
     per_route = {}
     for route, group in flights.groupby("route", sort=True):
         t0 = time.perf_counter()
@@ -136,7 +181,9 @@ def trajectory_clusters(
 ) -> dg.MaterializeResult:
     wh, config = lake.warehouse(), settings.cluster_config()
     features = tuple(config.dtw_features)
-    distances = {str(r): wh.distances(str(r)) for r in sorted(wh.route_flight_ids(_dtw_asset(features))["route"].unique())}
+    flights = wh.route_flight_ids(_dtw_asset(features))
+    _require_flights(lake, wh, flights, "trajectory_clusters")
+    distances = {str(r): wh.distances(str(r)) for r in sorted(flights["route"].unique())}
     inputs = route_dtw_inputs(wh.iter_months(_dtw_asset(features), ["flight_id", "route", "step", *features]),
                               distances, config)
     points_of = _points_of(wh, ["flight_id", "route", "step", "time_s", "lon_deg", "lat_deg"])
@@ -196,12 +243,21 @@ def cluster_classifier(context: dg.AssetExecutionContext, lake: DataLakeResource
     wh, config = lake.warehouse(), settings.cluster_config()
     flights = wh.read_months(ENRICHED_FLIGHTS, columns=FLIGHT_COLUMNS)
     clusters, split = wh.clusters(), wh.split()
-    rows = []
+    if clusters.empty:
+        raise ClassifierError(f"{wh.clusters_path}: no clustered flight of any route (materialise trajectory_clusters; "
+                              f"its metadata and train_test_split's say which routes have no flight)")
+    notes = (wh.split_meta() or {}).get("notes", {})
+    rows, no_test = [], {}
     for route, route_clusters in clusters.groupby("route", sort=True):
         clf = train_cluster_classifier(flights[flights["route"] == route], route_clusters, split, config)
         clf.save(wh.classifier_dir(str(route)))
         rows.append({"route": route, **clf.metrics, **{f"param_{k}": v for k, v in clf.params.items()}})
         context.log.info(f"{route}: accuracy {clf.metrics['accuracy_mean']:.3f} ± {clf.metrics['accuracy_std']:.4f}")
+        if clf.metrics["n_test"] == 0:
+            no_test[str(route)] = (f"route {route}: held-out accuracy skipped, no test flight "
+                                   f"({notes.get(str(route), 'none held out')}); the repeated-split accuracy "
+                                   f"over its clustered flights stands")
+            context.log.warning(no_test[str(route)])
     table = pd.DataFrame(rows)
     return dg.MaterializeResult(
         metadata={
@@ -211,6 +267,8 @@ def cluster_classifier(context: dg.AssetExecutionContext, lake: DataLakeResource
                           f"({r.n_accuracy_repeats} splits; paper 0.976 ± 0.0094)" for r in table.itertuples())
             ),
             "per_route": dg.MetadataValue.md(table.to_markdown(index=False)),
+            "heldout_accuracy_skipped": dg.MetadataValue.int(len(no_test)),
+            "heldout_accuracy_skipped_routes": dg.MetadataValue.json(no_test),
         }
     )
 

@@ -60,7 +60,7 @@ def prediction_runs(context: dg.AssetExecutionContext, lake: DataLakeResource, s
                     device: TorchDeviceResource):
     wh, config = lake.warehouse(), settings.evaluation_config()
     t0 = time.perf_counter()
-    preds, metrics, skipped, _, ensemble = evaluate_lake(
+    preds, metrics, skipped, inputs, ensemble = evaluate_lake(
         wh.lake, lake.routes(), config, device.torch_device(),
         on_progress=lambda d: context.log.info(f"evaluation progress {d}"))
     paths = wh.write_predictions(preds, metrics, ensemble)
@@ -68,7 +68,12 @@ def prediction_runs(context: dg.AssetExecutionContext, lake: DataLakeResource, s
     yield dg.MaterializeResult(asset_key=PREDICTIONS, metadata={
         "rows": dg.MetadataValue.int(len(preds)), "path": dg.MetadataValue.path(str(paths[PREDICTIONS])),
         "skipped_settings": dg.MetadataValue.json(skipped), "seconds": dg.MetadataValue.float(time.perf_counter() - t0),
+        "routes_evaluated": dg.MetadataValue.json([t.route.name for t in inputs.tests]),
+        "routes_skipped": dg.MetadataValue.int(len(inputs.skipped_routes)),
+        "routes_skipped_why": dg.MetadataValue.json(inputs.skipped_routes),
     })
+    for why in inputs.skipped_routes.values():
+        context.log.warning(f"evaluation skips {why}")
     yield dg.MaterializeResult(asset_key=PREDICTION_METRICS, metadata={
         "rows": dg.MetadataValue.int(len(metrics)), "path": dg.MetadataValue.path(str(paths[PREDICTION_METRICS])),
         "rmse_3d_m_by_setting": dg.MetadataValue.md(per_setting.to_markdown(index=False)),
@@ -99,6 +104,7 @@ def evaluation_report(lake: DataLakeResource, settings: SettingsResource) -> dg.
         "table_1": dg.MetadataValue.md(table_markdown(report.table1, "Table 1. RMSE (m)")),
         "table_2": dg.MetadataValue.md(table_markdown(report.table2, "Table 2. ATE, CTE, V (m), ETA (s)")),
         "findings": dg.MetadataValue.md("\n".join(f"- {f}" for f in report.findings)),
+        "routes_skipped": dg.MetadataValue.json(inputs.skipped_routes),
     }
     if report.comparisons is not None and len(report.comparisons):
         meta["paired_comparisons"] = dg.MetadataValue.md(frame_markdown(report.comparisons.set_index(["a", "b"]), 0))

@@ -23,8 +23,15 @@ from pipeline.ingest.plots import trajectories_map_png
 from pipeline.ingest.quality import check_enriched, check_trajectories
 from pipeline.ingest.radar import read_radar_files
 from pipeline.ingest.resample import resample_flights
+from pipeline.ingest.route_status import routes_without_kept_flights
 from pipeline.lake import month_of_partition_key
-from pipeline.landing import MissingSourceError, require_sources
+from pipeline.landing import (
+    MissingSourceError,
+    describe_months,
+    months_with_radar,
+    require_radar_months,
+    require_sources,
+)
 from pipeline.warehouse import (
     ENRICHED_FLIGHTS,
     ENRICHED_TRAJECTORIES,
@@ -43,8 +50,17 @@ ENRICHED_GATE = "no_missing_weather_features"
 
 
 
-def _months(context: dg.AssetExecutionContext) -> list[str]:
-    return [month_of_partition_key(k) for k in context.partition_keys]
+def _months(context: dg.AssetExecutionContext, lake) -> list[str]:
+    """The run's months that have radar files; the others are gaps in the archive (``landing_inventory``
+    lists them), skipped by every ingest asset. None with radar files is an error naming the folders."""
+    months, _ = require_radar_months(lake, [month_of_partition_key(k) for k in context.partition_keys])
+    return months
+
+
+def _gaps(context: dg.AssetExecutionContext, lake) -> dict:
+    """Metadata naming the run's months without radar files (none: nothing)."""
+    _, absent = months_with_radar(lake, [month_of_partition_key(k) for k in context.partition_keys])
+    return {"months_without_radar": dg.MetadataValue.text(describe_months(absent))} if absent else {}
 
 
 
@@ -61,7 +77,7 @@ def surveillance_points(context: dg.AssetExecutionContext, lake: DataLakeResourc
     dl, cfg = lake.lake(), settings.ingest_config()
     wh = Warehouse(dl)
     rows_in, rows_out, reasons, files = 0, 0, Counter(), []
-    for month in _months(context):
+    for month in _months(context, dl):
         read = read_radar_files(dl.radar_files(month), cfg, where=str(dl.radar_dir(month)))
         wh.write_month(SURVEILLANCE_POINTS, month, read.points)
         rows_in, rows_out = rows_in + read.rows_in, rows_out + len(read.points)
@@ -70,7 +86,7 @@ def surveillance_points(context: dg.AssetExecutionContext, lake: DataLakeResourc
         context.log.info(f"{month}: {read.rows_in} rows in, {len(read.points)} kept, rejected {dict(read.rejections)}")
     return dg.MaterializeResult(metadata={
         "rows_in": rows_in, "rows_out": rows_out, "rejections": reasons_table(reasons, "rows"),
-        "files": dg.MetadataValue.json(files)})
+        "files": dg.MetadataValue.json(files), **_gaps(context, dl)})
 
 
 @dg.asset(
@@ -87,9 +103,13 @@ def flights(context: dg.AssetExecutionContext, lake: DataLakeResource, settings:
     wh = Warehouse(dl)
     routes = lake.routes()
     n_in, n_kept, reasons, per_route, near, trimmed = 0, 0, Counter(), Counter(), [], Counter()
-    for month in _months(context):
+    none_kept: dict[str, dict[str, str]] = {}
+    for month in _months(context, dl):
         sel = select_route_flights(wh.read_month(SURVEILLANCE_POINTS, month), routes, cfg)
         wh.write_flights(month, sel.summary, sel.points)
+        for route, why in routes_without_kept_flights(routes, month, sel.summary).items():
+            none_kept.setdefault(route, {})[month] = why
+            context.log.warning(why)
         kept = sel.summary[sel.summary["status"] == "kept"]
         n_in, n_kept = n_in + len(sel.summary), n_kept + len(kept)
         reasons.update(sel.rejections)
@@ -101,7 +121,8 @@ def flights(context: dg.AssetExecutionContext, lake: DataLakeResource, settings:
                                    "final_course_deg") if c in near_df.columns]].head(200)
     return dg.MaterializeResult(metadata={
         "flights_in": n_in, "flights_kept": n_kept, "rejections": reasons_table(reasons, "flights"),
-        "kept_per_route": dg.MetadataValue.json(dict(per_route)),
+        "kept_per_route": dg.MetadataValue.json({r.name: int(per_route[r.name]) for r in routes}),
+        "routes_without_kept_flights": dg.MetadataValue.json(none_kept), **_gaps(context, dl),
         "points_not_part_of_a_flight": reasons_table(trimmed, "points"),
         "near_destination": dg.MetadataValue.md(listing.to_markdown(index=False) if len(listing) else "none")})
 
@@ -118,9 +139,13 @@ def trajectories(context: dg.AssetExecutionContext, lake: DataLakeResource, sett
     wh = Warehouse(dl)
     routes = lake.routes()
     dt_by_route = {r.name: r.dt_s for r in routes}
-    pts_in, rows_out, reasons, gate, last = 0, 0, Counter(), {}, None
-    for month in _months(context):
+    pts_in, rows_out, reasons, gate, last, empty = 0, 0, Counter(), {}, None, []
+    for month in _months(context, dl):
         pts = wh.flight_points(month)
+        if pts.empty:
+            empty.append(month)
+            context.log.warning(f"{month}: no kept flight (the flights metadata says why per route); its "
+                                f"trajectories table is empty")
         cleaned, r = clean_flights(pts, cfg)
         traj = resample_flights(cleaned, dt_by_route)
         wh.write_month(TRAJECTORIES, month, traj)
@@ -132,7 +157,8 @@ def trajectories(context: dg.AssetExecutionContext, lake: DataLakeResource, sett
     yield dg.MaterializeResult(metadata={
         "points_in": pts_in, "rows_out": rows_out, "flights": int(sum(g[1].get("flights", 0) for g in gate.values())),
         "points_removed": reasons_table(reasons, "points"),
-        "map": png_md(png, f"trajectories {last[0]}")})
+        "months_without_kept_flights": dg.MetadataValue.json(empty),
+        "map": png_md(png, f"trajectories {last[0]}"), **_gaps(context, dl)})
     yield dg.AssetCheckResult(check_name=TRAJECTORY_GATE, passed=all(g[0] for g in gate.values()),
                               metadata={"months": dg.MetadataValue.json({m: g[1] for m, g in gate.items()})})
 
@@ -146,7 +172,7 @@ def metar_observations(context: dg.AssetExecutionContext, lake: DataLakeResource
     dl = lake.lake()
     wh = Warehouse(dl)
     rows_in, counts, bad, stations = 0, Counter(), [], Counter()
-    for month in _months(context):
+    for month in _months(context, dl):
         require_sources(dl, month, ("metar",))
         parsed = read_month_metar(dl.metar_files(), month)
         if parsed.observations.empty:
@@ -160,7 +186,7 @@ def metar_observations(context: dg.AssetExecutionContext, lake: DataLakeResource
     return dg.MaterializeResult(metadata={
         "reports_in": rows_in, "reports_out": int(counts["strict"] + counts["lenient"]),
         "parse_modes": reasons_table(counts, "reports"), "reports_per_station": dg.MetadataValue.json(dict(stations)),
-        "unparseable": dg.MetadataValue.json(bad[:200])})
+        "unparseable": dg.MetadataValue.json(bad[:200]), **_gaps(context, dl)})
 
 
 class GfsFieldsConfig(dg.Config):
@@ -183,7 +209,7 @@ def gfs_fields(context: dg.AssetExecutionContext, config: GfsFieldsConfig, lake:
     reader = config.grib_reader or cfg.grib_reader
     area = routes_area([r.bbox for r in lake.routes()])
     summary = {}
-    for month in _months(context):
+    for month in _months(context, dl):
         require_sources(dl, month, ("weather",), src)
         built = build_weather_cube(dl.weather_files(month, src), area, cfg.regrid_step_deg,
                                    where=str(dl.weather_dir(month, src)), margin_deg=cfg.grid_margin_deg,
@@ -194,7 +220,7 @@ def gfs_fields(context: dg.AssetExecutionContext, config: GfsFieldsConfig, lake:
                           "ensemble": built.ensemble, "grib_notes": built.notes[:5], **dict(built.counts),
                           "shape_t_level_lat_lon": [c.time_s.size, c.level_hpa.size, c.lat_deg.size, c.lon_deg.size]}
     return dg.MaterializeResult(metadata={
-        "months": dg.MetadataValue.json(summary), "area": dg.MetadataValue.json(area.__dict__)})
+        "months": dg.MetadataValue.json(summary), "area": dg.MetadataValue.json(area.__dict__), **_gaps(context, dl)})
 
 
 
@@ -213,17 +239,22 @@ def enriched_trajectories(context: dg.AssetExecutionContext, lake: DataLakeResou
     dl, cfg = lake.lake(), settings.ingest_config()
     wh = Warehouse(dl)
     routes = lake.routes()
-    rows, n_flights, gate = 0, 0, {}
-    for month in _months(context):
+    rows, n_flights, gate, empty, vrb = 0, 0, {}, [], 0
+    for month in _months(context, dl):
         traj = wh.read_month(TRAJECTORIES, month)
+        if traj.empty:
+            empty.append(month)
+            context.log.warning(f"{month}: no kept flight, so nothing to enrich; its enriched tables are empty")
         enriched, per_flight = enrich_trajectories(traj, wh.weather_cube([month], with_next_month=True),
                                                    wh.metar_observations(month), routes, month, cfg.metar_max_age_s)
         wh.write_month(ENRICHED_TRAJECTORIES, month, enriched)
         wh.write_month(ENRICHED_FLIGHTS, month, per_flight)
         rows, n_flights = rows + len(enriched), n_flights + len(per_flight)
+        vrb += int(per_flight["metar_wind_is_vrb"].sum())
         gate[month] = check_enriched(enriched, cfg.max_missing_weather_fraction)
     yield dg.MaterializeResult(metadata={
         "rows": rows, "flights": n_flights, "weather_lookups": rows,
-        "vrb_flights": int(per_flight["metar_wind_is_vrb"].sum()) if len(per_flight) else 0})
+        "vrb_flights": vrb,
+        "months_without_kept_flights": dg.MetadataValue.json(empty), **_gaps(context, dl)})
     yield dg.AssetCheckResult(check_name=ENRICHED_GATE, passed=all(g[0] for g in gate.values()),
                               metadata={"months": dg.MetadataValue.json({m: g[1] for m, g in gate.items()})})

@@ -5,7 +5,7 @@ import dagster as dg
 
 from assets.partitions import MONTHS
 from pipeline.lake import month_of_partition_key
-from pipeline.landing import inventory_month
+from pipeline.landing import describe_months, inventory_month, require_radar_months
 from pipeline.warehouse import LANDING_INVENTORY, Warehouse
 from resources.lake import DataLakeResource, SettingsResource
 
@@ -16,19 +16,22 @@ from resources.lake import DataLakeResource, SettingsResource
     backfill_policy=dg.BackfillPolicy.single_run(),
     code_version="2",
     description="Files a user dropped into DATA_ROOT/landing for the month (radar, weather GRIB, METAR), with "
-    "sizes and content digests, and which source is present. Radar is required; weather and METAR only by the "
-    "stages that use them. Read-only: the landing zone is never modified.",
+    "sizes and content digests, and which source is present. A month without radar files is a gap in the "
+    "archive: skipped and listed (months_absent), no stage reads it; a run none of whose months has radar "
+    "files fails. Weather and METAR are needed only by the stages that use them. Read-only: the landing zone "
+    "is never modified.",
 )
 def landing_inventory(context: dg.AssetExecutionContext, lake: DataLakeResource,
                       settings: SettingsResource) -> dg.MaterializeResult:
     dl, source = lake.lake(), settings.ingest_config().weather_source
     wh = Warehouse(dl)
     per_month, present = {}, {}
-    for key in context.partition_keys:
-        month = month_of_partition_key(key)
+    months, absent = require_radar_months(dl, [month_of_partition_key(k) for k in context.partition_keys])
+    if absent:
+        context.log.info(f"months without radar files under {dl.landing / 'radar'}, skipped (gaps in the archive): "
+                         f"{describe_months(absent)}")
+    for month in months:
         inv = inventory_month(dl, month, source)
-        if not inv.present()["radar"]:
-            raise FileNotFoundError(f"landing month {month} under {dl.landing}: {inv.describe_missing(dl)}")
         if inv.missing():
             context.log.warning(f"{month}: {inv.describe_missing(dl)}; the stages that need them will stop")
         wh.write_month(LANDING_INVENTORY, month, inv.files)
@@ -41,5 +44,9 @@ def landing_inventory(context: dg.AssetExecutionContext, lake: DataLakeResource,
             "months": dg.MetadataValue.json(per_month),
             "sources_present": dg.MetadataValue.json(present),
             "weather_source": dg.MetadataValue.text(source),
+            "months_ingested": dg.MetadataValue.json(months),
+            "months_absent": dg.MetadataValue.json(absent),
+            "months_absent_summary": dg.MetadataValue.text(
+                f"no radar files, skipped: {describe_months(absent)}" if absent else "none"),
         }
     )

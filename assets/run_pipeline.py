@@ -31,6 +31,7 @@ from pathlib import Path
 
 from pipeline.gail.config import CONFIGURATIONS
 from pipeline.lake import WEATHER_SOURCES, DataLake, partition_key_of_month
+from pipeline.landing import describe_months, month_span
 from pipeline.presets import PRESET_NAMES
 
 DEFINITIONS_MODULE = "assets.definitions"
@@ -131,18 +132,33 @@ def latest_metadata(dagster_home: Path, asset: str) -> dict:
     return {k: getattr(v, "value", v) for k, v in event.asset_materialization.metadata.items()}
 
 
-def _counts(dagster_home: Path, job: str) -> str:
-    """The key counts of a finished stage, for its summary line."""
+def _summary(dagster_home: Path, job: str) -> tuple[str, list[str]]:
+    """(the key counts of a finished stage for its summary line, the stage's notes: months skipped, routes
+    without a kept flight or a test set, routes not evaluated, one line each)."""
     md = {a: latest_metadata(dagster_home, a) for a in {
-        "ingest_job": ("flights", "trajectories"), "tracks_job": ("flights", "trajectories"),
-        "clustering_job": ("trajectory_clusters", "cluster_classifier"),
-        "track_clustering_job": ("trajectory_clusters",),
+        "ingest_job": ("landing_inventory", "flights", "trajectories"),
+        "tracks_job": ("landing_inventory", "flights", "trajectories"),
+        "clustering_job": ("train_test_split", "trajectory_clusters", "cluster_classifier"),
+        "track_clustering_job": ("train_test_split", "trajectory_clusters"),
         "one_policy_job": ("one_policy",), "evaluation_job": ("predictions",)}.get(job, ())}
-    parts = []
+    parts, notes = [], []
+    absent = md.get("landing_inventory", {}).get("months_absent")
+    if absent:
+        ingested = md["landing_inventory"].get("months_ingested") or []
+        parts.append(f"{len(ingested)} month(s) ingested, {len(absent)} skipped without radar files: "
+                     f"{describe_months(absent)}")
     if "flights" in md:
         parts.append(f"{md['flights'].get('flights_kept', '?')} of {md['flights'].get('flights_in', '?')} flights kept")
+        for months in (md["flights"].get("routes_without_kept_flights") or {}).values():
+            notes += list(months.values())
     if "trajectories" in md:
         parts.append(f"{md['trajectories'].get('rows_out', '?')} trajectory points")
+    split = md.get("train_test_split", {})
+    if split.get("held_out"):
+        parts.append("held out " + ", ".join(f"{r} {v['test']} of {v['flights']}"
+                                             for r, v in split["held_out"].items()))
+    notes += list((split.get("routes_without_flights") or {}).values())
+    notes += list((split.get("routes_without_test_set") or {}).values())
     if "trajectory_clusters" in md:
         names = md["trajectory_clusters"].get("cluster_names") or {}
         sizes = md["trajectory_clusters"].get("cluster_sizes") or {}
@@ -150,22 +166,44 @@ def _counts(dagster_home: Path, job: str) -> str:
                                              for k in sizes))
     if "cluster_classifier" in md and "accuracy_mean" in md["cluster_classifier"]:
         parts.append(f"classifier accuracy {md['cluster_classifier']['accuracy_mean']:.3f}")
+        skipped = md["cluster_classifier"].get("heldout_accuracy_skipped")
+        if skipped:
+            parts.append(f"held-out classifier accuracy skipped for {skipped} route(s) without test flights")
     reached = md.get("one_policy", {}).get("reached_fraction")
     if isinstance(reached, float) and math.isfinite(reached):
         parts.append(f"{reached:.0%} of the last iteration's finished training episodes reached the destination")
     if "predictions" in md and "rows" in md["predictions"]:
         parts.append(f"{md['predictions']['rows']} predicted points")
-    return (" — " + "; ".join(parts)) if parts else ""
+        why = md["predictions"].get("routes_skipped_why") or {}
+        if why:
+            parts.append(f"{len(why)} route(s) not evaluated")
+            notes += [f"not evaluated: {w}" for w in why.values()]
+    return ((" — " + "; ".join(parts)) if parts else ""), notes
+
+
+def _say_summary(console: Console, dagster_home: Path, job: str) -> None:
+    counts, notes = _summary(dagster_home, job)
+    if counts:
+        console.say(f"  {counts.removeprefix(' — ')}")
+    for note in notes:
+        console.say(f"  note: {note}")
 
 
 def plan_months(lake: DataLake, stages: list[str], weather_source: str) -> tuple[list[str], bool, list[str]]:
-    """(months to ingest, weather-free?, notes). Raises SystemExit naming what is missing where."""
+    """(months to ingest, weather-free?, notes). Raises SystemExit naming what is missing where.
+
+    The ingest runs over one range from the first to the last month with radar files; the months between
+    without radar files are gaps in the archive, skipped by every asset and listed in the notes."""
     months = lake.landing_months()
     no_radar = [m for m in months if not lake.radar_files(m)]
     months = [m for m in months if m not in no_radar]
-    notes = [f"{m}: no radar files in {lake.radar_dir(m)}; month skipped" for m in no_radar]
     if not months:
         raise SystemExit(f"[run_pipeline] no month with radar files under {lake.landing / 'radar'}")
+    gaps = [m for m in month_span(months[0], months[-1]) if m not in set(months)]
+    notes = [f"{m}: no radar files in {lake.radar_dir(m)}; month skipped" for m in no_radar if m not in set(gaps)]
+    if gaps:
+        notes.append(f"months without radar files under {lake.landing / 'radar'}, skipped: {describe_months(gaps)}; "
+                     f"ingesting {len(months)} month(s): {describe_months(months)}")
     gaps = {m: lake.missing_sources(m, weather_source) for m in months}
     gaps = {m: g for m, g in gaps.items() if g}
     if not gaps:
@@ -221,11 +259,11 @@ def main(argv: list[str] | None = None) -> int:
         job = "tracks_job" if weather_free else "ingest_job"
         dagster_job(job, env, console, month_range, label=f" ({months[0]}…{months[-1]})" if len(months) > 1 else
                     f" ({months[0]})")
-        console.say(f"  {_counts(dagster_home, job).removeprefix(' — ')}")
+        _say_summary(console, dagster_home, job)
     if "clustering" in stages:
         job = "track_clustering_job" if weather_free else "clustering_job"
         dagster_job(job, env, console)
-        console.say(f"  {_counts(dagster_home, job).removeprefix(' — ')}")
+        _say_summary(console, dagster_home, job)
     if "cluster_training" in stages:
         keys = cluster_keys(dagster_home)
         for i, key in enumerate(keys, start=1):
@@ -233,9 +271,7 @@ def main(argv: list[str] | None = None) -> int:
     for stage in ("one_policy", "evaluation"):
         if stage in stages:
             dagster_job(f"{stage}_job", env, console)
-            counts = _counts(dagster_home, f"{stage}_job")
-            if counts:
-                console.say(f"  {counts.removeprefix(' — ')}")
+            _say_summary(console, dagster_home, f"{stage}_job")
 
     console.say(f"pipeline finished in {time.monotonic() - t0:.0f} s (preset {args.preset})")
     console.say(f"outputs:   {lake.warehouse}")

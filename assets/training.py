@@ -15,6 +15,7 @@ from pipeline.gail.curves import training_curves_png
 from pipeline.gail.data import load_training_data, seed_of_key
 from pipeline.gail.precision import matmul_dtype
 from pipeline.gail.train import policy_health, policy_metadata, train_bc_policy, train_gail_policy
+from pipeline.lake import LakeError
 from pipeline.warehouse import (
     BC_CLUSTER_POLICY,
     BC_ONE_POLICY,
@@ -105,6 +106,31 @@ def _gail(context, lake, settings, device, bc_asset: str, asset: str, key: str, 
     })
 
 
+def _one_policy_routes(lake: DataLakeResource, log=None) -> tuple[list, dict[str, str]]:
+    """The routes with training flights, and route → why for the others (no flight kept: train_test_split's
+    reason, with the flights table's counts by status). None with training flights is an error."""
+    wh = lake.warehouse()
+    split = wh.split()
+    have = set(split.loc[split["split"] == "train", "route"].astype(str))
+    reasons = (wh.split_meta() or {}).get("routes_without_flights", {})
+    routes = [r for r in lake.routes() if r.name in have]
+    skipped = {r.name: reasons.get(r.name, f"route {r.name}: no training flight in {wh.split_path}")
+               for r in lake.routes() if r.name not in have}
+    if not routes:
+        raise LakeError(f"OnePolicy: no route has training flights: {'; '.join(skipped.values())}")
+    for why in skipped.values():
+        if log is not None:
+            log.warning(f"OnePolicy skips {why}")
+    return routes, skipped
+
+
+def _per_route_result(results: list[dg.MaterializeResult], routes: list, skipped: dict[str, str]):
+    extra = {"routes_skipped": dg.MetadataValue.json(skipped)} if skipped else {}
+    if len(results) == 1:
+        return dg.MaterializeResult(metadata={**(results[0].metadata or {}), **extra})
+    return dg.MaterializeResult(metadata={"routes": dg.MetadataValue.json([r.name for r in routes]), **extra})
+
+
 def _route_of(lake: DataLakeResource, cluster_key: str) -> str:
     return lake.warehouse().route_of_cluster(cluster_key)
 
@@ -132,9 +158,9 @@ def cluster_policy(context: dg.AssetExecutionContext, lake: DataLakeResource, se
           "(all training flights, five destination METAR features added to the state).")
 def bc_one_policy(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource,
                   device: TorchDeviceResource) -> dg.MaterializeResult:
-    results = [_bc(context, lake, settings, device, BC_ONE_POLICY, r.name, r.name, None, True) for r in lake.routes()]
-    return results[0] if len(results) == 1 else dg.MaterializeResult(
-        metadata={"routes": dg.MetadataValue.json([r.name for r in lake.routes()])})
+    routes, skipped = _one_policy_routes(lake, context.log)
+    results = [_bc(context, lake, settings, device, BC_ONE_POLICY, r.name, r.name, None, True) for r in routes]
+    return _per_route_result(results, routes, skipped)
 
 
 @dg.asset(group_name="training", code_version="4", deps=[BC_ONE_POLICY, TRAIN_TEST_SPLIT, *MONTHLY_DEPS],
@@ -142,10 +168,9 @@ def bc_one_policy(context: dg.AssetExecutionContext, lake: DataLakeResource, set
           "footnote): one policy over all training flights, with METAR inputs.")
 def one_policy(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource,
                device: TorchDeviceResource) -> dg.MaterializeResult:
-    results = [_gail(context, lake, settings, device, BC_ONE_POLICY, ONE_POLICY, r.name, r.name, None)
-               for r in lake.routes()]
-    return results[0] if len(results) == 1 else dg.MaterializeResult(
-        metadata={"routes": dg.MetadataValue.json([r.name for r in lake.routes()])})
+    routes, skipped = _one_policy_routes(lake, context.log)
+    results = [_gail(context, lake, settings, device, BC_ONE_POLICY, ONE_POLICY, r.name, r.name, None) for r in routes]
+    return _per_route_result(results, routes, skipped)
 
 
 def _health(lake, settings, device, asset: str, key: str, route: str, cluster_key: str | None) -> dict:
@@ -169,7 +194,8 @@ def cluster_policy_reaches_destination(context: dg.AssetCheckExecutionContext, l
                 description="Parameters finite and most deterministic rollouts reach the destination.")
 def one_policy_reaches_destination(lake: DataLakeResource, settings: SettingsResource,
                                    device: TorchDeviceResource) -> dg.AssetCheckResult:
-    health = {r.name: _health(lake, settings, device, ONE_POLICY, r.name, r.name, None) for r in lake.routes()}
+    health = {r.name: _health(lake, settings, device, ONE_POLICY, r.name, r.name, None)
+              for r in _one_policy_routes(lake)[0]}
     return dg.AssetCheckResult(passed=all(h["passed"] for h in health.values()),
                                metadata={"reach_fraction": min(h["reach_fraction"] for h in health.values()),
                                          "per_route": dg.MetadataValue.json(health)})

@@ -113,8 +113,7 @@ def main() -> None:
 
     # ---- acceptance: K, purity vs the hidden family, classifier accuracy (paper preset) ------------
     clusters = pipeline_result.table()
-    test_size = min(config.test_size, len(flights) // 10)  # the paper's 50 of 528; fewer for small runs
-    split, _ = split_train_test(flights, test_size=test_size, seed=config.seed)
+    split, _ = split_train_test(flights, holdout=config.holdout(), seed=config.seed)  # the paper's 50 of 528
     t = time.perf_counter()
     clf = train_cluster_classifier(flights, clusters, split, config)
     m = clf.metrics

@@ -84,3 +84,46 @@ def require_sources(lake: DataLake, month: str, sources: tuple[str, ...], weathe
     inv = inventory_month(lake, month, weather_source, digests=False)
     if any(not inv.present()[s] for s in sources):
         raise MissingSourceError(f"landing month {month}: {inv.describe_missing(lake, sources)}")
+
+
+def month_span(first: str, last: str) -> list[str]:
+    """Every calendar month from ``first`` to ``last`` (``YYYY-MM``), both included."""
+    return [p.strftime("%Y-%m") for p in pd.period_range(pd.Period(first, "M"), pd.Period(last, "M"), freq="M")]
+
+
+def describe_months(months: list[str]) -> str:
+    """Months as runs of consecutive months: ``2020-01…2021-12 (24 months), 2022-03``."""
+    if not months:
+        return "none"
+    periods = sorted(pd.Period(m, "M") for m in set(months))
+    runs, start, prev = [], periods[0], periods[0]
+    for p in periods[1:] + [None]:
+        if p is not None and p == prev + 1:
+            prev = p
+            continue
+        n = (prev - start).n + 1
+        runs.append(start.strftime("%Y-%m") if n == 1 else f"{start.strftime('%Y-%m')}…{prev.strftime('%Y-%m')} ({n} months)")
+        if p is not None:
+            start = prev = p
+    return ", ".join(runs)
+
+
+def months_with_radar(lake: DataLake, months: list[str]) -> tuple[list[str], list[str]]:
+    """(months that have radar files, months that have none) among ``months``, each in the given order.
+
+    A month without radar files is a gap in the archive, not an error: the ingest skips it and says so."""
+    present = [m for m in months if lake.radar_files(m)]
+    return present, [m for m in months if m not in set(present)]
+
+
+def require_radar_months(lake: DataLake, months: list[str]) -> tuple[list[str], list[str]]:
+    """:func:`months_with_radar`, or :class:`MissingSourceError` when none of ``months`` has radar files
+    (naming the folders looked in)."""
+    present, absent = months_with_radar(lake, months)
+    if not present:
+        shown = "; ".join(f"landing month {m} under {lake.landing}: no radar files "
+                          f"({lake.radar_dir(m)}/*.parquet|*.csv|*.csv.gz)" for m in absent[:3])
+        more = f"; … and {len(absent) - 3} more ({describe_months(absent)})" if len(absent) > 3 else ""
+        head = "" if len(absent) == 1 else f"none of the {len(absent)} months of the run has radar files: "
+        raise MissingSourceError(f"{head}{shown}{more}")
+    return present, absent

@@ -174,4 +174,7 @@ def cluster_trajectories(
                 key: cluster_name(entry_direction(float(first.loc[fid, "lon_deg"]), float(first.loc[fid, "lat_deg"]),
                                                   dest), course)
                 for key, fid, course in zip(result.keys, result.medoid_ids, result.approach_course_deg, strict=True)}
+    if not tables:  # no route: an empty table of the same dtypes
+        return pd.DataFrame({"flight_id": pd.Series(dtype=object), "route": pd.Series(dtype=object),
+                             "cluster_key": pd.Series(dtype=object), "is_medoid": pd.Series(dtype=bool)}), summary
     return pd.concat(tables, ignore_index=True), summary

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from pipeline.cluster.split import HoldOut
 from pipeline.features import METAR_FEATURES, NOAA_FEATURES, POSITION_FEATURES
 from pipeline.presets import from_registry
 
@@ -23,8 +24,14 @@ PAPER_RF_PARAMS: dict[str, object] = {
 class ClusterConfig:
     """Train/test split, nDTW distances, Ward clustering and the future-trajectory classifier."""
 
-    test_size: int = 50
-    """Held-out test flights per route at the first split (paper §5.1: 50 of 528)."""
+    test_fraction: float = 0.1
+    """Held-out test flights at a route's first split: this fraction of its flights (half up), bounded by
+    ``test_min`` and ``test_max`` (``pipeline.cluster.split.HoldOut``). The paper holds out 50 of 528."""
+    test_min: int = 5
+    """Floor of the held-out set; a route with fewer than twice this many flights holds none out (it still
+    clusters and trains; the held-out accuracy and the evaluation skip it)."""
+    test_max: int = 50
+    """Cap of the held-out set (the paper's 50: the 528-flight paper month holds out exactly these)."""
     seed: int = 0
     """Seed of the flight-id hash (split) and of every random generator in this stage."""
     k_max: int = 8
@@ -77,8 +84,7 @@ class ClusterConfig:
     """Quality gate: the classifier's mean repeated-split accuracy must exceed this floor."""
 
     def __post_init__(self) -> None:
-        if self.test_size < 1:
-            raise ValueError(f"test_size must be ≥ 1, got {self.test_size}")
+        self.holdout()  # test_fraction in (0, 0.5), 1 ≤ test_min ≤ test_max
         if self.k_max < 2:
             raise ValueError(f"k_max must be ≥ 2, got {self.k_max}")
         if self.dtw_stride < 1:
@@ -100,6 +106,10 @@ class ClusterConfig:
         if self.cv_folds < 2:
             raise ValueError(f"cv_folds must be ≥ 2, got {self.cv_folds}")
 
+    def holdout(self) -> HoldOut:
+        """The held-out rule of the train/test split."""
+        return HoldOut(self.test_fraction, self.test_min, self.test_max)
+
     @classmethod
     def from_preset(cls, name: str, **overrides) -> ClusterConfig:
         """``paper`` (defaults), ``quick`` (smaller grid and repeats), ``ci`` (tiny worlds, seconds)."""
@@ -112,6 +122,6 @@ _SMALL_RF_GRID = {"n_estimators": [10, 20], "max_depth": [5, 20], "min_samples_l
 PRESETS: dict[str, ClusterConfig] = {
     "paper": ClusterConfig(),
     "quick": ClusterConfig(rf_grid=_SMALL_RF_GRID, n_accuracy_repeats=30),
-    "ci": ClusterConfig(test_size=4, k_max=4, rf_grid=_SMALL_RF_GRID, cv_folds=3, n_accuracy_repeats=10,
+    "ci": ClusterConfig(test_min=4, test_max=4, k_max=4, rf_grid=_SMALL_RF_GRID, cv_folds=3, n_accuracy_repeats=10,
                         accuracy_test_fraction=0.25, min_train_flights_per_cluster=3, min_classifier_accuracy=0.5),
 }

@@ -353,7 +353,16 @@ def update_clusters(
                                        previous_models.get(route), prev_rows, (destinations or {}).get(route))
         tables.append(result.table)
         summary[route], models[route] = result.summary, result.model
+    if not tables:  # no route with flights: an empty table of the same dtypes
+        return empty_clusters_table(), summary, models
     return pd.concat(tables, ignore_index=True), summary, models
+
+
+def empty_clusters_table() -> pd.DataFrame:
+    """The clusters table without a row (``CLUSTER_COLUMNS`` with their dtypes)."""
+    return pd.DataFrame({"flight_id": pd.Series(dtype=object), "route": pd.Series(dtype=object),
+                         "cluster_key": pd.Series(dtype=object), "is_medoid": pd.Series(dtype=bool),
+                         "assignment_ndtw": pd.Series(dtype=np.float64)})[CLUSTER_COLUMNS]
 
 
 def outlier_rows(table: pd.DataFrame, n: int = 20) -> pd.DataFrame:

@@ -65,6 +65,8 @@ class LakeInputs:
     """Route name → its training flights' trajectory rows (``train_test_split`` train rows), for the analogues."""
     cluster_names: dict[str, str] = field(default_factory=dict)
     """Cluster key → its name (entry direction and final course, ``trajectory_clusters``)."""
+    skipped_routes: dict[str, str] = field(default_factory=dict)
+    """Route name → why it is not evaluated (no kept flight, no held-out test flight, none clustered)."""
 
 
 def load_test_sets(lake: DataLake, routes: list[RouteConfig], max_test_flights: int | None) -> LakeInputs:
@@ -73,15 +75,17 @@ def load_test_sets(lake: DataLake, routes: list[RouteConfig], max_test_flights: 
     traj = wh.read_months(ENRICHED_TRAJECTORIES, ["flight_id", "route", "step", "time_s", "lon_deg", "lat_deg", "alt_m"])
     split, clusters = wh.split(), wh.clusters()
     obs = wh.read_months(METAR_OBSERVATIONS)
-    tests, accuracy, training = [], {}, {}
+    meta = wh.split_meta() or {}
+    tests, accuracy, training, skipped = [], {}, {}, {}
     for route in routes:
         train_ids = set(split.loc[(split["route"] == route.name) & (split["split"] == "train"), "flight_id"])
         training[route.name] = traj[traj["flight_id"].isin(train_ids)]
-        ids = sorted(split.loc[(split["route"] == route.name) & (split["split"] == "test"), "flight_id"])
-        ids = [i for i in ids if i in set(clusters["flight_id"])]
+        held_out = sorted(split.loc[(split["route"] == route.name) & (split["split"] == "test"), "flight_id"])
+        ids = [i for i in held_out if i in set(clusters["flight_id"])]
         if max_test_flights is not None:
             ids = ids[:max_test_flights]
         if not ids:
+            skipped[route.name] = _why_no_test_flights(route.name, split, held_out, meta)
             continue
         clf = wh.classifier(route.name)
         accuracy[route.name] = float(clf.metrics.get("heldout_test_accuracy", np.nan))
@@ -97,10 +101,20 @@ def load_test_sets(lake: DataLake, routes: list[RouteConfig], max_test_flights: 
                           on="flight_id")
         tests.append(RouteTestSet(route, traj[traj["flight_id"].isin(ids)], info))
     if not tests:
-        raise LakeError(f"{lake.warehouse}: no test flights with clusters for routes {[r.name for r in routes]}")
+        raise LakeError(f"{lake.warehouse}: no test flights with clusters for routes {[r.name for r in routes]}: "
+                        + "; ".join(skipped.values()))
     months = wh.months(ENRICHED_TRAJECTORIES)
     names = {k: v for r in wh.cluster_summary().values() for k, v in r.get("names", {}).items()}
-    return LakeInputs(tests, traj, clusters, months, accuracy, training, names)
+    return LakeInputs(tests, traj, clusters, months, accuracy, training, names, skipped)
+
+
+def _why_no_test_flights(route: str, split: pd.DataFrame, held_out: list[str], meta: dict) -> str:
+    """Why ``route`` has nothing to evaluate, from the split and its sidecar (``train_test_split``)."""
+    if not (split["route"] == route).any():
+        return meta.get("routes_without_flights", {}).get(route, f"route {route}: no flight in the split")
+    if not held_out:
+        return meta.get("notes", {}).get(route, f"route {route}: no held-out test flight in the split")
+    return f"route {route}: none of its {len(held_out)} test flights is clustered"
 
 
 def analogue_libraries(inputs: LakeInputs, config: EvaluationConfig) -> dict[str, AnalogueLibrary]:

@@ -133,6 +133,7 @@ def report_for_lake(predictions: pd.DataFrame, metrics: pd.DataFrame, skipped: d
     cmap = plots.cluster_map_png(inputs.trajectories[inputs.trajectories["flight_id"].isin(train_ids)],
                                  inputs.clusters, inputs.tests[0].route.bbox)
     notes = [f"Setting {s} not run: {why}." for s, why in skipped.items()]
+    notes += [f"Route {r} not evaluated: {why}." for r, why in inputs.skipped_routes.items()]
     if config.forecast_approach and _rolls_forecast_runs(config):
         notes += approach_notes(approach_schedules(inputs), inputs.tests)
     notes += consensus_timing_notes(metrics, config)

@@ -122,6 +122,9 @@ def enrich_trajectories(traj: pd.DataFrame, cube: WeatherCube, observations: pd.
     met = destination_metar(flights[["flight_id", "station", "arrival_time_s"]], observations, metar_max_age_s)
     flights = flights.drop(columns="station").merge(met, on="flight_id", how="left", validate="one_to_one")
     flights = flights[list(FLIGHT_COLUMNS)]
+    if flights.empty:  # a month without a kept flight: the same dtypes as a month with some
+        flights = flights.astype({"flight_id": object, "route": object, "month": object, "metar_report_time_s": np.float64,
+                                  **dict.fromkeys(METAR_FEATURES, np.float64), "metar_wind_is_vrb": bool})
 
     enriched = traj.copy()
     for k in NOAA_FEATURES:
