@@ -285,3 +285,27 @@ def test_merged_rows_out_of_order_and_flights_split_across_files(merged):
     for _, f in split.iterrows():
         mine = rows[(rows["icao24"] == f["icao24"]) & rows["time"].between(f["first_time_s"], f["last_time_s"] + 60)]
         assert mine["file"].nunique() >= 2, f["flight_id"]
+
+
+# ---- the cross-profile measures --------------------------------------------------------------------------------
+def test_lateral_distance_is_to_the_other_polyline_not_its_nearest_point():
+    from pipeline.synth.feed_score import lateral_distance_m
+
+    t_a = np.arange(0.0, 600.0, 5.0)
+    lon_a = -3.0 + 200.0 * t_a / (111195.0 * np.cos(np.radians(40.0)))  # 200 m/s eastbound
+    t_b = np.arange(-20.0, 640.0, 40.0)  # sampled 8× more sparsely, 100 m further north
+    lon_b = -3.0 + 200.0 * t_b / (111195.0 * np.cos(np.radians(40.0)))
+    d = lateral_distance_m(lon_a, np.full(t_a.size, 40.0), t_a, lon_b, np.full(t_b.size, 40.0 + 100.0 / 111195.0), t_b)
+    assert d.size == t_a.size and np.allclose(d, 100.0, atol=1.0)
+    # only the points inside the other's time span count
+    assert lateral_distance_m(lon_a, np.full(t_a.size, 40.0), t_a, lon_b[:3], np.full(3, 40.0), t_b[:3]).size == 13
+
+
+def test_step_rates_are_speed_and_climb_between_consecutive_points():
+    from pipeline.synth.feed_score import step_rates
+
+    t = np.arange(0.0, 100.0, 5.0)
+    traj = pd.DataFrame({"flight_id": "f", "time_s": t, "lat_deg": 40.0 + 150.0 * t / 111195.0, "lon_deg": -3.0,
+                         "alt_m": 1000.0 + 10.0 * t})
+    r = step_rates(traj).set_index("flight_id")
+    assert abs(r.loc["f", "max_step_mps"] - 150.0) < 1.0 and abs(r.loc["f", "max_vrate_mps"] - 10.0) < 1e-9
