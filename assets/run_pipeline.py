@@ -2,7 +2,8 @@
 
     python -m assets.run_pipeline [--data-root DATA] [--preset paper|quick|ci] [--stages ingest,clustering]
 
-Order (one partitions definition per job): ``ingest_job`` over the landing months as one single-run range →
+Order (one partitions definition per job): ``ingest_job`` over the landing months as one single-run range
+(the months between without radar files are gaps: every asset skips them, the run lists them) →
 ``clustering_job`` (registers the cluster partitions) → ``cluster_training_job`` once per cluster key →
 ``one_policy_job`` → ``evaluation_job``. When the landing zone is empty the default synthetic world is
 generated first (``python -m pipeline.synth``; the tiny world for ``--preset ci``).
