@@ -40,6 +40,10 @@ class IngestConfig:
     290 m/s or more is caught, an aircraft's own accelerations (≤ 3 m/s² at take-off) are not."""
     repair_speed_margin_mps: float = 15.0
     """Added to the relative speed limit (slow legs, turns, a reported speed that lags)."""
+    repair_min_speed_ratio: float = 0.5
+    """A leg must imply at least this times the lower reference speed, less ``repair_speed_margin_mps``: a
+    stretch whose positions run ahead of its times (a shift to later) joins the rest of the track too slowly.
+    A chord through a half turn within one leg keeps 2/π ≈ 0.64 of the speed flown."""
     repair_position_tolerance_m: float = 200.0
     """Distance any leg may exceed its speed limit by: position noise of both ends (radar plots σ ≈ 50–100 m)."""
     max_turn_rate_deg_s: float = 5.0
@@ -53,9 +57,12 @@ class IngestConfig:
     """Altitude change any leg may exceed its vertical limit by (25 ft encoding, pressure-altitude noise)."""
     repair_reference_window_points: int = 7
     """Centred running-median window over the leg speeds that gives a point its reference speed (odd)."""
-    max_repaired_fraction: float = 0.25
-    """A segment whose repair drops more than this fraction of its points is not a flight of one aircraft
-    (reason ``inconsistent_speed``): spoofed, two aircraft under one address, or a broken feed."""
+    max_repaired_fraction: float = 0.6
+    """A segment whose repair drops more than this fraction of its points, or one run of points spanning more
+    than ``max_gap_s``, is not the track of one flying aircraft (reason ``inconsistent_speed``): no chain of
+    consistent points holds even 40 % of it, or it holds two incompatible tracks. Otherwise what remains is a
+    flight: two receivers' or two records' interleaved copies of one arrival keep one consistent chain (half
+    the points), a time-shifted stretch of a few minutes goes and the rest stays."""
 
     # ---- not-a-flight segments (parked, taxiing, post-landing transponders) ----
     stationary_radius_m: float = 300.0
@@ -66,6 +73,12 @@ class IngestConfig:
     """Ground speeds at or below this (≈39 kt) are taxi speeds: no airliner flies that slowly. A moving segment
     this slow is ``taxi``; slow points at the head or tail of a flight are split off as their own segment
     (transponders that report "airborne" while taxiing)."""
+    ground_dwell_s: float = 120.0
+    """A run of points at least this long, slower than ``ground_dwell_max_gs_mps`` and at one level, is time on
+    the ground and becomes a segment of its own, even where the feed has no on-ground flag (a landing and the
+    next take-off are then two segments). A roll-out from that speed to taxi speed takes 30–40 s."""
+    ground_dwell_max_gs_mps: float = 50.0
+    """Below this (≈ 97 kt) no airliner flies level for minutes."""
     airport_vicinity_m: float = 6000.0
     """A standing segment within this distance of a configured airport's reference point is judged against
     that airport's field elevation."""
@@ -101,7 +114,8 @@ class IngestConfig:
     last point (a 3° glide descends ≈ 400–900 m over that span)."""
     descent_window_s: tuple[float, float] = (240.0, 120.0)
     """(from, to) seconds before the last point over which the reference altitude (median) is taken; for a
-    feed sampled every Δt seconds at least (4Δt, 2Δt), so that the window holds points."""
+    feed sampled every Δt seconds at least (4Δt, 2Δt), so that the window holds points; where it falls in a gap
+    of the feed, the last altitude before it (at most twice its start before the last point)."""
     final_altitude_span_s: float = 15.0
     """The final altitude is the median of the last three altitudes that lie within this many seconds of the last
     one (1 Hz ADS-B: three; 4–5 s radar: three; a 60 s export: the last altitude alone, not one 2 minutes up)."""
@@ -109,9 +123,17 @@ class IngestConfig:
     """A landing's last this many seconds (≈ 4 km on final) are a straight final: the best-fitting straight
     lines through the points of the window's two halves differ by at most ``final_max_turn_deg``. For a feed
     sampled every Δt seconds the window is at least 3.5Δt, so that each half holds two points."""
+    final_max_span_s: float = 400.0
+    """Where a half of the final window holds fewer than two points (irregular 30–200 s rows), the straight
+    final is the course change between the last two legs, if their three points lie within this many seconds."""
     final_max_turn_deg: float = 15.0
     """Largest course change over the final window (≈ 3° of noise for 55 m radar plots every 4–5 s; a base
     turn or a curved approach inside the last minute gives far more)."""
+    touchdown_level_s: float = 20.0
+    """A track that goes on at its final level (within ``ground_roll_alt_m``) for at least this long after its
+    descent (a roll-out and taxi reported airborne, as merged feeds without an on-ground flag deliver) is
+    judged where that level run starts: the final-descent tests and the distance to the reference point are
+    taken at the touchdown, not minutes later at the end of the taxi."""
     landing_ground_evidence_s: float = 900.0
     """A segment whose last airborne point is low and close to an aerodrome landed there also when the same
     aircraft is next seen on the ground or at taxi speed within this many seconds and within

@@ -121,6 +121,29 @@ def _split_slow_ends(p: pd.DataFrame, cfg: IngestConfig) -> np.ndarray:
     return _renumber(sid * 3 + piece)
 
 
+def _split_at_ground_dwell(p: pd.DataFrame, seg: np.ndarray, cfg: IngestConfig) -> np.ndarray:
+    """Segment ids after cutting each run of at least ``ground_dwell_s`` slower than ``ground_dwell_max_gs_mps``
+    at one level (within ``ground_roll_alt_m`` of the slow run's median) out as a segment of its own: a feed without an on-ground
+    flag and without a gap joins a landing, the time on the ground and the next take-off into one track."""
+    n = len(seg)
+    if n == 0:
+        return seg
+    t = p["time_s"].to_numpy(dtype=np.float64)
+    gs = p["gs_mps"].to_numpy(dtype=np.float64)
+    gs = np.where(np.isfinite(gs), gs, _point_speed_mps(seg, t, p["lon_deg"].to_numpy(dtype=np.float64),
+                                                         p["lat_deg"].to_numpy(dtype=np.float64)))
+    alt = p["alt_baro_m"].to_numpy(dtype=np.float64)
+    slow = gs <= cfg.ground_dwell_max_gs_mps
+    run = _renumber(seg * 2 + slow)  # runs of slow / not slow points within a segment
+    level_alt = pd.Series(alt).groupby(run).transform("median").to_numpy()
+    with np.errstate(invalid="ignore"):
+        level = slow & ~(np.abs(alt - level_alt) > cfg.ground_roll_alt_m)  # missing altitudes are level
+    run = _renumber(seg * 2 + level)
+    dur = pd.Series(t).groupby(run).agg(lambda x: x.max() - x.min()).to_numpy()
+    dwell = level & (dur[run] >= cfg.ground_dwell_s)
+    return _renumber(seg * 2 + dwell) if dwell.any() else seg
+
+
 def frozen_tail(seg: np.ndarray, lon: np.ndarray, lat: np.ndarray) -> np.ndarray:
     """Points after a segment's last position change that repeat its final position exactly.
 
@@ -191,7 +214,7 @@ def segment_flights(points: pd.DataFrame, cfg: IngestConfig) -> pd.DataFrame:
     frozen = frozen_tail(p["segment"].to_numpy(), p["lon_deg"].to_numpy(), p["lat_deg"].to_numpy())
     p = p.loc[~frozen].reset_index(drop=True)
     p.attrs["frozen_tail_points"] = int(frozen.sum())
-    p["segment"] = _split_slow_ends(p, cfg)
+    p["segment"] = _split_at_ground_dwell(p, _split_slow_ends(p, cfg), cfg)
     # The callsign at arrival names the flight (an early one may be the previous flight's).
     p["callsign"] = p.groupby("segment", sort=False)["callsign"].transform("last").to_numpy()
     return p
@@ -224,6 +247,10 @@ class _Final:
     """Seconds from the last point to the same aircraft's next row on the ground or at taxi speed (NaN: none)."""
     next_slow_lon_deg: np.ndarray
     next_slow_lat_deg: np.ndarray
+    end: np.ndarray
+    """Index of the point the final descent ends at: the segment's last, or the first of its trailing level run."""
+    rolled_out: np.ndarray
+    """The track went on at that level and slowed down (a roll-out reported airborne)."""
 
 
 def sampling_interval_s(seg: np.ndarray, t: np.ndarray, nf: int, last_n: int = 10) -> np.ndarray:
@@ -236,27 +263,76 @@ def sampling_interval_s(seg: np.ndarray, t: np.ndarray, nf: int, last_n: int = 1
     return tail.groupby("seg")["dt"].median().reindex(range(nf)).to_numpy()
 
 
-def _final_measures(seg: np.ndarray, t: np.ndarray, lon, lat, alt, t_last: np.ndarray, nf: int,
-                    cfg: IngestConfig, next_slow: tuple[np.ndarray, np.ndarray, np.ndarray]) -> _Final:
-    """The windows are scaled to each segment's own sampling interval (``sampling_interval_s``)."""
-    t_end = t_last[seg]
-    dt_feed = np.nan_to_num(sampling_interval_s(seg, t, nf), nan=0.0)
+def _last_two_legs(starts, end, t, lon, lat, max_span_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per segment, the course change between its last two legs up to ``end`` and the last leg's course (NaN
+    without three points within ``max_span_s``)."""
+    i0, i1, i2 = end, end - 1, end - 2
+    ok = (i2 >= starts) & (t[end] - t[np.maximum(i2, 0)] <= max_span_s)
+    i1, i2 = np.maximum(i1, 0), np.maximum(i2, 0)
+    coslat = np.cos(np.radians(lat[i0]))
+
+    def bearing(a, b):
+        return np.degrees(np.arctan2((lon[b] - lon[a]) * coslat, lat[b] - lat[a])) % 360.0
+
+    b_last, b_prev = bearing(i1, i0), bearing(i2, i1)
+    d = np.abs(b_last - b_prev) % 360.0
+    return np.where(ok, np.minimum(d, 360.0 - d), np.nan), np.where(ok, b_last, np.nan)
+
+
+def _touchdown(seg: np.ndarray, t, alt, gs, last_alt: np.ndarray, nf: int, cfg: IngestConfig
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Per segment, (index of the point its final descent ends at, rolled out after it). Where the track goes
+    on at the level it ended at for ``touchdown_level_s`` or more (a roll-out and taxi that the feed reports
+    airborne, or at any level a hold before the track is lost), the descent ends at the first point of that
+    level run; it *rolled out* when the speed then fell to ``ground_roll_speed_ratio`` of the speed there."""
+    n = len(seg)
+    idx = np.arange(n)
+    starts = np.flatnonzero(group_starts(seg))
+    ends = np.append(starts[1:], n) - 1
+    with np.errstate(invalid="ignore"):
+        high = alt > last_alt[seg] + cfg.ground_roll_alt_m  # missing altitudes (surface messages) are not high
+    last_high = np.maximum.reduceat(np.where(high, idx, -1), starts)
+    g0 = last_high + 1
+    level = (last_high >= starts) & (g0 < ends) & (t[ends] - t[np.minimum(g0, ends)] >= cfg.touchdown_level_s)
+    end = np.where(level, g0, ends)
+    with np.errstate(invalid="ignore"):
+        slowed = gs[ends] <= cfg.ground_roll_speed_ratio * gs[end]
+    return end, level & slowed
+
+
+def _final_measures(seg: np.ndarray, t: np.ndarray, lon, lat, alt, gs, nf: int, cfg: IngestConfig,
+                    next_slow: tuple[np.ndarray, np.ndarray, np.ndarray]) -> _Final:
+    """The end-of-track measures, taken at the end of the final descent (``_touchdown``), with windows scaled
+    to each segment's own sampling interval (``sampling_interval_s``)."""
     ok = np.isfinite(alt)
-    fin = pd.DataFrame({"seg": seg[ok], "alt": alt[ok], "t": t[ok]})
-    tail = fin.groupby("seg", sort=False).tail(3)
-    t_last_alt = tail.groupby("seg")["t"].transform("max")
-    tail = tail[tail["t"] >= t_last_alt - cfg.final_altitude_span_s]
-    alt_last = tail.groupby("seg")["alt"].median().reindex(range(nf)).to_numpy()
+
+    def last_altitude(upto: np.ndarray) -> np.ndarray:
+        use = ok & (np.arange(len(seg)) <= upto[seg])
+        fin = pd.DataFrame({"seg": seg[use], "alt": alt[use], "t": t[use]})
+        tail = fin.groupby("seg", sort=False).tail(3)
+        tail = tail[tail["t"] >= tail.groupby("seg")["t"].transform("max") - cfg.final_altitude_span_s]
+        return tail.groupby("seg")["alt"].median().reindex(range(nf)).to_numpy()
+
+    starts = np.flatnonzero(group_starts(seg))
+    ends = np.append(starts[1:], len(seg)) - 1
+    end, rolled_out = _touchdown(seg, t, alt, gs, last_altitude(ends), nf, cfg)
+    before = np.arange(len(seg)) <= end[seg]
+    t_end = t[end][seg]
+    dt_feed = np.nan_to_num(sampling_interval_s(seg[before], t[before], nf), nan=0.0)
+    alt_last = last_altitude(end)
     w0 = np.maximum(cfg.descent_window_s[0], 4.0 * dt_feed)[seg]
     w1 = np.maximum(cfg.descent_window_s[1], 2.0 * dt_feed)[seg]
     in_w = ok & (t >= t_end - w0) & (t <= t_end - w1)
     alt_w = pd.Series(alt[in_w]).groupby(seg[in_w]).median().reindex(range(nf)).to_numpy()
+    # A window that falls in a gap of the feed: the last altitude before it, if not older than twice its start.
+    earlier = ok & (t < t_end - w0) & (t >= t_end - 2.0 * w0)
+    alt_before = pd.Series(alt[earlier]).groupby(seg[earlier]).last().reindex(range(nf)).to_numpy()
+    alt_w = np.where(np.isfinite(alt_w), alt_w, alt_before)
     # Straight final: the principal axes (total least squares) of the window's two halves agree.
     win = np.maximum(cfg.final_window_s, 3.5 * dt_feed)[seg]
-    in_f = t >= t_end - win
+    in_f = before & (t >= t_end - win)
     sf = seg[in_f]
-    starts = np.flatnonzero(group_starts(seg))
-    last_of = np.append(starts[1:] - 1, len(seg) - 1)[sf]  # coordinates relative to the last point
+    last_of = end[sf]  # coordinates relative to the end of the descent
     x = (lon[in_f] - lon[last_of]) * np.cos(np.radians(lat[last_of])) * 111195.0
     y = (lat[in_f] - lat[last_of]) * 111195.0
     half = (t[in_f] >= t_end[in_f] - win[in_f] / 2).astype(np.int64)
@@ -269,8 +345,13 @@ def _final_measures(seg: np.ndarray, t: np.ndarray, lon, lat, alt, t_last: np.nd
     along = ((fx["last"] - fx["first"]).to_numpy() * np.cos(theta_all)
              + (fy["last"] - fy["first"]).to_numpy() * np.sin(theta_all))
     course = np.where(n_all >= 2, (90.0 - np.degrees(theta_all) + np.where(along < 0, 180.0, 0.0)) % 360.0, np.nan)
+    # Irregular coarse rows (a half with fewer than two points): the last two legs, if within final_max_span_s.
+    leg_turn, leg_course = _last_two_legs(starts, end, t, lon, lat, cfg.final_max_span_s)
+    coarse = ~np.isfinite(turn)
+    turn = np.where(coarse, leg_turn, turn)
+    course = np.where(coarse & np.isfinite(leg_course), leg_course, course)
     nt, nlon, nlat = next_slow
-    return _Final(alt_last, alt_w - alt_last, course, turn, nt - t_last, nlon, nlat)
+    return _Final(alt_last, alt_w - alt_last, course, turn, nt - t[ends], nlon, nlat, end, rolled_out)
 
 
 def _principal_axis(key: np.ndarray, x: np.ndarray, y: np.ndarray, n_keys: int) -> tuple[np.ndarray, np.ndarray]:
@@ -286,8 +367,8 @@ def _principal_axis(key: np.ndarray, x: np.ndarray, y: np.ndarray, n_keys: int) 
 
 
 def _final_descent_to(final: _Final, dist: np.ndarray, ap, cfg: IngestConfig) -> np.ndarray:
-    """The final-descent tests against one aerodrome: low above its field and close, then either descending
-    on a straight final, or next seen on the ground near it with nothing in the final descent against it."""
+    """The final-descent tests against one aerodrome: low above its field and close, and then descending on a
+    straight final, or next seen on the ground (or at taxi speed) near it, or rolled out there."""
     height = final.alt_m - ap.elevation_m
     with np.errstate(invalid="ignore"):
         low_close = ((dist <= cfg.landing_max_distance_m) & (height <= cfg.landing_max_height_m)
@@ -297,8 +378,7 @@ def _final_descent_to(final: _Final, dist: np.ndarray, ap, cfg: IngestConfig) ->
         on_ground_after = ((final.next_slow_dt_s <= cfg.landing_ground_evidence_s)
                            & (haversine_m(final.next_slow_lon_deg, final.next_slow_lat_deg, ap.lon_deg, ap.lat_deg)
                               <= cfg.landing_max_distance_m))
-        not_against = ~(final.descent_m < cfg.landing_min_descent_m) & ~(final.turn_deg > cfg.final_max_turn_deg)
-    return low_close & ((descended & straight) | (on_ground_after & not_against))
+    return low_close & ((descended & straight) | on_ground_after | final.rolled_out)
 
 
 def _landed(final: _Final, lon_last, lat_last, ap, cfg: IngestConfig
@@ -353,6 +433,18 @@ def _not_a_flight(seg, lon, lat, alt, gs, t, first, last, airports, landed_any, 
     return reason
 
 
+def _longest_dropped_run_s(seg: np.ndarray, t: np.ndarray, drop: np.ndarray, nf: int) -> np.ndarray:
+    """Per segment, the longest time spanned by one run of consecutive dropped points (0 without any)."""
+    run_start = drop & ~np.r_[False, drop[:-1] & (seg[1:] == seg[:-1])]
+    run_id = np.cumsum(run_start) - 1
+    out = np.zeros(nf)
+    if drop.any():
+        r = pd.DataFrame({"run": run_id[drop], "seg": seg[drop], "t": t[drop]}).groupby("run").agg(
+            seg=("seg", "first"), t0=("t", "min"), t1=("t", "max"))
+        np.maximum.at(out, r["seg"].to_numpy(), (r["t1"] - r["t0"]).to_numpy())
+    return out
+
+
 def _empty_selection() -> FlightSelection:
     empty = pd.DataFrame({c: pd.Series(dtype=object if c in ("flight_id", "route", "icao24", "callsign")
                                        else np.float64) for c in FLIGHT_POINT_COLUMNS})
@@ -372,6 +464,7 @@ def select_route_flights(points: pd.DataFrame, routes: list[RouteConfig], cfg: I
     rep = repair_segments(sid, *(seg[c].to_numpy(dtype=np.float64) for c in
                                  ("time_s", "lon_deg", "lat_deg", "alt_baro_m", "gs_mps", "track_deg")), cfg)
     repaired = np.bincount(sid, weights=rep.drop, minlength=len(n_before)).astype(np.int64)
+    repaired_span = _longest_dropped_run_s(sid, seg["time_s"].to_numpy(dtype=np.float64), rep.drop, len(n_before))
     seg = seg.loc[~rep.drop].reset_index(drop=True)
     sid = seg["segment"].to_numpy()
     first = np.flatnonzero(group_starts(sid))
@@ -391,14 +484,15 @@ def select_route_flights(points: pd.DataFrame, routes: list[RouteConfig], cfg: I
     # ---- landings at every configured airport ------------------------------------------------------
     next_slow = tuple(seg[c].to_numpy(dtype=np.float64)[last]
                       for c in ("next_slow_t_s", "next_slow_lon_deg", "next_slow_lat_deg"))
-    final = _final_measures(flight_of_point, t, lon, lat, alt, t[last], nf, cfg, next_slow)
+    gs_pos = np.where(np.isfinite(gs), gs, _point_speed_mps(flight_of_point, t, lon, lat))
+    final = _final_measures(flight_of_point, t, lon, lat, alt, gs_pos, nf, cfg, next_slow)
     airports = {ap.icao: ap for r in routes for ap in (r.origin, r.destination) if ap is not None}
     arrival = np.full(nf, "", dtype=object)
     best = np.full(nf, np.inf)
     landed_at: dict[str, tuple] = {}
     elsewhere = np.zeros(nf, dtype=bool)
     for code, ap in airports.items():
-        landed, dist, height, at_neighbour = _landed(final, lon[last], lat[last], ap, cfg)
+        landed, dist, height, at_neighbour = _landed(final, lon[final.end], lat[final.end], ap, cfg)
         landed_at[code] = (landed, dist, height)
         hit = landed & (dist < best)
         arrival[hit], best[hit] = code, dist[hit]
@@ -410,9 +504,11 @@ def select_route_flights(points: pd.DataFrame, routes: list[RouteConfig], cfg: I
     status = _not_a_flight(flight_of_point, lon, lat, alt, gs, t, first, last, airports.values(), landed_any | elsewhere,
                            icao, cfg)
     status[(status == "") & (n_pts < cfg.min_points)] = "too_few_points"
-    # A segment that the repair had to cut too much of is not the track of one flying aircraft (paper §5.1
-    # "inconsistent behavior").
-    status[(status == "") & (repaired > cfg.max_repaired_fraction * n_before)] = "inconsistent_speed"
+    # A segment that the repair had to cut too much of, or a stretch longer than a gap that splits flights, is
+    # not the track of one flying aircraft: two incompatible tracks, neither of which can be trusted (paper
+    # §5.1 "inconsistent behavior").
+    status[(status == "") & ((repaired > cfg.max_repaired_fraction * n_before)
+                             | (repaired_span > cfg.max_gap_s))] = "inconsistent_speed"
 
     radius = max(r.origin_radius_m for r in routes)
     dep = np.full(nf, "", dtype=object)
@@ -456,7 +552,7 @@ def select_route_flights(points: pd.DataFrame, routes: list[RouteConfig], cfg: I
     status[status == ""] = "kept"
     summary["route"] = route_of
     summary["status"] = status
-    _reference_measures(summary, final, landed_at, routes, ref_dist, ref_height, lon[last], lat[last])
+    _reference_measures(summary, final, landed_at, routes, ref_dist, ref_height)
     summary = summary[list(SUMMARY_COLUMNS)]
     reasons = Counter(s for s in status if s != "kept")
 
@@ -514,7 +610,7 @@ def ground_roll(points: pd.DataFrame, cfg: IngestConfig) -> np.ndarray:
     return idx > first_slow[seg]
 
 
-def _reference_measures(summary, final: _Final, landed_at, routes, ref_dist, ref_height, lon_last, lat_last) -> None:
+def _reference_measures(summary, final: _Final, landed_at, routes, ref_dist, ref_height) -> None:
     """Fill the ``last_*``/``final_*`` columns: against the route's destination (route flights), else the
     airport landed at, else the nearest route destination."""
     dist, height = ref_dist.copy(), ref_height.copy()

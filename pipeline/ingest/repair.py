@@ -7,10 +7,16 @@ Two consecutive points i → j of a segment are *consistent* when
 * horizontally ``d_ij ≤ v_lim · Δt + repair_position_tolerance_m``, with
   ``v_lim = min(max_speed_mps, repair_speed_ratio · v_ref + repair_speed_margin_mps)`` and ``v_ref`` the larger of
   the two points' reference speeds: the reported ground speed where the feed gives one, or else (and at least)
-  the running median of the implied leg speeds around the point, which a few bad points cannot move;
+  the running median of the implied leg speeds around the point (the lower of those of the legs to the next
+  row and of the legs between the rows either side), which a few bad points cannot move; and at least
+  ``(repair_min_speed_ratio · v_low − repair_speed_margin_mps) · Δt − repair_position_tolerance_m``, with
+  ``v_low`` the smaller of the two points' lower reference speeds (the smaller of the reported and the median
+  speed), on legs shorter than a half turn (``180 / max_turn_rate_deg_s``): positions that stand still or run
+  ahead of their time are not flown either;
 * in course, for a leg longer than twice the position tolerance: its bearing lies within
-  ``max_turn_rate_deg_s · Δt / 2 + repair_course_tolerance_deg`` of the course at one of its ends (the running
-  median of the legs' directions there, or the reported track), so that a stretch of positions reported behind
+  ``max_turn_rate_deg_s · Δt / 2 + repair_course_tolerance_deg`` of the course at one of its ends (the reported
+  track, or the running median of the directions of the legs to the next row or between the rows either
+  side), so that a stretch of positions reported behind
   the aircraft (moving backwards at a plausible speed) is not consistent;
 * vertically ``|Δalt| ≤ max_vertical_rate_mps · Δt + repair_altitude_tolerance_m`` (missing altitudes pass).
 
@@ -28,11 +34,12 @@ The repair then keeps the largest chain of mutually consistent points:
    with the most points whose junctions are consistent is kept (a dynamic programme over the pieces), the rest
    (a time-shifted or spoofed stretch, a run of jumps) is dropped.
 
-Stale positions (a position repeated exactly from the previous row) are not judged here: they are left to the
-cleaning stage, which drops them as ``stale_position``.
+Stale positions (a position repeated exactly from the previous row) are not judged here: they go with the
+point they repeat (dropped with it, for its reason), and the cleaning stage drops the others as
+``stale_position``.
 
 Each dropped point gets one reason, from where it lies against the kept points either side of it:
-``altitude_spike`` (horizontally consistent, vertically not), ``time_shift`` (on the line between its kept
+``altitude_spike`` (horizontally consistent with them, vertically not), ``time_shift`` (on the line between its kept
 neighbours but at an inconsistent time: timestamp jitter or a time-shifted stretch) or ``position_jump``
 (off the track).
 """
@@ -50,6 +57,8 @@ from pipeline.ingest.geo import group_starts, haversine_m
 
 REPAIR_REASONS = ("position_jump", "time_shift", "altitude_spike")
 _LOCAL_HALF_WINDOW_POINTS = 8
+_MAX_SKIP_POINTS = 64
+"""A chain of pass 1 skips at most this many points at once (longer bad stretches are pass 2's)."""
 _ROUGHNESS_WEIGHT = 0.01
 """Weight of a leg's |log(v / v_ref)| against one point kept: only breaks ties between chains of equal size."""
 _MAX_PIECES_BACK = 64
@@ -75,22 +84,21 @@ class _Kinematics:
 
     def __init__(self, seg, t, lon, lat, alt, gs, track, cfg: IngestConfig):
         self.seg, self.t, self.lon, self.lat, self.alt, self.cfg = seg, t, lon, lat, alt, cfg
-        v = np.full(max(len(t) - 1, 0), np.nan)
-        if len(t) > 1:
-            dt = t[1:] - t[:-1]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                v = np.where((seg[1:] == seg[:-1]) & (dt > 0),
-                             haversine_m(lon[:-1], lat[:-1], lon[1:], lat[1:]) / dt, np.nan)
         codes = np.cumsum(group_starts(seg)) - 1
         w = cfg.repair_reference_window_points
-        self.v_ref = np.fmax(gs, running_median(_per_point(v), codes, w))
-        # Reference courses: the running medians of the legs' direction cosines, and the reported track (which
-        # some feeds fill with a heading or a stale value: a leg needs to agree with either).
-        b = np.radians(_bearing_deg(lon[:-1], lat[:-1], lon[1:], lat[1:])) if len(t) > 1 else np.zeros(0)
-        b = np.where(np.isfinite(v), b, np.nan)
-        self.course = np.degrees(np.arctan2(running_median(_per_point(np.sin(b)), codes, w),
-                                            running_median(_per_point(np.cos(b)), codes, w))) % 360.0
-        self.track = track
+        # Leg speeds and directions between neighbours (lag 1) and between the points either side (lag 2): when
+        # every other row is bad (two interleaved records), the lag-2 legs still give the aircraft's motion.
+        v1, b1 = _legs(seg, t, lon, lat, 1)
+        v2, b2 = _legs(seg, t, lon, lat, 2)
+        v_med = np.fmin(running_median(_per_point(v1), codes, w), running_median(np.r_[np.nan, v2, np.nan][:len(t)],
+                                                                                 codes, w))
+        self.v_ref = np.fmax(gs, v_med)
+        self.v_low = np.fmin(gs, v_med)
+        self.courses = [track]
+        for b in (_per_point(b1), np.r_[np.nan, b2, np.nan][:len(t)]):
+            b = np.radians(b)
+            self.courses.append(np.degrees(np.arctan2(running_median(np.sin(b), codes, w),
+                                                      running_median(np.cos(b), codes, w))) % 360.0)
 
     def consistent(self, i: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(horizontally, vertically) consistent legs i → j (same segment, t[j] ≥ t[i])."""
@@ -102,11 +110,20 @@ class _Kinematics:
                          np.minimum(c.max_speed_mps, c.repair_speed_ratio * v_ref + c.repair_speed_margin_mps),
                          c.max_speed_mps)
         ok_h = d <= v_lim * dt + c.repair_position_tolerance_m
+        # Too slow: positions that stand still or run ahead of their time (a stretch shifted later) are not
+        # flown either. A chord through at most a half turn keeps 2/π of the speed; over longer legs an orbit
+        # or a hold can bring the aircraft back, so the bound applies only to legs shorter than a half turn.
+        v_low = np.fmin(self.v_low[i], self.v_low[j])
+        with np.errstate(invalid="ignore"):
+            ok_h &= ~((dt <= 180.0 / c.max_turn_rate_deg_s)
+                      & (d < (c.repair_min_speed_ratio * v_low - c.repair_speed_margin_mps) * dt
+                         - c.repair_position_tolerance_m))
         # Course: a leg longer than the position noise heads where one of its ends was heading, give or take the
         # turn an aircraft can fly in half the leg's time.
         bearing = _bearing_deg(self.lon[i], self.lat[i], self.lon[j], self.lat[j])
-        dev = np.fmin(np.fmin(_angle_deg(bearing, self.course[i]), _angle_deg(bearing, self.course[j])),
-                      np.fmin(_angle_deg(bearing, self.track[i]), _angle_deg(bearing, self.track[j])))
+        dev = np.full(len(d), np.nan)
+        for course in self.courses:
+            dev = np.fmin(dev, np.fmin(_angle_deg(bearing, course[i]), _angle_deg(bearing, course[j])))
         with np.errstate(invalid="ignore"):
             ok_h &= ((d <= 2.0 * c.repair_position_tolerance_m) | ~np.isfinite(dev)
                      | (dev <= c.max_turn_rate_deg_s * dt / 2.0 + c.repair_course_tolerance_deg))
@@ -126,6 +143,19 @@ class _Kinematics:
         with np.errstate(divide="ignore", invalid="ignore"):
             r = np.abs(np.log(d / dt / v_ref))
         return np.where(np.isfinite(r), r, 0.0)
+
+
+def _legs(seg, t, lon, lat, lag: int) -> tuple[np.ndarray, np.ndarray]:
+    """Speed (m/s) and bearing (°) from each point to the one ``lag`` rows later (NaN across segments or for
+    simultaneous rows); arrays of ``len(t) - lag``."""
+    if len(t) <= lag:
+        return np.zeros(0), np.zeros(0)
+    a, b = slice(None, -lag), slice(lag, None)
+    dt = t[b] - t[a]
+    ok = (seg[b] == seg[a]) & (dt > 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        v = np.where(ok, haversine_m(lon[a], lat[a], lon[b], lat[b]) / dt, np.nan)
+    return v, np.where(ok, _bearing_deg(lon[a], lat[a], lon[b], lat[b]), np.nan)
 
 
 def _per_point(leg: np.ndarray) -> np.ndarray:
@@ -200,6 +230,13 @@ def _windows(k: _Kinematics, alive: np.ndarray, half_points: int) -> list[tuple[
     return [(idx[lo_:hi_ + 1], lo_ == starts[lo_], hi_ == ends[hi_]) for lo_, hi_ in out]
 
 
+def _band_pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs i < j ≤ i + ``_MAX_SKIP_POINTS`` of a window of n points."""
+    ii, jj = np.triu_indices(n, 1)
+    near = jj - ii <= _MAX_SKIP_POINTS
+    return ii[near], jj[near]
+
+
 def _drop_local_outliers(k: _Kinematics, alive: np.ndarray) -> None:
     """Pass 1, in place on ``alive``: around each group of inconsistent legs, the chain of consistent points
     with the most points (ties: the smoothest speeds) that joins the window's first and last points (a free
@@ -209,7 +246,7 @@ def _drop_local_outliers(k: _Kinematics, alive: np.ndarray) -> None:
         return
     pairs_i, pairs_j, offsets = [], [], [0]
     for members, _, _ in windows:
-        ii, jj = np.triu_indices(members.size, 1)
+        ii, jj = _band_pairs(members.size)
         pairs_i.append(members[ii])
         pairs_j.append(members[jj])
         offsets.append(offsets[-1] + ii.size)
@@ -217,19 +254,20 @@ def _drop_local_outliers(k: _Kinematics, alive: np.ndarray) -> None:
     ok_all, rough_all = k.ok(pi, pj), k.roughness(pi, pj)
     for w, (members, free_start, free_end) in enumerate(windows):
         n = members.size
-        ok = np.zeros((n, n), dtype=bool)
-        gain = np.zeros((n, n))
-        ii, jj = np.triu_indices(n, 1)
-        ok[ii, jj] = ok_all[offsets[w]:offsets[w + 1]]
-        gain[ii, jj] = 1.0 - _ROUGHNESS_WEIGHT * rough_all[offsets[w]:offsets[w + 1]]
+        ii, jj = _band_pairs(n)
+        ok = np.zeros((n, _MAX_SKIP_POINTS + 1), dtype=bool)  # ok[j, h]: the leg j - h → j
+        gain = np.zeros((n, _MAX_SKIP_POINTS + 1))
+        ok[jj, jj - ii] = ok_all[offsets[w]:offsets[w + 1]]
+        gain[jj, jj - ii] = 1.0 - _ROUGHNESS_WEIGHT * rough_all[offsets[w]:offsets[w + 1]]
         score = np.full(n, -np.inf)
         back = np.full(n, -1)
         score[0] = 1.0
         for j in range(1, n):
-            cand = np.where(ok[:j, j], score[:j] + gain[:j, j], -np.inf)
+            h = np.arange(1, min(j, _MAX_SKIP_POINTS) + 1)
+            cand = np.where(ok[j, h], score[j - h] + gain[j, h], -np.inf)
             c = int(np.argmax(cand))
             if np.isfinite(cand[c]):
-                score[j], back[j] = cand[c], c
+                score[j], back[j] = cand[c], j - h[c]
             elif free_start:
                 score[j] = 1.0
         last = int(np.argmax(score)) if free_end else n - 1
@@ -278,12 +316,13 @@ def _reasons(k: _Kinematics, alive: np.ndarray) -> np.ndarray:
         return reason
     prev, nxt = _neighbours(k, alive)
     p, q = prev[dead], nxt[dead]
-    h_ok = np.ones(dead.size, dtype=bool)
+    h_ok, v_bad = np.ones(dead.size, dtype=bool), np.zeros(dead.size, dtype=bool)
     for other, before in ((p, True), (q, False)):
         has = other >= 0
         o = np.maximum(other, 0)
-        h, _ = k.consistent(o, dead) if before else k.consistent(dead, o)
+        h, v = k.consistent(o, dead) if before else k.consistent(dead, o)
         h_ok &= ~has | h
+        v_bad |= has & ~v
     # Where the dropped point lies against the chord joining its kept neighbours (local plane, metres).
     both = (p >= 0) & (q >= 0)
     pp, qq = np.maximum(p, 0), np.maximum(q, 0)
@@ -298,7 +337,7 @@ def _reasons(k: _Kinematics, alive: np.ndarray) -> np.ndarray:
         cross = np.abs(px * by - py * bx) / chord
     tol = np.maximum(_ON_TRACK_FRACTION * chord, k.cfg.repair_position_tolerance_m)
     on_track = both & (chord > 0) & (cross <= tol) & (along >= -chord - tol) & (along <= 2.0 * chord + tol)
-    reason[dead] = np.where(h_ok, "altitude_spike", np.where(on_track, "time_shift", "position_jump"))
+    reason[dead] = np.where(h_ok & v_bad, "altitude_spike", np.where(on_track, "time_shift", "position_jump"))
     return reason
 
 
@@ -314,6 +353,9 @@ def _suspect_segment(seg, t, lon, lat, alt, gs, track, use: np.ndarray, cfg: Ing
     v_lim = np.minimum(cfg.max_speed_mps, cfg.repair_speed_ratio * np.fmax(gs[a], gs[b]) + cfg.repair_speed_margin_mps)
     with np.errstate(invalid="ignore"):
         fine = d <= v_lim * dt + cfg.repair_position_tolerance_m  # NaN speeds: not fine
+        fine &= (dt > 180.0 / cfg.max_turn_rate_deg_s) | (
+            d >= (cfg.repair_min_speed_ratio * np.fmin(gs[a], gs[b]) - cfg.repair_speed_margin_mps) * dt
+            - cfg.repair_position_tolerance_m)
         bearing = _bearing_deg(lon[a], lat[a], lon[b], lat[b])
         dev = np.fmin(_angle_deg(bearing, track[a]), _angle_deg(bearing, track[b]))
         fine &= (d <= 2.0 * cfg.repair_position_tolerance_m) | (
@@ -345,4 +387,9 @@ def repair_segments(seg: np.ndarray, t: np.ndarray, lon: np.ndarray, lat: np.nda
     _keep_best_chain(k, alive)
     drop[part[~alive]] = True
     reason[part] = _reasons(k, alive)
+    # A repeated position goes with the point it repeats.
+    idx = np.arange(n)
+    origin = np.maximum.accumulate(np.where(stale, -1, idx))
+    follow = stale & drop[origin]
+    drop[follow], reason[follow] = True, reason[origin[follow]]
     return Repair(drop, reason)

@@ -175,11 +175,27 @@ def test_merged_feed_rows_and_altitude_spikes():
     assert v < 260.0 and vz < 60.0
 
 
-def test_a_track_that_is_mostly_inconsistent_is_not_a_flight():
+def test_interleaved_copies_of_one_arrival_keep_one_consistent_chain():
     truth = arrival_truth(322.0)
     rows = sample(truth, "g00001", 5.0)
-    # Every other row belongs to an aircraft 40 km away (a spoofer or two aircraft under one address).
-    rows.loc[1::2, "lon"] += 0.5
+    # A second record of the same arrival, 2.5 s later and 3 km to the side, interleaved under one address.
+    other = rows[~rows["onground"]].copy()
+    other["time"] += 2.5
+    other["lon"] += 3000.0 / (M_PER_DEG * np.cos(np.radians(other["lat"])))
+    sel, s = select(pd.concat([rows, other]))
+    assert s.loc["g00001", "status"] == "kept"
+    assert s.loc["g00001", "repaired_points"] == len(other)
+    v, vz, _ = max_rates(sel)
+    assert v < 260.0 and vz < 60.0
+
+
+def test_a_track_that_is_mostly_inconsistent_is_not_a_flight():
+    truth = arrival_truth(322.0)
+    rows = sample(truth, "h00001", 5.0)
+    # Two rows in three belong to two other positions 40 km either side: no chain holds 40 % of the track.
+    rows.loc[1::3, "lon"] += 0.5
+    rows.loc[2::3, "lon"] -= 0.5
     sel, s = select(rows)
-    assert s.loc["g00001", "status"] == "inconsistent_speed"
-    assert s.loc["g00001", "repaired_points"] > 0.25 * (s.loc["g00001", "n_points"] + s.loc["g00001", "repaired_points"])
+    assert s.loc["h00001", "status"] == "inconsistent_speed"
+    n_in = s.loc["h00001", "n_points"] + s.loc["h00001", "repaired_points"]
+    assert s.loc["h00001", "repaired_points"] > 0.6 * n_in
