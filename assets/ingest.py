@@ -90,11 +90,14 @@ def surveillance_points(context: dg.AssetExecutionContext, lake: DataLakeResourc
 
 
 @dg.asset(
-    partitions_def=MONTHS, group_name=GROUP, backfill_policy=SINGLE_RUN, code_version="2", deps=[surveillance_points],
-    description="Points split into flights (gaps, callsign changes, on-ground runs); not-a-flight segments "
+    partitions_def=MONTHS, group_name=GROUP, backfill_policy=SINGLE_RUN, code_version="3", deps=[surveillance_points],
+    description="Points split into flights (gaps, callsign changes, on-ground runs, time on the ground without a "
+    "flag); points no aircraft could have flown through (position jumps, timestamp jitter, time-shifted stretches, "
+    "interleaved records, altitude spikes) repaired away and counted by reason; not-a-flight segments "
     "(parked or stationary transponders, taxi, post-landing taxi) rejected by reason; a landing judged from the "
-    "flight's own final descent (height above the field, descent, distance, a straight final), so landings in "
-    "every runway direction are kept; flights that come near the destination without landing listed as "
+    "flight's own final descent at any sampling interval (height above the field, descent, distance, a straight "
+    "final; or a roll-out, or the aircraft next seen on the ground there), so landings in every runway direction "
+    "are kept; flights that come near the destination without landing listed as "
     "near_destination; incomplete and inconsistent flights dropped with their reason (paper §5.1). Writes the "
     "per-flight summary (YYYY-MM.parquet) and the kept flights' points (YYYY-MM.points.parquet).",
 )
@@ -103,6 +106,7 @@ def flights(context: dg.AssetExecutionContext, lake: DataLakeResource, settings:
     wh = Warehouse(dl)
     routes = lake.routes()
     n_in, n_kept, reasons, per_route, near, trimmed = 0, 0, Counter(), Counter(), [], Counter()
+    repaired = Counter()
     none_kept: dict[str, dict[str, str]] = {}
     for month in _months(context, dl):
         sel = select_route_flights(wh.read_month(SURVEILLANCE_POINTS, month), routes, cfg)
@@ -116,6 +120,7 @@ def flights(context: dg.AssetExecutionContext, lake: DataLakeResource, settings:
         per_route.update(kept["route"].tolist())
         near.append(sel.with_status("near_destination"))
         trimmed.update(sel.trimmed_points)
+        repaired.update(sel.repaired_points)
     near_df = pd.concat(near, ignore_index=True)
     listing = near_df[[c for c in ("flight_id", "callsign", "last_dist_to_arp_m", "last_height_above_field_m",
                                    "final_course_deg") if c in near_df.columns]].head(200)
@@ -124,11 +129,12 @@ def flights(context: dg.AssetExecutionContext, lake: DataLakeResource, settings:
         "kept_per_route": dg.MetadataValue.json({r.name: int(per_route[r.name]) for r in routes}),
         "routes_without_kept_flights": dg.MetadataValue.json(none_kept), **_gaps(context, dl),
         "points_not_part_of_a_flight": reasons_table(trimmed, "points"),
+        "points_repaired": reasons_table(repaired, "points"),
         "near_destination": dg.MetadataValue.md(listing.to_markdown(index=False) if len(listing) else "none")})
 
 
 @dg.asset(
-    partitions_def=MONTHS, group_name=GROUP, backfill_policy=SINGLE_RUN, code_version="1", deps=[flights],
+    partitions_def=MONTHS, group_name=GROUP, backfill_policy=SINGLE_RUN, code_version="2", deps=[flights],
     check_specs=[dg.AssetCheckSpec(TRAJECTORY_GATE, asset="trajectories", blocking=True,
                                    description="Canonical columns/dtypes and time_s = t0 + step·Δt exactly.")],
     description="Kept flights cleaned (altitude spikes, stale positions, position spikes) and resampled onto an "

@@ -280,3 +280,19 @@ def test_clustering_a_lake_without_any_kept_flight_stops_saying_why(tmp_path):
             f"evaluate: route LEBL-LEMD: no flight kept in 2016-04 (flights table {where}): "
             + ALL_REJECTED_WHY.removeprefix("route LEBL-LEMD: no flight kept in "))
     assert not (root / "warehouse" / "train_test_split").exists()
+
+
+def test_the_flights_asset_counts_the_points_it_repairs_and_keeps_the_flight(tiny_lake):
+    radar = tiny_lake / "landing" / "radar" / "2016-04" / "states_2016-04-01.parquet"
+    rows = pd.read_parquet(radar)
+    first = np.flatnonzero(rows["icao24"].to_numpy() == "345100")
+    rows.loc[first[[200, 400]], "lat"] += 0.3  # two single points 33 km off: position jumps
+    rows.to_parquet(radar, index=False)
+    result = dg.materialize([landing_inventory, ingest.surveillance_points, ingest.flights],
+                            partition_key="2016-04-01", resources={
+                                "lake": DataLakeResource(root=str(tiny_lake)), "settings": SettingsResource(preset="ci")})
+    md = _metadata(result, "flights")
+    assert md["flights_kept"].value == 3
+    assert [(r.data["reason"], r.data["points"]) for r in md["points_repaired"].records] == [("position_jump", 2)]
+    summary = pd.read_parquet(tiny_lake / "warehouse" / "flights" / "2016-04.parquet").set_index("icao24")
+    assert summary.loc["345100", "repaired_points"] == 2 and summary.loc["345100", "status"] == "kept"
