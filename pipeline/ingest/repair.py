@@ -29,9 +29,10 @@ The repair then keeps the largest chain of mutually consistent points:
 1. **Bad points.** Around each group of inconsistent legs (8 points either side), the chain of mutually
    consistent points with the most points is kept, by a dynamic programme over the window's points; ties go
    to the chain with the smoother speed (smallest ``|log(v_leg / v_ref)|``). Jittered, jumping or spiking
-   points, alone or a few together, go.
-2. **Bad stretches.** What is still inconsistent splits the segment into consistent pieces; the chain of pieces
-   with the most points whose junctions are consistent is kept (a dynamic programme over the pieces), the rest
+   points, alone or up to three together, go; a chain that would drop a longer run (it would bridge into a
+   shifted stretch) is left to pass 2.
+2. **Bad stretches.** What is still inconsistent splits the segment into consistent pieces (cut there and at
+   the feed's gaps); the chain of pieces with the most points whose junctions are consistent is kept (a dynamic programme over the pieces), the rest
    (a time-shifted or spoofed stretch, a run of jumps) is dropped.
 
 Stale positions (a position repeated exactly from the previous row) are not judged here: they go with the
@@ -57,8 +58,13 @@ from pipeline.ingest.geo import group_starts, haversine_m
 
 REPAIR_REASONS = ("position_jump", "time_shift", "altitude_spike")
 _LOCAL_HALF_WINDOW_POINTS = 8
+_PIECE_GAP_MIN_S = 10.0
+"""Pass 2 also cuts the pieces at legs longer than this and three times the segment's median interval."""
 _MAX_SKIP_POINTS = 64
 """A chain of pass 1 skips at most this many points at once (longer bad stretches are pass 2's)."""
+_MAX_LOCAL_RUN_POINTS = 3
+"""Pass 1 drops runs of at most this many consecutive points (jitter, jumps, spikes, a receiver's interleaved
+copies); a window whose best chain drops a longer run is left to pass 2."""
 _ROUGHNESS_WEIGHT = 0.01
 """Weight of a leg's |log(v / v_ref)| against one point kept: only breaks ties between chains of equal size."""
 _MAX_PIECES_BACK = 64
@@ -110,14 +116,14 @@ class _Kinematics:
                          np.minimum(c.max_speed_mps, c.repair_speed_ratio * v_ref + c.repair_speed_margin_mps),
                          c.max_speed_mps)
         ok_h = d <= v_lim * dt + c.repair_position_tolerance_m
+        half_turn = dt <= 180.0 / c.max_turn_rate_deg_s
         # Too slow: positions that stand still or run ahead of their time (a stretch shifted later) are not
         # flown either. A chord through at most a half turn keeps 2/π of the speed; over longer legs an orbit
         # or a hold can bring the aircraft back, so the bound applies only to legs shorter than a half turn.
         v_low = np.fmin(self.v_low[i], self.v_low[j])
         with np.errstate(invalid="ignore"):
-            ok_h &= ~((dt <= 180.0 / c.max_turn_rate_deg_s)
-                      & (d < (c.repair_min_speed_ratio * v_low - c.repair_speed_margin_mps) * dt
-                         - c.repair_position_tolerance_m))
+            ok_h &= ~(half_turn & (d < (c.repair_min_speed_ratio * v_low - c.repair_speed_margin_mps) * dt
+                                   - c.repair_position_tolerance_m))
         # Course: a leg longer than the position noise heads where one of its ends was heading, give or take the
         # turn an aircraft can fly in half the leg's time.
         bearing = _bearing_deg(self.lon[i], self.lat[i], self.lon[j], self.lat[j])
@@ -127,6 +133,8 @@ class _Kinematics:
         with np.errstate(invalid="ignore"):
             ok_h &= ((d <= 2.0 * c.repair_position_tolerance_m) | ~np.isfinite(dev)
                      | (dev <= c.max_turn_rate_deg_s * dt / 2.0 + c.repair_course_tolerance_deg))
+            # Within a half turn no aircraft ends up behind where it was heading (a stretch shifted earlier).
+            ok_h &= ~(half_turn & (d * np.cos(np.radians(dev)) < -c.repair_position_tolerance_m))
         with np.errstate(invalid="ignore"):
             bad_v = np.abs(self.alt[j] - self.alt[i]) > c.max_vertical_rate_mps * dt + c.repair_altitude_tolerance_m
         return ok_h, ~bad_v
@@ -277,7 +285,17 @@ def _drop_local_outliers(k: _Kinematics, alive: np.ndarray) -> None:
         while last >= 0:
             chain[last] = True
             last = back[last]
+        if _longest_run(~chain) > _MAX_LOCAL_RUN_POINTS:
+            continue  # it would bridge into a bad stretch (or drop a good one): pass 2 decides between them
         alive[members[~chain]] = False
+
+
+def _longest_run(mask: np.ndarray) -> int:
+    """Length of the longest run of True in ``mask``."""
+    if not mask.any():
+        return 0
+    edges = np.diff(np.r_[0, mask.astype(np.int8), 0])
+    return int((np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)).max())
 
 
 def _keep_best_chain(k: _Kinematics, alive: np.ndarray) -> None:
@@ -286,7 +304,11 @@ def _keep_best_chain(k: _Kinematics, alive: np.ndarray) -> None:
     for s in np.unique(k.seg[a]):
         lo, hi = np.searchsorted(k.seg, s, "left"), np.searchsorted(k.seg, s, "right")
         members = lo + np.flatnonzero(alive[lo:hi])
-        cut = np.isin(members[1:], b[k.seg[b] == s])
+        # Pieces end at the inconsistent legs, and at the feed's gaps: a bad stretch that ends in a gap is then a
+        # piece of its own, which the chain can skip.
+        dt = np.diff(k.t[members])
+        gap = dt > max(_PIECE_GAP_MIN_S, 3.0 * float(np.median(dt))) if dt.size else np.zeros(0, dtype=bool)
+        cut = np.isin(members[1:], b[k.seg[b] == s]) | gap
         piece_start = np.r_[0, np.flatnonzero(cut) + 1]
         piece_end = np.r_[piece_start[1:] - 1, members.size - 1]
         starts, ends = members[piece_start], members[piece_end]

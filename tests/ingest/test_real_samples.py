@@ -173,14 +173,15 @@ def _why(summary: pd.DataFrame, row) -> str:
             f"{seg['last_dist_to_arp_m'] / 1000:.1f} km / {seg['last_height_above_field_m']:.0f} m")
 
 
-RECONSTRUCTED_MIN_KEPT_SHARE = 35 / 38
+RECONSTRUCTED_MIN_KEPT_SHARE = 34 / 38
 """``egll_rt`` is not surveillance but a reconstruction (EUROCONTROL's reference trajectories: modelled positions
 and speeds, 616 negative or absurd ground speeds, airborne speeds of 0–50 kt in 17 of its 38 landings). The
-three of its labelled landings not kept are artefacts of that model: BAW34BQ's position freezes after touchdown
+four of its labelled landings not kept are artefacts of that model: BAW34BQ's position freezes after touchdown
 while its ground speed climbs to 243 kt and it decelerates to 16 kt in the air (descent 113 m over the window);
 BAW52CV veers 20° at 400 ft 38 s before touchdown and runs back east at 200 kt on the ground; RJA111's two
-records of one arrival interleave, one of them 30 s ahead at 21–55 kt and 100 ft. Its floor is what the
-ingest keeps of it (35 of 38), not the 95 % target of real feeds."""
+records of one arrival interleave, one of them 30 s ahead at 21–55 kt and 100 ft; SHT3F's two records fly the
+approach 8 km apart, interleaved for 27 minutes. Its floor is what the ingest keeps of it (34 of 38), not the
+95 % target of real feeds."""
 
 
 @pytest.mark.parametrize("key, min_share", [
