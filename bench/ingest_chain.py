@@ -64,8 +64,9 @@ def main() -> None:
     from pipeline.ingest.clean import clean_flights
     from pipeline.ingest.config import IngestConfig
     from pipeline.ingest.enrich import enrich_trajectories
-    from pipeline.ingest.flights import select_route_flights
+    from pipeline.ingest.flights import segment_flights, select_route_flights
     from pipeline.ingest.radar import read_radar_files
+    from pipeline.ingest.repair import repair_segments
     from pipeline.ingest.resample import resample_flights
     from pipeline.lake import DataLake
     from pipeline.weather.cube import WeatherCube
@@ -108,6 +109,14 @@ def main() -> None:
     t = time.perf_counter()
     sel = select_route_flights(read.points, routes, cfg)
     t_split = time.perf_counter() - t
+    # Its two first parts alone: segmentation, then the point repair on every segment.
+    t = time.perf_counter()
+    seg = segment_flights(read.points, cfg)
+    t_segment = time.perf_counter() - t
+    t = time.perf_counter()
+    rep = repair_segments(seg["segment"].to_numpy(), *(seg[c].to_numpy(dtype=np.float64) for c in (
+        "time_s", "lon_deg", "lat_deg", "alt_baro_m", "gs_mps", "track_deg")), cfg)
+    t_repair = time.perf_counter() - t
     t = time.perf_counter()
     cleaned, _ = clean_flights(sel.points, cfg)
     t_clean = time.perf_counter() - t
@@ -147,7 +156,9 @@ def main() -> None:
     print(f"raw radar rows: {raw_rows:,}   kept flights: {traj['flight_id'].nunique()}   trajectory points: {n:,}")
     print("\n== read + split + clean + resample ==")
     print(f"read+validate   {t_read:7.2f} s   plain pyarrow read {t_plain_read:6.2f} s   ratio {t_read / t_plain_read:6.1f}x")
-    print(f"split+routes    {t_split:7.2f} s")
+    print(f"split+routes    {t_split:7.2f} s   of which segmentation {t_segment:.2f} s, point repair {t_repair:.2f} s "
+          f"({t_repair / t_split:.0%}; {len(seg):,} airborne points, {int(rep.drop.sum()):,} dropped: "
+          f"{dict(rep.counts())})")
     print(f"clean+smooth    {t_clean:7.2f} s")
     print(f"resample        {t_resample:7.3f} s   naive per-flight pandas {t_naive:6.2f} s   speed-up {t_naive / t_resample:6.1f}x"
           f"   (same grid: {len(naive) == n})")

@@ -53,8 +53,9 @@ class IngestConfig:
     """Added to the course limit (course noise of short legs, crab angle against a reported heading)."""
     max_vertical_rate_mps: float = 40.0
     """Largest vertical rate a leg may imply (≈ 7,900 ft/min; airliners stay below 6,000 ft/min)."""
-    repair_altitude_tolerance_m: float = 100.0
-    """Altitude change any leg may exceed its vertical limit by (25 ft encoding, pressure-altitude noise)."""
+    repair_altitude_tolerance_m: float = 30.0
+    """Altitude change any leg may exceed its vertical limit by: the 25 ft (ADS-B) or 100 ft (Mode C) encoding
+    of both ends and pressure-altitude noise; an altitude error of a few hundred feet is not within it."""
     repair_reference_window_points: int = 7
     """Centred running-median window over the leg speeds that gives a point its reference speed (odd)."""
     max_repaired_fraction: float = 0.6

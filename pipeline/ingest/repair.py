@@ -60,11 +60,11 @@ REPAIR_REASONS = ("position_jump", "time_shift", "altitude_spike")
 _LOCAL_HALF_WINDOW_POINTS = 8
 _PIECE_GAP_MIN_S = 10.0
 """Pass 2 also cuts the pieces at legs longer than this and three times the segment's median interval."""
-_MAX_SKIP_POINTS = 64
-"""A chain of pass 1 skips at most this many points at once (longer bad stretches are pass 2's)."""
 _MAX_LOCAL_RUN_POINTS = 3
 """Pass 1 drops runs of at most this many consecutive points (jitter, jumps, spikes, a receiver's interleaved
 copies); a window whose best chain drops a longer run is left to pass 2."""
+_MAX_SKIP_POINTS = _MAX_LOCAL_RUN_POINTS + 1
+"""A leg of pass 1's chains skips at most the longest run it may drop."""
 _ROUGHNESS_WEIGHT = 0.01
 """Weight of a leg's |log(v / v_ref)| against one point kept: only breaks ties between chains of equal size."""
 _MAX_PIECES_BACK = 64
@@ -238,64 +238,64 @@ def _windows(k: _Kinematics, alive: np.ndarray, half_points: int) -> list[tuple[
     return [(idx[lo_:hi_ + 1], lo_ == starts[lo_], hi_ == ends[hi_]) for lo_, hi_ in out]
 
 
-def _band_pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Index pairs i < j ≤ i + ``_MAX_SKIP_POINTS`` of a window of n points."""
-    ii, jj = np.triu_indices(n, 1)
-    near = jj - ii <= _MAX_SKIP_POINTS
-    return ii[near], jj[near]
-
-
 def _drop_local_outliers(k: _Kinematics, alive: np.ndarray) -> None:
     """Pass 1, in place on ``alive``: around each group of inconsistent legs, the chain of consistent points
     with the most points (ties: the smoothest speeds) that joins the window's first and last points (a free
-    start or end at the segment's own). Every window's pairs are tested in one call."""
+    start or end at the segment's own). All windows advance together: one consistency call for every leg of
+    every window, one dynamic-programme step per position."""
     windows = _windows(k, alive, _LOCAL_HALF_WINDOW_POINTS)
     if not windows:
         return
-    pairs_i, pairs_j, offsets = [], [], [0]
-    for members, _, _ in windows:
-        ii, jj = _band_pairs(members.size)
-        pairs_i.append(members[ii])
-        pairs_j.append(members[jj])
-        offsets.append(offsets[-1] + ii.size)
-    pi, pj = np.concatenate(pairs_i), np.concatenate(pairs_j)
-    ok_all, rough_all = k.ok(pi, pj), k.roughness(pi, pj)
-    for w, (members, free_start, free_end) in enumerate(windows):
-        n = members.size
-        ii, jj = _band_pairs(n)
-        ok = np.zeros((n, _MAX_SKIP_POINTS + 1), dtype=bool)  # ok[j, h]: the leg j - h → j
-        gain = np.zeros((n, _MAX_SKIP_POINTS + 1))
-        ok[jj, jj - ii] = ok_all[offsets[w]:offsets[w + 1]]
-        gain[jj, jj - ii] = 1.0 - _ROUGHNESS_WEIGHT * rough_all[offsets[w]:offsets[w + 1]]
-        score = np.full(n, -np.inf)
-        back = np.full(n, -1)
-        score[0] = 1.0
-        for j in range(1, n):
-            h = np.arange(1, min(j, _MAX_SKIP_POINTS) + 1)
-            cand = np.where(ok[j, h], score[j - h] + gain[j, h], -np.inf)
-            c = int(np.argmax(cand))
-            if np.isfinite(cand[c]):
-                score[j], back[j] = cand[c], j - h[c]
-            elif free_start:
-                score[j] = 1.0
-        last = int(np.argmax(score)) if free_end else n - 1
-        if not np.isfinite(score[last]):
-            continue  # the window's ends cannot be joined: a stretch, left to pass 2
-        chain = np.zeros(n, dtype=bool)
-        while last >= 0:
-            chain[last] = True
-            last = back[last]
-        if _longest_run(~chain) > _MAX_LOCAL_RUN_POINTS:
-            continue  # it would bridge into a bad stretch (or drop a good one): pass 2 decides between them
-        alive[members[~chain]] = False
-
-
-def _longest_run(mask: np.ndarray) -> int:
-    """Length of the longest run of True in ``mask``."""
-    if not mask.any():
-        return 0
-    edges = np.diff(np.r_[0, mask.astype(np.int8), 0])
-    return int((np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)).max())
+    lens = np.array([m.size for m, _, _ in windows])
+    free_start = np.array([f for _, f, _ in windows])
+    free_end = np.array([f for _, _, f in windows])
+    first = np.r_[0, np.cumsum(lens)[:-1]]
+    flat = np.concatenate([m for m, _, _ in windows])
+    wid = np.repeat(np.arange(lens.size), lens)
+    pos = np.arange(flat.size) - first[wid]
+    # ok[p, h], gain[p, h]: the leg from flat position p - h to p (within the window).
+    ok = np.zeros((flat.size, _MAX_SKIP_POINTS + 1), dtype=bool)
+    gain = np.zeros((flat.size, _MAX_SKIP_POINTS + 1))
+    legs = [(np.flatnonzero(pos >= h), h) for h in range(1, _MAX_SKIP_POINTS + 1)]
+    to = np.concatenate([p for p, _ in legs])
+    hs = np.concatenate([np.full(p.size, h) for p, h in legs])
+    ok[to, hs] = k.ok(flat[to - hs], flat[to])
+    gain[to, hs] = 1.0 - _ROUGHNESS_WEIGHT * k.roughness(flat[to - hs], flat[to])
+    score = np.full(flat.size, -np.inf)
+    back = np.full(flat.size, -1)
+    score[first] = 1.0
+    h = np.arange(1, _MAX_SKIP_POINTS + 1)
+    for j in range(1, int(lens.max())):
+        act = np.flatnonzero(lens > j)
+        p = first[act] + j
+        valid = h[None, :] <= j
+        q = np.where(valid, p[:, None] - h[None, :], 0)
+        cand = np.where(valid & ok[p[:, None], h[None, :]], score[q] + gain[p[:, None], h[None, :]], -np.inf)
+        c = np.argmax(cand, axis=1)
+        best = cand[np.arange(act.size), c]
+        reach = np.isfinite(best)
+        score[p[reach]], back[p[reach]] = best[reach], q[reach, c[reach]]
+        score[p[~reach & free_start[act]]] = 1.0
+    # Each window's chain ends at its last point, or at its best point where the segment ends there.
+    last = first + lens - 1
+    order = np.lexsort((-score, wid))
+    best_end = order[np.r_[0, np.flatnonzero(np.diff(wid[order])) + 1]]
+    last = np.where(free_end, best_end, last)
+    joined = np.isfinite(score[last])  # else the window's ends cannot be joined: a stretch, left to pass 2
+    chain = np.zeros(flat.size, dtype=bool)
+    cur = np.where(joined, last, -1)
+    while (cur >= 0).any():
+        cur = cur[cur >= 0]
+        chain[cur] = True
+        cur = back[cur]
+    # A chain that drops a longer run would bridge into a bad stretch (or drop a good one): pass 2 decides.
+    dropped = ~chain
+    run = np.cumsum(group_starts(wid * 2 + dropped)) - 1
+    run_len = np.bincount(run)[run]
+    too_long = np.zeros(lens.size, dtype=bool)
+    too_long[wid[dropped & (run_len > _MAX_LOCAL_RUN_POINTS)]] = True
+    accept = (joined & ~too_long)[wid]
+    alive[flat[dropped & accept]] = False
 
 
 def _keep_best_chain(k: _Kinematics, alive: np.ndarray) -> None:
