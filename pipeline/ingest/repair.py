@@ -187,7 +187,7 @@ def _angle_deg(a, b) -> np.ndarray:
 
 
 def _bad_legs(k: _Kinematics, alive: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Indices (a, b) of consecutive alive points of one segment whose leg is inconsistent."""
+    """Indices (a, b) of consecutive alive points (of the same segment) whose leg is inconsistent."""
     idx = np.flatnonzero(alive)
     if idx.size < 2:
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
