@@ -40,6 +40,20 @@ def haversine_m(lon1, lat1, lon2, lat2):
     return 2 * EARTH_RADIUS_M * xp.arcsin(xp.sqrt(xp.clip(a, 0.0, 1.0)))
 
 
+def bearing_deg(lon1, lat1, lon2, lat2) -> np.ndarray:
+    """Initial great-circle bearing from point 1 to point 2 (degrees clockwise from north, 0–360)."""
+    lon1, lat1, lon2, lat2 = (np.radians(np.asarray(a, dtype=np.float64)) for a in (lon1, lat1, lon2, lat2))
+    y = np.sin(lon2 - lon1) * np.cos(lat2)
+    x = np.cos(lat1) * np.sin(lat2) - np.sin(lat1) * np.cos(lat2) * np.cos(lon2 - lon1)
+    return np.degrees(np.arctan2(y, x)) % 360.0
+
+
+def angle_between_deg(a, b) -> np.ndarray:
+    """Unsigned angle between two directions in degrees (0–180)."""
+    d = np.abs(np.asarray(a) - np.asarray(b)) % 360.0
+    return np.minimum(d, 360.0 - d)
+
+
 def east_north_m(lon_p, lat_p, lon_t, lat_t) -> tuple[np.ndarray, np.ndarray]:
     """Offset of p from t (east, north) in metres, using the WGS84 radii at the mean latitude."""
     lat_mid = np.radians((np.asarray(lat_p) + np.asarray(lat_t)) / 2.0)

@@ -34,6 +34,7 @@ import pandas as pd
 
 from pipeline.airports import airports_near
 from pipeline.config import RouteConfig
+from pipeline.geo import angle_between_deg, bearing_deg
 from pipeline.ingest.config import IngestConfig
 from pipeline.ingest.geo import group_starts, haversine_m
 from pipeline.ingest.repair import repair_segments
@@ -269,14 +270,8 @@ def _last_two_legs(starts, end, t, lon, lat, max_span_s: float) -> tuple[np.ndar
     i0, i1, i2 = end, end - 1, end - 2
     ok = (i2 >= starts) & (t[end] - t[np.maximum(i2, 0)] <= max_span_s)
     i1, i2 = np.maximum(i1, 0), np.maximum(i2, 0)
-    coslat = np.cos(np.radians(lat[i0]))
-
-    def bearing(a, b):
-        return np.degrees(np.arctan2((lon[b] - lon[a]) * coslat, lat[b] - lat[a])) % 360.0
-
-    b_last, b_prev = bearing(i1, i0), bearing(i2, i1)
-    d = np.abs(b_last - b_prev) % 360.0
-    return np.where(ok, np.minimum(d, 360.0 - d), np.nan), np.where(ok, b_last, np.nan)
+    b_last, b_prev = bearing_deg(lon[i1], lat[i1], lon[i0], lat[i0]), bearing_deg(lon[i2], lat[i2], lon[i1], lat[i1])
+    return np.where(ok, angle_between_deg(b_last, b_prev), np.nan), np.where(ok, b_last, np.nan)
 
 
 def _touchdown(seg: np.ndarray, t, alt, gs, last_alt: np.ndarray, nf: int, cfg: IngestConfig

@@ -52,6 +52,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.geo import angle_between_deg, bearing_deg
 from pipeline.ingest.clean import running_median
 from pipeline.ingest.config import IngestConfig
 from pipeline.ingest.geo import group_starts, haversine_m
@@ -126,10 +127,10 @@ class _Kinematics:
                                    - c.repair_position_tolerance_m))
         # Course: a leg longer than the position noise heads where one of its ends was heading, give or take the
         # turn an aircraft can fly in half the leg's time.
-        bearing = _bearing_deg(self.lon[i], self.lat[i], self.lon[j], self.lat[j])
+        bearing = bearing_deg(self.lon[i], self.lat[i], self.lon[j], self.lat[j])
         dev = np.full(len(d), np.nan)
         for course in self.courses:
-            dev = np.fmin(dev, np.fmin(_angle_deg(bearing, course[i]), _angle_deg(bearing, course[j])))
+            dev = np.fmin(dev, np.fmin(angle_between_deg(bearing, course[i]), angle_between_deg(bearing, course[j])))
         with np.errstate(invalid="ignore"):
             ok_h &= ((d <= 2.0 * c.repair_position_tolerance_m) | ~np.isfinite(dev)
                      | (dev <= c.max_turn_rate_deg_s * dt / 2.0 + c.repair_course_tolerance_deg))
@@ -163,27 +164,13 @@ def _legs(seg, t, lon, lat, lag: int) -> tuple[np.ndarray, np.ndarray]:
     ok = (seg[b] == seg[a]) & (dt > 0)
     with np.errstate(divide="ignore", invalid="ignore"):
         v = np.where(ok, haversine_m(lon[a], lat[a], lon[b], lat[b]) / dt, np.nan)
-    return v, np.where(ok, _bearing_deg(lon[a], lat[a], lon[b], lat[b]), np.nan)
+    return v, np.where(ok, bearing_deg(lon[a], lat[a], lon[b], lat[b]), np.nan)
 
 
 def _per_point(leg: np.ndarray) -> np.ndarray:
     """Per point, the value of the leg arriving at it, or of the one leaving it where none arrives."""
     arriving, leaving = np.r_[np.nan, leg], np.r_[leg, np.nan]
     return np.where(np.isfinite(arriving), arriving, leaving)
-
-
-def _bearing_deg(lon0, lat0, lon1, lat1) -> np.ndarray:
-    """Initial great-circle bearing from point 0 to point 1 (degrees clockwise from north)."""
-    p0, p1, dl = np.radians(lat0), np.radians(lat1), np.radians(np.asarray(lon1) - np.asarray(lon0))
-    y = np.sin(dl) * np.cos(p1)
-    x = np.cos(p0) * np.sin(p1) - np.sin(p0) * np.cos(p1) * np.cos(dl)
-    return np.degrees(np.arctan2(y, x)) % 360.0
-
-
-def _angle_deg(a, b) -> np.ndarray:
-    """Unsigned angle between two directions in degrees (0–180)."""
-    d = np.abs(np.asarray(a) - np.asarray(b)) % 360.0
-    return np.minimum(d, 360.0 - d)
 
 
 def _bad_legs(k: _Kinematics, alive: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -378,8 +365,8 @@ def _suspect_segment(seg, t, lon, lat, alt, gs, track, use: np.ndarray, cfg: Ing
         fine &= (dt > 180.0 / cfg.max_turn_rate_deg_s) | (
             d >= (cfg.repair_min_speed_ratio * np.fmin(gs[a], gs[b]) - cfg.repair_speed_margin_mps) * dt
             - cfg.repair_position_tolerance_m)
-        bearing = _bearing_deg(lon[a], lat[a], lon[b], lat[b])
-        dev = np.fmin(_angle_deg(bearing, track[a]), _angle_deg(bearing, track[b]))
+        bearing = bearing_deg(lon[a], lat[a], lon[b], lat[b])
+        dev = np.fmin(angle_between_deg(bearing, track[a]), angle_between_deg(bearing, track[b]))
         fine &= (d <= 2.0 * cfg.repair_position_tolerance_m) | (
             dev <= cfg.max_turn_rate_deg_s * dt / 2.0 + cfg.repair_course_tolerance_deg)
         fine &= ~(np.abs(alt[b] - alt[a]) > cfg.max_vertical_rate_mps * dt + cfg.repair_altitude_tolerance_m)

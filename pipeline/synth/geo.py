@@ -105,13 +105,6 @@ def offset(p_xy: np.ndarray, course_deg: float, dist_km: float) -> np.ndarray:
 
 
 
-def bearing_deg(lon1, lat1, lon2, lat2):
-    lon1, lat1, lon2, lat2 = (np.radians(np.asarray(a, dtype=np.float64)) for a in (lon1, lat1, lon2, lat2))
-    y = np.sin(lon2 - lon1) * np.cos(lat2)
-    x = np.cos(lat1) * np.sin(lat2) - np.sin(lat1) * np.cos(lat2) * np.cos(lon2 - lon1)
-    return np.degrees(np.arctan2(y, x)) % 360.0
-
-
 def fillet_path(points: np.ndarray, radii_km, ds_km: float) -> tuple[np.ndarray, np.ndarray]:
     """A polyline through ``points`` [n, 2] (km) with circular turns of the given radius at each interior vertex.
 
