@@ -43,11 +43,11 @@ FLIGHT_POINT_COLUMNS = ("flight_id", "route", "icao24", "callsign", "time_s", "l
                         "gs_mps", "track_deg", "vrate_mps")
 
 SUMMARY_COLUMNS = ("flight_id", "icao24", "callsign", "t_first_s", "t_last_s", "n_points", "repaired_points",
-                   "departure_icao",
-                   "arrival_icao", "route", "status", "last_dist_to_arp_m", "last_height_above_field_m",
+                   "departure_icao", "arrival_icao", "route", "status", "last_dist_to_arp_m", "last_height_above_field_m",
                    "final_descent_m", "final_course_deg", "final_turn_deg")
 """``n_points`` counts the points left after the repair, ``repaired_points`` those it dropped
-(``pipeline.ingest.repair``). ``arrival_icao`` is the configured airport the flight landed at ("" if none). The ``last_*`` columns are
+(``pipeline.ingest.repair``). ``arrival_icao`` is the configured airport the flight landed at ("" if none). The
+``last_*`` columns are
 measured against the route's destination for route flights, else the landing airport, else the nearest
 route destination; ``final_course_deg`` is the course over the last ``final_window_s`` and ``final_turn_deg``
 the course change between its two halves."""
@@ -124,8 +124,9 @@ def _split_slow_ends(p: pd.DataFrame, cfg: IngestConfig) -> np.ndarray:
 
 def _split_at_ground_dwell(p: pd.DataFrame, seg: np.ndarray, cfg: IngestConfig) -> np.ndarray:
     """Segment ids after cutting each run of at least ``ground_dwell_s`` slower than ``ground_dwell_max_gs_mps``
-    at one level (within ``ground_roll_alt_m`` of the slow run's median) out as a segment of its own: a feed without an on-ground
-    flag and without a gap joins a landing, the time on the ground and the next take-off into one track."""
+    at one level (within ``ground_roll_alt_m`` of the slow run's median) out as a segment of its own: a feed
+    without an on-ground flag and without a gap joins a landing, the time on the ground and the next take-off
+    into one track."""
     n = len(seg)
     if n == 0:
         return seg
@@ -140,7 +141,8 @@ def _split_at_ground_dwell(p: pd.DataFrame, seg: np.ndarray, cfg: IngestConfig) 
     with np.errstate(invalid="ignore"):
         level = slow & ~(np.abs(alt - level_alt) > cfg.ground_roll_alt_m)  # missing altitudes are level
     run = _renumber(seg * 2 + level)
-    dur = pd.Series(t).groupby(run).agg(lambda x: x.max() - x.min()).to_numpy()
+    g = pd.Series(t).groupby(run)
+    dur = (g.max() - g.min()).to_numpy()
     dwell = level & (dur[run] >= cfg.ground_dwell_s)
     return _renumber(seg * 2 + dwell) if dwell.any() else seg
 
@@ -274,7 +276,7 @@ def _last_two_legs(starts, end, t, lon, lat, max_span_s: float) -> tuple[np.ndar
     return np.where(ok, angle_between_deg(b_last, b_prev), np.nan), np.where(ok, b_last, np.nan)
 
 
-def _touchdown(seg: np.ndarray, t, alt, gs, last_alt: np.ndarray, nf: int, cfg: IngestConfig
+def _touchdown(seg: np.ndarray, t, alt, gs, last_alt: np.ndarray, cfg: IngestConfig
                ) -> tuple[np.ndarray, np.ndarray]:
     """Per segment, (index of the point its final descent ends at, rolled out after it). Where the track goes
     on at the level it ended at for ``touchdown_level_s`` or more (a roll-out and taxi that the feed reports
@@ -310,7 +312,7 @@ def _final_measures(seg: np.ndarray, t: np.ndarray, lon, lat, alt, gs, nf: int, 
 
     starts = np.flatnonzero(group_starts(seg))
     ends = np.append(starts[1:], len(seg)) - 1
-    end, rolled_out = _touchdown(seg, t, alt, gs, last_altitude(ends), nf, cfg)
+    end, rolled_out = _touchdown(seg, t, alt, gs, last_altitude(ends), cfg)
     before = np.arange(len(seg)) <= end[seg]
     t_end = t[end][seg]
     dt_feed = np.nan_to_num(sampling_interval_s(seg[before], t[before], nf), nan=0.0)
