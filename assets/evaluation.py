@@ -1,7 +1,10 @@
-"""Assets of the evaluation stage (paper §5.1–5.2): prediction runs, per-run metrics, the report.
+"""Assets of the evaluation stage (paper §5.1–5.2): the forecast's calibration, prediction runs, per-run metrics,
+the report.
 
-``predictions`` and ``prediction_metrics`` come from one call (the rollouts and their DTW scoring run
-together); ``evaluation_report`` renders Tables 1–2 beside the paper's numbers, box plots and maps.
+``forecast_calibration`` fits each route's forecast spec on its calibration flights (``pipeline.forecast.calibrate``);
+``predictions`` and ``prediction_metrics`` come from one call (the rollouts and their DTW scoring run together)
+and score the calibrated specs on the test flights; ``evaluation_report`` renders Tables 1–2 beside the paper's
+numbers, box plots and maps.
 """
 
 
@@ -11,11 +14,13 @@ import dagster as dg
 
 from assets.metadata import png_md
 from pipeline.evaluate.inputs import load_test_sets
-from pipeline.evaluate.stage import evaluate_lake, report_for_lake
+from pipeline.evaluate.stage import evaluate_lake, report_for_lake, route_specs
 from pipeline.evaluate.tables import frame_markdown, table_markdown
+from pipeline.forecast.calibrate import calibrate_lake, search_png
 from pipeline.warehouse import (
     CLUSTER_CLASSIFIER,
     ENSEMBLE_METRICS,
+    FORECAST_CALIBRATION,
     PREDICTION_METRICS,
     PREDICTIONS,
     TRAIN_TEST_SPLIT,
@@ -36,21 +41,55 @@ def _training_deps() -> list[dg.AssetDep]:
     return deps
 
 
-EVALUATION_UPSTREAM = [*_training_deps(), CLUSTER_CLASSIFIER, TRAJECTORY_CLUSTERS, TRAIN_TEST_SPLIT]
+CALIBRATION_UPSTREAM = [*_training_deps(), CLUSTER_CLASSIFIER, TRAJECTORY_CLUSTERS, TRAIN_TEST_SPLIT]
+EVALUATION_UPSTREAM = [*CALIBRATION_UPSTREAM, FORECAST_CALIBRATION]
+
+
+@dg.asset(
+    name=FORECAST_CALIBRATION,
+    group_name="evaluation",
+    code_version="1",
+    deps=CALIBRATION_UPSTREAM,
+    description="Per route, the forecast spec (noise, approach re-timing, spread factors, consensus weights and "
+    "timing) fitted on the route's calibration flights by the evaluation's proper scores, never on test flights; "
+    "the prior where a route is too small to calibrate. The search, the result, an ablation and a plot per route.",
+)
+def forecast_calibration(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource,
+                         device: TorchDeviceResource) -> dg.MaterializeResult:
+    wh, config = lake.warehouse(), settings.evaluation_config()
+    t0 = time.perf_counter()
+    results = calibrate_lake(wh.lake, lake.routes(), config, device=device.torch_device())
+    meta: dict = {"seconds": dg.MetadataValue.float(time.perf_counter() - t0)}
+    sources = {}
+    for route, cal in sorted(results.items()):
+        path = wh.write_forecast_calibration(route, cal.record())
+        sources[route] = {"source": cal.spec.source, "n_flights": cal.n_flights, "n_starts": cal.n_starts,
+                          "notes": cal.notes, "path": str(path)}
+        for note in cal.notes:
+            context.log.warning(note)
+        meta[f"{route}_spec"] = dg.MetadataValue.json(cal.spec.to_dict())
+        if len(cal.search):
+            cols = ["stage", "parameter", "value", "objective_value", "chosen"]
+            meta[f"{route}_search"] = dg.MetadataValue.md(cal.search[cols].to_markdown(index=False, floatfmt=".4g"))
+            meta[f"{route}_search_plot"] = png_md(search_png(cal.search), f"{route}_search.png")
+        if len(cal.ablation):
+            meta[f"{route}_ablation"] = dg.MetadataValue.md(cal.ablation.to_markdown(index=False, floatfmt=".4g"))
+    meta["routes"] = dg.MetadataValue.json(sources)
+    return dg.MaterializeResult(metadata=meta)
 
 
 @dg.multi_asset(
     specs=[
-        dg.AssetSpec(PREDICTIONS, group_name="evaluation", code_version="5", deps=EVALUATION_UPSTREAM,
+        dg.AssetSpec(PREDICTIONS, group_name="evaluation", code_version="6", deps=EVALUATION_UPSTREAM,
                      description="Rollouts for every test flight, M ∈ {0, 0.2, 0.5, 0.7} and setting (MultPolicies, "
                      "OnePolicy and baselines: BC, true cluster, medoid, analogue, constant velocity, mean action, median "
                      "tracks), n_runs each (paper §5.1): setting, route, flight_id, M, run, step, "
                      "time_s, lon_deg, lat_deg, alt_m."),
-        dg.AssetSpec(PREDICTION_METRICS, group_name="evaluation", code_version="5", deps=EVALUATION_UPSTREAM,
+        dg.AssetSpec(PREDICTION_METRICS, group_name="evaluation", code_version="6", deps=EVALUATION_UPSTREAM,
                      description="One row per flight × M × run × setting: DTW-matched RMSE (lon, lat, alt, 3D), "
                      "ATE/CTE/V signed and absolute means, ETA error, plausibility violation counts "
                      "(docs/evaluation.md)."),
-        dg.AssetSpec(ENSEMBLE_METRICS, group_name="evaluation", code_version="1", deps=EVALUATION_UPSTREAM,
+        dg.AssetSpec(ENSEMBLE_METRICS, group_name="evaluation", code_version="2", deps=EVALUATION_UPSTREAM,
                      description="One row per setting × route × flight × M: coverage of the runs' 50/80/90 % lateral "
                      "corridor, altitude band and ETA interval by the actual flight, energy score, sharpness "
                      "(docs/evaluation.md)."),
@@ -96,7 +135,8 @@ def evaluation_report(lake: DataLakeResource, settings: SettingsResource) -> dg.
     preds, metrics = wh.predictions(), wh.prediction_metrics()
     inputs = load_test_sets(wh.lake, lake.routes(), config.max_test_flights)
     skipped = {s: "not in prediction_metrics" for s in config.settings if s not in set(metrics["setting"])}
-    report = report_for_lake(preds, metrics, skipped, inputs, config, wh.ensemble_metrics_if_any())
+    report = report_for_lake(preds, metrics, skipped, inputs, config, wh.ensemble_metrics_if_any(),
+                             route_specs(wh.lake, lake.routes()))
     html_path = report.write(wh.report_dir())
     meta = {
         "report_html": dg.MetadataValue.path(str(html_path)),

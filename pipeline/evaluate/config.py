@@ -5,21 +5,9 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from pipeline.predict.envelope import KinematicEnvelope
+from pipeline.forecast.spec import PRIOR_SPEC, ForecastSpec
 from pipeline.predict.settings import (
     CONSENSUS,
-    CONSENSUS_ETA_HALF_S,
-    CONSENSUS_WEIGHTS,
-    FORECAST_ALT_SPREAD,
-    FORECAST_APPROACH,
-    FORECAST_ENVELOPE,
-    FORECAST_FLOOR,
-    FORECAST_LOG_STD,
-    FORECAST_NEAR_LOG_STD,
-    FORECAST_NEAR_RADIUS_M,
-    FORECAST_NOISE_CORRELATION,
-    FORECAST_SMOOTH_POINTS,
-    FORECAST_TIME_SPREAD,
     MEDOID,
     MULT_POLICIES,
     MULT_POLICIES_FORECAST,
@@ -61,12 +49,10 @@ ALL_SETTINGS: tuple[str, ...] = (
     CONSENSUS, MULTI_MODEL_FORECAST,
 )
 FORECAST_SETTINGS = frozenset({MULT_POLICIES_FORECAST, ONE_POLICY_FORECAST})
-"""Policy settings whose runs are sampled with ``EvaluationConfig.forecast_log_std`` instead of the policy's own
-log std: the forecast ``pipeline.predict`` hands out (their runs pooled: ``MultiModel-Forecast``)."""
+"""Policy settings whose runs are the forecast's (``pipeline.forecast``: sampled with the spec's noise instead of
+the policy's own log std, post-processed by its stack; pooled: ``MultiModel-Forecast``)."""
 MODEL_FREE_SETTINGS = frozenset({MEDOID, ANALOGUE, CONSTANT_VELOCITY})
 """Settings whose prediction is placed or extrapolated from data, not rolled out by a policy."""
-CONSENSUS_MEMBERS = frozenset({MEDOID, MULT_POLICIES_MEAN, ONE_POLICY_MEAN})
-"""Settings whose tracks the consensus may combine (``EvaluationConfig.consensus_weights``)."""
 DETERMINISTIC_SETTINGS = frozenset({*MODEL_FREE_SETTINGS, MULT_POLICIES_MEAN, ONE_POLICY_MEAN, *MEDIAN_OF, CONSENSUS})
 """Settings with one prediction per start: the model-free baselines, the mean-action rollouts, the median
 tracks and the consensus."""
@@ -113,8 +99,10 @@ class EvaluationConfig:
     coverage_levels: tuple[float, ...] = (0.5, 0.8, 0.9)
     """Nominal levels of the central intervals whose coverage is measured (0.8 = the 10–90 % corridor)."""
     floor_radius_m: float = 30_000.0
-    """Within this distance of the destination a predicted point below its field elevation counts as
-    underground (the terrain floor of the plausibility check; farther out no floor is checked)."""
+    """Radius of the aerodromes' floors in the plausibility check's ground floor (``pipeline.forecast.ground``):
+    within it of the destination a predicted point below its field pressure altitude counts as underground,
+    within it of the origin one below the origin's field elevation; farther out one below sea level (there is
+    no terrain model)."""
     floor_margin_m: float = 50.0
     """Points less than this below the floor are not counted: the aerodrome elevation is the highest point of
     the landing area, runway ends lie up to tens of metres lower, and the QNH is the forecast METAR's
@@ -130,41 +118,10 @@ class EvaluationConfig:
     """Steps shorter than this carry no reliable course and are left out of the turn-rate check."""
     n_sample_maps: int = 4
     """Test flights drawn in the report's predicted-vs-actual maps."""
-    forecast_log_std: float = FORECAST_LOG_STD
-    """Log std the ``…-Forecast`` settings sample their runs with (normalised action units; the paper's
-    settings keep the policy's own, e^0.9)."""
-    forecast_noise_correlation: float = FORECAST_NOISE_CORRELATION
-    """Step-to-step correlation of the ``…-Forecast`` settings' sampling noise (``pipeline.gail.rollout``)."""
-    forecast_floor: bool = FORECAST_FLOOR
-    """Keep the ``…-Forecast`` settings' runs above the field's pressure altitude under the start's forecast QNH
-    within ``floor_radius_m`` of the destination."""
-    forecast_envelope: bool = FORECAST_ENVELOPE
-    """Re-fly the ``…-Forecast`` settings' runs and the consensus track within the airliner envelope the
-    plausibility checks use (``envelope()``; ``pipeline.predict.envelope``), the floor near the destination
-    included."""
-    forecast_near_log_std: float | None = FORECAST_NEAR_LOG_STD
-    """Log std of the ``…-Forecast`` runs' steps within ``forecast_near_radius_m`` of the destination (None = the
-    same ``forecast_log_std`` everywhere)."""
-    forecast_near_radius_m: float = FORECAST_NEAR_RADIUS_M
-    """Radius about the destination where ``forecast_near_log_std`` applies."""
-    forecast_smooth_points: int = FORECAST_SMOOTH_POINTS
-    """Centred moving average (points, odd) each ``…-Forecast`` run is smoothed with before the envelope."""
-    forecast_approach: bool = FORECAST_APPROACH
-    """Re-time the ``…-Forecast`` settings' runs on the approach to the predicted cluster's speed schedule
-    (``pipeline.predict.approach``); needs ``forecast_envelope`` (the schedule is compared with the smoothed runs'
-    speeds, and the result is flown within the envelope again)."""
-    forecast_time_spread: float = FORECAST_TIME_SPREAD
-    """Factor on each ``…-Forecast`` run's deviation from its start's runs' median number of steps
-    (``pipeline.predict.spread.timing_spread``; 1 = none); needs ``forecast_envelope`` unless 1."""
-    forecast_alt_spread: float = FORECAST_ALT_SPREAD
-    """Factor on each ``…-Forecast`` run's altitude deviation from its start's runs' median altitude
-    (``pipeline.predict.spread.altitude_spread``; 1 = none); needs ``forecast_envelope`` unless 1."""
-    consensus_weights: tuple[tuple[str, float], ...] = CONSENSUS_WEIGHTS
-    """(setting, weight) of the ``Consensus`` setting's members; the medoid is the reference and must be one."""
-    consensus_eta_half_s: float | None = CONSENSUS_ETA_HALF_S
-    """Re-time the ``Consensus`` track towards the ``MultiModel-Forecast`` runs' median arrival, the runs weighing
-    as much as the medoid's timing at this remaining flight time (s; ``pipeline.predict.consensus.timed_consensus``);
-    None = the medoid's timing."""
+    forecast: ForecastSpec = PRIOR_SPEC
+    """The forecast spec the forecast settings (``pipeline.evaluate.rolling.FORECAST_FAMILY``) are made with where
+    the route has no calibrated one (``pipeline.forecast.spec``; the evaluation stage passes each route's
+    calibrated spec)."""
     seed: int = 0
     """Seed of the rollout generators (each setting × route derives its own stream from it)."""
 
@@ -187,34 +144,13 @@ class EvaluationConfig:
         if min(self.analogue_horizontal_scale_m, self.analogue_vertical_scale_m,
                self.analogue_elapsed_scale_s or 1.0) <= 0:
             raise ValueError("EvaluationConfig.analogue_*_scale must be positive")
-        if self.forecast_smooth_points < 1 or self.forecast_smooth_points % 2 == 0:
-            raise ValueError(f"EvaluationConfig.forecast_smooth_points must be odd and ≥ 1, got {self.forecast_smooth_points}")
-        if self.forecast_approach and not self.forecast_envelope:
-            raise ValueError("EvaluationConfig.forecast_approach needs forecast_envelope: the approach schedule is "
-                             "compared with the smoothed runs' speeds")
-        if not (self.forecast_time_spread > 0 and self.forecast_alt_spread > 0):
-            raise ValueError("EvaluationConfig.forecast_time_spread and forecast_alt_spread must be > 0, got "
-                             f"{self.forecast_time_spread} and {self.forecast_alt_spread}")
-        if (self.forecast_time_spread, self.forecast_alt_spread) != (1.0, 1.0) and not self.forecast_envelope:
-            raise ValueError("EvaluationConfig.forecast_time_spread / forecast_alt_spread need forecast_envelope: the "
-                             "spread runs are flown within the envelope again")
-        if self.consensus_eta_half_s is not None and not self.consensus_eta_half_s > 0:
-            raise ValueError(f"EvaluationConfig.consensus_eta_half_s must be > 0 or None, got {self.consensus_eta_half_s}")
-        weights = tuple((str(k), float(w)) for k, w in self.consensus_weights)
-        names = [k for k, _ in weights]
-        if (set(names) - CONSENSUS_MEMBERS or MEDOID not in names or len(set(names)) != len(names)
-                or any(w < 0 for _, w in weights) or abs(sum(w for _, w in weights) - 1.0) > 1e-9):
-            raise ValueError(f"EvaluationConfig.consensus_weights: distinct settings from {sorted(CONSENSUS_MEMBERS)}, "
-                             f"the medoid among them, weights ≥ 0 summing to 1; got {self.consensus_weights}")
-        object.__setattr__(self, "consensus_weights", weights)
+        if isinstance(self.forecast, dict):
+            object.__setattr__(self, "forecast", ForecastSpec.from_dict(self.forecast, "EvaluationConfig.forecast"))
+        if not isinstance(self.forecast, ForecastSpec):
+            raise ValueError(f"EvaluationConfig.forecast must be a ForecastSpec, got {type(self.forecast).__name__}")
         object.__setattr__(self, "coverage_levels", tuple(float(q) for q in self.coverage_levels))
         object.__setattr__(self, "start_fractions", tuple(float(m) for m in self.start_fractions))
         object.__setattr__(self, "settings", tuple(self.settings))
-
-    def envelope(self) -> KinematicEnvelope:
-        """The kinematic envelope of the plausibility checks, which the forecast's tracks are flown within."""
-        return KinematicEnvelope(self.max_ground_speed_mps, self.max_vertical_rate_mps, self.max_turn_rate_deg_s,
-                                 self.min_turn_step_m)
 
     @classmethod
     def from_preset(cls, name: str, **overrides) -> EvaluationConfig:

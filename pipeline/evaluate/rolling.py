@@ -9,8 +9,6 @@ velocity) place one track per start. The predicted points of a run are its point
 
 from __future__ import annotations
 
-import math
-import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -22,37 +20,41 @@ from pipeline.evaluate.baselines import AnalogueLibrary, arrived, constant_veloc
 from pipeline.evaluate.config import (
     ANALOGUE,
     CONSENSUS,
-    CONSENSUS_MEMBERS,
     CONSTANT_VELOCITY,
-    FORECAST_SETTINGS,
     MEDIAN_OF,
     MEDOID,
     MULT_POLICIES,
     MULT_POLICIES_BC,
     MULT_POLICIES_FORECAST,
+    MULT_POLICIES_FORECAST_MEDIAN,
     MULT_POLICIES_MEAN,
     MULT_POLICIES_TRUE_CLUSTER,
     MULTI_MODEL_FORECAST,
     ONE_POLICY,
     ONE_POLICY_BC,
     ONE_POLICY_FORECAST,
+    ONE_POLICY_FORECAST_MEDIAN,
     ONE_POLICY_MEAN,
     STOCHASTIC_SETTINGS,
     EvaluationConfig,
 )
 from pipeline.evaluate.starts import EvaluationInputError, RouteTestSet, Starts
 from pipeline.features import METAR_FEATURES
+from pipeline.forecast.forecaster import (
+    MEAN_OF,
+    ForecastBatch,
+    ForecastError,
+    ForecastModels,
+    ForecastStarts,
+    forecast_starts,
+    pooled_runs,
+    start_seed,
+)
+from pipeline.forecast.spec import CONSENSUS_MEMBERS, ForecastSpec
 from pipeline.gail.rollout import StartBatch
-from pipeline.predict.approach import result_on_approach
-from pipeline.predict.consensus import consensus_track, timed_consensus
-from pipeline.predict.envelope import fly_within, runs_within
 from pipeline.predict.policies import DEFAULT_MAX_POINTS, roll_policy
 from pipeline.predict.settings import MULTI_MODEL_MEMBERS
-from pipeline.predict.spread import result_spread
 from pipeline.predict.tracks import median_track, medoid_continuation
-from pipeline.weather.isa import field_pressure_altitude_m
-
-ALTIMETER = METAR_FEATURES[2]
 
 
 @dataclass(frozen=True)
@@ -131,92 +133,89 @@ def _needs(setting: str) -> list[str]:
     return [] if attr is None else [attr]
 
 
-def consensus_of(members: Mapping[str, Rolled], test: RouteTestSet, starts: Starts,
-                 config: EvaluationConfig, timing: Rolled | None = None) -> Rolled:
-    """``Consensus``: per start, the medoid's track with the other members' tracks aligned onto it and averaged
-    with ``config.consensus_weights`` (``pipeline.predict.consensus``), re-timed towards the median arrival of
-    ``timing``'s runs that reached the destination when ``config.consensus_eta_half_s`` (``timed_consensus``; a
-    start none of whose runs arrived keeps the medoid's timing, which the report counts), re-flown within the
-    envelope from the start state when ``config.forecast_envelope``. It reaches the destination when the medoid
-    does."""
-    weights = dict(config.consensus_weights)
-    others = [s for s in weights if s != MEDOID]
-    for s in weights:
-        if s not in members or members[s].n_runs != 1:
-            raise EvaluationInputError(f"{CONSENSUS}: needs the single tracks of {s}")
-    ref = members[MEDOID]
-    tracks = [consensus_track(ref.tracks[i], [members[s].tracks[i] for s in others], [weights[s] for s in others],
-                              weights[MEDOID]) for i in range(len(ref.tracks))]
-    if config.consensus_eta_half_s is not None:
-        if timing is None or len(timing.tracks) != len(tracks) * timing.n_runs:
-            raise EvaluationInputError(f"{CONSENSUS}: the re-timing (consensus_eta_half_s) needs the runs of "
-                                       f"{MULTI_MODEL_FORECAST} for every start; set consensus_eta_half_s=None to "
-                                       "keep the medoid's timing")
-        xyz = starts.table[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float)
-        k = timing.n_runs
-        for i, t in enumerate(tracks):
-            arrived = [len(r) for r, ok in zip(timing.tracks[i * k:(i + 1) * k], timing.reached[i * k:(i + 1) * k],
-                                               strict=True) if ok]
-            if arrived:
-                tracks[i] = timed_consensus(xyz[i], t, arrived, config.consensus_eta_half_s, test.route.dt_s)
-    if config.forecast_envelope:
-        tracks = _within_envelope(tracks, starts.table, test, config)
-    return Rolled(CONSENSUS, ref.keys, tracks, ref.reached.copy(), 1)
+FORECAST_FAMILY = frozenset({MULT_POLICIES_FORECAST, ONE_POLICY_FORECAST, MULTI_MODEL_FORECAST, CONSENSUS,
+                             MULT_POLICIES_MEAN, ONE_POLICY_MEAN, MULT_POLICIES_FORECAST_MEDIAN,
+                             ONE_POLICY_FORECAST_MEDIAN})
+"""Settings whose tracks come from the forecast (``pipeline.forecast.forecaster``): its runs, their pooled ensemble,
+their median tracks, the mean-action tracks and the consensus: exactly what ``pipeline.predict`` hands out."""
+_PIPELINE_OF = {MULT_POLICIES_FORECAST: MULT_POLICIES, ONE_POLICY_FORECAST: ONE_POLICY,
+                MULT_POLICIES_MEAN: MULT_POLICIES, ONE_POLICY_MEAN: ONE_POLICY,
+                MULT_POLICIES_FORECAST_MEDIAN: MULT_POLICIES, ONE_POLICY_FORECAST_MEDIAN: ONE_POLICY}
 
 
-def pooled_of(members: Mapping[str, Rolled]) -> Rolled:
-    """``MultiModel-Forecast``: per start, the runs of every ``MULTI_MODEL_MEMBERS`` setting in that order (their
-    tracks as they are, already flown within the envelope); the keys are the first member's."""
-    rolled = []
-    for s in MULTI_MODEL_MEMBERS:
-        if s not in members:
-            raise EvaluationInputError(f"{MULTI_MODEL_FORECAST}: needs the runs of {s}")
-        rolled.append(members[s])
-    n_start = len(rolled[0].keys)
-    for r in rolled:
-        if len(r.keys) != n_start or len(r.tracks) != n_start * r.n_runs:
-            raise EvaluationInputError(f"{MULTI_MODEL_FORECAST}: {r.setting} has {len(r.tracks)} runs for "
-                                       f"{len(r.keys)} starts, expected {n_start} starts")
-    tracks, reached = [], []
-    for i in range(n_start):
-        for r in rolled:
-            k = r.n_runs
-            tracks += r.tracks[i * k:(i + 1) * k]
-            reached.append(r.reached[i * k:(i + 1) * k])
-    return Rolled(MULTI_MODEL_FORECAST, rolled[0].keys, tracks, np.concatenate(reached),
-                  sum(r.n_runs for r in rolled))
+def forecast_models(bank: PolicyBank, route: str) -> ForecastModels:
+    """The bank's models of one route as the forecaster takes them."""
+    return ForecastModels(cluster=bank.cluster, one=bank.one.get(route), medoids=bank.medoids,
+                          approach_speeds=bank.approach_speeds)
 
 
-def _floors(sub, test: RouteTestSet) -> np.ndarray:
-    """The destination's field pressure altitude under each start's forecast QNH (the floor near it)."""
-    qnh = sub[ALTIMETER].to_numpy(dtype=float) if ALTIMETER in sub else np.full(len(sub), np.nan)
-    return field_pressure_altitude_m(test.route.destination.elevation_m, qnh)
+def start_seeds(test: RouteTestSet, starts: Starts, config: EvaluationConfig) -> np.ndarray:
+    """Each start's random-stream seed: ``config.seed``, the route, the flight and M (``start_seed``), so a start's
+    runs do not depend on which other starts are evaluated with it, and ``pipeline.predict`` reproduces them."""
+    t = starts.table
+    return np.array([start_seed(config.seed, test.route.name, f, f"{m:g}")
+                     for f, m in zip(t["flight_id"].astype(str), t["M"].astype(float), strict=True)], dtype=np.int64)
 
 
-def _within_envelope(tracks: list[np.ndarray], table, test: RouteTestSet, config: EvaluationConfig) -> list[np.ndarray]:
-    """One track per start (``table`` order) re-flown within ``config.envelope()`` from its start state."""
-    n = max(len(t) for t in tracks)
-    padded = np.full((len(tracks), n, 3), np.nan)
-    for i, t in enumerate(tracks):
-        padded[i, :len(t)] = t
-    dest = test.route.destination
-    flown = fly_within(table[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float), padded, test.route.dt_s,
-                       config.envelope(), destination_lon_lat=(dest.lon_deg, dest.lat_deg),
-                       floor_m=_floors(table, test), floor_radius_m=config.floor_radius_m)
-    return [flown[i, :len(t)] for i, t in enumerate(tracks)]
+def forecast_for(settings, test: RouteTestSet, starts: Starts, bank: PolicyBank, weather, config: EvaluationConfig,
+                 spec: ForecastSpec, device: str = "cpu") -> ForecastBatch:
+    """The forecast of every start of a route with what ``settings`` (of ``FORECAST_FAMILY``) score."""
+    wanted = set(settings) & FORECAST_FAMILY
+    consensus = CONSENSUS in wanted
+    pipelines = {_PIPELINE_OF[s] for s in wanted & {MULT_POLICIES_FORECAST, ONE_POLICY_FORECAST}}
+    if MULTI_MODEL_FORECAST in wanted or (consensus and spec.consensus_eta_half_s is not None and spec.multi_model):
+        pipelines |= {MULT_POLICIES, ONE_POLICY}
+    medians = [_PIPELINE_OF[s] for s in wanted & {MULT_POLICIES_FORECAST_MEDIAN, ONE_POLICY_FORECAST_MEDIAN}]
+    pipelines |= set(medians)
+    if not pipelines and consensus and spec.consensus_eta_half_s is not None:
+        pipelines = {MULT_POLICIES}
+    means = [_PIPELINE_OF[s] for s in wanted & {MULT_POLICIES_MEAN, ONE_POLICY_MEAN}]
+    lead = MULT_POLICIES if (MULT_POLICIES in pipelines or not pipelines) else ONE_POLICY
+    if not pipelines:  # only mean-action tracks or an untimed consensus: no runs are rolled out
+        spec = spec.replace(multi_model=False)
+    try:
+        return forecast_starts(spec, forecast_models(bank, test.route.name), test.route,
+                               ForecastStarts.from_table(starts.table, start_seeds(test, starts, config)), weather,
+                               config.n_runs, pipelines=sorted(pipelines), lead=lead,
+                               means=[MEAN_OF[p] for p in means], consensus=consensus, medians=medians,
+                               max_steps=config.max_steps, device=device, batch_starts=config.rollout_batch_starts,
+                               compact_below=config.rollout_compact_below, roll=bool(pipelines))
+    except ForecastError as exc:
+        raise EvaluationInputError(f"route {test.route.name}: {exc}") from None
+
+
+def rolled_from_forecast(setting: str, fc: ForecastBatch, test: RouteTestSet, starts: Starts) -> Rolled:
+    """One ``FORECAST_FAMILY`` setting's tracks, read off the route's forecast."""
+    table = starts.table
+    cluster_keys = table["predicted_cluster"].astype(str).to_numpy()
+    keys = cluster_keys if _PIPELINE_OF.get(setting, MULT_POLICIES) == MULT_POLICIES else \
+        np.full(len(table), test.route.name)
+    if setting in (MULT_POLICIES_FORECAST, ONE_POLICY_FORECAST):
+        r = fc.runs[setting]
+        rolled = Rolled(setting, keys, list(r.tracks), r.reached.copy(), r.n_runs)
+    elif setting == MULTI_MODEL_FORECAST:
+        r = pooled_runs([fc.runs[MULT_POLICIES_FORECAST], fc.runs[ONE_POLICY_FORECAST]])
+        rolled = Rolled(setting, cluster_keys, list(r.tracks), r.reached.copy(), r.n_runs)
+    elif setting in (MULT_POLICIES_MEAN, ONE_POLICY_MEAN):
+        rolled = Rolled(setting, keys, list(fc.mean[setting]), fc.mean_reached[setting].copy(), 1)
+    elif setting in (MULT_POLICIES_FORECAST_MEDIAN, ONE_POLICY_FORECAST_MEDIAN):
+        base = MEDIAN_OF[setting]
+        rolled = Rolled(setting, keys, list(fc.medians[base]), fc.medians_reached[base].copy(), 1)
+    elif setting == CONSENSUS:
+        rolled = Rolled(setting, cluster_keys, list(fc.consensus), np.ones(len(table), dtype=bool), 1)
+    else:
+        raise ValueError(f"rolled_from_forecast: {setting} is not a forecast setting")
+    _check_tracks(setting, rolled.tracks)
+    return rolled
 
 
 def roll_setting(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, weather,
-                 config: EvaluationConfig, device: str = "cpu") -> Rolled:
+                 config: EvaluationConfig, device: str = "cpu", spec: ForecastSpec | None = None) -> Rolled:
     """One setting's tracks for every start: rolled out (batched per policy), placed by a baseline, or (the
-    consensus, the multi-model ensemble) combined from its members' tracks, rolled out here."""
-    if setting == CONSENSUS:
-        members = {m: roll_setting(m, test, starts, bank, weather, config, device) for m, _ in config.consensus_weights}
-        timing = (roll_setting(MULTI_MODEL_FORECAST, test, starts, bank, weather, config, device)
-                  if config.consensus_eta_half_s is not None else None)
-        return consensus_of(members, test, starts, config, timing)
-    if setting == MULTI_MODEL_FORECAST:
-        return pooled_of({m: roll_setting(m, test, starts, bank, weather, config, device) for m in MULTI_MODEL_MEMBERS})
+    ``FORECAST_FAMILY``) read off the route's forecast under ``spec`` (None = ``config.forecast``)."""
+    if setting in FORECAST_FAMILY:
+        fc = forecast_for([setting], test, starts, bank, weather, config, spec or config.forecast, device)
+        return rolled_from_forecast(setting, fc, test, starts)
     rolled = _roll(setting, test, starts, bank, weather, config, device, None)
     _check_tracks(setting, rolled.tracks)
     return rolled
@@ -241,16 +240,14 @@ def share_true_cluster_runs(test: RouteTestSet, starts: Starts, bank: PolicyBank
 
 
 def median_of(setting: str, base: Rolled, test: RouteTestSet, starts: Starts, config: EvaluationConfig) -> Rolled:
-    """The median track of ``base``'s runs per start as one prediction (``MEDIAN_OF``); it counts as reached
-    when at least half of the runs reached the destination. The median of a forecast setting's runs is flown
-    within the envelope too when ``config.forecast_envelope`` (a median of feasible runs need not be feasible)."""
+    """The median track of ``base``'s runs per start as one prediction (``MEDIAN_OF`` of the paper's settings; the
+    forecast's median tracks come from the forecaster); it counts as reached when at least half of the runs
+    reached the destination."""
     n_start = len(base.keys)
     if len(base.tracks) != n_start * base.n_runs:
         raise EvaluationInputError(f"{setting}: {len(base.tracks)} runs of {base.setting} for {n_start} starts")
     k = base.n_runs
     tracks = [median_track(base.tracks[i * k:(i + 1) * k]) for i in range(n_start)]
-    if base.setting in FORECAST_SETTINGS and config.forecast_envelope:
-        tracks = _within_envelope(tracks, starts.table, test, config)
     reached = base.reached.reshape(n_start, k).mean(axis=1) >= 0.5
     return Rolled(setting, base.keys, tracks, reached, 1)
 
@@ -262,7 +259,7 @@ def _check_tracks(setting: str, tracks: list) -> None:
 
 
 def _seed(base: int, *parts: str) -> int:
-    return (base * 1_000_003 + zlib.crc32("/".join(parts).encode())) % (2**63 - 1)
+    return start_seed(base, *parts)
 
 
 def _keys(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank) -> tuple[np.ndarray, Mapping]:
@@ -301,20 +298,7 @@ def _roll(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, we
             sb = StartBatch(sub["lon_deg"].to_numpy(), sub["lat_deg"].to_numpy(), sub["alt_m"].to_numpy(),
                             sub["time_s"].to_numpy(), sub["elapsed_s"].to_numpy(), metar)
             res = roll_policy(policy, weather, test.route, sb, n_runs, gen, max_steps=config.max_steps,
-                              deterministic=setting in _MEAN_ACTION, compact_below=config.rollout_compact_below,
-                              **(_forecast_options(sub, test, config) if setting in FORECAST_SETTINGS else {}))
-            if setting in FORECAST_SETTINGS and config.forecast_envelope:
-                floors = np.repeat(_floors(sub, test), n_runs)
-                res = runs_within(res, test.route, config.envelope(), floors, config.floor_radius_m,
-                                  config.forecast_smooth_points)
-                if config.forecast_approach:
-                    res = _on_approach(res, sub, test, bank, n_runs, setting)
-                spread = (config.forecast_time_spread, config.forecast_alt_spread) != (1.0, 1.0)
-                if spread:
-                    res = result_spread(res, n_runs, config.forecast_time_spread, config.forecast_alt_spread,
-                                        test.route.dt_s)
-                if config.forecast_approach or spread:
-                    res = runs_within(res, test.route, config.envelope(), floors, config.floor_radius_m, 1)
+                              compact_below=config.rollout_compact_below)
             for local, i in enumerate(batch):
                 for r in range(n_runs):
                     row = local * n_runs + r
@@ -322,27 +306,6 @@ def _roll(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, we
                     pred_tracks[i * n_runs + r] = res.positions[row, 1:n]
                     reached[i * n_runs + r] = bool(res.reached[row])
     return Rolled(setting, keys, pred_tracks, reached, n_runs)
-
-
-def _on_approach(res, sub, test: RouteTestSet, bank: PolicyBank, n_runs: int, setting: str):
-    """The forecast runs of the starts ``sub`` re-timed to their predicted cluster's approach speed schedule
-    (``pipeline.predict.approach.result_on_approach``)."""
-    clusters = sub["predicted_cluster"].astype(str).tolist()
-    missing = sorted({k for k in clusters if k not in bank.approach_speeds})
-    if missing:
-        raise EvaluationInputError(f"{setting}: no approach speed schedule for clusters {missing} (route "
-                                   f"{test.route.name}); set EvaluationConfig.forecast_approach=False to keep the "
-                                   "runs' own timing")
-    return result_on_approach(res, test.route, n_runs, [bank.approach_speeds[k] for k in clusters])
-
-
-def _forecast_options(sub, test: RouteTestSet, config: EvaluationConfig) -> dict:
-    """``roll_policy`` options of the forecast settings for the starts ``sub``: sampling noise and the floor."""
-    floor = _floors(sub, test) if config.forecast_floor else None
-    near = (None if config.forecast_near_log_std is None else
-            (config.forecast_near_radius_m, math.exp(config.forecast_near_log_std - config.forecast_log_std)))
-    return {"sampling_log_std": config.forecast_log_std, "noise_correlation": config.forecast_noise_correlation,
-            "floor_m": floor, "near_noise": near}
 
 
 def _place(setting: str, test: RouteTestSet, starts: Starts, keys: np.ndarray, source: Mapping,

@@ -7,32 +7,31 @@ in order for every route and setting.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 import pandas as pd
 import torch
 
 from pipeline.evaluate.config import (
-    CONSENSUS,
     MEDIAN_OF,
     MULT_POLICIES,
     MULT_POLICIES_TRUE_CLUSTER,
-    MULTI_MODEL_FORECAST,
     EvaluationConfig,
 )
 from pipeline.evaluate.rolling import (
+    FORECAST_FAMILY,
     PolicyBank,
     Rolled,
     available_settings,
-    consensus_of,
+    forecast_for,
     median_of,
-    pooled_of,
     roll_setting,
+    rolled_from_forecast,
     share_true_cluster_runs,
 )
 from pipeline.evaluate.scoring import PREDICTION_COLUMNS, ScoringQueue, SettingResult, score_setting
 from pipeline.evaluate.starts import EvaluationInputError, RouteTestSet, Starts, build_starts
-from pipeline.predict.settings import MULTI_MODEL_MEMBERS
+from pipeline.forecast.spec import ForecastSpec
 
 __all__ = [
     "PREDICTION_COLUMNS", "EvaluationInputError", "PolicyBank", "RouteTestSet", "SettingResult", "Starts",
@@ -47,40 +46,30 @@ def run_setting(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBa
 
 
 def route_settings(test: RouteTestSet, starts: Starts, settings: list[str], bank: PolicyBank, weather,
-                   config: EvaluationConfig, device: str = "cpu"):
+                   config: EvaluationConfig, device: str = "cpu", spec: ForecastSpec | None = None):
     """Yield every setting's ``Rolled`` of one route in ``settings`` order, each base's runs rolled out once:
-    a median-track setting summarises its base's runs (rolled out here if the base was not asked for),
-    ``MultPolicies-TrueCluster`` reuses ``MultPolicies``' runs when that setting came before it, and the
-    consensus and the multi-model ensemble combine their members' tracks (rolled out here if they were not asked
-    for), and the consensus is re-timed by the multi-model ensemble's runs when ``config.consensus_eta_half_s``. A
-    setting rolled out earlier for another is not rolled out again (the rollouts are seeded per setting)."""
-    done: dict[str, Rolled] = {}  # runs kept for a median track, the true-cluster reuse or a combination
-    members = [m for m, _ in config.consensus_weights]
+    the forecast's settings (``FORECAST_FAMILY``) are read off one forecast of the route under ``spec`` (None =
+    ``config.forecast``), made with everything they need when the first of them comes; a median-track setting of the
+    paper's summarises its base's runs (rolled out here if the base was not asked for);
+    ``MultPolicies-TrueCluster`` reuses ``MultPolicies``' runs when that setting came before it."""
+    done: dict[str, Rolled] = {}  # runs kept for a median track or the true-cluster reuse
     kept = set(MEDIAN_OF.values()) | {MULT_POLICIES}
-    kept |= set(members) if CONSENSUS in settings else set()
-    timed = CONSENSUS in settings and config.consensus_eta_half_s is not None
-    kept |= set(MULTI_MODEL_MEMBERS) if MULTI_MODEL_FORECAST in settings or timed else set()
+    forecast = None
     yielded: set[str] = set()
     for s in settings:
         yielded.add(s)
-        if s in MEDIAN_OF:
+        if s in FORECAST_FAMILY:
+            if forecast is None:
+                forecast = forecast_for(settings, test, starts, bank, weather, config, spec or config.forecast,
+                                        device)
+            yield rolled_from_forecast(s, forecast, test, starts)
+        elif s in MEDIAN_OF:
             base = MEDIAN_OF[s]
             if base not in done:
                 done[base] = roll_setting(base, test, starts, bank, weather, config, device)
             yield median_of(s, done[base], test, starts, config)
         elif s == MULT_POLICIES_TRUE_CLUSTER and MULT_POLICIES in yielded:
             yield share_true_cluster_runs(test, starts, bank, weather, config, done[MULT_POLICIES], device)
-        elif s == CONSENSUS:
-            for m in [*members, *(MULTI_MODEL_MEMBERS if timed else ())]:
-                if m not in done:
-                    done[m] = roll_setting(m, test, starts, bank, weather, config, device)
-            timing = pooled_of({m: done[m] for m in MULTI_MODEL_MEMBERS}) if timed else None
-            yield consensus_of({m: done[m] for m in members}, test, starts, config, timing)
-        elif s == MULTI_MODEL_FORECAST:
-            for m in MULTI_MODEL_MEMBERS:
-                if m not in done:
-                    done[m] = roll_setting(m, test, starts, bank, weather, config, device)
-            yield pooled_of({m: done[m] for m in MULTI_MODEL_MEMBERS})
         else:
             rolled = done[s] if s in done else roll_setting(s, test, starts, bank, weather, config, device)
             if s in kept:
@@ -89,8 +78,10 @@ def route_settings(test: RouteTestSet, starts: Starts, settings: list[str], bank
 
 
 def run_evaluation(tests: list[RouteTestSet], bank: PolicyBank, weather, config: EvaluationConfig,
-                   device: str = "cpu", on_progress: Callable[[dict], None] | None = None):
-    """Every route × setting; returns (predictions, metrics, skipped settings with reasons)."""
+                   device: str = "cpu", on_progress: Callable[[dict], None] | None = None,
+                   specs: Mapping[str, ForecastSpec] | None = None):
+    """Every route × setting; returns (predictions, metrics, skipped settings with reasons). ``specs``: route name
+    → the forecast spec its forecast settings are made with (a route not in it: ``config.forecast``)."""
     settings, skipped = available_settings(bank, config.settings)
     threads_before = torch.get_num_threads()
     if config.torch_threads is not None and device == "cpu":
@@ -100,7 +91,8 @@ def run_evaluation(tests: list[RouteTestSet], bank: PolicyBank, weather, config:
         with ScoringQueue(config, bases=frozenset({MULT_POLICIES})) as queue:
             for test in tests:
                 starts = build_starts(test, config.start_fractions)
-                for rolled in route_settings(test, starts, settings, bank, weather, config, device):
+                spec = (specs or {}).get(test.route.name, config.forecast)
+                for rolled in route_settings(test, starts, settings, bank, weather, config, device, spec):
                     results += _reported(queue.submit(test, starts, rolled), on_progress)
             results += _reported(queue.drain(), on_progress)
     finally:

@@ -35,24 +35,40 @@ from pipeline.evaluate.plausibility import (
 from pipeline.evaluate.report import EvaluationReport, build_report
 from pipeline.evaluate.runs import run_evaluation
 from pipeline.evaluate.starts import RouteTestSet
+from pipeline.forecast.spec import PRIOR_SPEC, ForecastSpec
 from pipeline.lake import DataLake
 from pipeline.predict.approach import MIN_STEPS_PER_BAND, missing_bands
 from pipeline.warehouse import Warehouse
 
 
+def route_specs(lake: DataLake, routes: list[RouteConfig]) -> dict[str, ForecastSpec]:
+    """Route name → its calibrated forecast spec (``forecast_calibration``); routes without one are left out (the
+    evaluation then uses ``EvaluationConfig.forecast``, the prior)."""
+    wh = Warehouse(lake)
+    out = {}
+    for r in routes:
+        spec = wh.forecast_spec_if_any(r.name)
+        if spec is not None:
+            out[r.name] = spec
+    return out
+
+
 def evaluate_lake(lake: DataLake, routes: list[RouteConfig], config: EvaluationConfig, device: str = "cpu",
-                  on_progress: Callable[[dict], None] | None = None):
+                  on_progress: Callable[[dict], None] | None = None, specs: dict[str, ForecastSpec] | None = None,
+                  split_name: str = "test"):
     """Run every setting on every test flight; returns (predictions, metrics, skipped, inputs, ensemble):
     ``metrics`` one row per run with its plausibility counts, ``ensemble`` one row per start with the
-    probabilistic scores of its runs (``add_forecast_scores``)."""
+    probabilistic scores of its runs (``add_forecast_scores``). ``specs``: route → forecast spec (None = each
+    route's calibrated spec from the warehouse, ``route_specs``); ``split_name``: which held-out flights."""
     from pipeline.gail.weather_torch import TorchWeather
 
-    inputs = load_test_sets(lake, routes, config.max_test_flights)
+    inputs = load_test_sets(lake, routes, config.max_test_flights, split_name=split_name)
     keys = sorted(inputs.clusters["cluster_key"].unique())
     bank = load_policy_bank(lake, routes, keys, medoid_tracks(inputs.trajectories, inputs.clusters), device,
                             analogues=analogue_libraries(inputs, config), approach_speeds=approach_schedules(inputs))
     weather = TorchWeather(Warehouse(lake).weather_cube(inputs.months), device)
-    preds, metrics, skipped = run_evaluation(inputs.tests, bank, weather, config, device, on_progress)
+    specs = route_specs(lake, routes) if specs is None else specs
+    preds, metrics, skipped = run_evaluation(inputs.tests, bank, weather, config, device, on_progress, specs)
     metrics, ensemble = add_forecast_scores(preds, metrics, inputs.tests, config)
     return preds, metrics, skipped, inputs, ensemble
 
@@ -84,25 +100,31 @@ def sample_maps(predictions: pd.DataFrame, inputs: LakeInputs, n_flights: int, m
     return out
 
 
-def _rolls_forecast_runs(config: EvaluationConfig) -> bool:
-    """Whether ``config.settings`` roll out the forecast settings' runs (themselves, pooled, their median tracks,
-    or to time the consensus)."""
+def _rolls_forecast_runs(config: EvaluationConfig, spec: ForecastSpec) -> bool:
+    """Whether ``config.settings`` roll out the forecast's runs (themselves, pooled, their median tracks, or to
+    time the consensus)."""
     wanted = set(config.settings)
     return bool(wanted & FORECAST_SETTINGS or MULTI_MODEL_FORECAST in wanted
                 or any(MEDIAN_OF[s] in FORECAST_SETTINGS for s in wanted & set(MEDIAN_OF))
-                or (CONSENSUS in wanted and config.consensus_eta_half_s is not None))
+                or (CONSENSUS in wanted and spec.consensus_eta_half_s is not None))
 
 
-def approach_notes(schedules: dict[str, np.ndarray], tests: list[RouteTestSet]) -> list[str]:
-    """One note per predicted cluster of the test flights whose approach speed schedule lacks a band: its forecast
-    runs keep their own timing there (``pipeline.predict.approach``), with the number of test flights concerned."""
+def approach_notes(schedules: dict[str, np.ndarray], tests: list[RouteTestSet],
+                   specs: dict[str, ForecastSpec] | None = None, default: ForecastSpec = PRIOR_SPEC) -> list[str]:
+    """One note per predicted cluster of the test flights whose approach speed schedule lacks a band of its
+    route's spec: its forecast runs keep their own timing there (``pipeline.predict.approach``), with the number of
+    test flights concerned."""
     notes = []
     for test in tests:
+        spec = (specs or {}).get(test.route.name, default)
+        if not (spec.approach and spec.envelope):
+            continue
+        edges = spec.approach_edges_m
         counts = test.flights["predicted_cluster"].astype(str).value_counts()
         for key in sorted(counts.index):
             if key not in schedules:
                 continue
-            gaps = missing_bands(schedules[key])
+            gaps = missing_bands(np.asarray(schedules[key], dtype=float)[:len(edges) - 1], edges)
             if gaps:
                 notes.append(f"Approach re-timing: cluster {key} ({test.route.name}) has fewer than "
                              f"{MIN_STEPS_PER_BAND} training steps within {', '.join(gaps)} of the destination; the "
@@ -110,12 +132,15 @@ def approach_notes(schedules: dict[str, np.ndarray], tests: list[RouteTestSet]) 
     return notes
 
 
-def consensus_timing_notes(metrics: pd.DataFrame, config: EvaluationConfig) -> list[str]:
+def consensus_timing_notes(metrics: pd.DataFrame, config: EvaluationConfig,
+                           specs: dict[str, ForecastSpec] | None = None) -> list[str]:
     """A note counting the starts where the consensus kept the medoid's timing because none of the
-    ``MultiModel-Forecast`` runs reached the destination (``rolling.consensus_of``)."""
-    if CONSENSUS not in config.settings or config.consensus_eta_half_s is None:
+    ``MultiModel-Forecast`` runs reached the destination (``pipeline.forecast.forecaster``)."""
+    timed = {r for r in metrics["route"].astype(str).unique()
+             if (specs or {}).get(r, config.forecast).consensus_eta_half_s is not None}
+    if CONSENSUS not in config.settings or not timed:
         return []
-    runs = metrics[metrics["setting"].astype(str) == MULTI_MODEL_FORECAST]
+    runs = metrics[(metrics["setting"].astype(str) == MULTI_MODEL_FORECAST) & metrics["route"].astype(str).isin(timed)]
     if runs.empty:
         return []
     arrived = runs.groupby(["route", "flight_id", "M"], observed=True)["reached"].any()
@@ -126,17 +151,34 @@ def consensus_timing_notes(metrics: pd.DataFrame, config: EvaluationConfig) -> l
             "destination, so the consensus kept the medoid's timing there."]
 
 
+def spec_notes(tests: list[RouteTestSet], specs: dict[str, ForecastSpec] | None, config: EvaluationConfig) -> list[str]:
+    """Per route, which forecast spec its forecast settings were scored with."""
+    out = []
+    for test in tests:
+        spec = (specs or {}).get(test.route.name)
+        if spec is None:
+            out.append(f"Forecast spec ({test.route.name}): no calibration in the warehouse, so the forecast settings "
+                       f"use the spec of the evaluation's configuration ({config.forecast.source}, chosen on "
+                       f"{config.forecast.fitted_on}).")
+        else:
+            out.append(f"Forecast spec ({test.route.name}): {spec.source}, on {spec.fitted_on}.")
+    return out
+
+
 def report_for_lake(predictions: pd.DataFrame, metrics: pd.DataFrame, skipped: dict[str, str], inputs: LakeInputs,
-                    config: EvaluationConfig, ensemble: pd.DataFrame | None = None) -> EvaluationReport:
-    """The report with the cluster map, sample maps and notes on skipped settings and the classifier."""
+                    config: EvaluationConfig, ensemble: pd.DataFrame | None = None,
+                    specs: dict[str, ForecastSpec] | None = None) -> EvaluationReport:
+    """The report with the cluster map, sample maps and notes on skipped settings, the forecast specs and the
+    classifier."""
     train_ids = set(inputs.clusters["flight_id"])
     cmap = plots.cluster_map_png(inputs.trajectories[inputs.trajectories["flight_id"].isin(train_ids)],
                                  inputs.clusters, inputs.tests[0].route.bbox)
     notes = [f"Setting {s} not run: {why}." for s, why in skipped.items()]
     notes += [f"Route {r} not evaluated: {why}." for r, why in inputs.skipped_routes.items()]
-    if config.forecast_approach and _rolls_forecast_runs(config):
-        notes += approach_notes(approach_schedules(inputs), inputs.tests)
-    notes += consensus_timing_notes(metrics, config)
+    if _rolls_forecast_runs(config, config.forecast):
+        notes += approach_notes(approach_schedules(inputs), inputs.tests, specs, config.forecast)
+    notes += consensus_timing_notes(metrics, config, specs)
+    notes += spec_notes(inputs.tests, specs, config)
     if inputs.cluster_names:
         notes.append("Clusters: " + "; ".join(f"{k} = {v}" for k, v in sorted(inputs.cluster_names.items())) + ".")
     for test in inputs.tests:

@@ -20,14 +20,7 @@ from pipeline.config import ConfigError
 from pipeline.predict.api import PredictionError, StartState, predict_flight
 from pipeline.predict.estimators import ESTIMATORS
 from pipeline.predict.export import write_outputs
-from pipeline.predict.settings import (
-    FORECAST_ENVELOPE,
-    FORECAST_FLOOR,
-    FORECAST_MULTI_MODEL,
-    FORECAST_NOISE_CORRELATION,
-    MULT_POLICIES,
-    ONE_POLICY,
-)
+from pipeline.predict.settings import MULT_POLICIES, ONE_POLICY
 from pipeline.predict.weather import WeatherInputError
 
 
@@ -57,24 +50,24 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--setting", choices=(MULT_POLICIES, ONE_POLICY), default=MULT_POLICIES)
     p.add_argument("--estimator", choices=ESTIMATORS, default=None,
                    help="the single track to hand out (default: the one the evaluation scored best)")
+    p.add_argument("--spec", help="a forecast spec JSON file (pipeline.forecast.spec.ForecastSpec; default: the "
+                   "route's calibrated spec from the warehouse, or the prior where there is none)")
     p.add_argument("--paper-noise", action="store_true",
-                   help="sample the runs with the policy's own log std (the paper's e^0.9) instead of the forecast's")
-    p.add_argument("--noise-correlation", type=float, default=FORECAST_NOISE_CORRELATION,
-                   help=f"step-to-step correlation of the runs' noise, 0 ≤ ρ < 1 (default {FORECAST_NOISE_CORRELATION})")
-    p.add_argument("--floor", action=argparse.BooleanOptionalAction, default=FORECAST_FLOOR,
-                   help="keep the runs above the destination's field pressure altitude within 30 km of it")
-    p.add_argument("--envelope", action=argparse.BooleanOptionalAction, default=FORECAST_ENVELOPE,
-                   help="fly the runs and the consensus track within an airliner's speed, climb and turn limits "
-                        "and above the field near the destination")
+                   help="sample the runs with the policy's own log std (the paper's e^0.9) instead of the spec's")
+    p.add_argument("--noise-correlation", type=float, default=None,
+                   help="step-to-step correlation of the runs' noise, 0 ≤ ρ < 1 (default: the spec's)")
+    p.add_argument("--envelope", action=argparse.BooleanOptionalAction, default=None,
+                   help="fly the runs and the track within an airliner's speed, climb and turn limits (default: the "
+                        "spec's; --no-envelope also switches off the approach re-timing and the spread)")
     p.add_argument("--approach", action=argparse.BooleanOptionalAction, default=None,
-                   help="re-time the runs on the approach to the predicted cluster's speed schedule "
-                        "(default: on with --envelope)")
-    p.add_argument("--timed-consensus", action=argparse.BooleanOptionalAction, default=True,
-                   help="re-time the consensus track towards the runs' median arrival, the more the longer the flight "
-                        "left (default on; --no-timed-consensus: the medoid's timing)")
-    p.add_argument("--multi-model", action=argparse.BooleanOptionalAction, default=FORECAST_MULTI_MODEL,
-                   help="draw the spread from both pipelines' runs pooled (--runs of each; default on with the "
-                        "forecast's noise; --no-multi-model: the chosen setting's runs alone)")
+                   help="re-time the runs on the approach to the predicted cluster's speed schedule (default: the "
+                        "spec's)")
+    p.add_argument("--timed-consensus", action=argparse.BooleanOptionalAction, default=None,
+                   help="re-time the consensus track towards the runs' median arrival (default: the spec's; "
+                        "--no-timed-consensus: the medoid's timing)")
+    p.add_argument("--multi-model", action=argparse.BooleanOptionalAction, default=None,
+                   help="draw the spread from both pipelines' runs pooled (--runs of each; default: the spec's; "
+                        "--no-multi-model: the chosen setting's runs alone)")
     p.add_argument("--runs", type=int, default=20, help="stochastic rollouts (default 20; of each pipeline with "
                    "--multi-model)")
     p.add_argument("--seed", type=int, default=0)
@@ -83,6 +76,42 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--formats", default="geojson,kml,csv")
     p.add_argument("--plot", action="store_true", help="also write PREFIX.png")
     return p.parse_args(argv)
+
+
+def _spec(args: argparse.Namespace):
+    """The spec the command's switches ask for: ``--spec`` or the route's (calibrated or prior), with the switches
+    applied; None when no switch is given (``predict_flight`` then loads the route's and says which)."""
+    from pipeline.forecast.spec import ForecastSpec
+    from pipeline.lake import DataLake
+    from pipeline.predict.api import route_spec
+    from pipeline.warehouse import Warehouse
+
+    changes = {}
+    if args.paper_noise:
+        changes["sampling_log_std"] = None
+    if args.noise_correlation is not None:
+        changes["noise_correlation"] = args.noise_correlation
+    if args.envelope is False:
+        changes.update(envelope=False, approach=False, time_spread=1.0, alt_spread=1.0)
+    elif args.envelope:
+        changes["envelope"] = True
+    if args.approach is not None:
+        changes["approach"] = args.approach
+    if args.timed_consensus is False:
+        changes["consensus_eta_half_s"] = None
+    if args.multi_model is not None:
+        changes["multi_model"] = args.multi_model
+    if args.spec is None and not changes:
+        return None
+    if args.spec is not None:
+        try:
+            with open(args.spec) as f:
+                base = ForecastSpec.from_json(f.read(), args.spec)
+        except OSError as exc:
+            raise PredictionError(f"--spec {args.spec}: {exc}") from None
+    else:
+        base, _ = route_spec(Warehouse(DataLake(args.data_root)), args.route)
+    return base.replace(**changes)
 
 
 def main(argv=None) -> int:
@@ -101,20 +130,16 @@ def main(argv=None) -> int:
                 raise WeatherInputError(f"--features {args.features!r}: expected five comma-separated numbers") from None
         else:
             weather = args.metar
+        spec = _spec(args)
         fc = predict_flight(args.data_root, args.route, start, weather, n_runs=args.runs, seed=args.seed,
-                            setting=args.setting, device=args.device, estimator=args.estimator,
-                            noise_correlation=args.noise_correlation, floor=args.floor,
-                            envelope=args.envelope, multi_model=args.multi_model,
-                            approach=args.approach,
-                            **({} if args.timed_consensus else {"consensus_eta_half_s": None}),
-                            **({"sampling_log_std": None} if args.paper_noise else {}))
+                            setting=args.setting, device=args.device, estimator=args.estimator, spec=spec)
         from pipeline.config import load_routes, route_by_name
         from pipeline.lake import DataLake
 
         route = route_by_name(load_routes(DataLake(args.data_root).routes_path), args.route)
         paths = write_outputs(fc, args.out, tuple(f.strip() for f in args.formats.split(",") if f.strip()),
                               plot=args.plot, bbox=route.bbox, destination=route.destination)
-    except (PredictionError, WeatherInputError, ConfigError, ValueError) as exc:
+    except (PredictionError, WeatherInputError, ConfigError, ValueError) as exc:  # ForecastSpecError included
         print(f"error: {exc}", file=sys.stderr)
         return 2
     eta = pd.Timestamp(fc.eta_s["median"], unit="s", tz="UTC")
@@ -122,6 +147,8 @@ def main(argv=None) -> int:
     print(f"{fc.route} {fc.setting}: cluster {fc.cluster_key} (p = {fc.cluster_probability:.2f}), "
           f"ETA {eta:%Y-%m-%d %H:%M:%S} UTC (10–90 % spread {spread:.0f} s, {fc.eta_s['reached_fraction']:.0%} reached)")
     print(f"  track: {fc.estimator} ({fc.estimator_reason})")
+    if fc.spec is not None:
+        print(f"  forecast spec: {fc.spec.source}, chosen on {fc.spec.fitted_on}")
     if fc.track_runs_weight is not None:
         print(f"  timing: the track's arrival weighs the runs' median {fc.track_runs_weight:.2f} and the medoid's "
               f"{1 - fc.track_runs_weight:.2f}")

@@ -6,11 +6,11 @@ cluster's medoid at its point nearest the start). The destination's forecast wea
 string or the five features) feeds the classifier (MultPolicies) or the policy itself (OnePolicy).
 The month's ``gfs_fields`` cube supplies the en-route weather (times past its end are clamped).
 
-The single track handed out is the estimator the evaluation scored best for the setting
+The forecast itself is ``pipeline.forecast.forecaster.forecast_starts`` for the one start, under the route's
+calibrated ``ForecastSpec`` (``forecast_calibration``; the prior where there is none): the same code path the
+evaluation scores. The single track handed out is the estimator the evaluation scored best for the setting
 (``pipeline.predict.estimators``: the runs' median, the mean-action rollout, the cluster medoid or their
-consensus), unless the caller names one; the forecast says which and why. With ``envelope`` (the default) the
-runs and the consensus are flown within the airliner envelope of the evaluation's plausibility checks
-(``pipeline.predict.envelope``).
+consensus), unless the caller names one; the forecast says which and why.
 """
 
 from __future__ import annotations
@@ -20,21 +20,22 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
-import torch
 
 from pipeline.cluster.classifier import ClassifierError
 from pipeline.config import ConfigError, load_routes, route_by_name
 from pipeline.features import METAR_FEATURES
-from pipeline.lake import DataLake, LakeError
-from pipeline.predict.approach import (
-    APPROACH_BANDS_M,
-    MIN_STEPS_PER_BAND,
-    cluster_speed_schedule,
-    missing_bands,
-    result_on_approach,
+from pipeline.forecast.forecaster import (
+    MEAN_OF,
+    RUNS_OF,
+    ForecastError,
+    ForecastModels,
+    ForecastStarts,
+    forecast_starts,
 )
-from pipeline.predict.consensus import consensus_track, runs_eta_weight, timed_consensus
-from pipeline.predict.envelope import KinematicEnvelope, fly_within, runs_within
+from pipeline.forecast.spec import PRIOR_SPEC, ForecastSpec, ForecastSpecError
+from pipeline.gail.weather_torch import TorchWeather
+from pipeline.lake import DataLake, LakeError
+from pipeline.predict.approach import MIN_STEPS_PER_BAND, SCHEDULE_EDGES_M, cluster_speed_schedule
 from pipeline.predict.estimators import (
     CANDIDATES,
     MEAN_ACTION,
@@ -43,35 +44,24 @@ from pipeline.predict.estimators import (
     choose_estimator,
 )
 from pipeline.predict.forecast import Forecast, summarise_runs
-from pipeline.predict.policies import load_pipeline_policy, policy_margin_deg, roll_policy
+from pipeline.predict.policies import load_pipeline_policy, policy_margin_deg
 from pipeline.predict.settings import (
     CONSENSUS,
-    CONSENSUS_ETA_HALF_S,
-    CONSENSUS_WEIGHTS,
-    FORECAST_ALT_SPREAD,
-    FORECAST_APPROACH,
-    FORECAST_ENVELOPE,
-    FORECAST_FLOOR,
-    FORECAST_LOG_STD,
-    FORECAST_MULTI_MODEL,
-    FORECAST_NEAR_LOG_STD,
-    FORECAST_NEAR_RADIUS_M,
-    FORECAST_NOISE_CORRELATION,
-    FORECAST_SMOOTH_POINTS,
-    FORECAST_TIME_SPREAD,
     MEDOID,
     MULT_POLICIES,
-    MULT_POLICIES_MEAN,
     MULTI_MODEL_FORECAST,
     ONE_POLICY,
-    ONE_POLICY_MEAN,
     PIPELINES,
 )
-from pipeline.predict.spread import result_spread
-from pipeline.predict.tracks import median_track, medoid_continuation
+from pipeline.predict.tracks import medoid_continuation
 from pipeline.predict.weather import features_from_report, features_from_values
-from pipeline.warehouse import ENRICHED_TRAJECTORIES, TRAIN_TEST_SPLIT, TRAJECTORY_CLUSTERS, Warehouse
-from pipeline.weather.isa import field_pressure_altitude_m
+from pipeline.warehouse import (
+    ENRICHED_TRAJECTORIES,
+    FORECAST_CALIBRATION,
+    TRAIN_TEST_SPLIT,
+    TRAJECTORY_CLUSTERS,
+    Warehouse,
+)
 
 
 class PredictionError(ValueError):
@@ -127,64 +117,43 @@ def _estimator(wh: Warehouse, setting: str, route: str, wanted: str | None) -> E
     return choose_estimator(metrics, setting, route)
 
 
+def route_spec(wh: Warehouse, route: str) -> tuple[ForecastSpec, str]:
+    """The route's calibrated forecast spec (``forecast_calibration``), or the prior and why."""
+    try:
+        spec = wh.forecast_spec_if_any(route)
+    except ForecastSpecError as exc:
+        raise PredictionError(f"the route's calibrated forecast spec cannot be read: {exc}") from None
+    if spec is None:
+        return PRIOR_SPEC, (f"no calibrated forecast spec for {route} in the warehouse (materialise "
+                            f"{FORECAST_CALIBRATION}): the prior constants, chosen on {PRIOR_SPEC.fitted_on}")
+    return spec, f"the forecast spec {spec.source} on {spec.fitted_on}"
+
+
 def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_runs: int = 20, seed: int = 0,
                    setting: str = MULT_POLICIES, device: str = "cpu", max_steps: int | None = None,
-                   estimator: str | None = None, sampling_log_std: float | None = FORECAST_LOG_STD,
-                   noise_correlation: float = FORECAST_NOISE_CORRELATION, floor: bool = FORECAST_FLOOR,
-                   envelope: bool = FORECAST_ENVELOPE, smooth_points: int = FORECAST_SMOOTH_POINTS,
-                   near_log_std: float | None = FORECAST_NEAR_LOG_STD, near_radius_m: float = FORECAST_NEAR_RADIUS_M,
-                   consensus_weights: tuple[tuple[str, float], ...] = CONSENSUS_WEIGHTS,
-                   multi_model: bool = FORECAST_MULTI_MODEL, approach: bool | None = None,
-                   consensus_eta_half_s: float | None = CONSENSUS_ETA_HALF_S,
-                   time_spread: float | None = None, alt_spread: float | None = None) -> Forecast:
-    """N stochastic rollouts of the chosen setting; returns the track, its spread, cluster and ETA.
+                   estimator: str | None = None, spec: ForecastSpec | None = None) -> Forecast:
+    """N stochastic runs of the chosen pipeline made into a forecast; returns the track, its spread, cluster, ETA.
 
-    Runs end on arrival, at the policy's point cap, or on leaving the region the policy was trained in
-    (``pipeline.predict.policies.roll_policy``, as in the evaluation). ``estimator`` (None = the evaluation's
-    best, ``pipeline.predict.estimators``) picks the track handed out. The runs are sampled with
-    ``sampling_log_std`` (default: the forecast's ``FORECAST_LOG_STD``; None = the policy's own, the paper's;
-    ``near_log_std`` within ``near_radius_m`` of the destination, unless the paper's noise is asked for),
-    ``noise_correlation`` and, with ``floor``, kept above the field's pressure altitude under the forecast QNH
-    near the destination (``pipeline.gail.rollout``). ``envelope`` re-flies the runs (smoothed over
-    ``smooth_points``) and the consensus within ``KinematicEnvelope()`` and above that floor near the destination;
-    ``consensus_weights`` and ``consensus_eta_half_s`` (the consensus re-timed towards the runs' median arrival,
-    ``pipeline.predict.consensus.timed_consensus``; None = the medoid's timing) as in
-    ``pipeline.evaluate.config.EvaluationConfig``. ``multi_model`` (with the forecast's
-    noise, not the paper's) adds ``n_runs`` runs of the other pipeline's policy, sampled and flown the same way,
-    and the spread is that of all 2 × ``n_runs`` (``MultiModel-Forecast``); ``Forecast.ensemble`` says which.
-    ``approach`` (needs ``envelope``; None = ``FORECAST_APPROACH`` when ``envelope``, else off) re-times the runs on
-    the approach to the predicted cluster's speed schedule (``pipeline.predict.approach``), then flies them within
-    the envelope again; where the cluster's training flights give no schedule, True is an error and None keeps the
-    runs' own timing and says so in ``Forecast.notes``. ``time_spread`` and ``alt_spread`` (need ``envelope``;
-    None = ``FORECAST_TIME_SPREAD`` / ``FORECAST_ALT_SPREAD`` when ``envelope``, else 1) widen the runs' arrival
-    times and altitudes about their median (``pipeline.predict.spread``), then fly them within the envelope again."""
-    from pipeline.gail.rollout import StartBatch
-    from pipeline.gail.weather_torch import TorchWeather
-
+    The forecast is ``pipeline.forecast.forecaster.forecast_starts`` for this one start, the code path the
+    evaluation scores: ``spec`` (None = the route's calibrated spec from the warehouse, or the prior where there
+    is none; ``Forecast.notes`` says which) sets every constant of its stack. Runs end on arrival, at the
+    policy's point cap, or on leaving the region the policy was trained in. ``seed`` is the start's random-stream
+    seed (``pipeline.forecast.forecaster.start_seed`` gives the evaluation's). ``estimator`` (None = the
+    evaluation's best, ``pipeline.predict.estimators``) picks the track handed out."""
     lake = DataLake(data_root)
     wh = Warehouse(lake)
     if setting not in PIPELINES:
         raise PredictionError(f"setting must be one of {PIPELINES}, got {setting!r}")
     if n_runs < 1:
         raise PredictionError(f"n_runs must be ≥ 1, got {n_runs}")
-    asked_approach = bool(approach)
-    if approach is None:
-        approach = FORECAST_APPROACH and envelope
-    if approach and not envelope:
-        raise PredictionError("the approach re-timing needs the envelope (envelope=True), or ask for approach=False")
-    if time_spread is None:
-        time_spread = FORECAST_TIME_SPREAD if envelope else 1.0
-    if alt_spread is None:
-        alt_spread = FORECAST_ALT_SPREAD if envelope else 1.0
-    if not (time_spread > 0 and alt_spread > 0):
-        raise PredictionError(f"time_spread and alt_spread must be > 0, got {time_spread} and {alt_spread}")
-    if (time_spread, alt_spread) != (1.0, 1.0) and not envelope:
-        raise PredictionError("the runs' spread factors need the envelope (envelope=True), or ask for time_spread=1 "
-                              "and alt_spread=1")
     try:
         route = route_by_name(load_routes(lake.routes_path), route_name)
     except ConfigError as exc:
         raise PredictionError(str(exc)) from None
+    notes = []
+    if spec is None:
+        spec, why = route_spec(wh, route.name)
+        notes.append(why)
     if start.tactical:
         if start.lat_deg is None or start.alt_m is None:
             raise PredictionError("a tactical start needs lon, lat and altitude")
@@ -216,93 +185,83 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
     except LakeError as exc:
         raise PredictionError(f"{exc} (weather cubes available for {wh.weather_months()})") from None
     tw = TorchWeather(cube, device)
-    metar = np.array([[features[c] for c in clf.feature_names]]) if policy.uses_metar else None
-    batch = StartBatch(np.array([lon]), np.array([lat]), np.array([alt]), np.array([start.time_s]),
-                       np.array([elapsed]), metar)
-    gen = torch.Generator(device=device).manual_seed(int(seed))
-    qnh_floor_m = field_pressure_altitude_m(route.destination.elevation_m, np.array([features[METAR_FEATURES[2]]]))
-    floor_m = qnh_floor_m if floor else None
-    def sampled_runs(p, b):
-        runs = roll_policy(p, tw, route, b, n_runs, gen, max_steps=max_steps, sampling_log_std=sampling_log_std,
-                           noise_correlation=noise_correlation, floor_m=floor_m,
-                           near_noise=None if sampling_log_std is None or near_log_std is None else
-                           (near_radius_m, float(np.exp(near_log_std - sampling_log_std))))
-        if envelope:
-            floors = np.repeat(qnh_floor_m, n_runs)
-            runs = runs_within(runs, route, KinematicEnvelope(), floors, smooth_points=smooth_points)
-            if approach:
-                runs = result_on_approach(runs, route, n_runs, [schedule])
-            spread = (time_spread, alt_spread) != (1.0, 1.0)
-            if spread:
-                runs = result_spread(runs, n_runs, time_spread, alt_spread, route.dt_s)
-            if approach or spread:
-                runs = runs_within(runs, route, KinematicEnvelope(), floors)
-        return runs
-
-    schedule, notes = None, []
-    if approach:
-        schedule, why = _approach_schedule(wh, route, key)
-        if schedule is None and asked_approach:
-            raise PredictionError(f"{why}; or ask for approach=False (--no-approach)")
-        if schedule is None:
-            approach = False
-            notes.append(f"the runs keep their own timing on the approach: {why}")
-        elif missing_bands(schedule):
-            notes.append(f"the runs keep their own timing within {', '.join(missing_bands(schedule))} of "
-                         f"{route.destination.icao}: cluster {key}'s training flights have fewer than "
-                         f"{MIN_STEPS_PER_BAND} steps there")
-
-    res = sampled_runs(policy, batch)
-    pooled = multi_model and sampling_log_std is not None
-    if pooled:
-        other, other_batch = _other_pipeline(wh, route, setting, key, features, batch, device)
-        res = pool_runs(res, sampled_runs(other, other_batch))
-    start_xyz = np.array([lon, lat, alt])
-
-    def mean_action(p, b) -> np.ndarray:
-        mean = roll_policy(p, tw, route, b, 1, gen, max_steps=max_steps, deterministic=True, floor_m=floor_m)
-        n = int(mean.lengths[0]) - 1
-        return mean.positions[0, 1:n + 1] if n else mean.positions[0, :1]
-
-    def medoid_line() -> np.ndarray:
-        if medoid is None:
-            raise PredictionError(f"estimator {choice.estimator}: no medoid track for cluster {key} in the warehouse")
-        return medoid_continuation(medoid[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float), start_xyz)
-
-    line, runs_weight = None, None
-    if choice.estimator == MEDIAN_TRACK and envelope:  # the median of feasible runs need not be feasible
-        after = [res.positions[i, 1:n + 1] if n else res.positions[i, :1] for i, n in enumerate(res.lengths - 1)]
-        dest = route.destination
-        line = fly_within(start_xyz[None], median_track(after)[None], route.dt_s, KinematicEnvelope(),
-                          destination_lon_lat=(dest.lon_deg, dest.lat_deg), floor_m=qnh_floor_m)[0]
+    other = ONE_POLICY if setting == MULT_POLICIES else MULT_POLICIES
+    consensus = choice.estimator == CONSENSUS
+    needs_other = spec.multi_model or (consensus and spec.weight_of(MEAN_OF[other]) > 0)
+    models = _models(wh, route, setting, key, policy, other if needs_other else None, medoid, spec, device, notes)
+    starts = ForecastStarts(np.array([[lon, lat, alt]]), np.array([float(start.time_s)]), np.array([elapsed]),
+                            np.array([[features.get(c, np.nan) for c in METAR_FEATURES]], dtype=float),
+                            np.array([key]), np.array([int(seed)], dtype=np.int64))
+    try:
+        fc = forecast_starts(spec, models, route, starts, tw, n_runs, pipelines=(setting,), lead=setting,
+                             means=[MEAN_OF[setting]] if choice.estimator == MEAN_ACTION else [],
+                             consensus=consensus, medians=[setting] if choice.estimator == MEDIAN_TRACK else [],
+                             max_steps=max_steps, device=device)
+    except ForecastError as exc:
+        raise PredictionError(f"{exc}; or ask for another spec or estimator") from None
+    notes += fc.notes
+    if choice.estimator == MEDIAN_TRACK:
+        line = fc.medians[RUNS_OF[setting]][0]
     elif choice.estimator == MEAN_ACTION:
-        line = mean_action(policy, batch)
+        line = fc.mean[MEAN_OF[setting]][0]
     elif choice.estimator == MEDOID:
-        line = medoid_line()
-    elif choice.estimator == CONSENSUS:
-        line = _consensus(wh, route, key, features, batch, policy, dict(consensus_weights), medoid_line, mean_action,
-                          device)
-        arrived = (res.lengths - 1)[np.asarray(res.reached, dtype=bool)]
-        if consensus_eta_half_s is not None and len(arrived):
-            runs_weight = runs_eta_weight(len(line) * route.dt_s, consensus_eta_half_s)
-            line = timed_consensus(start_xyz, line, arrived, consensus_eta_half_s, route.dt_s)
-        elif consensus_eta_half_s is not None:
-            notes.append("no run reached the destination, so the consensus track keeps the medoid's timing")
-        if envelope:
-            dest = route.destination
-            line = fly_within(start_xyz[None], line[None], route.dt_s, KinematicEnvelope(),
-                              destination_lon_lat=(dest.lon_deg, dest.lat_deg), floor_m=qnh_floor_m)[0]
-    forecast = summarise_runs(res.positions, res.lengths - 1, res.reached, start_time_s=start.time_s,
+        if medoid is None:
+            raise PredictionError(f"estimator {MEDOID}: no medoid track for cluster {key} in the warehouse")
+        line = medoid_continuation(medoid[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float),
+                                   starts.xyz[0])
+    else:
+        line = fc.consensus[0]
+    runs_weight = None
+    if consensus and fc.consensus_runs_weight is not None and np.isfinite(fc.consensus_runs_weight[0]):
+        runs_weight = float(fc.consensus_runs_weight[0])
+    pooled = fc.pooled
+    positions, lengths = _padded(starts.xyz[0], pooled.tracks)
+    forecast = summarise_runs(positions, lengths, pooled.reached, start_time_s=start.time_s,
                               dt_s=route.dt_s, route=route.name, setting=setting, cluster_key=key,
                               cluster_probabilities=probs, weather=features, line=line,
-                              estimator=choice.estimator if line is not None else MEDIAN_TRACK,
-                              estimator_reason=choice.reason)
-    return dataclasses.replace(forecast, ensemble=MULTI_MODEL_FORECAST if pooled else setting, approach=approach,
-                               track_runs_weight=runs_weight, notes=tuple(notes), time_spread=float(time_spread),
-                               alt_spread=float(alt_spread),
+                              estimator=choice.estimator, estimator_reason=choice.reason)
+    approached = spec.approach and spec.envelope and key in models.approach_speeds
+    return dataclasses.replace(forecast, ensemble=MULTI_MODEL_FORECAST if spec.multi_model else setting,
+                               approach=approached, track_runs_weight=runs_weight, notes=tuple(notes),
+                               time_spread=float(spec.time_spread), alt_spread=float(spec.alt_spread),
                                box_margin_deg=policy_margin_deg(policy), sampling_log_std=(
-                                   float(policy.log_std.mean()) if sampling_log_std is None else float(sampling_log_std)),
-                               configuration=getattr(policy, "meta", {}).get("configuration"))
+                                   float(policy.log_std.mean()) if spec.sampling_log_std is None
+                                   else float(spec.sampling_log_std)),
+                               configuration=getattr(policy, "meta", {}).get("configuration"), spec=spec)
+
+
+def _padded(start_xyz: np.ndarray, tracks: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Runs (points after the start) as ``positions`` [R, T+1, 3] with the start first, NaN-padded, and lengths
+    (steps after the start)."""
+    width = 1 + max(len(t) for t in tracks)
+    out = np.full((len(tracks), width, 3), np.nan)
+    out[:, 0] = start_xyz
+    for r, t in enumerate(tracks):
+        out[r, 1:1 + len(t)] = t
+    return out, np.array([len(t) for t in tracks], dtype=int)
+
+
+def _models(wh: Warehouse, route, setting: str, key: str, policy, other: str | None, medoid, spec: ForecastSpec,
+            device: str, notes: list[str]) -> ForecastModels:
+    """The forecaster's models for one start: the pipeline's policy, the other's where the spec pools both or the
+    consensus weighs its track, the predicted cluster's medoid and approach schedule."""
+    policies = {setting: policy}
+    if other is not None:
+        try:
+            policies[other] = load_pipeline_policy(wh, other, key if other == MULT_POLICIES else route.name, device)
+        except (LakeError, FileNotFoundError) as exc:
+            raise PredictionError(f"the forecast spec needs the {other} model ({exc}): ask for a spec with "
+                                  "multi_model=False (--no-multi-model) and another estimator") from None
+    schedules = {}
+    if spec.approach and spec.envelope:
+        schedule, why = _approach_schedule(wh, route, key)
+        if schedule is None:
+            notes.append(f"the runs keep their own timing on the approach: {why}")
+        else:
+            schedules[key] = schedule
+    medoids = {} if medoid is None else {key: medoid[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float)}
+    return ForecastModels(cluster={key: policies[MULT_POLICIES]} if MULT_POLICIES in policies else {},
+                          one=policies.get(ONE_POLICY), medoids=medoids, approach_speeds=schedules)
 
 
 def _approach_schedule(wh: Warehouse, route, key: str) -> tuple[np.ndarray | None, str]:
@@ -315,60 +274,9 @@ def _approach_schedule(wh: Warehouse, route, key: str) -> tuple[np.ndarray | Non
     ids = sorted(members & set(split.loc[split["split"] == "train", "flight_id"]))
     rows = wh.read_months(ENRICHED_TRAJECTORIES, ["flight_id", "step", "lon_deg", "lat_deg", "alt_m"],
                           filters=[("flight_id", "in", ids)]) if ids else None
-    schedule = cluster_speed_schedule(rows, set(ids), route) if rows is not None and len(rows) else None
+    schedule = (cluster_speed_schedule(rows, set(ids), route, SCHEDULE_EDGES_M) if rows is not None and len(rows)
+                else None)
     if schedule is None or not np.isfinite(schedule).any():
         return None, (f"cluster {key}: no training flight has {MIN_STEPS_PER_BAND} steps in any approach band "
-                      f"(within {APPROACH_BANDS_M[-1] / 1000:g} km of {route.destination.icao})")
+                      f"(within {SCHEDULE_EDGES_M[-1] / 1000:g} km of {route.destination.icao})")
     return schedule, ""
-
-
-def pool_runs(a, b):
-    """Two ``RolloutResult``s of one start as one: ``a``'s runs then ``b``'s (positions NaN-padded to one width)."""
-    width = max(a.positions.shape[1], b.positions.shape[1])
-
-    def padded(p: np.ndarray) -> np.ndarray:
-        return np.pad(p, ((0, 0), (0, width - p.shape[1]), (0, 0)), constant_values=np.nan)
-
-    return dataclasses.replace(a, positions=np.concatenate([padded(a.positions), padded(b.positions)]),
-                               lengths=np.concatenate([a.lengths, b.lengths]),
-                               outcome=np.concatenate([a.outcome, b.outcome]), time_s=np.concatenate([a.time_s, b.time_s]))
-
-
-def _other_pipeline(wh: Warehouse, route, setting: str, key: str, features: dict, batch, device: str):
-    """The other pipeline's policy (OnePolicy for MultPolicies, the predicted cluster's for OnePolicy) and the start
-    batch for it (with or without the METAR inputs)."""
-    from pipeline.gail.rollout import StartBatch
-
-    other = ONE_POLICY if setting == MULT_POLICIES else MULT_POLICIES
-    try:
-        policy = load_pipeline_policy(wh, other, key if other == MULT_POLICIES else route.name, device)
-    except (LakeError, FileNotFoundError) as exc:
-        raise PredictionError(f"the multi-model forecast needs the {other} model ({exc}); "
-                              "or ask for the single-pipeline one (multi_model=False, --no-multi-model)") from None
-    metar = np.array([[features[c] for c in METAR_FEATURES]]) if policy.uses_metar else None
-    return policy, StartBatch(batch.lon_deg, batch.lat_deg, batch.alt_m, batch.time_s, batch.elapsed_s, metar)
-
-
-def _consensus(wh: Warehouse, route, key: str, features: dict, batch, cluster_policy, weights: dict[str, float],
-               medoid_line, mean_action, device: str) -> np.ndarray:
-    """The consensus track (``pipeline.predict.consensus``) of the medoid and the members ``weights`` names."""
-    from pipeline.gail.rollout import StartBatch
-
-    if MEDOID not in weights or set(weights) - {MEDOID, MULT_POLICIES_MEAN, ONE_POLICY_MEAN}:
-        raise PredictionError(f"consensus_weights must name the medoid and mean-action settings, got {weights}")
-    members, member_weights = [], []
-    for name, w in weights.items():
-        if name == MULT_POLICIES_MEAN:
-            members.append(mean_action(cluster_policy, batch))
-        elif name == ONE_POLICY_MEAN:
-            try:
-                one = load_pipeline_policy(wh, ONE_POLICY, route.name, device)
-            except (LakeError, FileNotFoundError) as exc:
-                raise PredictionError(f"estimator {CONSENSUS} needs the OnePolicy model: {exc}") from None
-            metar = np.array([[features[c] for c in METAR_FEATURES]]) if one.uses_metar else None
-            members.append(mean_action(one, StartBatch(batch.lon_deg, batch.lat_deg, batch.alt_m, batch.time_s,
-                                                       batch.elapsed_s, metar)))
-        else:
-            continue
-        member_weights.append(w)
-    return consensus_track(medoid_line(), members, member_weights, weights[MEDOID])

@@ -28,8 +28,13 @@ from pipeline.config import RouteConfig
 from pipeline.geo import haversine_m
 
 APPROACH_BANDS_M: tuple[float, ...] = (0.0, 5_000.0, 10_000.0, 15_000.0, 20_000.0)
-"""Edges of the bands of distance to go (m) the approach speeds are compared in; beyond the last edge a run's
-timing is its own."""
+"""Edges of the bands of distance to go (m) the approach speeds are compared in by default; beyond the last edge
+a run's timing is its own (``pipeline.forecast.spec.ForecastSpec.approach_radius_m`` picks how far out)."""
+BAND_WIDTH_M = 5_000.0
+"""Width of every band (m)."""
+SCHEDULE_EDGES_M: tuple[float, ...] = tuple(BAND_WIDTH_M * k for k in range(9))
+"""Edges out to 40 km: the bands a cluster's schedule is stored for, so that a forecast may re-time its runs
+within any multiple of ``BAND_WIDTH_M`` up to that (its schedule cut to its own bands)."""
 MIN_STEPS_PER_BAND = 5
 """Steps a band needs, in the runs and in the cluster's flights, to be re-timed."""
 FACTOR_LIMITS = (0.5, 2.0)
@@ -121,10 +126,11 @@ def approach_retimed(runs: list[np.ndarray], cluster_schedule_mps: np.ndarray, d
     return out
 
 
-def result_on_approach(result, route: RouteConfig, n_runs: int, schedules: Sequence[np.ndarray | None]):
+def result_on_approach(result, route: RouteConfig, n_runs: int, schedules: Sequence[np.ndarray | None],
+                       edges: tuple[float, ...] = APPROACH_BANDS_M):
     """A ``pipeline.gail.rollout.RolloutResult`` of len(schedules) starts × ``n_runs`` with each start's runs
-    re-timed on the approach to ``schedules[i]`` (``approach_retimed``; None = as they are). Outcomes and start
-    times are the rollout's; lengths and positions are the new runs'."""
+    re-timed on the approach to ``schedules[i]`` (``approach_retimed`` in the bands ``edges``, one speed per band;
+    None = as they are). Outcomes and start times are the rollout's; lengths and positions are the new runs'."""
     pos = np.asarray(result.positions, dtype=float)
     lengths = np.asarray(result.lengths)
     if len(schedules) * n_runs != len(pos):
@@ -132,7 +138,7 @@ def result_on_approach(result, route: RouteConfig, n_runs: int, schedules: Seque
     new: list[np.ndarray] = []
     for i, schedule in enumerate(schedules):
         runs = [pos[r, :int(lengths[r])] for r in range(i * n_runs, (i + 1) * n_runs)]
-        after = (approach_retimed(runs, schedule, route.destination, route.dt_s) if schedule is not None
+        after = (approach_retimed(runs, schedule, route.destination, route.dt_s, edges) if schedule is not None
                  else [x[1:] for x in runs])
         new.extend(np.vstack([x[:1], y]) for x, y in zip(runs, after, strict=True))
     n_max = max(len(x) for x in new)

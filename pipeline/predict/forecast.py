@@ -71,6 +71,9 @@ class Forecast:
     track_runs_weight: float | None = None
     """Weight of the runs' median arrival in the handed-out consensus track's timing
     (``pipeline.predict.consensus.timed_consensus``); None = the track keeps its own timing."""
+    spec: object | None = field(default=None, repr=False)
+    """The ``pipeline.forecast.spec.ForecastSpec`` the forecast was made with (its ``source`` says whether it was
+    calibrated on the route's flights or is the prior)."""
 
 
 def runs_table(positions: np.ndarray, lengths: np.ndarray, start_time_s: float, dt_s: float,
