@@ -20,6 +20,7 @@ from pipeline.evaluate.baselines import AnalogueLibrary, arrived, constant_veloc
 from pipeline.evaluate.config import (
     ANALOGUE,
     CONSENSUS,
+    CONSENSUS_PRIOR,
     CONSTANT_VELOCITY,
     MEDIAN_OF,
     MEDOID,
@@ -30,6 +31,7 @@ from pipeline.evaluate.config import (
     MULT_POLICIES_MEAN,
     MULT_POLICIES_TRUE_CLUSTER,
     MULTI_MODEL_FORECAST,
+    MULTI_MODEL_FORECAST_PRIOR,
     ONE_POLICY,
     ONE_POLICY_BC,
     ONE_POLICY_FORECAST,
@@ -91,7 +93,8 @@ _MODEL_OF: dict[str, tuple[str | None, str | None]] = {
 }
 _MODEL_OF.update({median: _MODEL_OF[base] for median, base in MEDIAN_OF.items()})
 _MEAN_ACTION = frozenset({MULT_POLICIES_MEAN, ONE_POLICY_MEAN})
-_COMBINED: dict[str, frozenset[str] | tuple[str, ...]] = {CONSENSUS: CONSENSUS_MEMBERS,
+_COMBINED: dict[str, frozenset[str] | tuple[str, ...]] = {CONSENSUS: CONSENSUS_MEMBERS, CONSENSUS_PRIOR: CONSENSUS_MEMBERS,
+                                                         MULTI_MODEL_FORECAST_PRIOR: MULTI_MODEL_MEMBERS,
                                                          MULTI_MODEL_FORECAST: MULTI_MODEL_MEMBERS}
 """Settings made from other settings' tracks → the settings they may combine."""
 

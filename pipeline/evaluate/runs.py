@@ -7,6 +7,7 @@ in order for every route and setting.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Mapping
 
 import pandas as pd
@@ -16,6 +17,7 @@ from pipeline.evaluate.config import (
     MEDIAN_OF,
     MULT_POLICIES,
     MULT_POLICIES_TRUE_CLUSTER,
+    PRIOR_OF,
     EvaluationConfig,
 )
 from pipeline.evaluate.rolling import (
@@ -51,18 +53,29 @@ def route_settings(test: RouteTestSet, starts: Starts, settings: list[str], bank
     the forecast's settings (``FORECAST_FAMILY``) are read off one forecast of the route under ``spec`` (None =
     ``config.forecast``), made with everything they need when the first of them comes; a median-track setting of the
     paper's summarises its base's runs (rolled out here if the base was not asked for);
-    ``MultPolicies-TrueCluster`` reuses ``MultPolicies``' runs when that setting came before it."""
+    ``MultPolicies-TrueCluster`` reuses ``MultPolicies``' runs when that setting came before it; the prior-spec
+    settings (``PRIOR_OF``) come from a second forecast under ``config.forecast``, on the same random streams."""
     done: dict[str, Rolled] = {}  # runs kept for a median track or the true-cluster reuse
     kept = set(MEDIAN_OF.values()) | {MULT_POLICIES}
-    forecast = None
+    spec = spec or config.forecast
+    same = spec == config.forecast  # no calibrated spec: the prior-spec settings are the forecast's own tracks
+    like_prior = [PRIOR_OF[p] for p in settings if p in PRIOR_OF]
+    forecast = prior = None
     yielded: set[str] = set()
     for s in settings:
         yielded.add(s)
-        if s in FORECAST_FAMILY:
+        if s in FORECAST_FAMILY or (s in PRIOR_OF and same):
             if forecast is None:
-                forecast = forecast_for(settings, test, starts, bank, weather, config, spec or config.forecast,
-                                        device)
-            yield rolled_from_forecast(s, forecast, test, starts)
+                forecast = forecast_for([*settings, *(like_prior if same else [])], test, starts, bank, weather,
+                                        config, spec, device)
+            if s in FORECAST_FAMILY:
+                yield rolled_from_forecast(s, forecast, test, starts)
+            else:
+                yield dataclasses.replace(rolled_from_forecast(PRIOR_OF[s], forecast, test, starts), setting=s)
+        elif s in PRIOR_OF:
+            if prior is None:
+                prior = forecast_for(like_prior, test, starts, bank, weather, config, config.forecast, device)
+            yield dataclasses.replace(rolled_from_forecast(PRIOR_OF[s], prior, test, starts), setting=s)
         elif s in MEDIAN_OF:
             base = MEDIAN_OF[s]
             if base not in done:

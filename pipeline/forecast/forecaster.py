@@ -117,6 +117,12 @@ class ForecastStarts:
     def __len__(self) -> int:
         return len(self.xyz)
 
+    def subset(self, rows) -> ForecastStarts:
+        """The starts ``rows`` (indices or a mask), in that order."""
+        rows = np.asarray(rows)
+        return ForecastStarts(self.xyz[rows], self.time_s[rows], self.elapsed_s[rows], self.metar[rows],
+                              self.cluster[rows], self.seed[rows])
+
     @classmethod
     def from_table(cls, table, seeds) -> ForecastStarts:
         """From a starts table (lon_deg, lat_deg, alt_m, time_s, elapsed_s, predicted_cluster, the METAR columns;

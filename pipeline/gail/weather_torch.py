@@ -113,5 +113,15 @@ class TorchWeather:
         base_iso = ((it * nl + il) * ny + iy) * nx + ix
         sfc = self._sfc.index_select(1, (self._sfc_offsets[:, None] + base_sfc).reshape(-1)).view(-1, 8, n)
         iso = self._iso.index_select(1, (self._iso_offsets[:, None] + base_iso).reshape(-1)).view(-1, 16, n)
-        both = torch.cat([(iso.to(self.dtype) * w_iso).sum(1), (sfc.to(self.dtype) * w_tyx.reshape(8, n)).sum(1)])
+        both = torch.cat([_corner_sum(iso.to(self.dtype), w_iso), _corner_sum(sfc.to(self.dtype), w_tyx.reshape(8, n))])
         return both[self._order].T
+
+
+def _corner_sum(values: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """Σ_c values[:, c] · weights[c] over the corners c of ``values`` [F, C, N], added in corner order: a
+    tensor ``sum`` may vectorise the reduction differently for different N and so round a point's result
+    differently depending on how many points are sampled with it; this does not."""
+    out = values[:, 0] * weights[0]
+    for c in range(1, values.shape[1]):
+        out = out + values[:, c] * weights[c]
+    return out
