@@ -37,6 +37,15 @@ CONSTANT_VELOCITY = "ConstantVelocity"
 """Baseline: great-circle dead reckoning of the start velocity with a constant vertical rate, kept above the
 destination's field elevation, until arrival, the point cap or the region's edge (deterministic: one run)."""
 
+CONSENSUS_PRIOR = "Consensus-Prior"
+"""The consensus made with the prior forecast spec (``EvaluationConfig.forecast``) instead of the route's calibrated
+one: the hand-chosen constants scored beside the calibrated ones on the same flights and random streams."""
+MULTI_MODEL_FORECAST_PRIOR = "MultiModel-Forecast-Prior"
+"""``MultiModel-Forecast`` made with the prior forecast spec (the runs' corridor and ETA interval before
+calibration)."""
+PRIOR_OF: dict[str, str] = {CONSENSUS_PRIOR: CONSENSUS, MULTI_MODEL_FORECAST_PRIOR: MULTI_MODEL_FORECAST}
+"""Prior-spec setting → the setting it is made like."""
+
 MEDIAN_OF: dict[str, str] = {MULT_POLICIES_MEDIAN: MULT_POLICIES, ONE_POLICY_MEDIAN: ONE_POLICY,
                              MULT_POLICIES_FORECAST_MEDIAN: MULT_POLICIES_FORECAST,
                              ONE_POLICY_FORECAST_MEDIAN: ONE_POLICY_FORECAST}
@@ -46,14 +55,15 @@ ALL_SETTINGS: tuple[str, ...] = (
     MULT_POLICIES, ONE_POLICY, MULT_POLICIES_BC, ONE_POLICY_BC, MULT_POLICIES_TRUE_CLUSTER, MEDOID,
     MULT_POLICIES_MEAN, ONE_POLICY_MEAN, MULT_POLICIES_MEDIAN, ONE_POLICY_MEDIAN, ANALOGUE, CONSTANT_VELOCITY,
     MULT_POLICIES_FORECAST, ONE_POLICY_FORECAST, MULT_POLICIES_FORECAST_MEDIAN, ONE_POLICY_FORECAST_MEDIAN,
-    CONSENSUS, MULTI_MODEL_FORECAST,
+    CONSENSUS, MULTI_MODEL_FORECAST, CONSENSUS_PRIOR, MULTI_MODEL_FORECAST_PRIOR,
 )
 FORECAST_SETTINGS = frozenset({MULT_POLICIES_FORECAST, ONE_POLICY_FORECAST})
 """Policy settings whose runs are the forecast's (``pipeline.forecast``: sampled with the spec's noise instead of
 the policy's own log std, post-processed by its stack; pooled: ``MultiModel-Forecast``)."""
 MODEL_FREE_SETTINGS = frozenset({MEDOID, ANALOGUE, CONSTANT_VELOCITY})
 """Settings whose prediction is placed or extrapolated from data, not rolled out by a policy."""
-DETERMINISTIC_SETTINGS = frozenset({*MODEL_FREE_SETTINGS, MULT_POLICIES_MEAN, ONE_POLICY_MEAN, *MEDIAN_OF, CONSENSUS})
+DETERMINISTIC_SETTINGS = frozenset({*MODEL_FREE_SETTINGS, MULT_POLICIES_MEAN, ONE_POLICY_MEAN, *MEDIAN_OF, CONSENSUS,
+                                    CONSENSUS_PRIOR})
 """Settings with one prediction per start: the model-free baselines, the mean-action rollouts, the median
 tracks and the consensus."""
 STOCHASTIC_SETTINGS = frozenset(ALL_SETTINGS) - DETERMINISTIC_SETTINGS
