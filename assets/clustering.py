@@ -74,14 +74,19 @@ def _require_flights(lake: DataLakeResource, wh: Warehouse, flights: pd.DataFram
 
 @dg.asset(
     group_name="clustering",
-    code_version="3",
+    code_version="4",
     deps=[ALL_MONTHS_OF_TRAJECTORIES],
-    description="Held-out test flights per route, drawn by a seeded hash of the flight id so that a new month "
-    "never moves an old flight between train and test. How many at a route's first split scales with its size: "
-    "test_fraction of its flights, at least test_min, at most test_max (the paper month: 50 of 528); a route too "
-    "small for the floor holds none out (it clusters and trains; the held-out accuracy and the evaluation skip "
-    "it). A route of routes.yaml without any kept flight is listed with the flights table's counts by status; "
-    "with no flight at all the stage stops saying why.",
+    description="Held-out test flights and calibration flights per route, each drawn by its own seeded hash of "
+    "the flight id so that a new month never moves an old flight between train, calibration and test. How many "
+    "test flights at a route's first split scales with its size: test_fraction of its flights, at least "
+    "test_min, at most test_max (the paper month: 50 of 528); a route too small for the floor holds none out (it "
+    "clusters and trains; the held-out accuracy and the evaluation skip it). Calibration flights (for the "
+    "forecast's post-processing constants, never trained on) come from the non-test flights only: "
+    "calibration_fraction of the route's flights, at least calibration_min, at most calibration_max, none when "
+    "fewer than twice that many training flights would remain or the route has no test set (its forecast then "
+    "uses the default constants); the test set is the same with or without them. A route of routes.yaml without "
+    "any kept flight is listed with the flights table's counts by status; with no flight at all the stage stops "
+    "saying why.",
 )
 def train_test_split(context: dg.AssetExecutionContext, lake: DataLakeResource,
                      settings: SettingsResource) -> dg.MaterializeResult:
@@ -90,25 +95,41 @@ def train_test_split(context: dg.AssetExecutionContext, lake: DataLakeResource,
     without_flights = _require_flights(lake, wh, flights, TRAIN_TEST_SPLIT)
     for why in without_flights.values():
         context.log.warning(f"{why}; its clustering, training and evaluation do not run")
-    rule = config.holdout()
-    table, meta = update_split(flights, holdout=rule, seed=config.seed, previous=wh.split_if_any(),
-                               previous_meta=wh.split_meta())
+    rule, calibration = config.holdout(), config.calibration()
+    table, meta = update_split(flights, holdout=rule, calibration=calibration, seed=config.seed,
+                               previous=wh.split_if_any(), previous_meta=wh.split_meta())
     path = wh.write_split(table, {**meta, "routes_without_flights": without_flights})
     no_test = {r: meta["notes"].get(r, f"route {r}: no test flight") for r, n in meta["n_test"].items() if n == 0}
     for why in no_test.values():
         context.log.warning(why)
-    counts = table.groupby(["route", "split"]).size().unstack(fill_value=0).reset_index()
+    no_calibration = {r: meta["calibration_notes"].get(r, f"route {r}: no calibration flight")
+                      for r, n in meta["n_calibration"].items() if n == 0}
+    for why in no_calibration.values():
+        context.log.info(why)
+    if meta["calibration_redrawn"]:
+        context.log.warning(meta["calibration_redrawn"])
+    counts = (table.groupby(["route", "split"]).size().unstack(fill_value=0)
+              .reindex(columns=["train", "calibration", "test"], fill_value=0).reset_index())
     return dg.MaterializeResult(
         metadata={
             "n_flights": dg.MetadataValue.int(len(table)),
+            "n_train": dg.MetadataValue.int(int((table["split"] == "train").sum())),
+            "n_calibration": dg.MetadataValue.int(int((table["split"] == "calibration").sum())),
             "n_test": dg.MetadataValue.int(int((table["split"] == "test").sum())),
-            "held_out": dg.MetadataValue.json({r: {"flights": meta["n_flights"][r], "test": meta["n_test"][r]}
+            "held_out": dg.MetadataValue.json({r: {"flights": meta["n_flights"][r], "test": meta["n_test"][r],
+                                                   "calibration": meta["n_calibration"][r]}
                                                for r in meta["n_flights"]}),
             "held_out_rule": dg.MetadataValue.text(rule.describe()),
             "held_out_notes": dg.MetadataValue.json(meta["notes"]),
+            "calibration_rule": dg.MetadataValue.text(calibration.describe() if calibration is not None else
+                                                      "none (calibration_fraction 0): every non-test flight trains"),
+            "calibration_notes": dg.MetadataValue.json(meta["calibration_notes"]),
+            "calibration_redrawn": dg.MetadataValue.text(meta["calibration_redrawn"] or "no"),
             "routes_without_test_set": dg.MetadataValue.json(no_test),
+            "routes_without_calibration_set": dg.MetadataValue.json(no_calibration),
             "routes_without_flights": dg.MetadataValue.json(without_flights),
             "reused_previous_split": dg.MetadataValue.bool(meta["reused_previous"]),
+            "reused_previous_calibration": dg.MetadataValue.bool(meta["calibration_reused_previous"]),
             "per_route": dg.MetadataValue.md(counts.to_markdown(index=False)),
             "path": dg.MetadataValue.path(str(path)),
         }
@@ -169,7 +190,8 @@ def _sync_cluster_partitions(context: dg.AssetExecutionContext, keys: list[str])
     code_version="3",
     deps=[trajectory_distances, train_test_split, ALL_MONTHS_OF_TRAJECTORIES],
     description="Ward agglomerative clusters of the nDTW matrix with K chosen by maximum silhouette (paper §4.1), "
-    "over train and test flights; beyond exact_max_flights the sample is clustered and every other flight goes to "
+    "over every flight (train, calibration and test); beyond exact_max_flights the sample is clustered and every "
+    "other flight goes to "
     "the cluster of its nearest prototype (lower-bound pruned DTW), its nDTW kept as assignment_ndtw (outlier "
     "score). A new month is assigned to the existing clusters unless drift is detected; a re-clustering keeps the "
     "old keys by Hungarian matching of medoids. Labels first ordered by the medoid's final-approach course, each "
@@ -232,11 +254,12 @@ def trajectory_clusters(
 
 @dg.asset(
     group_name="clustering",
-    code_version="1",
+    code_version="2",
     deps=[trajectory_clusters, train_test_split, ALL_MONTHS_OF_ENRICHED],
     description="Random forest predicting a flight's cluster from the destination's five METAR features at "
-    "arrival (paper §4.2), 5-fold grid search with the paper's optimum as default, accuracy over repeated "
-    "random splits; one skops model + JSON per route under warehouse/models/cluster_classifier/.",
+    "arrival (paper §4.2), fitted on the training flights, 5-fold grid search with the paper's optimum as "
+    "default, accuracy over repeated random splits, held-out accuracy on the test flights and, apart, on the "
+    "calibration flights; one skops model + JSON per route under warehouse/models/cluster_classifier/.",
 )
 def cluster_classifier(context: dg.AssetExecutionContext, lake: DataLakeResource,
                        settings: SettingsResource) -> dg.MaterializeResult:

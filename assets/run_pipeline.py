@@ -157,6 +157,8 @@ def _summary(dagster_home: Path, job: str) -> tuple[str, list[str]]:
     split = md.get("train_test_split", {})
     if split.get("held_out"):
         parts.append("held out " + ", ".join(f"{r} {v['test']} of {v['flights']}"
+                                             + (f" (and {v['calibration']} for calibration)"
+                                                if "calibration" in v else "")
                                              for r, v in split["held_out"].items()))
     notes += list((split.get("routes_without_flights") or {}).values())
     notes += list((split.get("routes_without_test_set") or {}).values())

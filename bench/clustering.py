@@ -27,7 +27,7 @@ from pipeline.cluster.classifier import train_cluster_classifier
 from pipeline.cluster.clustering import cluster_route
 from pipeline.cluster.config import ClusterConfig
 from pipeline.cluster.distances import DistanceMatrix, compute_route_distances, route_series
-from pipeline.cluster.split import split_train_test
+from pipeline.cluster.split import update_split
 from pipeline.cluster.synthetic import two_family_flights
 from pipeline.lake import DataLake
 from pipeline.warehouse import ENRICHED_FLIGHTS, ENRICHED_TRAJECTORIES, FLIGHTS, Warehouse
@@ -113,7 +113,8 @@ def main() -> None:
 
     # ---- acceptance: K, purity vs the hidden family, classifier accuracy (paper preset) ------------
     clusters = pipeline_result.table()
-    split, _ = split_train_test(flights, holdout=config.holdout(), seed=config.seed)  # the paper's 50 of 528
+    split, _ = update_split(flights, holdout=config.holdout(), calibration=config.calibration(), seed=config.seed,
+                            previous=None, previous_meta=None)  # the paper's 50 of 528 test flights, 50 calibration
     t = time.perf_counter()
     clf = train_cluster_classifier(flights, clusters, split, config)
     m = clf.metrics
@@ -121,7 +122,8 @@ def main() -> None:
     print(f"purity vs hidden family {purity(pipeline_result.labels, truth):.4f}  sizes {pipeline_result.sizes()}")
     print(f"classifier: {m['n_grid_candidates']} grid candidates × {config.cv_folds} folds, best {clf.params}; "
           f"accuracy {m['accuracy_mean']:.4f} ± {m['accuracy_std']:.4f} over {m['n_accuracy_repeats']} splits "
-          f"(paper 0.976 ± 0.0094), held-out test {m['heldout_test_accuracy']:.3f}  "
+          f"(paper 0.976 ± 0.0094), held-out test {m['heldout_test_accuracy']:.3f} "
+          f"(calibration {m['heldout_calibration_accuracy']:.3f})  "
           f"[{time.perf_counter() - t:.1f} s]")
 
 

@@ -197,7 +197,7 @@ class Warehouse:
         return self.path(TRAIN_TEST_SPLIT, "split")
 
     def split(self) -> pd.DataFrame:
-        """``flight_id, route, split ("train"|"test")``."""
+        """``flight_id, route, split ("train"|"calibration"|"test")``; only "train" flights are trained on."""
         return pd.read_parquet(_require(self.split_path, TRAIN_TEST_SPLIT))[SPLIT_COLUMNS]
 
     def split_if_any(self) -> pd.DataFrame | None:

@@ -24,6 +24,7 @@ from pipeline.features import METAR_FEATURES
 from pipeline.warehouse import CLUSTER_CLASSIFIER, write_bytes, write_json
 
 from .config import ClusterConfig
+from .split import CALIBRATION, TEST, TRAIN
 
 MODEL_FILE = "model.skops"
 META_FILE = "classifier.json"
@@ -142,16 +143,24 @@ def repeated_split_accuracy(
     return scores
 
 
+def _accuracy(model: RandomForestClassifier, x: np.ndarray, y: np.ndarray) -> float:
+    """Share of ``x`` whose predicted cluster is ``y`` (NaN for no flight)."""
+    return float((model.predict(x) == y).mean()) if len(y) else float("nan")
+
+
 def train_cluster_classifier(
     flights: pd.DataFrame, clusters: pd.DataFrame, split: pd.DataFrame, config: ClusterConfig
 ) -> ClusterClassifier:
-    """Grid-searched random forest for one route (``flights``: enriched_flights rows of the route)."""
+    """Grid-searched random forest for one route (``flights``: enriched_flights rows of the route).
+
+    Fitted on the route's ``train`` flights only; ``heldout_test_accuracy`` is its accuracy on the test flights
+    alone and ``heldout_calibration_accuracy`` on the calibration flights alone (NaN where a route has none)."""
     table = _labelled_flights(flights, clusters, split)
     route = str(clusters["route"].iloc[0])
     keys = tuple(sorted(clusters["cluster_key"].unique(), key=lambda k: int(k.rsplit("-c", 1)[1])))
     x_all = check_metar_features(table, METAR_FEATURES, f"route {route} enriched_flights")
     y_all = table["cluster_key"].to_numpy(dtype=str)
-    train = (table["split"] == "train").to_numpy()
+    train = (table["split"] == TRAIN).to_numpy()
     x, y = x_all[train], y_all[train]
     counts = pd.Series(y).value_counts()
     if len(counts) < 2 or counts.min() < config.cv_folds:
@@ -174,16 +183,19 @@ def train_cluster_classifier(
         x_all, y_all, best, n_repeats=config.n_accuracy_repeats,
         test_fraction=config.accuracy_test_fraction, seed=config.seed,
     )
-    test = ~train
-    test_acc = float((search.best_estimator_.predict(x_all[test]) == y_all[test]).mean()) if test.any() else float("nan")
+    # HELD OUT: the test flights and the calibration flights apart; neither was trained on.
+    test = (table["split"] == TEST).to_numpy()
+    calibration = (table["split"] == CALIBRATION).to_numpy()
     metrics = {
         "cv_accuracy": float(search.best_score_),
         "accuracy_mean": float(scores.mean()),
         "accuracy_std": float(scores.std()),
         "n_accuracy_repeats": int(len(scores)),
-        "heldout_test_accuracy": test_acc,
+        "heldout_test_accuracy": _accuracy(search.best_estimator_, x_all[test], y_all[test]),
+        "heldout_calibration_accuracy": _accuracy(search.best_estimator_, x_all[calibration], y_all[calibration]),
         "n_train": int(train.sum()),
         "n_test": int(test.sum()),
+        "n_calibration": int(calibration.sum()),
         "n_grid_candidates": int(len(search.cv_results_["params"])),
     }
     return ClusterClassifier(

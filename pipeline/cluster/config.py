@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from pipeline.cluster.split import HoldOut
+from pipeline.cluster.split import CalibrationHoldOut, HoldOut
 from pipeline.features import METAR_FEATURES, NOAA_FEATURES, POSITION_FEATURES
 from pipeline.presets import from_registry
 
@@ -32,6 +32,16 @@ class ClusterConfig:
     clusters and trains; the held-out accuracy and the evaluation skip it)."""
     test_max: int = 50
     """Cap of the held-out set (the paper's 50: the 528-flight paper month holds out exactly these)."""
+    calibration_fraction: float = 0.1
+    """Calibration flights at a route's first calibration split, drawn from its non-test flights by a second,
+    independent hash: this fraction of its flights (half up), bounded by ``calibration_min`` and
+    ``calibration_max`` (``pipeline.cluster.split.CalibrationHoldOut``); they are neither trained on nor tested
+    on. 0 turns the calibration set off (every non-test flight trains, as in the paper)."""
+    calibration_min: int = 5
+    """Floor of the calibration set; a route where it would leave fewer training flights than twice the count,
+    or without a test set, holds none out (the forecast then uses its default constants there)."""
+    calibration_max: int = 50
+    """Cap of the calibration set (the paper month's 528 flights: 50 test, 50 calibration, 428 training)."""
     seed: int = 0
     """Seed of the flight-id hash (split) and of every random generator in this stage."""
     k_max: int = 8
@@ -85,6 +95,7 @@ class ClusterConfig:
 
     def __post_init__(self) -> None:
         self.holdout()  # test_fraction in (0, 0.5), 1 ≤ test_min ≤ test_max
+        self.calibration()  # calibration_fraction 0 or in (0, 0.5), 1 ≤ calibration_min ≤ calibration_max
         if self.k_max < 2:
             raise ValueError(f"k_max must be ≥ 2, got {self.k_max}")
         if self.dtw_stride < 1:
@@ -110,6 +121,12 @@ class ClusterConfig:
         """The held-out rule of the train/test split."""
         return HoldOut(self.test_fraction, self.test_min, self.test_max)
 
+    def calibration(self) -> CalibrationHoldOut | None:
+        """The calibration rule of the split, or None when ``calibration_fraction`` is 0 (no calibration set)."""
+        if self.calibration_fraction == 0:
+            return None
+        return CalibrationHoldOut(self.calibration_fraction, self.calibration_min, self.calibration_max)
+
     @classmethod
     def from_preset(cls, name: str, **overrides) -> ClusterConfig:
         """``paper`` (defaults), ``quick`` (smaller grid and repeats), ``ci`` (tiny worlds, seconds)."""
@@ -122,6 +139,7 @@ _SMALL_RF_GRID = {"n_estimators": [10, 20], "max_depth": [5, 20], "min_samples_l
 PRESETS: dict[str, ClusterConfig] = {
     "paper": ClusterConfig(),
     "quick": ClusterConfig(rf_grid=_SMALL_RF_GRID, n_accuracy_repeats=30),
-    "ci": ClusterConfig(test_min=4, test_max=4, k_max=4, rf_grid=_SMALL_RF_GRID, cv_folds=3, n_accuracy_repeats=10,
+    "ci": ClusterConfig(test_min=4, test_max=4, calibration_min=4, calibration_max=4, k_max=4,
+                        rf_grid=_SMALL_RF_GRID, cv_folds=3, n_accuracy_repeats=10,
                         accuracy_test_fraction=0.25, min_train_flights_per_cluster=3, min_classifier_accuracy=0.5),
 }

@@ -27,6 +27,8 @@ from pipeline.predict.settings import MULT_POLICIES, ONE_POLICY
 from pipeline.warehouse import ENRICHED_TRAJECTORIES, METAR_OBSERVATIONS, Warehouse
 
 METAR_MAX_AGE_S = 3 * 3600.0
+HELD_OUT_ACCURACY = {"test": "heldout_test_accuracy", "calibration": "heldout_calibration_accuracy"}
+"""Held-out set of the split (``train_test_split``) → the classifier's metric of its accuracy on that set."""
 
 
 def load_policy_bank(lake: DataLake, routes: list[RouteConfig], cluster_keys: list[str], medoids: dict[str, np.ndarray],
@@ -69,8 +71,15 @@ class LakeInputs:
     """Route name → why it is not evaluated (no kept flight, no held-out test flight, none clustered)."""
 
 
-def load_test_sets(lake: DataLake, routes: list[RouteConfig], max_test_flights: int | None) -> LakeInputs:
-    """Test flights per route with true cluster, predicted cluster and forecast METAR (see module doc)."""
+def load_test_sets(lake: DataLake, routes: list[RouteConfig], max_test_flights: int | None,
+                   split_name: str = "test") -> LakeInputs:
+    """Test flights per route with true cluster, predicted cluster and forecast METAR (see module doc).
+
+    ``split_name`` ``"calibration"`` loads the calibration flights the same way instead (the held-out flights a
+    later stage fits the forecast's constants on), with the classifier's accuracy on them; ``"train"`` is not
+    a held-out set and is refused."""
+    if split_name not in HELD_OUT_ACCURACY:
+        raise ValueError(f"split_name must be one of {sorted(HELD_OUT_ACCURACY)}, got {split_name!r}")
     wh = Warehouse(lake)
     traj = wh.read_months(ENRICHED_TRAJECTORIES, ["flight_id", "route", "step", "time_s", "lon_deg", "lat_deg", "alt_m"])
     split, clusters = wh.split(), wh.clusters()
@@ -80,15 +89,15 @@ def load_test_sets(lake: DataLake, routes: list[RouteConfig], max_test_flights: 
     for route in routes:
         train_ids = set(split.loc[(split["route"] == route.name) & (split["split"] == "train"), "flight_id"])
         training[route.name] = traj[traj["flight_id"].isin(train_ids)]
-        held_out = sorted(split.loc[(split["route"] == route.name) & (split["split"] == "test"), "flight_id"])
+        held_out = sorted(split.loc[(split["route"] == route.name) & (split["split"] == split_name), "flight_id"])
         ids = [i for i in held_out if i in set(clusters["flight_id"])]
         if max_test_flights is not None:
             ids = ids[:max_test_flights]
         if not ids:
-            skipped[route.name] = _why_no_test_flights(route.name, split, held_out, meta)
+            skipped[route.name] = _why_no_test_flights(route.name, split, held_out, meta, split_name)
             continue
         clf = wh.classifier(route.name)
-        accuracy[route.name] = float(clf.metrics.get("heldout_test_accuracy", np.nan))
+        accuracy[route.name] = float(clf.metrics.get(HELD_OUT_ACCURACY[split_name], np.nan))
         t0 = traj[traj["flight_id"].isin(ids)].groupby("flight_id")["time_s"].min()
         arrivals = pd.DataFrame({"flight_id": t0.index, "station": route.destination.icao,
                                  "arrival_time_s": t0.to_numpy() + clf.mean_duration_s})
@@ -101,20 +110,28 @@ def load_test_sets(lake: DataLake, routes: list[RouteConfig], max_test_flights: 
                           on="flight_id")
         tests.append(RouteTestSet(route, traj[traj["flight_id"].isin(ids)], info))
     if not tests:
-        raise LakeError(f"{lake.warehouse}: no test flights with clusters for routes {[r.name for r in routes]}: "
+        raise LakeError(f"{lake.warehouse}: no {split_name} flights with clusters for routes "
+                        f"{[r.name for r in routes]}: "
                         + "; ".join(skipped.values()))
     months = wh.months(ENRICHED_TRAJECTORIES)
     names = {k: v for r in wh.cluster_summary().values() for k, v in r.get("names", {}).items()}
     return LakeInputs(tests, traj, clusters, months, accuracy, training, names, skipped)
 
 
-def _why_no_test_flights(route: str, split: pd.DataFrame, held_out: list[str], meta: dict) -> str:
-    """Why ``route`` has nothing to evaluate, from the split and its sidecar (``train_test_split``)."""
+def _why_no_test_flights(route: str, split: pd.DataFrame, held_out: list[str], meta: dict,
+                         split_name: str = "test") -> str:
+    """Why ``route`` has nothing to evaluate (or calibrate on), from the split and its sidecar
+    (``train_test_split``)."""
     if not (split["route"] == route).any():
         return meta.get("routes_without_flights", {}).get(route, f"route {route}: no flight in the split")
+    if not held_out and split_name == "calibration":
+        note = meta.get("calibration_notes", {}).get(route)
+        if note is None and meta.get("calibration") is None:
+            note = "the split was made without a calibration rule"
+        return f"route {route}: no calibration flights" + (f" ({note})" if note else " in the split")
     if not held_out:
         return meta.get("notes", {}).get(route, f"route {route}: no held-out test flight in the split")
-    return f"route {route}: none of its {len(held_out)} test flights is clustered"
+    return f"route {route}: none of its {len(held_out)} {split_name} flights is clustered"
 
 
 def analogue_libraries(inputs: LakeInputs, config: EvaluationConfig) -> dict[str, AnalogueLibrary]:

@@ -16,7 +16,7 @@ from pipeline.cluster.classifier import (
     train_cluster_classifier,
 )
 from pipeline.cluster.config import METAR_FEATURES, PAPER_RF_PARAMS, ClusterConfig
-from pipeline.cluster.split import split_train_test
+from pipeline.cluster.split import CalibrationHoldOut, split_train_test, update_split
 from pipeline.cluster.synthetic import two_family_flights
 from pipeline.lake import DataLake
 
@@ -40,6 +40,7 @@ def test_classifier_learns_the_wind_rule_and_reports_accuracy(labelled):
     assert clf.feature_names == METAR_FEATURES
     m = clf.metrics
     assert m["n_train"] == 100 and m["n_test"] == 20 and m["n_accuracy_repeats"] == CI.n_accuracy_repeats
+    assert m["n_calibration"] == 0 and np.isnan(m["heldout_calibration_accuracy"])  # a split without calibration
     assert m["accuracy_mean"] > 0.85 and 0 <= m["accuracy_std"] < 0.2
     train_ids = split.loc[split["split"] == "train", "flight_id"]
     assert clf.mean_duration_s == pytest.approx(flights.set_index("flight_id").loc[train_ids, "duration_s"].mean())
@@ -49,6 +50,38 @@ def test_classifier_learns_the_wind_rule_and_reports_accuracy(labelled):
     assert list(clf.predict(pd.concat([north, south]))) == ["LEBL-LEMD-c0", "LEBL-LEMD-c1"]
     proba = clf.predict_proba(north)
     assert list(proba.columns) == list(clf.cluster_keys) and proba.sum(axis=1).iloc[0] == pytest.approx(1.0)
+
+
+def test_held_out_accuracy_is_on_the_test_flights_alone_and_calibration_is_reported_apart(labelled):
+    """The calibration flights' clusters are swapped: a forest that never trained on them still scores the test
+    flights as before, and scores the calibration flights apart (near 0), so neither set leaks into the other."""
+    flights, clusters, _ = labelled
+    split, meta = update_split(flights[["flight_id", "route"]], test_size=20, seed=0, previous=None,
+                               previous_meta=None, calibration=CalibrationHoldOut(0.1, 5, 50))
+    assert meta["n_test"] == {"LEBL-LEMD": 20} and meta["n_calibration"] == {"LEBL-LEMD": 12}
+    calibration_ids = set(split.loc[split["split"] == "calibration", "flight_id"])
+    swap = {"LEBL-LEMD-c0": "LEBL-LEMD-c1", "LEBL-LEMD-c1": "LEBL-LEMD-c0"}
+    wrong = clusters.assign(cluster_key=clusters["cluster_key"].where(
+        ~clusters["flight_id"].isin(calibration_ids), clusters["cluster_key"].map(swap)))
+    clf = train_cluster_classifier(flights, wrong, split, CI)
+    m = clf.metrics
+    assert (m["n_train"], m["n_test"], m["n_calibration"]) == (88, 20, 12)
+    by_id = flights.set_index("flight_id")
+    truth = wrong.set_index("flight_id")["cluster_key"]
+
+    def accuracy(label):
+        ids = sorted(split.loc[split["split"] == label, "flight_id"])
+        predicted = np.asarray(clf.predict(by_id.loc[ids, list(METAR_FEATURES)]))
+        return float((predicted == truth.loc[ids].to_numpy()).mean())
+
+    assert m["heldout_test_accuracy"] == pytest.approx(accuracy("test")) and m["heldout_test_accuracy"] > 0.85
+    assert m["heldout_calibration_accuracy"] == pytest.approx(accuracy("calibration"))
+    assert m["heldout_calibration_accuracy"] < 0.2  # the swapped labels were not learnt
+    train_ids = split.loc[split["split"] == "train", "flight_id"]
+    assert clf.mean_duration_s == pytest.approx(by_id.loc[train_ids, "duration_s"].mean())
+    # the calibration flights folded back into training count as training flights; the test set is the same
+    folded = train_cluster_classifier(flights, wrong, split.replace({"split": {"calibration": "train"}}), CI)
+    assert (folded.metrics["n_train"], folded.metrics["n_test"], folded.metrics["n_calibration"]) == (100, 20, 0)
 
 
 def test_paper_optimum_is_in_the_grid_and_the_default(labelled):
@@ -67,7 +100,7 @@ def test_classifier_is_reproducible_by_seed(labelled, tmp_path):
     grid = np.column_stack([np.linspace(0, 359, 50)] + [np.full(50, v) for v in (10, 30.0, 6.21, 0.0)])
     probe = pd.DataFrame(grid, columns=list(METAR_FEATURES))
     pd.testing.assert_frame_equal(a.predict_proba(probe), b.predict_proba(probe))
-    assert a.metrics == b.metrics and a.params == b.params
+    assert json.dumps(a.metrics, sort_keys=True) == json.dumps(b.metrics, sort_keys=True) and a.params == b.params  # NaN-aware
 
 
 def test_save_load_roundtrip_only_from_the_warehouse(labelled, tmp_path):
@@ -79,7 +112,8 @@ def test_save_load_roundtrip_only_from_the_warehouse(labelled, tmp_path):
     loaded = load_classifier(model_dir)
     probe = flights[list(METAR_FEATURES)]
     pd.testing.assert_frame_equal(loaded.predict_proba(probe), clf.predict_proba(probe))
-    assert loaded.mean_duration_s == clf.mean_duration_s and loaded.metrics == clf.metrics
+    assert loaded.mean_duration_s == clf.mean_duration_s
+    assert json.dumps(loaded.metrics, sort_keys=True) == json.dumps(clf.metrics, sort_keys=True)  # NaN-aware
     meta = json.loads((model_dir / "classifier.json").read_text())
     assert meta["cluster_keys"] == list(clf.cluster_keys)
 

@@ -9,6 +9,8 @@ def test_paper_preset_is_the_paper():
     c = ClusterConfig.from_preset("paper")
     assert c == ClusterConfig()
     assert (c.test_fraction, c.test_min, c.test_max) == (0.1, 5, 50)
+    assert (c.calibration_fraction, c.calibration_min, c.calibration_max) == (0.1, 5, 50)
+    assert c.calibration().size(528, c.holdout().size(528)) == 50
     assert c.holdout().size(528) == 50 and c.cv_folds == 5 and c.n_accuracy_repeats == 100
     assert c.rf_default_params == PAPER_RF_PARAMS == {
         "n_estimators": 20, "max_depth": 20, "min_samples_leaf": 1, "min_samples_split": 2, "bootstrap": True}
@@ -43,6 +45,10 @@ def test_unknown_preset():
     ({"test_min": 0}, "test_min must be an integer ≥ 1, got 0"),
     ({"test_min": 2.5}, "test_min must be an integer ≥ 1, got 2.5"),
     ({"test_min": 20, "test_max": 10}, "test_max must be an integer ≥ test_min=20, got 10"),
+    ({"calibration_fraction": 0.5}, r"calibration_fraction must be in \(0, 0.5\), got 0.5"),
+    ({"calibration_fraction": -0.1}, r"calibration_fraction must be in \(0, 0.5\), got -0.1"),
+    ({"calibration_min": 0}, "calibration_min must be an integer ≥ 1, got 0"),
+    ({"calibration_min": 20, "calibration_max": 10}, "calibration_max must be an integer ≥ calibration_min=20, got 10"),
 ])
 def test_the_held_out_rule_is_validated_with_its_field_named(kwargs, message):
     with pytest.raises(ValueError, match=message):

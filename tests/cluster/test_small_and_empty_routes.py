@@ -55,7 +55,8 @@ def test_a_46_flight_route_holds_out_what_the_rule_gives_and_clusters(tmp_path):
         assert result.success
         keys = instance.get_dynamic_partitions("clusters")
     md = _md(result, "train_test_split")
-    assert md["held_out"] == {"ANY-LFPG": {"flights": 46, "test": 5}} and md["n_test"] == 5
+    assert md["held_out"] == {"ANY-LFPG": {"flights": 46, "test": 5, "calibration": 5}} and md["n_test"] == 5
+    assert (md["n_train"], md["n_calibration"]) == (36, 5)
     assert md["held_out_notes"] == {"ANY-LFPG": "route ANY-LFPG: 46 flights, 5 held out as test flights (10 % of 46 "
                                                 "= 4.6; floor 5, cap 50)"}
     assert md["held_out_rule"] == ("10 % of a route's flights at its first split, at least 5 and at most 50; none "
@@ -83,7 +84,7 @@ def test_a_route_too_small_to_hold_any_out_clusters_and_the_test_stages_skip_it(
         result = _run(lake.root, [*CLUSTERING, cluster_classifier], instance=instance)
     assert result.success
     md = _md(result, "train_test_split")
-    assert md["held_out"] == {"LEBL-LEMD": {"flights": 7, "test": 0}}
+    assert md["held_out"] == {"LEBL-LEMD": {"flights": 7, "test": 0, "calibration": 0}}
     assert md["routes_without_test_set"] == {"LEBL-LEMD": note}
     wh = Warehouse(lake)
     assert (wh.split()["split"] == "train").all() and len(wh.clusters()) == 7
@@ -103,6 +104,52 @@ def test_a_route_too_small_to_hold_any_out_clusters_and_the_test_stages_skip_it(
     with pytest.raises(LakeError, match="no test flights with clusters for routes") as info:
         load_test_sets(lake, DataLakeResource(root=str(lake.root)).routes(), None)
     assert str(info.value).endswith(f": {note}")
+    with pytest.raises(LakeError, match="no calibration flights with clusters for routes") as info:
+        load_test_sets(lake, DataLakeResource(root=str(lake.root)).routes(), None, split_name="calibration")
+    assert str(info.value).endswith(
+        ": route LEBL-LEMD: no calibration flights (route LEBL-LEMD: 7 flights, no test set, so no calibration "
+        "flights either; all 7 are training flights and the forecast uses its default (prior) post-processing "
+        "constants on it)")
+
+
+def _hourly_metar(station: str, month: str = "2016-04") -> pd.DataFrame:
+    t = np.arange(pd.Timestamp(f"{month}-01", tz="UTC").timestamp(), pd.Timestamp(f"{month}-01", tz="UTC").timestamp()
+                  + 31 * 86400, 3600.0)
+    wind = np.where((t // 86400) % 2 == 0, 0.0, 180.0)
+    return pd.DataFrame({"station": station, "valid_time_s": t, "wind_is_vrb": False, "wind_dir_deg": wind,
+                         "wind_speed_kt": 10.0, "altimeter_inhg": 30.0, "visibility_mi": 6.21, "gust_kt": np.nan})
+
+
+def test_the_calibration_flights_load_like_the_test_flights_and_apart_from_them(tmp_path):
+    """Sixty flights under the ci rules: 4 test, 4 calibration, 52 training flights. The evaluation's loader gives
+    the test flights by default and the calibration flights on request, each with the classifier's accuracy on
+    that set; neither is a training flight of the analogues."""
+    lake = DataLake(tmp_path)
+    _write_route(lake, 60, seed=5)
+    (tmp_path / "routes.yaml").write_text(default_routes_yaml())
+    result = _run(tmp_path, [*CLUSTERING, cluster_classifier])
+    assert result.success
+    md = _md(result, "train_test_split")
+    assert md["held_out"] == {"LEBL-LEMD": {"flights": 60, "test": 4, "calibration": 4}}
+    assert (md["n_train"], md["n_calibration"], md["n_test"]) == (52, 4, 4)
+    assert md["routes_without_calibration_set"] == {} and md["calibration_redrawn"] == "no"
+    wh = Warehouse(lake)
+    wh.write_month(METAR_OBSERVATIONS, "2016-04", _hourly_metar("LEMD"))
+    split, metrics = wh.split(), wh.classifier("LEBL-LEMD").metrics
+    assert (metrics["n_train"], metrics["n_test"], metrics["n_calibration"]) == (52, 4, 4)
+    routes = DataLakeResource(root=str(tmp_path)).routes()
+    test, calibration = load_test_sets(lake, routes, None), load_test_sets(lake, routes, None, split_name="calibration")
+    ids = {name: set(split.loc[split["split"] == name, "flight_id"]) for name in ("train", "calibration", "test")}
+    assert set(test.tests[0].flights["flight_id"]) == ids["test"]
+    assert set(calibration.tests[0].flights["flight_id"]) == ids["calibration"]
+    assert set(calibration.tests[0].trajectories["flight_id"]) == ids["calibration"]
+    assert not ids["calibration"] & ids["test"]
+    for inputs in (test, calibration):
+        assert set(inputs.training["LEBL-LEMD"]["flight_id"]) == ids["train"] and inputs.skipped_routes == {}
+    assert test.classifier_accuracy == {"LEBL-LEMD": metrics["heldout_test_accuracy"]}
+    assert calibration.classifier_accuracy == {"LEBL-LEMD": metrics["heldout_calibration_accuracy"]}
+    with pytest.raises(ValueError, match="split_name must be one of"):
+        load_test_sets(lake, routes, None, split_name="train")
 
 
 TWO_ROUTES = default_routes_yaml() + """  - name: LEMD-LEPA
@@ -130,7 +177,7 @@ def test_a_route_without_a_kept_flight_is_listed_with_its_counts_and_the_others_
     assert result.success
     md = _md(result, "train_test_split")
     assert md["routes_without_flights"] == {"LEMD-LEPA": why}
-    assert md["held_out"] == {"LEBL-LEMD": {"flights": 30, "test": 4}}
+    assert md["held_out"] == {"LEBL-LEMD": {"flights": 30, "test": 4, "calibration": 4}}
     assert Warehouse(lake).split_meta()["routes_without_flights"] == {"LEMD-LEPA": why}
     assert set(Warehouse(lake).clusters()["route"]) == {"LEBL-LEMD"}
     routes, skipped = _one_policy_routes(DataLakeResource(root=str(tmp_path)))
