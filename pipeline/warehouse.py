@@ -39,6 +39,7 @@ BC_CLUSTER_POLICY = "bc_cluster_policy"
 CLUSTER_POLICY = "cluster_policy"
 BC_ONE_POLICY = "bc_one_policy"
 ONE_POLICY = "one_policy"
+FORECAST_CALIBRATION = "forecast_calibration"
 PREDICTIONS = "predictions"
 PREDICTION_METRICS = "prediction_metrics"
 ENSEMBLE_METRICS = "ensemble_metrics"
@@ -338,6 +339,35 @@ class Warehouse:
 
     def checkpoint_dir(self, asset: str, key: str) -> Path:
         return self.policy_dir(asset, key) / "checkpoints"
+
+    # ---- forecast calibration -----------------------------------------------------------------------------------
+    def forecast_calibration_path(self, route: str) -> Path:
+        return self.path(FORECAST_CALIBRATION, route, "json")
+
+    def forecast_calibration(self, route: str) -> dict | None:
+        """The route's calibration record (``spec``, ``search``, …; ``pipeline.forecast.calibrate``), or None."""
+        p = self.forecast_calibration_path(route)
+        if not p.is_file():
+            return None
+        try:
+            doc = json.loads(p.read_text())
+        except json.JSONDecodeError as exc:
+            raise LakeError(f"{p}: not JSON ({exc}); rematerialise {FORECAST_CALIBRATION}") from None
+        if not isinstance(doc, dict) or not isinstance(doc.get("spec"), dict):
+            raise LakeError(f"{p}: no 'spec' object; rematerialise {FORECAST_CALIBRATION}")
+        return doc
+
+    def forecast_spec_if_any(self, route: str):
+        """The route's ``ForecastSpec`` as calibrated (or the prior it fell back to), or None without a record."""
+        from pipeline.forecast.spec import ForecastSpec
+
+        doc = self.forecast_calibration(route)
+        if doc is None:
+            return None
+        return ForecastSpec.from_dict(doc["spec"], str(self.forecast_calibration_path(route)))
+
+    def write_forecast_calibration(self, route: str, record: dict) -> Path:
+        return write_json(self.forecast_calibration_path(route), record)
 
     # ---- evaluation -------------------------------------------------------------------------------------------
     def predictions(self) -> pd.DataFrame:

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+from pipeline.forecast.search import CI_SEARCH, CalibrationConfig
 from pipeline.forecast.spec import PRIOR_SPEC, ForecastSpec
 from pipeline.predict.settings import (
     CONSENSUS,
@@ -128,6 +129,8 @@ class EvaluationConfig:
     """Steps shorter than this carry no reliable course and are left out of the turn-rate check."""
     n_sample_maps: int = 4
     """Test flights drawn in the report's predicted-vs-actual maps."""
+    calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
+    """The forecast calibration's search on the calibration flights (``pipeline.forecast.calibrate``)."""
     forecast: ForecastSpec = PRIOR_SPEC
     """The forecast spec the forecast settings (``pipeline.evaluate.rolling.FORECAST_FAMILY``) are made with where
     the route has no calibrated one (``pipeline.forecast.spec``; the evaluation stage passes each route's
@@ -154,6 +157,8 @@ class EvaluationConfig:
         if min(self.analogue_horizontal_scale_m, self.analogue_vertical_scale_m,
                self.analogue_elapsed_scale_s or 1.0) <= 0:
             raise ValueError("EvaluationConfig.analogue_*_scale must be positive")
+        if isinstance(self.calibration, dict):
+            object.__setattr__(self, "calibration", CalibrationConfig(**self.calibration))
         if isinstance(self.forecast, dict):
             object.__setattr__(self, "forecast", ForecastSpec.from_dict(self.forecast, "EvaluationConfig.forecast"))
         if not isinstance(self.forecast, ForecastSpec):
@@ -174,5 +179,5 @@ class EvaluationConfig:
 PRESETS: dict[str, EvaluationConfig] = {
     "paper": EvaluationConfig(),
     "quick": EvaluationConfig(n_runs=10, max_test_flights=50),
-    "ci": EvaluationConfig(n_runs=3, max_test_flights=6, n_sample_maps=2),
+    "ci": EvaluationConfig(n_runs=3, max_test_flights=6, n_sample_maps=2, calibration=CI_SEARCH),
 }

@@ -21,7 +21,7 @@ from pipeline.evaluate.starts import RouteTestSet
 from pipeline.features import METAR_FEATURES
 from pipeline.ingest.enrich import destination_metar
 from pipeline.lake import DataLake, LakeError
-from pipeline.predict.approach import cluster_speed_schedule
+from pipeline.predict.approach import SCHEDULE_EDGES_M, cluster_speed_schedule
 from pipeline.predict.policies import policy_asset
 from pipeline.predict.settings import MULT_POLICIES, ONE_POLICY
 from pipeline.warehouse import ENRICHED_TRAJECTORIES, METAR_OBSERVATIONS, Warehouse
@@ -156,7 +156,7 @@ def approach_schedules(inputs: LakeInputs) -> dict[str, np.ndarray]:
         train = inputs.training.get(route.name) if route is not None else None
         if train is None:
             continue
-        out[str(key)] = cluster_speed_schedule(train, set(group["flight_id"]), route)
+        out[str(key)] = cluster_speed_schedule(train, set(group["flight_id"]), route, SCHEDULE_EDGES_M)
     return out
 
 

@@ -39,38 +39,9 @@ from pipeline.forecast.forecaster import (
     forecast_starts,
     start_seed,
 )
+from pipeline.forecast.search import CalibrationConfig
 from pipeline.forecast.spec import CALIBRATED, STAGES, ForecastSpec
 from pipeline.predict.settings import MEDOID, MULT_POLICIES, MULT_POLICIES_MEAN, ONE_POLICY, ONE_POLICY_MEAN
-
-
-@dataclass(frozen=True)
-class CalibrationConfig:
-    """The search: candidates of each constant, and when a route is too small to calibrate."""
-
-    min_flights: int = 5
-    """Fewer calibration flights than this: the route keeps the prior spec (the record says so)."""
-    level: float = 0.8
-    """Nominal level of the intervals whose coverage the spread factors are chosen by (the 10–90 % corridor)."""
-    log_std_offsets: tuple[float, ...] = (-0.3, 0.0, 0.3)
-    """Candidates of ``sampling_log_std``: the prior's plus these (normalised action units)."""
-    near_log_std_offsets: tuple[float, ...] = (-0.3, 0.0, 0.3)
-    """Candidates of ``near_log_std``: the prior's plus these."""
-    approach_radii_m: tuple[float, ...] = (0.0, 10_000.0, 20_000.0, 30_000.0, 40_000.0)
-    """Candidates of ``approach_radius_m`` (0 = no approach re-timing)."""
-    time_spreads: tuple[float, ...] = (1.0, 1.25, 1.5, 2.0, 2.5)
-    alt_spreads: tuple[float, ...] = (1.0, 1.15, 1.3, 1.6, 2.0)
-    medoid_weights: tuple[float, ...] = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0)
-    """Candidates of the medoid's weight in the consensus."""
-    mult_shares: tuple[float, ...] = (0.0, 0.5, 0.7, 1.0)
-    """Candidates of MultPolicies' mean-action track's share of the rest of the weight (OnePolicy's gets the rest)."""
-    eta_half_s: tuple[float | None, ...] = (None, 900.0, 1800.0, 3600.0)
-    """Candidates of ``consensus_eta_half_s`` (None = the medoid's timing)."""
-
-    def __post_init__(self) -> None:
-        if self.min_flights < 1:
-            raise ValueError(f"CalibrationConfig.min_flights must be ≥ 1, got {self.min_flights}")
-        if not 0 < self.level < 1:
-            raise ValueError(f"CalibrationConfig.level must be in (0, 1), got {self.level}")
 
 
 @dataclass
@@ -142,9 +113,11 @@ def calibration_starts(test: RouteTestSet, config: EvaluationConfig) -> tuple[St
 
 
 def calibrate_route(test: RouteTestSet, models: ForecastModels, weather, config: EvaluationConfig,
-                    prior: ForecastSpec, search: CalibrationConfig = CalibrationConfig(), device: str = "cpu",
+                    prior: ForecastSpec, search: CalibrationConfig | None = None, device: str = "cpu",
                     ablate: bool = True) -> Calibration:
-    """The route's spec fitted on its calibration flights ``test`` (module doc); the prior where it cannot be."""
+    """The route's spec fitted on its calibration flights ``test`` (module doc; ``search`` None =
+    ``config.calibration``); the prior where it cannot be."""
+    search = config.calibration if search is None else search
     route = test.route
     n_flights = int(test.flights["flight_id"].nunique())
     if n_flights < search.min_flights:
@@ -290,7 +263,7 @@ def search_png(search: pd.DataFrame) -> bytes:
 
 
 def calibrate_lake(lake, routes, config: EvaluationConfig, prior: ForecastSpec | None = None,
-                   search: CalibrationConfig = CalibrationConfig(), device: str = "cpu") -> dict[str, Calibration]:
+                   search: CalibrationConfig | None = None, device: str = "cpu") -> dict[str, Calibration]:
     """Every route's calibration from the lake's calibration flights (at most ``config.max_test_flights`` per
     route) and trained models; a route without calibration flights or models keeps the prior and says why."""
     from pipeline.evaluate.inputs import approach_schedules, load_policy_bank, load_test_sets, medoid_tracks
