@@ -118,10 +118,12 @@ class TorchWeather:
 
 
 def _corner_sum(values: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
-    """Σ_c values[:, c] · weights[c] over the corners c of ``values`` [F, C, N], added in corner order: a
-    tensor ``sum`` may vectorise the reduction differently for different N and so round a point's result
-    differently depending on how many points are sampled with it; this does not."""
-    out = values[:, 0] * weights[0]
-    for c in range(1, values.shape[1]):
-        out = out + values[:, c] * weights[c]
-    return out
+    """Σ_c values[:, c] · weights[c] over the corners c of ``values`` [F, C, N] (C a power of two), added pairwise
+    in a fixed order (halves, then quarters, …) by elementwise operations: a tensor ``sum`` may vectorise the
+    reduction differently for different N and so round a point's result differently depending on how many points
+    are sampled with it; this does not."""
+    out = values * weights
+    while out.shape[1] > 1:
+        half = out.shape[1] // 2
+        out = out[:, :half] + out[:, half:]
+    return out[:, 0]
