@@ -1,6 +1,7 @@
 """The retraining chain's automation conditions, evaluated without a daemon (evaluate_automation_conditions).
 
-A new month's ingest → the clustering chain → every cluster partition's training and OnePolicy → the report,
+A new month's ingest → the clustering chain → every cluster partition's training and OnePolicy → the forecast's
+calibration → the report,
 each step only once its upstream has settled.
 """
 
@@ -66,5 +67,10 @@ def test_new_month_flows_to_clustering_then_training_then_report():
         materialize_events(instance, ["one_policy"])
         after_training = dg.evaluate_automation_conditions(defs=defs, instance=instance, cursor=after_bc.cursor)
         got = asset_keys(requested(after_training))
+        assert got == {"forecast_calibration"}, got  # the calibration first, on the new policies
+        materialize_events(instance, ["forecast_calibration"])
+        after_calibration = dg.evaluate_automation_conditions(defs=defs, instance=instance,
+                                                              cursor=after_training.cursor)
+        got = asset_keys(requested(after_calibration))
         assert "predictions" in got or "prediction_metrics" in got, got
-        assert not (got & (training | CLUSTERING))
+        assert not (got & (training | CLUSTERING | {"forecast_calibration"}))
