@@ -7,7 +7,9 @@ weather look-up and termination rules as the training environment (``pipeline.ga
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -26,7 +28,20 @@ from pipeline.gail.networks import GaussianPolicy
 from pipeline.gail.weather_torch import TorchWeather
 from pipeline.geo import haversine_m
 
-__all__ = ["StartBatch", "RolloutResult", "rollout", "REACHED", "LEFT_BOX", "TRUNCATED", "OUTCOME_NAMES"]
+if TYPE_CHECKING:
+    from pipeline.forecast.ground import GroundFloor
+
+__all__ = ["StartBatch", "RolloutResult", "rollout", "REACHED", "LEFT_BOX", "TRUNCATED", "OUTCOME_NAMES",
+           "NOISE_BLOCK_STEPS", "ROW_MULTIPLE"]
+
+NOISE_BLOCK_STEPS = 64
+"""With one generator per start, each start's noise is drawn in blocks of this many steps (all its runs at
+once), so its draws depend on its generator and run count only, never on the batch it is rolled out in."""
+ROW_MULTIPLE = 16
+"""Batch-invariant rollouts evaluate the policy on the running rows padded to a multiple of this (at least this
+many): torch's CPU matrix product may round a row's last bits differently for a few rows than for many (a
+14→256→256→3 float32 MLP, one thread: 1–3 rows differ from a large batch on one CPU, 1–11 rows on another;
+padded to 16 rows, none)."""
 
 
 @dataclass(frozen=True)
@@ -66,7 +81,9 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, s
             generator: torch.Generator, max_steps: int = 1000, deterministic: bool = False,
             box: BoundingBox | None = None, compact_below: float = 0.75, noise_correlation: float = 0.0,
             floor_m: np.ndarray | None = None, floor_radius_m: float = 30_000.0,
-            near_noise: tuple[float, float] | None = None) -> RolloutResult:
+            near_noise: tuple[float, float] | None = None, ground: GroundFloor | None = None,
+            start_generators: Sequence[torch.Generator] | None = None,
+            batch_invariant: bool | None = None) -> RolloutResult:
     """Roll ``policy`` out ``n_runs`` times from each start; see ``RolloutResult`` for the layout.
 
     A run ends on arrival, at ``max_steps`` points, or on leaving ``box`` (default: the route's box;
@@ -87,6 +104,18 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, s
     terrain at the aerodrome: its field pressure altitude); None = no floor (the paper's environment).
     ``near_noise`` (radius_m, factor): a run whose position lies within radius_m of the destination draws its
     step's noise × factor (its log std + ln factor there); None = the same noise everywhere.
+
+    ``ground`` (``pipeline.forecast.ground.GroundFloor``): no new point goes below ``ground.at_torch`` anywhere,
+    with ``floor_m`` (or, without it, the destination's field elevation) as the destination's floor within
+    ``ground.radius_m`` (``floor_radius_m`` is then unused); None = only ``floor_m`` as above.
+
+    ``start_generators`` (one per start, on ``weather.device``): start i's noise comes from its own generator,
+    ``NOISE_BLOCK_STEPS`` steps of all its runs per draw, so that a start's runs are the same whichever other
+    starts share the batch; ``generator`` is then unused. ``batch_invariant`` (default: whether
+    ``start_generators`` is given) evaluates the policy on the running rows padded to a multiple of
+    ``ROW_MULTIPLE`` rows, so that a row's action does not depend on how many rows are running (stochastic or
+    ``deterministic``). Without either (the default): one draw for all rows per step from ``generator`` and
+    the policy on the running rows as they are, as the paper's settings are rolled out.
     """
     dev = weather.device
     n = len(start)
@@ -96,6 +125,9 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, s
         raise ValueError(f"compact_below must be in [0, 1], got {compact_below}")
     if not 0.0 <= noise_correlation < 1.0:
         raise ValueError(f"noise_correlation must be in [0, 1), got {noise_correlation}")
+    if start_generators is not None and len(start_generators) != n:
+        raise ValueError(f"start_generators: one generator per start, got {len(start_generators)} for {n} starts")
+    invariant = start_generators is not None if batch_invariant is None else bool(batch_invariant)
     policy = policy.to(dev)
 
     def rep(a, dtype=torch.float64):
@@ -106,6 +138,7 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, s
     metar = rep(start.metar, torch.float32) if policy.uses_metar else None
     m = n * n_runs
     floor = None if floor_m is None else rep(floor_m)[:, 0]
+    block: torch.Tensor | None = None  # [NOISE_BLOCK_STEPS, m, 3] draws of start_generators
     dest = route.destination
     prev_noise = None
     t0 = time_s.clone()
@@ -128,7 +161,14 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, s
             floor = floor[keep] if floor is not None else None
         noise = None
         if not deterministic:
-            z = torch.randn((m, 3), generator=generator, device=dev, dtype=obs.dtype)
+            if start_generators is None:
+                z = torch.randn((m, 3), generator=generator, device=dev, dtype=obs.dtype)
+            else:
+                if (k - 1) % NOISE_BLOCK_STEPS == 0:
+                    block = torch.stack([torch.randn((NOISE_BLOCK_STEPS, n_runs, 3), generator=g, device=dev,
+                                                     dtype=obs.dtype) for g in start_generators], 1).reshape(
+                        NOISE_BLOCK_STEPS, m, 3)
+                z = block[(k - 1) % NOISE_BLOCK_STEPS]
             if noise_correlation > 0.0:
                 z = z if prev_noise is None else torch.add(z * (1.0 - noise_correlation ** 2) ** 0.5, prev_noise,
                                                            alpha=noise_correlation)
@@ -137,10 +177,15 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, s
             if near_noise is not None:
                 near = haversine_m(lon, lat, torch.full_like(lon, dest.lon_deg), torch.full_like(lat, dest.lat_deg))
                 noise = noise * torch.where(near <= near_noise[0], near_noise[1], 1.0).to(noise.dtype)[:, None]
-        act_raw, _ = policy.act(obs, generator, deterministic, noise=noise)
+        if invariant:
+            act_raw = _act_padded(policy, obs, deterministic, noise)
+        else:
+            act_raw, _ = policy.act(obs, generator, deterministic, noise=noise)
         a = act_raw.to(torch.float64)
         lon, lat, alt = lon + a[:, 0], lat + a[:, 1], alt + a[:, 2]
-        if floor is not None:
+        if ground is not None:
+            alt = torch.maximum(alt, ground.at_torch(lon, lat, floor))
+        elif floor is not None:
             near = haversine_m(lon, lat, torch.full_like(lon, dest.lon_deg), torch.full_like(lat, dest.lat_deg))
             alt = torch.where(near <= floor_radius_m, torch.maximum(alt, floor), alt)
         time_s, elapsed = time_s + route.dt_s, elapsed + route.dt_s
@@ -158,3 +203,17 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, s
         positions[going.cpu().numpy(), k] = pos.cpu().numpy()
     return RolloutResult(positions=positions, lengths=lengths.cpu().numpy(), outcome=outcome.cpu().numpy(),
                          time_s=t0.cpu().numpy())
+
+
+def _act_padded(policy: GaussianPolicy, obs: torch.Tensor, deterministic: bool,
+                noise: torch.Tensor | None) -> torch.Tensor:
+    """``policy.act`` (raw action) for the rows of ``obs``, evaluated on them padded with zero rows to a multiple
+    of ``ROW_MULTIPLE`` (at least that many), so that each row's result is the one it has in any larger batch."""
+    rows = obs.shape[0]
+    padded = max(ROW_MULTIPLE, -(-rows // ROW_MULTIPLE) * ROW_MULTIPLE)
+    if padded > rows:
+        obs = torch.cat([obs, obs.new_zeros((padded - rows, obs.shape[1]))])
+        if noise is not None:
+            noise = torch.cat([noise, noise.new_zeros((padded - rows, noise.shape[1]))])
+    act_raw, _ = policy.act(obs, None, deterministic, noise=noise)
+    return act_raw[:rows]

@@ -1,11 +1,12 @@
 """Flying predicted tracks within an airliner's kinematic envelope.
 
 A policy's runs (and a track combined from several) can step faster, climb or turn harder than an airliner
-can, or dip below the aerodrome near the destination. ``fly_within`` re-flies such tracks step by step: from
-the point reached so far it heads for the track's next point, but with its ground speed, vertical rate and
-turn rate capped at ``safety`` × the envelope's limits and, within ``floor_radius_m`` of the destination, not
-below the floor. Where a track is feasible the result is that track; where it is not, the re-flown track
-pursues it and rejoins it as soon as the limits allow. The number of points (so the ETA) is unchanged.
+can, or dip below the ground. ``fly_within`` re-flies such tracks step by step: from the point reached so far
+it heads for the track's next point, but with its ground speed, vertical rate and turn rate capped at
+``safety`` × the envelope's limits and not below the floor: with a ``pipeline.forecast.ground.GroundFloor``
+its floor everywhere along the route, else (``floor_m`` alone) the destination's floor within
+``floor_radius_m`` of it. Where a track is feasible the result is that track; where it is not, the re-flown
+track pursues it and rejoins it as soon as the limits allow. The number of points (so the ETA) is unchanged.
 
 A policy's sampled runs zig-zag from step to step (the sampling noise is drawn independently per step), so
 ``runs_within`` first smooths each run, its start point included and kept, with a centred moving average of
@@ -21,10 +22,14 @@ at least ``min_turn_step_m`` long.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from pipeline.geo import GEOD, haversine_m
+
+if TYPE_CHECKING:
+    from pipeline.forecast.ground import GroundFloor
 
 
 @dataclass(frozen=True)
@@ -39,8 +44,9 @@ class KinematicEnvelope:
     safety: float = 0.98
     """Fraction of each limit the re-flown track uses (headroom for rounding)."""
     floor_hold_factor: float = 2.0
-    """The floor is held within this multiple of the radius it is checked in, so that a track that went below it
-    outside that radius has climbed back before it enters."""
+    """The floor is held within this multiple of the radius it is checked in (about the destination and, with a
+    ``GroundFloor``, each of its aerodromes), so that a track that went below it outside that radius has
+    climbed back before it enters."""
 
     def __post_init__(self) -> None:
         if min(self.max_ground_speed_mps, self.max_vertical_rate_mps, self.max_turn_rate_deg_s) <= 0 or \
@@ -52,13 +58,18 @@ class KinematicEnvelope:
 
 def fly_within(start_xyz: np.ndarray, points: np.ndarray, dt_s: float, envelope: KinematicEnvelope, *,
                destination_lon_lat: tuple[float, float] | None = None, floor_m=None,
-               floor_radius_m: float = 30_000.0) -> np.ndarray:
+               floor_radius_m: float = 30_000.0, ground: GroundFloor | None = None) -> np.ndarray:
     """Re-fly tracks within ``envelope``.
 
     ``start_xyz`` [R, 3] (lon_deg, lat_deg, alt_m) are the start states, ``points`` [R, T, 3] the points after
     them (NaN rows after a track's end stay NaN). ``floor_m`` (one value or one per track) with
     ``destination_lon_lat``: within ``floor_radius_m`` (× ``envelope.floor_hold_factor``) of the destination no
-    point goes below it (climbing to it within the vertical-rate limit). Returns the re-flown points, same shape."""
+    point goes below it (climbing to it within the vertical-rate limit). With ``ground``, no point goes below
+    ``ground.at`` anywhere, ``floor_m`` (default the destination's field elevation) being the destination's
+    floor, and within ``floor_hold_factor`` × ``ground.radius_m`` of each of its aerodromes the track climbs
+    toward that aerodrome's floor within the vertical-rate limit (``ground`` brings its own destination and
+    radius: ``destination_lon_lat`` and ``floor_radius_m`` are then unused). Returns the re-flown points, same
+    shape."""
     start = np.asarray(start_xyz, dtype=float).reshape(-1, 3)
     pts = np.asarray(points, dtype=float)
     if pts.ndim != 3 or pts.shape[0] != len(start) or pts.shape[2] != 3:
@@ -67,7 +78,10 @@ def fly_within(start_xyz: np.ndarray, points: np.ndarray, dt_s: float, envelope:
         raise ValueError(f"fly_within: dt_s must be positive, got {dt_s}")
     n_rows, n_steps = pts.shape[:2]
     floor = None
-    if floor_m is not None:
+    if ground is not None:
+        floor = np.broadcast_to(np.asarray(ground.destination_elevation_m if floor_m is None else floor_m,
+                                           dtype=float), (n_rows,))
+    elif floor_m is not None:
         if destination_lon_lat is None:
             raise ValueError("fly_within: a floor needs the destination's position")
         floor = np.broadcast_to(np.asarray(floor_m, dtype=float), (n_rows,))
@@ -81,17 +95,20 @@ def fly_within(start_xyz: np.ndarray, points: np.ndarray, dt_s: float, envelope:
         idx = np.flatnonzero(go)
         here[idx], prev_az[idx] = envelope_step(here[idx], pts[idx, k], prev_az[idx], dt_s, envelope,
                                                 destination_lon_lat, None if floor is None else floor[idx],
-                                                floor_radius_m)
+                                                floor_radius_m, ground)
         out[idx, k] = here[idx]
     return out
 
 
 def envelope_step(here_xyz: np.ndarray, target_xyz: np.ndarray, prev_az_deg: np.ndarray, dt_s: float,
                   envelope: KinematicEnvelope, destination_lon_lat: tuple[float, float] | None = None, floor_m=None,
-                  floor_radius_m: float = 30_000.0) -> tuple[np.ndarray, np.ndarray]:
+                  floor_radius_m: float = 30_000.0, ground: GroundFloor | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
     """One step of ``fly_within`` for many aircraft: from ``here_xyz`` [N, 3] toward ``target_xyz`` [N, 3], the
     previous step's forward azimuth ``prev_az_deg`` [N] (NaN: no course, the turn is free). Returns the new
-    points [N, 3] and the azimuth to pass to the next step (NaN after a step shorter than ``min_turn_step_m``)."""
+    points [N, 3] and the azimuth to pass to the next step (NaN after a step shorter than ``min_turn_step_m``).
+    The floor as in ``fly_within``: ``floor_m`` the destination's (per aircraft or one value), ``ground`` the
+    floor everywhere."""
     e = envelope
     x0, y0, z0 = here_xyz[:, 0], here_xyz[:, 1], here_xyz[:, 2]
     az, _, dist = GEOD.inv(x0, y0, target_xyz[:, 0], target_xyz[:, 1])
@@ -105,7 +122,15 @@ def envelope_step(here_xyz: np.ndarray, target_xyz: np.ndarray, prev_az_deg: np.
     x1, y1 = np.asarray(x1, dtype=float), np.asarray(y1, dtype=float)
     climb_max_m = e.safety * e.max_vertical_rate_mps * dt_s
     z1 = z0 + np.clip(target_xyz[:, 2] - z0, -climb_max_m, climb_max_m)
-    if floor_m is not None:
+    if ground is not None:
+        dest_floor = ground.destination_elevation_m if floor_m is None else floor_m
+        hold_m = ground.radius_m * e.floor_hold_factor
+        for (lon, lat), zone_floor in [(ground.destination_lon_lat, dest_floor),
+                                       *(((a_lon, a_lat), elev) for a_lon, a_lat, elev in ground.aerodromes)]:
+            near = haversine_m(x1, y1, lon, lat) <= hold_m
+            z1 = np.where(near, np.maximum(z1, np.minimum(zone_floor, z0 + climb_max_m)), z1)
+        z1 = np.maximum(z1, ground.at(x1, y1, dest_floor))
+    elif floor_m is not None:
         near = haversine_m(x1, y1, destination_lon_lat[0], destination_lon_lat[1]) <= floor_radius_m * e.floor_hold_factor
         z1 = np.where(near, np.maximum(z1, np.minimum(floor_m, z0 + climb_max_m)), z1)
     # a short step carries no course (the turn check skips it); the next turn is then unconstrained
@@ -140,15 +165,16 @@ def smoothed(points: np.ndarray, n_points: int) -> np.ndarray:
 
 
 def runs_within(result, route, envelope: KinematicEnvelope, floor_m=None, floor_radius_m: float = 30_000.0,
-                smooth_points: int = 1):
+                smooth_points: int = 1, ground: GroundFloor | None = None):
     """A ``pipeline.gail.rollout.RolloutResult`` with every run smoothed (``smoothed``) and re-flown within
     ``envelope`` (``fly_within``) from its start point; ``floor_m`` (one value or one per run) near ``route``'s
-    destination. Lengths, outcomes and start times are the rollout's."""
+    destination, ``ground`` the floor everywhere (``fly_within``). Lengths, outcomes and start times are the
+    rollout's."""
     import dataclasses
 
     pos = np.asarray(result.positions, dtype=float)
     dest = route.destination
     flown = fly_within(pos[:, 0], smoothed(pos, smooth_points)[:, 1:], route.dt_s, envelope,
                        destination_lon_lat=(dest.lon_deg, dest.lat_deg), floor_m=floor_m,
-                       floor_radius_m=floor_radius_m)
+                       floor_radius_m=floor_radius_m, ground=ground)
     return dataclasses.replace(result, positions=np.concatenate([pos[:, :1], flown], axis=1))

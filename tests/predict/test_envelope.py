@@ -154,3 +154,56 @@ def test_a_track_that_dips_below_the_floor_outside_the_radius_enters_it_above_th
         ("n_below_floor", "n_overspeed", "n_vertical_rate", "n_turn_rate"), 0)
     with pytest.raises(ValueError, match="positive"):
         KinematicEnvelope(floor_hold_factor=0.5)
+
+
+def _origin_route(elevation_m):
+    import dataclasses
+
+    from pipeline.airports import Airport
+
+    route = toy_route()
+    dest = route.destination
+    return dataclasses.replace(route, origin=Airport("TOYO", "toy origin", dest.lat_deg, dest.lon_deg + 1.5,
+                                                     elevation_m))
+
+
+def test_with_the_ground_no_re_flown_point_is_below_it_anywhere():
+    from pipeline.forecast.ground import GroundFloor
+
+    route = _origin_route(150.0)
+    ground = GroundFloor.for_route(route)
+    dest, origin = route.destination, route.origin
+    # dives to 1,500 m below sea level: north from the origin, and west from 68 km east of the destination
+    start = np.array([[origin.lon_deg, origin.lat_deg, 300.0], [dest.lon_deg + 0.8, dest.lat_deg, 800.0]])
+    tracks = np.stack([_straight(origin.lon_deg, origin.lat_deg, 300.0, 0.0, 200.0, -20.0, 90),
+                       _straight(dest.lon_deg + 0.8, dest.lat_deg, 800.0, 270.0, 200.0, -20.0, 90)])
+    assert tracks[..., 2].min() < -1000.0
+    flown = fly_within(start, tracks, DT_S, KinematicEnvelope(), floor_m=np.array([dest.elevation_m - 30.0] * 2),
+                       ground=ground)
+    pts = flown.reshape(-1, 3)
+    assert (pts[:, 2] >= ground.at(pts[:, 0], pts[:, 1], dest.elevation_m - 30.0)).all()
+    assert flown[0, :10, 2].min() >= 150.0 and flown[0, -1, 2] == 0.0  # the origin's floor; in the open
+    assert flown[1, -1, 2] == dest.elevation_m - 30.0  # the destination's
+    assert _violations(start, flown, route, dest.elevation_m - 30.0)["n_below_floor"] == 0
+    assert _violations(start, tracks, route)["n_below_floor"] > 100  # counted everywhere, not near the destination
+    # without the ground: as before, no floor away from the destination
+    assert fly_within(start, tracks, DT_S, KinematicEnvelope())[..., 2].min() < -1000.0
+
+
+def test_with_the_ground_a_track_climbs_into_an_aerodromes_radius_without_a_jump():
+    from pipeline.forecast.ground import GroundFloor
+
+    route = _origin_route(900.0)  # a high origin
+    ground = GroundFloor.for_route(route)
+    origin = route.origin
+    # 45 km west of the origin at 300 m (above sea level, the floor out there), level, flying straight at it
+    lon0 = origin.lon_deg - 45_000.0 / (111_320.0 * np.cos(np.radians(origin.lat_deg)))
+    start = np.array([[lon0, origin.lat_deg, 300.0]])
+    track = _straight(lon0, origin.lat_deg, 300.0, 90.0, 200.0, 0.0, 60)[None]
+    flown = fly_within(start, track, DT_S, KinematicEnvelope(), ground=ground)
+    inside = ground.at(flown[0, :, 0], flown[0, :, 1]) == 900.0
+    assert inside.sum() > 10 and (flown[0, inside, 2] >= 900.0).all()
+    assert np.abs(np.diff(np.r_[300.0, flown[0, :, 2]])).max() <= 0.98 * 25.0 * DT_S + 1e-9  # climbed, no jump
+    assert _violations(start, flown, route) == dict.fromkeys(
+        ("n_below_floor", "n_overspeed", "n_vertical_rate", "n_turn_rate"), 0)
+    assert _violations(start, track, route)["n_below_floor"] > 10

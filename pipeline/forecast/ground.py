@@ -1,0 +1,90 @@
+"""The ground floor no forecast point goes below, anywhere along a route.
+
+Track altitudes are pressure altitudes; the ground under them is only known at the route's aerodromes, from
+their field elevations (``pipeline.airports``). The project has no terrain model, so the floor is:
+
+* within ``radius_m`` of the destination, the destination's floor: its field pressure altitude under the
+  forecast QNH (``pipeline.weather.isa.field_pressure_altitude_m``), or its field elevation without a QNH;
+* within ``radius_m`` of the route's other aerodromes (the origin, when the route has one), their field
+  elevation;
+* everywhere, ``base_m``: sea level, or the lowest of those field elevations where one lies below sea level.
+
+Sea level is a lower bound of the ground on almost every route, not the ground itself: over a plateau a point
+can be above this floor and still below the terrain. The floor only rules out what no terrain allows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.config import RouteConfig
+from pipeline.geo import haversine_m
+
+__all__ = ["GroundFloor"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class GroundFloor:
+    """The ground floor of one route (see the module docstring); ``at`` on numpy arrays, ``at_torch`` on
+    tensors."""
+
+    destination_lon_lat: tuple[float, float]
+    destination_elevation_m: float
+    """The destination's field elevation: its floor where no per-point floor is given."""
+    aerodromes: tuple[tuple[float, float, float], ...] = ()
+    """(lon_deg, lat_deg, field elevation m) of the route's other aerodromes: the origin when it has one."""
+    base_m: float
+    """The floor away from the aerodromes."""
+    radius_m: float = 30_000.0
+    """Each aerodrome's floor holds within this distance of its reference point."""
+
+    def __post_init__(self) -> None:
+        if not self.radius_m > 0.0:
+            raise ValueError(f"GroundFloor.radius_m must be positive, got {self.radius_m}")
+
+    @classmethod
+    def for_route(cls, route: RouteConfig, radius_m: float = 30_000.0) -> GroundFloor:
+        """The route's floor: the destination's and the origin's (if any) within ``radius_m`` of them, and
+        elsewhere sea level, or the lowest of the route's field elevations where it lies below sea level.
+        The project has no terrain model: away from the aerodromes sea level is the floor, a lower bound of the
+        ground on almost every route, not the terrain itself."""
+        dest = route.destination
+        others = () if route.origin is None else (
+            (float(route.origin.lon_deg), float(route.origin.lat_deg), float(route.origin.elevation_m)),)
+        lowest = min([float(dest.elevation_m), *(z for _, _, z in others)])
+        return cls(destination_lon_lat=(float(dest.lon_deg), float(dest.lat_deg)),
+                   destination_elevation_m=float(dest.elevation_m), aerodromes=others,
+                   base_m=min(0.0, lowest), radius_m=float(radius_m))
+
+    def at(self, lon_deg, lat_deg, destination_floor_m=None) -> np.ndarray:
+        """The floor (m) at each point (numpy, broadcasting): max(``base_m``, ``destination_floor_m`` within
+        ``radius_m`` of the destination, each aerodrome's elevation within ``radius_m`` of it).
+        ``destination_floor_m``: one value or one per point; None = the destination's field elevation."""
+        lon, lat = np.asarray(lon_deg, dtype=float), np.asarray(lat_deg, dtype=float)
+        dest_floor = np.asarray(self.destination_elevation_m if destination_floor_m is None else destination_floor_m,
+                                dtype=float)
+        d_lon, d_lat = self.destination_lon_lat
+        floor = np.maximum(np.full(np.broadcast_shapes(lon.shape, lat.shape, dest_floor.shape), self.base_m),
+                           np.where(haversine_m(lon, lat, d_lon, d_lat) <= self.radius_m, dest_floor, -np.inf))
+        for a_lon, a_lat, elev in self.aerodromes:
+            floor = np.where(haversine_m(lon, lat, a_lon, a_lat) <= self.radius_m, np.maximum(floor, elev), floor)
+        return floor
+
+    def at_torch(self, lon, lat, destination_floor_m=None):
+        """``at`` on float64 tensors (on their device): ``lon``, ``lat`` and ``destination_floor_m`` (a tensor
+        per point, a number, or None = the destination's field elevation)."""
+        import torch
+
+        d_lon, d_lat = self.destination_lon_lat
+        dest_floor = torch.as_tensor(self.destination_elevation_m if destination_floor_m is None
+                                     else destination_floor_m, dtype=torch.float64, device=lon.device)
+        floor = torch.full(torch.broadcast_shapes(lon.shape, lat.shape, dest_floor.shape), self.base_m,
+                           dtype=torch.float64, device=lon.device)
+        floor = torch.where(haversine_m(lon, lat, torch.full_like(lon, d_lon), torch.full_like(lat, d_lat))
+                            <= self.radius_m, torch.maximum(floor, dest_floor), floor)
+        for a_lon, a_lat, elev in self.aerodromes:
+            near = haversine_m(lon, lat, torch.full_like(lon, a_lon), torch.full_like(lat, a_lat)) <= self.radius_m
+            floor = torch.where(near, torch.clamp(floor, min=elev), floor)
+        return floor

@@ -1,0 +1,73 @@
+"""The ground floor of a route: the aerodromes' floors within their radius, sea level (or lower) elsewhere."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from pipeline.airports import Airport
+from pipeline.forecast.ground import GroundFloor
+from pipeline.gail.toyworld import toy_route
+from pipeline.geo import GEOD
+
+ROUTE = toy_route()  # origin "any", destination at 600 m
+DEST = ROUTE.destination
+ORIGIN = Airport("TOYO", "toy origin", DEST.lat_deg + 0.2, DEST.lon_deg + 1.8, 900.0)
+
+
+def _at_distance(lon, lat, az_deg, dist_m):
+    lo, la, _ = GEOD.fwd(np.full(len(dist_m), lon), np.full(len(dist_m), lat), np.full(len(dist_m), az_deg), dist_m)
+    return np.asarray(lo), np.asarray(la)
+
+
+def test_a_route_without_an_origin_has_the_destination_and_sea_level():
+    g = GroundFloor.for_route(ROUTE)
+    assert g.aerodromes == () and g.base_m == 0.0 and g.radius_m == 30_000.0
+    assert g.destination_lon_lat == (DEST.lon_deg, DEST.lat_deg) and g.destination_elevation_m == 600.0
+    lon, lat = _at_distance(DEST.lon_deg, DEST.lat_deg, 90.0, np.array([0.0, 29_000.0, 31_000.0, 100_000.0]))
+    np.testing.assert_array_equal(g.at(lon, lat), [600.0, 600.0, 0.0, 0.0])
+    # the destination's floor per point (a forecast QNH) or one value; never below sea level
+    np.testing.assert_array_equal(g.at(lon, lat, np.array([480.0, 620.0, 620.0, 620.0])), [480.0, 620.0, 0.0, 0.0])
+    np.testing.assert_array_equal(g.at(lon, lat, -30.0), [0.0, 0.0, 0.0, 0.0])
+    assert g.at(lon[0], lat[0]).shape == ()
+    assert GroundFloor.for_route(ROUTE, radius_m=40_000.0).at(lon[2], lat[2]) == 600.0
+
+
+def test_the_origin_holds_its_field_elevation_within_the_radius():
+    route = dataclasses.replace(ROUTE, origin=ORIGIN)
+    g = GroundFloor.for_route(route)
+    assert g.aerodromes == ((ORIGIN.lon_deg, ORIGIN.lat_deg, 900.0),) and g.base_m == 0.0
+    lon, lat = _at_distance(ORIGIN.lon_deg, ORIGIN.lat_deg, 0.0, np.array([0.0, 29_500.0, 30_500.0]))
+    np.testing.assert_array_equal(g.at(lon, lat), [900.0, 900.0, 0.0])
+    # a low destination floor does not lower the origin's, nor does the origin touch the destination's
+    np.testing.assert_array_equal(g.at(lon, lat, 100.0), [900.0, 900.0, 0.0])
+    assert g.at(DEST.lon_deg, DEST.lat_deg) == 600.0
+
+
+def test_an_aerodrome_below_sea_level_lowers_the_floor_elsewhere():
+    low = Airport("TOYL", "low origin", DEST.lat_deg, DEST.lon_deg + 1.0, -20.0)
+    g = GroundFloor.for_route(dataclasses.replace(ROUTE, origin=low))
+    assert g.base_m == -20.0
+    lon, lat = _at_distance(DEST.lon_deg, DEST.lat_deg, 270.0, np.array([50_000.0]))
+    assert g.at(lon, lat)[0] == -20.0 and g.at(low.lon_deg, low.lat_deg) == -20.0
+    below = dataclasses.replace(ROUTE, destination=dataclasses.replace(DEST, elevation_m=-5.0))
+    assert GroundFloor.for_route(below).base_m == -5.0
+
+
+def test_the_torch_floor_is_the_numpy_floor():
+    g = GroundFloor.for_route(dataclasses.replace(ROUTE, origin=ORIGIN))
+    rng = np.random.default_rng(0)
+    lon = rng.uniform(DEST.lon_deg - 0.5, ORIGIN.lon_deg + 0.5, 500)
+    lat = rng.uniform(DEST.lat_deg - 0.5, ORIGIN.lat_deg + 0.5, 500)
+    floor = rng.uniform(400.0, 700.0, 500)
+    want = g.at(lon, lat, floor)
+    assert {0.0, 900.0} <= set(want) and ((want >= 400.0) & (want <= 700.0)).any()  # every zone is sampled
+    t = (torch.as_tensor(a, dtype=torch.float64) for a in (lon, lat, floor))
+    np.testing.assert_array_equal(g.at_torch(*t).numpy(), want)
+    np.testing.assert_array_equal(g.at_torch(torch.as_tensor(lon), torch.as_tensor(lat)).numpy(), g.at(lon, lat))
+
+
+def test_a_radius_must_be_positive():
+    with pytest.raises(ValueError, match="radius_m"):
+        GroundFloor.for_route(ROUTE, radius_m=0.0)
