@@ -8,8 +8,9 @@
   so 1 km laterally weighs like 33 m vertically. The continuation is translated (lon, lat, alt) so that it
   starts exactly at the start state, and re-timed from the start time.
 * **ConstantVelocity**: dead reckoning of the start velocity along the great circle (the course turns as a
-  great circle does), with a constant vertical rate, the altitude kept between the destination's field
-  elevation and an airliner ceiling, until within the arrival radius, at the point cap, or out of the region.
+  great circle does), with a constant vertical rate, the altitude kept between the route's ground floor
+  (``pipeline.forecast.ground.GroundFloor``: the aerodromes' field elevations near them, sea level elsewhere)
+  and an airliner ceiling, until within the arrival radius, at the point cap, or out of the region.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import pandas as pd
 from scipy.spatial import cKDTree
 
 from pipeline.config import BoundingBox, RouteConfig
+from pipeline.forecast.ground import GroundFloor
 from pipeline.geo import GEOD, haversine_m, local_projection
 
 AIRLINER_CEILING_M = 12_500.0
@@ -97,11 +99,13 @@ def analogue_library(route: RouteConfig, training: pd.DataFrame, horizontal_scal
 
 
 def constant_velocity_tracks(start: pd.DataFrame, route: RouteConfig, region: BoundingBox, max_points: int,
-                             floor_m: float, ceiling_m: float = AIRLINER_CEILING_M) -> list[np.ndarray]:
+                             floor_m: float, ceiling_m: float = AIRLINER_CEILING_M,
+                             floor_radius_m: float = 30_000.0) -> list[np.ndarray]:
     """Dead-reckoned points after each start (columns lon_deg, lat_deg, alt_m, course_deg, gs_mps, vrate_mps).
 
     Every step of ``route.dt_s`` moves ``gs_mps·dt`` along the great circle and ``vrate_mps·dt`` vertically,
-    the altitude clipped to [floor_m, max(ceiling_m, start altitude)]. A track ends at its first point
+    the altitude clipped to [the ground floor at the new point, max(ceiling_m, start altitude)]: the route's
+    ``GroundFloor`` with ``floor_radius_m``, ``floor_m`` the destination's floor. A track ends at its first point
     within the arrival radius, outside ``region``, or at ``max_points`` points (start included), that point
     included — the rules a policy rollout ends by (``pipeline.gail.env.outcome_after_step``)."""
     n = len(start)
@@ -111,6 +115,7 @@ def constant_velocity_tracks(start: pd.DataFrame, route: RouteConfig, region: Bo
     climb_m = start["vrate_mps"].to_numpy(dtype=float) * route.dt_s
     top = np.maximum(ceiling_m, alt)
     dest = route.destination
+    ground = GroundFloor.for_route(route, floor_radius_m)
     points = np.full((n, max(max_points - 1, 0), 3), np.nan)
     length = np.zeros(n, dtype=np.int64)
     going = np.ones(n, dtype=bool)
@@ -120,7 +125,7 @@ def constant_velocity_tracks(start: pd.DataFrame, route: RouteConfig, region: Bo
         g = np.flatnonzero(going)
         lo, la, back = GEOD.fwd(lon[g], lat[g], az[g], step_m[g])
         lon[g], lat[g], az[g] = lo, la, (np.asarray(back) + 180.0) % 360.0
-        alt[g] = np.clip(alt[g] + climb_m[g], floor_m, top[g])
+        alt[g] = np.clip(alt[g] + climb_m[g], ground.at(lon[g], lat[g], floor_m), top[g])
         points[g, k] = np.column_stack([lon[g], lat[g], alt[g]])
         length[g] += 1
         arrived = haversine_m(lon[g], lat[g], dest.lon_deg, dest.lat_deg) <= route.arrival_radius_m

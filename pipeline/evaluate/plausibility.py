@@ -3,14 +3,17 @@
 For every predicted point (step ≥ 1; the step from the start state to the first predicted point counts as
 predicted motion), with Δt the time between consecutive points:
 
-* ``n_below_floor``: the point lies within ``EvaluationConfig.floor_radius_m`` of the destination and below
-  its field elevation (``Airport.elevation_m``, from airportsdata) — the terrain floor near the airport;
-  farther out no floor is checked (the model has no terrain). Track altitudes are pressure altitudes
-  (referenced to 1013.25 hPa, as surveillance reports them), so the floor is the field's pressure altitude
-  under the destination's QNH (``field_pressure_altitude_m``): on a 1030 hPa day a flight over the runway
-  reads about 140 m below the field elevation. Without a QNH the field elevation itself is the floor. Points
-  less than ``floor_margin_m`` below it are not counted (the aerodrome elevation is the landing area's
-  highest point; the runway ends lie lower);
+* ``n_below_floor``: the point lies below the ground floor of the route (``pipeline.forecast.ground``),
+  anywhere along it: within ``EvaluationConfig.floor_radius_m`` of the destination its field elevation
+  (``Airport.elevation_m``, from airportsdata), within that radius of the origin (when the route has one) the
+  origin's, and elsewhere sea level (lower where an aerodrome of the route lies below it): the project has no
+  terrain model, so away from the aerodromes only a point below sea level is known to be underground. Track
+  altitudes are pressure altitudes (referenced to 1013.25 hPa, as surveillance reports them), so the
+  destination's floor is its field pressure altitude under the destination's QNH
+  (``field_pressure_altitude_m``): on a 1030 hPa day a flight over the runway reads about 140 m below the
+  field elevation. Without a QNH the field elevation itself is the floor. Points less than ``floor_margin_m``
+  below the floor are not counted (the aerodrome elevation is the landing area's highest point; the runway
+  ends lie lower);
 * ``n_overspeed``: ground speed of the step ending at the point (great-circle distance / Δt) above
   ``max_ground_speed_mps``;
 * ``n_vertical_rate``: |Δalt / Δt| of that step above ``max_vertical_rate_mps``;
@@ -29,7 +32,8 @@ import pandas as pd
 from pipeline.config import RouteConfig
 from pipeline.evaluate.config import EvaluationConfig
 from pipeline.features import METAR_FEATURES
-from pipeline.geo import GEOD, haversine_m
+from pipeline.forecast.ground import GroundFloor
+from pipeline.geo import GEOD
 from pipeline.weather.isa import field_pressure_altitude_m
 
 RUN_KEYS = ["setting", "route", "flight_id", "M", "run"]
@@ -39,8 +43,8 @@ ALTIMETER = METAR_FEATURES[2]
 
 
 def flight_floors_m(tests) -> dict[tuple[str, str], float]:
-    """(route, flight_id) → the floor near the destination: its field pressure altitude under the flight's
-    forecast destination QNH (``RouteTestSet.flights``' altimeter feature)."""
+    """(route, flight_id) → the destination's floor (within ``floor_radius_m`` of it): its field pressure
+    altitude under the flight's forecast destination QNH (``RouteTestSet.flights``' altimeter feature)."""
     out = {}
     for test in tests:
         qnh = test.flights[ALTIMETER] if ALTIMETER in test.flights else pd.Series(np.nan, index=test.flights.index)
@@ -52,14 +56,13 @@ def flight_floors_m(tests) -> dict[tuple[str, str], float]:
 def point_violations(lon_deg, lat_deg, alt_m, time_s, track_start, route: RouteConfig, config: EvaluationConfig,
                      floor_m=None) -> dict[str, np.ndarray]:
     """Boolean per point of concatenated tracks (``track_start`` True at each track's step 0) for each check;
-    ``floor_m`` (per point or one value; default the field elevation) is the altitude floor near the destination."""
+    ``floor_m`` (per point or one value; default the field elevation) is the destination's floor, the rest of
+    the ground floor is the route's (``GroundFloor.for_route`` with ``config.floor_radius_m``)."""
     lon, lat, alt, t = (np.asarray(a, dtype=float) for a in (lon_deg, lat_deg, alt_m, time_s))
     first = np.asarray(track_start, dtype=bool)
     n = len(lon)
-    dest = route.destination
-    near = haversine_m(lon, lat, dest.lon_deg, dest.lat_deg) <= config.floor_radius_m
-    floor = dest.elevation_m if floor_m is None else np.asarray(floor_m, dtype=float)
-    below = ~first & near & (alt < floor - config.floor_margin_m)
+    floor = GroundFloor.for_route(route, config.floor_radius_m).at(lon, lat, floor_m)
+    below = ~first & (alt < floor - config.floor_margin_m)
     # step k → k + 1 (valid where k + 1 continues the same track)
     az, _, dist = GEOD.inv(lon[:-1], lat[:-1], lon[1:], lat[1:]) if n > 1 else (np.zeros(0),) * 3
     dist, az = np.asarray(dist, dtype=float), np.asarray(az, dtype=float)
@@ -79,7 +82,8 @@ def point_violations(lon_deg, lat_deg, alt_m, time_s, track_start, route: RouteC
 def plausibility_counts(predictions: pd.DataFrame, routes: dict[str, RouteConfig], config: EvaluationConfig,
                         floors_m: dict[tuple[str, str], float] | None = None) -> pd.DataFrame:
     """One row per run of ``predictions``: RUN_KEYS, n_pred_points and the VIOLATIONS counts. ``floors_m``
-    (``flight_floors_m``) gives each flight's floor; flights not in it get the field elevation."""
+    (``flight_floors_m``) gives each flight's destination floor; flights not in it get the field elevation.
+    Below-floor points count anywhere along the route (``point_violations``)."""
     parts = []
     for route_name, p in predictions.groupby("route", observed=True, sort=True):
         if route_name not in routes:

@@ -47,8 +47,9 @@ Probabilistic scores compare the runs of a start with the actual flight step by 
 fraction of actual points inside the runs' central interval (cross-track offset about the median track,
 altitude; for the ETA the fraction of flights), the energy score (m, lower is better) is a proper score of the
 runs as a distribution and equals the 3-D distance for a single run, sharpness is the mean 10–90 % width.
-Plausibility counts predicted points below the destination's field elevation near it and steps beyond an
-airliner's ground speed, vertical rate or turn rate.
+Plausibility counts predicted points below the ground floor anywhere along the route (an aerodrome's field
+elevation near it, sea level elsewhere: there is no terrain model) and steps beyond an airliner's ground
+speed, vertical rate or turn rate.
 """
 
 
@@ -270,7 +271,8 @@ def build_report(
     prob_title = ("Probabilistic scores per setting and M (mean over starts): coverage of the central Q % "
                   "intervals by the actual flight, energy score (m), 10–90 % widths (m, s)")
     plaus_title = ("Physical plausibility: fraction of runs with ≥ 1 violation, and violations per 1000 predicted "
-                   "points (below the field's pressure altitude near the destination, ground speed, vertical rate, "
+                   "points (below the ground: the field's pressure altitude near the destination, the field elevation "
+                   "near the origin, sea level elsewhere; ground speed, vertical rate, "
                    f"turn rate); '{ACTUAL_FLIGHTS}': the test flights' own points after each start")
     energy_title = "Paired comparisons of the energy score (m): mean over test flights of (a − b), 95 % bootstrap interval"
     if probabilistic is not None:

@@ -93,8 +93,32 @@ def test_constant_velocity_keeps_speed_and_great_circle_course_and_stops_at_the_
     lo, la, _ = G.fwd(pts[0, 0], pts[0, 1], 300.0, 1000.0 * len(track))
     assert haversine_m(track[-1, 0], track[-1, 1], lo, la) < 1.0
     assert np.allclose(track[:5, 2], 3000.0 - 40.0 * np.arange(1, 6))              # −8 m/s
-    assert track[:, 2].min() == pytest.approx(DEST.elevation_m)                     # held at the field elevation
+    assert track[:, 2].min() == 0.0  # held at sea level: the ground floor far from the aerodromes
     assert len(track) == 199 or not ROUTE.bbox.padded(0.25).contains(track[-1, 0], track[-1, 1])
+
+
+def test_constant_velocity_stays_above_the_ground_floor_everywhere():
+    import dataclasses
+
+    from pipeline.airports import Airport
+    from pipeline.forecast.ground import GroundFloor
+
+    # leaving the destination eastward from 10 km, 100 m down per step: held at its field elevation within 30 km
+    start = cv_start(DEST.lon_deg + 0.12, DEST.lat_deg, 1000.0, 90.0, 50.0, -20.0)
+    (track,) = constant_velocity_tracks(start, ROUTE, ROUTE.bbox.padded(0.25), 300, floor_m=DEST.elevation_m)
+    near = haversine_m(track[:, 0], track[:, 1], DEST.lon_deg, DEST.lat_deg) <= 30_000.0
+    assert near.sum() > 20 and track[near, 2].min() == pytest.approx(DEST.elevation_m)
+    assert track[~near, 2].min() == 0.0
+    # a start just after take-off from a sea-level origin is not lifted to the destination's elevation
+    origin = Airport("TOYO", "toy origin", DEST.lat_deg, DEST.lon_deg + 1.5, 5.0)
+    route = dataclasses.replace(ROUTE, origin=origin)
+    climb = cv_start(origin.lon_deg, origin.lat_deg, 60.0, 270.0, 80.0, 10.0)
+    (track,) = constant_velocity_tracks(climb, route, route.bbox.padded(0.25), 20, floor_m=DEST.elevation_m)
+    np.testing.assert_allclose(track[:, 2], 60.0 + 50.0 * np.arange(1, 20))
+    dive = cv_start(origin.lon_deg, origin.lat_deg, 300.0, 0.0, 150.0, -30.0)
+    (track,) = constant_velocity_tracks(dive, route, route.bbox.padded(0.25), 100, floor_m=DEST.elevation_m)
+    assert (track[:, 2] >= GroundFloor.for_route(route).at(track[:, 0], track[:, 1])).all()
+    assert track[:, 2].min() == 0.0 and track[:3, 2].min() == 5.0  # the origin's floor, then sea level
 
 
 def test_constant_velocity_ends_on_arrival_and_on_leaving_the_region():
@@ -251,9 +275,27 @@ def test_the_floor_is_the_fields_pressure_altitude_under_the_destination_qnh():
         "n_below_floor"].iloc[0] == 0
 
 
-def test_floor_is_only_checked_near_the_destination():
+def test_the_destinations_floor_holds_near_it_and_sea_level_elsewhere():
     far = line(DEST.lon_deg + 1.5, DEST.lat_deg, 270.0, 10, 1000.0, DEST.elevation_m - 100.0)
     counts = plausibility_counts(predictions_of([far]), {ROUTE.name: ROUTE}, EvaluationConfig())
-    assert counts["n_below_floor"].iloc[0] == 0
+    assert counts["n_below_floor"].iloc[0] == 0  # 125 km out: above sea level, the floor without terrain
     near = plausibility_counts(predictions_of([far]), {ROUTE.name: ROUTE}, EvaluationConfig(floor_radius_m=200_000.0))
     assert near["n_below_floor"].iloc[0] == 9
+
+
+def test_a_point_below_the_ground_counts_anywhere_along_the_route():
+    import dataclasses
+
+    from pipeline.airports import Airport
+
+    # 100 km from the destination (the floor was only checked within 30 km of it): 50 m above, 60 m below sea level
+    lon0 = DEST.lon_deg + 100_000.0 / (111_320.0 * np.cos(np.radians(DEST.lat_deg)))
+    above, below = (line(lon0, DEST.lat_deg, 0.0, 6, 1000.0, z) for z in (50.0, -60.0))
+    counts = plausibility_counts(predictions_of([above, below]), {ROUTE.name: ROUTE}, EvaluationConfig())
+    assert counts["n_below_floor"].tolist() == [0, 5]
+    # near the route's origin its field elevation is the floor
+    origin = Airport("TOYO", "toy origin", DEST.lat_deg, lon0, 400.0)
+    with_origin = dataclasses.replace(ROUTE, origin=origin)
+    counts = plausibility_counts(predictions_of([above, line(lon0, DEST.lat_deg, 0.0, 6, 1000.0, 380.0)]),
+                                 {ROUTE.name: with_origin}, EvaluationConfig())
+    assert counts["n_below_floor"].tolist() == [5, 0]  # 350 m below it; 20 m below, within the margin
