@@ -124,8 +124,8 @@ def prediction_runs(context: dg.AssetExecutionContext, lake: DataLakeResource, s
 
 @dg.asset(
     group_name="evaluation",
-    code_version="4",
-    deps=[PREDICTIONS, PREDICTION_METRICS, ENSEMBLE_METRICS],
+    code_version="5",
+    deps=[PREDICTIONS, PREDICTION_METRICS, ENSEMBLE_METRICS, FORECAST_CALIBRATION],
     description="HTML + Markdown report: the paper's Tables 1–2 with its numbers beside ours, box plots per "
     "measure and M, probabilistic scores with a calibration plot, plausibility counts, the cluster map, sample predicted-vs-actual maps with the spread of the runs, and plain "
     "statements of where we stand against the paper and the baselines.",
@@ -135,8 +135,9 @@ def evaluation_report(lake: DataLakeResource, settings: SettingsResource) -> dg.
     preds, metrics = wh.predictions(), wh.prediction_metrics()
     inputs = load_test_sets(wh.lake, lake.routes(), config.max_test_flights)
     skipped = {s: "not in prediction_metrics" for s in config.settings if s not in set(metrics["setting"])}
+    records = {r.name: rec for r in lake.routes() if (rec := wh.forecast_calibration(r.name)) is not None}
     report = report_for_lake(preds, metrics, skipped, inputs, config, wh.ensemble_metrics_if_any(),
-                             route_specs(wh.lake, lake.routes()))
+                             route_specs(wh.lake, lake.routes()), records)
     html_path = report.write(wh.report_dir())
     meta = {
         "report_html": dg.MetadataValue.path(str(html_path)),

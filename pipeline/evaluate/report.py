@@ -15,6 +15,7 @@ from pipeline.evaluate import plots, stats, tables
 from pipeline.evaluate.config import (
     ANALOGUE,
     CONSENSUS,
+    CONSENSUS_PRIOR,
     CONSTANT_VELOCITY,
     MEDOID,
     MULT_POLICIES,
@@ -25,6 +26,7 @@ from pipeline.evaluate.config import (
     MULT_POLICIES_MEDIAN,
     MULT_POLICIES_TRUE_CLUSTER,
     MULTI_MODEL_FORECAST,
+    MULTI_MODEL_FORECAST_PRIOR,
     ONE_POLICY,
     ONE_POLICY_BC,
     ONE_POLICY_FORECAST_MEDIAN,
@@ -119,8 +121,39 @@ COMPARISONS: tuple[tuple[str, str, str], ...] = (
     (CONSENSUS, MULT_POLICIES_MEAN, "The consensus track beats MultPolicies' mean action"),
     (MULTI_MODEL_FORECAST, MULT_POLICIES,
      "The forecast's runs (both pipelines' pooled, the forecast's noise) have a lower error than MultPolicies'"),
+    (CONSENSUS, CONSENSUS_PRIOR, "The consensus of the route's calibrated spec beats the prior spec's"),
+    (MULTI_MODEL_FORECAST, MULTI_MODEL_FORECAST_PRIOR,
+     "The runs of the route's calibrated spec have a lower error than the prior spec's"),
 )
 """(a, b, claim): the claim is that a's 3-D RMSE is below b's; each is tested per M by a paired bootstrap."""
+
+
+def calibration_sections(records: dict[str, dict]) -> list[tuple[str, pd.DataFrame, str]]:
+    """(heading, table, text) per route of its forecast calibration: the spec's values against the prior's, and
+    the ablation on the calibration flights."""
+    from pipeline.forecast.spec import PRIOR_SPEC
+
+    prior = PRIOR_SPEC.to_dict()
+    out = []
+    for route, rec in sorted(records.items()):
+        spec = rec.get("spec", {})
+        fields = [k for k in prior if k not in ("source", "fitted_on", "limits")]
+        table = pd.DataFrame({"prior": [str(prior[k]) for k in fields],
+                              "route's spec": [str(spec.get(k)) for k in fields]}, index=pd.Index(fields, name="constant"))
+        notes = " ".join(rec.get("notes", []))
+        text = (f"{route}: forecast spec {spec.get('source', '?')}, chosen on {spec.get('fitted_on', '?')}. "
+                "Each constant was chosen on the calibration flights only (docs/forecast.md); the test flights "
+                f"above only score it. {notes}").strip()
+        out.append((f"Forecast calibration: {route}", table, text))
+        ablation = pd.DataFrame(rec.get("ablation") or [])
+        if len(ablation) and "rmse_3d_m" in ablation:
+            cols = [c for c in ("switched_off", "rmse_3d_m", "eta_abs_error_s", "energy_score_m", "lateral_cover",
+                                "alt_cover", "eta_cover", "note") if c in ablation]
+            out.append((f"What each stage adds: {route} (calibration flights)", ablation[cols].set_index("switched_off"),
+                        "The route's spec with each stage of the stack switched off in turn, on its calibration "
+                        "flights: the consensus's 3-D RMSE (m) and |ETA error| (s), the pooled runs' fair energy score "
+                        "(m) and 80 % coverage (lateral, altitude, ETA)."))
+    return out
 
 
 def _ms(values) -> str:
@@ -226,10 +259,13 @@ def build_report(
     notes: list[str] | None = None,
     ensemble: pd.DataFrame | None = None,
     plausibility_reference: pd.DataFrame | None = None,
+    calibration: dict[str, dict] | None = None,
 ) -> EvaluationReport:
     """Assemble the report from the per-run metrics (and optional pre-drawn maps and per-start ensemble scores,
     ``pipeline.evaluate.ensemble``); the metrics' plausibility counts, where present, get their own table, with
-    ``plausibility_reference`` (``plausibility.actual_plausibility``: the test flights' own counts) beside them."""
+    ``plausibility_reference`` (``plausibility.actual_plausibility``: the test flights' own counts) beside them;
+    ``calibration`` (route → its ``forecast_calibration`` record) gets a section: the spec chosen on the route's
+    calibration flights against the prior, and its ablation there."""
     summary = tables.summarise(metrics)
     t1, t2 = tables.paper_table(summary, 1), tables.paper_table(summary, 2)
     ext = tables.extended_table(summary)
@@ -282,6 +318,9 @@ def build_report(
             md += [energy_title, "", tables.frame_markdown(energy.set_index(["a", "b"]), 0), ""]
     if plaus is not None:
         md += ["## Physical plausibility", "", plaus_title, "", tables.frame_markdown(plaus.set_index(["setting", "M"]), 3), ""]
+    cal_sections = calibration_sections(calibration or {})
+    for heading, frame, text in cal_sections:
+        md += [f"## {heading}", "", text, "", tables.frame_markdown(frame, 3), ""]
     md += ["## Box plots", ""] + [_img_md(n, n) for n in images if n.startswith(("boxplots", "settings"))]
     if cluster_map is not None:
         md += ["## Clusters", "", _img_md("cluster_map.png", "cluster map")]
@@ -314,6 +353,9 @@ def build_report(
     if plaus is not None:
         page += ["<h2>Physical plausibility</h2>", f"<p>{html.escape(plaus_title)}</p>",
                  plaus.to_html(index=False, float_format="%.3f", formatters={"M": "{:g}".format})]
+    for heading, frame, text in cal_sections:
+        page += [f"<h2>{html.escape(heading)}</h2>", f"<p>{html.escape(text)}</p>",
+                 frame.reset_index().to_html(index=False, float_format="%.3f")]
     page.append("<h2>Box plots</h2>")
     page += [_img_html(png, n) for n, png in images.items() if n.startswith(("boxplots", "settings"))]
     if cluster_map is not None:

@@ -167,9 +167,10 @@ def spec_notes(tests: list[RouteTestSet], specs: dict[str, ForecastSpec] | None,
 
 def report_for_lake(predictions: pd.DataFrame, metrics: pd.DataFrame, skipped: dict[str, str], inputs: LakeInputs,
                     config: EvaluationConfig, ensemble: pd.DataFrame | None = None,
-                    specs: dict[str, ForecastSpec] | None = None) -> EvaluationReport:
+                    specs: dict[str, ForecastSpec] | None = None,
+                    calibration: dict[str, dict] | None = None) -> EvaluationReport:
     """The report with the cluster map, sample maps and notes on skipped settings, the forecast specs and the
-    classifier."""
+    classifier, and the routes' forecast calibration records (``calibration``)."""
     train_ids = set(inputs.clusters["flight_id"])
     cmap = plots.cluster_map_png(inputs.trajectories[inputs.trajectories["flight_id"].isin(train_ids)],
                                  inputs.clusters, inputs.tests[0].route.bbox)
@@ -187,4 +188,5 @@ def report_for_lake(predictions: pd.DataFrame, metrics: pd.DataFrame, skipped: d
                      f"{len(test.flights)} test flights (paper: 97.6 % mean accuracy).")
     return build_report(metrics, sample_maps=sample_maps(predictions, inputs, config.n_sample_maps),
                         cluster_map=cmap, notes=notes, ensemble=ensemble,
-                        plausibility_reference=actual_plausibility(inputs.tests, config))
+                        plausibility_reference=actual_plausibility(inputs.tests, config),
+                        calibration=calibration)
