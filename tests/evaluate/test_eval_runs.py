@@ -35,19 +35,27 @@ from pipeline.evaluate.runs import (
 from pipeline.evaluate.scoring import ScoringQueue
 from pipeline.evaluate.stage import add_forecast_scores
 from pipeline.features import METAR_FEATURES
+from pipeline.forecast.spec import PRIOR_SPEC, ForecastSpecError
 from pipeline.gail.bc import behaviour_clone, new_policy
 from pipeline.gail.config import GailConfig
 from pipeline.gail.expert import expert_from_enriched
 from pipeline.gail.toyworld import toy_cube, toy_flights, toy_route
 from pipeline.gail.weather_torch import TorchWeather
 from pipeline.geo import GEOD, east_north_m, haversine_m
-from pipeline.predict.approach import cluster_speed_schedule
+from pipeline.predict.approach import SCHEDULE_EDGES_M, cluster_speed_schedule
 from pipeline.predict.tracks import median_track
 
 torch.set_num_threads(1)
 
-NO_SPREAD = dict(forecast_time_spread=1.0, forecast_alt_spread=1.0)
+NO_SPREAD = dict(time_spread=1.0, alt_spread=1.0)
 """The runs as flown: the spread factors need the envelope."""
+NO_ENVELOPE = dict(envelope=False, approach=False, **NO_SPREAD)
+"""The runs as rolled out: no envelope, and so neither the approach re-timing nor the spread."""
+
+
+def spec(**changes):
+    """The prior forecast spec with ``changes``."""
+    return PRIOR_SPEC.replace(**changes)
 
 
 @pytest.fixture(scope="module")
@@ -74,8 +82,8 @@ def world():
     info = info.join(metar, on="flight_id")
     test = RouteTestSet(toy_route(), flights[flights["flight_id"].isin(test_ids)], info)
     analogues = {"TOY-TOYD": analogue_library(toy_route(), train, 9260.0, 304.8)}
-    approach = {k: cluster_speed_schedule(train, set(labels.loc[labels["true_cluster"] == k, "flight_id"]), toy_route())
-                for k in bank}
+    approach = {k: cluster_speed_schedule(train, set(labels.loc[labels["true_cluster"] == k, "flight_id"]), toy_route(),
+                                          SCHEDULE_EDGES_M) for k in bank}  # stored out to 40 km, as the stage does
     return {"weather": TorchWeather(cube), "test": test, "cluster": bank, "one": one, "untrained": untrained,
             "medoids": medoids, "analogues": analogues, "train": train, "approach": approach}
 
@@ -327,17 +335,17 @@ def test_a_setting_that_reuses_runs_cannot_be_scored_before_its_base(world):
 
 
 def test_forecast_settings_sample_with_the_forecast_noise_and_leave_the_policy_alone(world):
-    """``…-Forecast`` rolls the same policy with ``forecast_log_std``: at ~zero noise its runs are the mean action,
-    the policy's own log std is untouched, and its median track is scored as one prediction per start."""
+    """``…-Forecast`` rolls the same policy with the spec's ``sampling_log_std``: at ~zero noise its runs are the mean
+    action, the policy's own log std is untouched, and its median track is scored as one prediction per start."""
     from pipeline.evaluate.config import ONE_POLICY_FORECAST, ONE_POLICY_FORECAST_MEDIAN
 
     one = world["one"]
     own = one.log_std.clone()
-    bank = PolicyBank(one={"TOY-TOYD": one})
-    base = dict(n_runs=3, start_fractions=(0.0, 0.5), seed=4, max_steps=400, forecast_envelope=False,  # the noise alone
-                forecast_approach=False, forecast_near_log_std=None, **NO_SPREAD)
+    bank = PolicyBank(one={"TOY-TOYD": one}, cluster=world["cluster"])  # the prior's multi_model rolls out both
+    base = dict(n_runs=3, start_fractions=(0.0, 0.5), seed=4, max_steps=400)
+    noise_alone = dict(near_log_std=None, **NO_ENVELOPE)
     quiet = EvaluationConfig(settings=(ONE_POLICY_FORECAST, ONE_POLICY_MEAN, ONE_POLICY_FORECAST_MEDIAN),
-                             forecast_log_std=-30.0, **base)
+                             forecast=spec(sampling_log_std=-30.0, **noise_alone), **base)
     _, m, _ = run_evaluation([world["test"]], bank, world["weather"], quiet)
     assert torch.equal(one.log_std, own)
     fc = m[m["setting"] == ONE_POLICY_FORECAST]
@@ -346,13 +354,13 @@ def test_forecast_settings_sample_with_the_forecast_noise_and_leave_the_policy_a
         np.testing.assert_allclose(g.set_index(["flight_id", "M"])["rmse_3d_m"].reindex(mean.index), mean, rtol=1e-5)
     assert (m.groupby("setting").size()[ONE_POLICY_FORECAST_MEDIAN]) == 2 * 2
     # the first step's spread about the common start is the sampling noise itself: e^(0.3 − 0.9) ≈ 0.55 as wide
-    wide = EvaluationConfig(settings=(ONE_POLICY, ONE_POLICY_FORECAST), forecast_log_std=0.3,
+    wide = EvaluationConfig(settings=(ONE_POLICY, ONE_POLICY_FORECAST), forecast=spec(sampling_log_std=0.3, **noise_alone),
                             **dict(base, n_runs=40, max_steps=3))
     p, _, _ = run_evaluation([world["test"]], bank, world["weather"], wide)
     first = p[p["step"] == 1]
     spread = first.groupby(["setting", "flight_id", "M"], observed=True)["lat_deg"].std().groupby("setting", observed=True).mean()
     ratio = spread[ONE_POLICY_FORECAST] / spread[ONE_POLICY]
-    assert ratio == pytest.approx(np.exp(wide.forecast_log_std - float(one.log_std)), rel=0.25), ratio
+    assert ratio == pytest.approx(np.exp(wide.forecast.sampling_log_std - float(one.log_std)), rel=0.25), ratio
 
 
 def test_consensus_combines_its_members_and_the_forecast_flies_within_the_envelope(world):
@@ -365,9 +373,9 @@ def test_consensus_combines_its_members_and_the_forecast_flies_within_the_envelo
     bank = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": world["one"]}, medoids=world["medoids"],
                       approach_speeds=world["approach"])
     test = world["test"]
-    base = dict(n_runs=4, start_fractions=(0.0, 0.5), seed=2, max_steps=400, forecast_log_std=0.9)
+    base = dict(n_runs=4, start_fractions=(0.0, 0.5), seed=2, max_steps=400)
     cfg = EvaluationConfig(settings=(CONSENSUS, MULT_POLICIES_FORECAST, MULT_POLICIES_FORECAST_MEDIAN, MEDOID),
-                           consensus_eta_half_s=None, **base)
+                           forecast=spec(sampling_log_std=0.9, consensus_eta_half_s=None), **base)
     p, m, _ = run_evaluation([test], bank, world["weather"], cfg)
     per = m.groupby("setting").size()
     assert per[CONSENSUS] == 2 * 2 and set(m["setting"]) == {CONSENSUS, MULT_POLICIES_FORECAST,
@@ -377,11 +385,12 @@ def test_consensus_combines_its_members_and_the_forecast_flies_within_the_envelo
     counts = plausibility_counts(p, {test.route.name: test.route}, cfg, flight_floors_m([test]))
     flagged = counts.groupby("setting", observed=True)[list(VIOLATIONS)].sum().sum(axis=1)
     assert flagged[CONSENSUS] == 0 and flagged[MULT_POLICIES_FORECAST] == 0 and flagged[MULT_POLICIES_FORECAST_MEDIAN] == 0
-    free = EvaluationConfig(settings=(MULT_POLICIES_FORECAST,), forecast_envelope=False, forecast_approach=False, **NO_SPREAD, **base)
+    free = EvaluationConfig(settings=(MULT_POLICIES_FORECAST,), forecast=spec(sampling_log_std=0.9, **NO_ENVELOPE),
+                            **base)
     p_free, _, _ = run_evaluation([test], bank, world["weather"], free)
     assert plausibility_counts(p_free, {test.route.name: test.route}, free)[list(VIOLATIONS)].to_numpy().sum() > 0
-    only = EvaluationConfig(settings=(MEDOID, CONSENSUS), consensus_weights=((MEDOID, 1.0),), forecast_envelope=False,
-                            forecast_approach=False, consensus_eta_half_s=None, **NO_SPREAD, **base)
+    only = EvaluationConfig(settings=(MEDOID, CONSENSUS), forecast=spec(
+        sampling_log_std=0.9, consensus_weights=((MEDOID, 1.0),), consensus_eta_half_s=None, **NO_ENVELOPE), **base)
     p1, _, _ = run_evaluation([test], PolicyBank(medoids=world["medoids"], cluster=world["cluster"],
                                                  one={"TOY-TOYD": world["one"]}), world["weather"], only)
     keys = ["flight_id", "M", "step"]
@@ -402,12 +411,12 @@ def test_the_consensus_is_retimed_towards_the_forecast_runs_arrival(world):
     bank = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": world["one"]}, medoids=world["medoids"],
                       approach_speeds=world["approach"])
     test = world["test"]
-    base = dict(n_runs=4, start_fractions=(0.0, 0.5), seed=2, max_steps=400, forecast_log_std=0.9)
+    base = dict(n_runs=4, start_fractions=(0.0, 0.5), seed=2, max_steps=400)
     keys = ["setting", "flight_id", "M"]
 
-    def evaluated(half, **kw):
-        cfg = EvaluationConfig(settings=(CONSENSUS, MULTI_MODEL_FORECAST, MEDOID), consensus_eta_half_s=half,
-                               **base, **kw)
+    def evaluated(half, **changes):
+        cfg = EvaluationConfig(settings=(CONSENSUS, MULTI_MODEL_FORECAST, MEDOID),
+                               forecast=spec(sampling_log_std=0.9, consensus_eta_half_s=half, **changes), **base)
         p, m, _ = run_evaluation([test], bank, world["weather"], cfg)
         return cfg, p, m
 
@@ -434,8 +443,8 @@ def test_the_consensus_is_retimed_towards_the_forecast_runs_arrival(world):
     b = p_own[p_own["setting"] == CONSENSUS].sort_values(order)[["lon_deg", "lat_deg", "alt_m"]].to_numpy()
     np.testing.assert_array_equal(a, b)
     # without the envelope, the timed track is the own one re-timed by the arrived runs' lengths, flight by flight
-    _, p_free_own, _ = evaluated(None, forecast_envelope=False, forecast_approach=False, **NO_SPREAD)
-    _, p_free, m_free = evaluated(600.0, forecast_envelope=False, forecast_approach=False, **NO_SPREAD)
+    _, p_free_own, _ = evaluated(None, **NO_ENVELOPE)
+    _, p_free, m_free = evaluated(600.0, **NO_ENVELOPE)
     arrived = arrived_steps(m_free)
     starts = build_starts(test, base["start_fractions"]).table
     for (fid, m), g in p_free[p_free["setting"] == CONSENSUS].groupby(["flight_id", "M"], observed=True):
@@ -448,50 +457,92 @@ def test_the_consensus_is_retimed_towards_the_forecast_runs_arrival(world):
                                    atol=1e-9)
 
 
-def test_the_consensus_timing_needs_the_forecast_runs():
-    from pipeline.evaluate.rolling import Rolled, consensus_of
+def _forecast_inputs(world, bank, starts, config):
+    """The forecaster's models and start states of the toy world's test flights, as the evaluation makes them."""
+    from pipeline.evaluate.rolling import forecast_models, start_seeds
+    from pipeline.forecast.forecaster import ForecastStarts
 
-    with pytest.raises(ValueError, match="consensus_eta_half_s"):
-        EvaluationConfig(consensus_eta_half_s=0.0)
-    members = {MEDOID: Rolled(MEDOID, np.array(["a"]), [np.zeros((3, 3))], np.array([True]), 1)}
-    with pytest.raises(EvaluationInputError, match="MultiModel-Forecast"):
-        consensus_of(members, None, None, EvaluationConfig(consensus_weights=((MEDOID, 1.0),)))
+    test = world["test"]
+    return (forecast_models(bank, test.route.name),
+            ForecastStarts.from_table(starts.table, start_seeds(test, starts, config)))
+
+
+def test_the_consensus_timing_needs_the_forecast_runs(world):
+    """A consensus re-timed towards the runs' arrival cannot be made without the runs; the evaluation rolls them out
+    for it even when no runs setting is asked for."""
+    from pipeline.evaluate.config import CONSENSUS
+    from pipeline.evaluate.rolling import roll_setting
+    from pipeline.forecast.forecaster import ForecastError, forecast_starts
+
+    with pytest.raises(ForecastSpecError, match="consensus_eta_half_s"):
+        spec(consensus_eta_half_s=0.0)
+    with pytest.raises(ValueError, match="consensus_eta_half_s"):  # a ValueError, named where it is read
+        EvaluationConfig(forecast={"consensus_eta_half_s": -1.0})
+    test = world["test"]
+    bank = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": world["one"]}, medoids=world["medoids"])
+    starts = build_starts(test, (0.0,))
+    cfg = EvaluationConfig(n_runs=2, start_fractions=(0.0,), max_steps=300,
+                           forecast=spec(consensus_weights=((MEDOID, 1.0),), **NO_ENVELOPE))
+    models, fs = _forecast_inputs(world, bank, starts, cfg)
+    with pytest.raises(ForecastError, match="consensus's re-timing needs the runs"):
+        forecast_starts(cfg.forecast, models, test.route, fs, world["weather"], cfg.n_runs, consensus=True,
+                        roll=False, max_steps=cfg.max_steps)
+    untimed = forecast_starts(cfg.forecast.replace(consensus_eta_half_s=None), models, test.route, fs,
+                              world["weather"], cfg.n_runs, consensus=True, roll=False, max_steps=cfg.max_steps)
+    assert untimed.runs == {} and len(untimed.consensus) == len(fs)
+    alone = roll_setting(CONSENSUS, test, starts, bank, world["weather"], cfg)
+    assert len(alone.tracks) == len(fs) and alone.n_runs == 1
 
 
 def test_consensus_weights_are_checked():
-    with pytest.raises(ValueError, match="consensus_weights"):
-        EvaluationConfig(consensus_weights=((MULT_POLICIES_MEAN, 1.0),))  # no medoid to align onto
-    with pytest.raises(ValueError, match="consensus_weights"):
-        EvaluationConfig(consensus_weights=((MEDOID, 0.5), (ONE_POLICY_MEAN, 0.4)))
+    from pipeline.evaluate.config import MULT_POLICIES_FORECAST
+
+    for weights in (((MULT_POLICIES_MEAN, 1.0),),  # no medoid to align onto
+                    ((MEDOID, 0.5), (ONE_POLICY_MEAN, 0.4)),  # not summing to 1
+                    ((MEDOID, 0.5), (MULT_POLICIES_FORECAST, 0.5)),  # not a single track
+                    ((MEDOID, 1.2), (ONE_POLICY_MEAN, -0.2)),  # a negative weight
+                    ((MEDOID, 0.5), (MEDOID, 0.5))):  # the same track twice
+        with pytest.raises(ForecastSpecError, match="consensus_weights"):
+            spec(consensus_weights=weights)
+    with pytest.raises(ValueError, match="EvaluationConfig.forecast: ForecastSpec.consensus_weights"):
+        EvaluationConfig(forecast={"consensus_weights": [[MULT_POLICIES_MEAN, 1.0]]})
+    ok = EvaluationConfig(forecast={"consensus_weights": [[MEDOID, 0.6], [ONE_POLICY_MEAN, 0.4]]})
+    assert ok.forecast.consensus_weights == ((MEDOID, 0.6), (ONE_POLICY_MEAN, 0.4))
 
 
 def test_the_forecast_noise_near_the_destination_has_its_own_log_std(world):
-    """``forecast_near_log_std`` replaces the runs' noise within ``forecast_near_radius_m`` of the destination: near
-    zero everywhere (a radius wider than the world) the runs are the mean action; a zero radius changes nothing."""
+    """``near_log_std`` replaces the runs' noise within ``near_radius_m`` of the destination: near zero everywhere (a
+    radius wider than the world) the runs are the mean action; a radius no run comes within changes nothing (a
+    radius must be positive)."""
     from pipeline.evaluate.config import ONE_POLICY_FORECAST
 
-    bank = PolicyBank(one={"TOY-TOYD": world["one"]})
-    base = dict(n_runs=3, start_fractions=(0.0, 0.5), seed=4, max_steps=400, forecast_envelope=False,
-                forecast_approach=False, forecast_log_std=0.3, **NO_SPREAD)
-    quiet = EvaluationConfig(settings=(ONE_POLICY_FORECAST, ONE_POLICY_MEAN), forecast_near_log_std=-30.0,
-                             forecast_near_radius_m=1e8, **base)
+    bank = PolicyBank(one={"TOY-TOYD": world["one"]}, cluster=world["cluster"])
+    base = dict(n_runs=3, start_fractions=(0.0, 0.5), seed=4, max_steps=400)
+    noise = dict(sampling_log_std=0.3, **NO_ENVELOPE)
+    quiet = EvaluationConfig(settings=(ONE_POLICY_FORECAST, ONE_POLICY_MEAN),
+                             forecast=spec(near_log_std=-30.0, near_radius_m=1e8, **noise), **base)
     _, m, _ = run_evaluation([world["test"]], bank, world["weather"], quiet)
     mean = m[m["setting"] == ONE_POLICY_MEAN].set_index(["flight_id", "M"])["rmse_3d_m"]
     for _, g in m[m["setting"] == ONE_POLICY_FORECAST].groupby("run"):
         np.testing.assert_allclose(g.set_index(["flight_id", "M"])["rmse_3d_m"].reindex(mean.index), mean, rtol=1e-5)
     plain, _, _ = run_evaluation([world["test"]], bank, world["weather"], EvaluationConfig(
-        settings=(ONE_POLICY_FORECAST,), forecast_near_log_std=None, **base))
+        settings=(ONE_POLICY_FORECAST,), forecast=spec(near_log_std=None, **noise), **base))
     nowhere, _, _ = run_evaluation([world["test"]], bank, world["weather"], EvaluationConfig(
-        settings=(ONE_POLICY_FORECAST,), forecast_near_log_std=-30.0, forecast_near_radius_m=0.0, **base))
+        settings=(ONE_POLICY_FORECAST,), forecast=spec(near_log_std=-30.0, near_radius_m=1.0, **noise), **base))
+    dest = world["test"].route.destination
+    assert haversine_m(plain["lon_deg"], plain["lat_deg"], dest.lon_deg, dest.lat_deg).min() > 1.0
     pd.testing.assert_frame_equal(plain, nowhere)
+    with pytest.raises(ForecastSpecError, match="near_radius_m"):
+        spec(near_radius_m=0.0)
 
 
 def test_the_multi_model_forecast_pools_both_forecast_settings_runs(world):
     """``MultiModel-Forecast`` holds, per start, ``MultPolicies-Forecast``'s runs then ``OnePolicy-Forecast``'s, the
-    same tracks and scores whether or not the members were asked for; asked for alone it rolls them out itself."""
+    same tracks and scores whether or not the members were asked for; asked for alone it rolls them out itself;
+    without one of the pipelines' models it is an error naming it."""
     from pipeline.evaluate.config import MULT_POLICIES_FORECAST, MULTI_MODEL_FORECAST, ONE_POLICY_FORECAST
     from pipeline.evaluate.ensemble import ensemble_scores
-    from pipeline.evaluate.rolling import pooled_of
+    from pipeline.evaluate.rolling import roll_setting
 
     bank = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": world["one"]}, approach_speeds=world["approach"])
     test = world["test"]
@@ -519,25 +570,63 @@ def test_the_multi_model_forecast_pools_both_forecast_settings_runs(world):
     # pooling two ensembles widens the corridor at least as much as the narrower member's
     e = ensemble_scores(p, [test], cfg).groupby("setting")["corridor_width_m"].mean()
     assert e[MULTI_MODEL_FORECAST] >= min(e[MULT_POLICIES_FORECAST], e[ONE_POLICY_FORECAST])
-    with pytest.raises(EvaluationInputError, match="needs the runs of"):
-        pooled_of({MULT_POLICIES_FORECAST: Rolled(MULT_POLICIES_FORECAST, np.array(["k"]), [np.zeros((1, 3))],
-                                                  np.array([True]), 1)})
+    starts = build_starts(test, (0.0,))
+    with pytest.raises(EvaluationInputError, match="no OnePolicy policy"):
+        roll_setting(MULTI_MODEL_FORECAST, test, starts, PolicyBank(cluster=world["cluster"]), world["weather"], cfg)
+    with pytest.raises(EvaluationInputError, match="no MultPolicies policy"):
+        roll_setting(MULTI_MODEL_FORECAST, test, starts, PolicyBank(one={"TOY-TOYD": world["one"]}), world["weather"],
+                     cfg)
+
+
+@pytest.mark.xfail(strict=True, raises=EvaluationInputError,
+                   reason="forecast_for rolls out the other pipeline's runs whenever spec.multi_model, even when no "
+                          "setting asked for needs the pooled ensemble")
+def test_a_pipelines_forecast_settings_need_only_that_pipelines_models(world):
+    """A pipeline's forecast runs, median track and mean-action track do not need the other pipeline's model: with
+    only one pipeline in the bank they are scored (``available_settings`` keeps them), the same runs as with both."""
+    from pipeline.evaluate.config import MULT_POLICIES_FORECAST, MULT_POLICIES_FORECAST_MEDIAN
+    from pipeline.evaluate.rolling import available_settings
+
+    cfg = EvaluationConfig(n_runs=2, start_fractions=(0.0,), seed=1, max_steps=300,
+                           settings=(MULT_POLICIES_FORECAST, MULT_POLICIES_FORECAST_MEDIAN, MULT_POLICIES_MEAN))
+    both = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": world["one"]}, approach_speeds=world["approach"])
+    alone = PolicyBank(cluster=world["cluster"], approach_speeds=world["approach"])
+    assert available_settings(alone, cfg.settings) == (list(cfg.settings), {})
+    p_both, _, _ = run_evaluation([world["test"]], both, world["weather"], cfg)
+    p_alone, _, _ = run_evaluation([world["test"]], alone, world["weather"], cfg)
+    pd.testing.assert_frame_equal(p_alone, p_both)
+
+
+def test_pooled_runs_hold_each_starts_runs_of_every_member_in_order():
+    from pipeline.forecast.forecaster import Runs, pooled_runs
+
+    def runs(name, n_start, n_runs, offset, reached):
+        tracks = [np.full((2 + r, 3), offset + 10.0 * i + r) for i in range(n_start) for r in range(n_runs)]
+        return Runs(name, tracks, np.full(n_start * n_runs, reached), n_runs)
+
+    lead, other = runs("a", 3, 2, 0.0, True), runs("b", 3, 4, 100.0, False)
+    pooled = pooled_runs([lead, other])
+    assert pooled.n_runs == 6 and len(pooled.tracks) == 3 * 6 and pooled.reached.shape == (18,)
+    for i in range(3):
+        tracks, reached = pooled.of(i)
+        want = lead.of(i)[0] + other.of(i)[0]
+        assert all(a is b for a, b in zip(tracks, want, strict=True))
+        assert reached.tolist() == [True] * 2 + [False] * 4
 
 
 def test_the_forecast_runs_spread_about_their_median_in_time_and_altitude(world):
-    """``forecast_time_spread`` widens each start's runs' numbers of steps about their median by its factor, and
-    ``forecast_alt_spread`` their altitudes about the per-step median (``pipeline.predict.spread``), within the
-    envelope: no plausibility violation."""
+    """``time_spread`` widens each start's runs' numbers of steps about their median by its factor, and
+    ``alt_spread`` their altitudes about the per-step median (``pipeline.predict.spread``), within the envelope: no
+    plausibility violation."""
     from pipeline.evaluate.config import MULT_POLICIES_FORECAST
     from pipeline.evaluate.plausibility import VIOLATIONS, flight_floors_m, plausibility_counts
 
-    bank = PolicyBank(cluster=world["cluster"], approach_speeds=world["approach"])
+    bank = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": world["one"]}, approach_speeds=world["approach"])
     test = world["test"]
-    base = dict(n_runs=6, start_fractions=(0.0, 0.5), seed=3, max_steps=400, settings=(MULT_POLICIES_FORECAST,),
-                forecast_log_std=0.9)
+    base = dict(n_runs=6, start_fractions=(0.0, 0.5), seed=3, max_steps=400, settings=(MULT_POLICIES_FORECAST,))
 
     def evaluated(t, a):
-        cfg = EvaluationConfig(forecast_time_spread=t, forecast_alt_spread=a, **base)
+        cfg = EvaluationConfig(forecast=spec(sampling_log_std=0.9, time_spread=t, alt_spread=a), **base)
         p, _, _ = run_evaluation([test], bank, world["weather"], cfg)
         counts = plausibility_counts(p, {test.route.name: test.route}, cfg, flight_floors_m([test]))
         assert counts[list(VIOLATIONS)].to_numpy().sum() == 0
@@ -548,62 +637,86 @@ def test_the_forecast_runs_spread_about_their_median_in_time_and_altitude(world)
 
     p1, p_t, p_a = evaluated(1.0, 1.0), evaluated(2.0, 1.0), evaluated(1.0, 2.0)
     n1, nt = steps(p1), steps(p_t)
-    dev1 = n1 - n1.groupby(level=["flight_id", "M"], observed=True).transform("median")
-    devt = nt - nt.groupby(level=["flight_id", "M"], observed=True).transform("median")
+    med1 = n1.groupby(level=["flight_id", "M"], observed=True).transform("median")
+    dev1 = n1 - med1
     assert (dev1 != 0).any()
-    np.testing.assert_allclose(devt, 2.0 * dev1, atol=1.0)
+    # a run takes max(1, m + 2 (n − m)) steps: twice its deviation, but at least one step
+    np.testing.assert_allclose(nt, np.maximum(1.0, med1 + 2.0 * dev1), atol=1.0)
     assert (steps(p_a) == n1).all()
 
     def alt_spread(p):
         return p[p["step"] > 0].groupby(["flight_id", "M", "step"], observed=True)["alt_m"].std().mean()
 
     assert 1.4 < alt_spread(p_a) / alt_spread(p1) <= 2.0 + 1e-6
-    with pytest.raises(ValueError, match="need forecast_envelope"):
-        EvaluationConfig(forecast_alt_spread=1.5, forecast_envelope=False, forecast_approach=False)
-    with pytest.raises(ValueError, match="must be > 0"):
-        EvaluationConfig(forecast_time_spread=0.0)
+    with pytest.raises(ForecastSpecError, match="need envelope=True"):
+        spec(alt_spread=1.5, envelope=False, approach=False)
+    with pytest.raises(ForecastSpecError, match="must be > 0"):
+        spec(time_spread=0.0)
 
 
 def test_the_forecast_runs_are_retimed_on_the_approach_only(world):
-    """With ``forecast_approach`` the forecast's runs are the same until they first come within the approach bands
-    of the destination, and there they are their predicted cluster's schedule's re-timing
-    (``result_on_approach`` of the enveloped runs); without a schedule for the cluster it is an error."""
+    """With ``approach`` the forecast's runs are the same until they first come within the spec's approach radius of
+    the destination, and there they are their predicted cluster's schedule's re-timing (``result_on_approach`` of
+    the enveloped runs); without a schedule for the cluster the runs keep their timing and the forecast says so;
+    the re-timing needs the envelope."""
     from pipeline.evaluate.config import MULT_POLICIES_FORECAST
-    from pipeline.predict.approach import APPROACH_BANDS_M
+    from pipeline.evaluate.rolling import forecast_for
 
-    bank = PolicyBank(cluster=world["cluster"], approach_speeds=world["approach"])
+    bank = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": world["one"]}, approach_speeds=world["approach"])
     test = world["test"]
     dest = test.route.destination
-    base = dict(n_runs=3, start_fractions=(0.0, 0.5), seed=6, max_steps=400, settings=(MULT_POLICIES_FORECAST,),
-                forecast_time_spread=1.0, forecast_alt_spread=1.0)
-    p_on, _, _ = run_evaluation([test], bank, world["weather"], EvaluationConfig(**base))
-    p_off, _, _ = run_evaluation([test], bank, world["weather"], EvaluationConfig(forecast_approach=False, **base))
+    base = dict(n_runs=3, start_fractions=(0.0, 0.5), seed=6, max_steps=400, settings=(MULT_POLICIES_FORECAST,))
+    on_cfg = EvaluationConfig(forecast=spec(**NO_SPREAD), **base)
+    off_cfg = EvaluationConfig(forecast=spec(approach=False, **NO_SPREAD), **base)
+    p_on, _, _ = run_evaluation([test], bank, world["weather"], on_cfg)
+    p_off, _, _ = run_evaluation([test], bank, world["weather"], off_cfg)
     changed = 0
     for (fid, m, run), on in p_on.groupby(["flight_id", "M", "run"], observed=True):
         off = p_off[(p_off["flight_id"] == fid) & (p_off["M"] == m) & (p_off["run"] == run)].sort_values("step")
         a, b = (t[["lon_deg", "lat_deg", "alt_m"]].to_numpy() for t in (on.sort_values("step"), off))
-        near = haversine_m(b[:, 0], b[:, 1], dest.lon_deg, dest.lat_deg) <= APPROACH_BANDS_M[-1] + 2_000.0
+        near = haversine_m(b[:, 0], b[:, 1], dest.lon_deg, dest.lat_deg) <= on_cfg.forecast.approach_radius_m + 2_000.0
         n_far = int(np.argmax(near)) if near.any() else len(b)
         np.testing.assert_allclose(a[:n_far], b[:n_far], atol=1e-9)
         changed += int(near.any() and (len(a) != len(b) or not np.allclose(a, b)))
     assert changed > 0
-    with pytest.raises(EvaluationInputError, match="approach speed schedule"):
-        run_evaluation([test], PolicyBank(cluster=world["cluster"]), world["weather"], EvaluationConfig(**base))
-    with pytest.raises(ValueError, match="forecast_approach needs forecast_envelope"):
-        EvaluationConfig(forecast_envelope=False)
+    # no schedule for the clusters: the runs keep their own timing, and the forecast notes each cluster
+    no_schedule = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": world["one"]})
+    p_none, _, _ = run_evaluation([test], no_schedule, world["weather"], on_cfg)
+    pd.testing.assert_frame_equal(p_none, p_off)
+    starts = build_starts(test, base["start_fractions"])
+    fc = forecast_for(base["settings"], test, starts, no_schedule, world["weather"], on_cfg, on_cfg.forecast)
+    clusters = sorted(set(starts.table["predicted_cluster"].astype(str)))
+    assert len(fc.notes) == len(clusters)
+    for key, note in zip(clusters, fc.notes, strict=True):
+        assert key in note and "no approach speed schedule" in note and "keep their own timing" in note
+    with pytest.raises(ForecastSpecError, match="approach: needs envelope=True"):
+        spec(envelope=False)
 
 
 def test_the_report_notes_clusters_without_approach_speeds_in_a_band(world):
+    """A note per cluster whose schedule lacks a band of its route's spec; the schedules are stored out to 40 km and
+    a band beyond the spec's approach radius is not re-timed, so its gap is not noted."""
     from pipeline.evaluate.stage import approach_notes
 
     test = world["test"]
-    assert approach_notes(world["approach"], [test]) == []
+    route = test.route.name
     key = str(test.flights["predicted_cluster"].iat[0])
     n = int((test.flights["predicted_cluster"].astype(str) == key).sum())
-    gappy = {k: v.copy() for k, v in world["approach"].items()}
+    assert approach_notes(world["approach"], [test]) == []
+    full = {k: np.where(np.isfinite(v), v, 70.0) for k, v in world["approach"].items()}  # every band
+    assert len(full[key]) == len(SCHEDULE_EDGES_M) - 1
+    assert approach_notes(full, [test]) == []
+    gappy = {k: v.copy() for k, v in full.items()}
     gappy[key][0] = np.nan
     notes = approach_notes(gappy, [test])
     assert len(notes) == 1 and key in notes[0] and "0–5 km" in notes[0] and f"its {n} test flights" in notes[0]
+    far = {k: v.copy() for k, v in full.items()}
+    far[key][5] = np.nan  # 25–30 km: beyond the prior's 20 km
+    assert approach_notes(far, [test]) == []
+    wide = approach_notes(far, [test], {route: spec(approach_radius_m=30_000.0)})
+    assert len(wide) == 1 and "25–30 km" in wide[0]
+    assert approach_notes(gappy, [test], {route: spec(approach=False)}) == []  # no re-timing, nothing to note
+    assert approach_notes(gappy, [test], default=spec(approach=False)) == []
 
 
 def test_the_consensus_is_timed_by_the_runs_that_arrived_and_the_report_counts_the_rest(world):
@@ -613,33 +726,47 @@ def test_the_consensus_is_timed_by_the_runs_that_arrived_and_the_report_counts_t
     import dataclasses
 
     from pipeline.evaluate.config import CONSENSUS, MULTI_MODEL_FORECAST
-    from pipeline.evaluate.rolling import consensus_of, roll_setting
+    from pipeline.evaluate.rolling import roll_setting
     from pipeline.evaluate.stage import consensus_timing_notes
+    from pipeline.forecast.forecaster import _consensus, forecast_starts
     from pipeline.predict.consensus import timed_consensus
 
     bank = PolicyBank(cluster=world["cluster"], one={"TOY-TOYD": world["one"]}, medoids=world["medoids"],
                       approach_speeds=world["approach"])
     test = world["test"]
     starts = build_starts(test, (0.0, 0.5))
-    cfg = EvaluationConfig(consensus_weights=((MEDOID, 1.0),), forecast_envelope=False, forecast_approach=False,
-                           consensus_eta_half_s=600.0, n_runs=4, start_fractions=(0.0, 0.5), seed=2, max_steps=400,
-                           **NO_SPREAD)
-    members = {MEDOID: roll_setting(MEDOID, test, starts, bank, world["weather"], cfg)}
-    runs = roll_setting(MULTI_MODEL_FORECAST, test, starts, bank, world["weather"], cfg)
-    k, xyz = runs.n_runs, starts.table[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float)
+    cfg = EvaluationConfig(forecast=spec(consensus_weights=((MEDOID, 1.0),), consensus_eta_half_s=600.0,
+                                         **NO_ENVELOPE),
+                           n_runs=4, start_fractions=(0.0, 0.5), seed=2, max_steps=400)
+    medoid = roll_setting(MEDOID, test, starts, bank, world["weather"], cfg)
+    models, fs = _forecast_inputs(world, bank, starts, cfg)
+    fc = forecast_starts(cfg.forecast, models, test.route, fs, world["weather"], cfg.n_runs, consensus=True,
+                         max_steps=cfg.max_steps)
+    runs = fc.pooled
+    k, xyz = runs.n_runs, fs.xyz
+    for a, b in zip(fc.medoid, medoid.tracks, strict=True):
+        np.testing.assert_array_equal(a, b)
+    for i, track in enumerate(fc.consensus):  # the forecast's own consensus: timed by its arrived runs
+        arrived = [len(t) for t, ok in zip(*runs.of(i), strict=True) if ok]
+        want = timed_consensus(xyz[i], medoid.tracks[i], arrived, 600.0, test.route.dt_s) if arrived else medoid.tracks[i]
+        np.testing.assert_allclose(track, want)
+        assert np.isnan(fc.consensus_runs_weight[i]) == (not arrived)
     # the longest run of every start did not arrive: the median is the others'
     reached = np.ones(len(runs.tracks), dtype=bool)
     for i in range(len(xyz)):
         lengths = [len(t) for t in runs.tracks[i * k:(i + 1) * k]]
         reached[i * k + int(np.argmax(lengths))] = False
-    partly = consensus_of(members, test, starts, cfg, dataclasses.replace(runs, reached=reached))
-    for i, track in enumerate(partly.tracks):
+    partly, weight = _consensus(cfg.forecast, fc.medoid, {}, dataclasses.replace(runs, reached=reached), fs,
+                                test.route, None, fs.destination_floor_m(test.route))
+    assert np.isfinite(weight).all()
+    for i, track in enumerate(partly):
         arrived = [len(t) for t, ok in zip(runs.tracks[i * k:(i + 1) * k], reached[i * k:(i + 1) * k], strict=True)
                    if ok]
-        np.testing.assert_allclose(track, timed_consensus(xyz[i], members[MEDOID].tracks[i], arrived, 600.0,
-                                                          test.route.dt_s))
-    none = consensus_of(members, test, starts, cfg, dataclasses.replace(runs, reached=np.zeros_like(reached)))
-    for a, b in zip(none.tracks, members[MEDOID].tracks, strict=True):
+        np.testing.assert_allclose(track, timed_consensus(xyz[i], medoid.tracks[i], arrived, 600.0, test.route.dt_s))
+    none, weight = _consensus(cfg.forecast, fc.medoid, {}, dataclasses.replace(runs, reached=np.zeros_like(reached)),
+                              fs, test.route, None, fs.destination_floor_m(test.route))
+    assert np.isnan(weight).all()
+    for a, b in zip(none, medoid.tracks, strict=True):
         np.testing.assert_array_equal(a, b)
     # the report's count, from the per-run metrics
     full = EvaluationConfig(settings=(CONSENSUS, MULTI_MODEL_FORECAST), n_runs=3, start_fractions=(0.0, 0.5), seed=2,
@@ -653,6 +780,9 @@ def test_the_consensus_is_timed_by_the_runs_that_arrived_and_the_report_counts_t
     lost.loc[(lost["setting"] == MULTI_MODEL_FORECAST) & (lost["flight_id"] == fid) & (lost["M"] == m), "reached"] = False
     notes = consensus_timing_notes(lost, full)
     assert len(notes) == 1 and f"at {int((~per_start).sum()) + 1} of {len(per_start)} starts" in notes[0]
-    assert consensus_timing_notes(lost, dataclasses.replace(full, consensus_eta_half_s=None)) == []
+    untimed = spec(consensus_eta_half_s=None)
+    assert consensus_timing_notes(lost, dataclasses.replace(full, forecast=untimed)) == []
+    assert consensus_timing_notes(lost, full, {test.route.name: untimed}) == []  # the route's own spec decides
+    assert len(consensus_timing_notes(lost, dataclasses.replace(full, forecast=untimed), {test.route.name: PRIOR_SPEC})) == 1
     everywhere = lost.assign(reached=True)
     assert consensus_timing_notes(everywhere, full) == []

@@ -1,8 +1,11 @@
 """The predict command's clear errors (unknown route, start outside the box, missing models, bad weather)."""
 
+import json
+
 import pytest
 
 from pipeline.config import default_routes_yaml
+from pipeline.forecast.spec import PRIOR_SPEC
 from pipeline.predict.__main__ import main
 from pipeline.predict.api import PredictionError, StartState, predict_flight
 
@@ -39,3 +42,30 @@ def test_cli_reports_errors_with_exit_code_2(lake, capsys):
     assert rc == 2 and "needs --lon, --lat and --alt-m" in capsys.readouterr().err
     rc = main(["--data-root", str(lake), "--route", "LEBL-LEMD", "--takeoff", "yesterday-ish", "--features", "0,5,30,6,0"])
     assert rc == 2 and "cannot read time" in capsys.readouterr().err
+
+
+def test_cli_reads_a_forecast_spec_file_and_names_a_bad_one(lake, capsys):
+    base = ["--data-root", str(lake), "--route", "LEBL-LEMD", "--takeoff", "2016-04-12T10:00Z",
+            "--features", "0,5,30,6.21,0"]
+    specs = lake / "specs"
+    specs.mkdir()
+    good = specs / "good.json"
+    good.write_text(PRIOR_SPEC.replace(noise_correlation=0.5).to_json())
+    rc = main([*base, "--spec", str(good)])  # read, then the prediction needs the models
+    assert rc == 2 and "missing models" in capsys.readouterr().err
+    unknown = specs / "unknown.json"
+    unknown.write_text(json.dumps({**PRIOR_SPEC.to_dict(), "floor": True}))
+    rc = main([*base, "--spec", str(unknown)])
+    err = capsys.readouterr().err
+    assert rc == 2 and str(unknown) in err and "unknown fields ['floor']" in err
+    impossible = specs / "impossible.json"
+    impossible.write_text(json.dumps({**PRIOR_SPEC.to_dict(), "smooth_points": 4}))
+    rc = main([*base, "--spec", str(impossible)])
+    err = capsys.readouterr().err
+    assert rc == 2 and str(impossible) in err and "ForecastSpec.smooth_points" in err
+    rc = main([*base, "--spec", str(specs / "absent.json")])
+    assert rc == 2 and f"--spec {specs / 'absent.json'}" in capsys.readouterr().err
+    rc = main([*base, "--spec", str(good), "--noise-correlation", "1.5"])  # a switch is checked like the file
+    assert rc == 2 and "ForecastSpec.noise_correlation" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # the destination-only floor switch is gone: the ground floor is always on
+        main([*base, "--floor"])
