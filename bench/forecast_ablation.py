@@ -22,7 +22,7 @@ import argparse
 
 import pandas as pd
 
-from pipeline.config import load_routes
+from pipeline.config import ConfigError, load_routes
 from pipeline.evaluate.config import ANALOGUE, CONSENSUS, MEDOID, MULTI_MODEL_FORECAST, EvaluationConfig
 from pipeline.evaluate.stage import evaluate_lake, route_specs
 from pipeline.forecast.calibrate import calibrate_lake
@@ -65,7 +65,7 @@ def main() -> None:
             for name, spec in _variants(specs[route]).items():
                 _, metrics, _, _, ensemble = evaluate_lake(lake, routes, config, specs={route: spec})
                 rows.setdefault(name, []).append((metrics, ensemble))
-        except (LakeError, FileNotFoundError) as exc:
+        except (LakeError, ConfigError, FileNotFoundError) as exc:
             print(f"skipped {root}: {exc} (train a lake first: make demo)")
             continue
     if not rows:
