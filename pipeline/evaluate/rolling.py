@@ -174,8 +174,8 @@ def forecast_for(settings, test: RouteTestSet, starts: Starts, bank: PolicyBank,
         pipelines = {MULT_POLICIES}
     means = [_PIPELINE_OF[s] for s in wanted & {MULT_POLICIES_MEAN, ONE_POLICY_MEAN}]
     lead = MULT_POLICIES if (MULT_POLICIES in pipelines or not pipelines) else ONE_POLICY
-    if not pipelines:  # only mean-action tracks or an untimed consensus: no runs are rolled out
-        spec = spec.replace(multi_model=False)
+    if not (MULTI_MODEL_FORECAST in wanted or (consensus and spec.consensus_eta_half_s is not None)):
+        spec = spec.replace(multi_model=False)  # nothing asked for needs the pooled ensemble: only what is asked
     try:
         return forecast_starts(spec, forecast_models(bank, test.route.name), test.route,
                                ForecastStarts.from_table(starts.table, start_seeds(test, starts, config)), weather,

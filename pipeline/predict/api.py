@@ -254,10 +254,8 @@ def _models(wh: Warehouse, route, setting: str, key: str, policy, other: str | N
                                   "multi_model=False (--no-multi-model) and another estimator") from None
     schedules = {}
     if spec.approach and spec.envelope:
-        schedule, why = _approach_schedule(wh, route, key)
-        if schedule is None:
-            notes.append(f"the runs keep their own timing on the approach: {why}")
-        else:
+        schedule, _ = _approach_schedule(wh, route, key)  # none: the forecaster notes it
+        if schedule is not None:
             schedules[key] = schedule
     medoids = {} if medoid is None else {key: medoid[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float)}
     return ForecastModels(cluster={key: policies[MULT_POLICIES]} if MULT_POLICIES in policies else {},

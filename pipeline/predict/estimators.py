@@ -1,6 +1,6 @@
 """Which single track a forecast hands the user: the estimator the evaluation scored best.
 
-The forecast samples its runs with ``FORECAST_LOG_STD`` (``pipeline.predict.settings``). Four single tracks can
+The forecast samples its runs with its spec's noise (``pipeline.forecast.spec``). Four single tracks can
 be read from a setting: the per-step median of those runs (``MedianTrack``), the policy rolled out with its mean
 action (``MeanAction``), or — for MultPolicies, which picks a cluster — the predicted cluster's medoid continued
 from the start (``Medoid``) and the consensus of that medoid with both pipelines' mean-action tracks

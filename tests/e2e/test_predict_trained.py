@@ -411,8 +411,6 @@ def test_without_an_approach_schedule_the_runs_keep_their_timing_and_say_so(trai
     assert not full.runs.equals(own.runs)  # with the schedule these runs are re-timed
 
 
-@pytest.mark.xfail(strict=True, reason="predict_flight notes a missing approach schedule twice: once from its own "
-                                       "schedule lookup, once from the forecaster")
 def test_a_missing_approach_schedule_is_noted_once(trained_lake, tmp_path):
     root = _without_training_flights(trained_lake.data_root, tmp_path / "lake")
     fc = predict_flight(root, "LEBL-LEMD", NO_SCHEDULE_START, [330, 8, 30.06, 6.21, 0], n_runs=2, seed=4,

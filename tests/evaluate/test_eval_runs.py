@@ -578,9 +578,6 @@ def test_the_multi_model_forecast_pools_both_forecast_settings_runs(world):
                      cfg)
 
 
-@pytest.mark.xfail(strict=True, raises=EvaluationInputError,
-                   reason="forecast_for rolls out the other pipeline's runs whenever spec.multi_model, even when no "
-                          "setting asked for needs the pooled ensemble")
 def test_a_pipelines_forecast_settings_need_only_that_pipelines_models(world):
     """A pipeline's forecast runs, median track and mean-action track do not need the other pipeline's model: with
     only one pipeline in the bank they are scored (``available_settings`` keeps them), the same runs as with both."""
