@@ -24,17 +24,18 @@ from pipeline.ingest.quality import check_enriched, check_trajectories
 from pipeline.ingest.radar import read_radar_files
 from pipeline.ingest.resample import resample_flights
 from pipeline.ingest.route_status import routes_without_kept_flights
+from pipeline.inputs import GRIB, METAR, InputSet, MonthInputs, write_month_inputs
 from pipeline.lake import month_of_partition_key
 from pipeline.landing import (
-    MissingSourceError,
     describe_months,
+    inventory_month,
     months_with_radar,
     require_radar_months,
-    require_sources,
 )
 from pipeline.warehouse import (
     ENRICHED_FLIGHTS,
     ENRICHED_TRAJECTORIES,
+    GFS_FIELDS,
     METAR_OBSERVATIONS,
     SURVEILLANCE_POINTS,
     TRAJECTORIES,
@@ -170,20 +171,31 @@ def trajectories(context: dg.AssetExecutionContext, lake: DataLakeResource, sett
 
 
 @dg.asset(
-    partitions_def=MONTHS, group_name=GROUP, backfill_policy=SINGLE_RUN, code_version="1", deps=[landing_inventory],
+    partitions_def=MONTHS, group_name=GROUP, backfill_policy=SINGLE_RUN, code_version="2", deps=[landing_inventory],
     description="Every METAR of every station whose archive time falls in the month (IEM or Ogimet CSV), parsed "
-    "with python-metar (strict, then lenient) using month/year from the archive; unparseable reports listed.",
+    "with python-metar (strict, then lenient) using month/year from the archive; unparseable reports listed. "
+    "Optional: a month without METAR archives, or whose archives hold no report valid in it, writes no table and "
+    "is listed (months_without_metar); the later stages then leave the METAR features out.",
 )
 def metar_observations(context: dg.AssetExecutionContext, lake: DataLakeResource) -> dg.MaterializeResult:
     dl = lake.lake()
     wh = Warehouse(dl)
-    rows_in, counts, bad, stations = 0, Counter(), [], Counter()
+    rows_in, counts, bad, stations, absent = 0, Counter(), [], Counter(), {}
     for month in _months(context, dl):
-        require_sources(dl, month, ("metar",))
-        parsed = read_month_metar(dl.metar_files(), month)
-        if parsed.observations.empty:
-            raise MissingSourceError(f"landing month {month}: the METAR archives under {dl.metar_dir} have no report "
-                                     f"valid in {month} ({parsed.rows_in} rows read)")
+        why = metar_absent(dl, month)
+        parsed = None
+        if why is None:
+            parsed = read_month_metar(dl.metar_files(), month)
+            if parsed.observations.empty:
+                why = (f"the METAR archives under {dl.metar_dir} have no report valid in {month} "
+                       f"({parsed.rows_in} rows read)")
+        if why is not None:
+            absent[month] = why
+            _drop_stale(wh.path(METAR_OBSERVATIONS, month))
+            context.log.warning(f"{month}: no METAR ({why}); the month is enriched without METAR features")
+            if parsed is not None:
+                rows_in += parsed.rows_in
+            continue
         wh.write_month(METAR_OBSERVATIONS, month, parsed.observations)
         rows_in += parsed.rows_in
         counts.update(parsed.counts)
@@ -192,6 +204,7 @@ def metar_observations(context: dg.AssetExecutionContext, lake: DataLakeResource
     return dg.MaterializeResult(metadata={
         "reports_in": rows_in, "reports_out": int(counts["strict"] + counts["lenient"]),
         "parse_modes": reasons_table(counts, "reports"), "reports_per_station": dg.MetadataValue.json(dict(stations)),
+        "months_without_metar": dg.MetadataValue.json(absent),
         "unparseable": dg.MetadataValue.json(bad[:200]), **_gaps(context, dl)})
 
 
@@ -203,10 +216,12 @@ class GfsFieldsConfig(dg.Config):
 
 
 @dg.asset(
-    partitions_def=MONTHS, group_name=GROUP, backfill_policy=SINGLE_RUN, code_version="2", deps=[landing_inventory],
+    partitions_def=MONTHS, group_name=GROUP, backfill_policy=SINGLE_RUN, code_version="3", deps=[landing_inventory],
     description="The month's weather GRIB files — GFS GRIB2 (the paper's NOAA source) or ERA5 GRIB1/GRIB2, the "
     "ingest setting weather_source — cut to the routes' area and stacked into a WeatherCube: t, r, u, v on "
-    "pressure levels and sp, gust on the surface (paper §5.1); ensemble files by the 'ensemble' setting.",
+    "pressure levels and sp, gust on the surface (paper §5.1); ensemble files by the 'ensemble' setting. "
+    "Optional: a month without GRIB files writes no cube and is listed (months_without_grib); the later stages "
+    "then leave the NOAA features out.",
 )
 def gfs_fields(context: dg.AssetExecutionContext, config: GfsFieldsConfig, lake: DataLakeResource,
                settings: SettingsResource) -> dg.MaterializeResult:
@@ -215,8 +230,14 @@ def gfs_fields(context: dg.AssetExecutionContext, config: GfsFieldsConfig, lake:
     reader = config.grib_reader or cfg.grib_reader
     area = routes_area([r.bbox for r in lake.routes()])
     summary = {}
+    absent = {}
     for month in _months(context, dl):
-        require_sources(dl, month, ("weather",), src)
+        why = grib_absent(dl, month, src)
+        if why is not None:
+            absent[month] = why
+            _drop_stale(wh.weather_cube_path(month))
+            context.log.warning(f"{month}: no GRIB ({why}); the month is enriched without NOAA features")
+            continue
         built = build_weather_cube(dl.weather_files(month, src), area, cfg.regrid_step_deg,
                                    where=str(dl.weather_dir(month, src)), margin_deg=cfg.grid_margin_deg,
                                    workers=cfg.grib_workers, reader=reader, source=src, ensemble=cfg.ensemble)
@@ -226,7 +247,8 @@ def gfs_fields(context: dg.AssetExecutionContext, config: GfsFieldsConfig, lake:
                           "ensemble": built.ensemble, "grib_notes": built.notes[:5], **dict(built.counts),
                           "shape_t_level_lat_lon": [c.time_s.size, c.level_hpa.size, c.lat_deg.size, c.lon_deg.size]}
     return dg.MaterializeResult(metadata={
-        "months": dg.MetadataValue.json(summary), "area": dg.MetadataValue.json(area.__dict__), **_gaps(context, dl)})
+        "months": dg.MetadataValue.json(summary), "area": dg.MetadataValue.json(area.__dict__),
+        "months_without_grib": dg.MetadataValue.json(absent), **_gaps(context, dl)})
 
 
 
@@ -234,33 +256,84 @@ def gfs_fields(context: dg.AssetExecutionContext, config: GfsFieldsConfig, lake:
 
 
 @dg.asset(
-    partitions_def=MONTHS, group_name=GROUP, backfill_policy=SINGLE_RUN, code_version="1",
+    partitions_def=MONTHS, group_name=GROUP, backfill_policy=SINGLE_RUN, code_version="2",
     deps=[trajectories, metar_observations, gfs_fields],
     check_specs=[dg.AssetCheckSpec(ENRICHED_GATE, asset="enriched_trajectories", blocking=True,
-                                   description="No missing NOAA or METAR feature (threshold in IngestConfig).")],
+                                   description="No missing NOAA or METAR feature of a source the month has "
+                                   "(threshold in IngestConfig); an absent source's columns are absent.")],
     description="Every Δt point with the six NOAA/GFS features at its position, pressure level and time, and the "
-    "five destination METAR features at arrival (paper §5.1). Also writes enriched_flights (one row per flight).",
+    "five destination METAR features at arrival (paper §5.1). Also writes enriched_flights (one row per flight). "
+    "A month without GRIB (no gfs_fields cube) or without METAR (no metar_observations table) gets no columns for "
+    "that source, never stand-in values; its record YYYY-MM.inputs.json says which source was absent and why.",
 )
 def enriched_trajectories(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource):
     dl, cfg = lake.lake(), settings.ingest_config()
     wh = Warehouse(dl)
     routes = lake.routes()
-    rows, n_flights, gate, empty, vrb = 0, 0, {}, [], 0
+    rows, n_flights, gate, empty, vrb, records = 0, 0, {}, [], 0, {}
     for month in _months(context, dl):
         traj = wh.read_month(TRAJECTORIES, month)
         if traj.empty:
             empty.append(month)
             context.log.warning(f"{month}: no kept flight, so nothing to enrich; its enriched tables are empty")
-        enriched, per_flight = enrich_trajectories(traj, wh.weather_cube([month], with_next_month=True),
-                                                   wh.metar_observations(month), routes, month, cfg.metar_max_age_s)
+        record = month_sources(dl, wh, month, cfg.weather_source)
+        if record.why_absent:
+            context.log.warning(f"{month}: enriched with inputs {record.inputs.describe()} ("
+                                + "; ".join(f"{k}: {v}" for k, v in record.why_absent.items()) + ")")
+        cube = wh.weather_cube([month], with_next_month=True) if record.inputs.noaa else None
+        obs = wh.metar_observations(month) if record.inputs.metar else None
+        enriched, per_flight = enrich_trajectories(traj, cube, obs, routes, month, cfg.metar_max_age_s)
         wh.write_month(ENRICHED_TRAJECTORIES, month, enriched)
         wh.write_month(ENRICHED_FLIGHTS, month, per_flight)
+        write_month_inputs(wh, record)
+        records[month] = record.to_dict()
         rows, n_flights = rows + len(enriched), n_flights + len(per_flight)
-        vrb += int(per_flight["metar_wind_is_vrb"].sum())
-        gate[month] = check_enriched(enriched, cfg.max_missing_weather_fraction)
+        if "metar_wind_is_vrb" in per_flight:
+            vrb += int(per_flight["metar_wind_is_vrb"].sum())
+        gate[month] = check_enriched(enriched, cfg.max_missing_weather_fraction, record.inputs)
+    common = InputSet()
+    for r in records.values():
+        common = common & InputSet(r["noaa"], r["metar"])
     yield dg.MaterializeResult(metadata={
-        "rows": rows, "flights": n_flights, "weather_lookups": rows,
-        "vrb_flights": vrb,
+        "rows": rows, "flights": n_flights, "weather_lookups": rows if common.noaa else 0,
+        "vrb_flights": vrb, "inputs": dg.MetadataValue.text(common.describe()),
+        "inputs_per_month": dg.MetadataValue.json(records),
+        "months_without_grib": dg.MetadataValue.json([m for m, r in records.items() if not r["noaa"]]),
+        "months_without_metar": dg.MetadataValue.json([m for m, r in records.items() if not r["metar"]]),
         "months_without_kept_flights": dg.MetadataValue.json(empty), **_gaps(context, dl)})
     yield dg.AssetCheckResult(check_name=ENRICHED_GATE, passed=all(g[0] for g in gate.values()),
                               metadata={"months": dg.MetadataValue.json({m: g[1] for m, g in gate.items()})})
+
+
+def _drop_stale(path) -> None:
+    """Remove a month's output left by an earlier run when the month's source is now absent, so that no later
+    stage reads weather the landing zone no longer holds."""
+    if path.is_file():
+        path.unlink()
+
+
+def metar_absent(dl, month: str) -> str | None:
+    """Why the month has no METAR archive at all (None: there are some; whether one holds a report of the month
+    is ``metar_observations``' to say)."""
+    if dl.metar_files():
+        return None
+    return inventory_month(dl, month, digests=False).describe_missing(dl, ("metar",))
+
+
+def grib_absent(dl, month: str, source: str) -> str | None:
+    """Why the month has no GRIB file of the weather source (None: it has some)."""
+    if dl.weather_files(month, source):
+        return None
+    return inventory_month(dl, month, source, digests=False).describe_missing(dl, ("weather",))
+
+
+def month_sources(dl, wh: Warehouse, month: str, source: str) -> MonthInputs:
+    """The month's inputs as its upstream outputs hold them: GRIB when ``gfs_fields`` wrote its cube, METAR when
+    ``metar_observations`` wrote its table; why each absent one is absent."""
+    why = {}
+    if not wh.weather_cube_path(month).is_file():
+        why[GRIB] = grib_absent(dl, month, source) or f"no {GFS_FIELDS} cube for {month} (materialise {GFS_FIELDS})"
+    if not wh.path(METAR_OBSERVATIONS, month).is_file():
+        why[METAR] = metar_absent(dl, month) or (f"the METAR archives under {dl.metar_dir} have no report valid in "
+                                                 f"{month} (or {METAR_OBSERVATIONS} was not materialised)")
+    return MonthInputs(month, InputSet(noaa=GRIB not in why, metar=METAR not in why), why)

@@ -7,6 +7,10 @@ in time and pressure, bilinear in lat/lon). A point outside the cube is an error
 The METAR features are those of the destination's last report at or before arrival that has all five
 features, at most ``metar_max_age_s`` old, with the architecture's conventions: VRB → 0° and
 ``metar_wind_is_vrb``; no gust group → 0 kt.
+
+Either source may be absent for a month (no GRIB files, or no METAR report valid in it): ``cube`` or
+``observations`` is then None and the tables have no columns for that source (``pipeline.inputs``); nothing
+stands in for the missing values.
 """
 
 from __future__ import annotations
@@ -19,8 +23,10 @@ from pipeline.features import METAR_FEATURES
 from pipeline.ingest.geo import group_starts
 from pipeline.weather.cube import NOAA_FEATURES, WeatherCoverageError, WeatherCube
 
-FLIGHT_COLUMNS = ("flight_id", "route", "month", "t0_s", "arrival_time_s", "duration_s", "n_points",
-                  "metar_report_time_s", *METAR_FEATURES, "metar_wind_is_vrb")
+FLIGHT_BASE_COLUMNS = ("flight_id", "route", "month", "t0_s", "arrival_time_s", "duration_s", "n_points")
+FLIGHT_METAR_COLUMNS = ("metar_report_time_s", *METAR_FEATURES, "metar_wind_is_vrb")
+FLIGHT_COLUMNS = FLIGHT_BASE_COLUMNS + FLIGHT_METAR_COLUMNS
+"""``enriched_flights`` with METAR; without it the month's table has ``FLIGHT_BASE_COLUMNS`` only."""
 
 
 class EnrichmentError(ValueError):
@@ -99,12 +105,17 @@ def destination_metar(arrivals: pd.DataFrame, observations: pd.DataFrame, max_ag
     return pd.concat(out, ignore_index=True)
 
 
-def enrich_trajectories(traj: pd.DataFrame, cube: WeatherCube, observations: pd.DataFrame,
+def enrich_trajectories(traj: pd.DataFrame, cube: WeatherCube | None, observations: pd.DataFrame | None,
                         routes: list[RouteConfig], month: str, metar_max_age_s: float = 3 * 3600.0
                         ) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """``enriched_trajectories`` and ``enriched_flights`` (docs/architecture.md) for one month."""
+    """``enriched_trajectories`` and ``enriched_flights`` (docs/architecture.md) for one month.
+
+    ``cube`` None: the month has no GRIB, so the points get no NOAA columns; ``observations`` None: no METAR,
+    so neither table gets METAR columns."""
     traj = traj.sort_values(["flight_id", "step"], kind="stable", ignore_index=True)
-    noaa = sample_noaa_features(traj, cube) if len(traj) else {k: np.zeros(0) for k in NOAA_FEATURES}
+    noaa = None
+    if cube is not None:
+        noaa = sample_noaa_features(traj, cube) if len(traj) else {k: np.zeros(0) for k in NOAA_FEATURES}
     fid = traj["flight_id"].to_numpy()
     first = np.flatnonzero(group_starts(fid))
     last = np.append(first[1:] - 1, len(fid) - 1) if len(fid) else first
@@ -119,17 +130,23 @@ def enrich_trajectories(traj: pd.DataFrame, cube: WeatherCube, observations: pd.
         "duration_s": t[last] - t[first], "n_points": (last - first + 1).astype(np.int64),
         "station": [dest[r] for r in route],
     })
-    met = destination_metar(flights[["flight_id", "station", "arrival_time_s"]], observations, metar_max_age_s)
-    flights = flights.drop(columns="station").merge(met, on="flight_id", how="left", validate="one_to_one")
-    flights = flights[list(FLIGHT_COLUMNS)]
+    if observations is not None:
+        met = destination_metar(flights[["flight_id", "station", "arrival_time_s"]], observations, metar_max_age_s)
+        flights = flights.drop(columns="station").merge(met, on="flight_id", how="left", validate="one_to_one")
+        flights = flights[list(FLIGHT_COLUMNS)]
+    else:
+        flights = flights[list(FLIGHT_BASE_COLUMNS)]
     if flights.empty:  # a month without a kept flight: the same dtypes as a month with some
-        flights = flights.astype({"flight_id": object, "route": object, "month": object, "metar_report_time_s": np.float64,
-                                  **dict.fromkeys(METAR_FEATURES, np.float64), "metar_wind_is_vrb": bool})
+        metar_types = ({"metar_report_time_s": np.float64, **dict.fromkeys(METAR_FEATURES, np.float64),
+                        "metar_wind_is_vrb": bool} if observations is not None else {})
+        flights = flights.astype({"flight_id": object, "route": object, "month": object, **metar_types})
 
     enriched = traj.copy()
-    for k in NOAA_FEATURES:
-        enriched[k] = np.asarray(noaa[k], dtype=np.float64)
-    per_point = np.repeat(np.arange(len(first)), last - first + 1) if len(fid) else np.zeros(0, dtype=np.int64)
-    for c in METAR_FEATURES:
-        enriched[c] = flights[c].to_numpy(dtype=np.float64)[per_point]
+    if noaa is not None:
+        for k in NOAA_FEATURES:
+            enriched[k] = np.asarray(noaa[k], dtype=np.float64)
+    if observations is not None:
+        per_point = np.repeat(np.arange(len(first)), last - first + 1) if len(fid) else np.zeros(0, dtype=np.int64)
+        for c in METAR_FEATURES:
+            enriched[c] = flights[c].to_numpy(dtype=np.float64)[per_point]
     return enriched, flights

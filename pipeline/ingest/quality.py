@@ -8,6 +8,7 @@ import pandas as pd
 from pipeline.features import METAR_FEATURES
 from pipeline.ingest.geo import group_starts
 from pipeline.ingest.resample import TRAJECTORY_COLUMNS
+from pipeline.inputs import InputSet
 from pipeline.weather.cube import NOAA_FEATURES
 
 TRAJECTORY_DTYPES = {"flight_id": "object", "route": "object", "step": "int32", "time_s": "float64",
@@ -55,15 +56,23 @@ def check_trajectories(traj: pd.DataFrame, dt_s_by_route: dict[str, float], tol_
                           "problems": problems}
 
 
-def check_enriched(enriched: pd.DataFrame, max_missing_fraction: float) -> tuple[bool, dict]:
-    """Every weather feature present and finite (fraction of missing values at most the threshold)."""
-    cols = [*NOAA_FEATURES, *METAR_FEATURES]
+def check_enriched(enriched: pd.DataFrame, max_missing_fraction: float,
+                   inputs: InputSet | None = None) -> tuple[bool, dict]:
+    """Every weather feature of the month's present sources there and finite (fraction of missing values at most
+    the threshold). ``inputs`` (default: both sources) says which sources the month has: an absent source's
+    columns must be absent (none filled in), and are not counted as missing."""
+    inputs = InputSet() if inputs is None else inputs
+    cols = list(inputs.features())
     missing_cols = [c for c in cols if c not in enriched.columns]
-    if missing_cols:
-        return False, {"problems": [f"missing columns {missing_cols}"]}
+    stray = [c for c in (*NOAA_FEATURES, *METAR_FEATURES) if c not in cols and c in enriched.columns]
+    problems = [f"missing columns {missing_cols}"] * bool(missing_cols)
+    problems += [f"columns {stray} of a source the month does not have"] * bool(stray)
+    if problems:
+        return False, {"problems": problems, "inputs": inputs.describe()}
     vals = enriched[cols].to_numpy(dtype=np.float64)
     per_col = {c: int(n) for c, n in zip(cols, (~np.isfinite(vals)).sum(axis=0), strict=True) if n}
     frac = float((~np.isfinite(vals)).mean()) if vals.size else 0.0
     passed = frac <= max_missing_fraction
     return passed, {"rows": len(enriched), "missing_fraction": frac, "missing_by_feature": per_col,
-                    "threshold": max_missing_fraction}
+                    "threshold": max_missing_fraction, "inputs": inputs.describe(),
+                    "sources_absent": list(inputs.absent)}

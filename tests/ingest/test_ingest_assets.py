@@ -171,14 +171,26 @@ def test_months_without_radar_files_are_gaps_skipped_and_reported(tiny_lake, tmp
     assert notes == []
 
 
-def test_a_gap_month_keeps_a_month_with_radar_but_no_weather_a_clear_error(tiny_lake):
+def test_a_gap_month_keeps_a_month_with_radar_but_no_weather_enriched_without_grib(tiny_lake):
     from datetime import datetime
+
+    from pipeline.inputs import read_month_inputs
+    from pipeline.lake import DataLake
+    from pipeline.warehouse import Warehouse
 
     _add_month(tiny_lake, datetime(2016, 7, 1), weather=False)
     result = _materialize_range(tiny_lake, "2016-04-01", "2016-07-01")
-    assert not result.success
-    step, text = _failure_text(result)
-    assert step == "gfs_fields" and "landing month 2016-07: no weather files" in text and "gfs/2016-07" in text
+    assert result.success
+    assert "gfs/2016-07" in _metadata(result, "gfs_fields")["months_without_grib"].value["2016-07"]
+    wh = Warehouse(DataLake(tiny_lake))
+    july, april = read_month_inputs(wh, "2016-07"), read_month_inputs(wh, "2016-04")
+    assert (july.inputs.noaa, july.inputs.metar, april.inputs.noaa) == (False, True, True)
+    assert "no weather files" in july.why_absent["grib"] and "metar" not in july.why_absent
+    enriched = pd.read_parquet(tiny_lake / "warehouse" / "enriched_trajectories" / "2016-07.parquet")
+    assert not set(NOAA_FEATURES) & set(enriched.columns) and len(enriched)
+    assert not (tiny_lake / "warehouse" / "gfs_fields" / "2016-07.nc").exists()
+    checks = {e.check_name: e.passed for e in result.get_asset_check_evaluations()}
+    assert checks[ingest.ENRICHED_GATE]
 
 
 def test_a_run_whose_months_all_lack_radar_files_names_them(tiny_lake):
