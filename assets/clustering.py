@@ -16,10 +16,11 @@ import pandas as pd
 from assets.metadata import png_md
 from assets.partitions import CLUSTERS
 from pipeline.cluster.assign import sample_mask
-from pipeline.cluster.classifier import ClassifierError, train_cluster_classifier
+from pipeline.cluster.classifier import VARIANTS, ClassifierError, train_cluster_classifier
 from pipeline.cluster.distances import compute_route_distances
 from pipeline.cluster.incremental import outlier_rows, route_dtw_inputs, update_clusters
 from pipeline.cluster.plot import cluster_map_png, map_flight_ids
+from pipeline.cluster.runway_in_use import landings_table
 from pipeline.cluster.split import update_split
 from pipeline.features import METAR_FEATURES, POSITION_FEATURES
 from pipeline.ingest.route_status import NoKeptFlightError, no_kept_flight_message
@@ -36,7 +37,6 @@ from resources.lake import DataLakeResource, SettingsResource
 
 ALL_MONTHS_OF_TRAJECTORIES = dg.AssetDep(TRAJECTORIES, partition_mapping=dg.AllPartitionMapping())
 ALL_MONTHS_OF_ENRICHED = dg.AssetDep(ENRICHED_TRAJECTORIES, partition_mapping=dg.AllPartitionMapping())
-FLIGHT_COLUMNS = ["flight_id", "route", "duration_s", *METAR_FEATURES]
 
 
 def _dtw_asset(features: tuple[str, ...]) -> str:
@@ -252,31 +252,75 @@ def trajectory_clusters(
     )
 
 
+def _classifier_flights(wh: Warehouse) -> tuple[pd.DataFrame, list[str]]:
+    """One row per flight (flight_id, route, duration_s and the METAR features) and the months without METAR. A
+    month whose enriched table has no METAR columns (no METAR source) takes METAR out of every route's classifier,
+    so that one model never mixes flights with and without it; holes in a present source stay an error."""
+    months = wh.months(ENRICHED_FLIGHTS)
+    if not months:
+        raise ClassifierError(f"{wh.lake.asset_dir(ENRICHED_FLIGHTS)}: no month (materialise {ENRICHED_FLIGHTS})")
+    parts, without = [], []
+    for month in months:
+        part = wh.read_month(ENRICHED_FLIGHTS, month)
+        if not set(METAR_FEATURES) <= set(part.columns):
+            without.append(month)
+        parts.append(part)
+    table = pd.concat(parts, ignore_index=True)
+    columns = ["flight_id", "route", "duration_s"] + ([] if without else list(METAR_FEATURES))
+    return table[columns], without
+
+
+def _accuracy_by_m_md(route: str, by_m: dict | None) -> str:
+    if not by_m:
+        return f"{route}: no test flight"
+    table = pd.DataFrame(by_m).T.rename(columns={v: VARIANTS.get(v, v) for v in next(iter(by_m.values()))})
+    table.index.name = "M"
+    return f"{route} (test flights; METAR: actual at arrival)\n\n" + table.to_markdown(floatfmt=".3f")
+
+
 @dg.asset(
     group_name="clustering",
-    code_version="2",
-    deps=[trajectory_clusters, train_test_split, ALL_MONTHS_OF_ENRICHED],
-    description="Random forest predicting a flight's cluster from the destination's five METAR features at "
-    "arrival (paper §4.2), fitted on the training flights, 5-fold grid search with the paper's optimum as "
-    "default, accuracy over repeated random splits, held-out accuracy on the test flights and, apart, on the "
-    "calibration flights; one skops model + JSON per route under warehouse/models/cluster_classifier/.",
+    code_version="3",
+    deps=[trajectory_clusters, train_test_split, ALL_MONTHS_OF_ENRICHED, ALL_MONTHS_OF_TRAJECTORIES],
+    description="Which cluster a flight will fly, per route (paper §4.2 and beyond it): the paper's random forest "
+    "on the destination's five METAR features at arrival; a forest on the runway configuration in use (the "
+    "landing directions and clusters of the last landings before the flight's start, how many and how old; the "
+    "look-back chosen by cross-validation on the training flights); a forest on both; and, for tactical starts, "
+    "a Bayesian update by the flown track (open-end nDTW to each cluster's medoid, its temperature fitted on "
+    "the training flights). METAR is optional: a lake without it gets runway in use + flown track, and the record "
+    "says which inputs were used. Fitted on the training flights, 5-fold grid search with the paper's optimum as "
+    "default, accuracy over repeated random splits, held-out accuracy on the test flights per M and variant and, "
+    "apart, on the calibration flights; skops models + JSON per route under warehouse/models/cluster_classifier/.",
 )
 def cluster_classifier(context: dg.AssetExecutionContext, lake: DataLakeResource,
                        settings: SettingsResource) -> dg.MaterializeResult:
     wh, config = lake.warehouse(), settings.cluster_config()
-    flights = wh.read_months(ENRICHED_FLIGHTS, columns=FLIGHT_COLUMNS)
+    flights, without_metar = _classifier_flights(wh)
     clusters, split = wh.clusters(), wh.split()
     if clusters.empty:
         raise ClassifierError(f"{wh.clusters_path}: no clustered flight of any route (materialise trajectory_clusters; "
                               f"its metadata and train_test_split's say which routes have no flight)")
+    if without_metar:
+        context.log.warning(f"no METAR for months {without_metar}: every route's classifier uses the runway in use "
+                            f"and the flown track only")
+    tracks = wh.read_months(TRAJECTORIES, ["flight_id", "route", "step", "time_s", *POSITION_FEATURES])
+    summary = wh.cluster_summary()
     notes = (wh.split_meta() or {}).get("notes", {})
-    rows, no_test = [], {}
+    rows, no_test, by_m = [], {}, {}
     for route, route_clusters in clusters.groupby("route", sort=True):
-        clf = train_cluster_classifier(flights[flights["route"] == route], route_clusters, split, config)
+        route_tracks = tracks[tracks["route"] == route]
+        clf = train_cluster_classifier(flights[flights["route"] == route], route_clusters, split, config,
+                                       landings=landings_table(route_clusters, route_tracks), tracks=route_tracks,
+                                       approach_course_deg=summary.get(str(route), {}).get("approach_course_deg"))
         clf.save(wh.classifier_dir(str(route)))
-        rows.append({"route": route, **clf.metrics, **{f"param_{k}": v for k, v in clf.params.items()}})
-        context.log.info(f"{route}: accuracy {clf.metrics['accuracy_mean']:.3f} ± {clf.metrics['accuracy_std']:.4f}")
-        if clf.metrics["n_test"] == 0:
+        m = clf.metrics
+        by_m[str(route)] = m["accuracy_by_m"]
+        rows.append({"route": route, "inputs": "+".join(m["inputs"]), "strategic_forest": m["strategic_forest"],
+                     **{k: v for k, v in m.items() if isinstance(v, int | float)},
+                     "runway_n_last": m["runway_in_use"]["n_last"], "runway_window_h": m["runway_in_use"]["window_h"],
+                     **{f"param_{k}": v for k, v in clf.params.items()}})
+        context.log.info(f"{route}: inputs {m['inputs']}, accuracy {m['accuracy_mean']:.3f} ± {m['accuracy_std']:.4f}")
+        if m["n_test"] == 0:
             no_test[str(route)] = (f"route {route}: held-out accuracy skipped, no test flight "
                                    f"({notes.get(str(route), 'none held out')}); the repeated-split accuracy "
                                    f"over its clustered flights stands")
@@ -287,8 +331,12 @@ def cluster_classifier(context: dg.AssetExecutionContext, lake: DataLakeResource
             "accuracy_mean": dg.MetadataValue.float(float(table["accuracy_mean"].min())),
             "accuracy": dg.MetadataValue.md(
                 "\n".join(f"- {r.route}: {r.accuracy_mean:.3f} ± {r.accuracy_std:.4f} "
-                          f"({r.n_accuracy_repeats} splits; paper 0.976 ± 0.0094)" for r in table.itertuples())
+                          f"({r.n_accuracy_repeats} splits, strategic forest {r.strategic_forest}; paper 0.976 ± "
+                          f"0.0094 on METAR)" for r in table.itertuples())
             ),
+            "inputs": dg.MetadataValue.json({r.route: r.inputs for r in table.itertuples()}),
+            "months_without_metar": dg.MetadataValue.json(without_metar),
+            "accuracy_by_m": dg.MetadataValue.md("\n\n".join(_accuracy_by_m_md(r, v) for r, v in by_m.items())),
             "per_route": dg.MetadataValue.md(table.to_markdown(index=False)),
             "heldout_accuracy_skipped": dg.MetadataValue.int(len(no_test)),
             "heldout_accuracy_skipped_routes": dg.MetadataValue.json(no_test),
