@@ -2,6 +2,8 @@
 
 ``bc_cluster_policy`` → ``cluster_policy`` per cluster (dynamic partitions ``clusters``, MultPolicies) and
 ``bc_one_policy`` → ``one_policy`` per route over all training flights with the METAR inputs (OnePolicy).
+The observation follows the inputs the lake has in every month read (``pipeline.inputs``): without GRIB no NOAA
+block, without METAR OnePolicy has no METAR block; each policy records its feature set.
 Models go through ``pipeline.warehouse`` (``models/<asset>/<key>/policy.{pt,json}``); GAIL checkpoints to
 ``.../checkpoints`` so a retried or relaunched run resumes. Seeds derive from the key.
 """
@@ -13,6 +15,7 @@ from assets.metadata import png_md
 from assets.partitions import CLUSTERS
 from pipeline.gail.curves import training_curves_png
 from pipeline.gail.data import load_training_data, seed_of_key
+from pipeline.gail.policy_io import policy_inputs
 from pipeline.gail.precision import matmul_dtype
 from pipeline.gail.train import policy_health, policy_metadata, train_bc_policy, train_gail_policy
 from pipeline.lake import LakeError
@@ -61,7 +64,9 @@ def _bc(context, lake, settings, device, asset: str, key: str, route: str, clust
     policy, report = train_bc_policy(data, cfg, metar, seed, device.torch_device(), _logger(context, key))
     path = wh.save_policy(asset, key, policy, policy_metadata(data, cfg, key=key, seed=seed, bc=report.to_dict(),
                                                               **_run_meta(settings)))
+    _log_inputs(context, key, data)
     return dg.MaterializeResult(metadata={
+        **_inputs_metadata(policy, data),
         "val_mse_normalised": dg.MetadataValue.float(report.val_mse_n),
         "fold_val_mse_normalised": dg.MetadataValue.json(list(report.fold_val_mse_n)),
         "val_rmse_dlon_dlat_dalt": dg.MetadataValue.json(list(report.val_rmse_raw)),
@@ -89,7 +94,9 @@ def _gail(context, lake, settings, device, bc_asset: str, asset: str, key: str, 
     path = wh.save_policy(asset, key, res.policy, policy_metadata(
         data, cfg, key=key, seed=seed, iterations=len(res.history), final=last, **_run_meta(settings),
         matmul_dtype_used=products))
+    _log_inputs(context, key, data)
     return dg.MaterializeResult(metadata={
+        **_inputs_metadata(res.policy, data),
         "training_curves": png_md(training_curves_png(res.history, key), f"{asset} {key}"),
         "samples_per_s": dg.MetadataValue.float(float(res.samples_per_s)),
         "iterations": dg.MetadataValue.int(len(res.history)),
@@ -104,6 +111,18 @@ def _gail(context, lake, settings, device, bc_asset: str, asset: str, key: str, 
         "matmul_dtype": dg.MetadataValue.text(products),
         "path": dg.MetadataValue.path(str(path)),
     })
+
+
+def _inputs_metadata(policy, data) -> dict:
+    """The policy's feature set and what the lake lacked (``pipeline.inputs``)."""
+    return {"inputs": dg.MetadataValue.text(policy_inputs(policy).describe()),
+            "obs_names": dg.MetadataValue.json(list(policy.obs_names)),
+            "inputs_notes": dg.MetadataValue.json(data.inputs.notes())}
+
+
+def _log_inputs(context, key: str, data) -> None:
+    for note in data.inputs.notes():
+        context.log.warning(f"{key}: {note}")
 
 
 def _one_policy_routes(lake: DataLakeResource, log=None) -> tuple[list, dict[str, str]]:

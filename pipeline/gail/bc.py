@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from pipeline.gail.config import GailConfig
-from pipeline.gail.expert import ExpertSet, obs_names
+from pipeline.gail.expert import ExpertSet
 from pipeline.gail.networks import GaussianPolicy
 
 
@@ -44,7 +44,7 @@ def new_policy(expert: ExpertSet, uses_metar: bool, cfg: GailConfig, seed: int,
                device: str | torch.device = "cpu") -> GaussianPolicy:
     """A fresh policy whose normalisers hold the expert statistics."""
     log_std = cfg.log_std if cfg.policy_std == "fixed" else (cfg.log_std,) * 3
-    policy = GaussianPolicy(obs_names(uses_metar), cfg.hidden_sizes, log_std,
+    policy = GaussianPolicy(expert.obs_names(uses_metar), cfg.hidden_sizes, log_std,
                             generator=torch.Generator().manual_seed(seed))
     policy.obs_norm.fit(torch.as_tensor(expert.observations(uses_metar)))
     policy.act_norm.fit(torch.as_tensor(expert.actions()))

@@ -15,6 +15,7 @@ import numpy as np
 from pipeline.config import RouteConfig, route_by_name
 from pipeline.gail.expert import ExpertSet, expert_from_enriched
 from pipeline.geo import haversine_m
+from pipeline.inputs import InputSet, WindowInputs, common_inputs
 from pipeline.lake import DataLake
 from pipeline.warehouse import ENRICHED_TRAJECTORIES, Warehouse, flight_months
 from pipeline.weather.cube import WeatherCube
@@ -36,11 +37,15 @@ def seed_of_key(key: str, replicate: int = 0) -> int:
 @dataclass(frozen=True)
 class TrainingData:
     expert: ExpertSet
-    cube: WeatherCube
+    cube: WeatherCube | None
+    """The months' weather; None without GRIB (the demonstrations then have no NOAA block)."""
     route: RouteConfig
     """The route as the episodes see it: its ``arrival_radius_m`` reaches every expert flight's last point
     (``arrival_radius_for``)."""
     months: tuple[str, ...]
+    inputs: WindowInputs = WindowInputs(InputSet(), ())
+    """The weather blocks present in every month of the training window (``pipeline.inputs.common_inputs``):
+    what the policies of this lake take."""
 
 
 def expert_arrival_distances_m(expert: ExpertSet, route: RouteConfig) -> np.ndarray:
@@ -62,15 +67,21 @@ def arrival_radius_for(expert: ExpertSet, route: RouteConfig) -> float:
 
 
 def load_training_data(lake: DataLake, routes: list[RouteConfig], route: str, cluster_key: str | None) -> TrainingData:
-    """Demonstrations of the chosen flights and the weather cubes of the months they fly in."""
+    """Demonstrations of the chosen flights and the weather cubes of the months they fly in.
+
+    The weather blocks are those present in every enriched month of the training window (a lake with GRIB
+    for some months and not others trains every policy without the NOAA block, so that all its policies take
+    the same inputs); without GRIB there is no cube."""
     wh = Warehouse(lake)
+    inputs = common_inputs(wh)
     ids = wh.training_flight_ids(route, cluster_key)
     df = wh.read_months(ENRICHED_TRAJECTORIES, filters=[("flight_id", "in", ids)])
-    expert = expert_from_enriched(df, ids, source=str(lake.asset_dir(ENRICHED_TRAJECTORIES)))
+    expert = expert_from_enriched(df, ids, source=str(lake.asset_dir(ENRICHED_TRAJECTORIES)), inputs=inputs.inputs)
     months = tuple(flight_months(expert.time_s))
     cfg = route_by_name(routes, route)
     episode_route = dataclasses.replace(cfg, arrival_radius_m=arrival_radius_for(expert, cfg))
-    return TrainingData(expert, wh.weather_cube(months), episode_route, months)
+    cube = wh.weather_cube(months) if inputs.inputs.noaa else None
+    return TrainingData(expert, cube, episode_route, months, inputs)
 
 
 def first_points(expert: ExpertSet, n: int, rng: np.random.Generator) -> np.ndarray:

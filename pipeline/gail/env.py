@@ -1,7 +1,8 @@
 """The vectorised trajectory environment (paper §3, §5.1), all on tensors.
 
 Transition: position += action (Δlon, Δlat, Δalt) per Δt, deterministic (§3 (c)); then the six NOAA
-features are looked up again in the month's weather cube (``TorchWeather``). Episodes end, checked after
+features are looked up again in the month's weather cube (``TorchWeather``; none without GRIB, whose state has
+no NOAA block). Episodes end, checked after
 every transition, when the new point is within the arrival radius of the destination (``REACHED``), outside
 the region (the route's box padded by ``GailConfig.box_margin_deg``; ``LEFT_BOX``), or the trajectory has ``max_points`` points (``TRUNCATED``, paper: 1000).
 ``TrajectoryEnv`` steps thousands of episodes together and replaces finished ones in place with a fresh
@@ -49,9 +50,12 @@ def outcome_after_step(route: RouteConfig, lon: torch.Tensor, lat: torch.Tensor,
     return torch.where(reached, REACHED, out)
 
 
-def build_obs(lon, lat, alt, elapsed_s, noaa: torch.Tensor, metar: torch.Tensor | None) -> torch.Tensor:
-    """Raw observation [N, obs_dim] float32 in ``pipeline.gail.expert.obs_names`` order."""
-    parts = [torch.stack([lon, lat, alt, elapsed_s], dim=1).to(torch.float32), noaa.to(torch.float32)]
+def build_obs(lon, lat, alt, elapsed_s, noaa: torch.Tensor | None, metar: torch.Tensor | None) -> torch.Tensor:
+    """Raw observation [N, obs_dim] float32 in ``pipeline.gail.expert.obs_names`` order (``noaa`` None: a layout
+    without the NOAA block)."""
+    parts = [torch.stack([lon, lat, alt, elapsed_s], dim=1).to(torch.float32)]
+    if noaa is not None:
+        parts.append(noaa.to(torch.float32))
     if metar is not None:
         parts.append(metar.to(torch.float32))
     return torch.cat(parts, dim=1)
@@ -89,10 +93,19 @@ class StepResult:
 class TrajectoryEnv:
     """``n_envs`` episodes stepped together on ``weather.device``; finished ones restart in place."""
 
-    def __init__(self, expert: ExpertSet, weather: TorchWeather, route: RouteConfig, n_envs: int,
-                 max_points: int, uses_metar: bool, generator: torch.Generator, box: BoundingBox | None = None):
-        """``box``: the region whose exit ends an episode (default: the route's box)."""
-        self.device = weather.device
+    def __init__(self, expert: ExpertSet, weather: TorchWeather | None, route: RouteConfig, n_envs: int,
+                 max_points: int, uses_metar: bool, generator: torch.Generator, box: BoundingBox | None = None,
+                 device: str | torch.device | None = None):
+        """``box``: the region whose exit ends an episode (default: the route's box). ``weather`` None: the
+        demonstrations have no NOAA block (a lake without GRIB), so neither has the state and nothing is looked
+        up (a cube given for such demonstrations is not used); the episodes then run on ``device`` (default CPU);
+        with a cube they run on its device."""
+        if weather is None and expert.has_noaa:
+            raise ValueError("TrajectoryEnv: the demonstrations have the NOAA block, so the state needs a weather cube")
+        weather = weather if expert.has_noaa else None
+        if uses_metar and not expert.has_metar:
+            raise ValueError("TrajectoryEnv: uses_metar, but the demonstrations have no METAR features")
+        self.device = weather.device if weather is not None else torch.device(device or "cpu")
         self.weather, self.route = weather, route
         self.box = route.bbox if box is None else box
         self.n_envs, self.max_points, self.uses_metar = n_envs, max_points, uses_metar
@@ -102,11 +115,11 @@ class TrajectoryEnv:
         self._offsets = torch.as_tensor(expert.offsets, dtype=torch.long, **dev)
         self._pts = {k: torch.as_tensor(getattr(expert, k), **f64)
                      for k in ("lon_deg", "lat_deg", "alt_m", "time_s", "elapsed_s")}
-        self._metar = torch.as_tensor(expert.metar, dtype=torch.float32, **dev)
+        self._metar = torch.as_tensor(expert.metar, dtype=torch.float32, **dev) if uses_metar else None
         # Starts are expert points: their weather is looked up once here, not at every reset.
-        self._noaa = torch.cat([weather.sample(*(self._pts[k][i:i + _LOOKUP_CHUNK]
-                                                 for k in ("lon_deg", "lat_deg", "alt_m", "time_s")))
-                                for i in range(0, self._pts["lon_deg"].shape[0], _LOOKUP_CHUNK)])
+        self._noaa = None if weather is None else torch.cat([
+            weather.sample(*(self._pts[k][i:i + _LOOKUP_CHUNK] for k in ("lon_deg", "lat_deg", "alt_m", "time_s")))
+            for i in range(0, self._pts["lon_deg"].shape[0], _LOOKUP_CHUNK)])
         self.state = self._starts(n_envs)
 
     # ---- starts --------------------------------------------------------------------------------
@@ -120,7 +133,8 @@ class TrajectoryEnv:
         idx = self._offsets[f] + k
         p = {name: v[idx] for name, v in self._pts.items()}
         metar = self._metar[f] if self.uses_metar else None
-        obs = build_obs(p["lon_deg"], p["lat_deg"], p["alt_m"], p["elapsed_s"], self._noaa[idx], metar)
+        obs = build_obs(p["lon_deg"], p["lat_deg"], p["alt_m"], p["elapsed_s"],
+                        None if self._noaa is None else self._noaa[idx], metar)
         return EnvState(p["lon_deg"], p["lat_deg"], p["alt_m"], p["time_s"], p["elapsed_s"],
                         torch.ones(n, dtype=torch.long, device=self.device), metar, obs)
 
@@ -136,7 +150,7 @@ class TrajectoryEnv:
         lon, lat, alt = s.lon + a[:, 0], s.lat + a[:, 1], s.alt + a[:, 2]
         time_s, elapsed_s = s.time_s + self.route.dt_s, s.elapsed_s + self.route.dt_s
         n_points = s.n_points + 1
-        noaa = self.weather.sample(lon, lat, alt, time_s)
+        noaa = None if self.weather is None else self.weather.sample(lon, lat, alt, time_s)
         obs = build_obs(lon, lat, alt, elapsed_s, noaa, s.metar)
         outcome = outcome_after_step(self.route, lon, lat, n_points, self.max_points, self.box)
         ended = torch.nonzero(outcome != RUNNING).squeeze(1)

@@ -13,6 +13,8 @@ import math
 import torch
 from torch import nn
 
+from pipeline.features import NOAA_FEATURES
+
 
 class Normaliser(nn.Module):
     """``(x - mean) / std`` with expert statistics; a constant feature gets std 1."""
@@ -153,7 +155,8 @@ class GaussianPolicy(nn.Module):
     """G: state → mean of a Gaussian over normalised (Δlon, Δlat, Δalt) per Δt (§5.1).
 
     ``obs_names`` is the observation layout (raw units, in order); ``uses_metar`` is True for OnePolicy,
-    whose observation adds the five destination METAR features. ``log_std``: a float is the paper's fixed
+    whose observation adds the five destination METAR features; ``uses_noaa`` is True when it has the six NOAA
+    features (the paper's; False when trained on a lake without GRIB). ``log_std``: a float is the paper's fixed
     scalar log std (a 0-d buffer); a sequence of three is a per-component log std (a [3] buffer) that BC sets
     to its residuals and TRPO learns (``learned_std``). Either way it is a buffer, not an autograd parameter:
     both BC and the hand-written TRPO step update it explicitly.
@@ -165,6 +168,9 @@ class GaussianPolicy(nn.Module):
         super().__init__()
         self.obs_names = tuple(obs_names)
         self.uses_metar = any(n.startswith("metar_") for n in self.obs_names)
+        self.uses_noaa = any(n in NOAA_FEATURES for n in self.obs_names)
+        """False for a policy trained without GRIB: its observation has no NOAA block and its rollouts look
+        nothing up in a weather cube."""
         self.hidden = tuple(hidden)
         self.obs_norm = Normaliser(len(obs_names))
         self.act_norm = Normaliser(3)

@@ -1,7 +1,8 @@
 """Policies on disk: ``policy.pt`` (a ``state_dict``, loaded with ``weights_only=True``) + ``policy.json``.
 
 ``policy.json`` holds what is needed to rebuild the network and to read it without torch: the observation
-layout (``obs_names``, ``uses_metar``), hidden sizes, log std (a number when fixed, three when learned), the expert normalisation statistics, and
+layout (``obs_names``, ``uses_metar``, ``uses_noaa``; its feature set ``inputs``: which weather blocks the policy
+takes, ``pipeline.inputs``), hidden sizes, log std (a number when fixed, three when learned), the expert normalisation statistics, and
 free-form metadata (route, Δt, preset, BC/GAIL summary). Used for ``cluster_policy``, ``one_policy`` and the
 BC policies alike (docs/architecture.md).
 """
@@ -13,8 +14,10 @@ from pathlib import Path
 
 import torch
 
-from pipeline.gail.expert import ACTION_NAMES
+from pipeline.features import NOAA_FEATURES
+from pipeline.gail.expert import ACTION_NAMES, obs_names
 from pipeline.gail.networks import GaussianPolicy
+from pipeline.inputs import InputSet
 from pipeline.warehouse import atomic_write
 
 FORMAT_VERSION = 1
@@ -30,6 +33,8 @@ def save_policy(policy: GaussianPolicy, model_dir: str | Path, meta: dict | None
         "kind": "GaussianPolicy",
         "obs_names": list(policy.obs_names),
         "uses_metar": policy.uses_metar,
+        "uses_noaa": policy.uses_noaa,
+        "inputs": policy_inputs(policy).to_dict(),
         "action_names": list(ACTION_NAMES),
         "hidden_sizes": list(policy.hidden),
         "log_std": policy.log_std.tolist(),
@@ -44,11 +49,39 @@ def save_policy(policy: GaussianPolicy, model_dir: str | Path, meta: dict | None
     return model_dir
 
 
+class PolicyInputError(ValueError):
+    """A policy's feature set does not match the inputs a caller supplies; the message names what is missing."""
+
+
+def policy_inputs(policy: GaussianPolicy) -> InputSet:
+    """The weather blocks the policy's observation holds (the NOAA block; the METAR block, OnePolicy's)."""
+    return InputSet(noaa=policy.uses_noaa, metar=policy.uses_metar)
+
+
+def check_policy_inputs(policy: GaussianPolicy, *, weather: bool, metar: bool, where: str = "policy",
+                        metar_hint: str = "the five destination METAR features") -> None:
+    """Raise :class:`PolicyInputError` when the policy takes a block the caller does not supply: ``weather`` (a
+    weather cube for the NOAA block) or ``metar`` (the destination METAR features). A block supplied but not
+    taken is no error: the policy does not read it."""
+    missing = []
+    if policy.uses_noaa and not weather:
+        missing.append("the six NOAA/GFS features along the track (a weather cube: the month's GRIB files, "
+                       "gfs_fields)")
+    if policy.uses_metar and not metar:
+        missing.append(metar_hint)
+    if missing:
+        raise PolicyInputError(f"{where} was trained with {policy_inputs(policy).describe()} and needs "
+                               f"{' and '.join(missing)}, which are not given")
+
+
 def load_policy(model_dir: str | Path, device: str | torch.device = "cpu") -> GaussianPolicy:
     """Rebuild a saved policy on ``device`` in eval mode; ``policy.meta`` holds the saved metadata.
 
-    The result knows its observation layout: ``policy.obs_names`` and ``policy.uses_metar`` (True for
-    OnePolicy, whose observation ends with the five destination METAR features).
+    The result knows its observation layout: ``policy.obs_names``, ``policy.uses_metar`` (True for
+    OnePolicy, whose observation ends with the five destination METAR features) and ``policy.uses_noaa``
+    (False when trained without GRIB). A layout that is not one of ``pipeline.gail.expert.obs_names``, or that
+    disagrees with the recorded feature set, is an error naming the file. A policy saved before the feature set
+    was recorded has the paper's layouts and loads as it is.
     """
     model_dir = Path(model_dir)
     pt, js = model_dir / "policy.pt", model_dir / "policy.json"
@@ -58,6 +91,14 @@ def load_policy(model_dir: str | Path, device: str | torch.device = "cpu") -> Ga
     doc = json.loads(js.read_text())
     if doc.get("format_version") != FORMAT_VERSION or doc.get("kind") != "GaussianPolicy":
         raise ValueError(f"{js}: unsupported policy format {doc.get('kind')!r} v{doc.get('format_version')!r}")
+    names = tuple(doc["obs_names"])
+    metar, noaa = any(n.startswith("metar_") for n in names), any(n in NOAA_FEATURES for n in names)
+    if names != obs_names(metar, noaa):
+        raise ValueError(f"{js}: observation layout {list(names)} is none of the known layouts "
+                         f"(e.g. {list(obs_names(metar, noaa))})")
+    for flag, value in (("uses_metar", metar), ("uses_noaa", noaa)):
+        if flag in doc and bool(doc[flag]) != value:
+            raise ValueError(f"{js}: {flag} = {doc[flag]} disagrees with its observation layout {list(names)}")
     log_std = doc["log_std"]
     policy = GaussianPolicy(tuple(doc["obs_names"]), tuple(doc["hidden_sizes"]),
                             float(log_std) if isinstance(log_std, (int, float)) else tuple(log_std))

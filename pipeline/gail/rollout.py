@@ -77,13 +77,13 @@ class RolloutResult:
 
 
 @torch.no_grad()
-def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, start: StartBatch, n_runs: int,
+def rollout(policy: GaussianPolicy, weather: TorchWeather | None, route: RouteConfig, start: StartBatch, n_runs: int,
             generator: torch.Generator, max_steps: int = 1000, deterministic: bool = False,
             box: BoundingBox | None = None, compact_below: float = 0.75, noise_correlation: float = 0.0,
             floor_m: np.ndarray | None = None, floor_radius_m: float = 30_000.0,
             near_noise: tuple[float, float] | None = None, ground: GroundFloor | None = None,
             start_generators: Sequence[torch.Generator] | None = None,
-            batch_invariant: bool | None = None) -> RolloutResult:
+            batch_invariant: bool | None = None, device: str | torch.device | None = None) -> RolloutResult:
     """Roll ``policy`` out ``n_runs`` times from each start; see ``RolloutResult`` for the layout.
 
     A run ends on arrival, at ``max_steps`` points, or on leaving ``box`` (default: the route's box;
@@ -96,6 +96,11 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, s
     may round its last bits differently).
 
     ``generator`` must live on ``weather.device`` (it draws the policy's Gaussian noise).
+
+    A policy trained without GRIB (``policy.uses_noaa`` False) has no NOAA block: the runs look nothing up, and
+    ``weather`` may be None (a cube given is not used, but its device is kept); without one they run on
+    ``device`` (default: the policy's).
+    A policy with the NOAA block and no ``weather`` is an error.
 
     ``noise_correlation`` ρ makes each run's noise an AR(1) process, ε_k = ρ ε_{k−1} + √(1 − ρ²) z_k: the same
     N(0, 1) marginal per step as the paper's independent draws (ρ = 0, those very draws), but consecutive steps
@@ -117,7 +122,12 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, s
     ``deterministic``). Without either (the default): one draw for all rows per step from ``generator`` and
     the policy on the running rows as they are, as the paper's settings are rolled out.
     """
-    dev = weather.device
+    if policy.uses_noaa and weather is None:
+        raise ValueError("this policy uses the six NOAA features (trained with GRIB): pass the month's weather "
+                         "(TorchWeather)")
+    dev = weather.device if weather is not None else torch.device(
+        device if device is not None else next(policy.parameters()).device)
+    weather = weather if policy.uses_noaa else None
     n = len(start)
     if policy.uses_metar and start.metar is None:
         raise ValueError("this policy uses the five destination METAR features: pass StartBatch.metar [N, 5]")
@@ -147,7 +157,7 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, s
     lengths = torch.ones(m, dtype=torch.long, device=dev)
     rows = torch.arange(m, device=dev)  # batch row -> run
     alive = torch.ones(m, dtype=torch.bool, device=dev)  # per batch row
-    obs = build_obs(lon, lat, alt, elapsed, weather.sample(lon, lat, alt, time_s), metar)
+    obs = build_obs(lon, lat, alt, elapsed, _noaa(weather, lon, lat, alt, time_s), metar)
     steps: list[tuple[torch.Tensor, torch.Tensor]] = []  # per step: (runs still going, their new points)
     for k in range(1, max_steps):
         n_alive = int(alive.sum())
@@ -189,7 +199,7 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, s
             near = haversine_m(lon, lat, torch.full_like(lon, dest.lon_deg), torch.full_like(lat, dest.lat_deg))
             alt = torch.where(near <= floor_radius_m, torch.maximum(alt, floor), alt)
         time_s, elapsed = time_s + route.dt_s, elapsed + route.dt_s
-        obs = build_obs(lon, lat, alt, elapsed, weather.sample(lon, lat, alt, time_s), metar)
+        obs = build_obs(lon, lat, alt, elapsed, _noaa(weather, lon, lat, alt, time_s), metar)
         going = rows[alive]
         steps.append((going, torch.stack([lon, lat, alt], 1)[alive]))
         lengths[going] += 1
@@ -203,6 +213,11 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather, route: RouteConfig, s
         positions[going.cpu().numpy(), k] = pos.cpu().numpy()
     return RolloutResult(positions=positions, lengths=lengths.cpu().numpy(), outcome=outcome.cpu().numpy(),
                          time_s=t0.cpu().numpy())
+
+
+def _noaa(weather: TorchWeather | None, lon, lat, alt, time_s) -> torch.Tensor | None:
+    """The NOAA block at the points (None for a policy without it: no look-up)."""
+    return None if weather is None else weather.sample(lon, lat, alt, time_s)
 
 
 def _act_padded(policy: GaussianPolicy, obs: torch.Tensor, deterministic: bool,

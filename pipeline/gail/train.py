@@ -19,24 +19,32 @@ from pipeline.gail.weather_torch import TorchWeather
 
 def train_bc_policy(data: TrainingData, cfg: GailConfig, uses_metar: bool, seed: int, device="cpu",
                     on_progress: Callable[[dict], None] | None = None) -> tuple[GaussianPolicy, BcReport]:
-    """BC with k-fold CV on the training flights; the warm start of GAIL."""
-    return behaviour_clone(data.expert, cfg, uses_metar, seed, device, on_progress)
+    """BC with k-fold CV on the training flights; the warm start of GAIL. ``uses_metar`` (OnePolicy) adds the
+    METAR block where the lake has METAR in every month read (``data.inputs``), else the policy goes without."""
+    return behaviour_clone(data.expert, cfg, uses_metar and data.inputs.inputs.metar and data.expert.has_metar,
+                           seed, device, on_progress)
 
 
 def train_gail_policy(data: TrainingData, bc_policy: GaussianPolicy, cfg: GailConfig, seed: int, device="cpu", *,
                       checkpoint_dir: str | Path | None = None, on_progress: Callable[[dict], None] | None = None,
                       progress_bar: bool = False) -> GailResult:
-    """GAIL (Algorithm 1) from the BC policy, resumable from ``checkpoint_dir``."""
-    weather = TorchWeather(data.cube, device=device)
-    return train_gail(data.expert, weather, data.route, bc_policy, cfg, seed, checkpoint_dir=checkpoint_dir,
-                      on_progress=on_progress, progress_bar=progress_bar)
+    """GAIL (Algorithm 1) from the BC policy, resumable from ``checkpoint_dir``; without GRIB (``data.cube``
+    None) no weather cube at all."""
+    return train_gail(data.expert, _weather(data, device), data.route, bc_policy, cfg, seed,
+                      checkpoint_dir=checkpoint_dir, on_progress=on_progress, progress_bar=progress_bar, device=device)
+
+
+def _weather(data: TrainingData, device) -> TorchWeather | None:
+    return None if data.cube is None else TorchWeather(data.cube, device=device)
 
 
 def policy_metadata(data: TrainingData, cfg: GailConfig, *, key: str, seed: int, **extra) -> dict:
     """What a saved policy records about its training, read back by the prediction core
     (``pipeline.predict.policies``): the region (``box_margin_deg``) and arrival radius its episodes ended at,
-    plus the route, key, seeds and the caller's ``extra`` (preset, weather source, BC or GAIL summary)."""
-    return {"route": data.route.name, "key": key, "seed": seed, "box_margin_deg": float(cfg.box_margin_deg),
+    plus the route, key, seeds, the inputs the lake had (``inputs``: which weather blocks, and the months that
+    lacked one) and the caller's ``extra`` (preset, weather source, BC or GAIL summary)."""
+    return {"route": data.route.name, "lake_inputs": data.inputs.inputs.to_dict(),
+            "months_lacking": {k: list(v) for k, v in data.inputs.lacking.items()}, "key": key, "seed": seed, "box_margin_deg": float(cfg.box_margin_deg),
             "arrival_radius_m": float(data.route.arrival_radius_m), "n_flights": int(data.expert.n_flights),
             "configuration": cfg.configuration, "policy_std": cfg.policy_std, "matmul_dtype": cfg.matmul_dtype,
             "months": list(data.months), **extra}
@@ -51,9 +59,9 @@ def policy_health(policy: GaussianPolicy, data: TrainingData, cfg: GailConfig, s
     f = np.searchsorted(ex.offsets, idx, side="right") - 1
     start = StartBatch(ex.lon_deg[idx], ex.lat_deg[idx], ex.alt_m[idx], ex.time_s[idx], ex.elapsed_s[idx],
                        ex.metar[f] if policy.uses_metar else None)
-    weather = TorchWeather(data.cube, device=device)
-    res = rollout(policy, weather, data.route, start, 1, torch.Generator(device=device).manual_seed(seed),
-                  max_steps=cfg.max_points, deterministic=True, box=data.route.bbox.padded(cfg.box_margin_deg))
+    res = rollout(policy, _weather(data, device), data.route, start, 1,
+                  torch.Generator(device=device).manual_seed(seed), max_steps=cfg.max_points, deterministic=True,
+                  box=data.route.bbox.padded(cfg.box_margin_deg), device=device)
     reach = float(res.reached.mean())
     positions_finite = bool(np.isfinite(res.positions[:, 0]).all())
     return {"finite": finite and positions_finite, "reach_fraction": reach,

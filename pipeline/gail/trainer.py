@@ -97,18 +97,22 @@ class _Learners:
         self.gen.set_state(ck["gen"].cpu())
 
 
-def train_gail(expert: ExpertSet, weather: TorchWeather, route: RouteConfig, policy: GaussianPolicy,
+def train_gail(expert: ExpertSet, weather: TorchWeather | None, route: RouteConfig, policy: GaussianPolicy,
                cfg: GailConfig, seed: int, *, checkpoint_dir: str | Path | None = None,
                on_progress: Callable[[dict], None] | None = None, progress_bar: bool = False,
-               n_iterations: int | None = None) -> GailResult:
+               n_iterations: int | None = None, device: str | torch.device | None = None) -> GailResult:
     """Run GAIL from ``policy`` (normally the BC warm start; not modified) and return the trained networks.
 
     ``on_progress(row)`` is called every ``cfg.log_every`` iterations (and after the last) with the latest
     metrics row plus ``iterations`` (the total). ``progress_bar``: a command-line convenience that also draws a
     terminal bar from those rows (``pipeline.gail.progress.ProgressBar``). ``n_iterations`` overrides
-    ``cfg.n_iterations``.
+    ``cfg.n_iterations``. ``weather`` None: demonstrations and policy without the NOAA block (a lake without
+    GRIB); the environment looks nothing up and runs on ``device`` (default CPU; with a cube, the cube's device).
     """
-    device = weather.device
+    if policy.uses_noaa != expert.has_noaa:
+        raise ValueError(f"train_gail: the policy's layout {list(policy.obs_names)} and the demonstrations "
+                         f"(NOAA block: {expert.has_noaa}) disagree")
+    device = weather.device if weather is not None else torch.device(device or "cpu")
     if device.type == "cpu":
         retain_freed_memory()  # reuse freed 20 MB activations instead of page-faulting fresh ones (~13 %)
     total_iters = cfg.n_iterations if n_iterations is None else n_iterations
@@ -122,7 +126,7 @@ def train_gail(expert: ExpertSet, weather: TorchWeather, route: RouteConfig, pol
     for norm in (disc.obs_norm, critic.obs_norm):
         norm.load_state_dict(policy.obs_norm.state_dict())
     env = TrajectoryEnv(expert, weather, route, cfg.n_envs, cfg.max_points, policy.uses_metar, gen,
-                        box=route.bbox.padded(cfg.box_margin_deg))
+                        box=route.bbox.padded(cfg.box_margin_deg), device=device)
     # fused Adam: one kernel per parameter tensor instead of a dozen small operations (the same update)
     learners = _Learners(policy, disc, critic, torch.optim.Adam(disc.parameters(), lr=cfg.d_lr, fused=True),
                          torch.optim.Adam(critic.parameters(), lr=cfg.vf_lr, fused=True), env, gen)
