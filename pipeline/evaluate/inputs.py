@@ -1,9 +1,12 @@
 """Loading what the evaluation needs from the data lake: test flights, their true and predicted clusters,
 forecast METAR features, the month's weather and every trained model.
 
-The classifier's input is the destination METAR in force at t0 + mean training duration (paper §5.1:
+The classifier's METAR input is the destination METAR in force at t0 + mean training duration (paper §5.1:
 "t^f estimated by considering the average duration"), taken from ``metar_observations`` — the observed
-report stands in for a forecast (a perfect forecast). OnePolicy gets the same five features.
+report stands in for a forecast (a perfect forecast). OnePolicy gets the same five features. A lake without
+METAR has none of these columns. Its other inputs are the route's landings (``runway_in_use.landings_table``:
+each clustered flight's cluster and last-point time) and, per start, the flown track; the test set carries the
+classifier and the landings so that ``build_starts`` predicts the cluster of every (flight, M) start.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from pipeline.cluster.runway_in_use import landings_table
 from pipeline.config import RouteConfig
 from pipeline.evaluate.baselines import AnalogueLibrary, analogue_library
 from pipeline.evaluate.config import EvaluationConfig
@@ -83,7 +87,7 @@ def load_test_sets(lake: DataLake, routes: list[RouteConfig], max_test_flights: 
     wh = Warehouse(lake)
     traj = wh.read_months(ENRICHED_TRAJECTORIES, ["flight_id", "route", "step", "time_s", "lon_deg", "lat_deg", "alt_m"])
     split, clusters = wh.split(), wh.clusters()
-    obs = wh.read_months(METAR_OBSERVATIONS)
+    obs = wh.read_months(METAR_OBSERVATIONS) if wh.months(METAR_OBSERVATIONS) else None  # None: no METAR
     meta = wh.split_meta() or {}
     tests, accuracy, training, skipped = [], {}, {}, {}
     for route in routes:
@@ -98,17 +102,25 @@ def load_test_sets(lake: DataLake, routes: list[RouteConfig], max_test_flights: 
             continue
         clf = wh.classifier(route.name)
         accuracy[route.name] = float(clf.metrics.get(HELD_OUT_ACCURACY[split_name], np.nan))
-        t0 = traj[traj["flight_id"].isin(ids)].groupby("flight_id")["time_s"].min()
-        arrivals = pd.DataFrame({"flight_id": t0.index, "station": route.destination.icao,
-                                 "arrival_time_s": t0.to_numpy() + clf.mean_duration_s})
-        feats = destination_metar(arrivals, obs, METAR_MAX_AGE_S)
-        feats = feats.set_index("flight_id").loc[t0.index].reset_index()
-        info = feats[["flight_id", *METAR_FEATURES]].copy()
-        info["predicted_cluster"] = clf.predict(feats[list(clf.feature_names)])
-        info["predicted_probability"] = clf.predict_proba(feats[list(clf.feature_names)]).max(axis=1).to_numpy()
+        route_traj = traj[traj["route"] == route.name]
+        landings = landings_table(clusters[clusters["route"] == route.name], route_traj)
+        first = traj[traj["flight_id"].isin(ids)].sort_values(["flight_id", "step"]).groupby("flight_id").head(1)
+        first = first.set_index("flight_id").loc[ids]
+        info = pd.DataFrame({"flight_id": ids, "time_s": first["time_s"].to_numpy(dtype=float)})
+        if obs is not None:
+            arrivals = pd.DataFrame({"flight_id": ids, "station": route.destination.icao,
+                                     "arrival_time_s": info["time_s"].to_numpy() + clf.mean_duration_s})
+            feats = destination_metar(arrivals, obs, METAR_MAX_AGE_S).set_index("flight_id").loc[ids]
+            info[list(METAR_FEATURES)] = feats[list(METAR_FEATURES)].to_numpy(dtype=float)
+        # the flight's own prediction at its start (M = 0); build_starts predicts again at every start
+        flown = [p[None, :] for p in first[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float)]
+        pred = clf.predict_starts(info, flown, landings)
+        info = info.drop(columns="time_s")
+        for c in ("predicted_cluster", "predicted_probability", "classifier_inputs"):
+            info[c] = pred[c].to_numpy()
         info = info.merge(clusters[["flight_id", "cluster_key"]].rename(columns={"cluster_key": "true_cluster"}),
                           on="flight_id")
-        tests.append(RouteTestSet(route, traj[traj["flight_id"].isin(ids)], info))
+        tests.append(RouteTestSet(route, traj[traj["flight_id"].isin(ids)], info, classifier=clf, landings=landings))
     if not tests:
         raise LakeError(f"{lake.warehouse}: no {split_name} flights with clusters for routes "
                         f"{[r.name for r in routes]}: "

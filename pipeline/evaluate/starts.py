@@ -3,7 +3,10 @@ state and the actual future it is compared against.
 
 Start state at M: the actual point k = round(M × (n − 1)) of the test flight (its state M × flight duration
 after t0), with its absolute time, elapsed time k·Δt and, for OnePolicy, the forecast METAR. The actual
-trajectory compared against is the flight's points after k.
+trajectory compared against is the flight's points after k. Where the test set carries the classifier, the
+cluster is predicted per start (``ClusterClassifier.predict_starts``: the runway in use before the start's time,
+the flown track up to point k), so that MultPolicies and the medoid at M > 0 use the flown-track-informed
+cluster.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from pipeline.cluster.classifier import ClusterClassifier
 from pipeline.config import RouteConfig
 from pipeline.geo import GEOD
 
@@ -25,13 +29,18 @@ class EvaluationInputError(ValueError):
 class RouteTestSet:
     """The test flights of one route: trajectories plus the per-flight cluster and forecast weather.
 
-    ``flights`` columns: flight_id, true_cluster, predicted_cluster, and the five ``metar_*`` forecast
-    features (destination METAR in force at t0 + the classifier's mean training duration, paper §5.1).
+    ``flights`` columns: flight_id, true_cluster, predicted_cluster (at the flight's start, M = 0), and the five
+    ``metar_*`` forecast features (destination METAR in force at t0 + the classifier's mean training duration,
+    paper §5.1; absent in a lake without METAR).
     """
 
     route: RouteConfig
     trajectories: pd.DataFrame
     flights: pd.DataFrame
+    classifier: ClusterClassifier | None = None
+    """Predicts the cluster of every start (None: every start keeps its flight's ``predicted_cluster``)."""
+    landings: pd.DataFrame | None = None
+    """The route's landings (``pipeline.cluster.runway_in_use.landings_table``) for the runway in use."""
 
 
 @dataclass(frozen=True)
@@ -40,7 +49,9 @@ class Starts:
 
     table: pd.DataFrame
     """flight_id, M, k, lon_deg, lat_deg, alt_m, time_s, elapsed_s, arrival_time_s, the start velocity
-    (``velocity_of_start``: course_deg, gs_mps, vrate_mps) and the flights columns."""
+    (``velocity_of_start``: course_deg, gs_mps, vrate_mps) and the flights columns; with a classifier,
+    predicted_cluster / predicted_probability / classifier_inputs are the start's own and every variant's cluster
+    is in ``cluster_<variant>`` (``pipeline.cluster.classifier.VARIANTS``)."""
     future: list[np.ndarray]
     """Actual points after the start, (m, 3) each, in table order."""
 
@@ -58,10 +69,10 @@ def velocity_of_start(xyz: np.ndarray, t: np.ndarray, k: int) -> tuple[float, fl
 
 
 def build_starts(test: RouteTestSet, start_fractions) -> Starts:
-    """Start states at every M for every test flight (paper §5.1)."""
+    """Start states at every M for every test flight (paper §5.1), each with its predicted cluster."""
     traj = test.trajectories.sort_values(["flight_id", "step"], kind="stable")
     info = test.flights.set_index("flight_id")
-    rows, future = [], []
+    rows, future, flown = [], [], []
     for fid, f in traj.groupby("flight_id", sort=True):
         if fid not in info.index:
             continue
@@ -77,8 +88,13 @@ def build_starts(test: RouteTestSet, start_fractions) -> Starts:
                          "alt_m": xyz[k, 2], "time_s": t[k], "elapsed_s": t[k] - t[0], "arrival_time_s": t[-1],
                          "course_deg": course, "gs_mps": gs, "vrate_mps": vrate})
             future.append(xyz[k + 1:])
+            flown.append(xyz[:k + 1])
     missing = sorted(set(info.index) - set(traj["flight_id"]))
     if missing:
         raise EvaluationInputError(f"route {test.route.name}: test flights without trajectories, e.g. {missing[:5]}")
     table = pd.DataFrame(rows).merge(test.flights, on="flight_id", how="left")
+    if test.classifier is not None:
+        pred = test.classifier.predict_starts(table, flown, test.landings)
+        table = table.drop(columns=[c for c in pred.columns if c in table.columns])
+        table = pd.concat([table, pred.set_axis(table.index)], axis=1)
     return Starts(table, future)
