@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from pipeline.evaluate import plots, stats, tables
+from pipeline.evaluate import classifier_table, plots, stats, tables
 from pipeline.evaluate.config import (
     ANALOGUE,
     CONSENSUS,
@@ -260,6 +260,7 @@ def build_report(
     ensemble: pd.DataFrame | None = None,
     plausibility_reference: pd.DataFrame | None = None,
     calibration: dict[str, dict] | None = None,
+    classifier: pd.DataFrame | None = None,
 ) -> EvaluationReport:
     """Assemble the report from the per-run metrics (and optional pre-drawn maps and per-start ensemble scores,
     ``pipeline.evaluate.ensemble``); the metrics' plausibility counts, where present, get their own table, with
@@ -318,6 +319,7 @@ def build_report(
             md += [energy_title, "", tables.frame_markdown(energy.set_index(["a", "b"]), 0), ""]
     if plaus is not None:
         md += ["## Physical plausibility", "", plaus_title, "", tables.frame_markdown(plaus.set_index(["setting", "M"]), 3), ""]
+    md += classifier_table.section_markdown(classifier)  # the classifier's accuracy per M and input
     cal_sections = calibration_sections(calibration or {})
     for heading, frame, text in cal_sections:
         md += [f"## {heading}", "", text, "", tables.frame_markdown(frame, 3), ""]
@@ -353,6 +355,7 @@ def build_report(
     if plaus is not None:
         page += ["<h2>Physical plausibility</h2>", f"<p>{html.escape(plaus_title)}</p>",
                  plaus.to_html(index=False, float_format="%.3f", formatters={"M": "{:g}".format})]
+    page += classifier_table.section_html(classifier)
     for heading, frame, text in cal_sections:
         page += [f"<h2>{html.escape(heading)}</h2>", f"<p>{html.escape(text)}</p>",
                  frame.reset_index().to_html(index=False, float_format="%.3f")]

@@ -9,6 +9,7 @@ import pandas as pd
 
 from pipeline.config import RouteConfig
 from pipeline.evaluate import plots
+from pipeline.evaluate.classifier_table import classifier_accuracy
 from pipeline.evaluate.config import (
     CONSENSUS,
     FORECAST_SETTINGS,
@@ -189,4 +190,4 @@ def report_for_lake(predictions: pd.DataFrame, metrics: pd.DataFrame, skipped: d
     return build_report(metrics, sample_maps=sample_maps(predictions, inputs, config.n_sample_maps),
                         cluster_map=cmap, notes=notes, ensemble=ensemble,
                         plausibility_reference=actual_plausibility(inputs.tests, config),
-                        calibration=calibration)
+                        calibration=calibration, classifier=classifier_accuracy(inputs.tests, config.start_fractions))
