@@ -17,6 +17,7 @@ from pipeline.evaluate.inputs import load_test_sets
 from pipeline.evaluate.stage import evaluate_lake, report_for_lake, route_specs
 from pipeline.evaluate.tables import frame_markdown, table_markdown
 from pipeline.forecast.calibrate import calibrate_lake, search_png
+from pipeline.inputs import common_inputs
 from pipeline.warehouse import (
     CLUSTER_CLASSIFIER,
     ENSEMBLE_METRICS,
@@ -102,6 +103,9 @@ def prediction_runs(context: dg.AssetExecutionContext, lake: DataLakeResource, s
     preds, metrics, skipped, inputs, ensemble = evaluate_lake(
         wh.lake, lake.routes(), config, device.torch_device(),
         on_progress=lambda d: context.log.info(f"evaluation progress {d}"))
+    lake_inputs = common_inputs(wh, inputs.months)
+    for note in lake_inputs.notes():
+        context.log.warning(f"evaluation: {note}")
     paths = wh.write_predictions(preds, metrics, ensemble)
     per_setting = metrics.groupby(["setting", "M"])["rmse_3d_m"].agg(["count", "mean"]).reset_index()
     yield dg.MaterializeResult(asset_key=PREDICTIONS, metadata={
@@ -110,6 +114,7 @@ def prediction_runs(context: dg.AssetExecutionContext, lake: DataLakeResource, s
         "routes_evaluated": dg.MetadataValue.json([t.route.name for t in inputs.tests]),
         "routes_skipped": dg.MetadataValue.int(len(inputs.skipped_routes)),
         "routes_skipped_why": dg.MetadataValue.json(inputs.skipped_routes),
+        "inputs": dg.MetadataValue.text(lake_inputs.inputs.describe()),
     })
     for why in inputs.skipped_routes.values():
         context.log.warning(f"evaluation skips {why}")
@@ -136,8 +141,9 @@ def evaluation_report(lake: DataLakeResource, settings: SettingsResource) -> dg.
     inputs = load_test_sets(wh.lake, lake.routes(), config.max_test_flights)
     skipped = {s: "not in prediction_metrics" for s in config.settings if s not in set(metrics["setting"])}
     records = {r.name: rec for r in lake.routes() if (rec := wh.forecast_calibration(r.name)) is not None}
+    lake_inputs = common_inputs(wh, inputs.months)
     report = report_for_lake(preds, metrics, skipped, inputs, config, wh.ensemble_metrics_if_any(),
-                             route_specs(wh.lake, lake.routes()), records)
+                             route_specs(wh.lake, lake.routes()), records, lake_inputs)
     html_path = report.write(wh.report_dir())
     meta = {
         "report_html": dg.MetadataValue.path(str(html_path)),
@@ -146,6 +152,7 @@ def evaluation_report(lake: DataLakeResource, settings: SettingsResource) -> dg.
         "table_2": dg.MetadataValue.md(table_markdown(report.table2, "Table 2. ATE, CTE, V (m), ETA (s)")),
         "findings": dg.MetadataValue.md("\n".join(f"- {f}" for f in report.findings)),
         "routes_skipped": dg.MetadataValue.json(inputs.skipped_routes),
+        "inputs": dg.MetadataValue.text(lake_inputs.inputs.describe()),
     }
     if report.comparisons is not None and len(report.comparisons):
         meta["paired_comparisons"] = dg.MetadataValue.md(frame_markdown(report.comparisons.set_index(["a", "b"]), 0))

@@ -25,7 +25,9 @@ STAGE_JOBS = ("ingest_job", "clustering_job", "cluster_training_job", "one_polic
               "tracks_job", "track_clustering_job")
 WEATHER_FREE_ASSETS = {"tracks_job": (LANDING_INVENTORY, SURVEILLANCE_POINTS, FLIGHTS, TRAJECTORIES),
                        "track_clustering_job": (TRAIN_TEST_SPLIT, TRAJECTORY_DISTANCES, TRAJECTORY_CLUSTERS)}
-"""The stages that need only surveillance data: cleaning and resampling, then split, nDTW and clusters."""
+"""The stages that use only surveillance data: cleaning and resampling, then split, nDTW and clusters. Every stage
+runs without weather (a month without GRIB or METAR is enriched without those features); these subsets stay as
+jobs of their own for the UI."""
 FETCH_JOB = "fetch_job"
 """Not a stage of the headless run: it fills the landing zone from the outside services (``assets/fetch.py``)."""
 
@@ -45,13 +47,14 @@ def build_jobs(assets: list[dg.AssetsDefinition]) -> list[object]:
         FETCH_JOB: (_keys(assets, {"fetch"}, MONTHS), "Fetch one month of OpenSky history, IEM METAR, NOAA GFS and "
                     "ERA5 into the landing zone (new_month_sensor then ingests it)."),
         "ingest_job": (_keys(assets, {"landing", "ingest"}, MONTHS), "Monthly ingest, cleaning, 5 s resampling "
-                       "and weather enrichment for one month or a range in one run (paper §5.1)."),
+                       "and weather enrichment for one month or a range in one run (paper §5.1); a month without "
+                       "GRIB or METAR is enriched without those features."),
         "clustering_job": (_keys(assets, {"clustering"}, None), "Train/test split, nDTW distances, Ward clustering "
                            "and the METAR cluster classifier (paper §4.1–4.2); registers cluster partitions."),
         "cluster_training_job": (_keys(assets, {"training"}, CLUSTERS), "BC warm start + GAIL per cluster "
                                  "(MultPolicies, paper §4.3); one run per cluster partition."),
         "one_policy_job": (_keys(assets, {"training"}, None), "BC + GAIL over all training flights with the "
-                           "METAR features in the state (OnePolicy, paper §5.1)."),
+                           "METAR features in the state where the lake has METAR (OnePolicy, paper §5.1)."),
         "evaluation_job": (_keys(assets, {"evaluation"}, None), "Prediction runs, metrics and the report with "
                            "the paper's Tables 1–2 (paper §5.2)."),
     }
@@ -60,7 +63,7 @@ def build_jobs(assets: list[dg.AssetsDefinition]) -> list[object]:
                            "trajectories (radar files only).")
     specs["track_clustering_job"] = ([dg.AssetKey(k) for k in WEATHER_FREE_ASSETS["track_clustering_job"]],
                                      "Weather-free clustering: split, nDTW distances and clusters from the "
-                                     "trajectories (no classifier: it needs METAR).")
+                                     "trajectories (without the cluster classifier).")
     return [
         dg.define_asset_job(name, selection=dg.AssetSelection.assets(*keys), description=desc)
         for name, (keys, desc) in specs.items()

@@ -18,7 +18,8 @@ from resources.lake import DataLakeResource, SettingsResource
     description="Files a user dropped into DATA_ROOT/landing for the month (radar, weather GRIB, METAR), with "
     "sizes and content digests, and which source is present. A month without radar files is a gap in the "
     "archive: skipped and listed (months_absent), no stage reads it; a run none of whose months has radar "
-    "files fails. Weather and METAR are needed only by the stages that use them. Read-only: the landing zone "
+    "files fails. Weather GRIB and METAR are optional: a month without them is enriched without those features "
+    "(sources_present says which a month has). Read-only: the landing zone "
     "is never modified.",
 )
 def landing_inventory(context: dg.AssetExecutionContext, lake: DataLakeResource,
@@ -33,7 +34,8 @@ def landing_inventory(context: dg.AssetExecutionContext, lake: DataLakeResource,
     for month in months:
         inv = inventory_month(dl, month, source)
         if inv.missing():
-            context.log.warning(f"{month}: {inv.describe_missing(dl)}; the stages that need them will stop")
+            context.log.warning(f"{month}: {inv.describe_missing(dl)}; the month is enriched without those "
+                                f"features and the model stages leave them out")
         wh.write_month(LANDING_INVENTORY, month, inv.files)
         per_month[month], present[month] = inv.summary(), inv.present()
         context.log.info(f"{month}: {per_month[month]}")

@@ -8,9 +8,14 @@ Order (one partitions definition per job): ``ingest_job`` over the landing month
 ``one_policy_job`` → ``evaluation_job``. When the landing zone is empty the default synthetic world is
 generated first (``python -m pipeline.synth``; the tiny world for ``--preset ci``).
 
-Radar only (no weather GRIB or no METAR for a month): ``--stages ingest,clustering`` runs the weather-free
-jobs (``tracks_job``: cleaning and 5 s resampling; ``track_clustering_job``: split, nDTW and clusters); the
-stages that need weather stop before they start, naming the source missing for each month.
+Weather is optional. A lake with surveillance files alone (no GRIB, no METAR, or neither, for some or all
+months) runs every stage: the months without GRIB are enriched without the six NOAA features, those without
+METAR without the five destination METAR features (each month's ``enriched_trajectories`` record says which),
+and the model stages use the features present in every month they read: without GRIB the policies' state has no
+NOAA block and the rollouts look up no weather, without METAR OnePolicy has no METAR block and the destination's
+ground floor is its field elevation. The runner says so before it starts, and the report says which inputs were
+absent. ``--stages ingest,clustering`` runs the ingest and the clustering alone; ``tracks_job`` and
+``track_clustering_job`` remain the weather-free subsets of them (for the UI).
 
 The terminal gets one line per stage (elapsed time and the key counts) and each warning once; Dagster's full
 log goes to ``DAGSTER_HOME/logs/run_pipeline-<time>.log``, whose path is printed. Every run is recorded in the
@@ -38,6 +43,7 @@ from pipeline.presets import PRESET_NAMES
 DEFINITIONS_MODULE = "assets.definitions"
 STAGES = ("ingest", "clustering", "cluster_training", "one_policy", "evaluation")
 WEATHER_FREE_STAGES = ("ingest", "clustering")
+"""The stages whose weather-free subsets are jobs of their own (``tracks_job``, ``track_clustering_job``)."""
 _DAGSTER_LINE = re.compile(r" - (WARNING|ERROR|CRITICAL) - ")
 _NOISE = ("BetaWarning", "PreviewWarning", "SupersessionWarning", "ExperimentalWarning", "return fn(",
           "spec = AssetCheckSpec(", "dagster._check.CheckError")
@@ -137,7 +143,7 @@ def _summary(dagster_home: Path, job: str) -> tuple[str, list[str]]:
     """(the key counts of a finished stage for its summary line, the stage's notes: months skipped, routes
     without a kept flight or a test set, routes not evaluated, one line each)."""
     md = {a: latest_metadata(dagster_home, a) for a in {
-        "ingest_job": ("landing_inventory", "flights", "trajectories"),
+        "ingest_job": ("landing_inventory", "flights", "trajectories", "enriched_trajectories"),
         "tracks_job": ("landing_inventory", "flights", "trajectories"),
         "clustering_job": ("train_test_split", "trajectory_clusters", "cluster_classifier"),
         "track_clustering_job": ("train_test_split", "trajectory_clusters"),
@@ -154,6 +160,10 @@ def _summary(dagster_home: Path, job: str) -> tuple[str, list[str]]:
             notes += list(months.values())
     if "trajectories" in md:
         parts.append(f"{md['trajectories'].get('rows_out', '?')} trajectory points")
+    if md.get("enriched_trajectories", {}).get("inputs"):
+        parts.append(f"inputs {md['enriched_trajectories']['inputs']}")
+    if md.get("one_policy", {}).get("inputs"):
+        parts.append(f"OnePolicy inputs {md['one_policy']['inputs']}")
     split = md.get("train_test_split", {})
     if split.get("held_out"):
         parts.append("held out " + ", ".join(f"{r} {v['test']} of {v['flights']}"
@@ -177,6 +187,8 @@ def _summary(dagster_home: Path, job: str) -> tuple[str, list[str]]:
         parts.append(f"{reached:.0%} of the last iteration's finished training episodes reached the destination")
     if "predictions" in md and "rows" in md["predictions"]:
         parts.append(f"{md['predictions']['rows']} predicted points")
+        if md["predictions"].get("inputs"):
+            parts.append(f"inputs {md['predictions']['inputs']}")
         why = md["predictions"].get("routes_skipped_why") or {}
         if why:
             parts.append(f"{len(why)} route(s) not evaluated")
@@ -193,10 +205,12 @@ def _say_summary(console: Console, dagster_home: Path, job: str) -> None:
 
 
 def plan_months(lake: DataLake, stages: list[str], weather_source: str) -> tuple[list[str], bool, list[str]]:
-    """(months to ingest, weather-free?, notes). Raises SystemExit naming what is missing where.
+    """(months to ingest, weather-free?, notes). Raises SystemExit when no month has radar files.
 
     The ingest runs over one range from the first to the last month with radar files; the months between
-    without radar files are gaps in the archive, skipped by every asset and listed in the notes."""
+    without radar files are gaps in the archive, skipped by every asset and listed in the notes. A month without
+    GRIB or METAR is no obstacle (module doc): ``weather-free`` is True when some month lacks one, and the notes
+    say which months and what the stages then leave out."""
     months = lake.landing_months()
     no_radar = [m for m in months if not lake.radar_files(m)]
     months = [m for m in months if m not in no_radar]
@@ -214,11 +228,18 @@ def plan_months(lake: DataLake, stages: list[str], weather_source: str) -> tuple
     from pipeline.landing import inventory_month
 
     why = "; ".join(f"{m}: {inventory_month(lake, m, weather_source, digests=False).describe_missing(lake)}" for m in gaps)
-    needy = [s for s in stages if s not in WEATHER_FREE_STAGES]
-    if needy:
-        raise SystemExit(f"[run_pipeline] stages {needy} need weather and METAR: {why}. "
-                         f"Run --stages {','.join(WEATHER_FREE_STAGES)} for the weather-free path.")
-    return months, True, notes + [f"weather-free run (no weather features, no cluster classifier): {why}"]
+    no_grib = [m for m, g in gaps.items() if "weather" in g]
+    no_metar = [m for m, g in gaps.items() if "metar" in g]
+    gets = []
+    if no_grib:
+        gets.append(f"no GRIB in {describe_months(no_grib)}: those months are enriched without the six NOAA "
+                    "features, and the policies' state has no NOAA block (no weather look-up) unless every month "
+                    "read has GRIB")
+    if no_metar:
+        gets.append(f"no METAR in {describe_months(no_metar)}: those months are enriched without the five METAR "
+                    "features, OnePolicy has no METAR block and the destination's ground floor is its field "
+                    "elevation unless every month read has METAR")
+    return months, True, notes + [f"weather-free run ({'; '.join(gets)}): {why}"]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -259,12 +280,12 @@ def main(argv: list[str] | None = None) -> int:
                    "dagster/asset_partition_range_end": partition_key_of_month(months[-1])}
 
     if "ingest" in stages:
-        job = "tracks_job" if weather_free else "ingest_job"
+        job = "ingest_job"
         dagster_job(job, env, console, month_range, label=f" ({months[0]}…{months[-1]})" if len(months) > 1 else
                     f" ({months[0]})")
         _say_summary(console, dagster_home, job)
     if "clustering" in stages:
-        job = "track_clustering_job" if weather_free else "clustering_job"
+        job = "clustering_job"
         dagster_job(job, env, console)
         _say_summary(console, dagster_home, job)
     if "cluster_training" in stages:

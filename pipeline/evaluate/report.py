@@ -261,12 +261,14 @@ def build_report(
     plausibility_reference: pd.DataFrame | None = None,
     calibration: dict[str, dict] | None = None,
     classifier: pd.DataFrame | None = None,
+    inputs: str | None = None,
 ) -> EvaluationReport:
     """Assemble the report from the per-run metrics (and optional pre-drawn maps and per-start ensemble scores,
     ``pipeline.evaluate.ensemble``); the metrics' plausibility counts, where present, get their own table, with
     ``plausibility_reference`` (``plausibility.actual_plausibility``: the test flights' own counts) beside them;
     ``calibration`` (route → its ``forecast_calibration`` record) gets a section: the spec chosen on the route's
-    calibration flights against the prior, and its ablation there."""
+    calibration flights against the prior, and its ablation there. ``inputs`` (e.g. ``inputs: radar; no GRIB;
+    METAR``, ``pipeline.inputs``) is shown below the counts, near the top."""
     summary = tables.summarise(metrics)
     t1, t2 = tables.paper_table(summary, 1), tables.paper_table(summary, 2)
     ext = tables.extended_table(summary)
@@ -297,7 +299,7 @@ def build_report(
     t1_title = "Table 1. RMSE (metres) for all cases — ours vs the paper"
     t2_title = "Table 2. ATE, CTE & V (metres, signed means) and ETA error (s, mean absolute) — ours vs the paper"
     counts = f"{int(summary['n_flights'].max())} test flights, {int(summary['n_experiments'].max())} experiments per setting and M"
-    md = [f"# {title}", "", counts, "", DEFINITIONS_MD, "## Where we stand", ""]
+    md = [f"# {title}", "", counts, ""] + ([inputs, ""] if inputs else []) + [DEFINITIONS_MD, "## Where we stand", ""]
     md += [f"- {f}" for f in found] + [f"- {n}" for n in (notes or [])] + [""]
     md += [tables.table_markdown(t1, t1_title), "", tables.table_markdown(t2, t2_title), ""]
     md += ["## All settings (baselines included)", "", tables.frame_markdown(ext), ""]
@@ -334,6 +336,7 @@ def build_report(
         " td,th{border:1px solid #999;padding:2px 6px;text-align:right} tr.paper td{color:#666;font-style:italic}"
         " caption{font-weight:bold;text-align:left} img{max-width:100%}",
         "</style></head><body>", f"<h1>{html.escape(title)}</h1><p>{html.escape(counts)}</p>",
+        f"<p>{html.escape(inputs)}</p>" if inputs else "",
         "<p>", html.escape(DEFINITIONS_MD.replace("**", "")), "</p><h2>Where we stand</h2><ul>",
         "".join(f"<li>{html.escape(f)}</li>" for f in found + list(notes or [])), "</ul>",
         tables.table_html(t1, t1_title), tables.table_html(t2, t2_title),

@@ -301,7 +301,7 @@ def _roll(setting: str, test: RouteTestSet, starts: Starts, bank: PolicyBank, we
             sb = StartBatch(sub["lon_deg"].to_numpy(), sub["lat_deg"].to_numpy(), sub["alt_m"].to_numpy(),
                             sub["time_s"].to_numpy(), sub["elapsed_s"].to_numpy(), metar)
             res = roll_policy(policy, weather, test.route, sb, n_runs, gen, max_steps=config.max_steps,
-                              compact_below=config.rollout_compact_below)
+                              compact_below=config.rollout_compact_below, device=device)
             for local, i in enumerate(batch):
                 for r in range(n_runs):
                     row = local * n_runs + r

@@ -35,7 +35,7 @@ from pipeline.evaluate.plausibility import (
 )
 from pipeline.evaluate.report import EvaluationReport, build_report
 from pipeline.evaluate.runs import run_evaluation
-from pipeline.evaluate.starts import RouteTestSet
+from pipeline.evaluate.starts import EvaluationInputError, RouteTestSet
 from pipeline.forecast.spec import PRIOR_SPEC, ForecastSpec
 from pipeline.lake import DataLake
 from pipeline.predict.approach import MIN_STEPS_PER_BAND, missing_bands
@@ -54,20 +54,42 @@ def route_specs(lake: DataLake, routes: list[RouteConfig]) -> dict[str, Forecast
     return out
 
 
+def lake_weather(lake: DataLake, months, bank, device: str = "cpu"):
+    """(the months' weather for the rollouts, or None without GRIB; the lake's inputs, ``pipeline.inputs``).
+
+    The weather blocks are those present in every month read; each policy of ``bank`` must take no block the
+    lake lacks (a policy trained with GRIB on a lake that has lost it is an error naming it: retrain it)."""
+    from pipeline.gail.policy_io import PolicyInputError, check_policy_inputs
+    from pipeline.gail.weather_torch import TorchWeather
+    from pipeline.inputs import common_inputs
+
+    wh = Warehouse(lake)
+    inputs = common_inputs(wh, months)
+    for name in ("cluster", "cluster_bc", "one", "one_bc"):
+        for key, policy in getattr(bank, name).items():
+            try:
+                check_policy_inputs(policy, weather=inputs.inputs.noaa, metar=inputs.inputs.metar,
+                                    where=f"the {name} policy {key}")
+            except PolicyInputError as exc:
+                raise EvaluationInputError(f"{exc} (the lake's months {', '.join(inputs.months)} have "
+                                           f"{inputs.inputs.describe()}; retrain the policy)") from None
+    weather = TorchWeather(wh.weather_cube(months), device) if inputs.inputs.noaa else None
+    return weather, inputs
+
+
 def evaluate_lake(lake: DataLake, routes: list[RouteConfig], config: EvaluationConfig, device: str = "cpu",
                   on_progress: Callable[[dict], None] | None = None, specs: dict[str, ForecastSpec] | None = None,
                   split_name: str = "test"):
     """Run every setting on every test flight; returns (predictions, metrics, skipped, inputs, ensemble):
     ``metrics`` one row per run with its plausibility counts, ``ensemble`` one row per start with the
     probabilistic scores of its runs (``add_forecast_scores``). ``specs``: route → forecast spec (None = each
-    route's calibrated spec from the warehouse, ``route_specs``); ``split_name``: which held-out flights."""
-    from pipeline.gail.weather_torch import TorchWeather
-
+    route's calibrated spec from the warehouse, ``route_specs``); ``split_name``: which held-out flights.
+    Without GRIB the rollouts look up no weather (``lake_weather``)."""
     inputs = load_test_sets(lake, routes, config.max_test_flights, split_name=split_name)
     keys = sorted(inputs.clusters["cluster_key"].unique())
     bank = load_policy_bank(lake, routes, keys, medoid_tracks(inputs.trajectories, inputs.clusters), device,
                             analogues=analogue_libraries(inputs, config), approach_speeds=approach_schedules(inputs))
-    weather = TorchWeather(Warehouse(lake).weather_cube(inputs.months), device)
+    weather, _ = lake_weather(lake, inputs.months, bank, device)
     specs = route_specs(lake, routes) if specs is None else specs
     preds, metrics, skipped = run_evaluation(inputs.tests, bank, weather, config, device, on_progress, specs)
     metrics, ensemble = add_forecast_scores(preds, metrics, inputs.tests, config)
@@ -169,13 +191,21 @@ def spec_notes(tests: list[RouteTestSet], specs: dict[str, ForecastSpec] | None,
 def report_for_lake(predictions: pd.DataFrame, metrics: pd.DataFrame, skipped: dict[str, str], inputs: LakeInputs,
                     config: EvaluationConfig, ensemble: pd.DataFrame | None = None,
                     specs: dict[str, ForecastSpec] | None = None,
-                    calibration: dict[str, dict] | None = None) -> EvaluationReport:
+                    calibration: dict[str, dict] | None = None, lake_inputs=None) -> EvaluationReport:
     """The report with the cluster map, sample maps and notes on skipped settings, the forecast specs and the
-    classifier, and the routes' forecast calibration records (``calibration``)."""
+    classifier, and the routes' forecast calibration records (``calibration``); ``lake_inputs``
+    (``pipeline.inputs.common_inputs`` of the months read) gives the line near the top saying which inputs were
+    absent, and a note per absent one."""
     train_ids = set(inputs.clusters["flight_id"])
     cmap = plots.cluster_map_png(inputs.trajectories[inputs.trajectories["flight_id"].isin(train_ids)],
                                  inputs.clusters, inputs.tests[0].route.bbox)
     notes = [f"Setting {s} not run: {why}." for s, why in skipped.items()]
+    if lake_inputs is not None:
+        notes += [f"Inputs: {n}." for n in lake_inputs.notes()]
+        if not lake_inputs.inputs.metar:
+            notes.append("Ground floor: without METAR there is no destination QNH, so the destination's floor is its "
+                         "field elevation (not its field pressure altitude), in the forecast and in the plausibility "
+                         "counts.")
     notes += [f"Route {r} not evaluated: {why}." for r, why in inputs.skipped_routes.items()]
     if _rolls_forecast_runs(config, config.forecast):
         notes += approach_notes(approach_schedules(inputs), inputs.tests, specs, config.forecast)
@@ -190,4 +220,5 @@ def report_for_lake(predictions: pd.DataFrame, metrics: pd.DataFrame, skipped: d
     return build_report(metrics, sample_maps=sample_maps(predictions, inputs, config.n_sample_maps),
                         cluster_map=cmap, notes=notes, ensemble=ensemble,
                         plausibility_reference=actual_plausibility(inputs.tests, config),
-                        calibration=calibration, classifier=classifier_accuracy(inputs.tests, config.start_fractions))
+                        calibration=calibration, classifier=classifier_accuracy(inputs.tests, config.start_fractions),
+                        inputs=None if lake_inputs is None else f"inputs: {lake_inputs.inputs.describe()}")

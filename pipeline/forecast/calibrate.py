@@ -268,9 +268,8 @@ def calibrate_lake(lake, routes, config: EvaluationConfig, prior: ForecastSpec |
     route) and trained models; a route without calibration flights or models keeps the prior and says why."""
     from pipeline.evaluate.inputs import approach_schedules, load_policy_bank, load_test_sets, medoid_tracks
     from pipeline.evaluate.rolling import forecast_models
-    from pipeline.gail.weather_torch import TorchWeather
+    from pipeline.evaluate.stage import lake_weather
     from pipeline.lake import LakeError
-    from pipeline.warehouse import Warehouse
 
     prior = config.forecast if prior is None else prior
     try:
@@ -282,7 +281,7 @@ def calibrate_lake(lake, routes, config: EvaluationConfig, prior: ForecastSpec |
     keys = sorted(inputs.clusters["cluster_key"].unique())
     bank = load_policy_bank(lake, routes, keys, medoid_tracks(inputs.trajectories, inputs.clusters), device,
                             approach_speeds=approach_schedules(inputs))
-    weather = TorchWeather(Warehouse(lake).weather_cube(inputs.months), device)
+    weather, _ = lake_weather(lake, inputs.months, bank, device)  # None without GRIB: no look-up
     out = {r: Calibration(r, prior, notes=[f"{why}: the forecast keeps the prior spec (chosen on {prior.fitted_on})"])
            for r, why in inputs.skipped_routes.items()}
     for test in inputs.tests:

@@ -309,7 +309,7 @@ def _raw_runs(pipeline: str, spec: ForecastSpec, models: ForecastModels, route: 
                           max_steps=max_steps, compact_below=compact_below, sampling_log_std=spec.sampling_log_std,
                           noise_correlation=spec.noise_correlation, floor_m=floors if ground else None,
                           near_noise=near, ground=ground,
-                          start_generators=_generators(starts, rows, name, device))
+                          start_generators=_generators(starts, rows, name, device), device=device)
         if spec.envelope:
             res = runs_within(res, route, spec.limits, np.repeat(floors, n_runs), spec.floor_radius_m,
                               spec.smooth_points, ground=ground)
@@ -375,7 +375,7 @@ def _mean_tracks(pipeline: str, spec: ForecastSpec, models: ForecastModels, rout
         res = roll_policy(policy, weather, route, _start_batch(policy, starts, rows), 1, None, deterministic=True,
                           max_steps=max_steps, compact_below=compact_below,
                           floor_m=dest_floor[rows] if ground else None, ground=ground,
-                          start_generators=_generators(starts, rows, MEAN_OF[pipeline], device))
+                          start_generators=_generators(starts, rows, MEAN_OF[pipeline], device), device=device)
         for local, i in enumerate(rows):
             n = int(res.lengths[local])
             tracks[i] = res.positions[local, 1:n] if n > 1 else res.positions[local, :1]

@@ -1,5 +1,8 @@
 """``python -m pipeline.predict``: predict one flight and write GeoJSON / KML / CSV (and a PNG with --plot).
 
+Without GRIB or METAR in the lake the models were trained without them: leave out --metar/--features (a model
+that needs METAR says so). The output's ``inputs`` says which inputs the forecast used.
+
 Examples::
 
     python -m pipeline.predict --route LEBL-LEMD --takeoff 2016-04-12T10:00Z \\
@@ -44,8 +47,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--lat", type=float, help="tactical: current latitude (deg)")
     p.add_argument("--alt-m", type=float, help="tactical: current pressure altitude (m)")
     p.add_argument("--elapsed-s", type=float, help="tactical: seconds since take-off (default: from the medoid)")
-    wx = p.add_mutually_exclusive_group(required=True)
-    wx.add_argument("--metar", help="destination forecast as a METAR/TAF-like string")
+    wx = p.add_mutually_exclusive_group(required=False)
+    wx.add_argument("--metar", help="destination forecast as a METAR/TAF-like string (needed by models trained with "
+                    "METAR; models trained without it do not use it)")
     wx.add_argument("--features", help="five numbers: wind_dir_deg,wind_speed_kt,altimeter_inhg,visibility_mi,gust_kt")
     p.add_argument("--setting", choices=(MULT_POLICIES, ONE_POLICY), default=MULT_POLICIES)
     p.add_argument("--estimator", choices=ESTIMATORS, default=None,
@@ -147,6 +151,8 @@ def main(argv=None) -> int:
     print(f"{fc.route} {fc.setting}: cluster {fc.cluster_key} (p = {fc.cluster_probability:.2f}), "
           f"ETA {eta:%Y-%m-%d %H:%M:%S} UTC (10–90 % spread {spread:.0f} s, {fc.eta_s['reached_fraction']:.0%} reached)")
     print(f"  track: {fc.estimator} ({fc.estimator_reason})")
+    if fc.inputs:
+        print(f"  inputs: {fc.inputs}")
     if fc.spec is not None:
         print(f"  forecast spec: {fc.spec.source}, chosen on {fc.spec.fitted_on}")
     if fc.track_runs_weight is not None:
@@ -158,7 +164,8 @@ def main(argv=None) -> int:
     how += [f"altitudes widened ×{fc.alt_spread:g} about their median"] if fc.alt_spread != 1.0 else []
     print(f"  spread: {fc.ensemble} ({'; '.join(how)})")
     for note in fc.notes:
-        print(f"  note: {note}")
+        if not note.startswith("inputs: "):
+            print(f"  note: {note}")
     for kind, path in paths.items():
         print(f"  {kind}: {path}")
     return 0

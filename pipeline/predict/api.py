@@ -6,6 +6,11 @@ cluster's medoid at its point nearest the start). The destination's forecast wea
 string or the five features) feeds the classifier (MultPolicies) or the policy itself (OnePolicy).
 The month's ``gfs_fields`` cube supplies the en-route weather (times past its end are clamped).
 
+Weather is optional (``pipeline.inputs``): a policy trained without GRIB is rolled out with no weather cube;
+the METAR may be left out (``weather`` None) where neither the classifier nor the policy takes it, and METAR
+given to models that take none is noted and not used (the destination's floor is then its field elevation, as
+in the evaluation of such models). A model that needs METAR and gets none is an error naming the flags.
+
 The forecast itself is ``pipeline.forecast.forecaster.forecast_starts`` for the one start, under the route's
 calibrated ``ForecastSpec`` (``forecast_calibration``; the prior where there is none): the same code path the
 evaluation scores. The single track handed out is the estimator the evaluation scored best for the setting
@@ -33,7 +38,9 @@ from pipeline.forecast.forecaster import (
     forecast_starts,
 )
 from pipeline.forecast.spec import PRIOR_SPEC, ForecastSpec, ForecastSpecError
+from pipeline.gail.policy_io import PolicyInputError, check_policy_inputs
 from pipeline.gail.weather_torch import TorchWeather
+from pipeline.inputs import InputSet
 from pipeline.lake import DataLake, LakeError
 from pipeline.predict.approach import MIN_STEPS_PER_BAND, SCHEDULE_EDGES_M, cluster_speed_schedule
 from pipeline.predict.estimators import (
@@ -83,12 +90,20 @@ class StartState:
         return self.lon_deg is not None
 
 
-def _load_models(wh: Warehouse, route, setting: str, features: dict, device: str):
+METAR_FLAGS = "--metar or --features (predict_flight's weather argument)"
+"""How a caller gives the destination METAR; named by the error when a model needs it."""
+
+
+def _load_models(wh: Warehouse, route, setting: str, features: dict | None, device: str):
     try:
         clf = wh.classifier(route.name)
     except ClassifierError as exc:
         raise PredictionError(f"missing models: {exc}") from None
-    proba = clf.predict_proba(pd.DataFrame([features]))
+    needs = [c for c in getattr(clf, "feature_names", ()) if c in METAR_FEATURES]
+    if needs and features is None:
+        raise PredictionError(f"the cluster classifier of route {route.name} was trained on the destination METAR "
+                              f"({', '.join(needs)}): give it with {METAR_FLAGS}")
+    proba = clf.predict_proba(pd.DataFrame([features or {}]))
     probs = {k: float(v) for k, v in proba.iloc[0].items()}
     key = max(probs, key=probs.get)
     try:
@@ -139,7 +154,9 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
     is none; ``Forecast.notes`` says which) sets every constant of its stack. Runs end on arrival, at the
     policy's point cap, or on leaving the region the policy was trained in. ``seed`` is the start's random-stream
     seed (``pipeline.forecast.forecaster.start_seed`` gives the evaluation's). ``estimator`` (None = the
-    evaluation's best, ``pipeline.predict.estimators``) picks the track handed out."""
+    evaluation's best, ``pipeline.predict.estimators``) picks the track handed out. ``weather``: the destination's
+    forecast METAR (a report string or the five features), or None where the models take none (module doc);
+    ``Forecast.inputs`` and the first note say which inputs the forecast used."""
     lake = DataLake(data_root)
     wh = Warehouse(lake)
     if setting not in PIPELINES:
@@ -164,7 +181,11 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
     elif route.origin is None:
         raise PredictionError(f"route {route.name} has origin 'any': give a tactical start (position and altitude)")
     choice = _estimator(wh, setting, route.name, estimator)
-    features = features_from_report(weather, start.time_s) if isinstance(weather, str) else features_from_values(weather)
+    if weather is None:
+        features = None
+    else:
+        features = (features_from_report(weather, start.time_s) if isinstance(weather, str)
+                    else features_from_values(weather))
     clf, key, probs, policy = _load_models(wh, route, setting, features, device)
     medoid = _medoid(wh, key)
     if start.tactical:
@@ -179,18 +200,37 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
         lon, lat, alt, elapsed = route.origin.lon_deg, route.origin.lat_deg, route.origin.elevation_m, 0.0
         if medoid is not None:  # the training flights start airborne: use the medoid's first point
             lon, lat, alt = (float(medoid[c].iloc[0]) for c in ("lon_deg", "lat_deg", "alt_m"))
-    month = pd.Timestamp(start.time_s, unit="s", tz="UTC").strftime("%Y-%m")
-    try:
-        cube = wh.weather_cube([month])
-    except LakeError as exc:
-        raise PredictionError(f"{exc} (weather cubes available for {wh.weather_months()})") from None
-    tw = TorchWeather(cube, device)
     other = ONE_POLICY if setting == MULT_POLICIES else MULT_POLICIES
     consensus = choice.estimator == CONSENSUS
     needs_other = spec.multi_model or (consensus and spec.weight_of(MEAN_OF[other]) > 0)
     models = _models(wh, route, setting, key, policy, other if needs_other else None, medoid, spec, device, notes)
+    used = _used_policies(models)
+    for name, p in used.items():
+        try:
+            check_policy_inputs(p, weather=True, metar=features is not None, where=f"the {name} policy",
+                                metar_hint=f"the destination METAR: give it with {METAR_FLAGS}")
+        except PolicyInputError as exc:
+            raise PredictionError(str(exc)) from None
+    takes_metar = any(p.uses_metar for p in used.values()) or any(c in METAR_FEATURES for c in
+                                                                  getattr(clf, "feature_names", ()))
+    if features is not None and not takes_metar:
+        notes.append("destination METAR given, but neither the classifier nor the policies were trained with it: "
+                     "not used (the destination's floor is its field elevation, as in the evaluation)")
+        features = None
+    takes_noaa = any(p.uses_noaa for p in used.values())
+    tw = None
+    if takes_noaa:
+        month = pd.Timestamp(start.time_s, unit="s", tz="UTC").strftime("%Y-%m")
+        try:
+            cube = wh.weather_cube([month])
+        except LakeError as exc:
+            raise PredictionError(f"{exc} (weather cubes available for {wh.weather_months()}); the policies were "
+                                  "trained with GRIB and need the month's weather") from None
+        tw = TorchWeather(cube, device)
+    used_inputs = InputSet(noaa=takes_noaa, metar=features is not None)
+    notes.insert(0, f"inputs: {used_inputs.describe()}")
     starts = ForecastStarts(np.array([[lon, lat, alt]]), np.array([float(start.time_s)]), np.array([elapsed]),
-                            np.array([[features.get(c, np.nan) for c in METAR_FEATURES]], dtype=float),
+                            np.array([[(features or {}).get(c, np.nan) for c in METAR_FEATURES]], dtype=float),
                             np.array([key]), np.array([int(seed)], dtype=np.int64))
     try:
         fc = forecast_starts(spec, models, route, starts, tw, n_runs, pipelines=(setting,), lead=setting,
@@ -218,7 +258,7 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
     positions, lengths = _padded(starts.xyz[0], pooled.tracks)
     forecast = summarise_runs(positions, lengths, pooled.reached, start_time_s=start.time_s,
                               dt_s=route.dt_s, route=route.name, setting=setting, cluster_key=key,
-                              cluster_probabilities=probs, weather=features, line=line,
+                              cluster_probabilities=probs, weather=features or {}, line=line,
                               estimator=choice.estimator, estimator_reason=choice.reason)
     approached = spec.approach and spec.envelope and key in models.approach_speeds
     return dataclasses.replace(forecast, ensemble=MULTI_MODEL_FORECAST if spec.multi_model else setting,
@@ -227,7 +267,16 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
                                box_margin_deg=policy_margin_deg(policy), sampling_log_std=(
                                    float(policy.log_std.mean()) if spec.sampling_log_std is None
                                    else float(spec.sampling_log_std)),
-                               configuration=getattr(policy, "meta", {}).get("configuration"), spec=spec)
+                               configuration=getattr(policy, "meta", {}).get("configuration"), spec=spec,
+                               inputs=used_inputs.describe())
+
+
+def _used_policies(models: ForecastModels) -> dict[str, object]:
+    """The policies the forecast rolls out, by pipeline name (and cluster key)."""
+    out = {f"{MULT_POLICIES} {k}": p for k, p in models.cluster.items()}
+    if models.one is not None:
+        out[ONE_POLICY] = models.one
+    return out
 
 
 def _padded(start_xyz: np.ndarray, tracks: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:

@@ -31,7 +31,7 @@ def _properties(fc: Forecast) -> dict:
         "estimator": fc.estimator, "estimator_reason": fc.estimator_reason, "configuration": fc.configuration,
         "sampling_log_std": fc.sampling_log_std, "ensemble": fc.ensemble, "approach": fc.approach,
         "time_spread": fc.time_spread, "alt_spread": fc.alt_spread, "track_runs_weight": fc.track_runs_weight,
-        "notes": list(fc.notes),
+        "inputs": fc.inputs, "notes": list(fc.notes),
     }
 
 

@@ -64,6 +64,9 @@ class Forecast:
     """Whether the runs were re-timed on the approach to the cluster's speed schedule (``pipeline.predict.approach``)."""
     notes: tuple[str, ...] = ()
     """What the forecast could not do as configured, and what it did instead (e.g. no approach schedule)."""
+    inputs: str = ""
+    """The weather inputs the forecast used (``pipeline.inputs.InputSet.describe``: e.g. ``radar; no GRIB; no
+    METAR``); empty when not said."""
     time_spread: float = 1.0
     """Factor the runs' arrival deviations from their median were widened by (``pipeline.predict.spread``)."""
     alt_spread: float = 1.0

@@ -68,12 +68,13 @@ def with_sampling_log_std(policy, log_std: float):
 def roll_policy(policy, weather, route: RouteConfig, start, n_runs: int, generator, *, deterministic: bool = False,
                 max_steps: int | None = None, compact_below: float = 0.75, sampling_log_std: float | None = None,
                 noise_correlation: float = 0.0, floor_m=None, near_noise: tuple[float, float] | None = None,
-                ground=None, start_generators=None, batch_invariant: bool | None = None):
+                ground=None, start_generators=None, batch_invariant: bool | None = None, device=None):
     """``pipeline.gail.rollout.rollout`` in the policy's own training region and arrival test;
     ``sampling_log_std`` (None = the policy's own log std) is the noise the runs are sampled with;
     ``noise_correlation``, ``floor_m`` (per start), ``near_noise``, ``ground`` (a
     ``pipeline.forecast.ground.GroundFloor``), ``start_generators`` (one per start) and ``batch_invariant`` as in
-    ``rollout``."""
+    ``rollout``; ``weather`` None (a policy trained without GRIB) rolls out on ``device`` (default: the
+    policy's) with no weather look-up."""
     from pipeline.gail.rollout import rollout
 
     if sampling_log_std is not None and not deterministic:
@@ -82,4 +83,4 @@ def roll_policy(policy, weather, route: RouteConfig, start, n_runs: int, generat
                    max_steps=max_steps or policy_max_points(policy), deterministic=deterministic,
                    box=policy_region(policy, route), compact_below=compact_below,
                    noise_correlation=noise_correlation, floor_m=floor_m, near_noise=near_noise, ground=ground,
-                   start_generators=start_generators, batch_invariant=batch_invariant)
+                   start_generators=start_generators, batch_invariant=batch_invariant, device=device)
