@@ -37,11 +37,11 @@ from sklearn.ensemble import RandomForestClassifier
 from sklearn.model_selection import GridSearchCV, StratifiedKFold, cross_val_score, train_test_split
 
 from pipeline.features import METAR_FEATURES, POSITION_FEATURES
-from pipeline.warehouse import CLUSTER_CLASSIFIER, write_bytes, write_json
+from pipeline.warehouse import CLUSTER_CLASSIFIER, TRAJECTORIES, MissingTableError, write_bytes, write_json
 
 from .config import ClusterConfig
 from .flown_track import FIT_FRACTIONS, FlownTrackModel, fit_temperature, posterior, start_index
-from .runway_in_use import N_LAST_GRID, WINDOW_S_GRID, RunwayInUse, landing_directions
+from .runway_in_use import N_LAST_GRID, WINDOW_S_GRID, RunwayInUse, landing_directions, landings_table
 from .split import CALIBRATION, TEST, TRAIN
 
 MODEL_FILE = "model.skops"
@@ -208,6 +208,8 @@ class ClusterClassifier:
                 out[f"probability_{name}"] = probs[name].max(axis=1) if n else np.array([], dtype=float)
         out["predicted_cluster"] = keys[probs[best].argmax(axis=1)] if n else np.array([], dtype=str)
         out["predicted_probability"] = probs[best].max(axis=1) if n else np.array([], dtype=float)
+        for i, c in enumerate(self.cluster_keys):
+            out[f"predicted_p {c}"] = probs[best][:, i]
         out["classifier_inputs"] = "+".join(best_inputs) or "none (majority cluster)"
         return out
 
@@ -635,3 +637,34 @@ def predict_future_cluster(
     out = pd.concat([out, rows[list(METAR_FEATURES)], proba], axis=1)
     out["cluster_key"] = np.asarray(proba.columns)[proba.to_numpy().argmax(axis=1)]
     return out
+
+
+def route_landings(wh, route: str) -> pd.DataFrame | None:
+    """The route's landings in the warehouse (``runway_in_use.landings_table`` of its clustered flights), or None
+    where there are no clusters or trajectories yet."""
+    clusters = wh.clusters_if_any()
+    if clusters is None:
+        return None
+    rc = clusters[clusters["route"] == route]
+    if rc.empty:
+        return None
+    try:
+        points = wh.read_months(TRAJECTORIES, ["flight_id", "time_s"], filters=[("flight_id", "in", sorted(rc["flight_id"]))])
+    except MissingTableError:
+        return None
+    return landings_table(rc, points)
+
+
+def cluster_of_start(clf: ClusterClassifier, time_s: float, metar: Mapping[str, float] | None = None,
+                     flown: np.ndarray | None = None,
+                     landings: pd.DataFrame | None = None) -> tuple[str, dict[str, float], str]:
+    """(cluster key, probability per cluster, inputs used) of one start at ``time_s`` (epoch s): ``metar`` the
+    destination's forecast METAR features (None: none), ``flown`` the positions (lon_deg, lat_deg, alt_m) at the
+    route's Δt from take-off up to the start (None: none), ``landings`` the route's (``route_landings``)."""
+    row = {"time_s": float(time_s)}
+    if metar:
+        row.update({c: float(metar[c]) for c in METAR_FEATURES if c in metar})
+    pred = clf.predict_starts(pd.DataFrame([row]), None if flown is None else [np.asarray(flown, dtype=float)],
+                              landings).iloc[0]
+    probs = {c: float(pred[f"predicted_p {c}"]) for c in clf.cluster_keys}
+    return str(pred["predicted_cluster"]), probs, str(pred["classifier_inputs"])

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from pipeline.cluster.classifier import ClassifierError
+from pipeline.cluster.classifier import ClassifierError, cluster_of_start, route_landings
 from pipeline.config import ConfigError, load_routes, route_by_name
 from pipeline.features import METAR_FEATURES
 from pipeline.forecast.forecaster import (
@@ -94,7 +94,8 @@ METAR_FLAGS = "--metar or --features (predict_flight's weather argument)"
 """How a caller gives the destination METAR; named by the error when a model needs it."""
 
 
-def _load_models(wh: Warehouse, route, setting: str, features: dict | None, device: str):
+def _load_models(wh: Warehouse, route, setting: str, features: dict | None, device: str, time_s: float,
+                 flown=None):
     try:
         clf = wh.classifier(route.name)
     except ClassifierError as exc:
@@ -103,9 +104,8 @@ def _load_models(wh: Warehouse, route, setting: str, features: dict | None, devi
     if needs and features is None:
         raise PredictionError(f"the cluster classifier of route {route.name} was trained on the destination METAR "
                               f"({', '.join(needs)}): give it with {METAR_FLAGS}")
-    proba = clf.predict_proba(pd.DataFrame([features or {}]))
-    probs = {k: float(v) for k, v in proba.iloc[0].items()}
-    key = max(probs, key=probs.get)
+    # the runway in use before the start and, where given, the flown track (pipeline.cluster.classifier)
+    key, probs, _ = cluster_of_start(clf, time_s, features, flown, route_landings(wh, route.name))
     try:
         policy = load_pipeline_policy(wh, setting, key if setting == MULT_POLICIES else route.name, device)
     except (LakeError, FileNotFoundError) as exc:
@@ -146,7 +146,8 @@ def route_spec(wh: Warehouse, route: str) -> tuple[ForecastSpec, str]:
 
 def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_runs: int = 20, seed: int = 0,
                    setting: str = MULT_POLICIES, device: str = "cpu", max_steps: int | None = None,
-                   estimator: str | None = None, spec: ForecastSpec | None = None) -> Forecast:
+                   estimator: str | None = None, spec: ForecastSpec | None = None,
+                   flown_track: np.ndarray | None = None) -> Forecast:
     """N stochastic runs of the chosen pipeline made into a forecast; returns the track, its spread, cluster, ETA.
 
     The forecast is ``pipeline.forecast.forecaster.forecast_starts`` for this one start, the code path the
@@ -154,7 +155,9 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
     is none; ``Forecast.notes`` says which) sets every constant of its stack. Runs end on arrival, at the
     policy's point cap, or on leaving the region the policy was trained in. ``seed`` is the start's random-stream
     seed (``pipeline.forecast.forecaster.start_seed`` gives the evaluation's). ``estimator`` (None = the
-    evaluation's best, ``pipeline.predict.estimators``) picks the track handed out. ``weather``: the destination's
+    evaluation's best, ``pipeline.predict.estimators``) picks the track handed out. ``flown_track`` (optional, (n, 3)
+    lon_deg, lat_deg, alt_m at the route's Δt from take-off up to the start) lets the classifier read the cluster
+    off the track flown so far (``pipeline.cluster.classifier.cluster_of_start``). ``weather``: the destination's
     forecast METAR (a report string or the five features), or None where the models take none (module doc);
     ``Forecast.inputs`` and the first note say which inputs the forecast used."""
     lake = DataLake(data_root)
@@ -186,7 +189,7 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
     else:
         features = (features_from_report(weather, start.time_s) if isinstance(weather, str)
                     else features_from_values(weather))
-    clf, key, probs, policy = _load_models(wh, route, setting, features, device)
+    clf, key, probs, policy = _load_models(wh, route, setting, features, device, start.time_s, flown_track)
     medoid = _medoid(wh, key)
     if start.tactical:
         lon, lat, alt = float(start.lon_deg), float(start.lat_deg), float(start.alt_m)
