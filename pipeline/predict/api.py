@@ -215,7 +215,8 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
         except PolicyInputError as exc:
             raise PredictionError(str(exc)) from None
     takes_metar = any(p.uses_metar for p in used.values()) or any(c in METAR_FEATURES for c in
-                                                                  getattr(clf, "feature_names", ()))
+                                                                  getattr(clf, "feature_names", ())) or (
+        "metar" in getattr(clf, "inputs", ()))
     if features is not None and not takes_metar:
         notes.append("destination METAR given, but neither the classifier nor the policies were trained with it: "
                      "not used (the destination's floor is its field elevation, as in the evaluation)")
