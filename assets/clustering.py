@@ -187,15 +187,17 @@ def _sync_cluster_partitions(context: dg.AssetExecutionContext, keys: list[str])
 
 @dg.asset(
     group_name="clustering",
-    code_version="3",
+    code_version="4",
     deps=[trajectory_distances, train_test_split, ALL_MONTHS_OF_TRAJECTORIES],
     description="Ward agglomerative clusters of the nDTW matrix with K chosen by maximum silhouette (paper §4.1), "
     "over every flight (train, calibration and test); beyond exact_max_flights the sample is clustered and every "
     "other flight goes to "
     "the cluster of its nearest prototype (lower-bound pruned DTW), its nDTW kept as assignment_ndtw (outlier "
     "score). A new month is assigned to the existing clusters unless drift is detected; a re-clustering keeps the "
-    "old keys by Hungarian matching of medoids. Labels first ordered by the medoid's final-approach course, each "
-    "cluster named by its entry direction and final course (e.g. 'from NE, final 322°'). Registers the keys "
+    "old keys by Hungarian matching of medoids. Clusters are nested in landing directions (final courses grouped "
+    "by circular gaps), so each cluster lands one way; labels ordered by landing direction, then the medoid's "
+    "final-approach course, each cluster named by its entry direction and landing direction (e.g. 'from NE, final "
+    "322°'). Registers the keys "
     "'{route}-c{k}' as dynamic partitions 'clusters' and removes vanished ones.",
 )
 def trajectory_clusters(
@@ -206,7 +208,9 @@ def trajectory_clusters(
     flights = wh.route_flight_ids(_dtw_asset(features))
     _require_flights(lake, wh, flights, "trajectory_clusters")
     distances = {str(r): wh.distances(str(r)) for r in sorted(flights["route"].unique())}
-    inputs = route_dtw_inputs(wh.iter_months(_dtw_asset(features), ["flight_id", "route", "step", *features]),
+    landing = ["time_s", "lon_deg", "lat_deg"]  # each flight's landing direction (pipeline.cluster.landing)
+    inputs = route_dtw_inputs(wh.iter_months(_dtw_asset(features),
+                                             list(dict.fromkeys(["flight_id", "route", "step", *landing, *features]))),
                               distances, config)
     points_of = _points_of(wh, ["flight_id", "route", "step", "time_s", "lon_deg", "lat_deg"])
     models = {r: wh.cluster_model_if_any(r) for r in distances}
@@ -243,6 +247,9 @@ def trajectory_clusters(
             "keys_vanished": dg.MetadataValue.json({r: s["keys_vanished"] for r, s in summary.items()}),
             "assignment": dg.MetadataValue.json({r: s["assignment"] for r, s in summary.items()}),
             "n_outliers": dg.MetadataValue.json({r: s["n_outliers"] for r, s in summary.items()}),
+            "landing_directions": dg.MetadataValue.json({r: {"directions": s["landing_directions"],
+                                                             "n_skipped": s["landing_skipped"]["n_flights"]}
+                                                         for r, s in summary.items()}),
             "assignment_ndtw_top_outliers": dg.MetadataValue.md(outlier_rows(table).to_markdown(index=False)),
             "partitions_added": dg.MetadataValue.json(added),
             "partitions_removed": dg.MetadataValue.json(removed),

@@ -100,8 +100,8 @@ def run_sampled(root: str, config: ClusterConfig) -> dict:
     times["sample_matrix_s"] = time.perf_counter() - t0
     del points
     t0 = time.perf_counter()
-    inputs = route_dtw_inputs(wh.iter_months(TRAJECTORIES, ["flight_id", "route", "step", *config.dtw_features]),
-                              {ROUTE: dist}, config)
+    cols_in = list(dict.fromkeys(["flight_id", "route", "step", "time_s", "lon_deg", "lat_deg", *config.dtw_features]))
+    inputs = route_dtw_inputs(wh.iter_months(TRAJECTORIES, cols_in), {ROUTE: dist}, config)
     times["read_prepare_all_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     cols = ["flight_id", "route", "step", "time_s", "lon_deg", "lat_deg"]

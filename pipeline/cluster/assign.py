@@ -1,5 +1,8 @@
 """Clustering past n² flights: the exact clustering (paper §4.1) of a sample, then nearest-prototype assignment.
 
+Clusters are nested in landing directions (``pipeline.cluster.clustering``), so a flight is compared only with
+the prototypes of its own landing direction (:func:`assign_within_directions`).
+
 A route with more than ``exact_max_flights`` flights is clustered exactly (nDTW matrix, Ward, silhouette) on
 the flights of lowest seeded id hash, a uniform sample that is the same on every run. Each cluster is
 represented by a few prototypes (its medoid and the medoids of a Ward sub-cut of its members), and every
@@ -138,6 +141,11 @@ class PrototypeIndex:
         lb_sq = ends + np.maximum(fwd, rev)
         return np.sqrt(lb_sq) / np.sqrt(self.d * np.maximum(len(a), self.lengths))
 
+    def subset(self, rows: np.ndarray) -> PrototypeIndex:
+        """The index of the prototypes ``rows`` only (their clusters kept)."""
+        rows = np.asarray(rows, dtype=int)
+        return PrototypeIndex([self.series[i] for i in rows], self.cluster_of[rows], self.window_frac)
+
     def _window(self, n: int, m: int) -> int | None:
         return None if self.window_frac is None else max(1, math.ceil(self.window_frac * max(n, m)))
 
@@ -182,6 +190,28 @@ def assign_to_prototypes(
     for i, a in enumerate(series):
         p, d = index.nearest(a, stats, prune=prune)
         labels[i], dist[i] = index.cluster_of[p], d
+    return labels, dist, stats
+
+
+def assign_within_directions(
+    series: list[np.ndarray], flight_direction: np.ndarray, index: PrototypeIndex, cluster_direction,
+    *, prune: bool = True, stats: AssignStats | None = None
+) -> tuple[np.ndarray, np.ndarray, AssignStats]:
+    """:func:`assign_to_prototypes`, each flight compared only with the prototypes of the clusters of its own
+    landing direction (``cluster_direction[c]``: the direction of cluster ``c``), so that no flight joins a
+    cluster that lands another way. A flight whose direction has no cluster is a ``ValueError``."""
+    stats = stats if stats is not None else AssignStats()
+    flight_direction = np.asarray(flight_direction, dtype=int)
+    proto_direction = np.asarray(cluster_direction, dtype=int)[index.cluster_of]
+    labels = np.empty(len(series), dtype=int)
+    dist = np.empty(len(series), dtype=np.float64)
+    for d in np.unique(flight_direction):
+        rows = np.flatnonzero(flight_direction == d)
+        protos = np.flatnonzero(proto_direction == d)
+        if not len(protos):
+            raise ValueError(f"{len(rows)} flight(s) of landing direction {d} but no cluster lands that way")
+        labels[rows], dist[rows], _ = assign_to_prototypes([series[i] for i in rows], index.subset(protos),
+                                                           prune=prune, stats=stats)
     return labels, dist, stats
 
 

@@ -57,6 +57,12 @@ class ClusterConfig:
     """Use dtaidistance's OpenMP C implementation in parallel."""
     approach_window_s: float = 300.0
     """Final-approach course of a medoid is measured over its last this-many seconds (label order)."""
+    landing_window_s: float = 120.0
+    """A flight's landing direction is its course over its last this-many seconds (``pipeline.cluster.landing``):
+    at ~70 m/s the last ~8 km, on the final approach segment; a track shorter than this is not measurable."""
+    landing_gap_deg: float = 20.0
+    """Landing courses sorted on the circle are cut into directions at every gap wider than this (one runway
+    direction spreads a few degrees, crossing runways lie ≥ 30° apart); clusters are nested in the directions."""
     exact_max_flights: int = 2000
     """Largest route clustered exactly (full nDTW matrix, Ward, silhouette); a bigger route is clustered on a
     hash-drawn sample of this many flights and every other flight is assigned to its nearest prototype."""
@@ -104,6 +110,10 @@ class ClusterConfig:
             raise ValueError("dtw_features must name at least one per-point column")
         if self.dtw_window_frac is not None and not 0 < self.dtw_window_frac <= 1:
             raise ValueError(f"dtw_window_frac must be in (0, 1], got {self.dtw_window_frac}")
+        if self.landing_window_s <= 0:
+            raise ValueError(f"landing_window_s must be > 0, got {self.landing_window_s}")
+        if not 0 < self.landing_gap_deg < 180:
+            raise ValueError(f"landing_gap_deg must be in (0, 180), got {self.landing_gap_deg}")
         if self.exact_max_flights <= self.k_max:
             raise ValueError(f"exact_max_flights must exceed k_max={self.k_max}, got {self.exact_max_flights}")
         if self.prototypes_per_cluster < 1:

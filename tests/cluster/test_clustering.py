@@ -36,6 +36,9 @@ def test_two_families_give_k2_with_the_right_members(clustered):
 def test_labels_ordered_by_final_approach_course(clustered):
     points, flights, _, result = clustered
     assert list(result.approach_course_deg) == sorted(result.approach_course_deg)
+    # each family lands its own way: one landing direction per cluster, in the order of their mean course
+    assert result.cluster_direction == (0, 1) and result.directions.n_directions == 2
+    assert list(result.directions.mean_course_deg) == sorted(result.directions.mean_course_deg)
     # Family 0 comes from the north-east fix (heading south-west), family 1 from the south-east.
     family = flights.set_index("flight_id")["family"]
     assert family[result.medoid_ids[0]] == 0 and family[result.medoid_ids[1]] == 1
@@ -66,12 +69,22 @@ def test_labels_identical_across_reruns_and_input_order(two_families):
     assert runs[0][1] == runs[1][1]
 
 
-def test_fewer_flights_than_clusters_is_a_clear_error():
-    points, _ = two_family_flights(5, np.random.default_rng(0), mean_points=30)
+def test_a_route_smaller_than_k_max_clusters_each_small_direction_as_one():
+    """Five flights, k_max 8: no error any more; each landing direction (2 and 3 flights, fewer than
+    2 × min_train_flights_per_cluster) is one cluster, and the summary says so."""
+    points, flights = two_family_flights(5, np.random.default_rng(0), mean_points=30, dt_s=60.0)
     config = ClusterConfig(k_max=8)
     dist, _ = compute_route_distances(points, "LEBL-LEMD", config)
-    with pytest.raises(ClusteringError, match=r"route LEBL-LEMD: 5 flights but up to K=8 clusters requested"):
-        cluster_route(dist, points, config)
+    result = cluster_route(dist, points, config)
+    family = flights.set_index("flight_id").loc[result.flight_ids, "family"].to_numpy()
+    assert result.k == 2 and result.unsplit_directions == (0, 1)
+    assert all(len(set(family[result.labels == c])) == 1 for c in range(2))
+    _, summary = cluster_trajectories({"LEBL-LEMD": dist}, points, config)
+    rows = summary["LEBL-LEMD"]["landing_directions"]
+    assert [r["cluster_keys"] for r in rows] == [["LEBL-LEMD-c0"], ["LEBL-LEMD-c1"]]
+    assert all(r["one_cluster_too_small"] and "fewer than 2 × min_train_flights_per_cluster = 20" in r["note"]
+               for r in rows)
+    assert sorted(r["n_flights"] for r in rows) == sorted(np.bincount(family).tolist())
 
 
 def test_identical_trajectories_are_a_clear_error():
@@ -80,9 +93,9 @@ def test_identical_trajectories_are_a_clear_error():
     import pandas as pd
 
     pts = pd.concat(copies, ignore_index=True)
-    config = ClusterConfig(k_max=3)
+    config = ClusterConfig(k_max=3, min_train_flights_per_cluster=3)  # six flights: one direction large enough to split
     dist, _ = compute_route_distances(pts, "LEBL-LEMD", config)
-    with pytest.raises(ClusteringError, match="identical"):
+    with pytest.raises(ClusteringError, match=r"route LEBL-LEMD: all 6 trajectories landing final \d{3}° are identical"):
         cluster_route(dist, pts, config)
 
 
@@ -108,3 +121,21 @@ def test_clusters_are_named_by_entry_direction_and_final_course():
     assert entry_direction(-4.50, 39.80, lemd) == "SW"
     assert cluster_name("NE", 322.3) == "from NE, final 322°"
     assert cluster_name("W", 5.0) == "from W, final 005°"
+
+
+def test_names_say_the_entry_and_the_landing_direction(two_families):
+    """``names`` carry the landing direction's mean course (not the medoid's own course), and the summary lists
+    the directions with their cluster keys and no flight left out."""
+    from pipeline.airports import airport
+
+    points, _ = two_families
+    config = ClusterConfig(dtw_stride=2, k_max=4)
+    dist, _ = compute_route_distances(points, "LEBL-LEMD", config)
+    _, summary = cluster_trajectories({"LEBL-LEMD": dist}, points, config, destinations={"LEBL-LEMD": airport("LEMD")})
+    route = summary["LEBL-LEMD"]
+    directions = route["landing_directions"]
+    assert [d["cluster_keys"] for d in directions] == [["LEBL-LEMD-c0"], ["LEBL-LEMD-c1"]]
+    assert sum(d["n_flights"] for d in directions) == 40 and route["landing_skipped"]["n_flights"] == 0
+    # every flight starts at Barcelona (east of Madrid); family 0 lands heading south-west, family 1 north-west
+    assert [route["names"][d["cluster_keys"][0]] for d in directions] == [f"from E, {d['name']}" for d in directions]
+    assert 200 < directions[0]["course_deg"] < 220 and 305 < directions[1]["course_deg"] < 325
