@@ -114,8 +114,10 @@ def _gail(context, lake, settings, device, bc_asset: str, asset: str, key: str, 
 
 
 def _inputs_metadata(policy, data) -> dict:
-    """The policy's feature set and what the lake lacked (``pipeline.inputs``)."""
+    """The policy's feature set (the blocks its observation holds: MultPolicies never takes METAR, paper §4.3),
+    the inputs the lake has in every month read, and what it lacked (``pipeline.inputs``)."""
     return {"inputs": dg.MetadataValue.text(policy_inputs(policy).describe()),
+            "lake_inputs": dg.MetadataValue.text(data.inputs.inputs.describe()),
             "obs_names": dg.MetadataValue.json(list(policy.obs_names)),
             "inputs_notes": dg.MetadataValue.json(data.inputs.notes())}
 
