@@ -191,6 +191,12 @@ def test_a_gap_month_keeps_a_month_with_radar_but_no_weather_enriched_without_gr
     assert not (tiny_lake / "warehouse" / "gfs_fields" / "2016-07.nc").exists()
     checks = {e.check_name: e.passed for e in result.get_asset_check_evaluations()}
     assert checks[ingest.ENRICHED_GATE]
+    # the model stages read both months: the feature set present in every one, and the output says so
+    from pipeline.inputs import common_inputs
+
+    lake = common_inputs(wh)
+    assert (lake.inputs.noaa, lake.inputs.metar, lake.lacking) == (False, True, {"grib": ("2016-07",)})
+    assert "1 of 2 months (2016-07)" in lake.notes()[0] and "present in every month read" in lake.notes()[0]
 
 
 def test_a_run_whose_months_all_lack_radar_files_names_them(tiny_lake):
