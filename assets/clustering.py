@@ -20,7 +20,7 @@ from pipeline.cluster.classifier import VARIANTS, ClassifierError, train_cluster
 from pipeline.cluster.distances import compute_route_distances
 from pipeline.cluster.incremental import outlier_rows, route_dtw_inputs, update_clusters
 from pipeline.cluster.plot import cluster_map_png, map_flight_ids
-from pipeline.cluster.runway_in_use import landings_table
+from pipeline.cluster.runway_in_use import cluster_directions, landings_table
 from pipeline.cluster.split import update_split
 from pipeline.features import METAR_FEATURES, POSITION_FEATURES
 from pipeline.ingest.route_status import NoKeptFlightError, no_kept_flight_message
@@ -316,9 +316,11 @@ def cluster_classifier(context: dg.AssetExecutionContext, lake: DataLakeResource
     rows, no_test, by_m = [], {}, {}
     for route, route_clusters in clusters.groupby("route", sort=True):
         route_tracks = tracks[tracks["route"] == route]
+        directions = cluster_directions(summary.get(str(route)), sorted(set(route_clusters["cluster_key"])),
+                                        config.landing_gap_deg)
         clf = train_cluster_classifier(flights[flights["route"] == route], route_clusters, split, config,
                                        landings=landings_table(route_clusters, route_tracks), tracks=route_tracks,
-                                       approach_course_deg=summary.get(str(route), {}).get("approach_course_deg"))
+                                       directions=directions)
         clf.save(wh.classifier_dir(str(route)))
         m = clf.metrics
         by_m[str(route)] = m["accuracy_by_m"]

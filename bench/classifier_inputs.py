@@ -19,7 +19,7 @@ import numpy as np
 
 from pipeline.cluster.classifier import train_cluster_classifier
 from pipeline.cluster.config import ClusterConfig
-from pipeline.cluster.runway_in_use import landings_table
+from pipeline.cluster.runway_in_use import cluster_directions, landings_table
 from pipeline.config import load_routes
 from pipeline.evaluate.classifier_table import classifier_accuracy
 from pipeline.evaluate.config import EvaluationConfig
@@ -43,7 +43,7 @@ def main() -> None:
     for route, rc in clusters.groupby("route"):
         rt = tracks[tracks["route"] == route]
         kwargs = {"landings": landings_table(rc, rt), "tracks": rt,
-                  "approach_course_deg": summary[route]["approach_course_deg"]}
+                  "directions": cluster_directions(summary.get(route), sorted(set(rc["cluster_key"])), config.landing_gap_deg)}
         t = time.perf_counter()
         clf = train_cluster_classifier(flights[flights["route"] == route], rc, split, config, **kwargs)
         print(f"{route}: trained in {time.perf_counter() - t:.1f} s; inputs {clf.metrics['inputs']}, strategic "

@@ -41,7 +41,7 @@ from pipeline.warehouse import CLUSTER_CLASSIFIER, TRAJECTORIES, MissingTableErr
 
 from .config import ClusterConfig
 from .flown_track import FIT_FRACTIONS, FlownTrackModel, fit_temperature, posterior, start_index
-from .runway_in_use import N_LAST_GRID, WINDOW_S_GRID, RunwayInUse, landing_directions, landings_table
+from .runway_in_use import N_LAST_GRID, WINDOW_S_GRID, RunwayInUse, landings_table
 from .split import CALIBRATION, TEST, TRAIN
 
 MODEL_FILE = "model.skops"
@@ -437,15 +437,16 @@ def _oof_prior(name: str, forests: dict[str, Forest], table: pd.DataFrame, train
 def train_cluster_classifier(
     flights: pd.DataFrame, clusters: pd.DataFrame, split: pd.DataFrame, config: ClusterConfig, *,
     landings: pd.DataFrame | None = None, tracks: pd.DataFrame | None = None,
-    approach_course_deg: Mapping[str, float] | None = None,
+    directions: Mapping[str, str] | None = None,
 ) -> ClusterClassifier:
     """The classifier of one route, fitted on its ``train`` flights only.
 
     ``flights``: one row per flight (``flight_id``, ``duration_s`` and, where the lake has METAR, the five METAR
     features at arrival: enriched_flights rows). ``landings`` (``runway_in_use.landings_table`` of the route's
     clustered flights) adds the runway in use; ``tracks`` (trajectory points: flight_id, step, time_s, lon_deg,
-    lat_deg, alt_m) the flown-track likelihood; ``approach_course_deg`` (cluster key → its medoid's final course,
-    the clusters summary) groups clusters into landing directions. With none of them it is the paper's METAR forest.
+    lat_deg, alt_m) the flown-track likelihood; ``directions`` (cluster key → the name of its landing
+    direction, ``runway_in_use.cluster_directions``; None: each cluster its own) groups clusters into landing
+    directions. With none of them it is the paper's METAR forest.
     ``heldout_test_accuracy`` is the accuracy of ``predicted_cluster`` at M = 0 on the test flights alone and
     ``heldout_calibration_accuracy`` on the calibration flights alone (NaN where a route has none);
     ``accuracy_by_m`` every variant's accuracy on the test flights at ``TABLE_FRACTIONS``."""
@@ -475,8 +476,7 @@ def train_cluster_classifier(
         if lost:
             raise ClassifierError(f"route {route}: {len(lost)} clustered flights missing from the landings, e.g. {lost[:5]}")
         t0 = start.loc[table["flight_id"]].to_numpy(dtype=float)
-        directions = (landing_directions({k: approach_course_deg[k] for k in keys})
-                      if approach_course_deg is not None else {k: k for k in keys})
+        directions = {k: k for k in keys} if directions is None else {k: directions[k] for k in keys}
         runway, runway_scores = choose_runway_in_use(landings, t0[train], table.loc[train, "flight_id"].to_numpy(),
                                                      y, keys, directions, config)
     frame = _strategic_frame(table, metar, runway, landings, t0)

@@ -9,9 +9,8 @@ the flight being predicted. The features (per prediction time) are, among the la
 fraction of ``n_last``) and the age of the latest, censored at the window (a prediction with no landing in the
 window gets shares 0, count 0 and age = the window: "none within the window", not a made-up value).
 
-A landing direction is the group of a cluster's medoid final-approach course (the clusters summary's
-``approach_course_deg``): the courses sorted on the circle and cut at gaps wider than ``DIRECTION_GAP_DEG``
-(parallel runways share one direction; opposite directions are 180° apart).
+A cluster's landing direction is the one the clustering nested it in (``pipeline.cluster.landing``: the flights'
+final courses grouped by circular gaps; parallel runways share one direction, opposite ones are 180° apart).
 """
 
 from __future__ import annotations
@@ -22,9 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-DIRECTION_GAP_DEG = 30.0
-"""Two medoid final courses more than this apart (on the circle, after sorting) are different landing directions:
-one direction's finals spread a few degrees, crossing runways at real hubs are ≥ 30° apart."""
+from .landing import group_landing_directions
+
 N_LAST_GRID = (1, 2, 3, 5, 8)
 """Candidates for the number of last landings, chosen on the training flights by cross-validation."""
 WINDOW_S_GRID = (2 * 3600.0, 6 * 3600.0, 24 * 3600.0)
@@ -35,35 +33,35 @@ class RunwayInUseError(ValueError):
     """Landing history or prediction times that cannot be used; the message names them."""
 
 
-def landing_directions(approach_course_deg: Mapping[str, float], gap_deg: float = DIRECTION_GAP_DEG) -> dict[str, str]:
-    """Cluster key → its landing direction's name (``final NNN°``, the circular mean of the group's courses).
+def cluster_directions(route_summary: Mapping | None, keys, gap_deg: float) -> dict[str, str]:
+    """Cluster key → the name of the landing direction it lands in.
 
-    The courses are sorted on the circle and cut at every gap wider than ``gap_deg``; a NaN course is an error."""
-    keys = list(approach_course_deg)
-    if not keys:
-        return {}
-    course = np.array([float(approach_course_deg[k]) for k in keys]) % 360.0
-    if not np.isfinite(course).all():
-        bad = [k for k, c in zip(keys, course, strict=True) if not np.isfinite(c)]
+    From the clustering's own landing directions (the route's clusters summary, ``landing_directions``: every
+    cluster lies in one, ``pipeline.cluster.landing``); a summary written before clusters were nested in landing
+    directions has none, and the clusters' medoid final courses (``approach_course_deg``) are grouped by the same
+    circular-gap rule instead. Without either, each cluster is its own direction."""
+    keys = list(keys)
+    summary = route_summary or {}
+    rows = summary.get("landing_directions")
+    if rows:
+        out = {k: str(row["name"]) for row in rows for k in row.get("cluster_keys", [])}
+        missing = sorted(set(keys) - set(out))
+        if missing:
+            raise RunwayInUseError(f"clusters {missing} are in no landing direction of the clusters summary")
+        return {k: out[k] for k in keys}
+    courses = summary.get("approach_course_deg")
+    if not courses:
+        return {k: k for k in keys}
+    missing = sorted(set(keys) - set(courses))
+    if missing:
+        raise RunwayInUseError(f"clusters {missing}: no final-approach course in the clusters summary")
+    c = np.array([float(courses[k]) for k in keys])
+    if not np.isfinite(c).all():
+        bad = [k for k, v in zip(keys, c, strict=True) if not np.isfinite(v)]
         raise RunwayInUseError(f"clusters {bad}: final-approach course not measured; no landing direction")
-    order = np.argsort(course, kind="stable")
-    sorted_c = course[order]
-    cut = np.diff(np.r_[sorted_c, sorted_c[0] + 360.0]) > gap_deg  # the gap after each course, wrapping round
-    group = np.zeros(len(keys), dtype=int)
-    if cut.any():  # walk the circle from just after a cut, a new group after every cut
-        start, g = (int(np.flatnonzero(cut)[0]) + 1) % len(keys), 0
-        for step in range(len(keys)):
-            pos = (start + step) % len(keys)
-            group[order[pos]] = g
-            g += int(cut[pos])
-    out = {}
-    for g in np.unique(group):
-        members = np.flatnonzero(group == g)
-        rad = np.radians(course[members])
-        mean = float(np.degrees(np.arctan2(np.sin(rad).mean(), np.cos(rad).mean())) % 360.0)
-        for i in members:
-            out[keys[i]] = f"final {round(mean) % 360:03d}°"
-    return {k: out[k] for k in keys}
+    grouped = group_landing_directions(c, gap_deg)
+    names = grouped.names()
+    return {k: names[d] for k, d in zip(keys, grouped.direction, strict=True)}
 
 
 def landings_table(clusters: pd.DataFrame, points: pd.DataFrame) -> pd.DataFrame:
@@ -91,7 +89,7 @@ class RunwayInUse:
     window_s: float
     cluster_keys: tuple[str, ...]
     directions: Mapping[str, str]
-    """Cluster key → landing direction name (``landing_directions``)."""
+    """Cluster key → landing direction name (``cluster_directions``)."""
 
     def __post_init__(self) -> None:
         if self.n_last < 1 or not self.window_s > 0:

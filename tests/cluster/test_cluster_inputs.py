@@ -15,7 +15,7 @@ from pipeline.cluster.classifier import (
 )
 from pipeline.cluster.config import METAR_FEATURES, ClusterConfig
 from pipeline.cluster.flown_track import FlownTrackModel, open_end_ndtw, posterior
-from pipeline.cluster.runway_in_use import RunwayInUse, landing_directions, landings_table
+from pipeline.cluster.runway_in_use import RunwayInUse, RunwayInUseError, cluster_directions, landings_table
 from pipeline.cluster.split import split_train_test
 from pipeline.cluster.synthetic import two_family_flights
 from pipeline.lake import DataLake
@@ -48,9 +48,18 @@ def test_runway_in_use_counts_only_landings_strictly_before_the_start_and_never_
     pd.testing.assert_frame_equal(spec.features(changed, [1000.0], ["own"]), x.iloc[[1]].reset_index(drop=True))
 
 
-def test_landing_directions_group_medoid_courses_on_the_circle():
-    d = landing_directions({"c0": 322.0, "c1": 181.0, "c2": 318.0, "c3": 358.0, "c4": 4.0})
+def test_cluster_directions_come_from_the_clustering_or_else_from_medoid_courses_on_the_circle():
+    nested = {"landing_directions": [{"name": "final 182°", "cluster_keys": ["c1"]},
+                                     {"name": "final 321°", "cluster_keys": ["c0", "c2"]}],
+              "approach_course_deg": {"c0": 100.0, "c1": 101.0, "c2": 102.0}}  # the nesting wins over medoid courses
+    assert cluster_directions(nested, ["c0", "c1", "c2"], 20.0) == {"c0": "final 321°", "c1": "final 182°",
+                                                                     "c2": "final 321°"}
+    with pytest.raises(RunwayInUseError, match="c3"):
+        cluster_directions(nested, ["c0", "c3"], 20.0)
+    old = {"approach_course_deg": {"c0": 322.0, "c1": 181.0, "c2": 318.0, "c3": 358.0, "c4": 4.0}}
+    d = cluster_directions(old, ["c0", "c1", "c2", "c3", "c4"], 20.0)
     assert d["c0"] == d["c2"] == "final 320°" and d["c3"] == d["c4"] == "final 001°" and d["c1"] == "final 181°"
+    assert cluster_directions(None, ["c0", "c1"], 20.0) == {"c0": "c0", "c1": "c1"}
 
 
 def test_open_end_ndtw_of_every_prefix_is_that_of_the_prefix_alone():
@@ -103,10 +112,10 @@ def episodes():
 def test_the_classifier_trains_and_predicts_without_metar_and_names_its_inputs(episodes, tmp_path):
     points, flights, clusters, split = episodes
     landings = landings_table(clusters, points)
-    courses = {"LEBL-LEMD-c0": 322.0, "LEBL-LEMD-c1": 182.0}
+    directions = {"LEBL-LEMD-c0": "final 322°", "LEBL-LEMD-c1": "final 182°"}
     no_metar = flights.drop(columns=list(METAR_FEATURES))
     clf = train_cluster_classifier(no_metar, clusters, split, CI, landings=landings, tracks=points,
-                                   approach_course_deg=courses)
+                                   directions=directions)
     assert clf.inputs == (INPUT_RUNWAY, INPUT_TRACK) and clf.metrics["inputs"] == [INPUT_RUNWAY, INPUT_TRACK]
     assert clf.primary == "runway" and "metar" not in clf.forests
     by_m = clf.metrics["accuracy_by_m"]
@@ -135,7 +144,7 @@ def test_the_classifier_trains_and_predicts_without_metar_and_names_its_inputs(e
 def test_with_metar_the_record_names_all_three_inputs(episodes):
     points, flights, clusters, split = episodes
     clf = train_cluster_classifier(flights, clusters, split, CI, landings=landings_table(clusters, points),
-                                   tracks=points, approach_course_deg={"LEBL-LEMD-c0": 322.0, "LEBL-LEMD-c1": 182.0})
+                                   tracks=points, directions={"LEBL-LEMD-c0": "final 322°", "LEBL-LEMD-c1": "final 182°"})
     assert set(clf.forests) == {"metar", "runway", "metar_runway"}
     assert clf.metrics["inputs"][0] == INPUT_METAR and clf.metrics["inputs"][-1] == INPUT_TRACK
     assert set(clf.metrics["accuracy_by_m"]["0.2"]) >= {"metar", "runway", "track", "combined", "no_metar", "prior"}
