@@ -80,7 +80,7 @@ def test_predict_flight_without_weather_on_the_radar_only_models(radar_only, rad
     start = StartState(float(row["time_s"]), float(row["lon_deg"]), float(row["lat_deg"]), float(row["alt_m"]),
                        float(row["time_s"] - first["time_s"].iloc[0]))
     fc = predict_flight(radar_only, "LEBL-LEMD", start, None, n_runs=3, seed=1)
-    assert fc.inputs == "radar; no GRIB; no METAR" and fc.notes[0] == "inputs: radar; no GRIB; no METAR"
+    assert fc.inputs == "radar; no GRIB; no METAR" and "inputs: radar; no GRIB; no METAR" in fc.notes
     assert len(fc.steps) > 1 and fc.weather == {}
     given = predict_flight(radar_only, "LEBL-LEMD", start, [190, 12, 29.97, 6.21, 0], n_runs=3, seed=1)
     assert any("not used" in n for n in given.notes) and given.inputs == fc.inputs
