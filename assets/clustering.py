@@ -215,9 +215,15 @@ def trajectory_clusters(
     points_of = _points_of(wh, ["flight_id", "route", "step", "time_s", "lon_deg", "lat_deg"])
     models = {r: wh.cluster_model_if_any(r) for r in distances}
     routes = {r.name: r for r in lake.routes()} if wh.lake.routes_path.is_file() else {}
+    split = wh.split()
     table, summary, models = update_clusters(
         inputs, distances, points_of, config, models, wh.clusters_if_any() if any(models.values()) else None,
-        destinations={n: r.destination for n, r in routes.items()})
+        destinations={n: r.destination for n, r in routes.items()},
+        train_ids=set(split.loc[split["split"] == "train", "flight_id"].astype(str)))
+    for route, s in summary.items():
+        if s["landing_rare"]["n_flights"]:
+            context.log.warning(f"{route}: {s['landing_rare']['n_flights']} flights left out of the clusters, landing "
+                                f"courses {s['landing_rare']['landing_course_deg'][:10]}: {s['landing_rare']['reason']}")
     path = wh.write_clusters(table, summary)
     for route, model in models.items():
         wh.write_cluster_model(route, model)
@@ -248,7 +254,8 @@ def trajectory_clusters(
             "assignment": dg.MetadataValue.json({r: s["assignment"] for r, s in summary.items()}),
             "n_outliers": dg.MetadataValue.json({r: s["n_outliers"] for r, s in summary.items()}),
             "landing_directions": dg.MetadataValue.json({r: {"directions": s["landing_directions"],
-                                                             "n_skipped": s["landing_skipped"]["n_flights"]}
+                                                             "n_skipped": s["landing_skipped"]["n_flights"],
+                                                             "n_rare": s["landing_rare"]["n_flights"]}
                                                          for r, s in summary.items()}),
             "assignment_ndtw_top_outliers": dg.MetadataValue.md(outlier_rows(table).to_markdown(index=False)),
             "partitions_added": dg.MetadataValue.json(added),

@@ -463,10 +463,10 @@ def train_cluster_classifier(
     train_rows = np.flatnonzero(train)
     y = y_all[train]
     counts = pd.Series(y).value_counts()
-    if len(counts) < 2 or counts.min() < config.cv_folds:
+    if counts.min() < config.cv_folds or len(counts) < len(keys):
         raise ClassifierError(
-            f"route {route}: training flights per cluster {counts.to_dict()}; need ≥ 2 clusters with ≥ "
-            f"cv_folds={config.cv_folds} flights each"
+            f"route {route}: training flights per cluster {counts.reindex(list(keys), fill_value=0).to_dict()}; "
+            f"need ≥ cv_folds={config.cv_folds} flights in each cluster"
         )
     t0 = np.full(len(table), np.nan)
     runway, runway_scores = None, []
@@ -548,7 +548,11 @@ def train_cluster_classifier(
                                                       "candidates": runway_scores},
         "flown_track": fit_info or None,
         "accuracy_by_m": by_m,
+        "single_cluster": len(keys) == 1,
     }
+    if len(keys) == 1:
+        metrics["note"] = (f"one cluster ({keys[0]}): every flight of the route is predicted to fly it with "
+                           f"certainty; the forests are fitted for the record only")
     return dataclasses.replace(clf, metrics=metrics)
 
 

@@ -34,7 +34,13 @@ from sklearn.metrics import silhouette_score
 
 from .config import ClusterConfig
 from .distances import DistanceMatrix
-from .landing import LandingDirections, group_landing_directions, landing_courses
+from .landing import (
+    LandingDirections,
+    group_landing_directions,
+    landing_courses,
+    rare_direction_mask,
+    rare_summary,
+)
 
 CLUSTER_COLUMNS = ["flight_id", "route", "cluster_key", "is_medoid"]
 
@@ -71,6 +77,10 @@ class RouteClustering:
     """Directions too small to split (fewer than ``2 × min_train_flights_per_cluster`` flights): one cluster each."""
     skipped_ids: tuple[str, ...] = field(default=())
     """Flights left out: no measurable landing course."""
+    rare_ids: tuple[str, ...] = field(default=())
+    """Flights left out: their landing direction is too rare to learn from (``landing.rare_direction_mask``)."""
+    rare_courses_deg: tuple[float, ...] = field(default=())
+    """Landing course of each of ``rare_ids``."""
 
     @property
     def k(self) -> int:
@@ -231,16 +241,24 @@ def cluster_route(dist: DistanceMatrix, points: pd.DataFrame, config: ClusterCon
             raise ClusteringError(f"route {dist.route}: flight {missing[0]} has no trajectory points "
                                   f"({len(missing)} of {n}); its landing direction cannot be measured")
         courses = landing_courses(points[points["flight_id"].isin(dist.flight_ids)], config.landing_window_s)
-        directions = group_landing_directions(courses.reindex(dist.flight_ids).to_numpy(), config.landing_gap_deg)
+        courses = courses.reindex(dist.flight_ids).to_numpy()
+        rare = rare_direction_mask(courses, config.landing_gap_deg, config.min_train_flights_per_cluster)
+        rare_ids = tuple(str(f) for f in dist.flight_ids[rare])
+        rare_courses = tuple(float(c) for c in courses[rare])
+        directions = group_landing_directions(np.where(rare, np.nan, courses), config.landing_gap_deg)
     elif len(directions.direction) != n:
         raise ClusteringError(f"route {dist.route}: landing directions of {len(directions.direction)} flights for a "
                               f"matrix of {n}")
+    else:
+        rare_ids, rare_courses = (), ()
     measured = directions.direction >= 0
-    skipped = tuple(str(f) for f in dist.flight_ids[~measured])
+    skipped = tuple(str(f) for f in dist.flight_ids[~measured] if str(f) not in set(rare_ids))
     if measured.sum() < 2:
         raise ClusteringError(
             f"route {dist.route}: {int(measured.sum())} of {n} flights have a measurable landing course (a track "
-            f"of at least landing_window_s = {config.landing_window_s:g} s); clustering needs at least 2")
+            f"of at least landing_window_s = {config.landing_window_s:g} s) in a landing direction with at least "
+            f"min_train_flights_per_cluster = {config.min_train_flights_per_cluster} flights ({len(rare_ids)} in "
+            f"rarer directions); clustering needs at least 2")
     dist = subset_distances(dist, measured)
     directions = directions.take(measured)
     raw, silhouette, small = _forest_cut(dist.ndtw, directions.direction, directions.n_directions, config, dist.route,
@@ -269,6 +287,8 @@ def cluster_route(dist: DistanceMatrix, points: pd.DataFrame, config: ClusterCon
         cluster_direction=tuple(cluster_dir[c] for c in order),
         unsplit_directions=small,
         skipped_ids=skipped,
+        rare_ids=rare_ids,
+        rare_courses_deg=rare_courses,
     )
 
 
@@ -309,6 +329,7 @@ def cluster_trajectories(
             "landing_directions": result.landing_summary(min_split_flights(config)),
             "landing_rule": landing_rule(config),
             "landing_skipped": skipped_summary(result.skipped_ids, config),
+            "landing_rare": rare_summary(result.rare_ids, result.rare_courses_deg, config.min_train_flights_per_cluster),
         }
         dest = (destinations or {}).get(route)
         if dest is not None:

@@ -67,6 +67,8 @@ from .landing import (
     direction_name,
     group_landing_directions,
     landing_courses,
+    rare_direction_mask,
+    rare_summary,
 )
 
 CLUSTER_COLUMNS = ["flight_id", "route", "cluster_key", "is_medoid", "assignment_ndtw"]
@@ -369,12 +371,22 @@ def update_route_clusters(
     previous: ClusterModel | None = None,
     previous_table: pd.DataFrame | None = None,
     destination=None,
+    train_ids=None,
 ) -> RouteClusters:
     """Cluster one route (see the module docstring). ``dist`` is the nDTW matrix of the sample;
     ``points_of(ids)`` returns those flights' trajectories (``flight_id, step, time_s, lon_deg, lat_deg``);
-    ``previous``/``previous_table`` are the last run's model and clusters rows of this route."""
+    ``previous``/``previous_table`` are the last run's model and clusters rows of this route. ``train_ids`` (the
+    route's training flights; default every flight) decide which landing directions are too rare to cluster
+    (``landing.rare_direction_mask``): their flights are left out and counted (``landing_rare``)."""
     route = inputs.route
     stats = AssignStats()
+    counted = None if train_ids is None else np.isin(inputs.flight_ids, list(train_ids))
+    rare = rare_direction_mask(inputs.landing_course_deg, config.landing_gap_deg,
+                               config.min_train_flights_per_cluster, counted)
+    rare_info = rare_summary(inputs.flight_ids[rare], inputs.landing_course_deg[rare],
+                             config.min_train_flights_per_cluster)
+    if rare.any():
+        inputs = replace(inputs, landing_course_deg=np.where(rare, np.nan, inputs.landing_course_deg))
     measured = np.isfinite(inputs.landing_course_deg)
     at = np.flatnonzero(measured)  # rows of inputs that are placed
     ids, sha, courses = inputs.flight_ids[at], inputs.sha[at], inputs.landing_course_deg[at]
@@ -429,8 +441,10 @@ def update_route_clusters(
         keys = np.array(model.keys, dtype=object)[labels]
     table = pd.DataFrame({"flight_id": ids, "route": route, "cluster_key": keys,
                           "is_medoid": np.isin(ids, model.medoid_ids), "assignment_ndtw": score})
-    return RouteClusters(table[CLUSTER_COLUMNS], _summary(model, table, reason, drift, extra, stats, points_of,
-                                                          destination, config, inputs.flight_ids[~measured]), model)
+    summary = _summary(model, table, reason, drift, extra, stats, points_of, destination, config,
+                       inputs.flight_ids[~measured & ~rare])
+    summary["landing_rare"] = rare_info
+    return RouteClusters(table[CLUSTER_COLUMNS], summary, model)
 
 
 def _landing_summary(model: ClusterModel, table: pd.DataFrame, config: ClusterConfig) -> list[dict]:
@@ -494,14 +508,17 @@ def update_clusters(
     previous_models: dict[str, ClusterModel | None],
     previous_table: pd.DataFrame | None,
     destinations: dict | None = None,
+    train_ids=None,
 ) -> tuple[pd.DataFrame, dict[str, dict], dict[str, ClusterModel]]:
     """:func:`update_route_clusters` for every route of ``distances``: the clusters table, the per-route
-    summary (JSON-able) and the models to store for the next run."""
+    summary (JSON-able) and the models to store for the next run. ``train_ids``: the training flights of every
+    route (None: every flight counts toward a landing direction's minimum)."""
     tables, summary, models = [], {}, {}
     for route in sorted(distances):
         prev_rows = None if previous_table is None else previous_table[previous_table["route"] == route]
         result = update_route_clusters(inputs[route], distances[route], points_of, config,
-                                       previous_models.get(route), prev_rows, (destinations or {}).get(route))
+                                       previous_models.get(route), prev_rows, (destinations or {}).get(route),
+                                       train_ids)
         tables.append(result.table)
         summary[route], models[route] = result.summary, result.model
     if not tables:  # no route with flights: an empty table of the same dtypes

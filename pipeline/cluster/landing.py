@@ -177,3 +177,34 @@ def group_landing_directions(courses, gap_deg: float) -> LandingDirections:
         direction[order[groups[g]]] = d
     arcs = tuple((float(s[groups[g][0]]), float(s[groups[g][-1]])) for g in rank)
     return LandingDirections(c, direction, tuple(float(means[g]) for g in rank), arcs, float(gap_deg))
+
+
+def rare_direction_mask(courses, gap_deg: float, min_flights: int, counted=None) -> np.ndarray:
+    """Flights of a landing direction too rare to learn from: fewer than ``min_flights`` of its flights count
+    (``counted``: a mask of the flights that do, e.g. the training flights; default all). A partial track (its final
+    approach missing) or a lone go-around can make a direction of one or two flights; a policy needs at least
+    ``min_train_flights_per_cluster`` demonstrations, so such flights are left out of the clusters and counted,
+    never merged into another direction. NaN courses are not rare (they are unmeasurable). A route whose every
+    direction is that rare keeps them all (it is too small to train at all: its clusters are kept for the record and
+    the training-flights gate names them)."""
+    c = np.asarray(courses, dtype=np.float64)
+    grouped = group_landing_directions(c, gap_deg)
+    weight = np.ones(len(c), dtype=bool) if counted is None else np.asarray(counted, dtype=bool)
+    if len(weight) != len(c):
+        raise LandingDirectionError(f"{len(weight)} counted flags for {len(c)} landing courses")
+    placed = grouped.direction >= 0
+    per = np.bincount(grouped.direction[placed & weight], minlength=grouped.n_directions)
+    rare = np.zeros(len(c), dtype=bool)
+    rare[placed] = per[grouped.direction[placed]] < min_flights
+    if rare[placed].all():
+        rare[:] = False
+    return rare
+
+
+def rare_summary(flight_ids, courses, min_flights: int) -> dict:
+    """JSON-able count, ids and landing courses of the flights left out for a too rare landing direction."""
+    ids = [str(f) for f in flight_ids]
+    return {"n_flights": len(ids), "flight_ids": ids,
+            "landing_course_deg": [round(float(x), 1) for x in np.asarray(courses, dtype=float)],
+            "reason": f"their landing direction has fewer than min_train_flights_per_cluster = {min_flights} "
+                      f"training flights: too few to learn a policy from; not clustered"}

@@ -88,13 +88,38 @@ def test_clustering_assets_end_to_end_and_new_month(tmp_path):
         assert len(kept) == 30 and (kept["cluster_key_a"] == kept["cluster_key_b"]).all()
 
 
-def test_small_cluster_gate_blocks_the_classifier(tmp_path):
+def test_a_landing_direction_too_rare_to_train_is_left_out_counted_and_blocks_nothing(tmp_path):
+    """3 of 30 flights land the other way: fewer training flights than a policy needs, so they are left out of
+    the clusters and counted (landing_rare), and the training-flights gate passes: the rest goes on to the
+    classifier (which the accuracy gate then judges on its own)."""
     lake = DataLake(tmp_path)
-    _write_month(lake, "2016-04", 30, 0, seed=3, family_1_share=3 / 30)  # 3 flights in one family
+    flights = _write_month(lake, "2016-04", 30, 0, seed=3, family_1_share=3 / 30)
     with dg.DagsterInstance.ephemeral() as instance:
         result = _run(tmp_path, instance)
-    assert not result.success
     evals = {e.check_name: e for e in result.get_asset_check_evaluations()}
-    gate = evals["clusters_have_enough_training_flights"]
+    assert evals["clusters_have_enough_training_flights"].passed
+    assert result.asset_materializations_for_node("cluster_classifier")
+    wh = Warehouse(lake)
+    summary = wh.cluster_summary()["LEBL-LEMD"]
+    few = sorted(flights.loc[flights["family"] == 1, "flight_id"])
+    assert summary["landing_rare"]["flight_ids"] == few and not set(few) & set(wh.clusters()["flight_id"])
+    assert len(summary["landing_directions"]) == 1 and summary["landing_skipped"]["n_flights"] == 0
+
+
+def test_small_cluster_gate_blocks_the_classifier(tmp_path):
+    """Within a landing direction Ward can still cut a cluster below the training minimum: the gate stops the run
+    before the classifier (here a clusters table with one such cluster, as a re-clustering could leave)."""
+    lake = DataLake(tmp_path)
+    _write_month(lake, "2016-04", 30, 0, seed=1)
+    with dg.DagsterInstance.ephemeral() as instance:
+        assert _run(tmp_path, instance).success
+    wh = Warehouse(lake)
+    clusters = wh.clusters()
+    train = wh.split().set_index("flight_id")["split"].eq("train")
+    small = clusters.loc[clusters["flight_id"].map(train), "flight_id"].iloc[:2]
+    clusters.loc[clusters["flight_id"].isin(small), "cluster_key"] = "LEBL-LEMD-c2"
+    wh.write_clusters(clusters, wh.cluster_summary())
+    gate = clusters_have_enough_training_flights(lake=DataLakeResource(root=str(tmp_path)),
+                                                 settings=SettingsResource(preset="ci"))
     assert not gate.passed and "clusters below 3 training flights" in gate.description
-    assert not result.asset_materializations_for_node("cluster_classifier")
+    assert "LEBL-LEMD-c2" in gate.description

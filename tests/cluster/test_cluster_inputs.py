@@ -165,3 +165,23 @@ def test_training_features_never_use_the_flights_own_or_later_landings(episodes)
         later = landings["landing_time_s"] >= t[r]
         flipped = landings.assign(cluster_key=np.where(later, landings["cluster_key"].map(flip), landings["cluster_key"]))
         pd.testing.assert_frame_equal(spec.features(flipped, t[[r]], ids[[r]]), base.iloc[[r]].reset_index(drop=True))
+
+
+def test_a_route_of_one_cluster_gets_a_classifier_that_names_it_with_certainty(episodes, tmp_path):
+    """A short sample that lands one way clusters into one cluster: there is nothing to predict, and the classifier
+    says so instead of refusing the route (which would stop every later stage)."""
+    points, flights, clusters, split = episodes
+    one = clusters.assign(cluster_key="LEBL-LEMD-c0", is_medoid=clusters.index == 0)
+    clf = train_cluster_classifier(flights, one, split, CI, landings=landings_table(one, points), tracks=points,
+                                   directions={"LEBL-LEMD-c0": "final 322°"})
+    assert clf.cluster_keys == ("LEBL-LEMD-c0",) and clf.metrics["single_cluster"] is True
+    model_dir = DataLake(tmp_path).model_dir("cluster_classifier", "LEBL-LEMD")
+    clf.save(model_dir)
+    loaded = load_classifier(model_dir)
+    starts = pd.DataFrame({"flight_id": flights["flight_id"].iloc[:3], "time_s": 1.6e9}).reset_index(drop=True)
+    for c in METAR_FEATURES:
+        starts[c] = flights[c].iloc[:3].to_numpy()
+    out = loaded.predict_starts(starts, None, landings_table(one, points))
+    assert (out["predicted_cluster"] == "LEBL-LEMD-c0").all() and (out["predicted_probability"] == 1.0).all()
+    key, probs, _ = cluster_of_start(loaded, 1.6e9, None, None, landings_table(one, points))
+    assert key == "LEBL-LEMD-c0" and probs == {"LEBL-LEMD-c0": 1.0}

@@ -80,13 +80,14 @@ def test_a_new_flight_joins_only_a_cluster_of_its_own_landing_direction(first_mo
 
 def test_a_new_landing_direction_in_a_new_month_is_drift_and_gets_its_own_keys(first_month):
     points, flights, before, dist = first_month
-    fam0 = flights.loc[flights["family"] == 0, "flight_id"].to_numpy()[:5]
+    n_east = CONFIG.min_train_flights_per_cluster + 2  # a direction rarer than this is left out, not drift
+    fam0 = flights.loc[flights["family"] == 0, "flight_id"].to_numpy()[:n_east]
     turned = [_landing_turned(points, f, f"EAST-{i}", 100.0) for i, f in enumerate(fam0)]  # a third direction
     month = pd.concat([points, _second_month(9), *turned], ignore_index=True)
     after, _, _ = _run(month, previous=before.model, previous_table=before.table, previous_dist=dist)
     s = after.summary
     assert s["reclustered"] and s["recluster_reason"] == "drift"
-    assert s["drift"]["n_new_flights_outside_landing_directions"] == 5
+    assert s["drift"]["n_new_flights_outside_landing_directions"] == n_east
     assert all(95 < c < 105 for c in s["drift"]["new_landing_courses_deg"])
     names = [d["name"] for d in s["landing_directions"]]
     assert len(names) == 3 and names[0] == "final 100°"
@@ -152,3 +153,33 @@ def test_a_flight_without_a_measurable_landing_course_is_counted_and_left_out(fi
     again, _, _ = _run(month, previous=first.model, previous_table=first.table, previous_dist=dist)
     assert not again.summary["reclustered"] and again.summary["drift"]["n_new_flights"] == 0
     assert again.summary["landing_skipped"]["n_flights"] == 1
+
+
+def test_a_landing_direction_too_rare_to_learn_from_is_left_out_and_counted_not_a_cluster(first_month):
+    """A partial track or a lone go-around can land a way no other flight does: one flight is no cluster a policy
+    could learn (min_train_flights_per_cluster), so it is left out, counted with its course, and blocks nothing."""
+    points, flights, before, dist = first_month
+    fam0_id = flights.loc[flights["family"] == 0, "flight_id"].iloc[0]
+    odd = _landing_turned(points, fam0_id, "ODD-RARE", (before.model.direction_course_deg[0] - 90.0) % 360.0, 8)
+    month = pd.concat([points, odd], ignore_index=True)
+    fresh, _, _ = _run(month)  # first clustering of a lake holding it
+    assert "ODD-RARE" not in set(fresh.table["flight_id"]) and fresh.summary["k"] == 2
+    rare = fresh.summary["landing_rare"]
+    assert rare["n_flights"] == 1 and rare["flight_ids"] == ["ODD-RARE"] and "min_train_flights_per_cluster" in rare["reason"]
+    assert fresh.summary["landing_skipped"]["n_flights"] == 0  # its course was measured: not counted as unmeasurable
+    sizes = fresh.summary["sizes"]
+    assert min(sizes.values()) >= CONFIG.min_train_flights_per_cluster
+    later, _, _ = _run(month, previous=before.model, previous_table=before.table, previous_dist=dist)
+    assert not later.summary["reclustered"] and later.summary["landing_rare"]["flight_ids"] == ["ODD-RARE"]
+    # counted against the training flights: the same direction with enough flights but too few of them training
+    many = pd.concat([points] + [_landing_turned(points, fam0_id, f"ODD-{i}", 45.0, 8) for i in range(12)],
+                     ignore_index=True)
+    ids = np.sort(many["flight_id"].unique())
+    d2, _ = compute_route_distances(many[many["flight_id"].isin(ids[sample_mask(ids, CONFIG)])], ROUTE, CONFIG)
+    inputs = route_dtw_inputs([many], {ROUTE: d2}, CONFIG)[ROUTE]
+    of = lambda f: many[many["flight_id"].isin(f)]  # noqa: E731
+    kept = update_route_clusters(inputs, d2, of, CONFIG)
+    assert kept.summary["landing_rare"]["n_flights"] == 0 and len(kept.summary["landing_directions"]) == 3
+    train = set(ids) - {f"ODD-{i}" for i in range(12 - CONFIG.min_train_flights_per_cluster + 1)}
+    held = update_route_clusters(inputs, d2, of, CONFIG, train_ids=train)
+    assert held.summary["landing_rare"]["n_flights"] == 12 and len(held.summary["landing_directions"]) == 2

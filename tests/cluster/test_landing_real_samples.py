@@ -94,7 +94,8 @@ def test_every_cluster_lands_one_labelled_way(samples, preset):
             direction_of_key = {k: d for d, row in enumerate(s["landing_directions"]) for k in row["cluster_keys"]}
             assert set(direction_of_key) == set(s["sizes"])
             assert sum(row["n_flights"] for row in s["landing_directions"]) == len(table)
-            assert len(table) + s["landing_skipped"]["n_flights"] == pts["flight_id"].nunique()
+            assert len(table) + s["landing_skipped"]["n_flights"] + s["landing_rare"]["n_flights"] == \
+                pts["flight_id"].nunique()
             problems += [f"{key} {p}" for p in _check(route, table, direction_of_key, runway)]
             n_labelled += int(table["flight_id"].map(runway).notna().sum())
     assert not problems, "\n".join(problems)
