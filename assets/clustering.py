@@ -379,15 +379,26 @@ def clusters_have_enough_training_flights(lake: DataLakeResource, settings: Sett
 
 
 @dg.asset_check(asset=cluster_classifier, blocking=True,
-                description="Mean repeated-split accuracy of every route's classifier exceeds min_classifier_accuracy.")
+                description="Every route's classifier exceeds min_classifier_accuracy: its strategic forest's mean "
+                "repeated-split accuracy, or the accuracy of the cluster it predicts at the start (flown track "
+                "included) on the calibration flights.")
 def classifier_accuracy_above_floor(lake: DataLakeResource, settings: SettingsResource) -> dg.AssetCheckResult:
     wh, config = lake.warehouse(), settings.cluster_config()
     routes = sorted(wh.clusters()["route"].unique())
-    acc = {r: wh.classifier(r).metrics["accuracy_mean"] for r in routes}
-    low = {r: a for r, a in acc.items() if not a > config.min_classifier_accuracy}
+    metrics = {r: wh.classifier(r).metrics for r in routes}
+    acc = {r: m["accuracy_mean"] for r, m in metrics.items()}
+    # The cluster the forecast uses is the combined prediction (the strategic forest updated by the flown track):
+    # where entry streams decide the cluster (arrivals from every side) the forest alone cannot know it but the
+    # first positions do. Its accuracy at the start on the calibration flights (never the test flights) counts too.
+    used = {r: m.get("heldout_calibration_accuracy") for r, m in metrics.items()}
+    floor = config.min_classifier_accuracy
+    low = {r: {"forest_repeated_split": acc[r], "predicted_on_calibration": used[r]} for r in routes
+           if not (acc[r] > floor or (used[r] is not None and np.isfinite(used[r]) and used[r] > floor))}
     return dg.AssetCheckResult(
         passed=not low,
-        description=None if not low else f"accuracy not above {config.min_classifier_accuracy}: {low}",
+        description=None if not low else f"accuracy not above {floor} (neither the strategic forest's repeated-split "
+                                         f"accuracy nor the predicted cluster's on the calibration flights): {low}",
         metadata={"accuracy_mean": dg.MetadataValue.json(acc),
-                  "floor": dg.MetadataValue.float(config.min_classifier_accuracy)},
+                  "predicted_accuracy_on_calibration": dg.MetadataValue.json(used),
+                  "floor": dg.MetadataValue.float(floor)},
     )
