@@ -159,7 +159,7 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
     lon_deg, lat_deg, alt_m at the route's Δt from take-off up to the start) lets the classifier read the cluster
     off the track flown so far (``pipeline.cluster.classifier.cluster_of_start``). ``weather``: the destination's
     forecast METAR (a report string or the five features), or None where the models take none (module doc);
-    ``Forecast.inputs`` and a note (``inputs: …``) say which inputs the forecast used."""
+    ``Forecast.inputs`` says which inputs the forecast used, and a note (``inputs: …``) too where one was absent."""
     lake = DataLake(data_root)
     wh = Warehouse(lake)
     if setting not in PIPELINES:
@@ -232,7 +232,8 @@ def predict_flight(data_root, route_name: str, start: StartState, weather, *, n_
                                   "trained with GRIB and need the month's weather") from None
         tw = TorchWeather(cube, device)
     used_inputs = InputSet(noaa=takes_noaa, metar=features is not None)
-    notes.append(f"inputs: {used_inputs.describe()}")
+    if not used_inputs.complete:  # the paper's inputs go without saying
+        notes.append(f"inputs: {used_inputs.describe()}")
     starts = ForecastStarts(np.array([[lon, lat, alt]]), np.array([float(start.time_s)]), np.array([elapsed]),
                             np.array([[(features or {}).get(c, np.nan) for c in METAR_FEATURES]], dtype=float),
                             np.array([key]), np.array([int(seed)], dtype=np.int64))
