@@ -65,7 +65,7 @@ def test_every_stage_runs_from_radar_alone_and_the_report_says_what_was_absent(r
                        ("one_policy", "LEBL-LEMD")):
         doc = json.loads((wh.policy_dir(asset, key) / "policy.json").read_text())
         assert tuple(doc["obs_names"]) == STATE_FEATURES and doc["inputs"]["inputs"] == "radar; no GRIB; no METAR"
-    report = (wh.report_dir() / "evaluation" / "report.md").read_text()
+    report = (wh.report_dir() / "report.md").read_text()
     assert "inputs: radar; no GRIB; no METAR" in report.split("## Where we stand")[0]
     assert "field elevation" in report and len(wh.prediction_metrics())
 
