@@ -207,7 +207,8 @@ def findings(summary: pd.DataFrame, comparisons: pd.DataFrame | None = None) -> 
                 ratios.append(f"M={m:g}: {ours / paper[3]:.2f}×")
         if ratios:
             out.append(f"{setting} 3-D RMSE relative to the paper's Table 1: {', '.join(ratios)} "
-                       "(below 1 = lower error than the paper; note our data are synthetic).")
+                       "(below 1 = lower error than the paper's, which are for LEBL→LEMD flights of April 2016: "
+                       "another route, month or world compares only in scale).")
     reach = summary[["setting", "M", "reached"]]
     low = reach[reach["reached"] < 0.95]
     if len(low):
