@@ -1,12 +1,13 @@
 """The cluster classifier's accuracy per M and input on a clustered lake, with METAR and with METAR removed.
 
-    python bench/classifier_inputs.py --data-root DATA [--preset quick]
+    python bench/classifier_inputs.py [--data-root DATA] [--preset quick]
 
-Needs ``ingest`` and ``clustering`` materialised (``python -m assets.run_pipeline --stages ingest,clustering``).
-Trains the route's classifier on its training flights as the ``cluster_classifier`` asset does (and saves it to
-the lake's warehouse), then scores the test flights through the evaluation's own path (``load_test_sets``,
-``build_starts``: METAR = the report in force at t0 + the mean training duration). The second table trains again on
-the same flights with the METAR columns dropped (a lake without METAR) and scores the same starts without them.
+Needs ``ingest`` and ``clustering`` materialised (``python -m assets.run_pipeline --stages ingest,clustering``); a
+lake without them is reported and skipped (exit 0), so ``make bench`` runs on a fresh checkout. Scores the
+``cluster_classifier`` asset's classifier on the test flights through the evaluation's own path
+(``load_test_sets``, ``build_starts``: METAR = the report in force at t0 + the mean training duration). The second
+table trains the route's classifier again, in memory, on the same flights with the METAR columns dropped (a lake
+without METAR) and scores the same starts without them. Nothing is written to the lake.
 """
 
 from __future__ import annotations
@@ -20,40 +21,43 @@ import numpy as np
 from pipeline.cluster.classifier import train_cluster_classifier
 from pipeline.cluster.config import ClusterConfig
 from pipeline.cluster.runway_in_use import cluster_directions, landings_table
-from pipeline.config import load_routes
+from pipeline.config import ConfigError, load_routes
 from pipeline.evaluate.classifier_table import classifier_accuracy
 from pipeline.evaluate.config import EvaluationConfig
 from pipeline.evaluate.inputs import load_test_sets
 from pipeline.features import METAR_FEATURES, POSITION_FEATURES
-from pipeline.lake import DataLake
-from pipeline.warehouse import ENRICHED_FLIGHTS, TRAJECTORIES, Warehouse
+from pipeline.lake import DataLake, LakeError
+from pipeline.warehouse import ENRICHED_FLIGHTS, TRAJECTORIES, MissingTableError, Warehouse
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data-root", required=True)
+    ap.add_argument("--data-root", default="data", help="a clustered lake (default ./data)")
     ap.add_argument("--preset", default="quick")
     args = ap.parse_args()
     lake = DataLake(args.data_root)
     wh, config = Warehouse(lake), ClusterConfig.from_preset(args.preset)
-    flights = wh.read_months(ENRICHED_FLIGHTS)
-    tracks = wh.read_months(TRAJECTORIES, ["flight_id", "route", "step", "time_s", *POSITION_FEATURES])
-    clusters, split, summary = wh.clusters(), wh.split(), wh.cluster_summary()
+    try:
+        clusters, split, summary = wh.clusters(), wh.split(), wh.cluster_summary()
+        flights = wh.read_months(ENRICHED_FLIGHTS)
+        tracks = wh.read_months(TRAJECTORIES, ["flight_id", "route", "step", "time_s", *POSITION_FEATURES])
+        routes = load_routes(lake.routes_path)
+    except (LakeError, ConfigError, MissingTableError, FileNotFoundError) as exc:
+        print(f"skipped {args.data_root}: {exc} (materialise ingest and clustering first)")
+        return
     without = {}
     for route, rc in clusters.groupby("route"):
         rt = tracks[tracks["route"] == route]
         kwargs = {"landings": landings_table(rc, rt), "tracks": rt,
                   "directions": cluster_directions(summary.get(route), sorted(set(rc["cluster_key"])), config.landing_gap_deg)}
+        no_metar = flights[flights["route"] == route].drop(columns=[c for c in METAR_FEATURES if c in flights])
         t = time.perf_counter()
-        clf = train_cluster_classifier(flights[flights["route"] == route], rc, split, config, **kwargs)
-        print(f"{route}: trained in {time.perf_counter() - t:.1f} s; inputs {clf.metrics['inputs']}, strategic "
-              f"forest {clf.primary}, runway in use {clf.runway.n_last} landings within {clf.runway.window_s / 3600:g} h, "
-              f"tau {clf.track.tau}, eps {clf.track.eps}")
-        clf.save(wh.classifier_dir(str(route)))
-        no_metar = flights[flights["route"] == route].drop(columns=list(METAR_FEATURES))
-        without[str(route)] = train_cluster_classifier(no_metar, rc, split, config, **kwargs)
+        clf = train_cluster_classifier(no_metar, rc, split, config, **kwargs)
+        print(f"{route} without METAR: trained in {time.perf_counter() - t:.1f} s; inputs {clf.metrics['inputs']}, "
+              f"runway in use {clf.runway.n_last} landings within {clf.runway.window_s / 3600:g} h")
+        without[str(route)] = clf
     fractions = EvaluationConfig().start_fractions
-    inputs = load_test_sets(lake, load_routes(lake.routes_path), None)
+    inputs = load_test_sets(lake, routes, None)
     with_metar = classifier_accuracy(inputs.tests, fractions)
     tests = [dataclasses.replace(t, classifier=without[t.route.name],
                                  flights=t.flights.drop(columns=[c for c in METAR_FEATURES if c in t.flights]))
