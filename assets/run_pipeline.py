@@ -139,6 +139,12 @@ def latest_metadata(dagster_home: Path, asset: str) -> dict:
     return {k: getattr(v, "value", v) for k, v in event.asset_materialization.metadata.items()}
 
 
+def _some_absent(inputs) -> bool:
+    """Whether an inputs description (``pipeline.inputs.InputSet.describe``) names an absent source: the stage
+    line shows the inputs only then (the paper's full configuration needs no word)."""
+    return isinstance(inputs, str) and any(part.strip().startswith("no ") for part in inputs.split(";"))
+
+
 def _summary(dagster_home: Path, job: str) -> tuple[str, list[str]]:
     """(the key counts of a finished stage for its summary line, the stage's notes: months skipped, routes
     without a kept flight or a test set, routes not evaluated, one line each)."""
@@ -160,9 +166,9 @@ def _summary(dagster_home: Path, job: str) -> tuple[str, list[str]]:
             notes += list(months.values())
     if "trajectories" in md:
         parts.append(f"{md['trajectories'].get('rows_out', '?')} trajectory points")
-    if md.get("enriched_trajectories", {}).get("inputs"):
+    if _some_absent(md.get("enriched_trajectories", {}).get("inputs")):
         parts.append(f"inputs {md['enriched_trajectories']['inputs']}")
-    if md.get("one_policy", {}).get("inputs"):
+    if _some_absent(md.get("one_policy", {}).get("inputs")):
         parts.append(f"OnePolicy inputs {md['one_policy']['inputs']}")
     split = md.get("train_test_split", {})
     if split.get("held_out"):
@@ -187,7 +193,7 @@ def _summary(dagster_home: Path, job: str) -> tuple[str, list[str]]:
         parts.append(f"{reached:.0%} of the last iteration's finished training episodes reached the destination")
     if "predictions" in md and "rows" in md["predictions"]:
         parts.append(f"{md['predictions']['rows']} predicted points")
-        if md["predictions"].get("inputs"):
+        if _some_absent(md["predictions"].get("inputs")):
             parts.append(f"inputs {md['predictions']['inputs']}")
         why = md["predictions"].get("routes_skipped_why") or {}
         if why:
