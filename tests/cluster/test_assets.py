@@ -1,5 +1,7 @@
 """The clustering assets on a generated lake: files, dynamic partitions, a new month, blocking gates."""
 
+import json
+
 import dagster as dg
 import numpy as np
 import pandas as pd
@@ -123,3 +125,25 @@ def test_small_cluster_gate_blocks_the_classifier(tmp_path):
                                                  settings=SettingsResource(preset="ci"))
     assert not gate.passed and "clusters below 3 training flights" in gate.description
     assert "LEBL-LEMD-c2" in gate.description
+
+
+def test_classifier_gate_accepts_the_predicted_cluster_on_the_calibration_flights(tmp_path):
+    """Arrivals from every side: the forest alone may not know the stream that the first positions show. The gate
+    passes on either the forest's repeated-split accuracy or the predicted cluster's accuracy at the start on the
+    calibration flights, and fails, naming both, when neither clears the floor."""
+    lake = DataLake(tmp_path)
+    _write_month(lake, "2016-04", 30, 0, seed=1)
+    with dg.DagsterInstance.ephemeral() as instance:
+        assert _run(tmp_path, instance).success
+    meta_path = Warehouse(lake).classifier_dir("LEBL-LEMD") / "classifier.json"
+    meta = json.loads(meta_path.read_text())
+
+    def gate(forest: float, calibration: float):
+        meta["metrics"].update(accuracy_mean=forest, heldout_calibration_accuracy=calibration)
+        meta_path.write_text(json.dumps(meta))
+        return classifier_accuracy_above_floor(lake=DataLakeResource(root=str(tmp_path)),
+                                               settings=SettingsResource(preset="ci"))
+
+    assert gate(0.3, 0.9).passed and gate(0.9, 0.3).passed
+    low = gate(0.3, 0.4)
+    assert not low.passed and "forest_repeated_split" in low.description and "predicted_on_calibration" in low.description
