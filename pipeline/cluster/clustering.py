@@ -252,7 +252,8 @@ def cluster_route(dist: DistanceMatrix, points: pd.DataFrame, config: ClusterCon
     else:
         rare_ids, rare_courses = (), ()
     measured = directions.direction >= 0
-    skipped = tuple(str(f) for f in dist.flight_ids[~measured] if str(f) not in set(rare_ids))
+    rare_set = set(rare_ids)
+    skipped = tuple(str(f) for f in dist.flight_ids[~measured] if str(f) not in rare_set)
     if measured.sum() < 2:
         raise ClusteringError(
             f"route {dist.route}: {int(measured.sum())} of {n} flights have a measurable landing course (a track "

@@ -4,40 +4,18 @@ directions, with the ``ci`` preset (k_max 4) and the defaults, through ``cluster
 assets' path (``update_route_clusters``)."""
 
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
+from real_samples import SAMPLES, ingest_sample, sample_labels
 
 from pipeline.cluster.clustering import cluster_trajectories
 from pipeline.cluster.config import ClusterConfig
 from pipeline.cluster.distances import compute_route_distances
 from pipeline.cluster.incremental import route_dtw_inputs, update_route_clusters
-from pipeline.config import load_routes
-from pipeline.ingest.clean import clean_flights
-from pipeline.ingest.config import IngestConfig
-from pipeline.ingest.flights import select_route_flights
-from pipeline.ingest.radar import read_radar_files
-from pipeline.ingest.resample import resample_flights
 
-DATA = Path(__file__).resolve().parents[1] / "data"
-SAMPLES = {  # file, destinations of the "origin: any" routes, their box (as tests/ingest/test_real_samples.py)
-    "paris": ("traffic_quickstart_paris_excerpt.parquet", ("LFPG", "LFPO"), (0.8, 4.1, 47.7, 50.0)),
-    "egll_rt": ("trrrj_egll_rt_2017-08-02.parquet", ("EGLL",), (-1.8, 0.9, 50.7, 52.3)),
-    "egll_fr24": ("trrrj_egll_fr24_2017-08-02.parquet", ("EGLL",), (-1.8, 0.9, 50.7, 52.3)),
-    "zurich": ("traffic_noisy_zurich.parquet", ("LSZH",), (7.8, 9.4, 46.9, 48.3)),
-}
 PRESETS = ("ci", "paper")
-
-
-def _labels(key: str) -> pd.DataFrame:
-    lab = pd.read_csv(DATA / f"{Path(SAMPLES[key][0]).stem}_labels.csv", dtype={"icao24": str, "runway": str},
-                      keep_default_na=False)
-    lab["complete_landing"] = lab["complete_landing"].astype(str).str.lower().eq("true")
-    for c in ("first_time", "last_time"):
-        lab[c + "_s"] = pd.to_datetime(lab[c], utc=True).astype("int64") / 1e9
-    return lab
 
 
 @pytest.fixture(scope="module")
@@ -46,16 +24,9 @@ def samples(tmp_path_factory):
     designator's two digits: 27L and 27R are one direction; None unless the label is a complete landing)."""
     tmp = tmp_path_factory.mktemp("landing-real")
     out = {}
-    for key, (name, airports, (lon_min, lon_max, lat_min, lat_max)) in SAMPLES.items():
-        path = tmp / f"{key}-routes.yaml"
-        path.write_text("routes:\n" + "".join(
-            f"  - name: ANY-{icao}\n    origin: any\n    destination: {icao}\n"
-            f"    bbox: {{lon_min: {lon_min}, lon_max: {lon_max}, lat_min: {lat_min}, lat_max: {lat_max}}}\n"
-            "    arrival_radius_km: 5.0\n    dt_s: 5.0\n    origin_radius_km: 30.0\n" for icao in airports))
-        routes, cfg = load_routes(path), IngestConfig()
-        sel = select_route_flights(read_radar_files([DATA / name], cfg).points, routes, cfg)
-        traj = resample_flights(clean_flights(sel.points, cfg)[0], {r.name: r.dt_s for r in routes})
-        lab = _labels(key)
+    for key in SAMPLES:
+        _, sel, traj, _ = ingest_sample(key, tmp)
+        lab = sample_labels(key)
         kept = sel.summary[sel.summary["status"] == "kept"].set_index("flight_id")
         runway = {}
         for fid in traj["flight_id"].unique():

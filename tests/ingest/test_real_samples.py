@@ -8,55 +8,20 @@ complete landings kept in every runway direction (of the reconstructed ``egll_rt
 every labelled landing that is not kept."""
 
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
+from real_samples import ingest_sample, sample_labels, sample_path
 
-from pipeline.config import load_routes
-from pipeline.ingest.clean import clean_flights
 from pipeline.ingest.config import IngestConfig
-from pipeline.ingest.flights import select_route_flights
 from pipeline.ingest.geo import KT_TO_MPS, haversine_m
 from pipeline.ingest.radar import read_radar_files
-from pipeline.ingest.resample import resample_flights
 
-DATA = Path(__file__).resolve().parents[1] / "data"
 NON_LANDING_KINDS = ("departure", "ground", "landing_elsewhere", "overflight")
 MIN_KEPT_SHARE = 0.95
 MAX_STEP_MPS = 320.0
 MAX_VRATE_MPS = 60.0
-
-SAMPLES = {  # file, destinations of the "origin: any" routes, their box (lon_min, lon_max, lat_min, lat_max)
-    "paris": ("traffic_quickstart_paris_excerpt.parquet", ("LFPG", "LFPO"), (0.8, 4.1, 47.7, 50.0)),
-    "egll_rt": ("trrrj_egll_rt_2017-08-02.parquet", ("EGLL",), (-1.8, 0.9, 50.7, 52.3)),
-    "egll_fr24": ("trrrj_egll_fr24_2017-08-02.parquet", ("EGLL",), (-1.8, 0.9, 50.7, 52.3)),
-    "zurich": ("traffic_noisy_zurich.parquet", ("LSZH",), (7.8, 9.4, 46.9, 48.3)),
-}
-
-
-def _path(key: str) -> Path:
-    return DATA / SAMPLES[key][0]
-
-
-def _labels(key: str) -> pd.DataFrame:
-    lab = pd.read_csv(DATA / f"{_path(key).stem}_labels.csv", dtype={"icao24": str, "runway": str},
-                      keep_default_na=False)
-    lab["complete_landing"] = lab["complete_landing"].astype(str).str.lower().eq("true")
-    for c in ("first_time", "last_time"):
-        lab[c + "_s"] = pd.to_datetime(lab[c], utc=True).astype("int64") / 1e9
-    return lab
-
-
-def _routes(key: str, tmp: Path):
-    lon_min, lon_max, lat_min, lat_max = SAMPLES[key][2]
-    path = tmp / f"{key}-routes.yaml"
-    path.write_text("routes:\n" + "".join(
-        f"  - name: ANY-{icao}\n    origin: any\n    destination: {icao}\n"
-        f"    bbox: {{lon_min: {lon_min}, lon_max: {lon_max}, lat_min: {lat_min}, lat_max: {lat_max}}}\n"
-        "    arrival_radius_km: 5.0\n    dt_s: 5.0\n    origin_radius_km: 30.0\n" for icao in SAMPLES[key][1]))
-    return load_routes(path)
 
 
 @pytest.fixture(scope="module")
@@ -67,12 +32,7 @@ def chains(tmp_path_factory):
 
     def run(key: str):
         if key not in cache:
-            cfg = IngestConfig()
-            routes = _routes(key, tmp)
-            read = read_radar_files([_path(key)], cfg)
-            sel = select_route_flights(read.points, routes, cfg)
-            cleaned, _ = clean_flights(sel.points, cfg)
-            traj = resample_flights(cleaned, {r.name: r.dt_s for r in routes})
+            read, sel, traj, routes = ingest_sample(key, tmp)
             cache[key] = (read, sel, traj, {r.name: r.destination.icao for r in routes})
         return cache[key]
 
@@ -88,8 +48,8 @@ def chains(tmp_path_factory):
     ("zurich", 27928, 24889, {"exact_duplicate": 2763, "duplicate_time": 276}),
 ])
 def test_the_reader_takes_the_sample_in_the_traffic_layout(key, rows, points, rejected):
-    read = read_radar_files([_path(key)], IngestConfig())
-    assert read.files == [{"file": _path(key).name, "layout": "traffic", "rows": rows}]
+    read = read_radar_files([sample_path(key)], IngestConfig())
+    assert read.files == [{"file": sample_path(key).name, "layout": "traffic", "rows": rows}]
     assert read.rows_in == rows and len(read.points) == points
     assert read.rejections == Counter(rejected)
     t, icao = read.points["time_s"].to_numpy(), read.points["icao24"].to_numpy()
@@ -100,7 +60,7 @@ def test_the_reader_takes_the_sample_in_the_traffic_layout(key, rows, points, re
 def test_reference_trajectories_hold_duplicate_records_and_broken_values():
     """45 source flights of 39 aircraft: six aircraft have two records of one arrival, whose rows at the same
     second are rejected as conflicting; -inf altitudes and negative or absurd ground speeds are out of range."""
-    raw = pd.read_parquet(_path("egll_rt"))
+    raw = pd.read_parquet(sample_path("egll_rt"))
     assert raw["flight_id"].nunique() == 45 and raw["icao24"].nunique() == 39
     twice = raw.groupby("icao24")["flight_id"].nunique()
     assert sorted(twice[twice == 2].index) == ["3c6449", "40087c", "4009f9", "4ca293", "740823", "780a66"]
@@ -110,7 +70,7 @@ def test_reference_trajectories_hold_duplicate_records_and_broken_values():
 
 
 def test_the_flight_tracking_export_is_out_of_order_with_whole_flights():
-    raw = pd.read_parquet(_path("egll_fr24"))
+    raw = pd.read_parquet(sample_path("egll_fr24"))
     assert raw["flight_id"].nunique() == raw["icao24"].nunique() == 37
     assert not raw.groupby("flight_id")["timestamp"].apply(lambda s: s.is_monotonic_increasing).any()
     assert raw["onground"].sum() == 850 and "track" not in raw.columns
@@ -119,8 +79,8 @@ def test_the_flight_tracking_export_is_out_of_order_with_whole_flights():
 
 
 def test_zurich_rows_are_timed_by_their_last_position_and_a_repeated_export_is_dropped():
-    read = read_radar_files([_path("zurich")], IngestConfig())
-    raw = pd.read_parquet(_path("zurich"))
+    read = read_radar_files([sample_path("zurich")], IngestConfig())
+    raw = pd.read_parquet(sample_path("zurich"))
     landing = raw[raw["icao24"] == "3c664e"]  # noisy_landing carries last_position (epoch ms)
     pts = read.points[read.points["icao24"] == "3c664e"]
     # 848 state vectors, 681 distinct position times: a stale position repeats its time and is dropped.
@@ -142,13 +102,13 @@ def test_zurich_rows_are_timed_by_their_last_position_and_a_repeated_export_is_d
     ("zurich", {"landing": 3, "landing_partial": 3, "departure": 6, "ground": 2}, {("LSZH", "14"): 3}),
 ])
 def test_every_track_of_the_sample_is_labelled(key, kinds, landings):
-    lab = _labels(key)
+    lab = sample_labels(key)
     assert dict(Counter(lab["kind"])) == kinds
     assert (lab["complete_landing"] == (lab["kind"] == "landing")).all()
     comp = lab[lab["complete_landing"]]
     assert dict(Counter(zip(comp["airport"], comp["runway"], strict=True))) == landings
     # Each row of the file lies in exactly one labelled track of its aircraft.
-    raw = pd.read_parquet(_path(key), columns=["icao24", "timestamp"])
+    raw = pd.read_parquet(sample_path(key), columns=["icao24", "timestamp"])
     t = pd.to_datetime(raw["timestamp"], utc=True).astype("int64").to_numpy() / 1e9
     hits = np.zeros(len(raw), dtype=int)
     for row in lab.itertuples():
@@ -189,7 +149,7 @@ approach 8 km apart, interleaved for 27 minutes. Its floor is what the ingest ke
     ("egll_rt", RECONSTRUCTED_MIN_KEPT_SHARE)])
 def test_complete_landings_are_kept_in_every_runway_direction_and_nothing_else(chains, key, min_share):
     read, sel, traj, route_to = chains(key)
-    lab = _labels(key)
+    lab = sample_labels(key)
     kept = sel.summary[sel.summary["status"] == "kept"]
     problems = []
     for (ap, rwy), group in lab[lab["complete_landing"]].groupby(["airport", "runway"]):
