@@ -24,18 +24,16 @@ from pipeline.ingest.quality import check_enriched, check_trajectories
 from pipeline.ingest.radar import read_radar_files
 from pipeline.ingest.resample import resample_flights
 from pipeline.ingest.route_status import routes_without_kept_flights
-from pipeline.inputs import GRIB, METAR, InputSet, MonthInputs, write_month_inputs
+from pipeline.inputs import InputSet, grib_absent, metar_absent, month_sources, write_month_inputs
 from pipeline.lake import month_of_partition_key
 from pipeline.landing import (
     describe_months,
-    inventory_month,
     months_with_radar,
     require_radar_months,
 )
 from pipeline.warehouse import (
     ENRICHED_FLIGHTS,
     ENRICHED_TRAJECTORIES,
-    GFS_FIELDS,
     METAR_OBSERVATIONS,
     SURVEILLANCE_POINTS,
     TRAJECTORIES,
@@ -311,29 +309,3 @@ def _drop_stale(path) -> None:
     if path.is_file():
         path.unlink()
 
-
-def metar_absent(dl, month: str) -> str | None:
-    """Why the month has no METAR archive at all (None: there are some; whether one holds a report of the month
-    is ``metar_observations``' to say)."""
-    if dl.metar_files():
-        return None
-    return inventory_month(dl, month, digests=False).describe_missing(dl, ("metar",))
-
-
-def grib_absent(dl, month: str, source: str) -> str | None:
-    """Why the month has no GRIB file of the weather source (None: it has some)."""
-    if dl.weather_files(month, source):
-        return None
-    return inventory_month(dl, month, source, digests=False).describe_missing(dl, ("weather",))
-
-
-def month_sources(dl, wh: Warehouse, month: str, source: str) -> MonthInputs:
-    """The month's inputs as its upstream outputs hold them: GRIB when ``gfs_fields`` wrote its cube, METAR when
-    ``metar_observations`` wrote its table; why each absent one is absent."""
-    why = {}
-    if not wh.weather_cube_path(month).is_file():
-        why[GRIB] = grib_absent(dl, month, source) or f"no {GFS_FIELDS} cube for {month} (materialise {GFS_FIELDS})"
-    if not wh.path(METAR_OBSERVATIONS, month).is_file():
-        why[METAR] = metar_absent(dl, month) or (f"the METAR archives under {dl.metar_dir} have no report valid in "
-                                                 f"{month} (or {METAR_OBSERVATIONS} was not materialised)")
-    return MonthInputs(month, InputSet(noaa=GRIB not in why, metar=METAR not in why), why)

@@ -142,3 +142,39 @@ def common_inputs(wh, months=None) -> WindowInputs:
     lacking = {GRIB: tuple(r.month for r in records if not r.inputs.noaa),
                METAR: tuple(r.month for r in records if not r.inputs.metar)}
     return WindowInputs(inputs, months, {k: v for k, v in lacking.items() if v})
+
+
+# ---- what a month of the lake holds -------------------------------------------------------------------------
+
+
+def metar_absent(dl, month: str) -> str | None:
+    """Why the month has no METAR archive at all (None: there are some; whether one holds a report of the month
+    is ``metar_observations``' to say)."""
+    from pipeline.landing import inventory_month
+
+    if dl.metar_files():
+        return None
+    return inventory_month(dl, month, digests=False).describe_missing(dl, ("metar",))
+
+
+def grib_absent(dl, month: str, source: str) -> str | None:
+    """Why the month has no GRIB file of the weather source (None: it has some)."""
+    from pipeline.landing import inventory_month
+
+    if dl.weather_files(month, source):
+        return None
+    return inventory_month(dl, month, source, digests=False).describe_missing(dl, ("weather",))
+
+
+def month_sources(dl, wh, month: str, source: str) -> MonthInputs:
+    """The month's inputs as its upstream outputs hold them: GRIB when ``gfs_fields`` wrote its cube, METAR when
+    ``metar_observations`` wrote its table; why each absent one is absent."""
+    from pipeline.warehouse import GFS_FIELDS, METAR_OBSERVATIONS
+
+    why = {}
+    if not wh.weather_cube_path(month).is_file():
+        why[GRIB] = grib_absent(dl, month, source) or f"no {GFS_FIELDS} cube for {month} (materialise {GFS_FIELDS})"
+    if not wh.path(METAR_OBSERVATIONS, month).is_file():
+        why[METAR] = metar_absent(dl, month) or (f"the METAR archives under {dl.metar_dir} have no report valid in "
+                                                 f"{month} (or {METAR_OBSERVATIONS} was not materialised)")
+    return MonthInputs(month, InputSet(noaa=GRIB not in why, metar=METAR not in why), why)
