@@ -17,7 +17,13 @@ $(BIN)/.installed: pyproject.toml
 	$(BIN)/pip install --quiet -e '.[dev]'
 	touch $@
 
-install: $(BIN)/.installed
+# The web map's Leaflet (npm ci, vendored; nothing from a CDN at run time) and Debian's chromium for its browser test.
+WEB := pipeline/serve/web
+$(WEB)/vendor/.installed: $(WEB)/package-lock.json $(WEB)/install.sh
+	bash $(WEB)/install.sh vendor
+
+install: $(BIN)/.installed $(WEB)/vendor/.installed
+	@bash $(WEB)/install.sh chromium
 
 demo: install
 	$(BIN)/python -m assets.run_pipeline --data-root "$(DATA_ROOT)" --preset "$(PRESET)" --dagster-home "$(DAGSTER_HOME)"
