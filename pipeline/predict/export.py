@@ -52,9 +52,21 @@ def _label(fc: Forecast) -> str:
     return {"MedianTrack": "median", "MeanAction": "mean-action", "Medoid": "medoid"}.get(fc.estimator, fc.estimator)
 
 
+def _run_lines(fc: Forecast) -> tuple[list[list[list[float]]], list[bool]]:
+    """Each stochastic run as [[lon, lat, alt_m], ...] from its start, in run order, and whether it arrived."""
+    runs = fc.runs.sort_values(["run", "step"], kind="stable")
+    lines, reached = [], []
+    for _, r in runs.groupby("run", sort=True):
+        xyz = r[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float)
+        lines.append([[float(a), float(b), float(c)] for a, b, c in xyz])
+        reached.append(bool(r["reached"].iloc[0]) if "reached" in r.columns else None)
+    return lines, reached
+
+
 def to_geojson(fc: Forecast) -> dict:
     """FeatureCollection: the forecast track (LineString, [lon, lat, alt_m]; ``estimator`` names which), 10–90 %
-    corridor (Polygon), start and predicted arrival (Points)."""
+    corridor (Polygon), start and predicted arrival (Points), and every stochastic run (MultiLineString, one
+    line per run from the start; ``reached`` per run)."""
     s = fc.steps
     line = [[float(a), float(b), float(c)] for a, b, c in zip(s["lon_deg"], s["lat_deg"], s["alt_m"], strict=True)]
     props = _properties(fc)
@@ -71,6 +83,9 @@ def to_geojson(fc: Forecast) -> dict:
          "properties": {"kind": "predicted_arrival", "eta": props["eta"], "eta_p10": props["eta_p10"],
                         "eta_p90": props["eta_p90"]}},
     ]
+    runs, reached = _run_lines(fc)
+    feats.append({"type": "Feature", "geometry": {"type": "MultiLineString", "coordinates": runs},
+                  "properties": {"kind": "runs", "n_runs": len(runs), "reached": reached, "dt_s": fc.dt_s}})
     return {"type": "FeatureCollection", "features": feats}
 
 

@@ -96,10 +96,15 @@ def test_geojson_follows_rfc7946_structure():
                 _check_position(c)
             x, y = np.array(ring).T
             assert 0.5 * np.sum(x[:-1] * y[1:] - x[1:] * y[:-1]) > 0  # exterior ring counter-clockwise
+        elif g["type"] == "MultiLineString":
+            for line in g["coordinates"]:
+                assert len(line) >= 2
+                for c in line:
+                    _check_position(c)
         else:
             pytest.fail(f"unexpected geometry {g['type']}")
     assert kinds == {"track": "LineString", "lateral_corridor_p10_p90": "Polygon",
-                     "start": "Point", "predicted_arrival": "Point"}
+                     "start": "Point", "predicted_arrival": "Point", "runs": "MultiLineString"}
     # the track says how the forecast was made: the runs' spread factors, its timing, what it could not do
     made = dataclasses.replace(fc, approach=True, time_spread=1.5, alt_spread=1.3, track_runs_weight=0.75,
                                notes=("the runs keep their own timing within 0–5 km of LEMD",))
@@ -146,3 +151,16 @@ def test_bad_feature_values_are_rejected():
         features_from_values([1, 2, 3])
     with pytest.raises(WeatherInputError, match="out of range"):
         features_from_values([400, 10, 30.0, 6, 0])
+
+
+def test_geojson_runs_are_every_run_from_the_start_in_run_order():
+    fc, lengths = make_forecast()
+    pos, _ = fan_of_runs()
+    runs = next(f for f in to_geojson(fc)["features"] if f["properties"]["kind"] == "runs")
+    lines = runs["geometry"]["coordinates"]
+    assert len(lines) == len(lengths) == runs["properties"]["n_runs"]
+    for r, line in enumerate(lines):
+        assert len(line) == lengths[r] + 1
+        np.testing.assert_allclose(np.array(line), pos[r, : lengths[r] + 1])
+        assert line[0][:2] == lines[0][0][:2]  # every run starts at the start
+    assert runs["properties"]["reached"] == [True] * len(lengths)
