@@ -38,7 +38,8 @@ defs = dg.Definitions(
                                      training_box_margin_deg=env.training_box_margin_deg,
                                      weather_source=env.weather_source,
                                      training_configuration=env.training_configuration,
-                                     training_matmul_dtype=env.training_matmul_dtype),
+                                     training_matmul_dtype=env.training_matmul_dtype,
+                                     training_stopping=env.training_stopping),
         "device": TorchDeviceResource(device=env.torch_device),
         # The fetch group's services; the accounts' secrets stay in the environment (dg.EnvVar).
         "fetch": FetchResource(),

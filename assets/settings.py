@@ -13,6 +13,7 @@
 | ``WEATHER_SOURCE`` | (preset) | ``gfs`` or ``era5`` |
 | ``TRAINING_CONFIGURATION`` | ``paper`` | ``paper`` (the paper's fixed σ) or ``learned_std`` (learned σ) |
 | ``TRAINING_MATMUL_DTYPE`` | (preset) | GAIL's matrix products: ``float32``, ``bfloat16`` or ``auto`` |
+| ``TRAINING_STOPPING`` | (preset) | ``fixed`` (the paper's budget) or ``held_out`` (stop on the calibration flights) |
 
 Assets never read the environment; they receive resources built from :data:`ENVIRONMENT`.
 """
@@ -24,7 +25,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from pipeline.gail.config import CONFIGURATIONS, MATMUL_DTYPES
+from pipeline.gail.config import CONFIGURATIONS, MATMUL_DTYPES, STOPPING_RULES
 from pipeline.lake import WEATHER_SOURCES, DataLake
 from pipeline.presets import check_preset
 
@@ -73,6 +74,7 @@ class Environment:
     weather_source: str | None
     training_configuration: str = "paper"
     training_matmul_dtype: str | None = None
+    training_stopping: str | None = None
 
     @classmethod
     def read(cls, env: Mapping[str, str] | None = None) -> Environment:
@@ -92,6 +94,9 @@ class Environment:
         matmul = env.get("TRAINING_MATMUL_DTYPE", "").strip() or None
         if matmul is not None and matmul not in MATMUL_DTYPES:
             raise SettingsError(f"TRAINING_MATMUL_DTYPE must be one of {MATMUL_DTYPES}, got {matmul!r}")
+        stopping = env.get("TRAINING_STOPPING", "").strip() or None
+        if stopping is not None and stopping not in STOPPING_RULES:
+            raise SettingsError(f"TRAINING_STOPPING must be one of {STOPPING_RULES}, got {stopping!r}")
         return cls(
             data_root=data_root,
             preset=preset,
@@ -104,6 +109,7 @@ class Environment:
             weather_source=weather,
             training_configuration=configuration,
             training_matmul_dtype=matmul,
+            training_stopping=stopping,
         )
 
 

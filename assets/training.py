@@ -17,7 +17,15 @@ from pipeline.gail.curves import training_curves_png
 from pipeline.gail.data import load_training_data, seed_of_key
 from pipeline.gail.policy_io import policy_inputs
 from pipeline.gail.precision import matmul_dtype
-from pipeline.gail.train import policy_health, policy_metadata, train_bc_policy, train_gail_policy
+from pipeline.gail.train import (
+    bc_uses_metar,
+    policy_health,
+    policy_metadata,
+    stopping_note,
+    train_bc_policy,
+    train_gail_policy,
+)
+from pipeline.gail.warm import WarmStart, choose_warm_start
 from pipeline.lake import LakeError
 from pipeline.warehouse import (
     BC_CLUSTER_POLICY,
@@ -57,15 +65,39 @@ def _run_meta(settings: SettingsResource) -> dict:
             "weather_source": cfgs.ingest.weather_source, "weather_ensemble": cfgs.ingest.ensemble}
 
 
-def _bc(context, lake, settings, device, asset: str, key: str, route: str, cluster_key: str | None, metar: bool):
+def _warm_start(context, wh, cfg, gail_asset: str, key: str, data, metar: bool, device) -> WarmStart | None:
+    """The previous month's GAIL policy of ``key`` to start from (``pipeline.gail.warm``), where the config warm
+    starts; None where it does not."""
+    if not (cfg.warm_start and cfg.held_out):
+        return None
+    warm = choose_warm_start(wh.policy_versions(gail_asset, key), data.months,
+                             data.expert.obs_names(bc_uses_metar(data, metar)), device)
+    context.log.info(f"{key}: " + (f"warm start from the policy of months {warm.record['months']}" if warm.warm
+                                   else f"from scratch: {warm.record['why']}"))
+    return warm
+
+
+def _bc(context, lake, settings, device, asset: str, gail_asset: str, key: str, route: str, cluster_key: str | None,
+        metar: bool):
     wh, cfg = lake.warehouse(), settings.gail_config()
     data = load_training_data(wh.lake, lake.routes(), route, cluster_key)
     seed = seed_of_key(key, settings.training_seed)
-    policy, report = train_bc_policy(data, cfg, metar, seed, device.torch_device(), _logger(context, key))
+    dev = device.torch_device()
+    warm = _warm_start(context, wh, cfg, gail_asset, key, data, metar, dev)
+    note = stopping_note(cfg, data)
+    context.log.info(f"{key}: {note}")
+    policy, report = train_bc_policy(data, cfg, metar, seed, dev, _logger(context, key), warm=warm)
+    started = report.started_from or {"from": "scratch"}
     path = wh.save_policy(asset, key, policy, policy_metadata(data, cfg, key=key, seed=seed, bc=report.to_dict(),
+                                                              started_from=started, stopping_note=note,
                                                               **_run_meta(settings)))
     _log_inputs(context, key, data)
     return dg.MaterializeResult(metadata={
+        "started_from": dg.MetadataValue.json(started),
+        "validation": dg.MetadataValue.text(report.validation),
+        "stopping": dg.MetadataValue.text(note),
+        "epochs": dg.MetadataValue.int(report.epochs),
+        **({"held_out_curve": dg.MetadataValue.json(report.stopping["curve"])} if report.stopping else {}),
         **_inputs_metadata(policy, data),
         "val_mse_normalised": dg.MetadataValue.float(report.val_mse_n),
         "fold_val_mse_normalised": dg.MetadataValue.json(list(report.fold_val_mse_n)),
@@ -87,26 +119,42 @@ def _gail(context, lake, settings, device, bc_asset: str, asset: str, key: str, 
     if outside:
         context.log.warning(f"{key}: {outside} of {len(data.expert.lon_deg)} expert points lie outside the training "
                             f"region (route box + {cfg.box_margin_deg}°); episodes started there end at once")
+    started = dict(bc.meta.get("started_from") or {"from": "scratch"})
+    warm = started.get("from") == "previous_policy"
+    note = stopping_note(cfg, data)
     res = train_gail_policy(data, bc, cfg, seed, dev, checkpoint_dir=wh.checkpoint_dir(asset, key),
-                            on_progress=_logger(context, key))
-    last = res.history[-1]
+                            on_progress=_logger(context, key), warm=warm)
+    last = res.history[-1] if res.history else {}
+    stop = res.stopping
+    kept = stop.get("best_step") if stop.get("rule") == "held_out" else len(res.history)
+    context.log.info(f"{key}: {note}; ran {len(res.history)} iterations, kept iteration {kept}"
+                     + (f" (held-out 3-D RMSE {stop['best_rmse_3d_m']:.0f} m)" if stop.get("best_rmse_3d_m") else ""))
     products = str(matmul_dtype(cfg.matmul_dtype, dev)).removeprefix("torch.")
+    wh.archive_policy(asset, key, list(data.months))
     path = wh.save_policy(asset, key, res.policy, policy_metadata(
-        data, cfg, key=key, seed=seed, iterations=len(res.history), final=last, **_run_meta(settings),
-        matmul_dtype_used=products))
+        data, cfg, key=key, seed=seed, iterations=len(res.history), kept_iteration=kept, final=last,
+        **_run_meta(settings), matmul_dtype_used=products, started_from=started, stopping_note=note,
+        stopping={k: v for k, v in stop.items() if k != "curve"}, held_out_curve=stop.get("curve", []),
+        training_wall_s=res.wall_s))
     _log_inputs(context, key, data)
     return dg.MaterializeResult(metadata={
         **_inputs_metadata(res.policy, data),
-        "training_curves": png_md(training_curves_png(res.history, key), f"{asset} {key}"),
+        "training_curves": png_md(training_curves_png(res.history, key, stop.get("curve") or None),
+                                  f"{asset} {key}"),
+        "started_from": dg.MetadataValue.json(started),
+        "stopping": dg.MetadataValue.text(note),
+        "kept_iteration": dg.MetadataValue.int(int(kept or 0)),
+        "held_out_curve": dg.MetadataValue.json(stop.get("curve", [])),
+        "training_wall_s": dg.MetadataValue.float(float(res.wall_s)),
         "samples_per_s": dg.MetadataValue.float(float(res.samples_per_s)),
         "iterations": dg.MetadataValue.int(len(res.history)),
         "resumed_from": dg.MetadataValue.int(res.resumed_from or 0),
         "box_margin_deg": dg.MetadataValue.float(float(cfg.box_margin_deg)),
         "arrival_radius_m": dg.MetadataValue.float(float(data.route.arrival_radius_m)),
         "expert_points_outside_region": dg.MetadataValue.int(outside),
-        "disc_acc_expert": dg.MetadataValue.float(float(last["disc/acc_expert"])),
-        "disc_acc_policy": dg.MetadataValue.float(float(last["disc/acc_policy"])),
-        "reached_fraction": dg.MetadataValue.float(float(last["episodes/reached_fraction"])),
+        "disc_acc_expert": dg.MetadataValue.float(float(last.get("disc/acc_expert", float("nan")))),
+        "disc_acc_policy": dg.MetadataValue.float(float(last.get("disc/acc_policy", float("nan")))),
+        "reached_fraction": dg.MetadataValue.float(float(last.get("episodes/reached_fraction", float("nan")))),
         "device": dg.MetadataValue.text(str(dev)),
         "matmul_dtype": dg.MetadataValue.text(products),
         "path": dg.MetadataValue.path(str(path)),
@@ -156,16 +204,17 @@ def _route_of(lake: DataLakeResource, cluster_key: str) -> str:
     return lake.warehouse().route_of_cluster(cluster_key)
 
 
-@dg.asset(group_name="training", code_version="2", partitions_def=CLUSTERS, deps=CLUSTER_DEPS, pool=POOL,
+@dg.asset(group_name="training", code_version="3", partitions_def=CLUSTERS, deps=CLUSTER_DEPS, pool=POOL,
           op_tags=GPU_OP_TAGS, retry_policy=RETRY, description="Behavioural-cloning policy per cluster (paper §4.3: "
           "MSE, Adam, 100 epochs, 10-fold CV), the warm start of cluster_policy.")
 def bc_cluster_policy(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource,
                       device: TorchDeviceResource) -> dg.MaterializeResult:
     key = context.partition_key
-    return _bc(context, lake, settings, device, BC_CLUSTER_POLICY, key, _route_of(lake, key), key, False)
+    return _bc(context, lake, settings, device, BC_CLUSTER_POLICY, CLUSTER_POLICY, key, _route_of(lake, key), key,
+               False)
 
 
-@dg.asset(group_name="training", code_version="4", partitions_def=CLUSTERS, deps=[BC_CLUSTER_POLICY, *CLUSTER_DEPS],
+@dg.asset(group_name="training", code_version="5", partitions_def=CLUSTERS, deps=[BC_CLUSTER_POLICY, *CLUSTER_DEPS],
           pool=POOL, op_tags=GPU_OP_TAGS, retry_policy=RETRY, description="GAIL policy per cluster (paper Algorithm 1, "
           "MultPolicies): TRPO generator, discriminator, GAE critic; resumes from its checkpoint.")
 def cluster_policy(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource,
@@ -174,17 +223,18 @@ def cluster_policy(context: dg.AssetExecutionContext, lake: DataLakeResource, se
     return _gail(context, lake, settings, device, BC_CLUSTER_POLICY, CLUSTER_POLICY, key, _route_of(lake, key), key)
 
 
-@dg.asset(group_name="training", code_version="2", deps=[TRAIN_TEST_SPLIT, *MONTHLY_DEPS],
+@dg.asset(group_name="training", code_version="3", deps=[TRAIN_TEST_SPLIT, *MONTHLY_DEPS],
           pool=POOL, op_tags=GPU_OP_TAGS, retry_policy=RETRY, description="Behavioural-cloning OnePolicy per route "
           "(all training flights, five destination METAR features added to the state).")
 def bc_one_policy(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource,
                   device: TorchDeviceResource) -> dg.MaterializeResult:
     routes, skipped = _one_policy_routes(lake, context.log)
-    results = [_bc(context, lake, settings, device, BC_ONE_POLICY, r.name, r.name, None, True) for r in routes]
+    results = [_bc(context, lake, settings, device, BC_ONE_POLICY, ONE_POLICY, r.name, r.name, None, True)
+               for r in routes]
     return _per_route_result(results, routes, skipped)
 
 
-@dg.asset(group_name="training", code_version="4", deps=[BC_ONE_POLICY, TRAIN_TEST_SPLIT, *MONTHLY_DEPS],
+@dg.asset(group_name="training", code_version="5", deps=[BC_ONE_POLICY, TRAIN_TEST_SPLIT, *MONTHLY_DEPS],
           pool=POOL, op_tags=GPU_OP_TAGS, retry_policy=RETRY, description="GAIL OnePolicy per route (paper §5.1 "
           "footnote): one policy over all training flights, with METAR inputs.")
 def one_policy(context: dg.AssetExecutionContext, lake: DataLakeResource, settings: SettingsResource,

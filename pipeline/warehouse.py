@@ -292,16 +292,25 @@ class Warehouse:
 
     def training_flight_ids(self, route: str, cluster_key: str | None) -> list[str]:
         """Training flights of a route, optionally only those of one cluster (paper §5.1, MultPolicies)."""
+        ids = self._split_flight_ids(route, cluster_key, "train")
+        if not ids:
+            raise LakeError(f"no training flights for route {route!r}" + (f", cluster {cluster_key!r}" if cluster_key else ""))
+        return ids
+
+    def calibration_flight_ids(self, route: str, cluster_key: str | None) -> list[str]:
+        """Calibration flights of a route (of one cluster, by ``trajectory_clusters``' assignment); none is no error
+        (a route too small to calibrate has none)."""
+        return self._split_flight_ids(route, cluster_key, "calibration")
+
+    def _split_flight_ids(self, route: str, cluster_key: str | None, label: str) -> list[str]:
         split = self.split()
-        ids = set(split.loc[(split["split"] == "train") & (split["route"] == route), "flight_id"].astype(str))
+        ids = set(split.loc[(split["split"] == label) & (split["route"] == route), "flight_id"].astype(str))
         if cluster_key is not None:
             clusters = self.clusters()
             members = clusters[clusters["cluster_key"] == cluster_key]
             if members.empty:
                 raise LakeError(f"{self.clusters_path}: no flights in cluster {cluster_key!r}")
             ids &= set(members["flight_id"].astype(str))
-        if not ids:
-            raise LakeError(f"no training flights for route {route!r}" + (f", cluster {cluster_key!r}" if cluster_key else ""))
         return sorted(ids)
 
     def medoid_tracks(self, columns=("lon_deg", "lat_deg", "alt_m")) -> dict[str, pd.DataFrame]:
@@ -336,6 +345,41 @@ class Warehouse:
         from pipeline.gail.policy_io import save_policy
 
         return save_policy(policy, self.policy_dir(asset, key), meta)
+
+    def policy_history_dir(self, asset: str, key: str) -> Path:
+        return self.policy_dir(asset, key) / "history"
+
+    def policy_versions(self, asset: str, key: str) -> list[Path]:
+        """The saved policies of ``key``: the current one and those it replaced (``archive_policy``), as
+        directories holding ``policy.{pt,json}``."""
+        dirs = [self.policy_dir(asset, key)] if self.has_policy(asset, key) else []
+        hist = self.policy_history_dir(asset, key)
+        if hist.is_dir():
+            dirs += sorted(d for d in hist.iterdir() if (d / "policy.pt").is_file() and (d / "policy.json").is_file())
+        return dirs
+
+    def archive_policy(self, asset: str, key: str, months: list[str]) -> Path | None:
+        """Keep the current policy of ``key`` under ``history/<first>_<last>_<n>`` of the months it was trained on
+        before a policy of other ``months`` replaces it (a warm start of a later retraining may need it); None
+        when there is nothing to keep."""
+        import shutil
+
+        d = self.policy_dir(asset, key)
+        if not self.has_policy(asset, key):
+            return None
+        had = list(json.loads((d / "policy.json").read_text()).get("meta", {}).get("months", []))
+        if not had or sorted(had) == sorted(months):
+            return None
+        tag = f"{min(had)}_{max(had)}_{len(had)}"
+        out = self.policy_history_dir(asset, key) / tag
+        tmp = out.with_name(tag + ".tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        for name in ("policy.pt", "policy.json"):
+            shutil.copy2(d / name, tmp / name)
+        shutil.rmtree(out, ignore_errors=True)
+        tmp.replace(out)
+        return out
 
     def checkpoint_dir(self, asset: str, key: str) -> Path:
         return self.policy_dir(asset, key) / "checkpoints"

@@ -51,6 +51,10 @@ class SettingsResource(dg.ConfigurableResource):
     """Precision of GAIL's matrix products (``TRAINING_MATMUL_DTYPE``: ``float32``, ``bfloat16`` or ``auto``;
     None = the preset's ``GailConfig.matmul_dtype``). Each policy records it."""
 
+    training_stopping: str | None = None
+    """When training stops (``TRAINING_STOPPING``: ``fixed``, the paper's budget, or ``held_out``, the stopping
+    rule on the calibration flights with warm starts; None = the preset's ``GailConfig.stopping``)."""
+
     def checked_preset(self) -> str:
         return check_preset(self.preset)
 
@@ -59,6 +63,8 @@ class SettingsResource(dg.ConfigurableResource):
         gail = {} if self.training_box_margin_deg is None else {"box_margin_deg": self.training_box_margin_deg}
         if self.training_matmul_dtype is not None:
             gail["matmul_dtype"] = self.training_matmul_dtype
+        if self.training_stopping is not None:
+            gail["stopping"] = self.training_stopping
         p = load_preset(self.checked_preset(), configuration=self.training_configuration, gail_overrides=gail)
         if self.weather_source is not None:
             from dataclasses import replace

@@ -30,6 +30,8 @@ from pipeline.presets import from_registry
 
 MATMUL_DTYPES = ("float32", "bfloat16", "auto")
 """Values of ``GailConfig.matmul_dtype``."""
+STOPPING_RULES = ("fixed", "held_out")
+"""Values of ``GailConfig.stopping``."""
 
 
 @dataclass(frozen=True)
@@ -132,6 +134,47 @@ class GailConfig:
     bc_anchor_samples: int = 10_000
     """Expert pairs drawn per iteration for that term."""
 
+    # ---- when to stop (pipeline.gail.stopping, on the held-out flights of pipeline.gail.validation) ----
+    stopping: str = "fixed"
+    """``fixed``: the paper's budget (``bc_epochs`` with ``bc_folds``-fold CV, ``n_iterations``; the last policy is
+    kept). ``held_out``: BC and GAIL score the policy on the route's calibration flights of the policy's cluster and
+    stop when the score stops improving, keeping the best policy; ``bc_epochs`` and ``n_iterations`` are then caps,
+    and BC fits once (the calibration flights are its validation, no CV). A cluster with fewer than
+    ``eval_min_flights`` calibration flights trains the fixed budget, and its record says why."""
+    eval_every: int = 25
+    """GAIL iterations between held-out scores."""
+    eval_patience: int = 4
+    """Held-out scores in a row without improvement that stop GAIL."""
+    eval_min_iterations: int = 100
+    """GAIL iterations before the rule may stop a run from scratch."""
+    eval_min_improvement: float = 0.01
+    """A held-out score improves on the best when lower by more than this fraction of it."""
+    eval_fractions: tuple[float, ...] = (0.0, 0.5)
+    """Start fractions M of the held-out flights (the evaluation's start rule)."""
+    eval_max_flights: int = 40
+    """Held-out flights scored per policy (drawn with the policy's seed when there are more)."""
+    eval_min_flights: int = 3
+    """Fewer calibration flights than this: no held-out score, the fixed budget."""
+    bc_eval_every: int = 5
+    """BC epochs between held-out scores."""
+    bc_eval_patience: int = 3
+    """Held-out scores in a row without improvement that stop BC."""
+    bc_max_pairs_per_epoch: int = 0
+    """Expert pairs per BC epoch, drawn by whole flights afresh each epoch (0 = all pairs): BC's cost per epoch stops
+    growing with the number of flights."""
+
+    # ---- warm start of a retraining (a new month) ----
+    warm_start: bool = False
+    """Start BC and GAIL from the policy of the same cluster key trained on a strict subset of the months read
+    now (the previous month's model), instead of from scratch; a new cluster, or a policy whose inputs differ,
+    starts from scratch. Needs ``stopping="held_out"`` to shorten anything."""
+    warm_bc_epochs: int = 10
+    """BC epoch cap of a warm start (with the held-out rule)."""
+    warm_eval_patience: int = 2
+    """``eval_patience`` of a warm-started GAIL run."""
+    warm_min_iterations: int = 0
+    """``eval_min_iterations`` of a warm-started GAIL run."""
+
     # ---- arithmetic ----
     matmul_dtype: str = "float32"
     """Precision of GAIL's matrix products (``pipeline.gail.precision``): ``float32``; ``bfloat16`` (mixed
@@ -163,7 +206,36 @@ class GailConfig:
             raise ValueError(f"GailConfig.matmul_dtype must be one of {MATMUL_DTYPES}, got {self.matmul_dtype!r}")
         if self.bc_folds < 2:
             raise ValueError(f"GailConfig.bc_folds must be ≥ 2, got {self.bc_folds}")
+        if self.stopping not in STOPPING_RULES:
+            raise ValueError(f"GailConfig.stopping must be one of {STOPPING_RULES}, got {self.stopping!r}")
+        if any(not 0.0 <= m < 1.0 for m in self.eval_fractions) or not self.eval_fractions:
+            raise ValueError(f"GailConfig.eval_fractions must be fractions in [0, 1), got {self.eval_fractions}")
+        if self.bc_max_pairs_per_epoch < 0:
+            raise ValueError(f"GailConfig.bc_max_pairs_per_epoch must be ≥ 0, got {self.bc_max_pairs_per_epoch}")
         object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
+        object.__setattr__(self, "eval_fractions", tuple(float(m) for m in self.eval_fractions))
+
+    @property
+    def held_out(self) -> bool:
+        """Whether training stops by the held-out score (``stopping``)."""
+        return self.stopping == "held_out"
+
+    def gail_rule(self, warm: bool = False):
+        """The GAIL stopping rule (``pipeline.gail.stopping``); a warm start has its own patience and minimum."""
+        from pipeline.gail.stopping import StoppingRule
+
+        if not self.held_out:
+            return StoppingRule.fixed()
+        return StoppingRule(self.eval_every, self.warm_eval_patience if warm else self.eval_patience,
+                            self.warm_min_iterations if warm else self.eval_min_iterations, self.eval_min_improvement)
+
+    def bc_rule(self):
+        """The BC stopping rule: every ``bc_eval_every`` epochs, ``bc_eval_patience``."""
+        from pipeline.gail.stopping import StoppingRule
+
+        if not self.held_out:
+            return StoppingRule.fixed()
+        return StoppingRule(self.bc_eval_every, self.bc_eval_patience, 0, self.eval_min_improvement)
 
     @property
     def steps_per_iteration(self) -> int:
@@ -205,12 +277,16 @@ PRESETS: dict[str, GailConfig] = {
         bc_epochs=30, bc_folds=5, n_envs=1000, samples_per_iteration=20_000, n_iterations=300,
         d_samples_per_epoch=10_000, d_minibatch_size=2500, vf_samples_per_epoch=10_000, vf_minibatch_size=2500,
         checkpoint_every=25, log_every=10, check_rollouts=100,
+        stopping="held_out", eval_every=10, eval_patience=4, eval_min_iterations=50, bc_eval_every=3,
+        bc_max_pairs_per_epoch=100_000, warm_start=True,
     ),
     "ci": GailConfig(
         hidden_sizes=(32, 32), bc_epochs=5, bc_folds=2, bc_batch_size=256, max_points=200, n_envs=64,
         samples_per_iteration=640, n_iterations=3, d_samples_per_epoch=0, d_minibatch_size=320,
         vf_samples_per_epoch=0, vf_minibatch_size=320, cg_iters=5, fvp_subsample=0.5, checkpoint_every=1,
         log_every=1, min_reach_fraction=0.0, check_rollouts=16, d_warmup_iterations=1,
+        stopping="held_out", eval_every=1, eval_patience=2, eval_min_iterations=3, eval_max_flights=8,
+        bc_eval_every=1, bc_eval_patience=2, warm_start=True, warm_bc_epochs=2, warm_eval_patience=1,
     ),
 }
 

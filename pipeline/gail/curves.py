@@ -1,4 +1,5 @@
-"""Training-curve figure: D accuracy on expert/policy pairs, KL, surrogate gain, episode length, reach rate."""
+"""Training-curve figure: D accuracy on expert/policy pairs, KL, surrogate gain, episode length, reach rate, and
+with a stopping rule the held-out score it watched (``pipeline.gail.stopping``)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,9 @@ import io
 import numpy as np
 
 
-def training_curves_png(history: list[dict], title: str = "") -> bytes:
+def training_curves_png(history: list[dict], title: str = "", held_out: list[dict] | None = None) -> bytes:
+    """``held_out``: the stopping rule's curve (``Stopper.summary()["curve"]``: step, rmse_3d_m,
+    reached_fraction, best), drawn in a last column with the kept policy marked."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -18,7 +21,8 @@ def training_curves_png(history: list[dict], title: str = "") -> bytes:
     def col(k):
         return np.array([r.get(k, np.nan) for r in history], dtype=float)
 
-    fig, ax = plt.subplots(2, 3, figsize=(12, 6))
+    cols = 4 if held_out else 3
+    fig, ax = plt.subplots(2, cols, figsize=(4 * cols, 6))
     ax[0, 0].plot(it, col("disc/acc_expert"), label="expert")
     ax[0, 0].plot(it, col("disc/acc_policy"), label="policy")
     ax[0, 0].axhline(0.5, color="grey", lw=0.5)
@@ -30,6 +34,17 @@ def training_curves_png(history: list[dict], title: str = "") -> bytes:
                          (ax[1, 2], "time/samples_per_s", "samples / s")):
         a.plot(it, col(key))
         a.set_title(name)
+    if held_out:
+        steps = np.array([r["step"] for r in held_out])
+        rmse = np.array([r["rmse_3d_m"] for r in held_out]) / 1000.0
+        kept = max((r for r in held_out if r["best"]), key=lambda r: r["step"], default=None)
+        ax[0, 3].plot(steps, rmse, marker=".")
+        if kept is not None:
+            ax[0, 3].plot([kept["step"]], [kept["rmse_3d_m"] / 1000.0], "r*", ms=12, label="kept")
+            ax[0, 3].legend()
+        ax[0, 3].set_title("held-out 3-D RMSE (km)")
+        ax[1, 3].plot(steps, [r["reached_fraction"] for r in held_out], marker=".")
+        ax[1, 3].set_title("held-out: fraction reaching")
     for a in ax.flat:
         a.set_xlabel("iteration")
     fig.suptitle(title)

@@ -46,6 +46,9 @@ class TrainingData:
     inputs: WindowInputs = WindowInputs(InputSet(), ())
     """The weather blocks present in every month of the training window (``pipeline.inputs.common_inputs``):
     what the policies of this lake take."""
+    held_out: ExpertSet | None = None
+    """The route's calibration flights of the same cluster (all the route's for OnePolicy): what the stopping rule
+    scores the policy on (``pipeline.gail.validation``); None where there are none."""
 
 
 def expert_arrival_distances_m(expert: ExpertSet, route: RouteConfig) -> np.ndarray:
@@ -81,7 +84,18 @@ def load_training_data(lake: DataLake, routes: list[RouteConfig], route: str, cl
     cfg = route_by_name(routes, route)
     episode_route = dataclasses.replace(cfg, arrival_radius_m=arrival_radius_for(expert, cfg))
     cube = wh.weather_cube(months) if inputs.inputs.noaa else None
-    return TrainingData(expert, cube, episode_route, months, inputs)
+    return TrainingData(expert, cube, episode_route, months, inputs,
+                        _held_out(wh, route, cluster_key, str(lake.asset_dir(ENRICHED_TRAJECTORIES)), inputs))
+
+
+def _held_out(wh: Warehouse, route: str, cluster_key: str | None, source: str, inputs: WindowInputs
+              ) -> ExpertSet | None:
+    """The calibration flights' demonstrations, in the training flights' layout; None where there are none."""
+    ids = wh.calibration_flight_ids(route, cluster_key)
+    if not ids:
+        return None
+    df = wh.read_months(ENRICHED_TRAJECTORIES, filters=[("flight_id", "in", ids)])
+    return expert_from_enriched(df, ids, source=source, inputs=inputs.inputs) if len(df) else None
 
 
 def first_points(expert: ExpertSet, n: int, rng: np.random.Generator) -> np.ndarray:

@@ -14,24 +14,53 @@ from pipeline.gail.data import TrainingData, first_points
 from pipeline.gail.networks import GaussianPolicy
 from pipeline.gail.rollout import StartBatch, rollout
 from pipeline.gail.trainer import GailResult, train_gail
+from pipeline.gail.validation import held_out_starts
+from pipeline.gail.warm import WarmStart
 from pipeline.gail.weather_torch import TorchWeather
 
 
+def bc_uses_metar(data: TrainingData, uses_metar: bool) -> bool:
+    """Whether the policy takes the METAR block: asked for (OnePolicy) and present in every month read."""
+    return bool(uses_metar and data.inputs.inputs.metar and data.expert.has_metar)
+
+
 def train_bc_policy(data: TrainingData, cfg: GailConfig, uses_metar: bool, seed: int, device="cpu",
-                    on_progress: Callable[[dict], None] | None = None) -> tuple[GaussianPolicy, BcReport]:
-    """BC with k-fold CV on the training flights; the warm start of GAIL. ``uses_metar`` (OnePolicy) adds the
-    METAR block where the lake has METAR in every month read (``data.inputs``), else the policy goes without."""
-    return behaviour_clone(data.expert, cfg, uses_metar and data.inputs.inputs.metar and data.expert.has_metar,
-                           seed, device, on_progress)
+                    on_progress: Callable[[dict], None] | None = None,
+                    warm: WarmStart | None = None) -> tuple[GaussianPolicy, BcReport]:
+    """BC, the warm start of GAIL: k-fold CV on the training flights for the fixed budget, one fit scored on the
+    calibration flights (``data.held_out``) with the held-out rule (``pipeline.gail.bc``), from ``warm``'s policy
+    where there is one. ``uses_metar`` (OnePolicy) adds the METAR block where the lake has METAR in every month read
+    (``data.inputs``), else the policy goes without."""
+    metar = bc_uses_metar(data, uses_metar)
+    start = warm.policy if warm is not None and warm.warm and cfg.held_out else None
+    return behaviour_clone(data.expert, cfg, metar, seed, device, on_progress, held_out=data.held_out,
+                           weather=_weather(data, device), route=data.route, start_policy=start,
+                           started_from=None if warm is None else warm.record)
 
 
 def train_gail_policy(data: TrainingData, bc_policy: GaussianPolicy, cfg: GailConfig, seed: int, device="cpu", *,
                       checkpoint_dir: str | Path | None = None, on_progress: Callable[[dict], None] | None = None,
-                      progress_bar: bool = False) -> GailResult:
+                      progress_bar: bool = False, warm: bool = False) -> GailResult:
     """GAIL (Algorithm 1) from the BC policy, resumable from ``checkpoint_dir``; without GRIB (``data.cube``
-    None) no weather cube at all."""
+    None) no weather cube at all. With the held-out rule and at least ``cfg.eval_min_flights`` calibration flights
+    it stops by ``cfg.gail_rule(warm)`` (``warm``: the BC policy is a warm start) and returns the best policy."""
+    held = None
+    if cfg.held_out and data.held_out is not None and data.held_out.n_flights >= cfg.eval_min_flights:
+        held = held_out_starts(data.held_out, cfg.eval_fractions, cfg.eval_max_flights, seed)
     return train_gail(data.expert, _weather(data, device), data.route, bc_policy, cfg, seed,
-                      checkpoint_dir=checkpoint_dir, on_progress=on_progress, progress_bar=progress_bar, device=device)
+                      checkpoint_dir=checkpoint_dir, on_progress=on_progress, progress_bar=progress_bar, device=device,
+                      held_out=held, rule=cfg.gail_rule(warm))
+
+
+def stopping_note(cfg: GailConfig, data: TrainingData) -> str:
+    """Why a policy trained the fixed budget or by the held-out rule, in one line for its record and the log."""
+    if not cfg.held_out:
+        return "fixed budget (stopping=fixed)"
+    n = 0 if data.held_out is None else data.held_out.n_flights
+    if n < cfg.eval_min_flights:
+        return (f"fixed budget: {n} calibration flights in this cluster, fewer than the {cfg.eval_min_flights} the "
+                "held-out rule needs")
+    return f"held-out rule on {min(n, cfg.eval_max_flights)} of {n} calibration flights"
 
 
 def _weather(data: TrainingData, device) -> TorchWeather | None:

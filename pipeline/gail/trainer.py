@@ -42,6 +42,8 @@ from pipeline.gail.iteration import (
 from pipeline.gail.networks import Discriminator, GaussianPolicy, ValueCritic
 from pipeline.gail.precision import matmul_dtype
 from pipeline.gail.progress import ProgressBar
+from pipeline.gail.stopping import Stopper, StoppingRule
+from pipeline.gail.validation import HeldOutStarts, held_out_score
 from pipeline.gail.weather_torch import TorchWeather
 
 CHECKPOINT_NAME = "checkpoint.pt"
@@ -63,6 +65,12 @@ class GailResult:
     """Iteration the run resumed from (None when it started fresh)."""
     samples_per_s: float = float("nan")
     """State-action pairs per second of this process's iterations, everything included."""
+    stopping: dict = field(default_factory=dict)
+    """The stopping rule's summary (``pipeline.gail.stopping.Stopper.summary``): its curve on the held-out
+    flights, the best iteration (whose policy ``policy`` is) and where it stopped; ``rule`` ``fixed`` when the run
+    took its whole budget and kept the last policy."""
+    wall_s: float = float("nan")
+    """Seconds of this process's iterations (held-out scores included)."""
 
 
 def _fingerprint(cfg: GailConfig, seed: int, expert: ExpertSet) -> str:
@@ -100,7 +108,8 @@ class _Learners:
 def train_gail(expert: ExpertSet, weather: TorchWeather | None, route: RouteConfig, policy: GaussianPolicy,
                cfg: GailConfig, seed: int, *, checkpoint_dir: str | Path | None = None,
                on_progress: Callable[[dict], None] | None = None, progress_bar: bool = False,
-               n_iterations: int | None = None, device: str | torch.device | None = None) -> GailResult:
+               n_iterations: int | None = None, device: str | torch.device | None = None,
+               held_out: HeldOutStarts | None = None, rule: StoppingRule | None = None) -> GailResult:
     """Run GAIL from ``policy`` (normally the BC warm start; not modified) and return the trained networks.
 
     ``on_progress(row)`` is called every ``cfg.log_every`` iterations (and after the last) with the latest
@@ -108,6 +117,11 @@ def train_gail(expert: ExpertSet, weather: TorchWeather | None, route: RouteConf
     terminal bar from those rows (``pipeline.gail.progress.ProgressBar``). ``n_iterations`` overrides
     ``cfg.n_iterations``. ``weather`` None: demonstrations and policy without the NOAA block (a lake without
     GRIB); the environment looks nothing up and runs on ``device`` (default CPU; with a cube, the cube's device).
+
+    ``held_out`` (the calibration flights' starts) with ``rule`` (default ``cfg.gail_rule()``): the policy is scored
+    on them before the first iteration and every ``rule.every`` iterations, the run stops by the rule
+    (``pipeline.gail.stopping``) and the best-scoring policy is returned; ``n_iterations`` is then a cap. The rule's
+    state is in the checkpoint, so a resumed run stops where the uninterrupted one would have.
     """
     if policy.uses_noaa != expert.has_noaa:
         raise ValueError(f"train_gail: the policy's layout {list(policy.obs_names)} and the demonstrations "
@@ -133,16 +147,30 @@ def train_gail(expert: ExpertSet, weather: TorchWeather | None, route: RouteConf
     exp_obs = torch.as_tensor(expert.observations(policy.uses_metar), device=device)
     exp_act_n = policy.act_norm(torch.as_tensor(expert.actions(), device=device))
 
+    rule = (cfg.gail_rule() if rule is None else rule) if held_out is not None else StoppingRule.fixed()
+    stopper = Stopper(rule)
+
+    def score(it: int) -> bool:
+        s = held_out_score(learners.policy, held_out, weather, route, max_steps=cfg.max_points,
+                           box_margin_deg=cfg.box_margin_deg, device=device)
+        stop = stopper.observe(it, s, learners.policy)
+        if on_progress:
+            on_progress({"phase": "held_out", "iteration": it, **s, "best_iteration": stopper.best_step})
+        return stop
+
     ckpt_path = Path(checkpoint_dir) / CHECKPOINT_NAME if checkpoint_dir else None
-    fingerprint = _fingerprint(cfg, seed, expert)
-    history, resumed_from = _resume(ckpt_path, fingerprint, learners, device)
+    fingerprint = _fingerprint(cfg, seed, expert) + f"|rule={rule}"
+    history, resumed_from = _resume(ckpt_path, fingerprint, learners, device, stopper)
     start_it = 0 if resumed_from is None else resumed_from
     if progress_bar:
         on_progress = ProgressBar(total_iters, start_it, then=on_progress)
+    stopped = stopper.stopped_at is not None
+    if resumed_from is None and rule.due(0):
+        stopped = score(0)
 
     compute = matmul_dtype(cfg.matmul_dtype, device)  # the precision of every matrix product below
     t_run, samples = time.perf_counter(), 0
-    for it in range(start_it, total_iters):  # Algorithm 1, line 4
+    for it in range(start_it, total_iters if not stopped else start_it):  # Algorithm 1, line 4
         t0 = time.perf_counter()
         # ---- line 5: sample trajectories with the current policy ----
         seg = sample_segment(env, policy, cfg.steps_per_iteration, gen, compute)
@@ -169,12 +197,18 @@ def train_gail(expert: ExpertSet, weather: TorchWeather | None, route: RouteConf
         row = _metrics_row(it, seg, rewards, d_stats, v_loss, trpo,
                            (t0, t_roll, t_disc, t_gae, t_vf, t_end))
         history.append(row)
-        if (it + 1) % cfg.checkpoint_every == 0 or it + 1 == total_iters:
-            _save_checkpoint(ckpt_path, fingerprint, it + 1, learners, history)
-        if on_progress and ((it + 1) % cfg.log_every == 0 or it + 1 == total_iters):
+        stopped = rule.due(it + 1) and score(it + 1)
+        if (it + 1) % cfg.checkpoint_every == 0 or it + 1 == total_iters or stopped:
+            _save_checkpoint(ckpt_path, fingerprint, it + 1, learners, history, stopper)
+        if on_progress and ((it + 1) % cfg.log_every == 0 or it + 1 == total_iters or stopped):
             on_progress(dict(row, iterations=total_iters))
+        if stopped:
+            break
     wall = time.perf_counter() - t_run
-    return GailResult(policy, disc, critic, history, resumed_from, samples / wall if samples else float("nan"))
+    if rule.enabled:
+        stopper.restore_best(policy)
+    return GailResult(policy, disc, critic, history, resumed_from, samples / wall if samples else float("nan"),
+                      stopper.summary() | {"iterations_run": len(history)}, wall)
 
 
 def _metrics_row(it: int, seg: Segment, rewards: torch.Tensor, d_stats: dict[str, float], v_loss: float,
@@ -211,25 +245,27 @@ def _metrics_row(it: int, seg: Segment, rewards: torch.Tensor, d_stats: dict[str
     }
 
 
-def _resume(ckpt_path: Path | None, fingerprint: str, learners: _Learners, device: torch.device
-            ) -> tuple[list[dict], int | None]:
-    """Load the checkpoint when it belongs to this run (same config, seed and data); (history, iteration)."""
+def _resume(ckpt_path: Path | None, fingerprint: str, learners: _Learners, device: torch.device,
+            stopper: Stopper) -> tuple[list[dict], int | None]:
+    """Load the checkpoint when it belongs to this run (same config, seed, data and rule); (history, iteration)."""
     if ckpt_path is None or not ckpt_path.is_file():
         return [], None
     ck = torch.load(ckpt_path, map_location=device, weights_only=True)
     if ck.get("fingerprint") != fingerprint:
         return [], None
     learners.load_state_dict(ck)
+    if ck.get("stopper") is not None:
+        stopper.load_state_dict(ck["stopper"])
     return list(ck["history"]), int(ck["iteration"])
 
 
 def _save_checkpoint(ckpt_path: Path | None, fingerprint: str, iteration: int, learners: _Learners,
-                     history: list[dict]) -> None:
+                     history: list[dict], stopper: Stopper) -> None:
     """Write the checkpoint atomically (a temporary file renamed over the old one)."""
     if ckpt_path is None:
         return
     ckpt_path.parent.mkdir(parents=True, exist_ok=True)
     tmp = ckpt_path.with_suffix(".tmp")
-    torch.save({"fingerprint": fingerprint, "iteration": iteration, "history": history, **learners.state_dict()},
-               tmp)
+    torch.save({"fingerprint": fingerprint, "iteration": iteration, "history": history,
+                "stopper": stopper.state_dict(), **learners.state_dict()}, tmp)
     tmp.replace(ckpt_path)
