@@ -1,5 +1,7 @@
-"""The evaluation report (paper §5.2): Tables 1–2 beside the paper's numbers, box plots, maps and
-plain statements of where we stand against the paper and the baselines, as Markdown and HTML."""
+"""The evaluation report (paper §5.2) as Markdown and HTML: it leads with one table of the forecast against its
+baselines per M and one picture, then the paper's Tables 1–2 beside the paper's numbers and the paired
+comparisons as rows; the full tables, probabilistic scores, plausibility counts, the forecast calibration (on
+the calibration flights), box plots and maps follow."""
 
 from __future__ import annotations
 
@@ -11,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from pipeline.evaluate import classifier_table, plots, stats, tables
+from pipeline.evaluate import classifier_table, headline, plots, stats, tables
 from pipeline.evaluate.config import (
     ANALOGUE,
     CONSENSUS,
@@ -38,7 +40,7 @@ from pipeline.evaluate.plausibility import ACTUAL_FLIGHTS, VIOLATIONS, summarise
 from pipeline.warehouse import write_bytes, write_text
 
 DEFINITIONS_MD = """\
-**Measures** (docs/evaluation.md). Each predicted point after the start state is matched to a point of the
+Definitions in full: docs/evaluation.md. Each predicted point after the start state is matched to a point of the
 actual trajectory after the same start state by DTW (3-D distance in metres, unconstrained). RMSE Long/Lat
 are the east/north offsets in metres, Alt the altitude offset, 3D the 3-D distance; each is an RMSE over
 one run's points, then averaged over runs. ATE/CTE (Gong & McNally 2004, geodesic, relative to the
@@ -73,6 +75,13 @@ class EvaluationReport:
     """``plausibility.summarise_plausibility`` of the per-run counts (None without them)."""
     energy_comparisons: pd.DataFrame | None = None
     """Paired-bootstrap comparisons of the energy score (``COMPARISONS``' pairs)."""
+    headline: headline.Headline | None = None
+    """The lead table: the forecast's line against its baselines per M, with the spread's coverage."""
+
+    def _headline_flat(self) -> pd.DataFrame:
+        flat = self.headline.table.copy()
+        flat.columns = [f"{group}: {name}" for group, name in flat.columns]
+        return flat.reset_index()
 
     def write(self, out_dir: str | Path) -> Path:
         """Write report.md, report.html (self-contained) and the PNGs; return the HTML path."""
@@ -84,7 +93,8 @@ class EvaluationReport:
                             ("by_true_cluster.csv", None if self.by_cluster is None else self.by_cluster.reset_index()),
                             ("probabilistic.csv", None if self.probabilistic is None else self.probabilistic.reset_index()),
                             ("plausibility.csv", self.plausibility),
-                            ("energy_comparisons.csv", self.energy_comparisons)):
+                            ("energy_comparisons.csv", self.energy_comparisons),
+                            ("headline.csv", None if self.headline is None else self._headline_flat())):
             if table is not None:
                 write_text(out / name, table.to_csv(index=False))
         return write_text(out / "report.html", self.html)
@@ -156,51 +166,12 @@ def calibration_sections(records: dict[str, dict]) -> list[tuple[str, pd.DataFra
     return out
 
 
-def _ms(values) -> str:
-    return "{" + ", ".join(f"{m:g}" for m in values) + "}"
-
-
-def findings(summary: pd.DataFrame, comparisons: pd.DataFrame | None = None) -> list[str]:
-    """Plain statements computed from the numbers: which setting wins, and by how much, at each M.
-
-    With ``comparisons`` (``stats.comparison_table`` of the per-run metrics) a win needs the 95 %
-    paired-bootstrap interval over flights to exclude zero; without them the means alone decide."""
-    out: list[str] = []
-    ms = sorted(summary["M"].unique())
-    tested = {} if comparisons is None else {(r.a, r.b, r.M): r for r in comparisons.itertuples(index=False)}
-
-    def compare(a: str, b: str, claim: str) -> None:
-        rows = []
-        for m in ms:
-            x, y = _mean(summary, a, m, "rmse_3d_m"), _mean(summary, b, m, "rmse_3d_m")
-            if not (np.isfinite(x) and np.isfinite(y)):
-                continue
-            r = tested.get((a, b, float(m)))
-            verdict = r.verdict if r is not None else (stats.LOWER if x < y else stats.HIGHER)
-            ci = (f", difference {r.diff_a_minus_b:+.0f} m [95 % CI {r.ci95_low:+.0f}, {r.ci95_high:+.0f}]"
-                  if r is not None else "")
-            rows.append((m, verdict, f"M={m:g}: {x:.0f} vs {y:.0f} m{ci}"))
-        if not rows:
-            return
-        same = [tested.get((a, b, float(m))) for m, _, _ in rows]
-        if all(r is not None and r.diff_a_minus_b == 0.0 and r.ci95_low == 0.0 == r.ci95_high for r in same):
-            out.append(f"{claim}: not testable here — {a} and {b} made the same predictions for every test flight "
-                       f"at every M (e.g. the classifier picked the true cluster for all of them).")
-            return
-        wins = [m for m, v, _ in rows if v == stats.LOWER]
-        ties = [m for m, v, _ in rows if v == stats.TIE]
-        verdict = "at every M" if len(wins) == len(rows) else (
-            "at no M" if not wins else f"only at M ∈ {_ms(wins)}")
-        if ties:
-            verdict += f"; indistinguishable at M ∈ {_ms(ties)}"
-        detail = "; ".join(d for _, _, d in rows)
-        out.append(f"{claim} {verdict} (3-D RMSE {a} vs {b}: {detail}).")
-
-    for a, b, claim in COMPARISONS:
-        compare(a, b, claim)
+def paper_ratios(summary: pd.DataFrame) -> list[str]:
+    """Our 3-D RMSE over the paper's Table 1 per M, for each of the paper's two pipelines."""
+    out = []
     for setting in (ONE_POLICY, MULT_POLICIES):
         ratios = []
-        for m in ms:
+        for m in sorted(summary["M"].unique()):
             ours = _mean(summary, setting, m, "rmse_3d_m")
             paper = PAPER_TABLE1_RMSE_M.get(setting, {}).get(m)
             if paper is not None and np.isfinite(ours):
@@ -209,12 +180,18 @@ def findings(summary: pd.DataFrame, comparisons: pd.DataFrame | None = None) -> 
             out.append(f"{setting} 3-D RMSE relative to the paper's Table 1: {', '.join(ratios)} "
                        "(below 1 = lower error than the paper's, which are for LEBL→LEMD flights of April 2016: "
                        "another route, month or world compares only in scale).")
+    return out
+
+
+def findings(summary: pd.DataFrame) -> list[str]:
+    """Plain statements the tables do not show at a glance: the settings whose runs did not all reach the
+    destination. (Which setting wins is the paired comparisons' table, ``comparison_rows``.)"""
     reach = summary[["setting", "M", "reached"]]
     low = reach[reach["reached"] < 0.95]
-    if len(low):
-        out.append("Runs that did not reach the destination (their ETA counts the truncated length): "
-                   + ", ".join(f"{r.setting} M={r.M:g}: {100 * (1 - r.reached):.0f} %" for r in low.itertuples()) + ".")
-    return out
+    if not len(low):
+        return []
+    return ["Runs that did not reach the destination (their ETA counts the truncated length): "
+            + ", ".join(f"{r.setting} M={r.M:g}: {100 * (1 - r.reached):.0f} %" for r in low.itertuples()) + "."]
 
 
 def forecast_findings(probabilistic: pd.DataFrame | None, plausibility: pd.DataFrame | None) -> list[str]:
@@ -251,6 +228,28 @@ def _img_html(png: bytes, alt: str) -> str:
     return f"<img alt='{html.escape(alt)}' src='data:image/png;base64,{base64.b64encode(png).decode()}'/>"
 
 
+def scope_line(n_flights: int, calibration: dict[str, dict] | None) -> str:
+    """Which flights the numbers are on, and where the forecast's constants were chosen, per route."""
+    text = (f"Every number below is on the {n_flights} test flights, held out from training, except in the "
+            "sections headed 'calibration flights'.")
+    specs = [(route, rec.get("spec", {})) for route, rec in sorted((calibration or {}).items())]
+    if specs:
+        text += " The forecast's constants were chosen on: " + "; ".join(
+            f"{route}: {spec.get('fitted_on', '?')} ({spec.get('source', '?')} spec)" for route, spec in specs) + "."
+    return text
+
+
+HEADLINE_IMAGE = "headline_rmse_3d.png"
+
+
+def _headline_caption(h: headline.Headline) -> str:
+    cover = (f"; the share of the actual flight inside the 10–90 % interval of {h.spread}'s runs (nominal 80 %): "
+             "lateral corridor and altitude band (share of points), ETA interval (share of flights)"
+             if h.spread is not None else "")
+    return (f"The forecast's line ({h.line}) against its baselines: 3-D RMSE (m, mean over the test flights' runs; "
+            f"the lowest of each M in bold) and mean absolute ETA error (s){cover}.")
+
+
 def build_report(
     metrics: pd.DataFrame,
     *,
@@ -265,7 +264,9 @@ def build_report(
     inputs: str | None = None,
 ) -> EvaluationReport:
     """Assemble the report from the per-run metrics (and optional pre-drawn maps and per-start ensemble scores,
-    ``pipeline.evaluate.ensemble``); the metrics' plausibility counts, where present, get their own table, with
+    ``pipeline.evaluate.ensemble``). It leads with one table, the forecast against its baselines per M
+    (``headline.headline_table``), and one picture, the 3-D RMSE of the same settings; then the paper's Tables 1–2
+    and the paired comparisons as rows. The metrics' plausibility counts, where present, get their own table, with
     ``plausibility_reference`` (``plausibility.actual_plausibility``: the test flights' own counts) beside them;
     ``calibration`` (route → its ``forecast_calibration`` record) gets a section: the spec chosen on the route's
     calibration flights against the prior, and its ablation there. ``inputs`` (e.g. ``inputs: radar; no GRIB;
@@ -275,7 +276,10 @@ def build_report(
     ext = tables.extended_table(summary)
     settings_present = tuple(s for s in tables.PAPER_SETTINGS if s in set(metrics["setting"]))
     all_settings = tuple(dict.fromkeys(metrics["setting"]))
-    images: dict[str, bytes] = {}
+    probabilistic = tables.probabilistic_table(ensemble) if ensemble is not None and len(ensemble) else None
+    lead = headline.headline_table(summary, probabilistic)
+    images: dict[str, bytes] = {HEADLINE_IMAGE: plots.settings_comparison_png(metrics, "rmse_3d_m",
+                                                                               (lead.line, *lead.baselines))}
     for m in sorted(metrics["M"].unique()):
         images[f"boxplots_M{m:g}.png"] = plots.box_plots_png(metrics, m, settings_present or all_settings[:2])
     images["settings_rmse_3d.png"] = plots.settings_comparison_png(metrics, "rmse_3d_m", all_settings)
@@ -284,68 +288,91 @@ def build_report(
         images["cluster_map.png"] = cluster_map
     for name, png in (sample_maps or {}).items():
         images[name] = png
-    comparisons = stats.comparison_table(metrics, [(a, b) for a, b, _ in COMPARISONS])
-    probabilistic = tables.probabilistic_table(ensemble) if ensemble is not None and len(ensemble) else None
+    claims = {(a, b): claim for a, b, claim in COMPARISONS}
+    comparisons = headline.comparison_rows(stats.comparison_table(metrics, list(claims)), claims)
     plaus = summarise_plausibility(metrics) if set(VIOLATIONS) <= set(metrics.columns) else None
     if plaus is not None and plausibility_reference is not None and len(plausibility_reference):
         plaus = pd.concat([plaus, summarise_plausibility(plausibility_reference)], ignore_index=True)
-    energy = (stats.comparison_table(ensemble, [(a, b) for a, b, _ in COMPARISONS], column="energy_score_m")
+    energy = (headline.comparison_rows(stats.comparison_table(ensemble, list(claims), column="energy_score_m"), {})
               if probabilistic is not None else None)
     if probabilistic is not None:
         images["calibration.png"] = plots.calibration_png(probabilistic, tables.coverage_levels_of(ensemble))
-    found = findings(summary, comparisons) + forecast_findings(probabilistic, plaus)
+    ratios = paper_ratios(summary)
+    found = ratios + findings(summary) + forecast_findings(probabilistic, plaus)
+    remarks = [f for f in found if f not in ratios] + list(notes or [])
     by_cluster = tables.by_true_cluster(metrics) if "true_cluster" in metrics.columns else None
-    cmp_title = ("Paired comparisons: mean over test flights of (a − b) 3-D RMSE, each flight's mean over its runs; "
-                 "95 % bootstrap interval over flights (2,000 resamples)")
+    n_flights = int(summary["n_flights"].max())
+    counts = f"{n_flights} test flights, {int(summary['n_experiments'].max())} experiments per setting and M"
+    scope = scope_line(n_flights, calibration)
+    lead_caption = _headline_caption(lead)
+    lead_picture = (f"3-D RMSE per test-flight run of the same settings at each M (boxes: quartiles; whiskers "
+                    f"1.5 IQR), {HEADLINE_IMAGE}")
+    cmp_title = ("Each claim is that a's 3-D RMSE is below b's. Difference: mean over test flights of (a − b), each "
+                 "flight's mean over its runs; 95 % paired-bootstrap interval over flights (2,000 resamples); the "
+                 "claim holds only where the interval excludes 0.")
     t1_title = "Table 1. RMSE (metres) for all cases — ours vs the paper"
     t2_title = "Table 2. ATE, CTE & V (metres, signed means) and ETA error (s, mean absolute) — ours vs the paper"
-    counts = f"{int(summary['n_flights'].max())} test flights, {int(summary['n_experiments'].max())} experiments per setting and M"
-    md = [f"# {title}", "", counts, ""] + ([inputs, ""] if inputs else []) + [DEFINITIONS_MD, "## Where we stand", ""]
-    md += [f"- {f}" for f in found] + [f"- {n}" for n in (notes or [])] + [""]
-    md += [tables.table_markdown(t1, t1_title), "", tables.table_markdown(t2, t2_title), ""]
-    md += ["## All settings (baselines included)", "", tables.frame_markdown(ext), ""]
-    if len(comparisons):
-        md += ["## How sure: paired comparisons", "", cmp_title, "", tables.frame_markdown(comparisons.set_index(["a", "b"]), 0), ""]
-    if by_cluster is not None:
-        md += ["## By true cluster (3-D RMSE, m)", "", tables.frame_markdown(by_cluster, 0), ""]
     prob_title = ("Probabilistic scores per setting and M (mean over starts): coverage of the central Q % "
                   "intervals by the actual flight, energy score (m), 10–90 % widths (m, s)")
     plaus_title = ("Physical plausibility: fraction of runs with ≥ 1 violation, and violations per 1000 predicted "
                    "points (below the ground: the field's pressure altitude near the destination, the field elevation "
                    "near the origin, sea level elsewhere; ground speed, vertical rate, "
                    f"turn rate); '{ACTUAL_FLIGHTS}': the test flights' own points after each start")
-    energy_title = "Paired comparisons of the energy score (m): mean over test flights of (a − b), 95 % bootstrap interval"
+    energy_title = ("Paired comparisons of the energy score (m, test flights): mean over flights of (a − b), 95 % "
+                    "bootstrap interval")
+    cal_sections = calibration_sections(calibration or {})
+    other_images = [n for n in images if n.startswith(("boxplots", "settings"))]
+
+    md = [f"# {title}", "", counts, ""] + ([inputs, ""] if inputs else []) + [scope, "", "## Where we stand", ""]
+    md += [f"**{lead_caption}**", "", headline.headline_markdown(lead), _img_md(HEADLINE_IMAGE, lead_picture), ""]
+    md += ["## The paper's Tables 1–2 (test flights)", "", tables.table_markdown(t1, t1_title), "",
+           tables.table_markdown(t2, t2_title), ""] + [f"- {r}" for r in ratios] + [""]
+    if len(comparisons):
+        md += ["## Paired comparisons (test flights)", "", cmp_title, "", headline.comparisons_markdown(comparisons), ""]
+    if remarks:
+        md += ["## Notes", ""] + [f"- {r}" for r in remarks] + [""]
+    md += ["## Measures", "", DEFINITIONS_MD, "## All settings (baselines included)", "", tables.frame_markdown(ext), ""]
+    if by_cluster is not None:
+        md += ["## By true cluster (3-D RMSE, m)", "", tables.frame_markdown(by_cluster, 0), ""]
     if probabilistic is not None:
         md += ["## Probabilistic scores", "", prob_title, "", tables.frame_markdown(probabilistic, 2), "",
                _img_md("calibration.png", "calibration: coverage vs nominal level"), ""]
         if energy is not None and len(energy):
-            md += [energy_title, "", tables.frame_markdown(energy.set_index(["a", "b"]), 0), ""]
+            md += [energy_title, "", headline.comparisons_markdown(energy), ""]
     if plaus is not None:
         md += ["## Physical plausibility", "", plaus_title, "", tables.frame_markdown(plaus.set_index(["setting", "M"]), 3), ""]
     md += classifier_table.section_markdown(classifier)  # the classifier's accuracy per M and input
-    cal_sections = calibration_sections(calibration or {})
     for heading, frame, text in cal_sections:
         md += [f"## {heading}", "", text, "", tables.frame_markdown(frame, 3), ""]
-    md += ["## Box plots", ""] + [_img_md(n, n) for n in images if n.startswith(("boxplots", "settings"))]
+    md += ["## Box plots", ""] + [_img_md(n, n) for n in other_images]
     if cluster_map is not None:
         md += ["## Clusters", "", _img_md("cluster_map.png", "cluster map")]
     if sample_maps:
         md += ["## Sample predictions", ""] + [_img_md(n, n) for n in sample_maps]
+
+    def items(lines: list[str]) -> str:
+        return "<ul>" + "".join(f"<li>{html.escape(x)}</li>" for x in lines) + "</ul>"
+
     page = [
         "<!doctype html><html><head><meta charset='utf-8'><title>", html.escape(title), "</title><style>",
         "body{font-family:sans-serif;max-width:1200px;margin:auto} table{border-collapse:collapse;margin:1em 0}"
         " td,th{border:1px solid #999;padding:2px 6px;text-align:right} tr.paper td{color:#666;font-style:italic}"
-        " caption{font-weight:bold;text-align:left} img{max-width:100%}",
+        " table.comparisons td:first-child{text-align:left} caption{font-weight:bold;text-align:left}"
+        " img{max-width:100%}",
         "</style></head><body>", f"<h1>{html.escape(title)}</h1><p>{html.escape(counts)}</p>",
-        f"<p>{html.escape(inputs)}</p>" if inputs else "",
-        "<p>", html.escape(DEFINITIONS_MD.replace("**", "")), "</p><h2>Where we stand</h2><ul>",
-        "".join(f"<li>{html.escape(f)}</li>" for f in found + list(notes or [])), "</ul>",
-        tables.table_html(t1, t1_title), tables.table_html(t2, t2_title),
-        "<h2>All settings (baselines included)</h2>", ext.reset_index().to_html(index=False, float_format="%.1f"),
+        f"<p>{html.escape(inputs)}</p>" if inputs else "", f"<p>{html.escape(scope)}</p>",
+        "<h2>Where we stand</h2>", headline.headline_html(lead, lead_caption),
+        _img_html(images[HEADLINE_IMAGE], lead_picture), f"<p>{html.escape(lead_picture)}</p>",
+        "<h2>The paper's Tables 1–2 (test flights)</h2>", tables.table_html(t1, t1_title), tables.table_html(t2, t2_title),
+        items(ratios) if ratios else "",
     ]
     if len(comparisons):
-        page += ["<h2>How sure: paired comparisons</h2>", f"<p>{html.escape(cmp_title)}</p>",
-                 comparisons.to_html(index=False, float_format="%.0f", formatters={"M": "{:g}".format})]
+        page += ["<h2>Paired comparisons (test flights)</h2>", f"<p>{html.escape(cmp_title)}</p>",
+                 headline.comparisons_html(comparisons)]
+    if remarks:
+        page += ["<h2>Notes</h2>", items(remarks)]
+    page += ["<h2>Measures</h2><p>", html.escape(DEFINITIONS_MD.replace("**", "")), "</p>",
+             "<h2>All settings (baselines included)</h2>", ext.reset_index().to_html(index=False, float_format="%.1f")]
     if by_cluster is not None:
         page += ["<h2>By true cluster (3-D RMSE, m)</h2>", by_cluster.reset_index().to_html(index=False, float_format="%.0f",
                                                                                      formatters={"M": "{:g}".format})]
@@ -354,8 +381,7 @@ def build_report(
                  probabilistic.reset_index().to_html(index=False, float_format="%.2f", formatters={"M": "{:g}".format}),
                  _img_html(images["calibration.png"], "calibration")]
         if energy is not None and len(energy):
-            page += [f"<p>{html.escape(energy_title)}</p>",
-                     energy.to_html(index=False, float_format="%.0f", formatters={"M": "{:g}".format})]
+            page += [f"<p>{html.escape(energy_title)}</p>", headline.comparisons_html(energy)]
     if plaus is not None:
         page += ["<h2>Physical plausibility</h2>", f"<p>{html.escape(plaus_title)}</p>",
                  plaus.to_html(index=False, float_format="%.3f", formatters={"M": "{:g}".format})]
@@ -364,11 +390,11 @@ def build_report(
         page += [f"<h2>{html.escape(heading)}</h2>", f"<p>{html.escape(text)}</p>",
                  frame.reset_index().to_html(index=False, float_format="%.3f")]
     page.append("<h2>Box plots</h2>")
-    page += [_img_html(png, n) for n, png in images.items() if n.startswith(("boxplots", "settings"))]
+    page += [_img_html(images[n], n) for n in other_images]
     if cluster_map is not None:
         page += ["<h2>Clusters</h2>", _img_html(cluster_map, "cluster map")]
     if sample_maps:
         page += ["<h2>Sample predictions</h2>"] + [_img_html(p, n) for n, p in sample_maps.items()]
     page.append("</body></html>")
     return EvaluationReport("\n".join(md), "".join(page), images, summary, t1, t2, found, comparisons, by_cluster,
-                            probabilistic, plaus, energy)
+                            probabilistic, plaus, energy, lead)
