@@ -46,8 +46,14 @@ def main(argv=None) -> None:
     print(f"BC validation MSE (normalised) {report.val_mse_n:.4f}")
     res = train_gail_policy(data, bc, cfg, seed, device, progress_bar=True,
                             checkpoint_dir=wh.checkpoint_dir(names[1], key))
+    stop = res.stopping
+    if stop.get("rule") == "held_out":
+        print(f"held-out rule: ran {len(res.history)} iterations, kept iteration {stop['best_step']} "
+              f"(3-D RMSE {stop['best_rmse_3d_m']:.0f} m on the calibration flights)")
     wh.save_policy(names[1], key, res.policy, policy_metadata(data, cfg, key=key, seed=seed, preset=args.preset,
-                                                              iterations=len(res.history)))
+                                                              iterations=len(res.history), stopping={
+                                                                  k: v for k, v in stop.items() if k != "curve"},
+                                                              held_out_curve=stop.get("curve", [])))
     print(f"{res.samples_per_s:.0f} samples/s; health: {policy_health(res.policy, data, cfg, seed, device)}")
 
 

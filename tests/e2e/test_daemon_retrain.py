@@ -1,6 +1,7 @@
 """Adding a month retrains and re-reports with no manual step: dagster-daemon runs the landing sensor and
 the automation conditions against a copy of the trained lake and instance (bounded wait)."""
 
+import json
 import os
 import shutil
 import subprocess
@@ -90,3 +91,15 @@ def test_new_month_is_ingested_clustered_trained_and_reported(trained_lake, tmp_
     may_flights = pd.read_parquet(lake.table_path("enriched_flights", "2016-05"))["flight_id"]
     assert len(may_flights) > 10 and set(may_flights) <= set(clustered["flight_id"])  # re-clustered with May
     assert (lake.report_dir() / "evaluation" / "report.html").stat().st_mtime > dropped
+    # the retraining started each cluster with calibration flights from its April policy (warm start), and kept
+    # the April policy in the history a rerun of May would start from again
+    wh = Warehouse(lake)
+    metas = {k: json.loads((wh.policy_dir("cluster_policy", k) / "policy.json").read_text())["meta"]
+             for k in sorted(set(clustered["cluster_key"])) if wh.has_policy("cluster_policy", k)}
+    assert all(m["months"] == ["2016-04", "2016-05"] for m in metas.values()), metas
+    warm = {k: m for k, m in metas.items() if m["started_from"]["from"] == "previous_policy"}
+    assert warm, {k: m["started_from"] for k, m in metas.items()}
+    for k, m in warm.items():
+        assert m["started_from"]["months"] == ["2016-04"]
+        assert [v.name for v in wh.policy_versions("cluster_policy", k)] == [k, "2016-04_2016-04_1"]
+        assert m["stopping"]["rule"] == "held_out" and m["held_out_curve"][0]["step"] == 0

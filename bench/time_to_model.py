@@ -1,0 +1,163 @@
+"""Time to a good model, on one cluster of a lake whose ingest and clustering are done (two consecutive months:
+``python -m pipeline.synth --months 2`` then ``python -m assets.run_pipeline --stages ingest,clustering``).
+
+A. **Stopping rule against the fixed budget**, on the first month's flights: the preset's BC + GAIL with
+   ``stopping="fixed"`` (BC with its k-fold CV and every GAIL iteration, the last policy kept) and with
+   ``stopping="held_out"`` (scored on the calibration flights, stopped by the rule, the best policy kept).
+B. **Warm-started retraining against one from scratch**, when the second month lands: both on the two months'
+   flights with the held-out rule, one from scratch, one from A's held-out policy (``pipeline.gail.warm``).
+
+Both are scored on the cluster's *test* flights (never seen by training, nor by the rule): a mean-action rollout
+from each test flight's start at M = 0, 0.2, 0.5, 0.7, its DTW-matched 3-D RMSE against the actual track
+(``pipeline.gail.validation.held_out_score``'s measure, the evaluation's). A: the first month's test flights; B:
+the second month's. Prints wall times, their ratio, the RMSE per M and the paired difference per M with a 95 %
+bootstrap CI over test flights. Writes nothing to the lake.
+
+    .venv/bin/python bench/time_to_model.py --data-root DATA [--preset quick] [--cluster KEY] [--seed-replicate 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from pipeline.config import load_routes  # noqa: E402
+from pipeline.gail.config import GailConfig  # noqa: E402
+from pipeline.gail.data import TrainingData, load_training_data, seed_of_key  # noqa: E402
+from pipeline.gail.expert import ExpertSet, expert_from_enriched  # noqa: E402
+from pipeline.gail.train import train_bc_policy, train_gail_policy  # noqa: E402
+from pipeline.gail.validation import held_out_starts  # noqa: E402
+from pipeline.gail.warm import WarmStart  # noqa: E402
+from pipeline.gail.weather_torch import TorchWeather  # noqa: E402
+from pipeline.lake import DataLake  # noqa: E402
+from pipeline.warehouse import ENRICHED_TRAJECTORIES, Warehouse  # noqa: E402
+
+M_VALUES = (0.0, 0.2, 0.5, 0.7)
+
+
+def _month_of_flights(ex: ExpertSet) -> np.ndarray:
+    first = ex.time_s[ex.offsets[:-1]]
+    return np.array([np.datetime64(int(t), "s").astype("datetime64[M]").astype(str) for t in first])
+
+
+def _months_subset(ex: ExpertSet | None, months: set[str]) -> ExpertSet | None:
+    if ex is None:
+        return None
+    keep = np.flatnonzero(np.isin(_month_of_flights(ex), sorted(months)))
+    return ex.subset(keep) if len(keep) else None
+
+
+def restrict(data: TrainingData, months: tuple[str, ...]) -> TrainingData:
+    """The training data as the lake held it when only ``months`` had landed."""
+    return dataclasses.replace(data, expert=_months_subset(data.expert, set(months)),
+                               held_out=_months_subset(data.held_out, set(months)), months=tuple(months))
+
+
+def test_scores(policy, test: ExpertSet, data: TrainingData, cfg: GailConfig) -> dict[float, np.ndarray]:
+    """Per M: the 3-D RMSE (m) of each test flight's mean-action rollout from its start at M."""
+    weather = None if data.cube is None else TorchWeather(data.cube)
+    out = {}
+    from pipeline.evaluate.metrics import score_predictions
+    from pipeline.gail.rollout import StartBatch, rollout
+
+    for m in M_VALUES:
+        st = held_out_starts(test, (m,), test.n_flights)
+        start = st.start if policy.uses_metar else StartBatch(st.start.lon_deg, st.start.lat_deg, st.start.alt_m,
+                                                              st.start.time_s, st.start.elapsed_s, None)
+        res = rollout(policy, weather, data.route, start, 1, torch.Generator().manual_seed(0),
+                      max_steps=cfg.max_points, deterministic=True, box=data.route.bbox.padded(cfg.box_margin_deg))
+        pred = [res.positions[i, 1:max(int(res.lengths[i]), 2)] for i in range(len(st))]
+        pred = [p if np.isfinite(p).all() else res.positions[i, :1] for i, p in enumerate(pred)]
+        table = score_predictions(pred, st.actual, np.arange(len(st)), start.time_s, st.arrival_time_s,
+                                  data.route.dt_s)
+        out[m] = table["rmse_3d_m"].to_numpy()
+    return out
+
+
+def train(data: TrainingData, cfg: GailConfig, seed: int, warm: WarmStart | None = None):
+    t0 = time.perf_counter()
+    bc, rep = train_bc_policy(data, cfg, False, seed, "cpu", warm=warm)
+    t_bc = time.perf_counter() - t0
+    res = train_gail_policy(data, bc, cfg, seed, "cpu", warm=warm is not None and warm.warm)
+    wall = time.perf_counter() - t0
+    kept = res.stopping.get("best_step") if res.stopping.get("rule") == "held_out" else len(res.history)
+    return res.policy, {"wall_s": wall, "bc_s": t_bc, "bc_epochs": rep.epochs, "validation": rep.validation,
+                        "iterations": len(res.history), "kept": kept}
+
+
+def paired(a: np.ndarray, b: np.ndarray, rng: np.random.Generator, n_boot: int = 2000) -> tuple[float, float, float]:
+    """Mean of b − a with a 95 % bootstrap CI over flights."""
+    d = b - a
+    boots = d[rng.integers(0, len(d), size=(n_boot, len(d)))].mean(1)
+    return float(d.mean()), float(np.quantile(boots, 0.025)), float(np.quantile(boots, 0.975))
+
+
+def report(name_a: str, a: dict, name_b: str, b: dict, rng) -> None:
+    print(f"  {'M':>4} | {name_a:>14} | {name_b:>14} | {name_b} − {name_a} (95 % CI), m")
+    for m in M_VALUES:
+        d, lo, hi = paired(a[m], b[m], rng)
+        print(f"  {m:>4} | {a[m].mean():>14,.0f} | {b[m].mean():>14,.0f} | {d:+,.0f} [{lo:+,.0f}, {hi:+,.0f}]")
+    pa, pb = np.concatenate([a[m] for m in M_VALUES]), np.concatenate([b[m] for m in M_VALUES])
+    print(f"  pooled: {pa.mean():,.0f} vs {pb.mean():,.0f} m ({100 * (pb.mean() / pa.mean() - 1):+.1f} %)")
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data-root", required=True)
+    ap.add_argument("--preset", default="quick")
+    ap.add_argument("--cluster", help="cluster key (default: the one with the most training flights)")
+    ap.add_argument("--seed-replicate", type=int, default=0, help="TRAINING_SEED of the policies")
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    lake = DataLake(args.data_root)
+    wh = Warehouse(lake)
+    routes = load_routes(lake.routes_path)
+    clusters, split = wh.clusters(), wh.split()
+    train_ids = set(split.loc[split["split"] == "train", "flight_id"])
+    key = args.cluster or clusters[clusters["flight_id"].isin(train_ids)]["cluster_key"].value_counts().index[0]
+    route = wh.route_of_cluster(key)
+    data = load_training_data(lake, routes, route, key)
+    months = data.months
+    if len(months) < 2:
+        raise SystemExit(f"{args.data_root}: the flights of {key} span {list(months)}; B needs two months")
+    test_ids = wh._split_flight_ids(route, key, "test")
+    test = expert_from_enriched(wh.read_months(ENRICHED_TRAJECTORIES, filters=[("flight_id", "in", test_ids)]),
+                                test_ids, inputs=data.inputs.inputs)
+    seed = seed_of_key(key, args.seed_replicate)
+    held = GailConfig.from_preset(args.preset, stopping="held_out")
+    fixed = dataclasses.replace(held, stopping="fixed")
+    first = restrict(data, months[:1])
+    test_first, test_second = _months_subset(test, {months[0]}), _months_subset(test, {months[1]})
+    rng = np.random.default_rng(0)
+    print(f"cluster {key}: {first.expert.n_flights} training / {first.held_out.n_flights if first.held_out else 0} "
+          f"calibration / {test_first.n_flights} test flights in {months[0]}; {data.expert.n_flights} / "
+          f"{data.held_out.n_flights if data.held_out else 0} / {test_second.n_flights} with {months[1]}; "
+          f"preset {args.preset}, torch threads {args.threads}")
+
+    pol_fixed, t_fixed = train(first, fixed, seed)
+    pol_held, t_held = train(first, held, seed)
+    print(f"\nA. {months[0]}: fixed budget {t_fixed}\n   held-out rule {t_held}")
+    print(f"   training wall time, held-out / fixed: {t_held['wall_s'] / t_fixed['wall_s']:.3f}")
+    report("fixed", test_scores(pol_fixed, test_first, first, fixed), "held-out", test_scores(pol_held, test_first,
+                                                                                              first, held), rng)
+
+    warm = WarmStart(pol_held, {"from": "previous_policy", "months": [months[0]]})
+    pol_scratch, t_scratch = train(data, held, seed)
+    pol_warm, t_warm = train(data, held, seed, warm)
+    print(f"\nB. {months[0]} + {months[1]}: from scratch {t_scratch}\n   warm start {t_warm}")
+    print(f"   retraining wall time, warm / scratch: {t_warm['wall_s'] / t_scratch['wall_s']:.3f}")
+    report("scratch", test_scores(pol_scratch, test_second, data, held), "warm",
+           test_scores(pol_warm, test_second, data, held), rng)
+
+
+if __name__ == "__main__":
+    main()
