@@ -113,6 +113,9 @@ def create_app(data_root, *, device: str = "cpu", poll_s: float = DEFAULT_POLL_S
         models = current.models.get(body.route)
         if models is None:
             return _json({"detail": f"unknown route {body.route!r}; known routes: {current.route_names}"}, 404)
+        mismatch = body.cross_field_error()
+        if mismatch is not None:
+            return _field_error(mismatch[0], mismatch[0], mismatch[1])
         start = body.start()
         try:
             check_start(models.route, start)

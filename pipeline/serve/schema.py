@@ -6,7 +6,7 @@ import math
 from typing import Literal
 
 import pandas as pd
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from pipeline.features import METAR_FEATURES
 from pipeline.predict.api import StartState
@@ -58,16 +58,17 @@ class ForecastRequest(BaseModel):
             raise ValueError("values must be finite numbers")
         return v
 
-    @model_validator(mode="after")
-    def _start_and_weather(self) -> ForecastRequest:
-        given = [n for n in ("lon_deg", "lat_deg", "alt_m") if getattr(self, n) is not None]
+    def cross_field_error(self) -> tuple[str, str] | None:
+        """(the field, what is wrong) where fields that are each valid do not go together; None where they do."""
+        position = ("lon_deg", "lat_deg", "alt_m")
+        given = [n for n in position if getattr(self, n) is not None]
         if given and len(given) != 3:
-            missing = [n for n in ("lon_deg", "lat_deg", "alt_m") if n not in given]
-            raise ValueError(f"a tactical start needs lon_deg, lat_deg and alt_m: {', '.join(missing)} missing "
-                             "(or leave out all three for a pre-tactical start)")
+            missing = [n for n in position if n not in given]
+            return missing[0], (f"a tactical start needs lon_deg, lat_deg and alt_m: {', '.join(missing)} missing "
+                                "(or leave out all three for a pre-tactical start)")
         if self.metar is not None and self.features is not None:
-            raise ValueError("give metar or features, not both")
-        return self
+            return "metar", "give metar or features, not both"
+        return None
 
     def start(self) -> StartState:
         t = time_s(self.time)
