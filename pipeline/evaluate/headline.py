@@ -149,14 +149,19 @@ def comparison_rows(comparisons: pd.DataFrame, claims: dict[tuple[str, str], str
     return out
 
 
+def _signed(value: float) -> str:
+    """Signed metres or seconds to the unit, without a "-0"."""
+    return f"{round(value) + 0:+,.0f}"
+
+
 def _rows_of(table: pd.DataFrame) -> list[list[str]]:
     rows, previous = [], None
     for r in table.itertuples(index=False):
         first = r.comparison != previous
         previous = r.comparison
         rows.append([r.comparison if first else "", f"{r.M:g}", f"{r.a} / {r.b}" if first else "",
-                     f"{r.mean_a:,.0f} / {r.mean_b:,.0f}", f"{r.diff_a_minus_b:+,.0f}",
-                     f"[{r.ci95_low:+,.0f}, {r.ci95_high:+,.0f}]", VERDICT_WORDS.get(r.verdict, r.verdict),
+                     f"{r.mean_a:,.0f} / {r.mean_b:,.0f}", _signed(r.diff_a_minus_b),
+                     f"[{_signed(r.ci95_low)}, {_signed(r.ci95_high)}]", VERDICT_WORDS.get(r.verdict, r.verdict),
                      str(r.n_flights)])
     return rows
 

@@ -64,8 +64,10 @@ def box_plots_png(metrics: pd.DataFrame, m: float, settings: tuple[str, ...]) ->
     return _png(fig)
 
 
-def settings_comparison_png(metrics: pd.DataFrame, measure: str, settings: tuple[str, ...]) -> bytes:
-    """One measure for every setting (baselines included), grouped by M."""
+def settings_comparison_png(metrics: pd.DataFrame, measure: str, settings: tuple[str, ...], label: str | None = None,
+                            log_scale: bool = False) -> bytes:
+    """One measure for every setting (baselines included), grouped by M; ``label`` names the measure on the axis
+    and in the title, ``log_scale`` draws the axis logarithmic (settings kilometres apart stay readable)."""
     ms = sorted(metrics["M"].unique())
     fig, ax = plt.subplots(figsize=(11, 3.6))
     width = 0.8 / max(len(settings), 1)
@@ -84,8 +86,11 @@ def settings_comparison_png(metrics: pd.DataFrame, measure: str, settings: tuple
         ax.plot([], [], color=colour, lw=6, alpha=0.55, label=setting)
     ax.set_xticks(np.arange(len(ms)))
     ax.set_xticklabels([f"M = {m:g}" for m in ms])
-    ax.set_ylabel(measure)
-    ax.set_title(f"{measure} per setting")
+    name = label or measure
+    if log_scale:
+        ax.set_yscale("log")
+    ax.set_ylabel(f"{name} (log scale)" if log_scale else name)
+    ax.set_title(f"{name} per setting")
     ax.legend(fontsize=7, ncol=3)
     return _png(fig)
 

@@ -278,8 +278,8 @@ def build_report(
     all_settings = tuple(dict.fromkeys(metrics["setting"]))
     probabilistic = tables.probabilistic_table(ensemble) if ensemble is not None and len(ensemble) else None
     lead = headline.headline_table(summary, probabilistic)
-    images: dict[str, bytes] = {HEADLINE_IMAGE: plots.settings_comparison_png(metrics, "rmse_3d_m",
-                                                                               (lead.line, *lead.baselines))}
+    images: dict[str, bytes] = {HEADLINE_IMAGE: plots.settings_comparison_png(
+        metrics, "rmse_3d_m", (lead.line, *lead.baselines), label="3-D RMSE (m)", log_scale=True)}
     for m in sorted(metrics["M"].unique()):
         images[f"boxplots_M{m:g}.png"] = plots.box_plots_png(metrics, m, settings_present or all_settings[:2])
     images["settings_rmse_3d.png"] = plots.settings_comparison_png(metrics, "rmse_3d_m", all_settings)
@@ -305,8 +305,8 @@ def build_report(
     counts = f"{n_flights} test flights, {int(summary['n_experiments'].max())} experiments per setting and M"
     scope = scope_line(n_flights, calibration)
     lead_caption = _headline_caption(lead)
-    lead_picture = (f"3-D RMSE per test-flight run of the same settings at each M (boxes: quartiles; whiskers "
-                    f"1.5 IQR), {HEADLINE_IMAGE}")
+    lead_picture = (f"3-D RMSE per test-flight run of the same settings at each M, log scale (boxes: quartiles; "
+                    f"whiskers 1.5 IQR), {HEADLINE_IMAGE}")
     cmp_title = ("Each claim is that a's 3-D RMSE is below b's. Difference: mean over test flights of (a − b), each "
                  "flight's mean over its runs; 95 % paired-bootstrap interval over flights (2,000 resamples); the "
                  "claim holds only where the interval excludes 0.")
@@ -357,7 +357,8 @@ def build_report(
         "<!doctype html><html><head><meta charset='utf-8'><title>", html.escape(title), "</title><style>",
         "body{font-family:sans-serif;max-width:1200px;margin:auto} table{border-collapse:collapse;margin:1em 0}"
         " td,th{border:1px solid #999;padding:2px 6px;text-align:right} tr.paper td{color:#666;font-style:italic}"
-        " table.comparisons td:first-child{text-align:left} caption{font-weight:bold;text-align:left}"
+        " table.comparisons td:first-child{text-align:left} table.headline thead th{text-align:center}"
+        " caption{font-weight:bold;text-align:left}"
         " img{max-width:100%}",
         "</style></head><body>", f"<h1>{html.escape(title)}</h1><p>{html.escape(counts)}</p>",
         f"<p>{html.escape(inputs)}</p>" if inputs else "", f"<p>{html.escape(scope)}</p>",
