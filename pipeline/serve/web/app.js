@@ -8,8 +8,8 @@
   const setState = (s) => { document.body.dataset.state = s; };
   const SVG_NS = "http://www.w3.org/2000/svg";
   const STYLE = {
-    lateral_corridor_p10_p90: { color: "#e67e22", weight: 1, fillColor: "#f39c12", fillOpacity: 0.25 },
-    runs: { color: "#2f6fbd", weight: 0.8, opacity: 0.45 },
+    lateral_corridor_p10_p90: { stroke: false, fillColor: "#f39c12", fillOpacity: 0.4 },
+    runs: { color: "#2f6fbd", weight: 0.7, opacity: 0.35 },
     track: { color: "#d35400", weight: 3, opacity: 0.95 },
   };
   const POINT_STYLE = {
@@ -19,7 +19,7 @@
   const DRAW_ORDER = ["lateral_corridor_p10_p90", "runs", "track", "start", "predicted_arrival"];
 
   const map = L.map("map", { zoomSnap: 0.25, attributionControl: false });
-  L.control.scale({ imperial: false }).addTo(map);
+  L.control.scale({ imperial: false, position: "bottomright" }).addTo(map);
   const regionLayer = L.layerGroup().addTo(map);
   const forecastLayer = L.featureGroup().addTo(map);
   const labelLayer = L.layerGroup().addTo(map);
@@ -67,7 +67,7 @@
       dest.bindTooltip(route.destination, { permanent: true, direction: "top", offset: [0, -6], className: "dest-label" });
       regionLayer.addLayer(dest);
     }
-    map.fitBounds([[b.lat_min, b.lon_min], [b.lat_max, b.lon_max]], { padding: [20, 20] });
+    map.fitBounds([[b.lat_min, b.lon_min], [b.lat_max, b.lon_max]], { padding: [20, 20], animate: false });
     labelGraticule();
   }
 
@@ -141,7 +141,8 @@
     if (Array.isArray(detail)) {
       return detail.map((d) => {
         const loc = (d.loc || []).filter((p) => p !== "body").join(".");
-        return loc ? `${loc}: ${d.msg}` : String(d.msg);
+        const msg = String(d.msg);
+        return loc && !msg.startsWith(loc) ? `${loc}: ${msg}` : msg;
       }).join("\n");
     }
     if (typeof detail === "string") return detail;
@@ -179,7 +180,10 @@
       describeForecast(track.properties, byKind.predicted_arrival);
     }
     pendingStart.remove();
-    if (forecastLayer.getLayers().length) map.fitBounds(forecastLayer.getBounds(), { padding: [30, 30], maxZoom: 10 });
+    if (forecastLayer.getLayers().length) {  // clear of the result box over the map's top
+      map.fitBounds(forecastLayer.getBounds(), { paddingTopLeft: [30, $("result").offsetHeight + 20],
+        paddingBottomRight: [30, 30], maxZoom: 10, animate: false });
+    }
   }
 
   function describeForecast(p, arrival) {
