@@ -14,9 +14,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from pipeline.config import BoundingBox, RouteConfig
+from pipeline.features import METAR_FEATURES, NOAA_FEATURES
 from pipeline.gail.expert import ExpertSet
 from pipeline.gail.weather_torch import TorchWeather
 from pipeline.geo import EARTH_RADIUS_M
@@ -36,18 +38,21 @@ def outcome_after_step(route: RouteConfig, lon: torch.Tensor, lat: torch.Tensor,
 
     The arrival test compares the haversine term h = sin²(Δφ/2) + cos φ₁ cos φ₂ sin²(Δλ/2) with
     sin²(r / 2R) instead of the distance 2R·asin(√h) with r: the same test (the map is increasing), without
-    the inverse sine and square root, and with the destination's terms computed once.
+    the inverse sine and square root, and with the destination's terms computed once. Longitude and latitude
+    are stacked into one [2, N] tensor, so both half-angle sines and both box sides take one operation each.
     """
     dest = route.destination
-    lat_dest_rad = math.radians(dest.lat_deg)
-    p1 = torch.deg2rad(lat)
-    h = torch.sin((lat_dest_rad - p1) * 0.5) ** 2 + (math.cos(lat_dest_rad) * torch.cos(p1)) * torch.sin(
-        torch.deg2rad(dest.lon_deg - lon) * 0.5) ** 2
+    box = route.bbox if box is None else box
+    x = torch.stack([lon, lat])
+    opts = dict(dtype=x.dtype, device=x.device)
+    half_sin2 = torch.sub(torch.tensor([[dest.lon_deg], [dest.lat_deg]], **opts), x).mul_(math.pi / 360).sin_().square_()
+    h = torch.addcmul(half_sin2[1], half_sin2[0], torch.mul(x[1], math.pi / 180).cos_(),
+                      value=math.cos(math.radians(dest.lat_deg)))
     reached = h <= math.sin(route.arrival_radius_m / (2 * EARTH_RADIUS_M)) ** 2
-    left = ~(route.bbox if box is None else box).contains(lon, lat)
-    out = (n_points >= max_points).to(torch.int8) * TRUNCATED
-    out = torch.where(left, LEFT_BOX, out)
-    return torch.where(reached, REACHED, out)
+    left = ((x < torch.tensor([[box.lon_min], [box.lat_min]], **opts))
+            | (x > torch.tensor([[box.lon_max], [box.lat_max]], **opts))).any(0)
+    out = (n_points >= max_points).to(torch.int8).mul_(TRUNCATED)
+    return out.masked_fill_(left, LEFT_BOX).masked_fill_(reached, REACHED)
 
 
 def build_obs(lon, lat, alt, elapsed_s, noaa: torch.Tensor | None, metar: torch.Tensor | None) -> torch.Tensor:
@@ -61,21 +66,37 @@ def build_obs(lon, lat, alt, elapsed_s, noaa: torch.Tensor | None, metar: torch.
     return torch.cat(parts, dim=1)
 
 
+POS_COLUMNS = ("lon", "lat", "alt", "elapsed_s", "time_s")
+"""Columns of ``EnvState.pos``: the observation's first four, then the absolute time."""
+
+
 @dataclass
 class EnvState:
-    """Per-episode state; positions and times are float64 (epoch seconds and degrees need it)."""
+    """Per-episode state. ``pos`` [N, 5] float64 (epoch seconds and degrees need it), columns ``POS_COLUMNS``;
+    ``obs`` [N, obs_dim] the raw observation there, whose METAR block (OnePolicy) is the episode's METAR."""
 
-    lon: torch.Tensor
-    lat: torch.Tensor
-    alt: torch.Tensor
-    time_s: torch.Tensor
-    elapsed_s: torch.Tensor
+    pos: torch.Tensor
     n_points: torch.Tensor
-    metar: torch.Tensor | None
     obs: torch.Tensor
+    uses_metar: bool = False
+
+    lon = property(lambda self: self.pos[:, 0])
+    lat = property(lambda self: self.pos[:, 1])
+    alt = property(lambda self: self.pos[:, 2])
+    elapsed_s = property(lambda self: self.pos[:, 3])
+    time_s = property(lambda self: self.pos[:, 4])
+
+    @property
+    def metar(self) -> torch.Tensor | None:
+        return self.obs[:, -len(METAR_FEATURES):] if self.uses_metar else None
 
     def tensors(self) -> dict[str, torch.Tensor]:
-        return {k: v for k, v in self.__dict__.items() if v is not None}
+        """Named per-episode tensors (copies): the positions' columns, ``n_points``, ``obs`` and ``metar``."""
+        out = {name: self.pos[:, k].clone() for k, name in enumerate(POS_COLUMNS)}
+        out |= {"n_points": self.n_points.clone(), "obs": self.obs.clone()}
+        if self.uses_metar:
+            out["metar"] = self.metar.clone()
+        return out
 
 
 @dataclass
@@ -84,10 +105,16 @@ class StepResult:
     """int8 outcome of each episode after this transition (``RUNNING`` if it goes on)."""
     final_obs: torch.Tensor
     """[N, obs_dim] observation at the new point, before any reset (for bootstrapping)."""
-    final_progress: torch.Tensor
-    """Points so far / max_points at the new point, before any reset."""
+    n_points: torch.Tensor
+    """Points of each episode at the new point, before any reset."""
+    max_points: int
     ended: torch.Tensor
     """Indices (int64) of the episodes that ended at this transition (outcome not ``RUNNING``), ascending."""
+
+    @property
+    def final_progress(self) -> torch.Tensor:
+        """Points so far / max_points at the new point, before any reset."""
+        return self.n_points.to(torch.float32) / self.max_points
 
 
 class TrajectoryEnv:
@@ -111,59 +138,73 @@ class TrajectoryEnv:
         self.n_envs, self.max_points, self.uses_metar = n_envs, max_points, uses_metar
         self.generator = generator
         dev = dict(device=self.device)
-        f64 = dict(dtype=torch.float64, **dev)
         self._offsets = torch.as_tensor(expert.offsets, dtype=torch.long, **dev)
-        self._pts = {k: torch.as_tensor(getattr(expert, k), **f64)
-                     for k in ("lon_deg", "lat_deg", "alt_m", "time_s", "elapsed_s")}
-        self._metar = torch.as_tensor(expert.metar, dtype=torch.float32, **dev) if uses_metar else None
-        # Starts are expert points: their weather is looked up once here, not at every reset.
-        self._noaa = None if weather is None else torch.cat([
-            weather.sample(*(self._pts[k][i:i + _LOOKUP_CHUNK] for k in ("lon_deg", "lat_deg", "alt_m", "time_s")))
-            for i in range(0, self._pts["lon_deg"].shape[0], _LOOKUP_CHUNK)])
+        self._n_pairs = self._offsets[1:] - self._offsets[:-1] - 1
+        # Starts are expert points: their positions and whole observations (weather looked up once here, the
+        # flight's METAR) are tabulated, so a restart is one gather from each table.
+        self._start_pos = torch.as_tensor(np.column_stack([expert.lon_deg, expert.lat_deg, expert.alt_m,
+                                                           expert.elapsed_s, expert.time_s]), dtype=torch.float64,
+                                          **dev)
+        p = self._start_pos
+        noaa = None if weather is None else torch.cat([
+            weather.sample(p[i:i + _LOOKUP_CHUNK, 0], p[i:i + _LOOKUP_CHUNK, 1], p[i:i + _LOOKUP_CHUNK, 2],
+                           p[i:i + _LOOKUP_CHUNK, 4]) for i in range(0, p.shape[0], _LOOKUP_CHUNK)])
+        metar = None
+        if uses_metar:
+            metar = torch.as_tensor(expert.metar, dtype=torch.float32, **dev)[
+                torch.as_tensor(expert.flight_of_point(), dtype=torch.long, **dev)]
+        self._start_obs = build_obs(p[:, 0], p[:, 1], p[:, 2], p[:, 3], noaa, metar)
+        self._n_pos = 4 + (0 if weather is None else len(NOAA_FEATURES))  # columns of obs made at every step
         self.state = self._starts(n_envs)
 
     # ---- starts --------------------------------------------------------------------------------
-    def _starts(self, n: int) -> EnvState:
-        """``n`` fresh episodes: a random non-final point of a random training trajectory (§5.1)."""
+    def _start_points(self, n: int) -> torch.Tensor:
+        """Expert points of ``n`` fresh episodes: a random non-final point of a random training trajectory (§5.1)."""
         gen_dev = self.generator.device
         f = torch.randint(0, self._offsets.numel() - 1, (n,), generator=self.generator, device=gen_dev).to(self.device)
-        n_pairs = self._offsets[f + 1] - self._offsets[f] - 1
+        n_pairs = self._n_pairs[f]
         u = torch.rand(n, generator=self.generator, device=gen_dev, dtype=torch.float64).to(self.device)
-        k = torch.clamp((u * n_pairs).long(), max=n_pairs - 1)
-        idx = self._offsets[f] + k
-        p = {name: v[idx] for name, v in self._pts.items()}
-        metar = self._metar[f] if self.uses_metar else None
-        obs = build_obs(p["lon_deg"], p["lat_deg"], p["alt_m"], p["elapsed_s"],
-                        None if self._noaa is None else self._noaa[idx], metar)
-        return EnvState(p["lon_deg"], p["lat_deg"], p["alt_m"], p["time_s"], p["elapsed_s"],
-                        torch.ones(n, dtype=torch.long, device=self.device), metar, obs)
+        return torch.minimum(u.mul_(n_pairs).long(), n_pairs - 1).add_(self._offsets[f])
+
+    def _starts(self, n: int) -> EnvState:
+        idx = self._start_points(n)
+        return EnvState(self._start_pos[idx], torch.ones(n, dtype=torch.long, device=self.device),
+                        self._start_obs[idx], self.uses_metar)
 
     @property
     def progress(self) -> torch.Tensor:
         return self.state.n_points.to(torch.float32) / self.max_points
 
     # ---- transition ----------------------------------------------------------------------------
-    def step(self, act_raw: torch.Tensor) -> StepResult:
-        """Apply raw actions [N, 3]; finished episodes are replaced by fresh starts."""
+    def step(self, act_raw: torch.Tensor, out_obs: torch.Tensor | None = None,
+             out_outcome: torch.Tensor | None = None) -> StepResult:
+        """Apply raw actions [N, 3]; finished episodes are replaced by fresh starts.
+
+        ``out_obs`` [N, obs_dim], ``out_outcome`` [N] int8: where to write the observation at the new points
+        (before any reset) and the outcomes, instead of new tensors (the rollout segment's buffers)."""
         s = self.state
-        a = act_raw.to(torch.float64)
-        lon, lat, alt = s.lon + a[:, 0], s.lat + a[:, 1], s.alt + a[:, 2]
-        time_s, elapsed_s = s.time_s + self.route.dt_s, s.elapsed_s + self.route.dt_s
+        pos = torch.empty_like(s.pos)
+        torch.add(s.pos[:, :3], act_raw, out=pos[:, :3])
+        torch.add(s.pos[:, 3:], self.route.dt_s, out=pos[:, 3:])
         n_points = s.n_points + 1
-        noaa = None if self.weather is None else self.weather.sample(lon, lat, alt, time_s)
-        obs = build_obs(lon, lat, alt, elapsed_s, noaa, s.metar)
-        outcome = outcome_after_step(self.route, lon, lat, n_points, self.max_points, self.box)
+        obs = torch.empty_like(s.obs) if out_obs is None else out_obs
+        obs[:, :4] = pos[:, :4]
+        if self.weather is not None:
+            self.weather.sample(pos[:, 0], pos[:, 1], pos[:, 2], pos[:, 4], out=obs[:, 4:self._n_pos])
+        if self.uses_metar:
+            obs[:, self._n_pos:] = s.obs[:, self._n_pos:]
+        outcome = outcome_after_step(self.route, pos[:, 0], pos[:, 1], n_points, self.max_points, self.box)
+        if out_outcome is not None:
+            outcome = out_outcome.copy_(outcome)
         ended = torch.nonzero(outcome != RUNNING).squeeze(1)
-        result = StepResult(outcome, obs, n_points.to(torch.float32) / self.max_points, ended)
-        new = EnvState(lon, lat, alt, time_s, elapsed_s, n_points, s.metar, obs)
+        result = StepResult(outcome, obs, n_points, self.max_points, ended)
+        new_obs = obs
         if ended.numel():
-            fresh = self._starts(ended.numel())
-            for name, t in new.tensors().items():
-                if name in ("obs", "metar"):  # shared with the result or the previous state: a new tensor
-                    setattr(new, name, t.index_put((ended,), getattr(fresh, name)))
-                else:  # made by this step, owned by the new state alone
-                    t.index_put_((ended,), getattr(fresh, name))
-        self.state = new
+            idx = self._start_points(ended.numel())
+            pos.index_copy_(0, ended, self._start_pos[idx])
+            n_points = n_points.index_fill(0, ended, 1)  # the result keeps the points before the reset
+            new_obs = obs.index_copy(0, ended, self._start_obs[idx])  # ``obs`` is the result's
+        self.state = EnvState(pos, n_points, new_obs, self.uses_metar)
         return result
 
     # ---- checkpointing -------------------------------------------------------------------------
@@ -174,5 +215,5 @@ class TrajectoryEnv:
         if d["lon"].shape[0] != self.n_envs:
             raise ValueError(f"checkpointed env has {d['lon'].shape[0]} episodes, config has {self.n_envs}")
         kw = {k: v.to(self.device) for k, v in d.items()}
-        kw.setdefault("metar", None)
-        self.state = EnvState(**kw)
+        pos = torch.stack([kw[k].to(torch.float64) for k in POS_COLUMNS], dim=1)
+        self.state = EnvState(pos, kw["n_points"], kw["obs"], self.uses_metar)

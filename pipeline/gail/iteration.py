@@ -59,35 +59,31 @@ def sample_segment(env: TrajectoryEnv, policy: GaussianPolicy, n_steps: int, gen
 
     The policy writes its activations straight into the segment's buffers, so the TRPO step reuses them
     without a copy or a second forward pass; ``dtype`` is the precision of its matrix products
-    (``pipeline.gail.networks.mlp_activations``)."""
+    (``pipeline.gail.networks.mlp_activations``). The environment writes each step's observations (before any
+    reset) and outcomes into the segment's buffers too; the episodes that ended are found once, after the last
+    step, and so are the progress columns."""
     n, dev = env.n_envs, env.device
     widths = [policy.obs_dim, *policy.hidden, 3]
     acts = [torch.empty(n_steps, n, w, device=dev) for w in widths]  # obs_n, hidden…, μ
     act_n = torch.empty(n_steps, n, 3, device=dev)
     obs = torch.empty(n_steps, n, policy.obs_dim, device=dev)
-    progress = torch.empty(n_steps, n, device=dev)
+    next_obs = torch.empty(n_steps, n, policy.obs_dim, device=dev)  # after each transition, before any reset
+    points_before = torch.empty(n_steps, n, dtype=torch.long, device=dev)
     outcome = torch.empty(n_steps, n, dtype=torch.int8, device=dev)
-    n_points = torch.empty(n_steps, n, device=dev)
-    ended_rows, ended_obs, ended_progress = [], [], []
     for t in range(n_steps):
         obs[t] = env.state.obs
-        progress[t] = env.progress
+        points_before[t] = env.state.n_points
         act_raw, _, _ = policy.act_with_activations(env.state.obs, gen, out=[a[t] for a in acts] + [act_n[t]],
                                                     dtype=dtype)
-        res = env.step(act_raw)
-        outcome[t] = res.outcome
-        n_points[t] = res.final_progress * env.max_points
-        if res.ended.numel():
-            ended_rows.append(res.ended + t * n)
-            ended_obs.append(res.final_obs[res.ended])
-            ended_progress.append(res.final_progress[res.ended])
+        env.step(act_raw, out_obs=next_obs[t], out_outcome=outcome[t])
     rows = n_steps * n
-    empty = torch.empty(0, device=dev)
-    return Segment(obs.view(rows, -1), act_n.view(rows, 3), progress.view(rows), outcome, n_points,
-                   [a.view(rows, -1) for a in acts],
-                   torch.cat(ended_rows) if ended_rows else empty.long(),
-                   torch.cat(ended_obs) if ended_obs else empty.view(0, policy.obs_dim),
-                   torch.cat(ended_progress) if ended_progress else empty,
+    progress = points_before.view(rows).to(torch.float32) / env.max_points
+    n_points = (points_before + 1).to(torch.float32)
+    ended_rows = torch.nonzero(outcome.view(rows) != RUNNING).squeeze(1)
+    return Segment(obs.view(rows, -1), act_n.view(rows, 3), progress, outcome, n_points,
+                   [a.view(rows, -1) for a in acts], ended_rows,
+                   next_obs.view(rows, -1).index_select(0, ended_rows),
+                   n_points.view(rows).index_select(0, ended_rows) / env.max_points,
                    env.state.obs, env.progress)
 
 

@@ -2,20 +2,32 @@
 
 Same semantics as ``pipeline.weather.cube`` (docs/architecture.md): ISA pressure level from the pressure
 altitude, linear in time, linear in pressure (hPa), bilinear in lat/lon; the level is always clamped and the
-environment clamps time, latitude and longitude (``clamp=True`` in the numpy version). The four isobaric
-variables are stacked into one feature-major [4, T·L·Y·X] table and the two surface ones into [2, T·Y·X]. One
-look-up gathers the 16 (isobaric) and 8 (surface) corners of every point in one ``index_select`` per table,
-with the corner offsets precomputed, and reduces them with the corner weights (an outer product of the per-axis
-weights) along the corner axis: a fixed, small number of tensor operations whatever the number of points, each
-contiguous along the points (the layout in which CPU kernels vectorise).
+environment clamps time, latitude and longitude (``clamp=True`` in the numpy version); a non-finite coordinate
+counts as the axis' first value, a non-finite altitude as 0 m, as there.
+
+A look-up is a fixed, small number of tensor operations whatever the number of points:
+
+* every axis maps a coordinate to its fractional grid index u (``AxisMap``): on a regular axis (GFS time,
+  latitude and longitude) one affine map for all of them, ``u = (x − x0) / dx``, with no search; on an irregular
+  one (the pressure levels) a ``searchsorted`` over its interior values and that segment's affine map; then u is
+  clamped to [0, n − 1], its floor is the lower corner and its fraction the weight;
+* the six features live in one [T·L·Y·X, 6] table in ``NOAA_FEATURES`` order, the surface ones repeated on every
+  level, so the 16 corners of every point come from one ``index_select`` of whole rows;
+* the corners are reduced by four ``lerp``s, longitude, latitude, level then time: elementwise operations, so a
+  point's result does not depend on how many points are sampled with it.
+
+Coordinates are mapped in float64 (epoch seconds need it); the weights, the table and the result are in
+``dtype``.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch
 
-from pipeline.weather.cube import ISOBARIC_FEATURES, NOAA_FEATURES, SURFACE_FEATURES, WeatherCube
+from pipeline.weather.cube import ISOBARIC_FEATURES, NOAA_FEATURES, WeatherCube
 from pipeline.weather.isa import (
     _EXPONENT,
     _SCALE_HEIGHT_STRAT_M,
@@ -26,6 +38,11 @@ from pipeline.weather.isa import (
     TROPOPAUSE_M,
 )
 
+REGULAR_RTOL = 1e-9
+"""An axis is regular when every value lies within this fraction of the spacing from x0 + i·dx."""
+AXES = ("time_s", "level_hpa", "lat_deg", "lon_deg")
+_LN_P0 = float(np.log(P0_HPA))
+
 
 def pressure_hpa_from_alt_m_torch(alt_m: torch.Tensor) -> torch.Tensor:
     """``pipeline.weather.isa.pressure_hpa_from_alt_m`` on tensors."""
@@ -34,16 +51,48 @@ def pressure_hpa_from_alt_m_torch(alt_m: torch.Tensor) -> torch.Tensor:
     return torch.where(alt_m <= TROPOPAUSE_M, tropo, strat)
 
 
-def _axis(coord: torch.Tensor, bounds: tuple[float, float], x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Left index and right weight along one ascending axis with end values ``bounds``, always clamped."""
-    n = coord.shape[0]
-    if n == 1:
-        return torch.zeros(x.shape, dtype=torch.long, device=x.device), torch.zeros_like(x)
-    xc = torch.clamp(torch.nan_to_num(x, nan=bounds[0]), bounds[0], bounds[1])
-    i0 = torch.clamp(torch.searchsorted(coord, xc, right=True) - 1, 0, n - 2)
-    left = coord[i0]
-    w = (xc - left) / (coord[i0 + 1] - left)
-    return i0, w
+def _pressure_hpa_fused(alt_m: torch.Tensor) -> torch.Tensor:
+    """The same ISA pressure in fewer operations, as one exponential of both layers' log-pressure terms:
+    ln p = ln P0 + e·ln(1 − λ·min(h, h_T)/T0) − max(h − h_T, 0)/H. Equal to ``pressure_hpa_from_alt_m_torch``
+    to rounding (the two layers meet at ``P_TROPOPAUSE_HPA``)."""
+    low = torch.clamp(alt_m, max=TROPOPAUSE_M).mul_(-LAPSE_K_PER_M / T0_K).log1p_()
+    high = torch.sub(alt_m, TROPOPAUSE_M).clamp_(min=0.0)
+    ln_p = torch.add(low, high, alpha=-1.0 / (_EXPONENT * _SCALE_HEIGHT_STRAT_M))
+    return ln_p.mul_(_EXPONENT).add_(_LN_P0).exp_()
+
+
+@dataclass(frozen=True)
+class AxisMap:
+    """Coordinate → fractional grid index along one ascending axis of n values, from the offset d = x − x0 to the
+    first value (exact for epoch seconds, which a single affine map of x would round to ~1e-11 of a step).
+
+    Regular (or n ≤ 2): ``u = d · scale``. Irregular: ``interior`` holds the offsets c₁ − x0 … c_{n−2} − x0 and
+    ``segments`` [n − 1, 2] each segment j's (shift, scale), so that u = shift_j + scale_j · d with j the number of
+    interior values ≤ x. One value: u = 0 (scale 0)."""
+
+    n: int
+    origin: float
+    scale: float
+    interior: np.ndarray | None = None
+    segments: np.ndarray | None = None
+
+    @classmethod
+    def of(cls, coord: np.ndarray) -> AxisMap:
+        c = np.asarray(coord, dtype=np.float64)
+        n = c.size
+        if n == 1:
+            return cls(1, float(c[0]), 0.0)
+        dx = (c[-1] - c[0]) / (n - 1)
+        if np.all(np.abs(c - (c[0] + dx * np.arange(n))) <= REGULAR_RTOL * dx):
+            return cls(n, float(c[0]), 1.0 / dx)
+        d = c - c[0]
+        scale = 1.0 / np.diff(d)
+        shift = np.arange(n - 1) - d[:-1] * scale
+        return cls(n, float(c[0]), 1.0, d[1:-1].copy(), np.stack([shift, scale], axis=1))
+
+    @property
+    def regular(self) -> bool:
+        return self.segments is None
 
 
 class TorchWeather:
@@ -52,34 +101,33 @@ class TorchWeather:
     def __init__(self, cube: WeatherCube, device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32):
         self.device = torch.device(device)
         self.dtype = dtype
-        f64 = dict(dtype=torch.float64, device=self.device)
-        self.time_s = torch.as_tensor(cube.time_s, **f64)
-        self.level_hpa = torch.as_tensor(cube.level_hpa, **f64)
-        self.lat_deg = torch.as_tensor(cube.lat_deg, **f64)
-        self.lon_deg = torch.as_tensor(cube.lon_deg, **f64)
         self.shape = (cube.time_s.size, cube.level_hpa.size, cube.lat_deg.size, cube.lon_deg.size)
-        # axis end values as Python floats: reading them from the tensors at every look-up would synchronise
-        # with the device
-        self._bounds = tuple((float(a[0]), float(a[-1])) for a in (cube.time_s, cube.level_hpa, cube.lat_deg,
-                                                                    cube.lon_deg))
-        iso = np.stack([np.asarray(cube.isobaric[k], dtype=np.float32) for k in ISOBARIC_FEATURES], axis=-1)
-        sfc = np.stack([np.asarray(cube.surface[k], dtype=np.float32) for k in SURFACE_FEATURES], axis=-1)
-        # Stored as float32 like the cube; gathered rows are cast to ``dtype`` before weighting.
-        self._iso = torch.as_tensor(iso.reshape(-1, len(ISOBARIC_FEATURES)).T.copy(), device=self.device)
-        self._sfc = torch.as_tensor(sfc.reshape(-1, len(SURFACE_FEATURES)).T.copy(), device=self.device)
-        self._order = [(ISOBARIC_FEATURES + SURFACE_FEATURES).index(k) for k in NOAA_FEATURES]
         self.time_range_s = (float(cube.time_s[0]), float(cube.time_s[-1]))
-        # Row offsets of the corners from a point's lower corner, in the order of ``_corner_weights``; an axis
-        # with one grid value has no upper neighbour (offset 0, weight 0).
         nt, nl, ny, nx = self.shape
-        step = [int(n > 1) for n in self.shape]
-        t_off, l_off = np.array([0, step[0]]), np.array([0, step[1]])
-        y_off, x_off = np.array([0, step[2]]), np.array([0, step[3]])
-        iso_off = (((t_off[:, None, None, None] * nl + l_off[None, :, None, None]) * ny + y_off[None, None, :, None])
-                   * nx + x_off[None, None, None, :])
-        sfc_off = (t_off[:, None, None] * ny + y_off[None, :, None]) * nx + x_off[None, None, :]
-        self._iso_offsets = torch.as_tensor(iso_off.reshape(-1), dtype=torch.long, device=self.device)
-        self._sfc_offsets = torch.as_tensor(sfc_off.reshape(-1), dtype=torch.long, device=self.device)
+        f64 = dict(dtype=torch.float64, device=self.device)
+        maps = [AxisMap.of(getattr(cube, a)) for a in AXES]
+        # All axes are offset and the regular ones scaled together, on the [4, N] coordinates (an irregular axis
+        # has scale 1 there); an irregular axis' row is then replaced by its segment's map.
+        self._origin = torch.tensor([[m.origin] for m in maps], **f64)
+        self._scale = torch.tensor([[m.scale] for m in maps], **f64)
+        self._irregular = [(k, torch.as_tensor(m.interior, **f64), torch.as_tensor(m.segments, **f64))
+                           for k, m in enumerate(maps) if not m.regular]
+        self._u_max = torch.tensor([[float(n - 1)] for n in self.shape], **f64)
+        self._i_max = torch.tensor([[float(max(n - 2, 0))] for n in self.shape], **f64)
+        self._row_stride = torch.tensor([[nl * ny * nx], [ny * nx], [nx], [1]], dtype=torch.long, device=self.device)
+        # Rows of the 16 corners from a point's lower corner, in (time, level, lat, lon) order, lon fastest; an
+        # axis with one value has no upper neighbour (offset 0; its weight is 0).
+        step = [int(n > 1) * s for n, s in zip(self.shape, (nl * ny * nx, ny * nx, nx, 1), strict=True)]
+        corners = np.stack(np.meshgrid(*([0, 1] for _ in range(4)), indexing="ij"), axis=-1).reshape(16, 4)
+        self._corner_rows = torch.as_tensor(corners @ np.array(step), dtype=torch.long, device=self.device)
+        features = []
+        for k in NOAA_FEATURES:
+            v = cube.isobaric[k] if k in ISOBARIC_FEATURES else np.broadcast_to(cube.surface[k][:, None],
+                                                                                (nt, nl, ny, nx))
+            features.append(np.asarray(v, dtype=np.float32).reshape(-1))
+        # float32 values (the cube's), held in ``dtype`` so that gathered values need no cast; feature-major, so
+        # that every operation after the gather runs along the points
+        self._table = torch.as_tensor(np.stack(features), device=self.device).to(dtype)
 
     @classmethod
     def from_cubes(cls, cubes: list[WeatherCube], device="cpu", dtype=torch.float32) -> TorchWeather:
@@ -88,42 +136,38 @@ class TorchWeather:
     def to(self, device) -> TorchWeather:
         out = object.__new__(TorchWeather)
         out.__dict__ = {k: (v.to(device) if torch.is_tensor(v) else v) for k, v in self.__dict__.items()}
+        out._irregular = [(k, a.to(device), s.to(device)) for k, a, s in self._irregular]
         out.device = torch.device(device)
         return out
 
     def sample(self, lon_deg: torch.Tensor, lat_deg: torch.Tensor, alt_m: torch.Tensor,
-               time_s: torch.Tensor) -> torch.Tensor:
+               time_s: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:
         """[N, 6] features in ``NOAA_FEATURES`` order at N points (1-D tensors), clamped to the cube.
 
-        Coordinates are computed in float64 (epoch seconds need it); the result has ``self.dtype``.
-        """
+        Coordinates are mapped in float64 (epoch seconds need it); the result has ``self.dtype``. ``out``: an
+        [N, 6] tensor (a view of a wider one may do) to write the features into."""
         lon, lat, alt, t = (torch.as_tensor(a, device=self.device).to(torch.float64).reshape(-1)
                             for a in (lon_deg, lat_deg, alt_m, time_s))
-        p_hpa = pressure_hpa_from_alt_m_torch(torch.nan_to_num(alt, nan=0.0))
-        it, wt = _axis(self.time_s, self._bounds[0], t)
-        il, wl = _axis(self.level_hpa, self._bounds[1], p_hpa)
-        iy, wy = _axis(self.lat_deg, self._bounds[2], lat)
-        ix, wx = _axis(self.lon_deg, self._bounds[3], lon)
-        nt, nl, ny, nx = self.shape
-        n = lon.shape[0]
-        pair = [torch.stack([1 - w, w]).to(self.dtype) for w in (wt, wl, wy, wx)]  # [2, N] per axis
-        w_tyx = pair[0][:, None, None] * pair[2][None, :, None] * pair[3][None, None, :]  # [2, 2, 2, N]
-        w_iso = (w_tyx[:, None] * pair[1][None, :, None, None]).reshape(16, n)  # corners (t, level, y, x)
-        base_sfc = (it * ny + iy) * nx + ix
-        base_iso = ((it * nl + il) * ny + iy) * nx + ix
-        sfc = self._sfc.index_select(1, (self._sfc_offsets[:, None] + base_sfc).reshape(-1)).view(-1, 8, n)
-        iso = self._iso.index_select(1, (self._iso_offsets[:, None] + base_iso).reshape(-1)).view(-1, 16, n)
-        both = torch.cat([_corner_sum(iso.to(self.dtype), w_iso), _corner_sum(sfc.to(self.dtype), w_tyx.reshape(8, n))])
-        return both[self._order].T
+        p_hpa = _pressure_hpa_fused(torch.nan_to_num(alt, nan=0.0, posinf=0.0, neginf=0.0))
+        return self.sample_grid_coords(torch.stack([t, p_hpa, lat, lon]), out)
 
-
-def _corner_sum(values: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
-    """Σ_c values[:, c] · weights[c] over the corners c of ``values`` [F, C, N] (C a power of two), added pairwise
-    in a fixed order (halves, then quarters, …) by elementwise operations: a tensor ``sum`` may vectorise the
-    reduction differently for different N and so round a point's result differently depending on how many points
-    are sampled with it; this does not."""
-    out = values * weights
-    while out.shape[1] > 1:
-        half = out.shape[1] // 2
-        out = out[:, :half] + out[:, half:]
-    return out[:, 0]
+    def sample_grid_coords(self, coords: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:
+        """[N, 6] features at the points of ``coords`` [4, N] float64: rows time (s), pressure (hPa), lat, lon
+        (``out`` as in ``sample``)."""
+        n = coords.shape[1]
+        u = torch.sub(coords, self._origin).mul_(self._scale)
+        for k, interior, segments in self._irregular:
+            seg = segments.index_select(0, torch.searchsorted(interior, u[k], right=True))
+            u[k] = torch.addcmul(seg[:, 0], seg[:, 1], u[k])
+        # a non-finite coordinate counts as the axis' first value (u = 0), as in ``WeatherCube.sample``
+        u = torch.nan_to_num_(u, nan=0.0, posinf=0.0, neginf=0.0).clamp_(min=0.0).clamp_(max=self._u_max)
+        lower = torch.minimum(torch.floor(u), self._i_max)
+        w = torch.sub(u, lower).to(self.dtype)
+        base = (lower.long().mul_(self._row_stride)).sum(0)
+        rows = torch.add(self._corner_rows[:, None], base).view(-1)
+        v = self._table.index_select(1, rows).view(-1, 16, n)  # [feature, corner (time, level, lat, lon), point]
+        for k in range(4):  # halves of the corners: the upper time corners, then level, lat and lon
+            half = v.shape[1] // 2
+            v = torch.lerp(v[:, :half], v[:, half:], w[k])
+        v = v[:, 0].T
+        return v if out is None else out.copy_(v)
