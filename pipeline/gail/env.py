@@ -28,6 +28,32 @@ _LOOKUP_CHUNK = 1 << 16  # points per weather look-up when tabulating the start 
 OUTCOME_NAMES = {RUNNING: "running", REACHED: "reached", LEFT_BOX: "left_box", TRUNCATED: "truncated"}
 
 
+class EndingTest:
+    """``outcome_after_step`` for one route, region and episode length, with its constants made once (on
+    ``device``, in ``dtype``) instead of at every step."""
+
+    def __init__(self, route: RouteConfig, max_points: int, box: BoundingBox | None = None,
+                 device: str | torch.device = "cpu", dtype: torch.dtype = torch.float64):
+        dest = route.destination
+        box = route.bbox if box is None else box
+        opts = dict(dtype=dtype, device=device)
+        self.max_points = max_points
+        self._dest = torch.tensor([[dest.lon_deg], [dest.lat_deg]], **opts)
+        self._lower = torch.tensor([[box.lon_min], [box.lat_min]], **opts)
+        self._upper = torch.tensor([[box.lon_max], [box.lat_max]], **opts)
+        self._cos_dest_lat = math.cos(math.radians(dest.lat_deg))
+        self._h_max = math.sin(route.arrival_radius_m / (2 * EARTH_RADIUS_M)) ** 2
+
+    def __call__(self, lon: torch.Tensor, lat: torch.Tensor, n_points: torch.Tensor) -> torch.Tensor:
+        x = torch.stack([lon, lat])
+        half_sin2 = torch.sub(self._dest, x).mul_(math.pi / 360).sin_().square_()
+        h = torch.addcmul(half_sin2[1], half_sin2[0], torch.mul(x[1], math.pi / 180).cos_(), value=self._cos_dest_lat)
+        reached = h <= self._h_max
+        left = ((x < self._lower) | (x > self._upper)).any(0)
+        out = (n_points >= self.max_points).to(torch.int8).mul_(TRUNCATED)
+        return out.masked_fill_(left, LEFT_BOX).masked_fill_(reached, REACHED)
+
+
 def outcome_after_step(route: RouteConfig, lon: torch.Tensor, lat: torch.Tensor, n_points: torch.Tensor,
                        max_points: int, box: BoundingBox | None = None) -> torch.Tensor:
     """Outcome code of each episode whose newest point is (lon, lat) and which now has ``n_points`` points.
@@ -39,20 +65,10 @@ def outcome_after_step(route: RouteConfig, lon: torch.Tensor, lat: torch.Tensor,
     The arrival test compares the haversine term h = sin²(Δφ/2) + cos φ₁ cos φ₂ sin²(Δλ/2) with
     sin²(r / 2R) instead of the distance 2R·asin(√h) with r: the same test (the map is increasing), without
     the inverse sine and square root, and with the destination's terms computed once. Longitude and latitude
-    are stacked into one [2, N] tensor, so both half-angle sines and both box sides take one operation each.
+    are stacked into one [2, N] tensor, so both half-angle sines and both box sides take one operation each
+    (``EndingTest``, which a caller stepping many times keeps).
     """
-    dest = route.destination
-    box = route.bbox if box is None else box
-    x = torch.stack([lon, lat])
-    opts = dict(dtype=x.dtype, device=x.device)
-    half_sin2 = torch.sub(torch.tensor([[dest.lon_deg], [dest.lat_deg]], **opts), x).mul_(math.pi / 360).sin_().square_()
-    h = torch.addcmul(half_sin2[1], half_sin2[0], torch.mul(x[1], math.pi / 180).cos_(),
-                      value=math.cos(math.radians(dest.lat_deg)))
-    reached = h <= math.sin(route.arrival_radius_m / (2 * EARTH_RADIUS_M)) ** 2
-    left = ((x < torch.tensor([[box.lon_min], [box.lat_min]], **opts))
-            | (x > torch.tensor([[box.lon_max], [box.lat_max]], **opts))).any(0)
-    out = (n_points >= max_points).to(torch.int8).mul_(TRUNCATED)
-    return out.masked_fill_(left, LEFT_BOX).masked_fill_(reached, REACHED)
+    return EndingTest(route, max_points, box, lon.device, lon.dtype)(lon, lat, n_points)
 
 
 def build_obs(lon, lat, alt, elapsed_s, noaa: torch.Tensor | None, metar: torch.Tensor | None) -> torch.Tensor:
@@ -155,6 +171,7 @@ class TrajectoryEnv:
                 torch.as_tensor(expert.flight_of_point(), dtype=torch.long, **dev)]
         self._start_obs = build_obs(p[:, 0], p[:, 1], p[:, 2], p[:, 3], noaa, metar)
         self._n_pos = 4 + (0 if weather is None else len(NOAA_FEATURES))  # columns of obs made at every step
+        self._endings = EndingTest(route, max_points, self.box, self.device)
         self.state = self._starts(n_envs)
 
     # ---- starts --------------------------------------------------------------------------------
@@ -193,7 +210,7 @@ class TrajectoryEnv:
             self.weather.sample(pos[:, 0], pos[:, 1], pos[:, 2], pos[:, 4], out=obs[:, 4:self._n_pos])
         if self.uses_metar:
             obs[:, self._n_pos:] = s.obs[:, self._n_pos:]
-        outcome = outcome_after_step(self.route, pos[:, 0], pos[:, 1], n_points, self.max_points, self.box)
+        outcome = self._endings(pos[:, 0], pos[:, 1], n_points)
         if out_outcome is not None:
             outcome = out_outcome.copy_(outcome)
         ended = torch.nonzero(outcome != RUNNING).squeeze(1)

@@ -146,7 +146,9 @@ class TorchWeather:
 
         Coordinates are mapped in float64 (epoch seconds need it); the result has ``self.dtype``. ``out``: an
         [N, 6] tensor (a view of a wider one may do) to write the features into."""
-        lon, lat, alt, t = (torch.as_tensor(a, device=self.device).to(torch.float64).reshape(-1)
+        lon, lat, alt, t = (a if torch.is_tensor(a) and a.dtype == torch.float64 and a.dim() == 1
+                            and a.device == self.device
+                            else torch.as_tensor(a, device=self.device).to(torch.float64).reshape(-1)
                             for a in (lon_deg, lat_deg, alt_m, time_s))
         p_hpa = _pressure_hpa_fused(torch.nan_to_num(alt, nan=0.0, posinf=0.0, neginf=0.0))
         return self.sample_grid_coords(torch.stack([t, p_hpa, lat, lon]), out)
