@@ -124,8 +124,13 @@ class StepResult:
     n_points: torch.Tensor
     """Points of each episode at the new point, before any reset."""
     max_points: int
-    ended: torch.Tensor
-    """Indices (int64) of the episodes that ended at this transition (outcome not ``RUNNING``), ascending."""
+    done: torch.Tensor
+    """Bool mask of the episodes that ended at this transition (outcome not ``RUNNING``)."""
+
+    @property
+    def ended(self) -> torch.Tensor:
+        """Indices (int64) of the episodes that ended at this transition, ascending."""
+        return torch.nonzero(self.done).squeeze(1)
 
     @property
     def final_progress(self) -> torch.Tensor:
@@ -138,11 +143,16 @@ class TrajectoryEnv:
 
     def __init__(self, expert: ExpertSet, weather: TorchWeather | None, route: RouteConfig, n_envs: int,
                  max_points: int, uses_metar: bool, generator: torch.Generator, box: BoundingBox | None = None,
-                 device: str | torch.device | None = None):
+                 device: str | torch.device | None = None, masked_restarts: bool | None = None):
         """``box``: the region whose exit ends an episode (default: the route's box). ``weather`` None: the
         demonstrations have no NOAA block (a lake without GRIB), so neither has the state and nothing is looked
         up (a cube given for such demonstrations is not used); the episodes then run on ``device`` (default CPU);
-        with a cube they run on its device."""
+        with a cube they run on its device.
+
+        ``masked_restarts`` (default: on a CUDA device): every step draws a fresh start for every episode and
+        keeps it where one ended, a fixed amount of work that never waits for the device; otherwise only the
+        ended episodes draw one (on the CPU, where finding them costs nothing). Either is reproducible; they
+        use the generator differently."""
         if weather is None and expert.has_noaa:
             raise ValueError("TrajectoryEnv: the demonstrations have the NOAA block, so the state needs a weather cube")
         weather = weather if expert.has_noaa else None
@@ -153,6 +163,7 @@ class TrajectoryEnv:
         self.box = route.bbox if box is None else box
         self.n_envs, self.max_points, self.uses_metar = n_envs, max_points, uses_metar
         self.generator = generator
+        self.masked_restarts = self.device.type == "cuda" if masked_restarts is None else bool(masked_restarts)
         dev = dict(device=self.device)
         self._offsets = torch.as_tensor(expert.offsets, dtype=torch.long, **dev)
         self._n_pairs = self._offsets[1:] - self._offsets[:-1] - 1
@@ -213,14 +224,21 @@ class TrajectoryEnv:
         outcome = self._endings(pos[:, 0], pos[:, 1], n_points)
         if out_outcome is not None:
             outcome = out_outcome.copy_(outcome)
-        ended = torch.nonzero(outcome != RUNNING).squeeze(1)
-        result = StepResult(outcome, obs, n_points, self.max_points, ended)
-        new_obs = obs
-        if ended.numel():
-            idx = self._start_points(ended.numel())
-            pos.index_copy_(0, ended, self._start_pos[idx])
-            n_points = n_points.index_fill(0, ended, 1)  # the result keeps the points before the reset
-            new_obs = obs.index_copy(0, ended, self._start_obs[idx])  # ``obs`` is the result's
+        done = outcome != RUNNING
+        result = StepResult(outcome, obs, n_points, self.max_points, done)
+        if self.masked_restarts:  # a fresh start drawn for every episode, kept where one ended: no device sync
+            idx = self._start_points(self.n_envs)
+            pos = torch.where(done[:, None], self._start_pos[idx], pos)
+            n_points = n_points.masked_fill(done, 1)  # the result keeps the points before the reset
+            new_obs = torch.where(done[:, None], self._start_obs[idx], obs)  # ``obs`` is the result's
+        else:  # fresh starts drawn for the ended episodes only
+            ended = torch.nonzero(done).squeeze(1)
+            new_obs = obs
+            if ended.numel():
+                idx = self._start_points(ended.numel())
+                pos.index_copy_(0, ended, self._start_pos[idx])
+                n_points = n_points.index_fill(0, ended, 1)
+                new_obs = obs.index_copy(0, ended, self._start_obs[idx])
         self.state = EnvState(pos, n_points, new_obs, self.uses_metar)
         return result
 

@@ -215,6 +215,18 @@ class GaussianPolicy(nn.Module):
             a_n = a_n + torch.exp(self.log_std) * noise
         return self.act_norm.inverse(a_n), a_n
 
+    def _std_scalar(self) -> float:
+        """exp(log_std) of the fixed scalar log std as a Python float, read from the device only when the buffer
+        has changed since the last read (its version counter moves with every in-place write, loads included),
+        so that a rollout step does not wait for the device."""
+        try:
+            key = (self.log_std.data_ptr(), self.log_std._version)
+        except RuntimeError:  # an inference-mode tensor has no version counter
+            return float(torch.exp(self.log_std))
+        if getattr(self, "_std_cache", (None, None))[0] != key:
+            self._std_cache = (key, float(torch.exp(self.log_std)))
+        return self._std_cache[1]
+
     @torch.no_grad()
     def act_with_activations(self, obs: torch.Tensor, generator: torch.Generator | None = None,
                              out: list[torch.Tensor] | None = None, dtype: torch.dtype = torch.float32
@@ -232,7 +244,7 @@ class GaussianPolicy(nn.Module):
         elif self.learned_std:
             a_n = torch.addcmul(acts[-1], noise, torch.exp(self.log_std), out=out[-1])
         else:
-            a_n = torch.add(acts[-1], noise, alpha=float(torch.exp(self.log_std)), out=out[-1])
+            a_n = torch.add(acts[-1], noise, alpha=self._std_scalar(), out=out[-1])
         return self.act_norm.inverse(a_n), a_n, acts
 
 

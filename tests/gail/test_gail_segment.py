@@ -32,12 +32,12 @@ def _stepwise(env, pol, n_steps, gen):
     return rows
 
 
-@pytest.mark.parametrize("uses_metar", [False, True])
-def test_segment_holds_what_the_steps_returned(expert, weather, route, uses_metar):
+@pytest.mark.parametrize("uses_metar, masked", [(False, False), (True, False), (False, True), (True, True)])
+def test_segment_holds_what_the_steps_returned(expert, weather, route, uses_metar, masked):
     pol = new_policy(expert, uses_metar, GailConfig.from_preset("ci"), seed=0)
     n, n_steps, max_points = 48, 25, 9  # short episodes: most end, several times, inside the segment
-    envs = [TrajectoryEnv(expert, weather, route, n, max_points, uses_metar, torch.Generator().manual_seed(4))
-            for _ in range(2)]
+    envs = [TrajectoryEnv(expert, weather, route, n, max_points, uses_metar, torch.Generator().manual_seed(4),
+                          masked_restarts=masked) for _ in range(2)]
     seg = sample_segment(envs[0], pol, n_steps, envs[0].generator)
     ref = _stepwise(envs[1], pol, n_steps, envs[1].generator)
     assert (torch.stack(ref["outcome"]) != RUNNING).sum() > n  # restarts happened
@@ -69,3 +69,25 @@ def test_checkpointed_episodes_continue_as_the_uninterrupted_ones(expert, weathe
     second = sample_segment(b, pol, 9, b.generator)
     for f in ("obs", "act_n", "outcome", "ended_rows", "ended_obs", "last_obs"):
         assert torch.equal(getattr(first, f), getattr(second, f)), f
+
+
+def test_masked_restarts_start_from_expert_points_and_reproduce(expert, weather, route):
+    """The restarts that never wait for the device: ended episodes get a fresh expert start (its observation
+    tabulated at construction), running ones keep theirs, and the same seed gives the same segment."""
+    pol = new_policy(expert, False, GailConfig.from_preset("ci"), seed=0)
+    envs = [TrajectoryEnv(expert, weather, route, 40, 6, False, torch.Generator().manual_seed(2), masked_restarts=True)
+            for _ in range(2)]
+    segs = [sample_segment(e, pol, 13, e.generator) for e in envs]
+    for f in ("obs", "act_n", "outcome", "ended_rows", "ended_obs", "last_obs"):
+        assert torch.equal(getattr(segs[0], f), getattr(segs[1], f)), f
+    env = envs[0]
+    starts = {tuple(r) for r in np.round(env._start_obs.numpy(), 4)}
+    state_before = env.state
+    act = torch.zeros(40, 3)
+    act[::3, 0] = 5.0  # a third leave the box
+    res = env.step(act)
+    fresh = env.state.n_points == 1
+    assert torch.equal(fresh, res.done) and bool(res.done.any()) and not bool(res.done.all())
+    assert all(tuple(r) in starts for r in np.round(env.state.obs[fresh].numpy(), 4))
+    torch.testing.assert_close(env.state.obs[~fresh], res.final_obs[~fresh], rtol=0, atol=0)
+    torch.testing.assert_close(env.state.lon[~fresh], state_before.lon[~fresh], rtol=0, atol=0)
