@@ -187,10 +187,12 @@ class RouteModels:
         return tuple(clf.cluster_keys) if clf is not None else ()
 
 
-def load_route_models(data_root, route_name: str, device: str = "cpu", *, routes=None) -> RouteModels:
+def load_route_models(data_root, route_name: str, device: str = "cpu", *, routes=None,
+                      weather: WeatherCubes | None = None) -> RouteModels:
     """Read route ``route_name``'s models from the warehouse (``routes``: the lake's routes, read from its
-    ``routes.yaml`` when None). An unknown route is a PredictionError naming the known ones; a missing model is
-    kept and reported by :func:`forecast_flight` where it is needed."""
+    ``routes.yaml`` when None; ``weather``: cubes to share with other routes, new ones when None). An unknown route
+    is a PredictionError naming the known ones; a missing model is kept and reported by :func:`forecast_flight`
+    where it is needed."""
     lake = DataLake(data_root)
     wh = Warehouse(lake)
     try:
@@ -216,7 +218,8 @@ def load_route_models(data_root, route_name: str, device: str = "cpu", *, routes
         route=route, device=device, classifier=classifier,
         landings=_attempt(lambda: route_landings(wh, route.name)) if keys else Loaded(None),
         policies=policies, medoids=medoids, spec=_attempt(lambda: route_spec(wh, route.name)), metrics=metrics,
-        schedules=_attempt(lambda: _approach_schedules(wh, route, keys)), weather=WeatherCubes(wh, device))
+        schedules=_attempt(lambda: _approach_schedules(wh, route, keys)),
+        weather=WeatherCubes(wh, device) if weather is None else weather)
 
 
 def _pipeline_policy(models: RouteModels, pipeline: str, key: str):
