@@ -132,7 +132,7 @@ def main(argv=None) -> int:
     import httpx
     import torch
 
-    from pipeline.predict.api import forecast_flight, predict_flight
+    from pipeline.predict.api import forecast_flight, load_route_models, predict_flight
     from pipeline.serve.app import create_app
 
     tmp = Path(tempfile.mkdtemp(prefix="bench-serve-"))
@@ -160,6 +160,11 @@ def main(argv=None) -> int:
                 predict_flight(root, body["route"], start, weather, n_runs=args.runs, seed=i, device=args.device)
                 base.append(time.perf_counter() - t)
             b50 = statistics.median(base)
+            loads = []
+            for _ in range(args.baseline_calls):
+                t = time.perf_counter()
+                load_route_models(root, body["route"], args.device)
+                loads.append(time.perf_counter() - t)
             models = app.state.store.current().models[body["route"]]
             direct = []
             for i in range(args.baseline_calls):
@@ -175,7 +180,8 @@ def main(argv=None) -> int:
                     lat.append(time.perf_counter() - t)
                     assert r.status_code == 200, r.text
             s50, s99 = pct(lat, 50), pct(lat, 99)
-            print(f"baseline predict_flight (loads every call): p50 {b50:.2f} s over {len(base)}")
+            print(f"baseline predict_flight (loads every call): p50 {b50:.2f} s over {len(base)}, of which "
+                  f"load_route_models p50 {statistics.median(loads):.2f} s")
             print(f"forecast_flight on loaded models:          p50 {d50:.2f} s  ratio {b50 / d50:.2f}x faster")
             print(f"service POST /forecast runs={args.runs}:       p50 {s50:.2f} s  p99 {s99:.2f} s "
                   f"(n={len(lat)})  ratio {b50 / s50:.2f}x faster than baseline, HTTP+JSON overhead "

@@ -178,6 +178,11 @@ def test_weather_errors_name_the_field(client, example):
     assert r.status_code == 422 and "not both" in _msgs(r)
 
 
+def test_a_month_without_weather_names_the_months_there_are(client, example):
+    r = client.post("/forecast", json={**example, "time": "2017-01-10T10:00:00Z"})
+    assert r.status_code == 422 and "weather cubes available for ['2016-04']" in _msgs(r)
+
+
 def test_malformed_and_oversized_bodies(client, example):
     r = client.post("/forecast", content=b'{"route": "LEBL-LEMD", ', headers={"content-type": "application/json"})
     assert r.status_code == 422 and "malformed JSON" in _msgs(r)
