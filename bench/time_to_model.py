@@ -3,7 +3,8 @@
 
 A. **Stopping rule against the fixed budget**, on the first month's flights: the preset's BC + GAIL with
    ``stopping="fixed"`` (BC with its k-fold CV and every GAIL iteration, the last policy kept) and with
-   ``stopping="held_out"`` (scored on the calibration flights, stopped by the rule, the best policy kept).
+   ``stopping="held_out"`` (scored on the calibration flights, stopped by the rule, the best policy kept; BC's
+   epochs capped at ``bc_max_pairs_per_epoch`` pairs).
 B. **Warm-started retraining against one from scratch**, when the second month lands: both on the two months'
    flights with the held-out rule, one from scratch, one from A's held-out policy (``pipeline.gail.warm``).
 
@@ -134,7 +135,8 @@ def main(argv=None) -> None:
                                 test_ids, inputs=data.inputs.inputs)
     seed = seed_of_key(key, args.seed_replicate)
     held = GailConfig.from_preset(args.preset, stopping="held_out")
-    fixed = dataclasses.replace(held, stopping="fixed")
+    # the fixed budget as the preset ran before the rule: every pair in every BC epoch, k-fold CV, every iteration
+    fixed = dataclasses.replace(held, stopping="fixed", bc_max_pairs_per_epoch=0, warm_start=False)
     first = restrict(data, months[:1])
     test_first, test_second = _months_subset(test, {months[0]}), _months_subset(test, {months[1]})
     rng = np.random.default_rng(0)
