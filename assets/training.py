@@ -128,7 +128,7 @@ def _gail(context, lake, settings, device, bc_asset: str, asset: str, key: str, 
     stop = res.stopping
     kept = stop.get("best_step") if stop.get("rule") == "held_out" else len(res.history)
     context.log.info(f"{key}: {note}; ran {len(res.history)} iterations, kept iteration {kept}"
-                     + (f" (held-out 3-D RMSE {stop['best_rmse_3d_m']:.0f} m)" if stop.get("best_rmse_3d_m") else ""))
+                     + (f" (held-out DTW path mean {stop['best_score_m']:.0f} m)" if stop.get("best_score_m") else ""))
     products = str(matmul_dtype(cfg.matmul_dtype, dev)).removeprefix("torch.")
     wh.archive_policy(asset, key, list(data.months))
     path = wh.save_policy(asset, key, res.policy, policy_metadata(

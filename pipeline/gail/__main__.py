@@ -49,7 +49,7 @@ def main(argv=None) -> None:
     stop = res.stopping
     if stop.get("rule") == "held_out":
         print(f"held-out rule: ran {len(res.history)} iterations, kept iteration {stop['best_step']} "
-              f"(3-D RMSE {stop['best_rmse_3d_m']:.0f} m on the calibration flights)")
+              f"(DTW path mean {stop['best_score_m']:.0f} m on the calibration flights)")
     wh.save_policy(names[1], key, res.policy, policy_metadata(data, cfg, key=key, seed=seed, preset=args.preset,
                                                               iterations=len(res.history), stopping={
                                                                   k: v for k, v in stop.items() if k != "curve"},

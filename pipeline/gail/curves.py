@@ -9,7 +9,7 @@ import numpy as np
 
 
 def training_curves_png(history: list[dict], title: str = "", held_out: list[dict] | None = None) -> bytes:
-    """``held_out``: the stopping rule's curve (``Stopper.summary()["curve"]``: step, rmse_3d_m,
+    """``held_out``: the stopping rule's curve (``Stopper.summary()["curve"]``: step, dtw_mean_m, rmse_3d_m,
     reached_fraction, best), drawn in a last column with the kept policy marked."""
     import matplotlib
 
@@ -36,13 +36,15 @@ def training_curves_png(history: list[dict], title: str = "", held_out: list[dic
         a.set_title(name)
     if held_out:
         steps = np.array([r["step"] for r in held_out])
+        score = np.array([r["dtw_mean_m"] for r in held_out]) / 1000.0
         rmse = np.array([r["rmse_3d_m"] for r in held_out]) / 1000.0
         kept = max((r for r in held_out if r["best"]), key=lambda r: r["step"], default=None)
-        ax[0, 3].plot(steps, rmse, marker=".")
+        ax[0, 3].plot(steps, score, marker=".", label="DTW path mean (the rule's score)")
+        ax[0, 3].plot(steps, rmse, marker=".", lw=0.8, label="3-D RMSE")
         if kept is not None:
-            ax[0, 3].plot([kept["step"]], [kept["rmse_3d_m"] / 1000.0], "r*", ms=12, label="kept")
-            ax[0, 3].legend()
-        ax[0, 3].set_title("held-out 3-D RMSE (km)")
+            ax[0, 3].plot([kept["step"]], [kept["dtw_mean_m"] / 1000.0], "r*", ms=12, label="kept")
+        ax[0, 3].legend(fontsize=7)
+        ax[0, 3].set_title("held-out error (km)")
         ax[1, 3].plot(steps, [r["reached_fraction"] for r in held_out], marker=".")
         ax[1, 3].set_title("held-out: fraction reaching")
     for a in ax.flat:

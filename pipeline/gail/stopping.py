@@ -14,6 +14,9 @@ import copy
 import math
 from dataclasses import dataclass, field
 
+SCORE_KEY = "dtw_mean_m"
+"""The entry of a ``held_out_score`` dict the rule compares (lower is better)."""
+
 
 @dataclass(frozen=True)
 class StoppingRule:
@@ -56,7 +59,7 @@ class Stopper:
 
     def observe(self, step: int, score: dict, policy) -> bool:
         """Record ``score`` (a ``held_out_score`` dict) after ``step`` steps; True when training should stop."""
-        value = float(score["rmse_3d_m"])
+        value = float(score[SCORE_KEY])
         improved = math.isfinite(value) and (self.best_step is None
                                              or value < self.best_score * (1.0 - self.rule.min_improvement))
         if improved:
@@ -80,7 +83,7 @@ class Stopper:
         return {"rule": "fixed" if not self.rule.enabled else "held_out",
                 "every": self.rule.every, "patience": self.rule.patience, "min_steps": self.rule.min_steps,
                 "min_improvement": self.rule.min_improvement, "best_step": self.best_step,
-                "best_rmse_3d_m": None if self.best_step is None else self.best_score,
+                "score": SCORE_KEY, "best_score_m": None if self.best_step is None else self.best_score,
                 "stopped_at": self.stopped_at, "curve": list(self.curve)}
 
     def state_dict(self) -> dict:

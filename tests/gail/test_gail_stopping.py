@@ -38,7 +38,7 @@ def test_stopper_keeps_the_best_and_stops_after_patience():
     stops = []
     for step, s in enumerate(scores):
         pol.w.data.fill_(step)
-        stops.append(st.observe(step, {"rmse_3d_m": s, "reached_fraction": 1.0}, pol))
+        stops.append(st.observe(step, {"dtw_mean_m": s, "reached_fraction": 1.0}, pol))
         if stops[-1]:
             break
     # best 100 → 80 (step 1); 75 no; 90 no → patience 2 reached at step 3 (≥ min_steps 3)
@@ -55,7 +55,7 @@ def test_stopper_keeps_the_best_and_stops_after_patience():
 
 def test_min_steps_holds_the_rule_back():
     st = Stopper(StoppingRule(every=1, patience=1, min_steps=5))
-    stops = [st.observe(k, {"rmse_3d_m": 10.0}, _Pol(k)) for k in range(7)]
+    stops = [st.observe(k, {"dtw_mean_m": 10.0}, _Pol(k)) for k in range(7)]
     assert stops == [False, False, False, False, False, True, True]
 
 
@@ -81,7 +81,17 @@ def test_held_out_score_is_the_dtw_rmse_of_mean_action_rollouts(expert, weather,
     kw = dict(max_steps=cfg.max_points, box_margin_deg=cfg.box_margin_deg)
     s_bc, s_fresh = held_out_score(bc, starts, weather, route, **kw), held_out_score(fresh, starts, weather, route, **kw)
     assert s_bc["n_starts"] == len(starts) and 0.0 <= s_bc["reached_fraction"] <= 1.0
-    assert np.isfinite(s_bc["rmse_3d_m"]) and s_bc["rmse_3d_m"] < s_fresh["rmse_3d_m"]  # training is seen
+    assert np.isfinite(s_bc["dtw_mean_m"]) and s_bc["dtw_mean_m"] < s_fresh["dtw_mean_m"]  # training is seen
+    # the path mean covers the whole actual future: a prediction that stays at its start is on the path with every
+    # actual point, so its score is at least their summed distance from the start over the path's length
+    from pipeline.evaluate.metrics import score_predictions
+    from pipeline.geo import haversine_m
+    stub = [np.repeat(starts.actual[i][:1], 3, axis=0) for i in range(len(starts))]
+    t = score_predictions(stub, starts.actual, np.arange(len(starts)), starts.start.time_s, starts.arrival_time_s,
+                          route.dt_s)
+    for i, a in enumerate(starts.actual):
+        d = np.hypot(haversine_m(a[:, 0], a[:, 1], a[0, 0], a[0, 1]), a[:, 2] - a[0, 2])
+        assert t["dtw_mean_m"].iloc[i] >= 0.95 * d.sum() / (len(a) + 2)
     assert held_out_score(bc, starts, weather, route, **kw) == s_bc  # deterministic
 
 
@@ -143,13 +153,13 @@ def test_bc_held_out_fit_scores_the_calibration_flights_and_keeps_its_best_epoch
     steps = [r["step"] for r in rep.stopping["curve"]]
     assert steps[0] == 0 and all(s % 3 == 0 for s in steps) and steps[-1] <= 12
     assert rep.epochs == rep.stopping["best_step"]
-    best = min(r["rmse_3d_m"] for r in rep.stopping["curve"] if r["best"])
-    assert rep.stopping["best_rmse_3d_m"] == best
+    best = min(r["dtw_mean_m"] for r in rep.stopping["curve"] if r["best"])
+    assert rep.stopping["best_score_m"] == best and rep.stopping["score"] == "dtw_mean_m"
     assert [r["epoch"] for r in rows] == steps
     # the kept policy scores what the curve says
     starts = held_out_starts(held, cfg.eval_fractions, cfg.eval_max_flights, 1)
     again = held_out_score(pol, starts, weather, route, max_steps=cfg.max_points, box_margin_deg=cfg.box_margin_deg)
-    assert again["rmse_3d_m"] == pytest.approx(best, rel=1e-6)
+    assert again["dtw_mean_m"] == pytest.approx(best, rel=1e-6)
     # too few held-out flights: the fixed budget with its CV
     _, fixed = behaviour_clone(train, cfg, False, seed=1, held_out=held.subset(np.arange(2)), weather=weather,
                                route=route)
