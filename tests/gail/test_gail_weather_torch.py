@@ -161,3 +161,12 @@ def test_out_receives_the_features_in_a_wider_tensor(cube):
         assert got.data_ptr() == wide[:, 3:9].data_ptr()
         torch.testing.assert_close(wide[:, 3:9], w.sample(*pts).float())
         assert (wide[:, :3] == -1).all() and (wide[:, 9:] == -1).all()
+
+
+def test_a_copy_moved_with_to_samples_the_same():
+    cube = _cube_on(**CUBES["irregular_lat_time"])
+    w = TorchWeather(cube)
+    pts = [torch.tensor(a) for a in _awkward_points(cube, 300, np.random.default_rng(2))]
+    moved = w.to("cpu")
+    assert moved.device == torch.device("cpu") and moved._irregular and moved is not w
+    torch.testing.assert_close(moved.sample(*pts), w.sample(*pts), rtol=0, atol=0)
