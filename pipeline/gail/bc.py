@@ -201,7 +201,7 @@ def _held_out_fit(expert: ExpertSet, cfg: GailConfig, uses_metar: bool, seed: in
     if starts is None:  # no held-out flight has a point after its start: the fixed budget
         return behaviour_clone(expert, dataclasses.replace(cfg, stopping="fixed"), uses_metar, seed, device,
                                on_progress)
-    stopper = Stopper(cfg.bc_rule())
+    stopper = Stopper(cfg.bc_rule(warm=start_policy is not None))
 
     def score(epoch: int) -> bool:
         s = held_out_score(policy, starts, weather, route, max_steps=cfg.max_points,

@@ -159,6 +159,9 @@ class GailConfig:
     """BC epochs between held-out scores."""
     bc_eval_patience: int = 3
     """Held-out scores in a row without improvement that stop BC."""
+    bc_min_epochs: int = 0
+    """BC epochs before the rule may stop a fit from scratch: a BC policy's rollouts get worse before they get
+    better (their errors compound over hundreds of steps), so early scores say little."""
     bc_max_pairs_per_epoch: int = 0
     """Expert pairs per BC epoch, drawn by whole flights afresh each epoch (0 = all pairs): BC's cost per epoch stops
     growing with the number of flights."""
@@ -229,13 +232,15 @@ class GailConfig:
         return StoppingRule(self.eval_every, self.warm_eval_patience if warm else self.eval_patience,
                             self.warm_min_iterations if warm else self.eval_min_iterations, self.eval_min_improvement)
 
-    def bc_rule(self):
-        """The BC stopping rule: every ``bc_eval_every`` epochs, ``bc_eval_patience``."""
+    def bc_rule(self, warm: bool = False):
+        """The BC stopping rule: every ``bc_eval_every`` epochs, ``bc_eval_patience``, not before ``bc_min_epochs``
+        (from scratch)."""
         from pipeline.gail.stopping import StoppingRule
 
         if not self.held_out:
             return StoppingRule.fixed()
-        return StoppingRule(self.bc_eval_every, self.bc_eval_patience, 0, self.eval_min_improvement)
+        return StoppingRule(self.bc_eval_every, self.bc_eval_patience, 0 if warm else self.bc_min_epochs,
+                            self.eval_min_improvement)
 
     @property
     def steps_per_iteration(self) -> int:
@@ -277,8 +282,8 @@ PRESETS: dict[str, GailConfig] = {
         bc_epochs=30, bc_folds=5, n_envs=1000, samples_per_iteration=20_000, n_iterations=300,
         d_samples_per_epoch=10_000, d_minibatch_size=2500, vf_samples_per_epoch=10_000, vf_minibatch_size=2500,
         checkpoint_every=25, log_every=10, check_rollouts=100,
-        stopping="held_out", eval_every=10, eval_patience=4, eval_min_iterations=50, bc_eval_every=3,
-        bc_max_pairs_per_epoch=100_000, warm_start=True,
+        stopping="held_out", eval_every=10, eval_patience=4, eval_min_iterations=50, bc_eval_every=5,
+        bc_eval_patience=2, bc_min_epochs=20, bc_max_pairs_per_epoch=100_000, warm_start=True,
     ),
     "ci": GailConfig(
         hidden_sizes=(32, 32), bc_epochs=5, bc_folds=2, bc_batch_size=256, max_points=200, n_envs=64,
