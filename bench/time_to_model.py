@@ -117,6 +117,7 @@ def main(argv=None) -> None:
     ap.add_argument("--cluster", help="cluster key (default: the one with the most training flights)")
     ap.add_argument("--seed-replicate", type=int, default=0, help="TRAINING_SEED of the policies")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--bc-max-pairs", type=int, default=100_000, help="BC pairs per epoch under the held-out rule")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     lake = DataLake(args.data_root)
@@ -134,7 +135,8 @@ def main(argv=None) -> None:
     test = expert_from_enriched(wh.read_months(ENRICHED_TRAJECTORIES, filters=[("flight_id", "in", test_ids)]),
                                 test_ids, inputs=data.inputs.inputs)
     seed = seed_of_key(key, args.seed_replicate)
-    held = GailConfig.from_preset(args.preset, stopping="held_out")
+    held = GailConfig.from_preset(args.preset, stopping="held_out", warm_start=True,
+                                  bc_max_pairs_per_epoch=args.bc_max_pairs)
     # the fixed budget as the preset ran before the rule: every pair in every BC epoch, k-fold CV, every iteration
     fixed = dataclasses.replace(held, stopping="fixed", bc_max_pairs_per_epoch=0, warm_start=False)
     first = restrict(data, months[:1])

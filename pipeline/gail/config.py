@@ -167,10 +167,10 @@ class GailConfig:
     growing with the number of flights."""
 
     # ---- warm start of a retraining (a new month) ----
-    warm_start: bool = False
-    """Start BC and GAIL from the policy of the same cluster key trained on a strict subset of the months read
-    now (the previous month's model), instead of from scratch; a new cluster, or a policy whose inputs differ,
-    starts from scratch. Needs ``stopping="held_out"`` to shorten anything."""
+    warm_start: bool = True
+    """With ``stopping="held_out"``: start BC and GAIL from the policy of the same cluster key trained on a strict
+    subset of the months read now (the previous month's model), instead of from scratch; a new cluster, or a policy
+    whose inputs differ, starts from scratch. The fixed budget always starts from scratch (the reproduction)."""
     warm_bc_epochs: int = 10
     """BC epoch cap of a warm start (with the held-out rule)."""
     warm_eval_patience: int = 2
@@ -282,8 +282,8 @@ PRESETS: dict[str, GailConfig] = {
         bc_epochs=30, bc_folds=5, n_envs=1000, samples_per_iteration=20_000, n_iterations=300,
         d_samples_per_epoch=10_000, d_minibatch_size=2500, vf_samples_per_epoch=10_000, vf_minibatch_size=2500,
         checkpoint_every=25, log_every=10, check_rollouts=100,
-        stopping="held_out", eval_every=10, eval_patience=4, eval_min_iterations=50, bc_eval_every=5,
-        bc_eval_patience=2, bc_min_epochs=20, bc_max_pairs_per_epoch=100_000, warm_start=True,
+        eval_every=10, eval_patience=4, eval_min_iterations=50, bc_eval_every=5, bc_eval_patience=2,
+        bc_min_epochs=20,
     ),
     "ci": GailConfig(
         hidden_sizes=(32, 32), bc_epochs=5, bc_folds=2, bc_batch_size=256, max_points=200, n_envs=64,
@@ -291,7 +291,7 @@ PRESETS: dict[str, GailConfig] = {
         vf_samples_per_epoch=0, vf_minibatch_size=320, cg_iters=5, fvp_subsample=0.5, checkpoint_every=1,
         log_every=1, min_reach_fraction=0.0, check_rollouts=16, d_warmup_iterations=1,
         stopping="held_out", eval_every=1, eval_patience=2, eval_min_iterations=3, eval_max_flights=8,
-        bc_eval_every=1, bc_eval_patience=2, warm_start=True, warm_bc_epochs=2, warm_eval_patience=1,
+        bc_eval_every=1, bc_eval_patience=2, warm_bc_epochs=2, warm_eval_patience=1,
     ),
 }
 
