@@ -142,3 +142,18 @@ def test_matmul_precision_from_the_environment_reaches_the_policy(lake):
     pol = load_policy(DataLake(lake).model_dir("one_policy", "LEBL-LEMD"))
     assert pol.meta["matmul_dtype"] == "bfloat16" and pol.meta["matmul_dtype_used"] == "bfloat16"
     assert all(p.dtype == torch.float32 for p in pol.net.parameters())
+
+
+def test_the_stopping_rule_from_the_environment():
+    from assets.settings import Environment
+
+    assert Environment.read({}).training_stopping is None
+    assert SettingsResource(preset="paper").gail_config().stopping == "fixed"
+    assert SettingsResource(preset="quick").gail_config().stopping == "fixed"
+    assert SettingsResource(preset="ci").gail_config().stopping == "held_out"
+    assert Environment.read({"TRAINING_STOPPING": "held_out"}).training_stopping == "held_out"
+    cfg = SettingsResource(preset="quick", training_stopping="held_out").gail_config()
+    assert cfg.held_out and cfg.gail_rule().enabled and cfg.bc_rule().min_steps == cfg.bc_min_epochs
+    assert cfg.gail_rule(warm=True).patience == cfg.warm_eval_patience and cfg.bc_rule(warm=True).min_steps == 0
+    with pytest.raises(ValueError, match="TRAINING_STOPPING"):
+        Environment.read({"TRAINING_STOPPING": "early"})
