@@ -131,7 +131,7 @@ def main(argv=None) -> None:
     months = data.months
     if len(months) < 2:
         raise SystemExit(f"{args.data_root}: the flights of {key} span {list(months)}; B needs two months")
-    test_ids = wh._split_flight_ids(route, key, "test")
+    test_ids = wh.split_flight_ids(route, key, "test")
     test = expert_from_enriched(wh.read_months(ENRICHED_TRAJECTORIES, filters=[("flight_id", "in", test_ids)]),
                                 test_ids, inputs=data.inputs.inputs)
     seed = seed_of_key(key, args.seed_replicate)

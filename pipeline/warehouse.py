@@ -292,7 +292,7 @@ class Warehouse:
 
     def training_flight_ids(self, route: str, cluster_key: str | None) -> list[str]:
         """Training flights of a route, optionally only those of one cluster (paper §5.1, MultPolicies)."""
-        ids = self._split_flight_ids(route, cluster_key, "train")
+        ids = self.split_flight_ids(route, cluster_key, "train")
         if not ids:
             raise LakeError(f"no training flights for route {route!r}" + (f", cluster {cluster_key!r}" if cluster_key else ""))
         return ids
@@ -300,9 +300,11 @@ class Warehouse:
     def calibration_flight_ids(self, route: str, cluster_key: str | None) -> list[str]:
         """Calibration flights of a route (of one cluster, by ``trajectory_clusters``' assignment); none is no error
         (a route too small to calibrate has none)."""
-        return self._split_flight_ids(route, cluster_key, "calibration")
+        return self.split_flight_ids(route, cluster_key, "calibration")
 
-    def _split_flight_ids(self, route: str, cluster_key: str | None, label: str) -> list[str]:
+    def split_flight_ids(self, route: str, cluster_key: str | None, label: str) -> list[str]:
+        """The flights of ``route`` with split label ``label`` (``train``, ``calibration`` or ``test``), optionally only
+        those ``trajectory_clusters`` assigned to ``cluster_key``; sorted, possibly none."""
         split = self.split()
         ids = set(split.loc[(split["split"] == label) & (split["route"] == route), "flight_id"].astype(str))
         if cluster_key is not None:
