@@ -70,7 +70,7 @@ def test_environment_is_read_only_by_the_wiring_and_command_lines():
     """``os.environ`` appears only in assets/settings.py (the deployment's environment, read once) and in the
     command-line entry points' argument defaults."""
     allowed = {"assets/settings.py", "assets/run_pipeline.py", "pipeline/predict/__main__.py",
-               "pipeline/fetch/__main__.py"}
+               "pipeline/fetch/__main__.py", "pipeline/serve/__main__.py"}
     offenders = []
     for package in ("pipeline", "assets", "resources"):
         for f in sorted((ROOT / package).rglob("*.py")):
