@@ -35,7 +35,7 @@ from pipeline.gail.config import GailConfig  # noqa: E402
 from pipeline.gail.data import TrainingData, load_training_data, seed_of_key  # noqa: E402
 from pipeline.gail.expert import ExpertSet, expert_from_enriched  # noqa: E402
 from pipeline.gail.train import train_bc_policy, train_gail_policy  # noqa: E402
-from pipeline.gail.validation import held_out_starts  # noqa: E402
+from pipeline.gail.validation import held_out_starts, held_out_table  # noqa: E402
 from pipeline.gail.warm import WarmStart  # noqa: E402
 from pipeline.gail.weather_torch import TorchWeather  # noqa: E402
 from pipeline.lake import DataLake  # noqa: E402
@@ -65,22 +65,9 @@ def restrict(data: TrainingData, months: tuple[str, ...]) -> TrainingData:
 def test_scores(policy, test: ExpertSet, data: TrainingData, cfg: GailConfig) -> dict[float, np.ndarray]:
     """Per M: the 3-D RMSE (m) of each test flight's mean-action rollout from its start at M."""
     weather = None if data.cube is None else TorchWeather(data.cube)
-    out = {}
-    from pipeline.evaluate.metrics import score_predictions
-    from pipeline.gail.rollout import StartBatch, rollout
-
-    for m in M_VALUES:
-        st = held_out_starts(test, (m,), test.n_flights)
-        start = st.start if policy.uses_metar else StartBatch(st.start.lon_deg, st.start.lat_deg, st.start.alt_m,
-                                                              st.start.time_s, st.start.elapsed_s, None)
-        res = rollout(policy, weather, data.route, start, 1, torch.Generator().manual_seed(0),
-                      max_steps=cfg.max_points, deterministic=True, box=data.route.bbox.padded(cfg.box_margin_deg))
-        pred = [res.positions[i, 1:max(int(res.lengths[i]), 2)] for i in range(len(st))]
-        pred = [p if np.isfinite(p).all() else res.positions[i, :1] for i, p in enumerate(pred)]
-        table = score_predictions(pred, st.actual, np.arange(len(st)), start.time_s, st.arrival_time_s,
-                                  data.route.dt_s)
-        out[m] = table["rmse_3d_m"].to_numpy()
-    return out
+    return {m: held_out_table(policy, held_out_starts(test, (m,), test.n_flights), weather, data.route,
+                              max_steps=cfg.max_points, box_margin_deg=cfg.box_margin_deg)[0]["rmse_3d_m"].to_numpy()
+            for m in M_VALUES}
 
 
 def train(data: TrainingData, cfg: GailConfig, seed: int, warm: WarmStart | None = None):

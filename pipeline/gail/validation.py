@@ -70,11 +70,10 @@ def held_out_starts(expert: ExpertSet, fractions: tuple[float, ...], max_flights
                          tuple(float(m) for m in fractions))
 
 
-def held_out_score(policy: GaussianPolicy, starts: HeldOutStarts, weather: TorchWeather | None, route: RouteConfig,
-                   *, max_steps: int, box_margin_deg: float, device: str | torch.device = "cpu") -> dict[str, float]:
-    """Mean-action rollouts of ``policy`` from every start, scored against the actual points after it (means over
-    starts): ``dtw_mean_m`` (the score of the stopping rule, module doc), ``rmse_3d_m`` (the paper's DTW-matched
-    3-D RMSE) and the fraction that reached the destination."""
+def held_out_table(policy: GaussianPolicy, starts: HeldOutStarts, weather: TorchWeather | None, route: RouteConfig,
+                   *, max_steps: int, box_margin_deg: float, device: str | torch.device = "cpu"):
+    """Mean-action rollouts of ``policy`` from every start, scored against the actual points after it: one row per
+    start (``pipeline.evaluate.metrics.METRIC_COLUMNS``), and whether each run reached the destination."""
     start = starts.start
     if not policy.uses_metar:
         start = StartBatch(start.lon_deg, start.lat_deg, start.alt_m, start.time_s, start.elapsed_s, None)
@@ -90,6 +89,14 @@ def held_out_score(policy: GaussianPolicy, starts: HeldOutStarts, weather: Torch
     predicted = [p if np.isfinite(p).all() else res.positions[i, :1] for i, p in enumerate(predicted)]
     table = score_predictions(predicted, starts.actual, np.arange(len(starts)), start.time_s,
                               starts.arrival_time_s, route.dt_s)
+    return table, res.reached
+
+
+def held_out_score(policy: GaussianPolicy, starts: HeldOutStarts, weather: TorchWeather | None, route: RouteConfig,
+                   *, max_steps: int, box_margin_deg: float, device: str | torch.device = "cpu") -> dict[str, float]:
+    """``held_out_table``'s means over starts: ``dtw_mean_m`` (the score of the stopping rule, module doc),
+    ``rmse_3d_m`` (the paper's DTW-matched 3-D RMSE) and the fraction that reached the destination."""
+    table, reached = held_out_table(policy, starts, weather, route, max_steps=max_steps,
+                                    box_margin_deg=box_margin_deg, device=device)
     return {"dtw_mean_m": float(table["dtw_mean_m"].mean()), "rmse_3d_m": float(table["rmse_3d_m"].mean()),
-            "reached_fraction": float(res.reached.mean()),
-            "n_starts": int(len(starts))}
+            "reached_fraction": float(reached.mean()), "n_starts": int(len(starts))}
