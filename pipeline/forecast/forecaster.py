@@ -34,8 +34,8 @@ from pipeline.forecast.ground import GroundFloor
 from pipeline.forecast.spec import ForecastSpec
 from pipeline.predict.approach import missing_bands, result_on_approach
 from pipeline.predict.consensus import consensus_track, runs_eta_weight, timed_consensus
-from pipeline.predict.envelope import fly_within, runs_within
-from pipeline.predict.policies import roll_policy
+from pipeline.predict.envelope import fly_within, runs_within_many
+from pipeline.predict.policies import roll_policies
 from pipeline.predict.settings import (
     MEDOID,
     MULT_POLICIES,
@@ -209,11 +209,13 @@ def forecast_starts(spec: ForecastSpec, models: ForecastModels, route: RouteConf
     if spec.approach and spec.envelope and roll:
         _approach_notes(spec, models, route, starts, notes)
     runs = {}
-    for p in (wanted if roll else []):
-        if p not in rollouts.raw:
-            rollouts.raw[p] = _raw_runs(p, spec, models, route, starts, weather, n_runs, ground, dest_floor,
-                                        max_steps, device, batch_starts, compact_below)
-        runs[RUNS_OF[p]] = _finished_runs(p, rollouts.raw[p], spec, models, route, starts, n_runs, ground, dest_floor)
+    if roll:
+        todo = [p for p in wanted if p not in rollouts.raw]
+        if todo:
+            rollouts.raw.update(_raw_runs(todo, spec, models, route, starts, weather, n_runs, ground, dest_floor,
+                                          max_steps, device, batch_starts, compact_below))
+        runs = _finished_runs(wanted, rollouts.raw, spec, models, route, starts, n_runs, ground, dest_floor,
+                              batch_starts)
     pooled = None
     if roll:
         lead_runs = runs[RUNS_OF[lead]]
@@ -223,12 +225,12 @@ def forecast_starts(spec: ForecastSpec, models: ForecastModels, route: RouteConf
     weights = dict(spec.consensus_weights)
     mean_of = sorted({*means, *([s for p, s in MEAN_OF.items() if consensus and weights.get(s, 0) > 0])})
     mean_pipes = [p for p, s in MEAN_OF.items() if s in mean_of]
-    mean, mean_reached = {}, {}
-    for p in mean_pipes:
-        if MEAN_OF[p] not in rollouts.mean:
-            rollouts.mean[MEAN_OF[p]] = _mean_tracks(p, spec, models, route, starts, weather, ground, dest_floor,
-                                                     max_steps, device, batch_starts, compact_below)
-        mean[MEAN_OF[p]], mean_reached[MEAN_OF[p]] = rollouts.mean[MEAN_OF[p]]
+    todo = [p for p in mean_pipes if MEAN_OF[p] not in rollouts.mean]
+    if todo:
+        rollouts.mean.update(_mean_tracks(todo, models, route, starts, weather, ground, dest_floor, max_steps, device,
+                                          batch_starts, compact_below))
+    mean = {MEAN_OF[p]: rollouts.mean[MEAN_OF[p]][0] for p in mean_pipes}
+    mean_reached = {MEAN_OF[p]: rollouts.mean[MEAN_OF[p]][1] for p in mean_pipes}
     med, med_reached = {}, {}
     for p in medians:
         r = runs[RUNS_OF[p]]
@@ -294,51 +296,86 @@ class Rollouts:
     """Mean-action track name → (one track per start, reached)."""
 
 
-def _raw_runs(pipeline: str, spec: ForecastSpec, models: ForecastModels, route: RouteConfig, starts: ForecastStarts,
-              weather, n_runs: int, ground, dest_floor: np.ndarray, max_steps, device: str, batch_starts: int,
-              compact_below: float) -> list:
-    """One pipeline's runs of every start through stages 1–2 of the module doc, per rolled-out batch."""
-    name = RUNS_OF[pipeline]
+def _joint(batches: list, batch_starts: int) -> list[list]:
+    """``batches`` ((pipeline, …, start rows) each) in consecutive groups of at most ``batch_starts`` starts (a
+    larger batch alone), each rolled out or flown in one call."""
+    groups: list[list] = []
+    size = 0
+    for b in batches:
+        if groups and size + len(b[-1]) <= batch_starts:
+            groups[-1].append(b)
+            size += len(b[-1])
+        else:
+            groups.append([b])
+            size = len(b[-1])
+    return groups
+
+
+def _raw_runs(pipelines: Sequence[str], spec: ForecastSpec, models: ForecastModels, route: RouteConfig,
+              starts: ForecastStarts, weather, n_runs: int, ground, dest_floor: np.ndarray, max_steps, device: str,
+              batch_starts: int, compact_below: float) -> dict[str, list]:
+    """The pipelines' runs of every start through stages 1–2 of the module doc, per rolled-out batch (pipeline →
+    [(start rows, ``RolloutResult``)]). The batches of all pipelines are rolled out together, up to
+    ``batch_starts`` starts per joint rollout; each start's runs are those it gets alone."""
     near = (None if spec.sampling_log_std is None or spec.near_log_std is None else
             (spec.near_radius_m, math.exp(spec.near_log_std - spec.sampling_log_std)))
-    out = []
-    for key, rows in _batches(starts, pipeline, batch_starts):
-        policy = models.policy(pipeline, key)
-        floors = dest_floor[rows]
-        res = roll_policy(policy, weather, route, _start_batch(policy, starts, rows), n_runs, None,
-                          max_steps=max_steps, compact_below=compact_below, sampling_log_std=spec.sampling_log_std,
-                          noise_correlation=spec.noise_correlation, floor_m=floors if ground else None,
-                          near_noise=near, ground=ground,
-                          start_generators=_generators(starts, rows, name, device), device=device)
+    out: dict[str, list] = {p: [] for p in pipelines}
+    batches = [(p, key, rows) for p in pipelines for key, rows in _batches(starts, p, batch_starts)]
+    for group in _joint(batches, batch_starts):
+        jobs = []
+        for p, key, rows in group:
+            policy = models.policy(p, key)
+            jobs.append((policy, _start_batch(policy, starts, rows), dest_floor[rows] if ground else None,
+                         _generators(starts, rows, RUNS_OF[p], device)))
+        results = roll_policies(jobs, weather, route, n_runs, None, max_steps=max_steps, compact_below=compact_below,
+                                sampling_log_std=spec.sampling_log_std, noise_correlation=spec.noise_correlation,
+                                near_noise=near, ground=ground, device=device)
         if spec.envelope:
-            res = runs_within(res, route, spec.limits, np.repeat(floors, n_runs), spec.floor_radius_m,
-                              spec.smooth_points, ground=ground)
-        out.append((rows, res))
+            results = runs_within_many(results, route, spec.limits,
+                                       [np.repeat(dest_floor[rows], n_runs) for _, _, rows in group],
+                                       spec.floor_radius_m, spec.smooth_points, ground=ground)
+        for (p, _, rows), res in zip(group, results, strict=True):
+            out[p].append((rows, res))
     return out
 
 
-def _finished_runs(pipeline: str, raw: list, spec: ForecastSpec, models: ForecastModels, route: RouteConfig,
-                   starts: ForecastStarts, n_runs: int, ground, dest_floor: np.ndarray) -> Runs:
-    """Stages 3–4 of the module doc on one pipeline's raw runs."""
-    tracks: list[np.ndarray | None] = [None] * (len(starts) * n_runs)
-    reached = np.zeros(len(starts) * n_runs, dtype=bool)
+def _finished_runs(pipelines: Sequence[str], raw: dict[str, list], spec: ForecastSpec, models: ForecastModels,
+                   route: RouteConfig, starts: ForecastStarts, n_runs: int, ground, dest_floor: np.ndarray,
+                   batch_starts: int) -> dict[str, Runs]:
+    """Stages 3–4 of the module doc on the pipelines' raw runs (``RUNS_OF`` name → ``Runs``); the re-flights of
+    all pipelines' batches are made together, up to ``batch_starts`` starts per call."""
     approach = spec.approach and spec.envelope
-    for rows, res in raw:
-        per_run = np.repeat(dest_floor[rows], n_runs)
-        if approach:
-            res = result_on_approach(res, route, n_runs, [_schedule(models, spec, k) for k in starts.cluster[rows]],
-                                     spec.approach_edges_m)
-        if spec.envelope and spec.spread:
-            res = result_spread(res, n_runs, spec.time_spread, spec.alt_spread, route.dt_s)
-        if approach or (spec.envelope and spec.spread):
-            res = runs_within(res, route, spec.limits, per_run, spec.floor_radius_m, 1, ground=ground)
-        for local, i in enumerate(rows):
-            for r in range(n_runs):
-                row = local * n_runs + r
-                n = int(res.lengths[row])
-                tracks[i * n_runs + r] = res.positions[row, 1:n] if n > 1 else res.positions[row, :1]
-                reached[i * n_runs + r] = bool(res.reached[row])
-    return Runs(RUNS_OF[pipeline], tracks, reached, n_runs)
+    batches = []
+    for p in pipelines:
+        for rows, res in raw[p]:
+            if approach:
+                res = result_on_approach(res, route, n_runs,
+                                         [_schedule(models, spec, k) for k in starts.cluster[rows]],
+                                         spec.approach_edges_m)
+            if spec.envelope and spec.spread:
+                res = result_spread(res, n_runs, spec.time_spread, spec.alt_spread, route.dt_s)
+            batches.append((p, res, rows))
+    if approach or (spec.envelope and spec.spread):
+        flown = []
+        for group in _joint(batches, batch_starts):
+            results = runs_within_many([res for _, res, _ in group], route, spec.limits,
+                                       [np.repeat(dest_floor[rows], n_runs) for _, _, rows in group],
+                                       spec.floor_radius_m, 1, ground=ground)
+            flown += [(p, res, rows) for (p, _, rows), res in zip(group, results, strict=True)]
+        batches = flown
+    out = {}
+    for p in pipelines:
+        tracks: list[np.ndarray | None] = [None] * (len(starts) * n_runs)
+        reached = np.zeros(len(starts) * n_runs, dtype=bool)
+        for _, res, rows in (b for b in batches if b[0] == p):
+            for local, i in enumerate(rows):
+                for r in range(n_runs):
+                    row = local * n_runs + r
+                    n = int(res.lengths[row])
+                    tracks[i * n_runs + r] = res.positions[row, 1:n] if n > 1 else res.positions[row, :1]
+                    reached[i * n_runs + r] = bool(res.reached[row])
+        out[RUNS_OF[p]] = Runs(RUNS_OF[p], tracks, reached, n_runs)
+    return out
 
 
 def _schedule(models: ForecastModels, spec: ForecastSpec, key: str) -> np.ndarray | None:
@@ -364,23 +401,29 @@ def _approach_notes(spec: ForecastSpec, models: ForecastModels, route: RouteConf
                          f"runs of its {n} starts keep their own timing there")
 
 
-def _mean_tracks(pipeline: str, spec: ForecastSpec, models: ForecastModels, route: RouteConfig,
-                 starts: ForecastStarts, weather, ground, dest_floor: np.ndarray, max_steps, device: str,
-                 batch_starts: int, compact_below: float) -> tuple[list[np.ndarray], np.ndarray]:
-    """One pipeline's mean-action track of every start (above the ground with ``spec.ground_floor``)."""
-    tracks: list[np.ndarray | None] = [None] * len(starts)
-    reached = np.zeros(len(starts), dtype=bool)
-    for key, rows in _batches(starts, pipeline, batch_starts):
-        policy = models.policy(pipeline, key)
-        res = roll_policy(policy, weather, route, _start_batch(policy, starts, rows), 1, None, deterministic=True,
-                          max_steps=max_steps, compact_below=compact_below,
-                          floor_m=dest_floor[rows] if ground else None, ground=ground,
-                          start_generators=_generators(starts, rows, MEAN_OF[pipeline], device), device=device)
-        for local, i in enumerate(rows):
-            n = int(res.lengths[local])
-            tracks[i] = res.positions[local, 1:n] if n > 1 else res.positions[local, :1]
-            reached[i] = bool(res.reached[local])
-    return tracks, reached
+def _mean_tracks(pipelines: Sequence[str], models: ForecastModels, route: RouteConfig, starts: ForecastStarts,
+                 weather, ground, dest_floor: np.ndarray, max_steps, device: str, batch_starts: int,
+                 compact_below: float) -> dict[str, tuple[list[np.ndarray], np.ndarray]]:
+    """The pipelines' mean-action track of every start (above the ground with a ``ground``): ``MEAN_OF`` name →
+    (one track per start, reached); all pipelines' batches are rolled out together, up to ``batch_starts`` starts
+    per joint rollout."""
+    tracks = {p: [None] * len(starts) for p in pipelines}
+    reached = {p: np.zeros(len(starts), dtype=bool) for p in pipelines}
+    batches = [(p, key, rows) for p in pipelines for key, rows in _batches(starts, p, batch_starts)]
+    for group in _joint(batches, batch_starts):
+        jobs = []
+        for p, key, rows in group:
+            policy = models.policy(p, key)
+            jobs.append((policy, _start_batch(policy, starts, rows), dest_floor[rows] if ground else None,
+                         _generators(starts, rows, MEAN_OF[p], device)))
+        results = roll_policies(jobs, weather, route, 1, None, deterministic=True, max_steps=max_steps,
+                                compact_below=compact_below, ground=ground, device=device)
+        for (p, _, rows), res in zip(group, results, strict=True):
+            for local, i in enumerate(rows):
+                n = int(res.lengths[local])
+                tracks[p][i] = res.positions[local, 1:n] if n > 1 else res.positions[local, :1]
+                reached[p][i] = bool(res.reached[local])
+    return {MEAN_OF[p]: (tracks[p], reached[p]) for p in pipelines}
 
 
 def pooled_runs(members: Sequence[Runs]) -> Runs:

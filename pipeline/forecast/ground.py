@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline.config import RouteConfig
-from pipeline.geo import haversine_m
+from pipeline.geo import haversine_m, within_m
 
 __all__ = ["GroundFloor"]
 
@@ -62,14 +62,26 @@ class GroundFloor:
         """The floor (m) at each point (numpy, broadcasting): max(``base_m``, ``destination_floor_m`` within
         ``radius_m`` of the destination, each aerodrome's elevation within ``radius_m`` of it).
         ``destination_floor_m``: one value or one per point; None = the destination's field elevation."""
+        return self.at_distances(self.zone_distances_m(lon_deg, lat_deg), destination_floor_m)
+
+    def zone_distances_m(self, lon_deg, lat_deg) -> np.ndarray:
+        """Great-circle distances (m) of the points from the destination (row 0), then from each of
+        ``aerodromes``: [1 + len(aerodromes), *the points' broadcast shape]."""
         lon, lat = np.asarray(lon_deg, dtype=float), np.asarray(lat_deg, dtype=float)
+        zones = np.array([self.destination_lon_lat, *((a_lon, a_lat) for a_lon, a_lat, _ in self.aerodromes)])
+        shape = (-1,) + (1,) * len(np.broadcast_shapes(lon.shape, lat.shape))
+        return haversine_m(lon, lat, zones[:, 0].reshape(shape), zones[:, 1].reshape(shape))
+
+    def at_distances(self, distances_m: np.ndarray, destination_floor_m=None) -> np.ndarray:
+        """``at`` from the points' ``zone_distances_m`` (a caller that also needs the distances computes them
+        once)."""
         dest_floor = np.asarray(self.destination_elevation_m if destination_floor_m is None else destination_floor_m,
                                 dtype=float)
-        d_lon, d_lat = self.destination_lon_lat
-        floor = np.maximum(np.full(np.broadcast_shapes(lon.shape, lat.shape, dest_floor.shape), self.base_m),
-                           np.where(haversine_m(lon, lat, d_lon, d_lat) <= self.radius_m, dest_floor, -np.inf))
-        for a_lon, a_lat, elev in self.aerodromes:
-            floor = np.where(haversine_m(lon, lat, a_lon, a_lat) <= self.radius_m, np.maximum(floor, elev), floor)
+        d = np.asarray(distances_m, dtype=float)
+        floor = np.maximum(np.full(np.broadcast_shapes(d.shape[1:], dest_floor.shape), self.base_m),
+                           np.where(d[0] <= self.radius_m, dest_floor, -np.inf))
+        for z, (_, _, elev) in enumerate(self.aerodromes, start=1):
+            floor = np.where(d[z] <= self.radius_m, np.maximum(floor, elev), floor)
         return floor
 
     def at_torch(self, lon, lat, destination_floor_m=None):
@@ -80,11 +92,14 @@ class GroundFloor:
         d_lon, d_lat = self.destination_lon_lat
         dest_floor = torch.as_tensor(self.destination_elevation_m if destination_floor_m is None
                                      else destination_floor_m, dtype=torch.float64, device=lon.device)
-        floor = torch.full(torch.broadcast_shapes(lon.shape, lat.shape, dest_floor.shape), self.base_m,
-                           dtype=torch.float64, device=lon.device)
-        floor = torch.where(haversine_m(lon, lat, torch.full_like(lon, d_lon), torch.full_like(lat, d_lat))
-                            <= self.radius_m, torch.maximum(floor, dest_floor), floor)
+        shape = lon.shape if lon.shape == lat.shape and dest_floor.shape in (lon.shape, ()) else \
+            torch.broadcast_shapes(lon.shape, lat.shape, dest_floor.shape)
+        floor = torch.full(shape, self.base_m, dtype=torch.float64, device=lon.device)
+        near = within_m(lon, lat, d_lon, d_lat, self.radius_m)
+        if bool(near.any()):
+            floor = torch.where(near, torch.maximum(floor, dest_floor), floor)
         for a_lon, a_lat, elev in self.aerodromes:
-            near = haversine_m(lon, lat, torch.full_like(lon, a_lon), torch.full_like(lat, a_lat)) <= self.radius_m
-            floor = torch.where(near, torch.clamp(floor, min=elev), floor)
+            near = within_m(lon, lat, a_lon, a_lat, self.radius_m)
+            if bool(near.any()):
+                floor = torch.where(near, torch.clamp(floor, min=elev), floor)
         return floor

@@ -21,18 +21,18 @@ from pipeline.gail.env import (
     REACHED,
     RUNNING,
     TRUNCATED,
+    EndingTest,
     build_obs,
-    outcome_after_step,
 )
 from pipeline.gail.networks import GaussianPolicy
 from pipeline.gail.weather_torch import TorchWeather
-from pipeline.geo import haversine_m
+from pipeline.geo import within_m
 
 if TYPE_CHECKING:
     from pipeline.forecast.ground import GroundFloor
 
-__all__ = ["StartBatch", "RolloutResult", "rollout", "REACHED", "LEFT_BOX", "TRUNCATED", "OUTCOME_NAMES",
-           "NOISE_BLOCK_STEPS", "ROW_MULTIPLE"]
+__all__ = ["StartBatch", "RolloutResult", "RolloutPart", "rollout", "rollout_parts", "REACHED", "LEFT_BOX",
+           "TRUNCATED", "OUTCOME_NAMES", "NOISE_BLOCK_STEPS", "ROW_MULTIPLE"]
 
 NOISE_BLOCK_STEPS = 64
 """With one generator per start, each start's noise is drawn in blocks of this many steps (all its runs at
@@ -122,34 +122,89 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather | None, route: RouteCo
     ``deterministic``). Without either (the default): one draw for all rows per step from ``generator`` and
     the policy on the running rows as they are, as the paper's settings are rolled out.
     """
-    if policy.uses_noaa and weather is None:
-        raise ValueError("this policy uses the six NOAA features (trained with GRIB): pass the month's weather "
-                         "(TorchWeather)")
-    dev = weather.device if weather is not None else torch.device(
-        device if device is not None else next(policy.parameters()).device)
-    weather = weather if policy.uses_noaa else None
-    n = len(start)
-    if policy.uses_metar and start.metar is None:
-        raise ValueError("this policy uses the five destination METAR features: pass StartBatch.metar [N, 5]")
+    part = RolloutPart(policy, start, route, max_steps, box, floor_m, start_generators)
+    return rollout_parts([part], weather, n_runs, generator, deterministic=deterministic,
+                         compact_below=compact_below, noise_correlation=noise_correlation,
+                         floor_radius_m=floor_radius_m, near_noise=near_noise, ground=ground,
+                         batch_invariant=batch_invariant, device=device)[0]
+
+
+@dataclass(frozen=True)
+class RolloutPart:
+    """One policy's starts in a joint rollout (``rollout_parts``), with the rules its episodes end by: ``route``
+    (its destination and arrival radius), ``max_steps`` points, leaving ``box`` (None: the route's box);
+    ``floor_m`` and ``start_generators`` as in ``rollout``."""
+
+    policy: GaussianPolicy
+    start: StartBatch
+    route: RouteConfig
+    max_steps: int = 1000
+    box: BoundingBox | None = None
+    floor_m: np.ndarray | None = None
+    start_generators: Sequence[torch.Generator] | None = None
+
+
+@torch.no_grad()
+def rollout_parts(parts: Sequence[RolloutPart], weather: TorchWeather | None, n_runs: int,
+                  generator: torch.Generator | None = None, *, deterministic: bool = False,
+                  compact_below: float = 0.75, noise_correlation: float = 0.0, floor_radius_m: float = 30_000.0,
+                  near_noise: tuple[float, float] | None = None, ground: GroundFloor | None = None,
+                  batch_invariant: bool | None = None,
+                  device: str | torch.device | None = None) -> list[RolloutResult]:
+    """``rollout`` of several policies' starts in one batch: one result per part, each the one ``rollout`` gives
+    for the part alone when every part has ``start_generators`` (the batch-invariant mode: a run's draws and
+    actions do not depend on the rows beside it). The environment steps all parts' episodes together, so a step's
+    look-ups and tests are paid once for all of them; each policy acts on its own rows. The parts share the
+    destination (its floor and ``near_noise``), the weather and the arguments after ``n_runs``; without
+    ``start_generators``, ``generator`` draws every row's noise."""
+    if not parts:
+        raise ValueError("rollout_parts: no parts")
+    first_route = parts[0].route
+    dest = first_route.destination
+    for p in parts[1:]:
+        if (p.route.destination.lon_deg, p.route.destination.lat_deg, p.route.dt_s) != (
+                dest.lon_deg, dest.lat_deg, first_route.dt_s):
+            raise ValueError("rollout_parts: every part must fly to the same destination at the same Δt")
+    if (parts[0].floor_m is None) != any(p.floor_m is None for p in parts) or \
+            (parts[0].start_generators is None) != any(p.start_generators is None for p in parts):
+        raise ValueError("rollout_parts: give floor_m and start_generators for every part or for none")
     if not 0.0 <= compact_below <= 1.0:
         raise ValueError(f"compact_below must be in [0, 1], got {compact_below}")
     if not 0.0 <= noise_correlation < 1.0:
         raise ValueError(f"noise_correlation must be in [0, 1), got {noise_correlation}")
-    if start_generators is not None and len(start_generators) != n:
-        raise ValueError(f"start_generators: one generator per start, got {len(start_generators)} for {n} starts")
-    invariant = start_generators is not None if batch_invariant is None else bool(batch_invariant)
-    policy = policy.to(dev)
+    for p in parts:
+        if p.policy.uses_noaa and weather is None:
+            raise ValueError("this policy uses the six NOAA features (trained with GRIB): pass the month's weather "
+                             "(TorchWeather)")
+        if p.policy.uses_metar and p.start.metar is None:
+            raise ValueError("this policy uses the five destination METAR features: pass StartBatch.metar [N, 5]")
+        if p.start_generators is not None and len(p.start_generators) != len(p.start):
+            raise ValueError(f"start_generators: one generator per start, got {len(p.start_generators)} for "
+                             f"{len(p.start)} starts")
+    dev = weather.device if weather is not None else torch.device(
+        device if device is not None else next(parts[0].policy.parameters()).device)
+    weather = weather if any(p.policy.uses_noaa for p in parts) else None
+    generators = None if parts[0].start_generators is None else [g for p in parts for g in p.start_generators]
+    if generators is None and not deterministic and generator is None:
+        raise ValueError("rollout_parts: pass a generator, or start_generators for every part")
+    invariant = generators is not None if batch_invariant is None else bool(batch_invariant)
+    policies = [p.policy.to(dev) for p in parts]
 
-    def rep(a, dtype=torch.float64):
-        return torch.as_tensor(np.asarray(a), dtype=dtype, device=dev).reshape(n, -1).repeat_interleave(n_runs, 0)
+    def rep(values, dtype=torch.float64):
+        cols = [torch.as_tensor(np.asarray(v), dtype=dtype, device=dev).reshape(len(p.start), -1)
+                for v, p in zip(values, parts, strict=True)]
+        return (cols[0] if len(cols) == 1 else torch.cat(cols)).repeat_interleave(n_runs, 0)
 
-    lon, lat, alt = rep(start.lon_deg)[:, 0], rep(start.lat_deg)[:, 0], rep(start.alt_m)[:, 0]
-    time_s, elapsed = rep(start.time_s)[:, 0], rep(start.elapsed_s)[:, 0]
-    metar = rep(start.metar, torch.float32) if policy.uses_metar else None
-    m = n * n_runs
-    floor = None if floor_m is None else rep(floor_m)[:, 0]
-    block: torch.Tensor | None = None  # [NOISE_BLOCK_STEPS, m, 3] draws of start_generators
-    dest = route.destination
+    lon, lat, alt = (rep([getattr(p.start, c) for p in parts])[:, 0] for c in ("lon_deg", "lat_deg", "alt_m"))
+    time_s, elapsed = rep([p.start.time_s for p in parts])[:, 0], rep([p.start.elapsed_s for p in parts])[:, 0]
+    uses_metar = [p.policy.uses_metar for p in parts]
+    metar = rep([p.start.metar if u else np.zeros((len(p.start), 5)) for p, u in zip(parts, uses_metar, strict=True)],
+                torch.float32) if any(uses_metar) else None
+    m = sum(len(p.start) for p in parts) * n_runs
+    bounds = np.cumsum([0] + [len(p.start) * n_runs for p in parts])  # part i: runs bounds[i]..bounds[i + 1]
+    edges = torch.as_tensor(bounds[1:-1], device=dev)
+    floor = None if parts[0].floor_m is None else rep([p.floor_m for p in parts])[:, 0]
+    block: torch.Tensor | None = None  # [NOISE_BLOCK_STEPS, m, 3] draws of the start generators
     prev_noise = None
     t0 = time_s.clone()
     first = torch.stack([lon, lat, alt], 1)
@@ -157,26 +212,31 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather | None, route: RouteCo
     lengths = torch.ones(m, dtype=torch.long, device=dev)
     rows = torch.arange(m, device=dev)  # batch row -> run
     alive = torch.ones(m, dtype=torch.bool, device=dev)  # per batch row
-    obs = build_obs(lon, lat, alt, elapsed, _noaa(weather, lon, lat, alt, time_s), metar)
     steps: list[tuple[torch.Tensor, torch.Tensor]] = []  # per step: (runs still going, their new points)
+    endings = _endings(parts, dev)
+    max_steps = max(p.max_steps for p in parts)
+    cut = bounds.tolist()  # part i's batch rows: cut[i]..cut[i + 1] (the batch keeps the runs' order)
+    noaa = _noaa(weather, lon, lat, alt, time_s)
     for k in range(1, max_steps):
         n_alive = int(alive.sum())
         if n_alive == 0:
             break
         if n_alive < compact_below * rows.numel():
             keep = torch.nonzero(alive).squeeze(1)
-            rows, alive, obs = rows[keep], alive[keep], obs[keep]
+            rows, alive = rows[keep], alive[keep]
             lon, lat, alt, time_s, elapsed = lon[keep], lat[keep], alt[keep], time_s[keep], elapsed[keep]
+            noaa = noaa[keep] if noaa is not None else None
             metar = metar[keep] if metar is not None else None
             floor = floor[keep] if floor is not None else None
+            cut = [0, *torch.searchsorted(rows, edges).tolist(), rows.numel()]
         noise = None
         if not deterministic:
-            if start_generators is None:
-                z = torch.randn((m, 3), generator=generator, device=dev, dtype=obs.dtype)
+            if generators is None:
+                z = torch.randn((m, 3), generator=generator, device=dev, dtype=torch.float32)
             else:
                 if (k - 1) % NOISE_BLOCK_STEPS == 0:
                     block = torch.stack([torch.randn((NOISE_BLOCK_STEPS, n_runs, 3), generator=g, device=dev,
-                                                     dtype=obs.dtype) for g in start_generators], 1).reshape(
+                                                     dtype=torch.float32) for g in generators], 1).reshape(
                         NOISE_BLOCK_STEPS, m, 3)
                 z = block[(k - 1) % NOISE_BLOCK_STEPS]
             if noise_correlation > 0.0:
@@ -185,25 +245,40 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather | None, route: RouteCo
                 prev_noise = z
             noise = z[rows]
             if near_noise is not None:
-                near = haversine_m(lon, lat, torch.full_like(lon, dest.lon_deg), torch.full_like(lat, dest.lat_deg))
-                noise = noise * torch.where(near <= near_noise[0], near_noise[1], 1.0).to(noise.dtype)[:, None]
-        if invariant:
-            act_raw = _act_padded(policy, obs, deterministic, noise)
-        else:
-            act_raw, _ = policy.act(obs, generator, deterministic, noise=noise)
-        a = act_raw.to(torch.float64)
+                near = within_m(lon, lat, dest.lon_deg, dest.lat_deg, near_noise[0])
+                noise = noise * torch.where(near, near_noise[1], 1.0).to(noise.dtype)[:, None]
+        acts = []
+        for i, policy in enumerate(policies):
+            lo, hi = cut[i], cut[i + 1]
+            if hi == lo:
+                continue
+            whole = lo == 0 and hi == rows.numel()
+            part_obs = build_obs(*((v if whole else v[lo:hi]) for v in (lon, lat, alt, elapsed)),
+                                 None if not policy.uses_noaa else (noaa if whole else noaa[lo:hi]),
+                                 None if not policy.uses_metar else (metar if whole else metar[lo:hi]))
+            part_noise = None if noise is None else (noise if whole else noise[lo:hi])
+            if invariant:
+                acts.append(_act_padded(policy, part_obs, deterministic, part_noise))
+            else:
+                acts.append(policy.act(part_obs, generator, deterministic, noise=part_noise)[0])
+        a = (acts[0] if len(acts) == 1 else torch.cat(acts)).to(torch.float64)
         lon, lat, alt = lon + a[:, 0], lat + a[:, 1], alt + a[:, 2]
         if ground is not None:
             alt = torch.maximum(alt, ground.at_torch(lon, lat, floor))
         elif floor is not None:
-            near = haversine_m(lon, lat, torch.full_like(lon, dest.lon_deg), torch.full_like(lat, dest.lat_deg))
-            alt = torch.where(near <= floor_radius_m, torch.maximum(alt, floor), alt)
-        time_s, elapsed = time_s + route.dt_s, elapsed + route.dt_s
-        obs = build_obs(lon, lat, alt, elapsed, _noaa(weather, lon, lat, alt, time_s), metar)
+            alt = torch.where(within_m(lon, lat, dest.lon_deg, dest.lat_deg, floor_radius_m), torch.maximum(alt, floor),
+                              alt)
+        time_s, elapsed = time_s + first_route.dt_s, elapsed + first_route.dt_s
+        noaa = _noaa(weather, lon, lat, alt, time_s)
         going = rows[alive]
         steps.append((going, torch.stack([lon, lat, alt], 1)[alive]))
         lengths[going] += 1
-        new = outcome_after_step(route, lon, lat, torch.full_like(lon, k + 1, dtype=torch.long), max_steps, box)
+        n_points = torch.full_like(lon, k + 1, dtype=torch.long)
+        if len(endings) == 1:
+            new = endings[0](lon, lat, n_points)
+        else:
+            new = torch.cat([e(lon[cut[i]:cut[i + 1]], lat[cut[i]:cut[i + 1]], n_points[cut[i]:cut[i + 1]])
+                             for i, e in enumerate(endings)])
         outcome[going] = new[alive]
         alive = alive & (new == RUNNING)
     outcome = torch.where(outcome == RUNNING, torch.tensor(TRUNCATED, dtype=torch.int8, device=dev), outcome)
@@ -211,8 +286,26 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather | None, route: RouteCo
     positions[:, 0] = first.cpu().numpy()
     for k, (going, pos) in enumerate(steps, start=1):
         positions[going.cpu().numpy(), k] = pos.cpu().numpy()
-    return RolloutResult(positions=positions, lengths=lengths.cpu().numpy(), outcome=outcome.cpu().numpy(),
-                         time_s=t0.cpu().numpy())
+    lengths, outcome, t0 = lengths.cpu().numpy(), outcome.cpu().numpy(), t0.cpu().numpy()
+    out = []
+    for i in range(len(parts)):
+        a, b = int(bounds[i]), int(bounds[i + 1])
+        width = int(lengths[a:b].max()) if b > a else 1
+        out.append(RolloutResult(positions=positions[a:b, :width].copy() if len(parts) > 1 else positions,
+                                 lengths=lengths[a:b], outcome=outcome[a:b], time_s=t0[a:b]))
+    return out
+
+
+def _endings(parts: Sequence[RolloutPart], dev) -> list[EndingTest]:
+    """One ending test for all rows where the parts end their episodes alike, else one per part."""
+    def rule(p: RolloutPart):
+        box = p.route.bbox if p.box is None else p.box
+        return (p.route.arrival_radius_m, p.max_steps, box.lon_min, box.lon_max, box.lat_min, box.lat_max)
+
+    tests = [EndingTest(p.route, p.max_steps, p.box, dev, torch.float64) for p in parts[:1]]
+    if all(rule(p) == rule(parts[0]) for p in parts[1:]):
+        return tests
+    return tests + [EndingTest(p.route, p.max_steps, p.box, dev, torch.float64) for p in parts[1:]]
 
 
 def _noaa(weather: TorchWeather | None, lon, lat, alt, time_s) -> torch.Tensor | None:

@@ -125,14 +125,16 @@ def envelope_step(here_xyz: np.ndarray, target_xyz: np.ndarray, prev_az_deg: np.
     if ground is not None:
         dest_floor = ground.destination_elevation_m if floor_m is None else floor_m
         hold_m = ground.radius_m * e.floor_hold_factor
-        for (lon, lat), zone_floor in [(ground.destination_lon_lat, dest_floor),
-                                       *(((a_lon, a_lat), elev) for a_lon, a_lat, elev in ground.aerodromes)]:
-            near = haversine_m(x1, y1, lon, lat) <= hold_m
-            z1 = np.where(near, np.maximum(z1, np.minimum(zone_floor, z0 + climb_max_m)), z1)
-        z1 = np.maximum(z1, ground.at(x1, y1, dest_floor))
+        zone_m = ground.zone_distances_m(x1, y1)  # [destination, then each aerodrome; aircraft]
+        for z, zone_floor in enumerate([dest_floor, *(elev for _, _, elev in ground.aerodromes)]):
+            near = zone_m[z] <= hold_m
+            if near.any():
+                z1 = np.where(near, np.maximum(z1, np.minimum(zone_floor, z0 + climb_max_m)), z1)
+        z1 = np.maximum(z1, ground.at_distances(zone_m, dest_floor))
     elif floor_m is not None:
         near = haversine_m(x1, y1, destination_lon_lat[0], destination_lon_lat[1]) <= floor_radius_m * e.floor_hold_factor
-        z1 = np.where(near, np.maximum(z1, np.minimum(floor_m, z0 + climb_max_m)), z1)
+        if near.any():
+            z1 = np.where(near, np.maximum(z1, np.minimum(floor_m, z0 + climb_max_m)), z1)
     # a short step carries no course (the turn check skips it); the next turn is then unconstrained
     return np.column_stack([x1, y1, z1]), np.where(dist >= e.min_turn_step_m, az, np.nan)
 
@@ -178,3 +180,35 @@ def runs_within(result, route, envelope: KinematicEnvelope, floor_m=None, floor_
                        destination_lon_lat=(dest.lon_deg, dest.lat_deg), floor_m=floor_m,
                        floor_radius_m=floor_radius_m, ground=ground)
     return dataclasses.replace(result, positions=np.concatenate([pos[:, :1], flown], axis=1))
+
+
+def runs_within_many(results, route, envelope: KinematicEnvelope, floors, floor_radius_m: float = 30_000.0,
+                     smooth_points: int = 1, ground: GroundFloor | None = None) -> list:
+    """``runs_within`` of several ``RolloutResult`` (``floors``: each one's ``floor_m``) in one ``fly_within``
+    call: each track is re-flown on its own, so each result is the one ``runs_within`` gives for it, while the
+    step loop is paid once for all of them."""
+    import dataclasses
+
+    results = list(results)
+    if len(results) == 1:
+        return [runs_within(results[0], route, envelope, floors[0], floor_radius_m, smooth_points, ground=ground)]
+    width = max(np.asarray(r.positions).shape[1] for r in results)
+    pos = np.concatenate([np.pad(np.asarray(r.positions, dtype=float), ((0, 0), (0, width - r.positions.shape[1]),
+                                                                            (0, 0)), constant_values=np.nan)
+                          for r in results])
+    floor = np.concatenate([np.broadcast_to(np.asarray(np.nan if f is None else f, dtype=float), (len(r.positions),))
+                            for r, f in zip(results, floors, strict=True)])
+    given = [f is not None for f in floors]
+    if any(given) and not all(given):
+        raise ValueError("runs_within_many: give a floor for every result or for none")
+    dest = route.destination
+    flown = fly_within(pos[:, 0], smoothed(pos, smooth_points)[:, 1:], route.dt_s, envelope,
+                       destination_lon_lat=(dest.lon_deg, dest.lat_deg), floor_m=floor if all(given) else None,
+                       floor_radius_m=floor_radius_m, ground=ground)
+    out, row = [], 0
+    for r in results:
+        n, w = len(r.positions), r.positions.shape[1]
+        out.append(dataclasses.replace(r, positions=np.concatenate([pos[row:row + n, :1], flown[row:row + n, :w - 1]],
+                                                                   axis=1)))
+        row += n
+    return out

@@ -75,12 +75,28 @@ def roll_policy(policy, weather, route: RouteConfig, start, n_runs: int, generat
     ``pipeline.forecast.ground.GroundFloor``), ``start_generators`` (one per start) and ``batch_invariant`` as in
     ``rollout``; ``weather`` None (a policy trained without GRIB) rolls out on ``device`` (default: the
     policy's) with no weather look-up."""
-    from pipeline.gail.rollout import rollout
+    return roll_policies([(policy, start, floor_m, start_generators)], weather, route, n_runs, generator,
+                         deterministic=deterministic, max_steps=max_steps, compact_below=compact_below,
+                         sampling_log_std=sampling_log_std, noise_correlation=noise_correlation,
+                         near_noise=near_noise, ground=ground, batch_invariant=batch_invariant, device=device)[0]
 
-    if sampling_log_std is not None and not deterministic:
-        policy = with_sampling_log_std(policy, sampling_log_std)
-    return rollout(policy, weather, policy_route(policy, route), start, n_runs, generator,
-                   max_steps=max_steps or policy_max_points(policy), deterministic=deterministic,
-                   box=policy_region(policy, route), compact_below=compact_below,
-                   noise_correlation=noise_correlation, floor_m=floor_m, near_noise=near_noise, ground=ground,
-                   start_generators=start_generators, batch_invariant=batch_invariant, device=device)
+
+def roll_policies(jobs, weather, route: RouteConfig, n_runs: int, generator=None, *, deterministic: bool = False,
+                  max_steps: int | None = None, compact_below: float = 0.75, sampling_log_std: float | None = None,
+                  noise_correlation: float = 0.0, near_noise: tuple[float, float] | None = None, ground=None,
+                  batch_invariant: bool | None = None, device=None):
+    """``roll_policy`` of several policies' starts in one joint rollout (``pipeline.gail.rollout.rollout_parts``):
+    ``jobs`` is a list of (policy, ``StartBatch``, floor_m, start_generators), each rolled out in its own policy's
+    region and arrival test; one ``RolloutResult`` per job, each what ``roll_policy`` gives for it alone when
+    every job has its start generators."""
+    from pipeline.gail.rollout import RolloutPart, rollout_parts
+
+    parts = []
+    for policy, start, floor_m, start_generators in jobs:
+        if sampling_log_std is not None and not deterministic:
+            policy = with_sampling_log_std(policy, sampling_log_std)
+        parts.append(RolloutPart(policy, start, policy_route(policy, route), max_steps or policy_max_points(policy),
+                                 policy_region(policy, route), floor_m, start_generators))
+    return rollout_parts(parts, weather, n_runs, generator, deterministic=deterministic, compact_below=compact_below,
+                         noise_correlation=noise_correlation, near_noise=near_noise, ground=ground,
+                         batch_invariant=batch_invariant, device=device)

@@ -119,3 +119,42 @@ def test_a_starts_noise_is_its_own_generators_blocks(expert, weather, route):
         np.testing.assert_allclose(noise[2 * i:2 * i + 2], want.transpose(1, 0, 2), atol=1e-3)
     with pytest.raises(ValueError, match="one generator per start"):
         rollout(pol, weather, route, _starts(expert, idx), 2, torch.Generator(), start_generators=[torch.Generator()])
+
+
+@pytest.mark.parametrize("deterministic", [False, True])
+def test_policies_rolled_out_together_give_each_its_runs_alone(expert, weather, route, deterministic):
+    """A joint rollout of two policies with different observation layouts and ending rules equals each alone."""
+    from pipeline.gail.rollout import RolloutPart, rollout_parts
+
+    assert expert.has_metar
+    cfg = GailConfig.from_preset("ci")
+    plain, with_metar = new_policy(expert, False, cfg, seed=0), new_policy(expert, True, cfg, seed=1)
+    a_idx = np.array([expert.offsets[j] + 5 for j in range(3)])
+    b_flights = np.arange(3, 8)
+    b_idx = np.array([expert.offsets[j] + 9 for j in b_flights])
+    n_runs = 4
+
+    def part(policy, idx, box, max_steps, metar):
+        start = StartBatch(expert.lon_deg[idx], expert.lat_deg[idx], expert.alt_m[idx], expert.time_s[idx],
+                           expert.elapsed_s[idx], expert.metar[b_flights] if metar else None)
+        return RolloutPart(policy, start, route, max_steps, box, np.full(len(idx), route.destination.elevation_m),
+                           [torch.Generator().manual_seed(7 + int(i)) for i in idx])
+
+    kw = dict(deterministic=deterministic, noise_correlation=0.3, near_noise=(30_000.0, 0.5),
+              ground=GroundFloor.for_route(route), batch_invariant=True)
+    for second_box, second_steps in [(None, NOISE_BLOCK_STEPS + 30), (route.bbox.padded(0.5), NOISE_BLOCK_STEPS + 50)]:
+        parts = [part(plain, a_idx, None, NOISE_BLOCK_STEPS + 30, False),
+                 part(with_metar, b_idx, second_box, second_steps, True)]
+        joint = rollout_parts(parts, weather, n_runs, **kw)
+        fresh = [part(plain, a_idx, None, NOISE_BLOCK_STEPS + 30, False),
+                 part(with_metar, b_idx, second_box, second_steps, True)]
+        for together, p in zip(joint, fresh, strict=True):
+            alone = rollout_parts([p], weather, n_runs, **kw)[0]
+            assert np.array_equal(together.lengths, alone.lengths)
+            assert np.array_equal(together.outcome, alone.outcome)
+            assert np.array_equal(together.positions, alone.positions, equal_nan=True)
+            assert together.positions.shape[1] == together.lengths.max()
+    with pytest.raises(ValueError, match="same destination"):
+        other = dataclasses.replace(route, destination=dataclasses.replace(route.destination,
+                                                                           lon_deg=route.destination.lon_deg + 1))
+        rollout_parts([parts[0], dataclasses.replace(parts[1], route=other)], weather, n_runs, **kw)
