@@ -8,11 +8,13 @@ lake built in a temporary folder), then measures, in this process:
 * the service: p50/p99 latency of one forecast (``--runs``, default 40), and throughput with 1, 4 and 16
   concurrent clients;
 * the same throughput while a writer replaces the cluster policies over and over (``Warehouse.save_policy``):
-  failed requests (must be 0) and reloads seen.
+  failed requests (must be 0) and reloads seen;
+* the throughput of ``python -m pipeline.serve --workers N`` (``--workers``, default 2) at the same client
+  counts.
 
 Ratios are printed against the baseline of this run. Usage::
 
-    python bench/serve.py [--data-root DATA] [--runs 40] [--latency-requests 6] [--clients 1,4,16]
+    python bench/serve.py [--data-root DATA] [--runs 40] [--latency-requests 6] [--clients 1,4,16] [--workers 2]
 """
 
 from __future__ import annotations
@@ -118,6 +120,39 @@ def replace_policies(root: Path, stop: threading.Event, saves: list[int]) -> Non
         time.sleep(0.05)
 
 
+def workers_throughput(root: Path, body: dict, args) -> int:
+    """Throughput of ``python -m pipeline.serve --workers N`` (N processes on one socket) at each client count;
+    returns the failed requests."""
+    import httpx
+
+    port = free_port()
+    url = f"http://127.0.0.1:{port}"
+    proc = subprocess.Popen([sys.executable, "-m", "pipeline.serve", "--data-root", str(root), "--port", str(port),
+                             "--workers", str(args.workers), "--log-level", "warning"], cwd=ROOT)
+    failed = 0
+    try:
+        deadline = time.time() + 300
+        while True:
+            try:
+                if httpx.get(f"{url}/health", timeout=5).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            if time.time() > deadline or proc.poll() is not None:
+                raise RuntimeError("the multi-worker service did not start")
+            time.sleep(0.5)
+        throughput(url, body, args.workers, 1)  # every worker loads its torch kernels once
+        for n in (int(x) for x in args.clients.split(",")):
+            rate, bad, total, ts = throughput(url, body, n, args.per_client)
+            failed += bad
+            print(f"--workers {args.workers}, {n:>2} clients: {rate:.3f} forecasts/s ({total} requests, {bad} failed, "
+                  f"p50 {pct(ts, 50):.2f} s p99 {pct(ts, 99):.2f} s)")
+    finally:
+        proc.terminate()
+        proc.wait(timeout=60)
+    return failed
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data-root", type=Path, default=None)
@@ -127,6 +162,8 @@ def main(argv=None) -> int:
     ap.add_argument("--clients", default="1,4,16")
     ap.add_argument("--per-client", type=int, default=1, help="requests each client sends")
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--workers", type=int, default=2,
+                    help="also measure python -m pipeline.serve --workers N (1: skip)")
     args = ap.parse_args(argv)
 
     import httpx
@@ -209,6 +246,8 @@ def main(argv=None) -> int:
                   f"{failed} failed; {len(saves)} policy saves, {h['generation'] - g0} reloads, "
                   f"{app.state.store.discarded} loads discarded (a file changed while read), "
                   f"reload_error {h['reload_error']}")
+            if args.workers > 1:
+                failed += workers_throughput(root, body, args)
             return 1 if failed else 0
         finally:
             server.should_exit = True

@@ -34,6 +34,7 @@ from pipeline.config import load_routes  # noqa: E402
 from pipeline.gail.config import GailConfig  # noqa: E402
 from pipeline.gail.data import TrainingData, load_training_data, seed_of_key  # noqa: E402
 from pipeline.gail.expert import ExpertSet, expert_from_enriched  # noqa: E402
+from pipeline.gail.stopping import SCORE_KEY  # noqa: E402
 from pipeline.gail.train import train_bc_policy, train_gail_policy  # noqa: E402
 from pipeline.gail.validation import held_out_starts, held_out_table  # noqa: E402
 from pipeline.gail.warm import WarmStart  # noqa: E402
@@ -77,8 +78,10 @@ def train(data: TrainingData, cfg: GailConfig, seed: int, warm: WarmStart | None
     res = train_gail_policy(data, bc, cfg, seed, "cpu", warm=warm is not None and warm.warm)
     wall = time.perf_counter() - t0
     kept = res.stopping.get("best_step") if res.stopping.get("rule") == "held_out" else len(res.history)
+    curve = " ".join(f"{int(c['step'])}:{c[SCORE_KEY] / 1000:.1f}" for c in res.stopping.get("curve", ()))
     return res.policy, {"wall_s": wall, "bc_s": t_bc, "bc_epochs": rep.epochs, "validation": rep.validation,
-                        "iterations": len(res.history), "kept": kept}
+                        "iterations": len(res.history), "kept": kept,
+                        **({"held_out_curve_km": curve} if curve else {})}
 
 
 def paired(a: np.ndarray, b: np.ndarray, rng: np.random.Generator, n_boot: int = 2000) -> tuple[float, float, float]:
@@ -105,6 +108,9 @@ def main(argv=None) -> None:
     ap.add_argument("--seed-replicate", type=int, default=0, help="TRAINING_SEED of the policies")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--bc-max-pairs", type=int, default=100_000, help="BC pairs per epoch under the held-out rule")
+    ap.add_argument("--min-iterations", type=int, default=None,
+                    help="GAIL iterations before the rule may stop (default: the preset's eval_min_iterations)")
+    ap.add_argument("--patience", type=int, default=None, help="the rule's patience (default: the preset's)")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     lake = DataLake(args.data_root)
@@ -122,8 +128,10 @@ def main(argv=None) -> None:
     test = expert_from_enriched(wh.read_months(ENRICHED_TRAJECTORIES, filters=[("flight_id", "in", test_ids)]),
                                 test_ids, inputs=data.inputs.inputs)
     seed = seed_of_key(key, args.seed_replicate)
+    rule = {k: v for k, v in (("eval_min_iterations", args.min_iterations), ("eval_patience", args.patience))
+            if v is not None}
     held = GailConfig.from_preset(args.preset, stopping="held_out", warm_start=True,
-                                  bc_max_pairs_per_epoch=args.bc_max_pairs)
+                                  bc_max_pairs_per_epoch=args.bc_max_pairs, **rule)
     # the fixed budget as the preset ran before the rule: every pair in every BC epoch, k-fold CV, every iteration
     fixed = dataclasses.replace(held, stopping="fixed", bc_max_pairs_per_epoch=0, warm_start=False)
     first = restrict(data, months[:1])
@@ -132,7 +140,9 @@ def main(argv=None) -> None:
     print(f"cluster {key}: {first.expert.n_flights} training / {first.held_out.n_flights if first.held_out else 0} "
           f"calibration / {test_first.n_flights} test flights in {months[0]}; {data.expert.n_flights} / "
           f"{data.held_out.n_flights if data.held_out else 0} / {test_second.n_flights} with {months[1]}; "
-          f"preset {args.preset}, torch threads {args.threads}")
+          f"preset {args.preset}, torch threads {args.threads}; rule every {held.eval_every}, patience "
+          f"{held.eval_patience}, min {held.eval_min_iterations} iterations (warm: patience {held.warm_eval_patience}, "
+          f"min {held.warm_min_iterations})")
 
     pol_fixed, t_fixed = train(first, fixed, seed)
     pol_held, t_held = train(first, held, seed)

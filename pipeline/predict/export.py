@@ -58,7 +58,7 @@ def _run_lines(fc: Forecast) -> tuple[list[list[list[float]]], list[bool]]:
     lines, reached = [], []
     for _, r in runs.groupby("run", sort=True):
         xyz = r[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float)
-        lines.append([[float(a), float(b), float(c)] for a, b, c in xyz])
+        lines.append(xyz.tolist())
         reached.append(bool(r["reached"].iloc[0]) if "reached" in r.columns else None)
     return lines, reached
 
@@ -68,13 +68,14 @@ def to_geojson(fc: Forecast) -> dict:
     corridor (Polygon), start and predicted arrival (Points), and every stochastic run (MultiLineString, one
     line per run from the start; ``reached`` per run)."""
     s = fc.steps
-    line = [[float(a), float(b), float(c)] for a, b, c in zip(s["lon_deg"], s["lat_deg"], s["alt_m"], strict=True)]
+    line = s[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float).tolist()
     props = _properties(fc)
     feats = [
         {"type": "Feature", "geometry": {"type": "LineString", "coordinates": line},
          "properties": {**props, "kind": "track",
                         "times": [_iso(t) for t in s["time_s"]],
-                        "alt_p10_m": [float(v) for v in s["alt_p10_m"]], "alt_p90_m": [float(v) for v in s["alt_p90_m"]]}},
+                        "alt_p10_m": s["alt_p10_m"].to_numpy(dtype=float).tolist(),
+                        "alt_p90_m": s["alt_p90_m"].to_numpy(dtype=float).tolist()}},
         {"type": "Feature", "geometry": {"type": "Polygon", "coordinates": [_ring(fc)]},
          "properties": {"kind": "lateral_corridor_p10_p90", "route": fc.route}},
         {"type": "Feature", "geometry": {"type": "Point", "coordinates": line[0]},

@@ -2,6 +2,7 @@
 forecast, every kind of bad request, and hot reload of the models while requests run."""
 
 import json
+import math
 import shutil
 import threading
 import time
@@ -18,7 +19,7 @@ from pipeline.predict.api import StartState, predict_flight
 from pipeline.predict.export import to_geojson
 from pipeline.serve import fingerprint as fpr
 from pipeline.serve import store as store_module
-from pipeline.serve.app import create_app, finite
+from pipeline.serve.app import create_app
 from pipeline.serve.limits import MAX_BODY_BYTES
 from pipeline.serve.store import ModelStore
 from pipeline.warehouse import CLUSTER_POLICY, Warehouse, atomic_write
@@ -54,6 +55,17 @@ def _replace_policy(root, key: str, shift: float, seed: int) -> None:
             if "log_std" not in name:
                 param.add_(shift)
     wh.save_policy(CLUSTER_POLICY, key, policy, dict(policy.meta, seed=seed))
+
+
+def _nan_to_none(doc):
+    """``doc`` with every non-finite float made None: how JSON, which has no NaN, carries it."""
+    if isinstance(doc, float):
+        return doc if math.isfinite(doc) else None
+    if isinstance(doc, dict):
+        return {k: _nan_to_none(v) for k, v in doc.items()}
+    if isinstance(doc, list | tuple):
+        return [_nan_to_none(v) for v in doc]
+    return doc
 
 
 def _wait_generation(c: TestClient, above: int, timeout_s: float = 120.0) -> dict:
@@ -105,7 +117,7 @@ def test_the_example_forecast_is_predict_flights_geojson(client, example, traine
     start = StartState(t, example["lon_deg"], example["lat_deg"], example["alt_m"], example["elapsed_s"])
     fc = predict_flight(trained_lake.data_root, ROUTE, start, example.get("features") or example.get("metar"),
                         n_runs=example["runs"], seed=example["seed"], setting=example["setting"])
-    assert doc == json.loads(json.dumps(finite(to_geojson(fc))))
+    assert doc == _nan_to_none(to_geojson(fc))
     runs = next(f for f in doc["features"] if f["properties"]["kind"] == "runs")
     lines = runs["geometry"]["coordinates"]
     assert len(lines) == fc.runs["run"].nunique() >= example["runs"]
@@ -323,3 +335,49 @@ def test_a_failed_reload_keeps_the_old_models_and_says_why(lake_copy):
 
 def _replace_policy_from(policy, wh: Warehouse, key: str) -> None:
     wh.save_policy(CLUSTER_POLICY, key, policy, dict(policy.meta, seed=5))
+
+
+def test_worker_processes_answer_concurrent_requests_alike(trained_lake, client, example, tmp_path):
+    """``python -m pipeline.serve --workers 2``: two processes on one port, each answering what one process
+    answers for the same request."""
+    import socket
+    import subprocess
+    import sys
+    from concurrent.futures import ThreadPoolExecutor
+    from pathlib import Path
+
+    import httpx
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    log = tmp_path / "serve.log"
+    with open(log, "w") as out:
+        proc = subprocess.Popen([sys.executable, "-m", "pipeline.serve", "--data-root", str(trained_lake.data_root),
+                                 "--port", str(port), "--workers", "2", "--no-reload"],
+                                cwd=Path(__file__).resolve().parents[2], stdout=out, stderr=subprocess.STDOUT)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 180
+        while True:
+            assert proc.poll() is None, log.read_text()[-4000:]
+            try:
+                if httpx.get(base + "/health", timeout=5).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            assert time.monotonic() < deadline, log.read_text()[-4000:]
+            time.sleep(0.5)
+        bodies = [{**example, "seed": s} for s in (1, 2, 3)]
+        with ThreadPoolExecutor(3) as ex:
+            answers = list(ex.map(lambda b: httpx.post(base + "/forecast", json=b, timeout=300), bodies))
+        for body, r in zip(bodies, answers, strict=True):
+            assert r.status_code == 200, r.text
+            assert r.json() == client.post("/forecast", json=body).json()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=60)
+    with pytest.raises(SystemExit):
+        from pipeline.serve.__main__ import parse_args
+
+        parse_args(["--workers", "0"])
