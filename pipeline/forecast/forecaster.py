@@ -208,12 +208,18 @@ def forecast_starts(spec: ForecastSpec, models: ForecastModels, route: RouteConf
     rollouts = reuse if reuse is not None and reuse.key == key else Rollouts(key)
     if spec.approach and spec.envelope and roll:
         _approach_notes(spec, models, route, starts, notes)
+    weights = dict(spec.consensus_weights)
+    mean_of = sorted({*means, *([s for p, s in MEAN_OF.items() if consensus and weights.get(s, 0) > 0])})
+    mean_pipes = [p for p, s in MEAN_OF.items() if s in mean_of]
+    todo_runs = [p for p in wanted if p not in rollouts.raw] if roll else []
+    todo_means = [p for p in mean_pipes if MEAN_OF[p] not in rollouts.mean]
+    if todo_runs or todo_means:
+        raw, mean_tracks = _rolled(todo_runs, todo_means, spec, models, route, starts, weather, n_runs, ground,
+                                   dest_floor, max_steps, device, batch_starts, compact_below)
+        rollouts.raw.update(raw)
+        rollouts.mean.update(mean_tracks)
     runs = {}
     if roll:
-        todo = [p for p in wanted if p not in rollouts.raw]
-        if todo:
-            rollouts.raw.update(_raw_runs(todo, spec, models, route, starts, weather, n_runs, ground, dest_floor,
-                                          max_steps, device, batch_starts, compact_below))
         runs = _finished_runs(wanted, rollouts.raw, spec, models, route, starts, n_runs, ground, dest_floor,
                               batch_starts)
     pooled = None
@@ -222,13 +228,6 @@ def forecast_starts(spec: ForecastSpec, models: ForecastModels, route: RouteConf
         pooled = pooled_runs([lead_runs, runs[RUNS_OF[other]]]) if spec.multi_model else lead_runs
     elif consensus and spec.consensus_eta_half_s is not None:
         raise ForecastError("the consensus's re-timing needs the runs (roll=True), or consensus_eta_half_s=None")
-    weights = dict(spec.consensus_weights)
-    mean_of = sorted({*means, *([s for p, s in MEAN_OF.items() if consensus and weights.get(s, 0) > 0])})
-    mean_pipes = [p for p, s in MEAN_OF.items() if s in mean_of]
-    todo = [p for p in mean_pipes if MEAN_OF[p] not in rollouts.mean]
-    if todo:
-        rollouts.mean.update(_mean_tracks(todo, models, route, starts, weather, ground, dest_floor, max_steps, device,
-                                          batch_starts, compact_below))
     mean = {MEAN_OF[p]: rollouts.mean[MEAN_OF[p]][0] for p in mean_pipes}
     mean_reached = {MEAN_OF[p]: rollouts.mean[MEAN_OF[p]][1] for p in mean_pipes}
     med, med_reached = {}, {}
@@ -311,32 +310,49 @@ def _joint(batches: list, batch_starts: int) -> list[list]:
     return groups
 
 
-def _raw_runs(pipelines: Sequence[str], spec: ForecastSpec, models: ForecastModels, route: RouteConfig,
-              starts: ForecastStarts, weather, n_runs: int, ground, dest_floor: np.ndarray, max_steps, device: str,
-              batch_starts: int, compact_below: float) -> dict[str, list]:
-    """The pipelines' runs of every start through stages 1–2 of the module doc, per rolled-out batch (pipeline →
-    [(start rows, ``RolloutResult``)]). The batches of all pipelines are rolled out together, up to
-    ``batch_starts`` starts per joint rollout; each start's runs are those it gets alone."""
+def _rolled(run_pipes: Sequence[str], mean_pipes: Sequence[str], spec: ForecastSpec, models: ForecastModels,
+            route: RouteConfig, starts: ForecastStarts, weather, n_runs: int, ground, dest_floor: np.ndarray,
+            max_steps, device: str, batch_starts: int, compact_below: float) -> tuple[dict[str, list], dict]:
+    """``run_pipes``' runs of every start through stages 1–2 of the module doc, per rolled-out batch (pipeline →
+    [(start rows, ``RolloutResult``)]), and ``mean_pipes``' mean-action track of every start (above the ground
+    with a ``ground``; ``MEAN_OF`` name → (one track per start, reached)).
+
+    The batches of all of them are rolled out together, up to ``batch_starts`` starts per joint rollout, and the
+    runs of a joint rollout flown within the envelope together; each start's runs and track are those it gets
+    alone (its own random streams, ``start_seed``)."""
     near = (None if spec.sampling_log_std is None or spec.near_log_std is None else
             (spec.near_radius_m, math.exp(spec.near_log_std - spec.sampling_log_std)))
-    out: dict[str, list] = {p: [] for p in pipelines}
-    batches = [(p, key, rows) for p in pipelines for key, rows in _batches(starts, p, batch_starts)]
+    raw: dict[str, list] = {p: [] for p in run_pipes}
+    tracks = {p: [None] * len(starts) for p in mean_pipes}
+    reached = {p: np.zeros(len(starts), dtype=bool) for p in mean_pipes}
+    batches = [(False, p, key, rows) for p in run_pipes for key, rows in _batches(starts, p, batch_starts)]
+    batches += [(True, p, key, rows) for p in mean_pipes for key, rows in _batches(starts, p, batch_starts)]
     for group in _joint(batches, batch_starts):
         jobs = []
-        for p, key, rows in group:
+        for mean, p, key, rows in group:
             policy = models.policy(p, key)
             jobs.append((policy, _start_batch(policy, starts, rows), dest_floor[rows] if ground else None,
-                         _generators(starts, rows, RUNS_OF[p], device)))
+                         _generators(starts, rows, MEAN_OF[p] if mean else RUNS_OF[p], device),
+                         1 if mean else n_runs, mean))
         results = roll_policies(jobs, weather, route, n_runs, None, max_steps=max_steps, compact_below=compact_below,
                                 sampling_log_std=spec.sampling_log_std, noise_correlation=spec.noise_correlation,
                                 near_noise=near, ground=ground, device=device)
-        if spec.envelope:
-            results = runs_within_many(results, route, spec.limits,
-                                       [np.repeat(dest_floor[rows], n_runs) for _, _, rows in group],
-                                       spec.floor_radius_m, spec.smooth_points, ground=ground)
-        for (p, _, rows), res in zip(group, results, strict=True):
-            out[p].append((rows, res))
-    return out
+        sampled = [(b, res) for b, res in zip(group, results, strict=True) if not b[0]]
+        if spec.envelope and sampled:
+            flown = runs_within_many([res for _, res in sampled], route, spec.limits,
+                                     [np.repeat(dest_floor[b[3]], n_runs) for b, _ in sampled],
+                                     spec.floor_radius_m, spec.smooth_points, ground=ground)
+            sampled = [(b, res) for (b, _), res in zip(sampled, flown, strict=True)]
+        for (_, p, _, rows), res in sampled:
+            raw[p].append((rows, res))
+        for (mean, p, _, rows), res in zip(group, results, strict=True):
+            if not mean:
+                continue
+            for local, i in enumerate(rows):
+                n = int(res.lengths[local])
+                tracks[p][i] = res.positions[local, 1:n] if n > 1 else res.positions[local, :1]
+                reached[p][i] = bool(res.reached[local])
+    return raw, {MEAN_OF[p]: (tracks[p], reached[p]) for p in mean_pipes}
 
 
 def _finished_runs(pipelines: Sequence[str], raw: dict[str, list], spec: ForecastSpec, models: ForecastModels,
@@ -399,31 +415,6 @@ def _approach_notes(spec: ForecastSpec, models: ForecastModels, route: RouteConf
             notes.append(f"cluster {key}: its training flights have too few steps within "
                          f"{', '.join(missing_bands(s, spec.approach_edges_m))} of {route.destination.icao}, so the "
                          f"runs of its {n} starts keep their own timing there")
-
-
-def _mean_tracks(pipelines: Sequence[str], models: ForecastModels, route: RouteConfig, starts: ForecastStarts,
-                 weather, ground, dest_floor: np.ndarray, max_steps, device: str, batch_starts: int,
-                 compact_below: float) -> dict[str, tuple[list[np.ndarray], np.ndarray]]:
-    """The pipelines' mean-action track of every start (above the ground with a ``ground``): ``MEAN_OF`` name →
-    (one track per start, reached); all pipelines' batches are rolled out together, up to ``batch_starts`` starts
-    per joint rollout."""
-    tracks = {p: [None] * len(starts) for p in pipelines}
-    reached = {p: np.zeros(len(starts), dtype=bool) for p in pipelines}
-    batches = [(p, key, rows) for p in pipelines for key, rows in _batches(starts, p, batch_starts)]
-    for group in _joint(batches, batch_starts):
-        jobs = []
-        for p, key, rows in group:
-            policy = models.policy(p, key)
-            jobs.append((policy, _start_batch(policy, starts, rows), dest_floor[rows] if ground else None,
-                         _generators(starts, rows, MEAN_OF[p], device)))
-        results = roll_policies(jobs, weather, route, 1, None, deterministic=True, max_steps=max_steps,
-                                compact_below=compact_below, ground=ground, device=device)
-        for (p, _, rows), res in zip(group, results, strict=True):
-            for local, i in enumerate(rows):
-                n = int(res.lengths[local])
-                tracks[p][i] = res.positions[local, 1:n] if n > 1 else res.positions[local, :1]
-                reached[p][i] = bool(res.reached[local])
-    return {MEAN_OF[p]: (tracks[p], reached[p]) for p in pipelines}
 
 
 def pooled_runs(members: Sequence[Runs]) -> Runs:

@@ -133,7 +133,8 @@ def rollout(policy: GaussianPolicy, weather: TorchWeather | None, route: RouteCo
 class RolloutPart:
     """One policy's starts in a joint rollout (``rollout_parts``), with the rules its episodes end by: ``route``
     (its destination and arrival radius), ``max_steps`` points, leaving ``box`` (None: the route's box);
-    ``floor_m`` and ``start_generators`` as in ``rollout``."""
+    ``floor_m`` and ``start_generators`` as in ``rollout``; ``n_runs`` and ``deterministic`` (None: the call's)
+    its own runs per start and whether they take the mean action."""
 
     policy: GaussianPolicy
     start: StartBatch
@@ -142,6 +143,8 @@ class RolloutPart:
     box: BoundingBox | None = None
     floor_m: np.ndarray | None = None
     start_generators: Sequence[torch.Generator] | None = None
+    n_runs: int | None = None
+    deterministic: bool | None = None
 
 
 @torch.no_grad()
@@ -155,8 +158,8 @@ def rollout_parts(parts: Sequence[RolloutPart], weather: TorchWeather | None, n_
     for the part alone when every part has ``start_generators`` (the batch-invariant mode: a run's draws and
     actions do not depend on the rows beside it). The environment steps all parts' episodes together, so a step's
     look-ups and tests are paid once for all of them; each policy acts on its own rows. The parts share the
-    destination (its floor and ``near_noise``), the weather and the arguments after ``n_runs``; without
-    ``start_generators``, ``generator`` draws every row's noise."""
+    destination (its floor and ``near_noise``), the weather and the arguments after ``deterministic`` (the
+    default of a part's own); without ``start_generators``, ``generator`` draws every row's noise."""
     if not parts:
         raise ValueError("rollout_parts: no parts")
     first_route = parts[0].route
@@ -184,24 +187,27 @@ def rollout_parts(parts: Sequence[RolloutPart], weather: TorchWeather | None, n_
     dev = weather.device if weather is not None else torch.device(
         device if device is not None else next(parts[0].policy.parameters()).device)
     weather = weather if any(p.policy.uses_noaa for p in parts) else None
-    generators = None if parts[0].start_generators is None else [g for p in parts for g in p.start_generators]
-    if generators is None and not deterministic and generator is None:
+    runs_of = [n_runs if p.n_runs is None else int(p.n_runs) for p in parts]
+    mean_of = [deterministic if p.deterministic is None else bool(p.deterministic) for p in parts]
+    stochastic = not all(mean_of)
+    generators = None if parts[0].start_generators is None else [p.start_generators for p in parts]
+    if generators is None and stochastic and generator is None:
         raise ValueError("rollout_parts: pass a generator, or start_generators for every part")
     invariant = generators is not None if batch_invariant is None else bool(batch_invariant)
     policies = [p.policy.to(dev) for p in parts]
 
     def rep(values, dtype=torch.float64):
-        cols = [torch.as_tensor(np.asarray(v), dtype=dtype, device=dev).reshape(len(p.start), -1)
-                for v, p in zip(values, parts, strict=True)]
-        return (cols[0] if len(cols) == 1 else torch.cat(cols)).repeat_interleave(n_runs, 0)
+        cols = [torch.as_tensor(np.asarray(v), dtype=dtype, device=dev).reshape(len(p.start), -1).repeat_interleave(
+            k, 0) for v, p, k in zip(values, parts, runs_of, strict=True)]
+        return cols[0] if len(cols) == 1 else torch.cat(cols)
 
     lon, lat, alt = (rep([getattr(p.start, c) for p in parts])[:, 0] for c in ("lon_deg", "lat_deg", "alt_m"))
     time_s, elapsed = rep([p.start.time_s for p in parts])[:, 0], rep([p.start.elapsed_s for p in parts])[:, 0]
     uses_metar = [p.policy.uses_metar for p in parts]
     metar = rep([p.start.metar if u else np.zeros((len(p.start), 5)) for p, u in zip(parts, uses_metar, strict=True)],
                 torch.float32) if any(uses_metar) else None
-    m = sum(len(p.start) for p in parts) * n_runs
-    bounds = np.cumsum([0] + [len(p.start) * n_runs for p in parts])  # part i: runs bounds[i]..bounds[i + 1]
+    bounds = np.cumsum([0] + [len(p.start) * k for p, k in zip(parts, runs_of, strict=True)])  # part i's rows
+    m = int(bounds[-1])
     edges = torch.as_tensor(bounds[1:-1], device=dev)
     floor = None if parts[0].floor_m is None else rep([p.floor_m for p in parts])[:, 0]
     block: torch.Tensor | None = None  # [NOISE_BLOCK_STEPS, m, 3] draws of the start generators
@@ -230,14 +236,12 @@ def rollout_parts(parts: Sequence[RolloutPart], weather: TorchWeather | None, n_
             floor = floor[keep] if floor is not None else None
             cut = [0, *torch.searchsorted(rows, edges).tolist(), rows.numel()]
         noise = None
-        if not deterministic:
+        if stochastic:
             if generators is None:
                 z = torch.randn((m, 3), generator=generator, device=dev, dtype=torch.float32)
             else:
                 if (k - 1) % NOISE_BLOCK_STEPS == 0:
-                    block = torch.stack([torch.randn((NOISE_BLOCK_STEPS, n_runs, 3), generator=g, device=dev,
-                                                     dtype=torch.float32) for g in generators], 1).reshape(
-                        NOISE_BLOCK_STEPS, m, 3)
+                    block = _noise_block(generators, runs_of, mean_of, dev)
                 z = block[(k - 1) % NOISE_BLOCK_STEPS]
             if noise_correlation > 0.0:
                 z = z if prev_noise is None else torch.add(z * (1.0 - noise_correlation ** 2) ** 0.5, prev_noise,
@@ -258,9 +262,9 @@ def rollout_parts(parts: Sequence[RolloutPart], weather: TorchWeather | None, n_
                                  None if not policy.uses_metar else (metar if whole else metar[lo:hi]))
             part_noise = None if noise is None else (noise if whole else noise[lo:hi])
             if invariant:
-                acts.append(_act_padded(policy, part_obs, deterministic, part_noise))
+                acts.append(_act_padded(policy, part_obs, mean_of[i], part_noise))
             else:
-                acts.append(policy.act(part_obs, generator, deterministic, noise=part_noise)[0])
+                acts.append(policy.act(part_obs, generator, mean_of[i], noise=part_noise)[0])
         a = (acts[0] if len(acts) == 1 else torch.cat(acts)).to(torch.float64)
         lon, lat, alt = lon + a[:, 0], lat + a[:, 1], alt + a[:, 2]
         if ground is not None:
@@ -294,6 +298,20 @@ def rollout_parts(parts: Sequence[RolloutPart], weather: TorchWeather | None, n_
         out.append(RolloutResult(positions=positions[a:b, :width].copy() if len(parts) > 1 else positions,
                                  lengths=lengths[a:b], outcome=outcome[a:b], time_s=t0[a:b]))
     return out
+
+
+def _noise_block(generators: list, runs_of: list[int], mean_of: list[bool], dev) -> torch.Tensor:
+    """[NOISE_BLOCK_STEPS, rows, 3] draws: each stochastic part's starts in order, ``NOISE_BLOCK_STEPS`` steps of all
+    a start's runs from its own generator; zeros for a part that takes the mean action (it draws nothing)."""
+    blocks = []
+    for gens, k, mean in zip(generators, runs_of, mean_of, strict=True):
+        if mean:
+            blocks.append(torch.zeros((NOISE_BLOCK_STEPS, len(gens) * k, 3), device=dev, dtype=torch.float32))
+        else:
+            blocks.append(torch.stack([torch.randn((NOISE_BLOCK_STEPS, k, 3), generator=g, device=dev,
+                                                   dtype=torch.float32) for g in gens], 1).reshape(
+                NOISE_BLOCK_STEPS, len(gens) * k, 3))
+    return blocks[0] if len(blocks) == 1 else torch.cat(blocks, 1)
 
 
 def _endings(parts: Sequence[RolloutPart], dev) -> list[EndingTest]:

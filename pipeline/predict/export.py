@@ -13,6 +13,17 @@ import pandas as pd
 from pipeline.predict.forecast import Forecast
 
 KML_NS = "http://www.opengis.net/kml/2.2"
+GEOJSON_DECIMALS = (6, 6, 1)
+"""Decimals of the GeoJSON's lon, lat (degrees) and altitude (m): 0.1 m, as RFC 7946 §11.2 advises against
+more digits than the data's precision (a forecast's spread is kilometres). It halves a 40-run forecast's text
+(2.2 → ~1.1 MB)."""
+
+
+def _positions(xyz) -> list[list[float]]:
+    """Rows of [lon, lat(, alt)] rounded to ``GEOJSON_DECIMALS``."""
+    a = np.asarray(xyz, dtype=float)
+    cols = [np.round(a[:, i], GEOJSON_DECIMALS[i]) for i in range(a.shape[1])]
+    return np.column_stack(cols).tolist() if len(a) else []
 
 
 def _iso(t_s: float) -> str:
@@ -40,7 +51,7 @@ def _ring(fc: Forecast) -> list[list[float]]:
     s = fc.steps
     left = list(zip(s["left_lon_deg"], s["left_lat_deg"], strict=True))
     right = list(zip(s["right_lon_deg"], s["right_lat_deg"], strict=True))
-    ring = [[float(x), float(y)] for x, y in right + left[::-1]]
+    ring = _positions(right + left[::-1])
     ring.append(ring[0])
     x, y = np.array(ring).T
     if 0.5 * np.sum(x[:-1] * y[1:] - x[1:] * y[:-1]) < 0:  # clockwise → reverse
@@ -58,7 +69,7 @@ def _run_lines(fc: Forecast) -> tuple[list[list[list[float]]], list[bool]]:
     lines, reached = [], []
     for _, r in runs.groupby("run", sort=True):
         xyz = r[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float)
-        lines.append(xyz.tolist())
+        lines.append(_positions(xyz))
         reached.append(bool(r["reached"].iloc[0]) if "reached" in r.columns else None)
     return lines, reached
 
@@ -68,7 +79,7 @@ def to_geojson(fc: Forecast) -> dict:
     corridor (Polygon), start and predicted arrival (Points), and every stochastic run (MultiLineString, one
     line per run from the start; ``reached`` per run)."""
     s = fc.steps
-    line = s[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float).tolist()
+    line = _positions(s[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float))
     props = _properties(fc)
     feats = [
         {"type": "Feature", "geometry": {"type": "LineString", "coordinates": line},

@@ -86,17 +86,20 @@ def roll_policies(jobs, weather, route: RouteConfig, n_runs: int, generator=None
                   noise_correlation: float = 0.0, near_noise: tuple[float, float] | None = None, ground=None,
                   batch_invariant: bool | None = None, device=None):
     """``roll_policy`` of several policies' starts in one joint rollout (``pipeline.gail.rollout.rollout_parts``):
-    ``jobs`` is a list of (policy, ``StartBatch``, floor_m, start_generators), each rolled out in its own policy's
-    region and arrival test; one ``RolloutResult`` per job, each what ``roll_policy`` gives for it alone when
-    every job has its start generators."""
+    ``jobs`` is a list of (policy, ``StartBatch``, floor_m, start_generators[, n_runs, deterministic]), each rolled
+    out in its own policy's region and arrival test, with its own runs per start and mean action where given
+    (else ``n_runs`` and ``deterministic``); one ``RolloutResult`` per job, each what ``roll_policy`` gives for it
+    alone when every job has its start generators."""
     from pipeline.gail.rollout import RolloutPart, rollout_parts
 
     parts = []
-    for policy, start, floor_m, start_generators in jobs:
-        if sampling_log_std is not None and not deterministic:
+    for job in jobs:
+        policy, start, floor_m, start_generators = job[:4]
+        runs, mean = (job[4], job[5]) if len(job) > 4 else (n_runs, deterministic)
+        if sampling_log_std is not None and not mean:
             policy = with_sampling_log_std(policy, sampling_log_std)
         parts.append(RolloutPart(policy, start, policy_route(policy, route), max_steps or policy_max_points(policy),
-                                 policy_region(policy, route), floor_m, start_generators))
+                                 policy_region(policy, route), floor_m, start_generators, runs, mean))
     return rollout_parts(parts, weather, n_runs, generator, deterministic=deterministic, compact_below=compact_below,
                          noise_correlation=noise_correlation, near_noise=near_noise, ground=ground,
                          batch_invariant=batch_invariant, device=device)

@@ -87,8 +87,8 @@ def create_app(data_root, *, device: str = "cpu", poll_s: float = DEFAULT_POLL_S
                   description="Forecasts of one flight from the models the pipeline trained (docs/serve.md).")
     app.state.store = store
     # One forecast at a time per process: the rollout is Python-bound, and threads that interleave their steps
-    # under the GIL finish later each than in a queue (4 at once: p50 25 s against ~10 s queued). Concurrency
-    # comes from worker processes (``python -m pipeline.serve --workers N``).
+    # under the GIL each finish later than in a queue (4 clients at once: p50 25 s interleaved, 6.7 s queued).
+    # Concurrency comes from worker processes (``python -m pipeline.serve --workers N``).
     forecasting = threading.Lock()
 
     @app.exception_handler(RequestValidationError)

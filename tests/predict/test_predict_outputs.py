@@ -161,6 +161,7 @@ def test_geojson_runs_are_every_run_from_the_start_in_run_order():
     assert len(lines) == len(lengths) == runs["properties"]["n_runs"]
     for r, line in enumerate(lines):
         assert len(line) == lengths[r] + 1
-        np.testing.assert_allclose(np.array(line), pos[r, : lengths[r] + 1])
+        np.testing.assert_allclose(np.array(line), pos[r, : lengths[r] + 1], rtol=0, atol=0.05)
+        np.testing.assert_allclose(np.array(line)[:, :2], pos[r, : lengths[r] + 1, :2], rtol=0, atol=5e-7)
         assert line[0][:2] == lines[0][0][:2]  # every run starts at the start
     assert runs["properties"]["reached"] == [True] * len(lengths)
