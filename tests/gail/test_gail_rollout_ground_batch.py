@@ -134,20 +134,23 @@ def test_policies_rolled_out_together_give_each_its_runs_alone(expert, weather, 
     b_idx = np.array([expert.offsets[j] + 9 for j in b_flights])
     n_runs = 4
 
-    def part(policy, idx, box, max_steps, metar):
+    def part(policy, idx, box, max_steps, metar, runs=None, mean=None):
         start = StartBatch(expert.lon_deg[idx], expert.lat_deg[idx], expert.alt_m[idx], expert.time_s[idx],
                            expert.elapsed_s[idx], expert.metar[b_flights] if metar else None)
         return RolloutPart(policy, start, route, max_steps, box, np.full(len(idx), route.destination.elevation_m),
-                           [torch.Generator().manual_seed(7 + int(i)) for i in idx])
+                           [torch.Generator().manual_seed(7 + int(i)) for i in idx], runs, mean)
 
     kw = dict(deterministic=deterministic, noise_correlation=0.3, near_noise=(30_000.0, 0.5),
               ground=GroundFloor.for_route(route), batch_invariant=True)
     for second_box, second_steps in [(None, NOISE_BLOCK_STEPS + 30), (route.bbox.padded(0.5), NOISE_BLOCK_STEPS + 50)]:
-        parts = [part(plain, a_idx, None, NOISE_BLOCK_STEPS + 30, False),
-                 part(with_metar, b_idx, second_box, second_steps, True)]
+        def parts_():  # the third: mean-action tracks (one run, no draws) beside the sampled runs
+            return [part(plain, a_idx, None, NOISE_BLOCK_STEPS + 30, False),
+                    part(with_metar, b_idx, second_box, second_steps, True),
+                    part(plain, b_idx, None, NOISE_BLOCK_STEPS + 30, False, runs=1, mean=True)]
+        parts = parts_()
         joint = rollout_parts(parts, weather, n_runs, **kw)
-        fresh = [part(plain, a_idx, None, NOISE_BLOCK_STEPS + 30, False),
-                 part(with_metar, b_idx, second_box, second_steps, True)]
+        fresh = parts_()
+        assert len(joint[2].lengths) == len(b_idx)
         for together, p in zip(joint, fresh, strict=True):
             alone = rollout_parts([p], weather, n_runs, **kw)[0]
             assert np.array_equal(together.lengths, alone.lengths)
