@@ -17,6 +17,7 @@ from pipeline.features import METAR_FEATURES
 from pipeline.inputs import InputSet
 from pipeline.lake import LakeError
 from pipeline.predict.api import RouteModels
+from pipeline.predict.estimators import ESTIMATORS
 from pipeline.predict.settings import MULT_POLICIES, ONE_POLICY
 from pipeline.warehouse import ENRICHED_FLIGHTS, Warehouse
 
@@ -143,5 +144,8 @@ def describe_route(wh: Warehouse, models: RouteModels) -> dict:
         "destination_lon_deg": route.destination.lon_deg, "destination_lat_deg": route.destination.lat_deg,
         "inputs": describe_inputs(inputs), "needs_metar": needs_metar,
         "clusters": clusters, "one_policy": None if one is None else provenance(one),
+        "settings": [s for s, ok in ((MULT_POLICIES, any(c["policy"] for c in clusters)), (ONE_POLICY, one is not None))
+                     if ok],
+        "estimators": list(ESTIMATORS),
         "example": example_request(wh, models, sizes, needs_metar),
     }

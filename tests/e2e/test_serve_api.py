@@ -16,6 +16,7 @@ from fastapi.testclient import TestClient
 from pipeline.config import load_routes
 from pipeline.lake import DataLake
 from pipeline.predict.api import StartState, predict_flight
+from pipeline.predict.estimators import ESTIMATORS
 from pipeline.predict.export import to_geojson
 from pipeline.serve import fingerprint as fpr
 from pipeline.serve import store as store_module
@@ -93,6 +94,8 @@ def test_health_and_routes_describe_the_lake(client, trained_lake):
                              "lat_min": route.bbox.lat_min, "lat_max": route.bbox.lat_max}
     assert (entry["origin"], entry["destination"]) == (route.origin.icao, route.destination.icao)
     assert entry["destination_lon_deg"] == route.destination.lon_deg
+    assert entry["settings"] == ["MultPolicies", "OnePolicy"]  # both pipelines trained
+    assert entry["estimators"] == list(ESTIMATORS)
     wh = Warehouse(lake)
     clf = wh.classifier(ROUTE)
     assert [c["key"] for c in entry["clusters"]] == list(clf.cluster_keys)

@@ -118,6 +118,10 @@ def test_the_map_draws_the_services_forecast_for_the_routes_example(browser, ser
 
     sent = page.evaluate("window.lastRequest")
     assert sent == {k: v for k, v in route["example"].items() if v is not None}  # the form is the example
+    options = page.evaluate("(id) => [...document.getElementById(id).options].map((o) => o.value)", "estimator")
+    assert options == ["", *route["estimators"]]  # the choices are the service's
+    options = page.evaluate("(id) => [...document.getElementById(id).options].map((o) => o.value)", "setting")
+    assert options == route["settings"]
     status, api = _http(service + "/forecast", sent)
     assert status == 200, api
     assert page.evaluate("window.lastForecast") == api  # the same request answers the same forecast

@@ -143,13 +143,13 @@ def test_policies_rolled_out_together_give_each_its_runs_alone(expert, weather, 
     kw = dict(deterministic=deterministic, noise_correlation=0.3, near_noise=(30_000.0, 0.5),
               ground=GroundFloor.for_route(route), batch_invariant=True)
     for second_box, second_steps in [(None, NOISE_BLOCK_STEPS + 30), (route.bbox.padded(0.5), NOISE_BLOCK_STEPS + 50)]:
-        def parts_():  # the third: mean-action tracks (one run, no draws) beside the sampled runs
+        def parts_(box, steps):  # the third: mean-action tracks (one run, no draws) beside the sampled runs
             return [part(plain, a_idx, None, NOISE_BLOCK_STEPS + 30, False),
-                    part(with_metar, b_idx, second_box, second_steps, True),
+                    part(with_metar, b_idx, box, steps, True),
                     part(plain, b_idx, None, NOISE_BLOCK_STEPS + 30, False, runs=1, mean=True)]
-        parts = parts_()
+        parts = parts_(second_box, second_steps)
         joint = rollout_parts(parts, weather, n_runs, **kw)
-        fresh = parts_()
+        fresh = parts_(second_box, second_steps)
         assert len(joint[2].lengths) == len(b_idx)
         for together, p in zip(joint, fresh, strict=True):
             alone = rollout_parts([p], weather, n_runs, **kw)[0]

@@ -96,10 +96,22 @@
   // ---- the form ---------------------------------------------------------------------------------------------
   const FIELDS = ["time", "lon_deg", "lat_deg", "alt_m", "elapsed_s", "metar", "runs", "seed", "setting", "estimator"];
 
+  // The setting and track choices the route's models offer, as /routes lists them.
+  function fillChoices(route) {
+    const fill = (id, values, first) => {
+      const sel = $(id);
+      sel.replaceChildren();
+      if (first) sel.append(new Option(first.text, first.value));
+      for (const v of values || []) sel.append(new Option(v, v));
+    };
+    fill("setting", route.settings, null);
+    fill("estimator", route.estimators, { text: "evaluated best", value: "" });
+  }
+
   function fillExample(route) {
     const ex = route.example || {};
     for (const f of FIELDS) $(f).value = ex[f] === undefined || ex[f] === null ? "" : String(ex[f]);
-    if (!ex.setting) $("setting").value = "MultPolicies";
+    if (!ex.setting && route.settings && route.settings.length) $("setting").value = route.settings[0];
     $("features").value = ex.features ? JSON.stringify(ex.features) : "";
     showPendingStart();
   }
@@ -287,6 +299,7 @@
     clearForecast();
     drawRegion(route);
     describeRoute(route);
+    fillChoices(route);
     fillExample(route);
   }
 
