@@ -111,6 +111,9 @@ def main(argv=None) -> None:
     ap.add_argument("--min-iterations", type=int, default=None,
                     help="GAIL iterations before the rule may stop (default: the preset's eval_min_iterations)")
     ap.add_argument("--patience", type=int, default=None, help="the rule's patience (default: the preset's)")
+    ap.add_argument("--fractions", default=None,
+                    help="start fractions M the rule scores, e.g. 0,0.2,0.5,0.7 (default: the preset's)")
+    ap.add_argument("--parts", default="A,B", help="A (the first month only) or A,B (B starts from A's policy)")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     lake = DataLake(args.data_root)
@@ -128,8 +131,12 @@ def main(argv=None) -> None:
     test = expert_from_enriched(wh.read_months(ENRICHED_TRAJECTORIES, filters=[("flight_id", "in", test_ids)]),
                                 test_ids, inputs=data.inputs.inputs)
     seed = seed_of_key(key, args.seed_replicate)
-    rule = {k: v for k, v in (("eval_min_iterations", args.min_iterations), ("eval_patience", args.patience))
-            if v is not None}
+    fractions = None if args.fractions is None else tuple(float(x) for x in args.fractions.split(","))
+    rule = {k: v for k, v in (("eval_min_iterations", args.min_iterations), ("eval_patience", args.patience),
+                              ("eval_fractions", fractions)) if v is not None}
+    parts = {x.strip().upper() for x in args.parts.split(",")}
+    if parts not in ({"A"}, {"A", "B"}):
+        raise SystemExit(f"--parts {args.parts}: give A or A,B")
     held = GailConfig.from_preset(args.preset, stopping="held_out", warm_start=True,
                                   bc_max_pairs_per_epoch=args.bc_max_pairs, **rule)
     # the fixed budget as the preset ran before the rule: every pair in every BC epoch, k-fold CV, every iteration
@@ -142,7 +149,7 @@ def main(argv=None) -> None:
           f"{data.held_out.n_flights if data.held_out else 0} / {test_second.n_flights} with {months[1]}; "
           f"preset {args.preset}, torch threads {args.threads}; rule every {held.eval_every}, patience "
           f"{held.eval_patience}, min {held.eval_min_iterations} iterations (warm: patience {held.warm_eval_patience}, "
-          f"min {held.warm_min_iterations})")
+          f"min {held.warm_min_iterations}; fractions {held.eval_fractions})")
 
     pol_fixed, t_fixed = train(first, fixed, seed)
     pol_held, t_held = train(first, held, seed)
@@ -151,6 +158,8 @@ def main(argv=None) -> None:
     report("fixed", test_scores(pol_fixed, test_first, first, fixed), "held-out", test_scores(pol_held, test_first,
                                                                                               first, held), rng)
 
+    if "B" not in parts:
+        return
     warm = WarmStart(pol_held, {"from": "previous_policy", "months": [months[0]]})
     pol_scratch, t_scratch = train(data, held, seed)
     pol_warm, t_warm = train(data, held, seed, warm)
