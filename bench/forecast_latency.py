@@ -2,8 +2,8 @@
 
 ``forecast_starts`` rolls out every (pipeline, cluster, runs or mean-action) batch of a call in one joint rollout
 (``pipeline.gail.rollout.rollout_parts``) and re-flies the runs of a joint rollout in one envelope pass, up to
-``batch_starts`` starts together. With ``batch_starts=1`` every batch of a one-start forecast is rolled out and
-flown alone, one after the other: the path before the joint rollout. This bench forecasts the route's example
+``batch_starts`` starts' runs together (``forecaster._joint`` groups them). With every group a single batch, each
+is rolled out and flown alone, one after the other: the path before the joint rollout. This bench forecasts the route's example
 start (``GET /routes``' ``example``) with ``--runs`` runs for ``--seeds`` seeds both ways, checks that both give the
 same forecast bit for bit, and prints the p50 of each and their ratio. Usage::
 
@@ -13,7 +13,6 @@ same forecast bit for bit, and prints the p50 of each and their ratio. Usage::
 from __future__ import annotations
 
 import argparse
-import functools
 import statistics
 import sys
 import time
@@ -57,16 +56,16 @@ def main(argv=None) -> int:
     weather = example.get("features") or example.get("metar")
     print(f"route {name}, runs {args.runs}, {args.seeds} seeds; torch threads {torch.get_num_threads()}; start "
           f"{example['time']} ({example['lon_deg']}, {example['lat_deg']}, {example['alt_m']} m)")
-    joint_path = api.forecast_starts
+    joined = forecaster._joint
 
     def forecast(seed: int, alone: bool):
-        api.forecast_starts = functools.partial(forecaster.forecast_starts, batch_starts=1) if alone else joint_path
+        forecaster._joint = (lambda batches, *_: [[b] for b in batches]) if alone else joined
         try:
             t = time.perf_counter()
             fc = api.forecast_flight(models, start, weather, n_runs=args.runs, seed=seed)
             return fc, time.perf_counter() - t
         finally:
-            api.forecast_starts = joint_path
+            forecaster._joint = joined
 
     forecast(0, False)  # torch's kernels and the month's weather cube, once
     times = {False: [], True: []}

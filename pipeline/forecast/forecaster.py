@@ -295,18 +295,20 @@ class Rollouts:
     """Mean-action track name → (one track per start, reached)."""
 
 
-def _joint(batches: list, batch_starts: int) -> list[list]:
-    """``batches`` ((pipeline, …, start rows) each) in consecutive groups of at most ``batch_starts`` starts (a
-    larger batch alone), each rolled out or flown in one call."""
+def _joint(batches: list, max_rows: int, rows_of) -> list[list]:
+    """``batches`` in consecutive groups of at most ``max_rows`` rollout rows (``rows_of(batch)`` each; a larger
+    batch alone), each rolled out or flown in one call: a group is never larger than one pipeline's batch of
+    ``batch_starts`` starts, so joining batches does not raise the memory peak of a large evaluation."""
     groups: list[list] = []
     size = 0
     for b in batches:
-        if groups and size + len(b[-1]) <= batch_starts:
+        n = rows_of(b)
+        if groups and size + n <= max_rows:
             groups[-1].append(b)
-            size += len(b[-1])
+            size += n
         else:
             groups.append([b])
-            size = len(b[-1])
+            size = n
     return groups
 
 
@@ -317,8 +319,8 @@ def _rolled(run_pipes: Sequence[str], mean_pipes: Sequence[str], spec: ForecastS
     [(start rows, ``RolloutResult``)]), and ``mean_pipes``' mean-action track of every start (above the ground
     with a ``ground``; ``MEAN_OF`` name → (one track per start, reached)).
 
-    The batches of all of them are rolled out together, up to ``batch_starts`` starts per joint rollout, and the
-    runs of a joint rollout flown within the envelope together; each start's runs and track are those it gets
+    The batches of all of them are rolled out together, up to the rows of ``batch_starts`` starts' runs per joint
+    rollout, and the runs of a joint rollout flown within the envelope together; each start's runs and track are those it gets
     alone (its own random streams, ``start_seed``)."""
     near = (None if spec.sampling_log_std is None or spec.near_log_std is None else
             (spec.near_radius_m, math.exp(spec.near_log_std - spec.sampling_log_std)))
@@ -327,7 +329,7 @@ def _rolled(run_pipes: Sequence[str], mean_pipes: Sequence[str], spec: ForecastS
     reached = {p: np.zeros(len(starts), dtype=bool) for p in mean_pipes}
     batches = [(False, p, key, rows) for p in run_pipes for key, rows in _batches(starts, p, batch_starts)]
     batches += [(True, p, key, rows) for p in mean_pipes for key, rows in _batches(starts, p, batch_starts)]
-    for group in _joint(batches, batch_starts):
+    for group in _joint(batches, batch_starts * n_runs, lambda b: len(b[3]) * (1 if b[0] else n_runs)):
         jobs = []
         for mean, p, key, rows in group:
             policy = models.policy(p, key)
@@ -359,7 +361,7 @@ def _finished_runs(pipelines: Sequence[str], raw: dict[str, list], spec: Forecas
                    route: RouteConfig, starts: ForecastStarts, n_runs: int, ground, dest_floor: np.ndarray,
                    batch_starts: int) -> dict[str, Runs]:
     """Stages 3–4 of the module doc on the pipelines' raw runs (``RUNS_OF`` name → ``Runs``); the re-flights of
-    all pipelines' batches are made together, up to ``batch_starts`` starts per call."""
+    all pipelines' batches are made together, up to ``batch_starts`` starts' runs per call."""
     approach = spec.approach and spec.envelope
     batches = []
     for p in pipelines:
@@ -373,7 +375,7 @@ def _finished_runs(pipelines: Sequence[str], raw: dict[str, list], spec: Forecas
             batches.append((p, res, rows))
     if approach or (spec.envelope and spec.spread):
         flown = []
-        for group in _joint(batches, batch_starts):
+        for group in _joint(batches, batch_starts * n_runs, lambda b: len(b[2]) * n_runs):
             results = runs_within_many([res for _, res, _ in group], route, spec.limits,
                                        [np.repeat(dest_floor[rows], n_runs) for _, _, rows in group],
                                        spec.floor_radius_m, 1, ground=ground)
