@@ -240,8 +240,11 @@ def main(argv=None) -> int:
             finally:
                 stop.set()
                 writer.join()
-            time.sleep(1.0)
+            deadline = time.time() + 60  # the last saves settle, then load: wait for that reload
             h = httpx.get(f"{url}/health").json()
+            while h["generation"] == g0 and time.time() < deadline:
+                time.sleep(0.5)
+                h = httpx.get(f"{url}/health").json()
             print(f"with a writer replacing policies: {rate:.3f} forecasts/s, {n} clients, {total} requests, "
                   f"{failed} failed; {len(saves)} policy saves, {h['generation'] - g0} reloads, "
                   f"{app.state.store.discarded} loads discarded (a file changed while read), "
