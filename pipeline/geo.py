@@ -43,19 +43,13 @@ def haversine_m(lon1, lat1, lon2, lat2):
 
 
 def within_m(lon_deg, lat_deg, lon0_deg: float, lat0_deg: float, radius_m: float):
-    """``haversine_m(lon, lat, lon0, lat0) <= radius_m`` (numpy arrays, or float64 torch tensors with ``lon0``,
-    ``lat0`` numbers), the same booleans, without the distances where no point lies within ``radius_m`` of
-    ``lat0`` in latitude: the great-circle distance is at least R·|Δφ| (its haversine term is at least
-    sin²(Δφ/2)), so such points are all farther. The band is widened by 1e-6 of itself against rounding."""
-    band_deg = math.degrees(radius_m / EARTH_RADIUS_M) * (1.0 + 1e-6)
-    if _namespace(lat_deg) is np:
-        lon, lat = np.asarray(lon_deg, dtype=np.float64), np.asarray(lat_deg, dtype=np.float64)
-        if not (np.abs(lat - lat0_deg) <= band_deg).any():
-            return np.zeros(lat.shape if lon.shape == lat.shape else np.broadcast_shapes(lon.shape, lat.shape),
-                            dtype=bool)
-        return haversine_m(lon, lat, lon0_deg, lat0_deg) <= radius_m
+    """``haversine_m(lon, lat, lon0, lat0) <= radius_m`` on float64 torch tensors (``lon0``, ``lat0`` numbers): the
+    same booleans, without the distances where no point lies within ``radius_m`` of ``lat0`` in latitude, as a
+    rollout's points are most of the time: the great-circle distance is at least R·|Δφ| (its haversine term is at
+    least sin²(Δφ/2)), so such points are all farther. The band is widened by 1e-6 of itself against rounding."""
     import torch
 
+    band_deg = math.degrees(radius_m / EARTH_RADIUS_M) * (1.0 + 1e-6)
     if not bool(torch.sub(lat_deg, lat0_deg).abs_().le_(band_deg).any()):
         shape = lat_deg.shape if lon_deg.shape == lat_deg.shape else torch.broadcast_shapes(lon_deg.shape,
                                                                                              lat_deg.shape)

@@ -320,8 +320,8 @@ def _rolled(run_pipes: Sequence[str], mean_pipes: Sequence[str], spec: ForecastS
     with a ``ground``; ``MEAN_OF`` name → (one track per start, reached)).
 
     The batches of all of them are rolled out together, up to the rows of ``batch_starts`` starts' runs per joint
-    rollout, and the runs of a joint rollout flown within the envelope together; each start's runs and track are those it gets
-    alone (its own random streams, ``start_seed``)."""
+    rollout, and the runs of a joint rollout flown within the envelope together; each start's runs and track are
+    those it gets alone (its own random streams, ``start_seed``)."""
     near = (None if spec.sampling_log_std is None or spec.near_log_std is None else
             (spec.near_radius_m, math.exp(spec.near_log_std - spec.sampling_log_std)))
     raw: dict[str, list] = {p: [] for p in run_pipes}

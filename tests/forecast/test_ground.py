@@ -71,3 +71,23 @@ def test_the_torch_floor_is_the_numpy_floor():
 def test_a_radius_must_be_positive():
     with pytest.raises(ValueError, match="radius_m"):
         GroundFloor.for_route(ROUTE, radius_m=0.0)
+
+
+def test_within_m_is_the_haversine_test_with_or_without_points_in_the_latitude_band():
+    import torch
+
+    from pipeline.geo import haversine_m, within_m
+
+    rng = np.random.default_rng(3)
+    lon0, lat0, radius = -3.56, 40.47, 30_000.0
+    band = np.degrees(radius / 6_371_008.8)
+    for lat in (rng.uniform(41.0, 42.0, 500),  # all outside the band: no distance computed
+                rng.uniform(lat0 - 2 * band, lat0 + 2 * band, 500),  # across it, in and out of the radius
+                np.full(3, lat0 + band), np.array([np.nan, lat0, lat0])):
+        lon = rng.uniform(lon0 - 1.0, lon0 + 1.0, len(lat))
+        t_lon, t_lat = torch.tensor(lon, dtype=torch.float64), torch.tensor(lat, dtype=torch.float64)
+        want = haversine_m(t_lon, t_lat, torch.full_like(t_lon, lon0), torch.full_like(t_lat, lat0)) <= radius
+        got = within_m(t_lon, t_lat, lon0, lat0, radius)
+        assert torch.equal(got, want)
+    t_lon = torch.tensor([lon0, lon0, lon0 + 0.1], dtype=torch.float64)  # the last 8.5 km east
+    assert within_m(t_lon, t_lat, lon0, lat0, radius).tolist() == [False, True, True]
