@@ -43,10 +43,14 @@ def haversine_m(lon1, lat1, lon2, lat2):
 
 
 def within_m(lon_deg, lat_deg, lon0_deg: float, lat0_deg: float, radius_m: float):
-    """``haversine_m(lon, lat, lon0, lat0) <= radius_m`` on float64 torch tensors (``lon0``, ``lat0`` numbers): the
-    same booleans, without the distances where no point lies within ``radius_m`` of ``lat0`` in latitude, as a
-    rollout's points are most of the time: the great-circle distance is at least R·|Δφ| (its haversine term is at
-    least sin²(Δφ/2)), so such points are all farther. The band is widened by 1e-6 of itself against rounding."""
+    """``haversine_m(lon, lat, lon0, lat0) <= radius_m`` on float64 torch tensors (``lon0``, ``lat0`` numbers).
+
+    The haversine term h = sin²(Δφ/2) + cos φ cos φ₀ sin²(Δλ/2) is compared with sin²(r / 2R) instead of the
+    distance 2R·asin(√h) with r: the same test (the map is increasing), without the inverse sine and square root,
+    with φ₀'s terms computed once (a point within rounding of the circle may fall on either side of it). Where
+    no point lies within ``radius_m`` of ``lat0`` in latitude, as a rollout's points are most of the time, nothing
+    is computed: the great-circle distance is at least R·|Δφ| (h is at least sin²(Δφ/2)), so such points are all
+    farther. The band is widened by 1e-6 of itself against rounding."""
     import torch
 
     band_deg = math.degrees(radius_m / EARTH_RADIUS_M) * (1.0 + 1e-6)
@@ -54,8 +58,11 @@ def within_m(lon_deg, lat_deg, lon0_deg: float, lat0_deg: float, radius_m: float
         shape = lat_deg.shape if lon_deg.shape == lat_deg.shape else torch.broadcast_shapes(lon_deg.shape,
                                                                                              lat_deg.shape)
         return torch.zeros(shape, dtype=torch.bool, device=lat_deg.device)
-    return haversine_m(lon_deg, lat_deg, torch.full_like(lon_deg, lon0_deg), torch.full_like(lat_deg, lat0_deg)) \
-        <= radius_m
+    half_dlat = torch.sub(lat_deg, lat0_deg).mul_(math.pi / 360.0).sin_().square_()
+    half_dlon = torch.sub(lon_deg, lon0_deg).mul_(math.pi / 360.0).sin_().square_()
+    h = torch.addcmul(half_dlat, torch.mul(lat_deg, math.pi / 180.0).cos_(), half_dlon,
+                      value=math.cos(math.radians(lat0_deg)))
+    return torch.le(h, math.sin(min(radius_m, math.pi * EARTH_RADIUS_M) / (2.0 * EARTH_RADIUS_M)) ** 2)
 
 
 def bearing_deg(lon1, lat1, lon2, lat2) -> np.ndarray:

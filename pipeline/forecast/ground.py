@@ -15,12 +15,13 @@ can be above this floor and still below the terrain. The floor only rules out wh
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from pipeline.config import RouteConfig
-from pipeline.geo import haversine_m, within_m
+from pipeline.geo import EARTH_RADIUS_M, within_m
 
 __all__ = ["GroundFloor"]
 
@@ -62,26 +63,36 @@ class GroundFloor:
         """The floor (m) at each point (numpy, broadcasting): max(``base_m``, ``destination_floor_m`` within
         ``radius_m`` of the destination, each aerodrome's elevation within ``radius_m`` of it).
         ``destination_floor_m``: one value or one per point; None = the destination's field elevation."""
-        return self.at_distances(self.zone_distances_m(lon_deg, lat_deg), destination_floor_m)
+        return self.at_terms(self.zone_terms(lon_deg, lat_deg), destination_floor_m)
 
-    def zone_distances_m(self, lon_deg, lat_deg) -> np.ndarray:
-        """Great-circle distances (m) of the points from the destination (row 0), then from each of
-        ``aerodromes``: [1 + len(aerodromes), *the points' broadcast shape]."""
+    def zone_terms(self, lon_deg, lat_deg) -> np.ndarray:
+        """The haversine terms h = sin²(Δφ/2) + cos φ cos φ_z sin²(Δλ/2) of the points from the destination (row
+        0), then from each of ``aerodromes``: [1 + len(aerodromes), *the points' broadcast shape]. A point lies
+        within r of zone z where h ≤ sin²(r / 2R) (``within_terms``): the great-circle test without the inverse
+        sine, as ``pipeline.geo.within_m``."""
         lon, lat = np.asarray(lon_deg, dtype=float), np.asarray(lat_deg, dtype=float)
         zones = np.array([self.destination_lon_lat, *((a_lon, a_lat) for a_lon, a_lat, _ in self.aerodromes)])
         shape = (-1,) + (1,) * len(np.broadcast_shapes(lon.shape, lat.shape))
-        return haversine_m(lon, lat, zones[:, 0].reshape(shape), zones[:, 1].reshape(shape))
+        z_lon, z_lat = zones[:, 0].reshape(shape), zones[:, 1].reshape(shape)
+        half_dlat = np.square(np.sin((lat - z_lat) * (math.pi / 360.0)))
+        half_dlon = np.square(np.sin((lon - z_lon) * (math.pi / 360.0)))
+        return half_dlat + np.cos(lat * (math.pi / 180.0)) * np.cos(z_lat * (math.pi / 180.0)) * half_dlon
 
-    def at_distances(self, distances_m: np.ndarray, destination_floor_m=None) -> np.ndarray:
-        """``at`` from the points' ``zone_distances_m`` (a caller that also needs the distances computes them
-        once)."""
+    @staticmethod
+    def within_terms(terms: np.ndarray, radius_m: float) -> np.ndarray:
+        """Where ``zone_terms`` put a point within ``radius_m`` of a zone (NaN: nowhere)."""
+        return terms <= math.sin(min(radius_m, math.pi * EARTH_RADIUS_M) / (2.0 * EARTH_RADIUS_M)) ** 2
+
+    def at_terms(self, terms: np.ndarray, destination_floor_m=None) -> np.ndarray:
+        """``at`` from the points' ``zone_terms`` (a caller that also tests the points against another radius
+        computes them once)."""
         dest_floor = np.asarray(self.destination_elevation_m if destination_floor_m is None else destination_floor_m,
                                 dtype=float)
-        d = np.asarray(distances_m, dtype=float)
-        floor = np.maximum(np.full(np.broadcast_shapes(d.shape[1:], dest_floor.shape), self.base_m),
-                           np.where(d[0] <= self.radius_m, dest_floor, -np.inf))
+        near = self.within_terms(terms, self.radius_m)
+        floor = np.maximum(np.full(np.broadcast_shapes(near.shape[1:], dest_floor.shape), self.base_m),
+                           np.where(near[0], dest_floor, -np.inf))
         for z, (_, _, elev) in enumerate(self.aerodromes, start=1):
-            floor = np.where(d[z] <= self.radius_m, np.maximum(floor, elev), floor)
+            floor = np.where(near[z], np.maximum(floor, elev), floor)
         return floor
 
     def at_torch(self, lon, lat, destination_floor_m=None):

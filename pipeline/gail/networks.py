@@ -122,6 +122,12 @@ def mlp_output(net: nn.Sequential, x: torch.Tensor, dtype: torch.dtype = torch.f
     lows = [layer_dtype(lin, dtype) for lin in linears]
     last = len(linears) - 1
     with torch.no_grad():
+        if x.shape[0] <= block_rows:  # one block (a prediction's few rows): no output buffer to copy into
+            h = x
+            for i, (lin, low) in enumerate(zip(linears, lows, strict=True)):
+                z = linear(h, lin, low)
+                h = z.tanh_() if i < last else z
+            return h
         out = torch.empty(x.shape[0], linears[-1].out_features, device=x.device, dtype=x.dtype)
         for r0 in range(0, x.shape[0], block_rows):
             h = x[r0:r0 + block_rows]

@@ -320,10 +320,8 @@ def _endings(parts: Sequence[RolloutPart], dev) -> list[EndingTest]:
         box = p.route.bbox if p.box is None else p.box
         return (p.route.arrival_radius_m, p.max_steps, box.lon_min, box.lon_max, box.lat_min, box.lat_max)
 
-    tests = [EndingTest(p.route, p.max_steps, p.box, dev, torch.float64) for p in parts[:1]]
-    if all(rule(p) == rule(parts[0]) for p in parts[1:]):
-        return tests
-    return tests + [EndingTest(p.route, p.max_steps, p.box, dev, torch.float64) for p in parts[1:]]
+    alike = all(rule(p) == rule(parts[0]) for p in parts[1:])
+    return [EndingTest(p.route, p.max_steps, p.box, dev, torch.float64) for p in (parts[:1] if alike else parts)]
 
 
 def _noaa(weather: TorchWeather | None, lon, lat, alt, time_s) -> torch.Tensor | None:

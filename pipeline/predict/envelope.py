@@ -88,11 +88,14 @@ def fly_within(start_xyz: np.ndarray, points: np.ndarray, dt_s: float, envelope:
     out = np.full_like(pts, np.nan)
     here = start.copy()
     prev_az = np.full(n_rows, np.nan)  # forward azimuth of the previous step where it was long enough
+    finite = np.isfinite(pts).all(axis=2)  # [R, T]: the rows that step at k
     for k in range(n_steps):
-        go = np.isfinite(pts[:, k]).all(axis=1)
-        if not go.any():
+        go = finite[:, k]
+        n_go = int(np.count_nonzero(go))
+        if n_go == 0:
             break
-        idx = np.flatnonzero(go)
+        # every row steps (most steps): views instead of gathered copies
+        idx = slice(None) if n_go == n_rows else np.flatnonzero(go)
         here[idx], prev_az[idx] = envelope_step(here[idx], pts[idx, k], prev_az[idx], dt_s, envelope,
                                                 destination_lon_lat, None if floor is None else floor[idx],
                                                 floor_radius_m, ground)
@@ -125,12 +128,12 @@ def envelope_step(here_xyz: np.ndarray, target_xyz: np.ndarray, prev_az_deg: np.
     if ground is not None:
         dest_floor = ground.destination_elevation_m if floor_m is None else floor_m
         hold_m = ground.radius_m * e.floor_hold_factor
-        zone_m = ground.zone_distances_m(x1, y1)  # [destination, then each aerodrome; aircraft]
+        terms = ground.zone_terms(x1, y1)  # [destination, then each aerodrome; aircraft]
+        hold = ground.within_terms(terms, hold_m)
         for z, zone_floor in enumerate([dest_floor, *(elev for _, _, elev in ground.aerodromes)]):
-            near = zone_m[z] <= hold_m
-            if near.any():
-                z1 = np.where(near, np.maximum(z1, np.minimum(zone_floor, z0 + climb_max_m)), z1)
-        z1 = np.maximum(z1, ground.at_distances(zone_m, dest_floor))
+            if hold[z].any():
+                z1 = np.where(hold[z], np.maximum(z1, np.minimum(zone_floor, z0 + climb_max_m)), z1)
+        z1 = np.maximum(z1, ground.at_terms(terms, dest_floor))
     elif floor_m is not None:
         near = haversine_m(x1, y1, destination_lon_lat[0], destination_lon_lat[1]) <= floor_radius_m * e.floor_hold_factor
         if near.any():
@@ -172,14 +175,7 @@ def runs_within(result, route, envelope: KinematicEnvelope, floor_m=None, floor_
     ``envelope`` (``fly_within``) from its start point; ``floor_m`` (one value or one per run) near ``route``'s
     destination, ``ground`` the floor everywhere (``fly_within``). Lengths, outcomes and start times are the
     rollout's."""
-    import dataclasses
-
-    pos = np.asarray(result.positions, dtype=float)
-    dest = route.destination
-    flown = fly_within(pos[:, 0], smoothed(pos, smooth_points)[:, 1:], route.dt_s, envelope,
-                       destination_lon_lat=(dest.lon_deg, dest.lat_deg), floor_m=floor_m,
-                       floor_radius_m=floor_radius_m, ground=ground)
-    return dataclasses.replace(result, positions=np.concatenate([pos[:, :1], flown], axis=1))
+    return runs_within_many([result], route, envelope, [floor_m], floor_radius_m, smooth_points, ground=ground)[0]
 
 
 def runs_within_many(results, route, envelope: KinematicEnvelope, floors, floor_radius_m: float = 30_000.0,
@@ -190,17 +186,15 @@ def runs_within_many(results, route, envelope: KinematicEnvelope, floors, floor_
     import dataclasses
 
     results = list(results)
-    if len(results) == 1:
-        return [runs_within(results[0], route, envelope, floors[0], floor_radius_m, smooth_points, ground=ground)]
+    given = [f is not None for f in floors]
+    if any(given) and not all(given):
+        raise ValueError("runs_within_many: give a floor for every result or for none")
     width = max(np.asarray(r.positions).shape[1] for r in results)
     pos = np.concatenate([np.pad(np.asarray(r.positions, dtype=float), ((0, 0), (0, width - r.positions.shape[1]),
                                                                             (0, 0)), constant_values=np.nan)
                           for r in results])
     floor = np.concatenate([np.broadcast_to(np.asarray(np.nan if f is None else f, dtype=float), (len(r.positions),))
                             for r, f in zip(results, floors, strict=True)])
-    given = [f is not None for f in floors]
-    if any(given) and not all(given):
-        raise ValueError("runs_within_many: give a floor for every result or for none")
     dest = route.destination
     flown = fly_within(pos[:, 0], smoothed(pos, smooth_points)[:, 1:], route.dt_s, envelope,
                        destination_lon_lat=(dest.lon_deg, dest.lat_deg), floor_m=floor if all(given) else None,

@@ -68,6 +68,26 @@ def test_the_torch_floor_is_the_numpy_floor():
     np.testing.assert_array_equal(g.at_torch(torch.as_tensor(lon), torch.as_tensor(lat)).numpy(), g.at(lon, lat))
 
 
+def test_the_zone_terms_test_the_great_circle_distance_of_each_zone():
+    from pipeline.geo import haversine_m
+
+    g = GroundFloor.for_route(dataclasses.replace(ROUTE, origin=ORIGIN))
+    rng = np.random.default_rng(1)
+    lon = rng.uniform(DEST.lon_deg - 0.6, ORIGIN.lon_deg + 0.6, 2000)
+    lat = rng.uniform(DEST.lat_deg - 0.6, ORIGIN.lat_deg + 0.6, 2000)
+    terms = g.zone_terms(lon, lat)
+    assert terms.shape == (2, 2000)
+    for radius in (30_000.0, 60_000.0):
+        want = np.stack([haversine_m(lon, lat, z_lon, z_lat) <= radius
+                         for z_lon, z_lat in (g.destination_lon_lat, ORIGIN_LON_LAT)])
+        assert want[0].any() and want[1].any() and not want.all()
+        np.testing.assert_array_equal(g.within_terms(terms, radius), want)
+    assert not g.within_terms(g.zone_terms(np.nan, lat[:3]), 30_000.0).any()
+
+
+ORIGIN_LON_LAT = (ORIGIN.lon_deg, ORIGIN.lat_deg)
+
+
 def test_a_radius_must_be_positive():
     with pytest.raises(ValueError, match="radius_m"):
         GroundFloor.for_route(ROUTE, radius_m=0.0)
