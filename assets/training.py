@@ -77,6 +77,18 @@ def _warm_start(context, wh, cfg, gail_asset: str, key: str, data, metar: bool, 
     return warm
 
 
+def _warm_learners(context, wh, asset: str, key: str, data, bc, started: dict, device) -> dict | None:
+    """The discriminator and critic saved with the policy ``key``'s BC warm start started from (the same choice
+    by months, ``pipeline.gail.warm``), or None (logged) where it has none."""
+    warm = choose_warm_start(wh.policy_versions(asset, key), data.months, tuple(bc.obs_names), device)
+    if warm.record.get("months") != started.get("months") or warm.record.get("dir") != started.get("dir"):
+        context.log.info(f"{key}: the previous policies changed since its BC warm start; D and the critic start fresh")
+        return None
+    if warm.learners is None:
+        context.log.info(f"{key}: D and the critic start fresh: {warm.record.get('learners')}")
+    return warm.learners
+
+
 def _bc(context, lake, settings, device, asset: str, gail_asset: str, key: str, route: str, cluster_key: str | None,
         metar: bool):
     wh, cfg = lake.warehouse(), settings.gail_config()
@@ -121,9 +133,10 @@ def _gail(context, lake, settings, device, bc_asset: str, asset: str, key: str, 
                             f"region (route box + {cfg.box_margin_deg}°); episodes started there end at once")
     started = dict(bc.meta.get("started_from") or {"from": "scratch"})
     warm = started.get("from") == "previous_policy"
+    learners = _warm_learners(context, wh, asset, key, data, bc, started, dev) if warm else None
     note = stopping_note(cfg, data)
     res = train_gail_policy(data, bc, cfg, seed, dev, checkpoint_dir=wh.checkpoint_dir(asset, key),
-                            on_progress=_logger(context, key), warm=warm)
+                            on_progress=_logger(context, key), warm=warm, warm_learners=learners)
     last = res.history[-1] if res.history else {}
     stop = res.stopping
     kept = stop.get("best_step") if stop.get("rule") == "held_out" else len(res.history)
@@ -135,7 +148,7 @@ def _gail(context, lake, settings, device, bc_asset: str, asset: str, key: str, 
         data, cfg, key=key, seed=seed, iterations=len(res.history), kept_iteration=kept, final=last,
         **_run_meta(settings), matmul_dtype_used=products, started_from=started, stopping_note=note,
         stopping={k: v for k, v in stop.items() if k != "curve"}, held_out_curve=stop.get("curve", []),
-        training_wall_s=res.wall_s))
+        training_wall_s=res.wall_s, warm_learners=learners is not None), learners=(res.discriminator, res.critic))
     _log_inputs(context, key, data)
     return dg.MaterializeResult(metadata={
         **_inputs_metadata(res.policy, data),

@@ -5,8 +5,10 @@ A. **Stopping rule against the fixed budget**, on the first month's flights: the
    ``stopping="fixed"`` (BC with its k-fold CV and every GAIL iteration, the last policy kept) and with
    ``stopping="held_out"`` (scored on the calibration flights, stopped by the rule, the best policy kept; BC's
    epochs capped at ``bc_max_pairs_per_epoch`` pairs).
-B. **Warm-started retraining against one from scratch**, when the second month lands: both on the two months'
-   flights with the held-out rule, one from scratch, one from A's held-out policy (``pipeline.gail.warm``).
+B. **Warm-started retraining against one from scratch**, when the second month lands: all on the two months'
+   flights with the held-out rule, one from scratch, one from A's held-out policy with its discriminator and
+   critic (``pipeline.gail.warm``: what a retraining does), and one from the policy alone (D and the critic
+   fresh, as retrainings did before they were saved).
 
 Both are scored on the cluster's *test* flights (never seen by training, nor by the rule): a mean-action rollout
 from each test flight's start at M = 0, 0.2, 0.5, 0.7, its DTW-matched 3-D RMSE against the actual track
@@ -72,16 +74,18 @@ def test_scores(policy, test: ExpertSet, data: TrainingData, cfg: GailConfig) ->
 
 
 def train(data: TrainingData, cfg: GailConfig, seed: int, warm: WarmStart | None = None):
+    """(GAIL result, its times and stopping summary) of BC + GAIL from ``warm`` (its learners too, where it has
+    them) or from scratch."""
     t0 = time.perf_counter()
     bc, rep = train_bc_policy(data, cfg, False, seed, "cpu", warm=warm)
     t_bc = time.perf_counter() - t0
-    res = train_gail_policy(data, bc, cfg, seed, "cpu", warm=warm is not None and warm.warm)
+    res = train_gail_policy(data, bc, cfg, seed, "cpu", warm=warm is not None and warm.warm,
+                            warm_learners=None if warm is None else warm.learners)
     wall = time.perf_counter() - t0
     kept = res.stopping.get("best_step") if res.stopping.get("rule") == "held_out" else len(res.history)
     curve = " ".join(f"{int(c['step'])}:{c[SCORE_KEY] / 1000:.1f}" for c in res.stopping.get("curve", ()))
-    return res.policy, {"wall_s": wall, "bc_s": t_bc, "bc_epochs": rep.epochs, "validation": rep.validation,
-                        "iterations": len(res.history), "kept": kept,
-                        **({"held_out_curve_km": curve} if curve else {})}
+    return res, {"wall_s": wall, "bc_s": t_bc, "bc_epochs": rep.epochs, "validation": rep.validation,
+                 "iterations": len(res.history), "kept": kept, **({"held_out_curve_km": curve} if curve else {})}
 
 
 def paired(a: np.ndarray, b: np.ndarray, rng: np.random.Generator, n_boot: int = 2000) -> tuple[float, float, float]:
@@ -113,7 +117,8 @@ def main(argv=None) -> None:
     ap.add_argument("--patience", type=int, default=None, help="the rule's patience (default: the preset's)")
     ap.add_argument("--fractions", default=None,
                     help="start fractions M the rule scores, e.g. 0,0.2,0.5,0.7 (default: the preset's)")
-    ap.add_argument("--parts", default="A,B", help="A (the first month only) or A,B (B starts from A's policy)")
+    ap.add_argument("--parts", default="A,B",
+                    help="A (the first month only), A,B (B starts from A's policy), or B (A's fixed budget skipped)")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     lake = DataLake(args.data_root)
@@ -135,8 +140,8 @@ def main(argv=None) -> None:
     rule = {k: v for k, v in (("eval_min_iterations", args.min_iterations), ("eval_patience", args.patience),
                               ("eval_fractions", fractions)) if v is not None}
     parts = {x.strip().upper() for x in args.parts.split(",")}
-    if parts not in ({"A"}, {"A", "B"}):
-        raise SystemExit(f"--parts {args.parts}: give A or A,B")
+    if parts not in ({"A"}, {"A", "B"}, {"B"}):
+        raise SystemExit(f"--parts {args.parts}: give A, A,B or B")
     held = GailConfig.from_preset(args.preset, stopping="held_out", warm_start=True,
                                   bc_max_pairs_per_epoch=args.bc_max_pairs, **rule)
     # the fixed budget as the preset ran before the rule: every pair in every BC epoch, k-fold CV, every iteration
@@ -151,23 +156,29 @@ def main(argv=None) -> None:
           f"{held.eval_patience}, min {held.eval_min_iterations} iterations (warm: patience {held.warm_eval_patience}, "
           f"min {held.warm_min_iterations}; fractions {held.eval_fractions})")
 
-    pol_fixed, t_fixed = train(first, fixed, seed)
-    pol_held, t_held = train(first, held, seed)
-    print(f"\nA. {months[0]}: fixed budget {t_fixed}\n   held-out rule {t_held}")
-    print(f"   training wall time, held-out / fixed: {t_held['wall_s'] / t_fixed['wall_s']:.3f}")
-    report("fixed", test_scores(pol_fixed, test_first, first, fixed), "held-out", test_scores(pol_held, test_first,
-                                                                                              first, held), rng)
-
+    res_held, t_held = train(first, held, seed)
+    if "A" in parts:
+        res_fixed, t_fixed = train(first, fixed, seed)
+        print(f"\nA. {months[0]}: fixed budget {t_fixed}\n   held-out rule {t_held}")
+        print(f"   training wall time, held-out / fixed: {t_held['wall_s'] / t_fixed['wall_s']:.3f}")
+        report("fixed", test_scores(res_fixed.policy, test_first, first, fixed), "held-out",
+               test_scores(res_held.policy, test_first, first, held), rng)
+    else:
+        print(f"\nA. {months[0]}: held-out rule {t_held}")
     if "B" not in parts:
         return
-    warm = WarmStart(pol_held, {"from": "previous_policy", "months": [months[0]]})
-    pol_scratch, t_scratch = train(data, held, seed)
-    pol_warm, t_warm = train(data, held, seed, warm)
-    print(f"\nB. {months[0]} + {months[1]}: from scratch {t_scratch}\n   warm start {t_warm}")
-    print(f"   retraining wall time, warm / scratch: {t_warm['wall_s'] / t_scratch['wall_s']:.3f}")
-    report("scratch", test_scores(pol_scratch, test_second, data, held), "warm",
-           test_scores(pol_warm, test_second, data, held), rng)
-
+    record = {"from": "previous_policy", "months": [months[0]]}
+    learners = {"disc": res_held.discriminator.state_dict(), "critic": res_held.critic.state_dict()}
+    res_scratch, t_scratch = train(data, held, seed)
+    res_warm, t_warm = train(data, held, seed, WarmStart(res_held.policy, record, learners))
+    res_alone, t_alone = train(data, held, seed, WarmStart(res_held.policy, record))
+    print(f"\nB. {months[0]} + {months[1]}: from scratch {t_scratch}\n   warm start with D and the critic {t_warm}"
+          f"\n   warm start from the policy alone {t_alone}")
+    print(f"   retraining wall time / scratch: warm {t_warm['wall_s'] / t_scratch['wall_s']:.3f}, policy alone "
+          f"{t_alone['wall_s'] / t_scratch['wall_s']:.3f}")
+    scratch = test_scores(res_scratch.policy, test_second, data, held)
+    report("scratch", scratch, "warm", test_scores(res_warm.policy, test_second, data, held), rng)
+    report("scratch", scratch, "policy alone", test_scores(res_alone.policy, test_second, data, held), rng)
 
 if __name__ == "__main__":
     main()

@@ -343,10 +343,12 @@ class Warehouse:
         _require(d / "policy.json", asset, key)
         return load_policy(d, device)
 
-    def save_policy(self, asset: str, key: str, policy, meta: dict) -> Path:
+    def save_policy(self, asset: str, key: str, policy, meta: dict, learners=None) -> Path:
+        """``pipeline.gail.policy_io.save_policy`` into the key's policy directory (``learners``: a GAIL policy's
+        (discriminator, critic))."""
         from pipeline.gail.policy_io import save_policy
 
-        return save_policy(policy, self.policy_dir(asset, key), meta)
+        return save_policy(policy, self.policy_dir(asset, key), meta, learners)
 
     def policy_history_dir(self, asset: str, key: str) -> Path:
         return self.policy_dir(asset, key) / "history"
@@ -361,9 +363,9 @@ class Warehouse:
         return dirs
 
     def archive_policy(self, asset: str, key: str, months: list[str]) -> Path | None:
-        """Keep the current policy of ``key`` under ``history/<first>_<last>_<n>`` of the months it was trained on
-        before a policy of other ``months`` replaces it (a warm start of a later retraining may need it); None
-        when there is nothing to keep."""
+        """Keep the current policy of ``key`` (with its ``learners.pt``, where it has one) under
+        ``history/<first>_<last>_<n>`` of the months it was trained on before a policy of other ``months`` replaces
+        it (a warm start of a later retraining may need it); None when there is nothing to keep."""
         import shutil
 
         d = self.policy_dir(asset, key)
@@ -377,8 +379,9 @@ class Warehouse:
         tmp = out.with_name(tag + ".tmp")
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir(parents=True)
-        for name in ("policy.pt", "policy.json"):
-            shutil.copy2(d / name, tmp / name)
+        for name in ("policy.pt", "policy.json", "learners.pt"):  # learners.pt: a GAIL policy's D and critic
+            if name != "learners.pt" or (d / name).is_file():
+                shutil.copy2(d / name, tmp / name)
         shutil.rmtree(out, ignore_errors=True)
         tmp.replace(out)
         return out

@@ -53,7 +53,8 @@ def main(argv=None) -> None:
     wh.save_policy(names[1], key, res.policy, policy_metadata(data, cfg, key=key, seed=seed, preset=args.preset,
                                                               iterations=len(res.history), stopping={
                                                                   k: v for k, v in stop.items() if k != "curve"},
-                                                              held_out_curve=stop.get("curve", [])))
+                                                              held_out_curve=stop.get("curve", [])),
+                   learners=(res.discriminator, res.critic))
     print(f"{res.samples_per_s:.0f} samples/s; health: {policy_health(res.policy, data, cfg, seed, device)}")
 
 

@@ -1,4 +1,6 @@
-"""Policies on disk: ``policy.pt`` (a ``state_dict``, loaded with ``weights_only=True``) + ``policy.json``.
+"""Policies on disk: ``policy.pt`` (a ``state_dict``, loaded with ``weights_only=True``) + ``policy.json``, and
+beside a GAIL policy ``learners.pt``: the discriminator and critic it was trained with, which a warm-started
+retraining carries on from (``pipeline.gail.warm``).
 
 ``policy.json`` holds what is needed to rebuild the network and to read it without torch: the observation
 layout (``obs_names``, ``uses_metar``, ``uses_noaa``; its feature set ``inputs``: which weather blocks the policy
@@ -9,6 +11,7 @@ BC policies alike (docs/architecture.md).
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -23,10 +26,36 @@ from pipeline.warehouse import atomic_write
 FORMAT_VERSION = 1
 
 
-def save_policy(policy: GaussianPolicy, model_dir: str | Path, meta: dict | None = None) -> Path:
-    """Write ``model_dir/policy.pt`` and ``model_dir/policy.json`` (atomically each); returns ``model_dir``."""
+LEARNERS_NAME = "learners.pt"
+"""The discriminator's and the critic's ``state_dict`` beside a GAIL policy, with the digest of the policy they were
+trained with."""
+
+
+def state_digest(tensors: dict[str, torch.Tensor]) -> str:
+    """SHA-256 of named tensors (names, shapes, dtypes, bytes), in name order."""
+    h = hashlib.sha256()
+    for name, t in sorted(tensors.items()):
+        t = t.detach().cpu().contiguous()
+        h.update(f"{name}|{tuple(t.shape)}|{t.dtype}|".encode())
+        h.update(t.numpy().tobytes())
+    return h.hexdigest()
+
+
+def policy_digest(policy: GaussianPolicy) -> str:
+    """``state_digest`` of the policy's parameters and buffers: which policy a ``learners.pt`` belongs to."""
+    return state_digest(policy.state_dict())
+
+
+def save_policy(policy: GaussianPolicy, model_dir: str | Path, meta: dict | None = None,
+                learners: tuple[torch.nn.Module, torch.nn.Module] | None = None) -> Path:
+    """Write ``model_dir/policy.pt`` and ``model_dir/policy.json`` (atomically each); returns ``model_dir``.
+
+    ``learners`` (discriminator, critic): also ``learners.pt`` with the policy's digest; without them a
+    ``learners.pt`` left by an earlier policy is removed, so that it never passes for this one's."""
     model_dir = Path(model_dir)
     model_dir.mkdir(parents=True, exist_ok=True)
+    if learners is None:
+        (model_dir / LEARNERS_NAME).unlink(missing_ok=True)
     state = {k: v.detach().cpu() for k, v in policy.state_dict().items()}
     doc = {
         "format_version": FORMAT_VERSION,
@@ -46,7 +75,30 @@ def save_policy(policy: GaussianPolicy, model_dir: str | Path, meta: dict | None
     }
     atomic_write(model_dir / "policy.pt", lambda p: torch.save(state, p))
     atomic_write(model_dir / "policy.json", lambda p: p.write_text(json.dumps(doc, indent=2, default=str)))
+    if learners is not None:
+        disc, critic = learners
+        doc_l = {"policy_digest": policy_digest(policy),
+                 "disc": {k: v.detach().cpu() for k, v in disc.state_dict().items()},
+                 "critic": {k: v.detach().cpu() for k, v in critic.state_dict().items()}}
+        atomic_write(model_dir / LEARNERS_NAME, lambda p: torch.save(doc_l, p))
     return model_dir
+
+
+def load_learners(model_dir: str | Path, policy: GaussianPolicy) -> tuple[dict | None, str]:
+    """(``{"disc": state_dict, "critic": state_dict}``, "") from ``model_dir/learners.pt`` when it was saved with
+    ``policy`` (the one loaded from ``model_dir``), else (None, why not)."""
+    path = Path(model_dir) / LEARNERS_NAME
+    if not path.is_file():
+        return None, f"{path.name} not found (a policy saved without its discriminator and critic)"
+    try:
+        doc = torch.load(path, map_location="cpu", weights_only=True)
+    except (OSError, RuntimeError, ValueError, EOFError) as exc:
+        return None, f"{path}: unreadable ({exc})"
+    if not isinstance(doc, dict) or not {"policy_digest", "disc", "critic"} <= set(doc):
+        return None, f"{path}: not a learners file (keys {sorted(doc) if isinstance(doc, dict) else type(doc)})"
+    if doc["policy_digest"] != policy_digest(policy):
+        return None, f"{path}: saved with another policy than {Path(model_dir) / 'policy.pt'}"
+    return {"disc": doc["disc"], "critic": doc["critic"]}, ""
 
 
 class PolicyInputError(ValueError):

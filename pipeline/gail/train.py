@@ -40,16 +40,18 @@ def train_bc_policy(data: TrainingData, cfg: GailConfig, uses_metar: bool, seed:
 
 def train_gail_policy(data: TrainingData, bc_policy: GaussianPolicy, cfg: GailConfig, seed: int, device="cpu", *,
                       checkpoint_dir: str | Path | None = None, on_progress: Callable[[dict], None] | None = None,
-                      progress_bar: bool = False, warm: bool = False) -> GailResult:
+                      progress_bar: bool = False, warm: bool = False,
+                      warm_learners: dict | None = None) -> GailResult:
     """GAIL (Algorithm 1) from the BC policy, resumable from ``checkpoint_dir``; without GRIB (``data.cube``
     None) no weather cube at all. With the held-out rule and at least ``cfg.eval_min_flights`` calibration flights
-    it stops by ``cfg.gail_rule(warm)`` (``warm``: the BC policy is a warm start) and returns the best policy."""
+    it stops by ``cfg.gail_rule(warm)`` (``warm``: the BC policy is a warm start) and returns the best policy.
+    ``warm_learners``: the warm start's discriminator and critic to carry on from (``WarmStart.learners``)."""
     held = None
     if cfg.held_out and data.held_out is not None and data.held_out.n_flights >= cfg.eval_min_flights:
         held = held_out_starts(data.held_out, cfg.eval_fractions, cfg.eval_max_flights, seed)
     return train_gail(data.expert, _weather(data, device), data.route, bc_policy, cfg, seed,
                       checkpoint_dir=checkpoint_dir, on_progress=on_progress, progress_bar=progress_bar, device=device,
-                      held_out=held, rule=cfg.gail_rule(warm))
+                      held_out=held, rule=cfg.gail_rule(warm), warm_learners=warm_learners if warm else None)
 
 
 def stopping_note(cfg: GailConfig, data: TrainingData) -> str:

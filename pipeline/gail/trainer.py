@@ -40,6 +40,7 @@ from pipeline.gail.iteration import (
     update_discriminator,
 )
 from pipeline.gail.networks import Discriminator, GaussianPolicy, ValueCritic
+from pipeline.gail.policy_io import state_digest
 from pipeline.gail.precision import matmul_dtype
 from pipeline.gail.progress import ProgressBar
 from pipeline.gail.stopping import Stopper, StoppingRule
@@ -109,7 +110,8 @@ def train_gail(expert: ExpertSet, weather: TorchWeather | None, route: RouteConf
                cfg: GailConfig, seed: int, *, checkpoint_dir: str | Path | None = None,
                on_progress: Callable[[dict], None] | None = None, progress_bar: bool = False,
                n_iterations: int | None = None, device: str | torch.device | None = None,
-               held_out: HeldOutStarts | None = None, rule: StoppingRule | None = None) -> GailResult:
+               held_out: HeldOutStarts | None = None, rule: StoppingRule | None = None,
+               warm_learners: dict | None = None) -> GailResult:
     """Run GAIL from ``policy`` (normally the BC warm start; not modified) and return the trained networks.
 
     ``on_progress(row)`` is called every ``cfg.log_every`` iterations (and after the last) with the latest
@@ -122,6 +124,10 @@ def train_gail(expert: ExpertSet, weather: TorchWeather | None, route: RouteConf
     on them before the first iteration and every ``rule.every`` iterations, the run stops by the rule
     (``pipeline.gail.stopping``) and the best-scoring policy is returned; ``n_iterations`` is then a cap. The rule's
     state is in the checkpoint, so a resumed run stops where the uninterrupted one would have.
+
+    ``warm_learners`` (``{"disc": state_dict, "critic": state_dict}``, a warm start's: ``pipeline.gail.warm``): D and the
+    critic carry on from them, their normalisers and the critic's return scale included, instead of starting
+    fresh.
     """
     if policy.uses_noaa != expert.has_noaa:
         raise ValueError(f"train_gail: the policy's layout {list(policy.obs_names)} and the demonstrations "
@@ -131,7 +137,8 @@ def train_gail(expert: ExpertSet, weather: TorchWeather | None, route: RouteConf
         retain_freed_memory()  # reuse freed 20 MB activations instead of page-faulting fresh ones (~13 %)
     total_iters = cfg.n_iterations if n_iterations is None else n_iterations
 
-    # ---- Algorithm 1, lines 1-3: the policy arrives initialised by BC; D and the critic start fresh ----
+    # ---- Algorithm 1, lines 1-3: the policy arrives initialised by BC; D and the critic start fresh (or, warm
+    # started, from the previous policy's) ----
     gen = torch.Generator(device=device).manual_seed(seed)
     init_gen = torch.Generator().manual_seed(seed + 1)
     policy = copy.deepcopy(policy).to(device)
@@ -139,6 +146,14 @@ def train_gail(expert: ExpertSet, weather: TorchWeather | None, route: RouteConf
     critic = ValueCritic(policy.obs_dim, cfg.hidden_sizes, generator=init_gen).to(device)
     for norm in (disc.obs_norm, critic.obs_norm):
         norm.load_state_dict(policy.obs_norm.state_dict())
+    carried = warm_learners is not None
+    if carried:  # a warm start's D and critic, in place of the fresh ones
+        try:
+            disc.load_state_dict(warm_learners["disc"])
+            critic.load_state_dict(warm_learners["critic"])
+        except (KeyError, RuntimeError) as exc:
+            raise ValueError(f"train_gail: the warm start's discriminator and critic do not fit this policy's "
+                             f"networks ({exc})") from None
     env = TrajectoryEnv(expert, weather, route, cfg.n_envs, cfg.max_points, policy.uses_metar, gen,
                         box=route.bbox.padded(cfg.box_margin_deg), device=device)
     # fused Adam: one kernel per parameter tensor instead of a dozen small operations (the same update)
@@ -159,7 +174,9 @@ def train_gail(expert: ExpertSet, weather: TorchWeather | None, route: RouteConf
         return stop
 
     ckpt_path = Path(checkpoint_dir) / CHECKPOINT_NAME if checkpoint_dir else None
-    fingerprint = _fingerprint(cfg, seed, expert) + f"|rule={rule}"
+    fingerprint = _fingerprint(cfg, seed, expert) + f"|rule={rule}" + (
+        "" if warm_learners is None else "|learners=" + state_digest(
+            {f"{net}.{name}": t for net, state in warm_learners.items() for name, t in state.items()})[:16])
     history, resumed_from = _resume(ckpt_path, fingerprint, learners, device, stopper)
     start_it = 0 if resumed_from is None else resumed_from
     if progress_bar:
@@ -182,7 +199,7 @@ def train_gail(expert: ExpertSet, weather: TorchWeather | None, route: RouteConf
 
         # ---- line 8: rewards from D, GAE advantages and λ-returns under π_θold ----
         rewards, adv, ret = estimate_advantages(learners.disc, critic, seg, cfg,
-                                                first_batch=it == 0 and resumed_from is None)
+                                                first_batch=it == 0 and resumed_from is None and not carried)
         t_gae = time.perf_counter()
 
         # ---- the critic GAE uses (not a line of Algorithm 1): Adam on the MSE to the λ-returns ----

@@ -7,6 +7,11 @@ the current policy or, once a newer one replaced it, in the policy's ``history/`
 Choosing by months, not by "the latest file", makes a rerun on the same inputs start from the same policy and so
 give the same result. A new cluster, or a saved policy whose observation layout differs from what the lake
 gives now (GRIB or METAR appeared or went), starts from scratch and says why.
+
+The discriminator and critic saved with that policy (``learners.pt``, ``pipeline.gail.policy_io``) come with it:
+GAIL then carries on with a discriminator that already tells the policy's flights from the experts' and a critic
+that already values its states, instead of fresh ones whose first rewards and advantages are noise and move the
+warm policy away from what it had learned.
 """
 
 from __future__ import annotations
@@ -15,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from pipeline.gail.networks import GaussianPolicy
-from pipeline.gail.policy_io import load_policy
+from pipeline.gail.policy_io import load_learners, load_policy
 
 
 @dataclass(frozen=True)
@@ -24,7 +29,11 @@ class WarmStart:
     """The policy to start from; None = from scratch."""
     record: dict
     """What it started from (``from``: ``scratch`` or ``previous_policy``, with the previous policy's months,
-    iterations, directory) or why it did not."""
+    iterations, directory, and ``learners``: whether its discriminator and critic came with it, else why not)
+    or why it did not."""
+    learners: dict | None = None
+    """The previous policy's discriminator and critic (``{"disc": state_dict, "critic": state_dict}``); None =
+    GAIL starts them fresh."""
 
     @property
     def warm(self) -> bool:
@@ -57,6 +66,8 @@ def choose_warm_start(candidates: list[Path], months: tuple[str, ...], obs_names
         return WarmStart(None, {"from": "scratch", "why": why, **({"skipped": skipped} if skipped else {})})
     d, policy = best
     meta = policy.meta
+    learners, why = load_learners(d, policy)
     return WarmStart(policy, {"from": "previous_policy", "months": list(meta.get("months", ())),
                               "iterations": meta.get("iterations"), "seed": meta.get("seed"),
-                              "started_from": (meta.get("started_from") or {}).get("from"), "dir": d.name})
+                              "started_from": (meta.get("started_from") or {}).get("from"), "dir": d.name,
+                              "learners": True if learners is not None else why}, learners)

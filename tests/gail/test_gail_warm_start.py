@@ -58,3 +58,56 @@ def test_replaced_policies_are_kept_by_their_months(tmp_path, expert):
     assert w.record["months"] == ["2016-04"]
     for x, y in zip(w.policy.state_dict().values(), april.state_dict().values(), strict=True):
         np.testing.assert_array_equal(x.numpy(), y.numpy())
+
+
+def _learners(expert, seed):
+    from pipeline.gail.networks import Discriminator, ValueCritic
+
+    gen = torch.Generator().manual_seed(seed)
+    n = len(expert.obs_names(False))
+    return Discriminator(n, (8, 8), generator=gen), ValueCritic(n, (8, 8), generator=gen)
+
+
+def test_a_policy_s_discriminator_and_critic_come_with_it_and_only_with_it(tmp_path, expert):
+    wh = Warehouse(DataLake(tmp_path))
+    cfg = GailConfig.from_preset("ci")
+    april = new_policy(expert, False, cfg, seed=1)
+    disc, critic = _learners(expert, 4)
+    wh.save_policy(CLUSTER_POLICY, "R-c0", april, {"months": ["2016-04"]}, learners=(disc, critic))
+    kept = wh.archive_policy(CLUSTER_POLICY, "R-c0", ["2016-04", "2016-05"])
+    assert (kept / "learners.pt").is_file()
+    w = choose_warm_start(wh.policy_versions(CLUSTER_POLICY, "R-c0"), ("2016-04", "2016-05"),
+                          expert.obs_names(False))
+    assert w.record["learners"] is True
+    for got, want in ((w.learners["disc"], disc.state_dict()), (w.learners["critic"], critic.state_dict())):
+        assert got.keys() == want.keys() and all(torch.equal(got[k], want[k]) for k in want)
+    # a policy saved without them drops the old file: it never passes for the new policy's
+    may = new_policy(expert, False, cfg, seed=2)
+    wh.save_policy(CLUSTER_POLICY, "R-c0", may, {"months": ["2016-04", "2016-05"]})
+    assert not (wh.policy_dir(CLUSTER_POLICY, "R-c0") / "learners.pt").exists()
+    # a learners file beside another policy than it was saved with is refused, and why is recorded
+    (kept / "learners.pt").replace(wh.policy_dir(CLUSTER_POLICY, "R-c0") / "learners.pt")
+    w = choose_warm_start(wh.policy_versions(CLUSTER_POLICY, "R-c0"), ("2016-04", "2016-05", "2016-06"),
+                          expert.obs_names(False))
+    assert w.record["months"] == ["2016-04", "2016-05"] and w.learners is None
+    assert "another policy" in w.record["learners"]
+
+
+def test_gail_carries_on_from_the_warm_start_s_discriminator_and_critic(expert, weather, route):
+    from pipeline.gail.trainer import train_gail
+
+    cfg = GailConfig.from_preset("ci", n_envs=32, samples_per_iteration=320, d_warmup_iterations=1)
+    pol = new_policy(expert, False, cfg, seed=0)
+    first = train_gail(expert, weather, route, pol, cfg, seed=3, n_iterations=2)
+    learners = {"disc": first.discriminator.state_dict(), "critic": first.critic.state_dict()}
+    untouched = train_gail(expert, weather, route, first.policy, cfg, seed=4, n_iterations=0,
+                           warm_learners=learners)
+    for net, got in (("disc", untouched.discriminator), ("critic", untouched.critic)):
+        assert all(torch.equal(t, learners[net][k]) for k, t in got.state_dict().items()), net
+    fresh = train_gail(expert, weather, route, first.policy, cfg, seed=4, n_iterations=1)
+    warm = train_gail(expert, weather, route, first.policy, cfg, seed=4, n_iterations=1, warm_learners=learners)
+    # the same policy and seed, so the same first batch: its rewards and the critic's fit differ by D and the critic
+    for k in ("reward/mean", "disc/loss", "critic/loss"):
+        assert warm.history[0][k] != fresh.history[0][k], k
+    again = train_gail(expert, weather, route, first.policy, cfg, seed=4, n_iterations=1, warm_learners=learners)
+    assert again.history[0]["reward/mean"] == warm.history[0]["reward/mean"]
