@@ -44,13 +44,18 @@ class EndingTest:
         self._cos_dest_lat = math.cos(math.radians(dest.lat_deg))
         self._h_max = math.sin(route.arrival_radius_m / (2 * EARTH_RADIUS_M)) ** 2
 
-    def __call__(self, lon: torch.Tensor, lat: torch.Tensor, n_points: torch.Tensor) -> torch.Tensor:
+    def __call__(self, lon: torch.Tensor, lat: torch.Tensor, n_points: torch.Tensor | int) -> torch.Tensor:
+        """Outcome per episode; ``n_points`` one count per episode, or one for all (a rollout's step)."""
         x = torch.stack([lon, lat])
         half_sin2 = torch.sub(self._dest, x).mul_(math.pi / 360).sin_().square_()
         h = torch.addcmul(half_sin2[1], half_sin2[0], torch.mul(x[1], math.pi / 180).cos_(), value=self._cos_dest_lat)
         reached = h <= self._h_max
         left = ((x < self._lower) | (x > self._upper)).any(0)
-        out = (n_points >= self.max_points).to(torch.int8).mul_(TRUNCATED)
+        if isinstance(n_points, int):
+            out = torch.full(lon.shape, TRUNCATED if n_points >= self.max_points else RUNNING, dtype=torch.int8,
+                             device=lon.device)
+        else:
+            out = (n_points >= self.max_points).to(torch.int8).mul_(TRUNCATED)
         return out.masked_fill_(left, LEFT_BOX).masked_fill_(reached, REACHED)
 
 

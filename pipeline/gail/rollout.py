@@ -215,7 +215,6 @@ def rollout_parts(parts: Sequence[RolloutPart], weather: TorchWeather | None, n_
     t0 = time_s.clone()
     first = torch.stack([lon, lat, alt], 1)
     outcome = torch.full((m,), RUNNING, dtype=torch.int8, device=dev)
-    lengths = torch.ones(m, dtype=torch.long, device=dev)
     rows = torch.arange(m, device=dev)  # batch row -> run
     alive = torch.ones(m, dtype=torch.bool, device=dev)  # per batch row
     steps: list[tuple[torch.Tensor, torch.Tensor]] = []  # per step: (runs still going, their new points)
@@ -276,21 +275,21 @@ def rollout_parts(parts: Sequence[RolloutPart], weather: TorchWeather | None, n_
         noaa = _noaa(weather, lon, lat, alt, time_s)
         going = rows[alive]
         steps.append((going, torch.stack([lon, lat, alt], 1)[alive]))
-        lengths[going] += 1
-        n_points = torch.full_like(lon, k + 1, dtype=torch.long)
         if len(endings) == 1:
-            new = endings[0](lon, lat, n_points)
+            new = endings[0](lon, lat, k + 1)
         else:
-            new = torch.cat([e(lon[cut[i]:cut[i + 1]], lat[cut[i]:cut[i + 1]], n_points[cut[i]:cut[i + 1]])
-                             for i, e in enumerate(endings)])
+            new = torch.cat([e(lon[cut[i]:cut[i + 1]], lat[cut[i]:cut[i + 1]], k + 1) for i, e in enumerate(endings)])
         outcome[going] = new[alive]
         alive = alive & (new == RUNNING)
     outcome = torch.where(outcome == RUNNING, torch.tensor(TRUNCATED, dtype=torch.int8, device=dev), outcome)
     positions = np.full((m, len(steps) + 1, 3), np.nan)
     positions[:, 0] = first.cpu().numpy()
+    lengths = np.ones(m, dtype=np.int64)  # the start, then one point per step a run was going
     for k, (going, pos) in enumerate(steps, start=1):
-        positions[going.cpu().numpy(), k] = pos.cpu().numpy()
-    lengths, outcome, t0 = lengths.cpu().numpy(), outcome.cpu().numpy(), t0.cpu().numpy()
+        g = going.cpu().numpy()
+        positions[g, k] = pos.cpu().numpy()
+        lengths[g] += 1
+    outcome, t0 = outcome.cpu().numpy(), t0.cpu().numpy()
     out = []
     for i in range(len(parts)):
         a, b = int(bounds[i]), int(bounds[i + 1])
