@@ -118,6 +118,7 @@ def main(argv=None) -> None:
     ap.add_argument("--warm-min-iterations", type=int, default=None,
                     help="a warm start's GAIL iterations before the rule may stop (default: the preset's)")
     ap.add_argument("--warm-patience", type=int, default=None, help="a warm start's patience (default: the preset's)")
+    ap.add_argument("--warm-max-kl", type=float, default=None, help="a warm start's trust region (default: max_kl)")
     ap.add_argument("--fractions", default=None,
                     help="start fractions M the rule scores, e.g. 0,0.2,0.5,0.7 (default: the preset's)")
     ap.add_argument("--parts", default="A,B",
@@ -142,7 +143,8 @@ def main(argv=None) -> None:
     fractions = None if args.fractions is None else tuple(float(x) for x in args.fractions.split(","))
     rule = {k: v for k, v in (("eval_min_iterations", args.min_iterations), ("eval_patience", args.patience),
                               ("warm_min_iterations", args.warm_min_iterations),
-                              ("warm_eval_patience", args.warm_patience), ("eval_fractions", fractions))
+                              ("warm_eval_patience", args.warm_patience), ("warm_max_kl", args.warm_max_kl),
+                              ("eval_fractions", fractions))
             if v is not None}
     parts = {x.strip().upper() for x in args.parts.split(",")}
     if parts not in ({"A"}, {"A", "B"}, {"B"}):

@@ -177,6 +177,8 @@ class GailConfig:
     """``eval_patience`` of a warm-started GAIL run."""
     warm_min_iterations: int = 0
     """``eval_min_iterations`` of a warm-started GAIL run."""
+    warm_max_kl: float | None = None
+    """``max_kl`` of a warm-started GAIL run (None: ``max_kl``)."""
 
     # ---- arithmetic ----
     matmul_dtype: str = "float32"
@@ -215,6 +217,8 @@ class GailConfig:
             raise ValueError(f"GailConfig.eval_fractions must be fractions in [0, 1), got {self.eval_fractions}")
         if self.bc_max_pairs_per_epoch < 0:
             raise ValueError(f"GailConfig.bc_max_pairs_per_epoch must be ≥ 0, got {self.bc_max_pairs_per_epoch}")
+        if self.warm_max_kl is not None and not self.warm_max_kl > 0.0:
+            raise ValueError(f"GailConfig.warm_max_kl must be > 0 (or None: max_kl), got {self.warm_max_kl}")
         object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
         object.__setattr__(self, "eval_fractions", tuple(float(m) for m in self.eval_fractions))
 

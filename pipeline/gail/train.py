@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from pathlib import Path
 
@@ -46,6 +47,8 @@ def train_gail_policy(data: TrainingData, bc_policy: GaussianPolicy, cfg: GailCo
     None) no weather cube at all. With the held-out rule and at least ``cfg.eval_min_flights`` calibration flights
     it stops by ``cfg.gail_rule(warm)`` (``warm``: the BC policy is a warm start) and returns the best policy.
     ``warm_learners``: the warm start's discriminator and critic to carry on from (``WarmStart.learners``)."""
+    if warm and cfg.warm_max_kl is not None:
+        cfg = dataclasses.replace(cfg, max_kl=float(cfg.warm_max_kl))
     held = None
     if cfg.held_out and data.held_out is not None and data.held_out.n_flights >= cfg.eval_min_flights:
         held = held_out_starts(data.held_out, cfg.eval_fractions, cfg.eval_max_flights, seed)

@@ -2,6 +2,7 @@
 warehouse's history of replaced policies that makes a rerun start from the same one."""
 
 import numpy as np
+import pytest
 import torch
 
 from pipeline.gail.bc import behaviour_clone, new_policy
@@ -111,3 +112,19 @@ def test_gail_carries_on_from_the_warm_start_s_discriminator_and_critic(expert, 
         assert warm.history[0][k] != fresh.history[0][k], k
     again = train_gail(expert, weather, route, first.policy, cfg, seed=4, n_iterations=1, warm_learners=learners)
     assert again.history[0]["reward/mean"] == warm.history[0]["reward/mean"]
+
+
+def test_a_warm_start_trains_within_its_own_trust_region(expert, cube, route):
+    from pipeline.gail.data import TrainingData
+    from pipeline.gail.train import train_gail_policy
+
+    cfg = GailConfig.from_preset("ci", n_envs=32, samples_per_iteration=320, d_warmup_iterations=0, n_iterations=3,
+                                 max_kl=0.01, warm_max_kl=1e-5)
+    data = TrainingData(expert, cube, route, ("2016-04",))
+    pol = new_policy(expert, False, cfg, seed=0)
+    cold = train_gail_policy(data, pol, cfg, seed=1)
+    warm = train_gail_policy(data, pol, cfg, seed=1, warm=True)
+    assert max(r["policy/kl"] for r in cold.history) > 1e-5
+    assert all(r["policy/kl"] <= 1e-5 * (1 + 1e-6) for r in warm.history)
+    with pytest.raises(ValueError, match="warm_max_kl"):
+        GailConfig.from_preset("ci", warm_max_kl=0.0)
