@@ -42,6 +42,13 @@ def haversine_m(lon1, lat1, lon2, lat2):
     return 2 * EARTH_RADIUS_M * xp.arcsin(xp.sqrt(xp.clip(a, 0.0, 1.0)))
 
 
+def haversine_term_of(radius_m: float) -> float:
+    """sin²(r / 2R): the haversine term h = sin²(Δφ/2) + cos φ₁ cos φ₂ sin²(Δλ/2) of two points ``radius_m`` apart
+    (r capped at half the circumference), so that a point lies within r where h ≤ it: the great-circle test
+    without the inverse sine and square root (the map from h to the distance is increasing)."""
+    return math.sin(min(radius_m, math.pi * EARTH_RADIUS_M) / (2.0 * EARTH_RADIUS_M)) ** 2
+
+
 def within_m(lon_deg, lat_deg, lon0_deg: float, lat0_deg: float, radius_m: float):
     """``haversine_m(lon, lat, lon0, lat0) <= radius_m`` on float64 torch tensors (``lon0``, ``lat0`` numbers).
 
@@ -62,7 +69,7 @@ def within_m(lon_deg, lat_deg, lon0_deg: float, lat0_deg: float, radius_m: float
     half_dlon = torch.sub(lon_deg, lon0_deg).mul_(math.pi / 360.0).sin_().square_()
     h = torch.addcmul(half_dlat, torch.mul(lat_deg, math.pi / 180.0).cos_(), half_dlon,
                       value=math.cos(math.radians(lat0_deg)))
-    return torch.le(h, math.sin(min(radius_m, math.pi * EARTH_RADIUS_M) / (2.0 * EARTH_RADIUS_M)) ** 2)
+    return torch.le(h, haversine_term_of(radius_m))
 
 
 def bearing_deg(lon1, lat1, lon2, lat2) -> np.ndarray:

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline.config import RouteConfig
-from pipeline.geo import EARTH_RADIUS_M, within_m
+from pipeline.geo import haversine_term_of, within_m
 
 __all__ = ["GroundFloor"]
 
@@ -81,7 +81,7 @@ class GroundFloor:
     @staticmethod
     def within_terms(terms: np.ndarray, radius_m: float) -> np.ndarray:
         """Where ``zone_terms`` put a point within ``radius_m`` of a zone (NaN: nowhere)."""
-        return terms <= math.sin(min(radius_m, math.pi * EARTH_RADIUS_M) / (2.0 * EARTH_RADIUS_M)) ** 2
+        return terms <= haversine_term_of(radius_m)
 
     def at_terms(self, terms: np.ndarray, destination_floor_m=None) -> np.ndarray:
         """``at`` from the points' ``zone_terms`` (a caller that also tests the points against another radius

@@ -21,7 +21,7 @@ from pipeline.config import BoundingBox, RouteConfig
 from pipeline.features import METAR_FEATURES, NOAA_FEATURES
 from pipeline.gail.expert import ExpertSet
 from pipeline.gail.weather_torch import TorchWeather
-from pipeline.geo import EARTH_RADIUS_M
+from pipeline.geo import haversine_term_of
 
 RUNNING, REACHED, LEFT_BOX, TRUNCATED = 0, 1, 2, 3
 _LOOKUP_CHUNK = 1 << 16  # points per weather look-up when tabulating the start points (bounds the corner indices)
@@ -42,7 +42,7 @@ class EndingTest:
         self._lower = torch.tensor([[box.lon_min], [box.lat_min]], **opts)
         self._upper = torch.tensor([[box.lon_max], [box.lat_max]], **opts)
         self._cos_dest_lat = math.cos(math.radians(dest.lat_deg))
-        self._h_max = math.sin(route.arrival_radius_m / (2 * EARTH_RADIUS_M)) ** 2
+        self._h_max = haversine_term_of(route.arrival_radius_m)
 
     def __call__(self, lon: torch.Tensor, lat: torch.Tensor, n_points: torch.Tensor | int) -> torch.Tensor:
         """Outcome per episode; ``n_points`` one count per episode, or one for all (a rollout's step)."""
