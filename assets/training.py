@@ -15,7 +15,7 @@ from assets.metadata import png_md
 from assets.partitions import CLUSTERS
 from pipeline.gail.curves import training_curves_png
 from pipeline.gail.data import load_training_data, seed_of_key
-from pipeline.gail.policy_io import policy_inputs
+from pipeline.gail.policy_io import load_learners, load_policy, policy_inputs
 from pipeline.gail.precision import matmul_dtype
 from pipeline.gail.train import (
     bc_uses_metar,
@@ -77,16 +77,23 @@ def _warm_start(context, wh, cfg, gail_asset: str, key: str, data, metar: bool, 
     return warm
 
 
-def _warm_learners(context, wh, asset: str, key: str, data, bc, started: dict, device) -> dict | None:
-    """The discriminator and critic saved with the policy ``key``'s BC warm start started from (the same choice
-    by months, ``pipeline.gail.warm``), or None (logged) where it has none."""
-    warm = choose_warm_start(wh.policy_versions(asset, key), data.months, tuple(bc.obs_names), device)
-    if warm.record.get("months") != started.get("months") or warm.record.get("dir") != started.get("dir"):
+def _warm_learners(context, wh, asset: str, key: str, started: dict, device) -> dict | None:
+    """The discriminator and critic saved with the policy that ``key``'s BC warm start started from (its
+    ``started_from`` record names the directory and months, ``pipeline.gail.warm``), or None (logged) where that
+    policy is gone, changed, or has none."""
+    named = [d for d in wh.policy_versions(asset, key) if d.name == started.get("dir")]
+    try:
+        policy = load_policy(named[0], device) if named else None
+    except (OSError, ValueError, KeyError, RuntimeError) as exc:
+        context.log.info(f"{key}: D and the critic start fresh: {named[0]} is unreadable ({exc})")
+        return None
+    if policy is None or sorted(policy.meta.get("months", ())) != sorted(started.get("months") or ()):
         context.log.info(f"{key}: the previous policies changed since its BC warm start; D and the critic start fresh")
         return None
-    if warm.learners is None:
-        context.log.info(f"{key}: D and the critic start fresh: {warm.record.get('learners')}")
-    return warm.learners
+    learners, why = load_learners(named[0], policy)
+    if learners is None:
+        context.log.info(f"{key}: D and the critic start fresh: {why}")
+    return learners
 
 
 def _bc(context, lake, settings, device, asset: str, gail_asset: str, key: str, route: str, cluster_key: str | None,
@@ -133,7 +140,7 @@ def _gail(context, lake, settings, device, bc_asset: str, asset: str, key: str, 
                             f"region (route box + {cfg.box_margin_deg}°); episodes started there end at once")
     started = dict(bc.meta.get("started_from") or {"from": "scratch"})
     warm = started.get("from") == "previous_policy"
-    learners = _warm_learners(context, wh, asset, key, data, bc, started, dev) if warm else None
+    learners = _warm_learners(context, wh, asset, key, started, dev) if warm else None
     note = stopping_note(cfg, data)
     res = train_gail_policy(data, bc, cfg, seed, dev, checkpoint_dir=wh.checkpoint_dir(asset, key),
                             on_progress=_logger(context, key), warm=warm, warm_learners=learners)

@@ -48,6 +48,9 @@ EVALUATION_REPORT = "evaluation_report"
 POLICY_ASSETS = (BC_CLUSTER_POLICY, CLUSTER_POLICY, BC_ONE_POLICY, ONE_POLICY)
 BC_OF = {CLUSTER_POLICY: BC_CLUSTER_POLICY, ONE_POLICY: BC_ONE_POLICY}
 """GAIL policy asset → the asset of its behavioural-cloning warm start."""
+LEARNERS_NAME = "learners.pt"
+"""Beside a GAIL policy: the discriminator's and the critic's ``state_dict``, with the digest of the policy they were
+trained with (``pipeline.gail.policy_io``)."""
 
 SPLIT_COLUMNS = ["flight_id", "route", "split"]
 CLUSTER_COLUMNS = ["flight_id", "route", "cluster_key", "is_medoid", "assignment_ndtw"]
@@ -379,8 +382,8 @@ class Warehouse:
         tmp = out.with_name(tag + ".tmp")
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir(parents=True)
-        for name in ("policy.pt", "policy.json", "learners.pt"):  # learners.pt: a GAIL policy's D and critic
-            if name != "learners.pt" or (d / name).is_file():
+        for name in ("policy.pt", "policy.json", LEARNERS_NAME):
+            if name != LEARNERS_NAME or (d / name).is_file():
                 shutil.copy2(d / name, tmp / name)
         shutil.rmtree(out, ignore_errors=True)
         tmp.replace(out)

@@ -21,14 +21,9 @@ from pipeline.features import NOAA_FEATURES
 from pipeline.gail.expert import ACTION_NAMES, obs_names
 from pipeline.gail.networks import GaussianPolicy
 from pipeline.inputs import InputSet
-from pipeline.warehouse import atomic_write
+from pipeline.warehouse import LEARNERS_NAME, atomic_write
 
 FORMAT_VERSION = 1
-
-
-LEARNERS_NAME = "learners.pt"
-"""The discriminator's and the critic's ``state_dict`` beside a GAIL policy, with the digest of the policy they were
-trained with."""
 
 
 def state_digest(tensors: dict[str, torch.Tensor]) -> str:

@@ -14,7 +14,7 @@ import pandas as pd
 
 from pipeline.lake import DataLake
 from pipeline.synth import WorldSpec, generate_world
-from pipeline.warehouse import Warehouse
+from pipeline.warehouse import LEARNERS_NAME, Warehouse
 
 ROOT = Path(__file__).resolve().parents[2]
 DEADLINE_S = 1200
@@ -101,5 +101,8 @@ def test_new_month_is_ingested_clustered_trained_and_reported(trained_lake, tmp_
     assert warm, {k: m["started_from"] for k, m in metas.items()}
     for k, m in warm.items():
         assert m["started_from"]["months"] == ["2016-04"]
+        # April's discriminator and critic came with its policy, and May's are saved (and April's archived) beside
+        assert m["started_from"]["learners"] is True and m["warm_learners"] is True, m["started_from"]
+        assert all((v / LEARNERS_NAME).is_file() for v in wh.policy_versions("cluster_policy", k))
         assert [v.name for v in wh.policy_versions("cluster_policy", k)] == [k, "2016-04_2016-04_1"]
         assert m["stopping"]["rule"] == "held_out" and m["held_out_curve"][0]["step"] == 0

@@ -128,3 +128,28 @@ def test_a_warm_start_trains_within_its_own_trust_region(expert, cube, route):
     assert all(r["policy/kl"] <= 1e-5 * (1 + 1e-6) for r in warm.history)
     with pytest.raises(ValueError, match="warm_max_kl"):
         GailConfig.from_preset("ci", warm_max_kl=0.0)
+
+
+def test_the_gail_asset_takes_the_learners_of_the_policy_its_bc_started_from(tmp_path, expert):
+    import dagster as dg
+
+    from assets.training import _warm_learners
+
+    wh = Warehouse(DataLake(tmp_path))
+    cfg = GailConfig.from_preset("ci")
+    disc, critic = _learners(expert, 4)
+    wh.save_policy(CLUSTER_POLICY, "R-c0", new_policy(expert, False, cfg, seed=1), {"months": ["2016-04"]},
+                   learners=(disc, critic))
+    wh.archive_policy(CLUSTER_POLICY, "R-c0", ["2016-04", "2016-05"])
+    wh.save_policy(CLUSTER_POLICY, "R-c0", new_policy(expert, False, cfg, seed=2), {"months": ["2016-04", "2016-05"]},
+                   learners=_learners(expert, 5))
+    started = choose_warm_start(wh.policy_versions(CLUSTER_POLICY, "R-c0"), ("2016-04", "2016-05"),
+                                expert.obs_names(False)).record
+    assert started["dir"] == "2016-04_2016-04_1"
+    ctx = dg.build_asset_context()
+    got = _warm_learners(ctx, wh, CLUSTER_POLICY, "R-c0", started, "cpu")
+    assert all(torch.equal(got["disc"][k], v) for k, v in disc.state_dict().items())
+    assert all(torch.equal(got["critic"][k], v) for k, v in critic.state_dict().items())
+    # the recorded policy gone, or another one under its name since the BC started: D and the critic start fresh
+    assert _warm_learners(ctx, wh, CLUSTER_POLICY, "R-c0", {**started, "dir": "2016-03_2016-03_1"}, "cpu") is None
+    assert _warm_learners(ctx, wh, CLUSTER_POLICY, "R-c0", {**started, "months": ["2016-03"]}, "cpu") is None
