@@ -272,21 +272,32 @@ def _health(lake, settings, device, asset: str, key: str, route: str, cluster_ke
     return policy_health(wh.policy(asset, key, dev), data, cfg, seed, dev)
 
 
+def _severity(healths) -> dg.AssetCheckSeverity:
+    """ERROR (blocks the stages downstream) where a policy is broken: non-finite, or its rollouts mostly never
+    arrive (``policy_health``'s ``blocking``); else WARN, so that a weak policy fails its check visibly while the
+    evaluation still runs and reports it."""
+    broken = any(h["blocking"] for h in healths)
+    return dg.AssetCheckSeverity.ERROR if broken else dg.AssetCheckSeverity.WARN
+
+
 @dg.asset_check(asset=cluster_policy, blocking=True, partitions_def=CLUSTERS,
-                description="Parameters finite and most deterministic rollouts reach the destination.")
+                description="Parameters finite and most deterministic rollouts reach the destination (a failure "
+                            "blocks downstream only where the policy is broken: non-finite, or few arrive).")
 def cluster_policy_reaches_destination(context: dg.AssetCheckExecutionContext, lake: DataLakeResource,
                                        settings: SettingsResource, device: TorchDeviceResource) -> dg.AssetCheckResult:
     key = context.partition_key
     h = _health(lake, settings, device, CLUSTER_POLICY, key, _route_of(lake, key), key)
-    return dg.AssetCheckResult(passed=h["passed"], metadata={k: v for k, v in h.items() if k != "passed"})
+    return dg.AssetCheckResult(passed=h["passed"], severity=_severity([h]),
+                               metadata={k: v for k, v in h.items() if k != "passed"})
 
 
 @dg.asset_check(asset=one_policy, blocking=True,
-                description="Parameters finite and most deterministic rollouts reach the destination.")
+                description="Parameters finite and most deterministic rollouts reach the destination (a failure "
+                            "blocks downstream only where the policy is broken: non-finite, or few arrive).")
 def one_policy_reaches_destination(lake: DataLakeResource, settings: SettingsResource,
                                    device: TorchDeviceResource) -> dg.AssetCheckResult:
     health = {r.name: _health(lake, settings, device, ONE_POLICY, r.name, r.name, None)
               for r in _one_policy_routes(lake)[0]}
-    return dg.AssetCheckResult(passed=all(h["passed"] for h in health.values()),
+    return dg.AssetCheckResult(passed=all(h["passed"] for h in health.values()), severity=_severity(health.values()),
                                metadata={"reach_fraction": min(h["reach_fraction"] for h in health.values()),
                                          "per_route": dg.MetadataValue.json(health)})

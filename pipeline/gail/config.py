@@ -194,7 +194,11 @@ class GailConfig:
     log_every: int = 10
     """Iterations between progress callbacks."""
     min_reach_fraction: float = 0.5
-    """Asset-check threshold: fraction of deterministic rollouts that must reach the destination."""
+    """Asset-check threshold: fraction of deterministic rollouts that must reach the destination. Below it the
+    check fails with a warning (the policy is weak; downstream stages run and report it)."""
+    block_reach_fraction: float = 0.25
+    """Below this fraction (or with non-finite parameters or rollouts) the check fails with an error, which blocks
+    the stages downstream: the policy's rollouts mostly never arrive."""
     check_rollouts: int = 200
     """Rollouts used by the asset checks."""
 
@@ -217,6 +221,9 @@ class GailConfig:
             raise ValueError(f"GailConfig.eval_fractions must be fractions in [0, 1), got {self.eval_fractions}")
         if self.bc_max_pairs_per_epoch < 0:
             raise ValueError(f"GailConfig.bc_max_pairs_per_epoch must be ≥ 0, got {self.bc_max_pairs_per_epoch}")
+        if not 0.0 <= self.block_reach_fraction <= self.min_reach_fraction <= 1.0:
+            raise ValueError("GailConfig: 0 ≤ block_reach_fraction ≤ min_reach_fraction ≤ 1, got "
+                             f"{self.block_reach_fraction}, {self.min_reach_fraction}")
         if self.warm_max_kl is not None and not self.warm_max_kl > 0.0:
             raise ValueError(f"GailConfig.warm_max_kl must be > 0 (or None: max_kl), got {self.warm_max_kl}")
         object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
@@ -293,7 +300,7 @@ PRESETS: dict[str, GailConfig] = {
         hidden_sizes=(32, 32), bc_epochs=5, bc_folds=2, bc_batch_size=256, max_points=200, n_envs=64,
         samples_per_iteration=640, n_iterations=3, d_samples_per_epoch=0, d_minibatch_size=320,
         vf_samples_per_epoch=0, vf_minibatch_size=320, cg_iters=5, fvp_subsample=0.5, checkpoint_every=1,
-        log_every=1, min_reach_fraction=0.0, check_rollouts=16, d_warmup_iterations=1,
+        log_every=1, min_reach_fraction=0.0, block_reach_fraction=0.0, check_rollouts=16, d_warmup_iterations=1,
         stopping="held_out", eval_every=1, eval_patience=2, eval_min_iterations=3, eval_max_flights=8,
         bc_eval_every=1, bc_eval_patience=2, warm_bc_epochs=2, warm_eval_patience=1,
     ),

@@ -86,7 +86,8 @@ def policy_metadata(data: TrainingData, cfg: GailConfig, *, key: str, seed: int,
 
 def policy_health(policy: GaussianPolicy, data: TrainingData, cfg: GailConfig, seed: int, device="cpu") -> dict:
     """Finite parameters, and the fraction of deterministic rollouts from flights' first points that reach
-    the destination. ``passed`` compares it with ``cfg.min_reach_fraction``."""
+    the destination. ``passed`` compares it with ``cfg.min_reach_fraction``; ``blocking`` says whether a failure
+    is an error (non-finite, or below ``cfg.block_reach_fraction``) rather than a weak policy."""
     finite = all(bool(torch.isfinite(t).all()) for t in policy.state_dict().values())
     ex = data.expert
     idx = first_points(ex, cfg.check_rollouts, np.random.default_rng(seed))
@@ -97,8 +98,9 @@ def policy_health(policy: GaussianPolicy, data: TrainingData, cfg: GailConfig, s
                   torch.Generator(device=device).manual_seed(seed), max_steps=cfg.max_points, deterministic=True,
                   box=data.route.bbox.padded(cfg.box_margin_deg), device=device)
     reach = float(res.reached.mean())
-    positions_finite = bool(np.isfinite(res.positions[:, 0]).all())
-    return {"finite": finite and positions_finite, "reach_fraction": reach,
-            "threshold": cfg.min_reach_fraction, "n_rollouts": int(len(idx)),
-            "mean_length": float(res.lengths.mean()),
-            "passed": bool(finite and positions_finite and reach >= cfg.min_reach_fraction)}
+    ok = finite and bool(np.isfinite(res.positions[:, 0]).all())
+    return {"finite": ok, "reach_fraction": reach,
+            "threshold": cfg.min_reach_fraction, "block_threshold": cfg.block_reach_fraction,
+            "n_rollouts": int(len(idx)), "mean_length": float(res.lengths.mean()),
+            "passed": bool(ok and reach >= cfg.min_reach_fraction),
+            "blocking": bool(not ok or reach < cfg.block_reach_fraction)}

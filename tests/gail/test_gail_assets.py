@@ -157,3 +157,45 @@ def test_the_stopping_rule_from_the_environment():
     assert cfg.gail_rule(warm=True).patience == cfg.warm_eval_patience and cfg.bc_rule(warm=True).min_steps == 0
     with pytest.raises(ValueError, match="TRAINING_STOPPING"):
         Environment.read({"TRAINING_STOPPING": "early"})
+
+
+class _DemandingSettings(SettingsResource):
+    """The ci preset with every deterministic rollout asked to arrive, and none needed to unblock."""
+
+    def gail_config(self):
+        import dataclasses
+
+        return dataclasses.replace(super().gail_config(), min_reach_fraction=1.0, block_reach_fraction=0.0)
+
+
+def test_a_weak_policy_fails_its_check_with_a_warning_and_does_not_block(lake):
+    from assets.training import _severity
+    from pipeline.config import load_routes
+    from pipeline.gail.data import load_training_data
+    from pipeline.gail.train import policy_health
+
+    @dg.asset(deps=[cluster_policy], partitions_def=CLUSTERS)
+    def after_the_policy() -> None:
+        """Stands for the evaluation: runs only where the check does not block."""
+
+    resources = {**_resources(lake), "settings": _DemandingSettings(preset="ci")}
+    with dg.DagsterInstance.ephemeral() as instance:
+        instance.add_dynamic_partitions(CLUSTERS.name, ["LEBL-LEMD-c0", "LEBL-LEMD-c1"])
+        result = dg.materialize([bc_cluster_policy, cluster_policy, cluster_policy_reaches_destination,
+                                 after_the_policy], partition_key="LEBL-LEMD-c0", instance=instance,
+                                resources=resources)
+        (check,) = result.get_asset_check_evaluations()
+        assert result.success and not check.passed and check.severity == dg.AssetCheckSeverity.WARN
+        assert check.metadata["reach_fraction"].value < 1.0 and check.metadata["blocking"].value is False
+        assert "after_the_policy" in {e.asset_key.path[-1] for e in result.get_asset_materialization_events()}
+    # the same policy under a block threshold it does not reach is broken: the check's error blocks
+    dl = DataLake(lake)
+    data = load_training_data(dl, load_routes(dl.routes_path), "LEBL-LEMD", "LEBL-LEMD-c0")
+    cfg = GailConfig.from_preset("ci")
+    import dataclasses
+
+    h = policy_health(load_policy(dl.model_dir("cluster_policy", "LEBL-LEMD-c0")), data,
+                      dataclasses.replace(cfg, min_reach_fraction=1.0, block_reach_fraction=1.0), seed=0)
+    assert not h["passed"] and h["blocking"] and _severity([h]) == dg.AssetCheckSeverity.ERROR
+    with pytest.raises(ValueError, match="block_reach_fraction"):
+        dataclasses.replace(cfg, min_reach_fraction=0.3, block_reach_fraction=0.4)
