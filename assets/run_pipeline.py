@@ -139,6 +139,24 @@ def latest_metadata(dagster_home: Path, asset: str) -> dict:
     return {k: getattr(v, "value", v) for k, v in event.asset_materialization.metadata.items()}
 
 
+def failed_check_note(dagster_home: Path, asset: str, check: str) -> str | None:
+    """A note naming the latest evaluation of ``asset``'s check ``check`` where it failed without blocking (a
+    warning: the stages after it ran), with its reach fraction where it has one; None where it passed or never
+    ran."""
+    import dagster as dg
+
+    with _instance(dagster_home) as instance:
+        record = instance.get_latest_asset_check_evaluation_record(dg.AssetCheckKey(dg.AssetKey(asset), check))
+    evaluation = None if record is None or record.event is None else record.event.dagster_event.event_specific_data
+    if evaluation is None or evaluation.passed or evaluation.severity != dg.AssetCheckSeverity.WARN:
+        return None
+    reach = getattr(evaluation.metadata.get("reach_fraction"), "value", None)
+    where = f" ({record.partition})" if getattr(record, "partition", None) else ""
+    return (f"check {check}{where} failed with a warning"
+            + (f": {reach:.0%} of the deterministic rollouts reach the destination" if isinstance(reach, float) else "")
+            + "; the stages after it ran, and the report measures the policy")
+
+
 def _some_absent(inputs) -> bool:
     """Whether an inputs description (``pipeline.inputs.InputSet.describe``) names an absent source: the stage
     line shows the inputs only then (the paper's full configuration needs no word)."""
@@ -298,10 +316,17 @@ def main(argv: list[str] | None = None) -> int:
         keys = cluster_keys(dagster_home)
         for i, key in enumerate(keys, start=1):
             dagster_job("cluster_training_job", env, console, {"dagster/partition": key}, label=f" ({key}, {i}/{len(keys)})")
+            note = failed_check_note(dagster_home, "cluster_policy", "cluster_policy_reaches_destination")
+            if note:
+                console.say(f"  note: {note}")
     for stage in ("one_policy", "evaluation"):
         if stage in stages:
             dagster_job(f"{stage}_job", env, console)
             _say_summary(console, dagster_home, f"{stage}_job")
+            note = failed_check_note(dagster_home, "one_policy", "one_policy_reaches_destination") \
+                if stage == "one_policy" else None
+            if note:
+                console.say(f"  note: {note}")
 
     console.say(f"pipeline finished in {time.monotonic() - t0:.0f} s (preset {args.preset})")
     console.say(f"outputs:   {lake.warehouse}")

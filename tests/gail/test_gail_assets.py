@@ -168,7 +168,8 @@ class _DemandingSettings(SettingsResource):
         return dataclasses.replace(super().gail_config(), min_reach_fraction=1.0, block_reach_fraction=0.0)
 
 
-def test_a_weak_policy_fails_its_check_with_a_warning_and_does_not_block(lake):
+def test_a_weak_policy_fails_its_check_with_a_warning_and_does_not_block(lake, tmp_path):
+    from assets.run_pipeline import failed_check_note
     from assets.training import _severity
     from pipeline.config import load_routes
     from pipeline.gail.data import load_training_data
@@ -179,7 +180,8 @@ def test_a_weak_policy_fails_its_check_with_a_warning_and_does_not_block(lake):
         """Stands for the evaluation: runs only where the check does not block."""
 
     resources = {**_resources(lake), "settings": _DemandingSettings(preset="ci")}
-    with dg.DagsterInstance.ephemeral() as instance:
+    (tmp_path / "dagster.yaml").touch()
+    with dg.DagsterInstance.from_config(str(tmp_path)) as instance:
         instance.add_dynamic_partitions(CLUSTERS.name, ["LEBL-LEMD-c0", "LEBL-LEMD-c1"])
         result = dg.materialize([bc_cluster_policy, cluster_policy, cluster_policy_reaches_destination,
                                  after_the_policy], partition_key="LEBL-LEMD-c0", instance=instance,
@@ -188,6 +190,10 @@ def test_a_weak_policy_fails_its_check_with_a_warning_and_does_not_block(lake):
         assert result.success and not check.passed and check.severity == dg.AssetCheckSeverity.WARN
         assert check.metadata["reach_fraction"].value < 1.0 and check.metadata["blocking"].value is False
         assert "after_the_policy" in {e.asset_key.path[-1] for e in result.get_asset_materialization_events()}
+    # the headless runner's summary says so
+    note = failed_check_note(tmp_path, "cluster_policy", "cluster_policy_reaches_destination")
+    assert "(LEBL-LEMD-c0) failed with a warning" in note and "of the deterministic rollouts reach" in note
+    assert failed_check_note(tmp_path, "one_policy", "one_policy_reaches_destination") is None  # never ran
     # the same policy under a block threshold it does not reach is broken: the check's error blocks
     dl = DataLake(lake)
     data = load_training_data(dl, load_routes(dl.routes_path), "LEBL-LEMD", "LEBL-LEMD-c0")
