@@ -203,26 +203,27 @@ def main(argv=None) -> int:
                 load_route_models(root, body["route"], args.device)
                 loads.append(time.perf_counter() - t)
             models = app.state.store.current().models[body["route"]]
-            direct = []
-            for i in range(args.baseline_calls):
-                t = time.perf_counter()
-                forecast_flight(models, start, weather, n_runs=args.runs, seed=i)
-                direct.append(time.perf_counter() - t)
-            d50 = statistics.median(direct)
-            lat = []
+            # the in-process call and the HTTP request of the same forecast alternate, so that the machine's
+            # drift over the run falls on both alike
+            direct, lat = [], []
             with httpx.Client(timeout=600) as c:
                 for i in range(args.latency_requests):
+                    t = time.perf_counter()
+                    forecast_flight(models, start, weather, n_runs=args.runs, seed=i,
+                                    **({"setting": body["setting"]} if "setting" in body else {}))
+                    direct.append(time.perf_counter() - t)
                     t = time.perf_counter()
                     r = c.post(f"{url}/forecast", json={**body, "seed": i})
                     lat.append(time.perf_counter() - t)
                     assert r.status_code == 200, r.text
+            d50 = statistics.median(direct)
             s50, s99 = pct(lat, 50), pct(lat, 99)
             print(f"baseline predict_flight (loads every call): p50 {b50:.2f} s over {len(base)}, of which "
                   f"load_route_models p50 {statistics.median(loads):.2f} s")
             print(f"forecast_flight on loaded models:          p50 {d50:.2f} s  ratio {b50 / d50:.2f}x faster")
             print(f"service POST /forecast runs={args.runs}:       p50 {s50:.2f} s  p99 {s99:.2f} s "
                   f"(n={len(lat)})  ratio {b50 / s50:.2f}x faster than baseline, HTTP+JSON overhead "
-                  f"{s50 - d50:+.2f} s")
+                  f"{statistics.median(b - a for a, b in zip(direct, lat, strict=True)):+.2f} s (median of pairs)")
 
             base_rate = 1.0 / b50
             for n in (int(x) for x in args.clients.split(",")):
