@@ -24,8 +24,9 @@ vendor() {
   touch "$here/vendor/.installed"
 }
 
-chromium() {
-  if ! command -v chromium >/dev/null 2>&1; then
+install_chromium() {
+  # type -P: the executable on PATH only (a shell function of that name must not pass for it)
+  if ! type -P chromium >/dev/null 2>&1; then
     # Not fatal here: the Python side still installs; the browser test fails naming this step.
     apt_install chromium || echo "web map install: the browser test needs /usr/bin/chromium" >&2
   fi
@@ -33,6 +34,6 @@ chromium() {
 
 case "${1:-}" in
   vendor) vendor ;;
-  chromium) chromium ;;
+  chromium) install_chromium ;;
   *) echo "usage: $0 vendor|chromium" >&2; exit 2 ;;
 esac
