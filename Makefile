@@ -22,8 +22,12 @@ WEB := pipeline/serve/web
 $(WEB)/vendor/.installed: $(WEB)/package-lock.json $(WEB)/install.sh
 	bash $(WEB)/install.sh vendor
 
+# Debian's redis-server for the celery scale-out tests (apt-get when root; without it they skip and say why).
 install: $(BIN)/.installed $(WEB)/vendor/.installed
 	@bash $(WEB)/install.sh chromium
+	@command -v redis-server >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1 && \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq redis-server >/dev/null; } || \
+		echo "make install: the celery tests need redis-server (apt-get install -y redis-server); they skip without it" >&2
 
 demo: install
 	$(BIN)/python -m assets.run_pipeline --data-root "$(DATA_ROOT)" --preset "$(PRESET)" --dagster-home "$(DAGSTER_HOME)"
