@@ -21,12 +21,13 @@ at least ``min_turn_step_m`` long.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from pipeline.geo import GEOD, haversine_m
+from pipeline.geo import GEOD, haversine_m, haversine_term_of
 
 if TYPE_CHECKING:
     from pipeline.forecast.ground import GroundFloor
@@ -62,21 +63,23 @@ def fly_within(start_xyz: np.ndarray, points: np.ndarray, dt_s: float, envelope:
     """Re-fly tracks within ``envelope``.
 
     ``start_xyz`` [R, 3] (lon_deg, lat_deg, alt_m) are the start states, ``points`` [R, T, 3] the points after
-    them (NaN rows after a track's end stay NaN). ``floor_m`` (one value or one per track) with
-    ``destination_lon_lat``: within ``floor_radius_m`` (× ``envelope.floor_hold_factor``) of the destination no
-    point goes below it (climbing to it within the vertical-rate limit). With ``ground``, no point goes below
-    ``ground.at`` anywhere, ``floor_m`` (default the destination's field elevation) being the destination's
-    floor, and within ``floor_hold_factor`` × ``ground.radius_m`` of each of its aerodromes the track climbs
-    toward that aerodrome's floor within the vertical-rate limit (``ground`` brings its own destination and
-    radius: ``destination_lon_lat`` and ``floor_radius_m`` are then unused). Returns the re-flown points, same
-    shape."""
+    them (NaN rows after a track's end stay NaN; after a pause of NaN rows a track goes on from where it had got
+    to). ``floor_m`` (one value or one per track) with ``destination_lon_lat``: within ``floor_radius_m``
+    (× ``envelope.floor_hold_factor``) of the destination no point goes below it (climbing to it within the
+    vertical-rate limit). With ``ground``, no point goes below ``ground.at`` anywhere, ``floor_m`` (default the
+    destination's field elevation) being the destination's floor, and within ``floor_hold_factor`` ×
+    ``ground.radius_m`` of each of its aerodromes the track climbs toward that aerodrome's floor within the
+    vertical-rate limit (``ground`` brings its own destination and radius: ``destination_lon_lat`` and
+    ``floor_radius_m`` are then unused). Returns the re-flown points, same shape.
+
+    Each track is re-flown on its own: a track's result does not depend on the tracks flown with it."""
     start = np.asarray(start_xyz, dtype=float).reshape(-1, 3)
     pts = np.asarray(points, dtype=float)
     if pts.ndim != 3 or pts.shape[0] != len(start) or pts.shape[2] != 3:
         raise ValueError(f"fly_within: points {pts.shape} do not match {len(start)} start states")
     if dt_s <= 0:
         raise ValueError(f"fly_within: dt_s must be positive, got {dt_s}")
-    n_rows, n_steps = pts.shape[:2]
+    n_rows = pts.shape[0]
     floor = None
     if ground is not None:
         floor = np.broadcast_to(np.asarray(ground.destination_elevation_m if floor_m is None else floor_m,
@@ -85,22 +88,98 @@ def fly_within(start_xyz: np.ndarray, points: np.ndarray, dt_s: float, envelope:
         if destination_lon_lat is None:
             raise ValueError("fly_within: a floor needs the destination's position")
         floor = np.broadcast_to(np.asarray(floor_m, dtype=float), (n_rows,))
+    step = _Stepper(envelope, dt_s, destination_lon_lat, floor_radius_m, ground)
     out = np.full_like(pts, np.nan)
-    here = start.copy()
+    here = [start[:, c].copy() for c in range(3)]  # lon, lat, alt of every row: where it has got to
     prev_az = np.full(n_rows, np.nan)  # forward azimuth of the previous step where it was long enough
     finite = np.isfinite(pts).all(axis=2)  # [R, T]: the rows that step at k
-    for k in range(n_steps):
-        go = finite[:, k]
-        n_go = int(np.count_nonzero(go))
-        if n_go == 0:
-            break
-        # every row steps (most steps): views instead of gathered copies
-        idx = slice(None) if n_go == n_rows else np.flatnonzero(go)
-        here[idx], prev_az[idx] = envelope_step(here[idx], pts[idx, k], prev_az[idx], dt_s, envelope,
-                                                destination_lon_lat, None if floor is None else floor[idx],
-                                                floor_radius_m, ground)
-        out[idx, k] = here[idx]
+    stepping = np.flatnonzero(finite.any(axis=0))
+    go, idx, state, n_go = None, None, None, 0  # the stepping rows, their index and their state
+    for k in range(int(stepping[-1]) + 1 if len(stepping) else 0):
+        now = finite[:, k]
+        if go is None or not np.array_equal(now, go):  # the rows that step changed: gather theirs
+            if go is not None:
+                _scatter(idx, here, prev_az, state)
+            go = now
+            n_go = int(np.count_nonzero(go))
+            # every row steps (most steps): views instead of gathered copies
+            idx = slice(None) if n_go == n_rows else np.flatnonzero(go)
+            state = ([h[idx] for h in here], prev_az[idx], None if floor is None else floor[idx])
+        if n_go == 0:  # a pause of every track: each goes on from where it got to
+            continue
+        (x, y, z), az, f = state
+        x, y, z, az = step(x, y, z, pts[idx, k, 0], pts[idx, k, 1], pts[idx, k, 2], az, f)
+        state = ([x, y, z], az, f)
+        out[idx, k, 0], out[idx, k, 1], out[idx, k, 2] = x, y, z
     return out
+
+
+def _scatter(idx, here: list[np.ndarray], prev_az: np.ndarray, state) -> None:
+    (x, y, z), az, _ = state
+    for h, v in zip(here, (x, y, z), strict=True):
+        h[idx] = v
+    prev_az[idx] = az
+
+
+class _Stepper:
+    """``envelope_step`` with its constants (the limits per step, the zones' terms) made once for a whole flight."""
+
+    def __init__(self, envelope: KinematicEnvelope, dt_s: float, destination_lon_lat, floor_radius_m: float,
+                 ground: GroundFloor | None):
+        e = envelope
+        self.envelope = e
+        self.dist_max_m = e.safety * e.max_ground_speed_mps * dt_s
+        self.turn_max_deg = e.safety * e.max_turn_rate_deg_s * dt_s
+        self.climb_max_m = e.safety * e.max_vertical_rate_mps * dt_s
+        self.ground = ground
+        self.destination_lon_lat = destination_lon_lat
+        self.hold_radius_m = floor_radius_m * e.floor_hold_factor
+        if ground is not None:
+            zones = np.array([ground.destination_lon_lat, *((lon, lat) for lon, lat, _ in ground.aerodromes)])
+            self.zone_lon, self.zone_lat = zones[:, :1], zones[:, 1:]
+            self.cos_zone_lat = np.cos(self.zone_lat * (math.pi / 180.0))
+            self.hold_term = haversine_term_of(ground.radius_m * e.floor_hold_factor)
+            self.near_term = haversine_term_of(ground.radius_m)
+            self.aerodrome_m = [elev for _, _, elev in ground.aerodromes]
+
+    def __call__(self, x0, y0, z0, tx, ty, tz, prev_az, floor_m):
+        """One step from (``x0``, ``y0``, ``z0``) toward (``tx``, ``ty``, ``tz``): the new lon, lat, alt and the
+        azimuth to pass to the next step (``envelope_step``)."""
+        e = self.envelope
+        az, _, dist = GEOD.inv(x0, y0, tx, ty)
+        dist = np.minimum(dist, self.dist_max_m)
+        turn = (az - prev_az + 180.0) % 360.0 - 180.0
+        sharp = np.abs(turn) > self.turn_max_deg  # NaN (no course before): False, the turn is free
+        if sharp.any():
+            az = np.where(sharp, prev_az + np.sign(turn) * self.turn_max_deg, az)
+        x1, y1, _ = GEOD.fwd(x0, y0, az, dist)
+        climb = self.climb_max_m
+        z1 = z0 + np.clip(tz - z0, -climb, climb)
+        g = self.ground
+        if g is not None:
+            dest_floor = g.destination_elevation_m if floor_m is None else floor_m
+            terms = np.square(np.sin((y1 - self.zone_lat) * (math.pi / 360.0))) + np.cos(
+                y1 * (math.pi / 180.0)) * self.cos_zone_lat * np.square(np.sin((x1 - self.zone_lon) * (math.pi / 360.0)))
+            hold = terms <= self.hold_term  # [destination, then each aerodrome; aircraft]
+            if hold.any():
+                reach = z0 + climb
+                for z, zone_floor in enumerate([dest_floor, *self.aerodrome_m]):
+                    if hold[z].any():
+                        z1 = np.where(hold[z], np.maximum(z1, np.minimum(zone_floor, reach)), z1)
+                near = terms <= self.near_term  # within the hold radius of each zone (factor ≥ 1)
+                floor = np.maximum(np.full(near.shape[1:], g.base_m), np.where(near[0], dest_floor, -np.inf))
+                for z, elev in enumerate(self.aerodrome_m, start=1):
+                    floor = np.where(near[z], np.maximum(floor, elev), floor)
+                z1 = np.maximum(z1, floor)
+            else:  # no point near any aerodrome: the floor is the base everywhere
+                z1 = np.maximum(z1, g.base_m)
+        elif floor_m is not None:
+            lon0, lat0 = self.destination_lon_lat
+            near = haversine_m(x1, y1, lon0, lat0) <= self.hold_radius_m
+            if near.any():
+                z1 = np.where(near, np.maximum(z1, np.minimum(floor_m, z0 + climb)), z1)
+        # a short step carries no course (the turn check skips it); the next turn is then unconstrained
+        return x1, y1, z1, np.where(dist >= e.min_turn_step_m, az, np.nan)
 
 
 def envelope_step(here_xyz: np.ndarray, target_xyz: np.ndarray, prev_az_deg: np.ndarray, dt_s: float,
@@ -112,34 +191,11 @@ def envelope_step(here_xyz: np.ndarray, target_xyz: np.ndarray, prev_az_deg: np.
     points [N, 3] and the azimuth to pass to the next step (NaN after a step shorter than ``min_turn_step_m``).
     The floor as in ``fly_within``: ``floor_m`` the destination's (per aircraft or one value), ``ground`` the
     floor everywhere."""
-    e = envelope
-    x0, y0, z0 = here_xyz[:, 0], here_xyz[:, 1], here_xyz[:, 2]
-    az, _, dist = GEOD.inv(x0, y0, target_xyz[:, 0], target_xyz[:, 1])
-    az = np.asarray(az, dtype=float)
-    dist = np.minimum(np.asarray(dist, dtype=float), e.safety * e.max_ground_speed_mps * dt_s)
-    turn_max_deg = e.safety * e.max_turn_rate_deg_s * dt_s
-    turn = (az - prev_az_deg + 180.0) % 360.0 - 180.0
-    sharp = np.isfinite(turn) & (np.abs(turn) > turn_max_deg)
-    az = np.where(sharp, prev_az_deg + np.sign(turn) * turn_max_deg, az)
-    x1, y1, _ = GEOD.fwd(x0, y0, az, dist)
-    x1, y1 = np.asarray(x1, dtype=float), np.asarray(y1, dtype=float)
-    climb_max_m = e.safety * e.max_vertical_rate_mps * dt_s
-    z1 = z0 + np.clip(target_xyz[:, 2] - z0, -climb_max_m, climb_max_m)
-    if ground is not None:
-        dest_floor = ground.destination_elevation_m if floor_m is None else floor_m
-        hold_m = ground.radius_m * e.floor_hold_factor
-        terms = ground.zone_terms(x1, y1)  # [destination, then each aerodrome; aircraft]
-        hold = ground.within_terms(terms, hold_m)
-        for z, zone_floor in enumerate([dest_floor, *(elev for _, _, elev in ground.aerodromes)]):
-            if hold[z].any():
-                z1 = np.where(hold[z], np.maximum(z1, np.minimum(zone_floor, z0 + climb_max_m)), z1)
-        z1 = np.maximum(z1, ground.at_terms(terms, dest_floor))
-    elif floor_m is not None:
-        near = haversine_m(x1, y1, destination_lon_lat[0], destination_lon_lat[1]) <= floor_radius_m * e.floor_hold_factor
-        if near.any():
-            z1 = np.where(near, np.maximum(z1, np.minimum(floor_m, z0 + climb_max_m)), z1)
-    # a short step carries no course (the turn check skips it); the next turn is then unconstrained
-    return np.column_stack([x1, y1, z1]), np.where(dist >= e.min_turn_step_m, az, np.nan)
+    here, target = np.asarray(here_xyz, dtype=float), np.asarray(target_xyz, dtype=float)
+    step = _Stepper(envelope, dt_s, destination_lon_lat, floor_radius_m, ground)
+    x1, y1, z1, az = step(here[:, 0], here[:, 1], here[:, 2], target[:, 0], target[:, 1], target[:, 2],
+                          np.asarray(prev_az_deg, dtype=float), floor_m)
+    return np.column_stack([x1, y1, z1]), az
 
 
 def smoothed(points: np.ndarray, n_points: int) -> np.ndarray:

@@ -83,14 +83,14 @@ def runs_table(positions: np.ndarray, lengths: np.ndarray, start_time_s: float, 
                reached: np.ndarray | None = None) -> pd.DataFrame:
     """Long table of rollouts ``positions[r, 0..lengths[r]]`` (lon, lat, alt) with their times, and whether each
     run reached the destination (``reached``, per run; absent when not given)."""
-    rows = []
-    for r, n in enumerate(np.asarray(lengths, dtype=int)):
-        steps = np.arange(n + 1)
-        p = positions[r, : n + 1]
-        rows.append(pd.DataFrame({"run": r, "step": steps, "time_s": start_time_s + dt_s * steps,
-                                  "lon_deg": p[:, 0], "lat_deg": p[:, 1], "alt_m": p[:, 2],
-                                  **({} if reached is None else {"reached": bool(reached[r])})}))
-    return pd.concat(rows, ignore_index=True)
+    positions = np.asarray(positions, dtype=float)
+    counts = np.minimum(np.asarray(lengths, dtype=int) + 1, positions.shape[1])  # points per run, the start first
+    run = np.repeat(np.arange(len(counts)), counts)
+    step = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
+    p = positions[run, step]
+    return pd.DataFrame({"run": run, "step": step, "time_s": start_time_s + dt_s * step,
+                         "lon_deg": p[:, 0], "lat_deg": p[:, 1], "alt_m": p[:, 2],
+                         **({} if reached is None else {"reached": np.asarray(reached, dtype=bool)[run]})})
 
 
 def summarise_runs(

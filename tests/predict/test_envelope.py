@@ -207,3 +207,37 @@ def test_with_the_ground_a_track_climbs_into_an_aerodromes_radius_without_a_jump
     assert _violations(start, flown, route) == dict.fromkeys(
         ("n_below_floor", "n_overspeed", "n_vertical_rate", "n_turn_rate"), 0)
     assert _violations(start, track, route)["n_below_floor"] > 10
+
+
+def test_each_track_is_flown_as_it_is_alone_whatever_tracks_end_or_pause_beside_it():
+    """``fly_within`` re-flies each track on its own: tracks of different lengths, one with a gap of NaN points
+    (it resumes from where it had got to), with the ground and per-track floors, give each exactly what it gives
+    alone."""
+    from pipeline.forecast.ground import GroundFloor
+
+    route = _origin_route(150.0)
+    ground = GroundFloor.for_route(route)
+    dest, origin = route.destination, route.origin
+    rng = np.random.default_rng(3)
+    starts, tracks = [], []
+    for i, (lon0, lat0, az) in enumerate([(origin.lon_deg, origin.lat_deg, 0.0), (dest.lon_deg + 0.8, dest.lat_deg, 270.0),
+                                          (dest.lon_deg - 0.3, dest.lat_deg + 0.2, 120.0)]):
+        track = _straight(lon0, lat0, 900.0, az, 250.0 + 60.0 * i, -12.0, 70)
+        track += rng.normal(scale=(0.004, 0.004, 60.0), size=track.shape)  # zig-zags, dives and climbs
+        starts.append([lon0, lat0, 900.0])
+        tracks.append(track)
+    points = np.stack(tracks)
+    points[0, 40:] = np.nan  # ends early
+    points[2, 20:26] = np.nan  # pauses, then goes on
+    start = np.array(starts)
+    floors = np.array([dest.elevation_m - 30.0, dest.elevation_m, dest.elevation_m + 20.0])
+    together = fly_within(start, points, DT_S, KinematicEnvelope(), floor_m=floors, ground=ground)
+    for r in range(len(start)):
+        alone = fly_within(start[r:r + 1], points[r:r + 1], DT_S, KinematicEnvelope(), floor_m=floors[r:r + 1],
+                           ground=ground)
+        np.testing.assert_array_equal(together[r:r + 1], alone)
+    assert np.isnan(together[0, 40:]).all() and np.isnan(together[2, 20:26]).all()
+    assert np.isfinite(together[2, 26:]).all() and np.isfinite(together[1]).all()
+    # after the gap the track goes on from the last point it reached, within the limits
+    step = GEOD.inv(together[2, 19, 0], together[2, 19, 1], together[2, 26, 0], together[2, 26, 1])[2]
+    assert step <= 0.98 * 320.0 * DT_S + 1e-6
