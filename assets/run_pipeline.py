@@ -139,14 +139,24 @@ def latest_metadata(dagster_home: Path, asset: str) -> dict:
     return {k: getattr(v, "value", v) for k, v in event.asset_materialization.metadata.items()}
 
 
-def failed_check_note(dagster_home: Path, asset: str, check: str) -> str | None:
-    """A note naming the latest evaluation of ``asset``'s check ``check`` where it failed without blocking (a
-    warning: the stages after it ran), with its reach fraction where it has one; None where it passed or never
-    ran."""
+CHECK_HISTORY = 200
+"""Evaluations of a check searched for a partition's latest (``failed_check_note``)."""
+
+
+def failed_check_note(dagster_home: Path, asset: str, check: str, partition: str | None = None) -> str | None:
+    """A note naming the latest evaluation of ``asset``'s check ``check`` (of ``partition``, for a partitioned
+    asset) where it failed without blocking (a warning: the stages after it ran), with its reach fraction where it
+    has one; None where it passed or never ran."""
     import dagster as dg
 
+    key = dg.AssetCheckKey(dg.AssetKey(asset), check)
     with _instance(dagster_home) as instance:
-        record = instance.get_latest_asset_check_evaluation_record(dg.AssetCheckKey(dg.AssetKey(asset), check))
+        if partition is None:
+            record = instance.get_latest_asset_check_evaluation_record(key)
+        else:  # newest first; a planned check that never ran has no evaluation
+            history = instance.event_log_storage.get_asset_check_execution_history(key, limit=CHECK_HISTORY)
+            record = next((r for r in history if r.partition == partition and r.event is not None
+                           and hasattr(r.event.dagster_event.event_specific_data, "passed")), None)
     evaluation = None if record is None or record.event is None else record.event.dagster_event.event_specific_data
     if evaluation is None or evaluation.passed or evaluation.severity != dg.AssetCheckSeverity.WARN:
         return None
@@ -316,7 +326,7 @@ def main(argv: list[str] | None = None) -> int:
         keys = cluster_keys(dagster_home)
         for i, key in enumerate(keys, start=1):
             dagster_job("cluster_training_job", env, console, {"dagster/partition": key}, label=f" ({key}, {i}/{len(keys)})")
-            note = failed_check_note(dagster_home, "cluster_policy", "cluster_policy_reaches_destination")
+            note = failed_check_note(dagster_home, "cluster_policy", "cluster_policy_reaches_destination", key)
             if note:
                 console.say(f"  note: {note}")
     for stage in ("one_policy", "evaluation"):

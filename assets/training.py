@@ -15,7 +15,7 @@ from assets.metadata import png_md
 from assets.partitions import CLUSTERS
 from pipeline.gail.curves import training_curves_png
 from pipeline.gail.data import load_training_data, seed_of_key
-from pipeline.gail.policy_io import load_learners, load_policy, policy_inputs
+from pipeline.gail.policy_io import policy_inputs
 from pipeline.gail.precision import matmul_dtype
 from pipeline.gail.train import (
     bc_uses_metar,
@@ -25,7 +25,7 @@ from pipeline.gail.train import (
     train_bc_policy,
     train_gail_policy,
 )
-from pipeline.gail.warm import WarmStart, choose_warm_start
+from pipeline.gail.warm import WarmStart, choose_warm_start, recorded_learners
 from pipeline.lake import LakeError
 from pipeline.warehouse import (
     BC_CLUSTER_POLICY,
@@ -78,19 +78,9 @@ def _warm_start(context, wh, cfg, gail_asset: str, key: str, data, metar: bool, 
 
 
 def _warm_learners(context, wh, asset: str, key: str, started: dict, device) -> dict | None:
-    """The discriminator and critic saved with the policy that ``key``'s BC warm start started from (its
-    ``started_from`` record names the directory and months, ``pipeline.gail.warm``), or None (logged) where that
-    policy is gone, changed, or has none."""
-    named = [d for d in wh.policy_versions(asset, key) if d.name == started.get("dir")]
-    try:
-        policy = load_policy(named[0], device) if named else None
-    except (OSError, ValueError, KeyError, RuntimeError) as exc:
-        context.log.info(f"{key}: D and the critic start fresh: {named[0]} is unreadable ({exc})")
-        return None
-    if policy is None or sorted(policy.meta.get("months", ())) != sorted(started.get("months") or ()):
-        context.log.info(f"{key}: the previous policies changed since its BC warm start; D and the critic start fresh")
-        return None
-    learners, why = load_learners(named[0], policy)
+    """The discriminator and critic saved with the policy that ``key``'s BC warm start started from
+    (``pipeline.gail.warm.recorded_learners``), or None (logged) where there are none to take."""
+    learners, why = recorded_learners(wh.policy_versions(asset, key), started, device)
     if learners is None:
         context.log.info(f"{key}: D and the critic start fresh: {why}")
     return learners

@@ -120,7 +120,9 @@ def main(argv=None) -> None:
     ap.add_argument("--warm-patience", type=int, default=None, help="a warm start's patience (default: the preset's)")
     ap.add_argument("--warm-max-kl", type=float, default=None, help="a warm start's trust region (default: max_kl)")
     ap.add_argument("--fractions", default=None,
-                    help="start fractions M the rule scores, e.g. 0,0.2,0.5,0.7 (default: the preset's)")
+                    help="start fractions M the rule scores, e.g. 0,0.2,0.5,0.7 (default: the preset's); several "
+                         "sets separated by ';' are each trained and scored in A against the one fixed budget "
+                         "(B starts from the first)")
     ap.add_argument("--parts", default="A,B",
                     help="A (the first month only), A,B (B starts from A's policy), or B (A's fixed budget skipped)")
     args = ap.parse_args(argv)
@@ -140,7 +142,9 @@ def main(argv=None) -> None:
     test = expert_from_enriched(wh.read_months(ENRICHED_TRAJECTORIES, filters=[("flight_id", "in", test_ids)]),
                                 test_ids, inputs=data.inputs.inputs)
     seed = seed_of_key(key, args.seed_replicate)
-    fractions = None if args.fractions is None else tuple(float(x) for x in args.fractions.split(","))
+    variants = [None] if args.fractions is None else [tuple(float(x) for x in f.split(","))
+                                                       for f in args.fractions.split(";")]
+    fractions = variants[0]
     rule = {k: v for k, v in (("eval_min_iterations", args.min_iterations), ("eval_patience", args.patience),
                               ("warm_min_iterations", args.warm_min_iterations),
                               ("warm_eval_patience", args.warm_patience), ("warm_max_kl", args.warm_max_kl),
@@ -166,10 +170,14 @@ def main(argv=None) -> None:
     res_held, t_held = train(first, held, seed)
     if "A" in parts:
         res_fixed, t_fixed = train(first, fixed, seed)
-        print(f"\nA. {months[0]}: fixed budget {t_fixed}\n   held-out rule {t_held}")
-        print(f"   training wall time, held-out / fixed: {t_held['wall_s'] / t_fixed['wall_s']:.3f}")
-        report("fixed", test_scores(res_fixed.policy, test_first, first, fixed), "held-out",
-               test_scores(res_held.policy, test_first, first, held), rng)
+        fixed_scores = test_scores(res_fixed.policy, test_first, first, fixed)
+        print(f"\nA. {months[0]}: fixed budget {t_fixed}")
+        for i, f in enumerate(variants):
+            cfg = held if i == 0 else dataclasses.replace(held, eval_fractions=f)
+            res, t = (res_held, t_held) if i == 0 else train(first, cfg, seed)
+            print(f"   held-out rule, fractions {cfg.eval_fractions}: {t}")
+            print(f"   training wall time, held-out / fixed: {t['wall_s'] / t_fixed['wall_s']:.3f}")
+            report("fixed", fixed_scores, "held-out", test_scores(res.policy, test_first, first, cfg), rng)
     else:
         print(f"\nA. {months[0]}: held-out rule {t_held}")
     if "B" not in parts:

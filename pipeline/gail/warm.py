@@ -71,3 +71,20 @@ def choose_warm_start(candidates: list[Path], months: tuple[str, ...], obs_names
                               "iterations": meta.get("iterations"), "seed": meta.get("seed"),
                               "started_from": (meta.get("started_from") or {}).get("from"), "dir": d.name,
                               "learners": True if learners is not None else why}, learners)
+
+
+def recorded_learners(candidates: list[Path], started: dict, device: str = "cpu") -> tuple[dict | None, str]:
+    """The discriminator and critic saved beside the policy a BC warm start's ``started`` record (``WarmStart.
+    started_from``) names, by its directory among ``candidates`` and its months; (None, why) where that policy is
+    gone, unreadable, changed since (other months), or has none."""
+    named = [d for d in candidates if d.name == started.get("dir")]
+    if not named:
+        return None, f"the policy {started.get('dir')!r} the BC warm start began from is gone"
+    try:
+        policy = load_policy(named[0], device)
+    except (OSError, ValueError, KeyError, RuntimeError) as exc:
+        return None, f"{named[0]} is unreadable ({exc})"
+    if sorted(policy.meta.get("months", ())) != sorted(started.get("months") or ()):
+        return None, "the previous policy changed since the BC warm start"
+    learners, why = load_learners(named[0], policy)
+    return learners, why

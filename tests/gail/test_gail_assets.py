@@ -193,6 +193,9 @@ def test_a_weak_policy_fails_its_check_with_a_warning_and_does_not_block(lake, t
     # the headless runner's summary says so
     note = failed_check_note(tmp_path, "cluster_policy", "cluster_policy_reaches_destination")
     assert "(LEBL-LEMD-c0) failed with a warning" in note and "of the deterministic rollouts reach" in note
+    assert failed_check_note(tmp_path, "cluster_policy", "cluster_policy_reaches_destination", "LEBL-LEMD-c0") == note
+    # a partition whose check never ran has no note, whatever another partition's check found
+    assert failed_check_note(tmp_path, "cluster_policy", "cluster_policy_reaches_destination", "LEBL-LEMD-c1") is None
     assert failed_check_note(tmp_path, "one_policy", "one_policy_reaches_destination") is None  # never ran
     # the same policy under a block threshold it does not reach is broken: the check's error blocks
     dl = DataLake(lake)
