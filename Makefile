@@ -43,7 +43,7 @@ lint: install
 	$(BIN)/ruff check pipeline assets resources tests bench
 
 # Benches that read a lake you trained (--data-root DATA; docs/benchmarks.md): not run by `make bench`.
-LAKE_BENCHES = bench/forecast_latency.py bench/gail_learning_curve.py bench/time_to_model.py
+LAKE_BENCHES = bench/forecast_latency.py bench/envelope.py bench/gail_learning_curve.py bench/time_to_model.py
 
 bench: install
 	for f in $(filter-out $(LAKE_BENCHES),$(wildcard bench/*.py)); do echo "== $$f"; $(BIN)/python $$f || exit 1; done
