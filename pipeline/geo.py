@@ -52,24 +52,35 @@ def haversine_term_of(radius_m: float) -> float:
 def within_m(lon_deg, lat_deg, lon0_deg: float, lat0_deg: float, radius_m: float):
     """``haversine_m(lon, lat, lon0, lat0) <= radius_m`` on float64 torch tensors (``lon0``, ``lat0`` numbers).
 
-    The haversine term h = sin²(Δφ/2) + cos φ cos φ₀ sin²(Δλ/2) is compared with sin²(r / 2R) instead of the
-    distance 2R·asin(√h) with r: the same test (the map is increasing), without the inverse sine and square root,
-    with φ₀'s terms computed once (a point within rounding of the circle may fall on either side of it). Where
-    no point lies within ``radius_m`` of ``lat0`` in latitude, as a rollout's points are most of the time, nothing
-    is computed: the great-circle distance is at least R·|Δφ| (h is at least sin²(Δφ/2)), so such points are all
-    farther. The band is widened by 1e-6 of itself against rounding."""
+    The haversine term h = sin²(Δφ/2) + cos φ cos φ₀ sin²(Δλ/2) (``haversine_terms``) is compared with sin²(r / 2R)
+    instead of the distance 2R·asin(√h) with r: the same test (the map is increasing), without the inverse sine and
+    square root (a point within rounding of the circle may fall on either side of it). Where no point lies within
+    ``radius_m`` of ``lat0`` in latitude, as a rollout's points are most of the time, nothing is computed."""
     import torch
 
-    band_deg = math.degrees(radius_m / EARTH_RADIUS_M) * (1.0 + 1e-6)
-    if not bool(torch.sub(lat_deg, lat0_deg).abs_().le_(band_deg).any()):
+    h = haversine_terms(lon_deg, lat_deg, lon0_deg, lat0_deg, radius_m)
+    if h is None:
         shape = lat_deg.shape if lon_deg.shape == lat_deg.shape else torch.broadcast_shapes(lon_deg.shape,
                                                                                              lat_deg.shape)
         return torch.zeros(shape, dtype=torch.bool, device=lat_deg.device)
+    return torch.le(h, haversine_term_of(radius_m))
+
+
+def haversine_terms(lon_deg, lat_deg, lon0_deg: float, lat0_deg: float, band_radius_m: float):
+    """The haversine terms h = sin²(Δφ/2) + cos φ cos φ₀ sin²(Δλ/2) of float64 torch tensors of points from one
+    point (``lon0``, ``lat0`` numbers), with φ₀'s terms computed once; a point lies within r ≤ ``band_radius_m`` of
+    it where h ≤ ``haversine_term_of(r)``, so one set of terms serves tests of several radii. None where no point
+    lies within ``band_radius_m`` of ``lat0`` in latitude (none is within that radius: the great-circle distance
+    is at least R·|Δφ|, h at least sin²(Δφ/2)); the band is widened by 1e-6 of itself against rounding."""
+    import torch
+
+    band_deg = math.degrees(band_radius_m / EARTH_RADIUS_M) * (1.0 + 1e-6)
+    if not bool(torch.sub(lat_deg, lat0_deg).abs_().le_(band_deg).any()):
+        return None
     half_dlat = torch.sub(lat_deg, lat0_deg).mul_(math.pi / 360.0).sin_().square_()
     half_dlon = torch.sub(lon_deg, lon0_deg).mul_(math.pi / 360.0).sin_().square_()
-    h = torch.addcmul(half_dlat, torch.mul(lat_deg, math.pi / 180.0).cos_(), half_dlon,
-                      value=math.cos(math.radians(lat0_deg)))
-    return torch.le(h, haversine_term_of(radius_m))
+    return torch.addcmul(half_dlat, torch.mul(lat_deg, math.pi / 180.0).cos_(), half_dlon,
+                         value=math.cos(math.radians(lat0_deg)))
 
 
 def bearing_deg(lon1, lat1, lon2, lat2) -> np.ndarray:

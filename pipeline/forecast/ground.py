@@ -95,9 +95,10 @@ class GroundFloor:
             floor = np.where(near[z], np.maximum(floor, elev), floor)
         return floor
 
-    def at_torch(self, lon, lat, destination_floor_m=None):
+    def at_torch(self, lon, lat, destination_floor_m=None, near_destination=None):
         """``at`` on float64 tensors (on their device): ``lon``, ``lat`` and ``destination_floor_m`` (a tensor
-        per point, a number, or None = the destination's field elevation)."""
+        per point, a number, or None = the destination's field elevation). ``near_destination``: the points within
+        ``radius_m`` of the destination where the caller has tested that already (a boolean tensor), else None."""
         import torch
 
         d_lon, d_lat = self.destination_lon_lat
@@ -106,7 +107,7 @@ class GroundFloor:
         shape = lon.shape if lon.shape == lat.shape and dest_floor.shape in (lon.shape, ()) else \
             torch.broadcast_shapes(lon.shape, lat.shape, dest_floor.shape)
         floor = torch.full(shape, self.base_m, dtype=torch.float64, device=lon.device)
-        near = within_m(lon, lat, d_lon, d_lat, self.radius_m)
+        near = within_m(lon, lat, d_lon, d_lat, self.radius_m) if near_destination is None else near_destination
         if bool(near.any()):
             floor = torch.where(near, torch.maximum(floor, dest_floor), floor)
         for a_lon, a_lat, elev in self.aerodromes:

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from pipeline.config import BoundingBox, RouteConfig
+from pipeline.features import NOAA_FEATURES
 from pipeline.gail.env import (
     LEFT_BOX,
     OUTCOME_NAMES,
@@ -26,7 +27,7 @@ from pipeline.gail.env import (
 )
 from pipeline.gail.networks import GaussianPolicy
 from pipeline.gail.weather_torch import TorchWeather
-from pipeline.geo import within_m
+from pipeline.geo import haversine_term_of, haversine_terms
 
 if TYPE_CHECKING:
     from pipeline.forecast.ground import GroundFloor
@@ -217,22 +218,37 @@ def rollout_parts(parts: Sequence[RolloutPart], weather: TorchWeather | None, n_
     outcome = torch.full((m,), RUNNING, dtype=torch.int8, device=dev)
     rows = torch.arange(m, device=dev)  # batch row -> run
     alive = torch.ones(m, dtype=torch.bool, device=dev)  # per batch row
-    steps: list[tuple[torch.Tensor, torch.Tensor]] = []  # per step: (runs still going, their new points)
+    # per stretch of steps between compactions: (its batch rows, its first step, per step (the rows' new points,
+    # which rows were going)); a step's points are gathered once the rollout is over
+    segments: list[tuple[torch.Tensor, int, list[tuple[torch.Tensor, torch.Tensor]]]] = [(rows, 1, [])]
+    row_outcome = outcome.clone()  # per batch row; written to ``outcome`` at each compaction and at the end
     endings = _endings(parts, dev)
     max_steps = max(p.max_steps for p in parts)
     cut = bounds.tolist()  # part i's batch rows: cut[i]..cut[i + 1] (the batch keeps the runs' order)
     noaa = _noaa(weather, lon, lat, alt, time_s)
+    n_steps = 0
+    padded: list[_PaddedObs | None] = [None] * len(policies)  # per part, its rows' observation and noise buffers
+    # the destination's circle tests (the noise near it, its floor) share one set of haversine terms per position
+    dest_radii = [r for r, used in ((near_noise[0] if near_noise else 0.0, near_noise is not None and stochastic),
+                                    (ground.radius_m if ground is not None else 0.0, ground is not None),
+                                    (floor_radius_m, ground is None and floor is not None)) if used]
+    band_m = max(dest_radii, default=0.0)
+    dest_h = _dest_terms(lon, lat, dest, band_m) if near_noise is not None and stochastic else None
     for k in range(1, max_steps):
         n_alive = int(alive.sum())
         if n_alive == 0:
             break
         if n_alive < compact_below * rows.numel():
             keep = torch.nonzero(alive).squeeze(1)
-            rows, alive = rows[keep], alive[keep]
+            outcome[rows] = row_outcome
+            rows, alive, row_outcome = rows[keep], alive[keep], row_outcome[keep]
+            segments.append((rows, k, []))
+            padded = [None] * len(policies)
             lon, lat, alt, time_s, elapsed = lon[keep], lat[keep], alt[keep], time_s[keep], elapsed[keep]
             noaa = noaa[keep] if noaa is not None else None
             metar = metar[keep] if metar is not None else None
             floor = floor[keep] if floor is not None else None
+            dest_h = dest_h[keep] if dest_h is not None else None
             cut = [0, *torch.searchsorted(rows, edges).tolist(), rows.numel()]
         noise = None
         if stochastic:
@@ -247,8 +263,8 @@ def rollout_parts(parts: Sequence[RolloutPart], weather: TorchWeather | None, n_
                                                            alpha=noise_correlation)
                 prev_noise = z
             noise = z[rows]
-            if near_noise is not None:
-                near = within_m(lon, lat, dest.lon_deg, dest.lat_deg, near_noise[0])
+            if near_noise is not None and dest_h is not None:  # no point near: every factor is 1
+                near = torch.le(dest_h, haversine_term_of(near_noise[0]))
                 noise = noise * torch.where(near, near_noise[1], 1.0).to(noise.dtype)[:, None]
         acts = []
         for i, policy in enumerate(policies):
@@ -256,39 +272,51 @@ def rollout_parts(parts: Sequence[RolloutPart], weather: TorchWeather | None, n_
             if hi == lo:
                 continue
             whole = lo == 0 and hi == rows.numel()
-            part_obs = build_obs(*((v if whole else v[lo:hi]) for v in (lon, lat, alt, elapsed)),
-                                 None if not policy.uses_noaa else (noaa if whole else noaa[lo:hi]),
-                                 None if not policy.uses_metar else (metar if whole else metar[lo:hi]))
             part_noise = None if noise is None else (noise if whole else noise[lo:hi])
             if invariant:
-                acts.append(_act_padded(policy, part_obs, mean_of[i], part_noise))
+                buf = padded[i]
+                if buf is None or buf.rows != hi - lo:
+                    buf = padded[i] = _PaddedObs(policy, hi - lo, None if not policy.uses_metar else
+                                                 (metar if whole else metar[lo:hi]), dev)
+                acts.append(buf.act(policy, *((v if whole else v[lo:hi]) for v in (lon, lat, alt, elapsed)),
+                                    None if not policy.uses_noaa else (noaa if whole else noaa[lo:hi]),
+                                    mean_of[i], part_noise))
             else:
+                part_obs = build_obs(*((v if whole else v[lo:hi]) for v in (lon, lat, alt, elapsed)),
+                                     None if not policy.uses_noaa else (noaa if whole else noaa[lo:hi]),
+                                     None if not policy.uses_metar else (metar if whole else metar[lo:hi]))
                 acts.append(policy.act(part_obs, generator, mean_of[i], noise=part_noise)[0])
         a = (acts[0] if len(acts) == 1 else torch.cat(acts)).to(torch.float64)
         lon, lat, alt = lon + a[:, 0], lat + a[:, 1], alt + a[:, 2]
+        dest_h = _dest_terms(lon, lat, dest, band_m) if dest_radii else None
         if ground is not None:
-            alt = torch.maximum(alt, ground.at_torch(lon, lat, floor))
-        elif floor is not None:
-            alt = torch.where(within_m(lon, lat, dest.lon_deg, dest.lat_deg, floor_radius_m), torch.maximum(alt, floor),
-                              alt)
+            near = torch.zeros(lon.shape, dtype=torch.bool, device=dev) if dest_h is None else \
+                torch.le(dest_h, haversine_term_of(ground.radius_m))
+            alt = torch.maximum(alt, ground.at_torch(lon, lat, floor, near_destination=near))
+        elif floor is not None and dest_h is not None:  # no point near: no floor
+            alt = torch.where(torch.le(dest_h, haversine_term_of(floor_radius_m)), torch.maximum(alt, floor), alt)
         time_s, elapsed = time_s + first_route.dt_s, elapsed + first_route.dt_s
         noaa = _noaa(weather, lon, lat, alt, time_s)
-        going = rows[alive]
-        steps.append((going, torch.stack([lon, lat, alt], 1)[alive]))
+        segments[-1][2].append((torch.stack([lon, lat, alt], 1), alive))
+        n_steps = k
         if len(endings) == 1:
             new = endings[0](lon, lat, k + 1)
         else:
             new = torch.cat([e(lon[cut[i]:cut[i + 1]], lat[cut[i]:cut[i + 1]], k + 1) for i, e in enumerate(endings)])
-        outcome[going] = new[alive]
+        row_outcome = torch.where(alive, new, row_outcome)
         alive = alive & (new == RUNNING)
+    outcome[rows] = row_outcome
     outcome = torch.where(outcome == RUNNING, torch.tensor(TRUNCATED, dtype=torch.int8, device=dev), outcome)
-    positions = np.full((m, len(steps) + 1, 3), np.nan)
+    positions = np.full((m, n_steps + 1, 3), np.nan)
     positions[:, 0] = first.cpu().numpy()
     lengths = np.ones(m, dtype=np.int64)  # the start, then one point per step a run was going
-    for k, (going, pos) in enumerate(steps, start=1):
-        g = going.cpu().numpy()
-        positions[g, k] = pos.cpu().numpy()
-        lengths[g] += 1
+    for seg_rows, k0, seg in segments:
+        if not seg:
+            continue
+        step, col = np.nonzero(torch.stack([going for _, going in seg]).cpu().numpy())  # [steps, rows] going
+        run = seg_rows.cpu().numpy()[col]
+        positions[run, k0 + step] = torch.stack([pos for pos, _ in seg]).cpu().numpy()[step, col]
+        lengths += np.bincount(run, minlength=m)
     outcome, t0 = outcome.cpu().numpy(), t0.cpu().numpy()
     out = []
     for i in range(len(parts)):
@@ -297,6 +325,13 @@ def rollout_parts(parts: Sequence[RolloutPart], weather: TorchWeather | None, n_
         out.append(RolloutResult(positions=positions[a:b, :width].copy() if len(parts) > 1 else positions,
                                  lengths=lengths[a:b], outcome=outcome[a:b], time_s=t0[a:b]))
     return out
+
+
+def _dest_terms(lon: torch.Tensor, lat: torch.Tensor, dest, band_m: float) -> torch.Tensor | None:
+    """The points' haversine terms from the destination for its circle tests of radii up to ``band_m``
+    (``pipeline.geo.haversine_terms``: a test of radius r is h ≤ sin²(r / 2R), as ``within_m``'s); None where none
+    is within ``band_m`` of it in latitude, and so none within any of the radii."""
+    return haversine_terms(lon, lat, dest.lon_deg, dest.lat_deg, band_m)
 
 
 def _noise_block(generators: list, runs_of: list[int], mean_of: list[bool], dev) -> torch.Tensor:
@@ -328,15 +363,30 @@ def _noaa(weather: TorchWeather | None, lon, lat, alt, time_s) -> torch.Tensor |
     return None if weather is None else weather.sample(lon, lat, alt, time_s)
 
 
-def _act_padded(policy: GaussianPolicy, obs: torch.Tensor, deterministic: bool,
-                noise: torch.Tensor | None) -> torch.Tensor:
-    """``policy.act`` (raw action) for the rows of ``obs``, evaluated on them padded with zero rows to a multiple
-    of ``ROW_MULTIPLE`` (at least that many), so that each row's result is the one it has in any larger batch."""
-    rows = obs.shape[0]
-    padded = max(ROW_MULTIPLE, -(-rows // ROW_MULTIPLE) * ROW_MULTIPLE)
-    if padded > rows:
-        obs = torch.cat([obs, obs.new_zeros((padded - rows, obs.shape[1]))])
-        if noise is not None:
-            noise = torch.cat([noise, noise.new_zeros((padded - rows, noise.shape[1]))])
-    act_raw, _ = policy.act(obs, None, deterministic, noise=noise)
-    return act_raw[:rows]
+class _PaddedObs:
+    """One part's observations and noise in batch-invariant rollouts: ``policy.act`` evaluated on its ``rows``
+    running rows padded with zero rows to a multiple of ``ROW_MULTIPLE`` (at least that many), so that each row's
+    result is the one it has in any larger batch. The buffers are made once per row count (the METAR block, the
+    same for a row all along, written then); each step writes the position, the elapsed time and the NOAA block
+    into the running rows, as ``build_obs`` lays them out."""
+
+    def __init__(self, policy: GaussianPolicy, rows: int, metar: torch.Tensor | None, dev):
+        self.rows = rows
+        padded = max(ROW_MULTIPLE, -(-rows // ROW_MULTIPLE) * ROW_MULTIPLE)
+        self.obs = torch.zeros((padded, policy.obs_dim), dtype=torch.float32, device=dev)
+        self.noise = torch.zeros((padded, 3), dtype=torch.float32, device=dev)
+        if metar is not None:
+            self.obs[:rows, -metar.shape[1]:] = metar
+        self._noaa_cols = slice(4, 4 + len(NOAA_FEATURES)) if policy.uses_noaa else None
+
+    def act(self, policy: GaussianPolicy, lon, lat, alt, elapsed, noaa, deterministic: bool,
+            noise: torch.Tensor | None) -> torch.Tensor:
+        """``policy.act`` (raw action) for the running rows at these positions."""
+        n = self.rows
+        self.obs[:n, :4] = torch.stack([lon, lat, alt, elapsed], dim=1)
+        if noaa is not None:
+            self.obs[:n, self._noaa_cols] = noaa
+        if noise is not None and not deterministic:
+            self.noise[:n] = noise
+        act_raw, _ = policy.act(self.obs, None, deterministic, noise=self.noise if noise is not None else None)
+        return act_raw[:n]
