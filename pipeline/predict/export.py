@@ -19,11 +19,14 @@ more digits than the data's precision (a forecast's spread is kilometres). It ha
 (2.2 → ~1.1 MB)."""
 
 
-def _positions(xyz) -> list[list[float]]:
-    """Rows of [lon, lat(, alt)] rounded to ``GEOJSON_DECIMALS``."""
+def _positions(xyz, arrays: bool = False):
+    """Rows of [lon, lat(, alt)] rounded to ``GEOJSON_DECIMALS``: a list of lists, or with ``arrays`` the
+    [n, 2 or 3] array of the same numbers."""
     a = np.asarray(xyz, dtype=float)
-    cols = [np.round(a[:, i], GEOJSON_DECIMALS[i]) for i in range(a.shape[1])]
-    return np.column_stack(cols).tolist() if len(a) else []
+    if not len(a):
+        return a.reshape(0, a.shape[1] if a.ndim == 2 else 0) if arrays else []
+    rounded = np.column_stack([np.round(a[:, i], GEOJSON_DECIMALS[i]) for i in range(a.shape[1])])
+    return rounded if arrays else rounded.tolist()
 
 
 def _iso(t_s: float) -> str:
@@ -63,23 +66,29 @@ def _label(fc: Forecast) -> str:
     return {"MedianTrack": "median", "MeanAction": "mean-action", "Medoid": "medoid"}.get(fc.estimator, fc.estimator)
 
 
-def _run_lines(fc: Forecast) -> tuple[list[list[list[float]]], list[bool]]:
-    """Each stochastic run as [[lon, lat, alt_m], ...] from its start, in run order, and whether it arrived."""
+def _run_lines(fc: Forecast, arrays: bool = False) -> tuple[list, list[bool]]:
+    """Each stochastic run as [[lon, lat, alt_m], ...] from its start (with ``arrays``: its [n, 3] array), in run
+    order, and whether it arrived."""
     runs = fc.runs.sort_values(["run", "step"], kind="stable")
-    lines, reached = [], []
-    for _, r in runs.groupby("run", sort=True):
-        xyz = r[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float)
-        lines.append(_positions(xyz))
-        reached.append(bool(r["reached"].iloc[0]) if "reached" in r.columns else None)
+    _, first, counts = np.unique(runs["run"].to_numpy(), return_index=True, return_counts=True)
+    points = _positions(runs[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float), arrays)
+    ends = np.cumsum(counts)
+    lines = [points[e - n:e] for e, n in zip(ends.tolist(), counts.tolist(), strict=True)]
+    reached = (runs["reached"].to_numpy(dtype=bool)[first].tolist() if "reached" in runs.columns
+               else [None] * len(lines))
     return lines, reached
 
 
-def to_geojson(fc: Forecast) -> dict:
+def to_geojson(fc: Forecast, arrays: bool = False) -> dict:
     """FeatureCollection: the forecast track (LineString, [lon, lat, alt_m]; ``estimator`` names which), 10–90 %
     corridor (Polygon), start and predicted arrival (Points), and every stochastic run (MultiLineString, one
-    line per run from the start; ``reached`` per run)."""
+    line per run from the start; ``reached`` per run).
+
+    ``arrays``: the track's and the runs' coordinates as numpy arrays of the same rounded numbers, for a
+    serialiser that writes arrays itself (orjson's ``OPT_SERIALIZE_NUMPY`` writes the same text as for the lists,
+    without making a Python float per number)."""
     s = fc.steps
-    line = _positions(s[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float))
+    line = _positions(s[["lon_deg", "lat_deg", "alt_m"]].to_numpy(dtype=float), arrays)
     props = _properties(fc)
     feats = [
         {"type": "Feature", "geometry": {"type": "LineString", "coordinates": line},
@@ -95,7 +104,7 @@ def to_geojson(fc: Forecast) -> dict:
          "properties": {"kind": "predicted_arrival", "eta": props["eta"], "eta_p10": props["eta_p10"],
                         "eta_p90": props["eta_p90"]}},
     ]
-    runs, reached = _run_lines(fc)
+    runs, reached = _run_lines(fc, arrays)
     feats.append({"type": "Feature", "geometry": {"type": "MultiLineString", "coordinates": runs},
                   "properties": {"kind": "runs", "n_runs": len(runs), "reached": reached, "dt_s": fc.dt_s}})
     return {"type": "FeatureCollection", "features": feats}

@@ -125,7 +125,7 @@ def create_app(data_root, *, device: str = "cpu", poll_s: float = DEFAULT_POLL_S
             return _prediction_error(exc)
         except LakeError as exc:
             return _json({"detail": f"the route's models cannot be read: {exc}"}, 503)
-        return _json(to_geojson(fc))
+        return _json(to_geojson(fc, arrays=True))
 
     if web_dir is not None and Path(web_dir).is_dir():
         app.mount("/", StaticFiles(directory=web_dir, html=True, check_dir=False), name="web")

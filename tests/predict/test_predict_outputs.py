@@ -165,3 +165,22 @@ def test_geojson_runs_are_every_run_from_the_start_in_run_order():
         np.testing.assert_allclose(np.array(line)[:, :2], pos[r, : lengths[r] + 1, :2], rtol=0, atol=5e-7)
         assert line[0][:2] == lines[0][0][:2]  # every run starts at the start
     assert runs["properties"]["reached"] == [True] * len(lengths)
+
+
+def test_the_service_writes_the_same_geojson_text_from_arrays_as_from_lists():
+    """``to_geojson(arrays=True)`` (the service's: orjson writes the arrays) gives the same bytes as the lists, NaN
+    altitudes (written as null) and a forecast whose runs table is shuffled and has no ``reached`` included."""
+    import dataclasses
+
+    import orjson
+
+    fc, _ = make_forecast()
+    runs = fc.runs.copy()
+    runs.loc[runs.index[5], "alt_m"] = np.nan
+    for made in (dataclasses.replace(fc, runs=runs),
+                 dataclasses.replace(fc, runs=runs.drop(columns=["reached"]).sample(frac=1.0, random_state=0))):
+        lists, arrays = to_geojson(made), to_geojson(made, arrays=True)
+        assert isinstance(arrays["features"][-1]["geometry"]["coordinates"][0], np.ndarray)
+        opt = orjson.OPT_SERIALIZE_NUMPY
+        assert orjson.dumps(arrays, option=opt) == orjson.dumps(lists, option=opt)
+        assert b"null" in orjson.dumps(lists, option=opt)
