@@ -310,13 +310,13 @@ def rollout_parts(parts: Sequence[RolloutPart], weather: TorchWeather | None, n_
     positions = np.full((m, n_steps + 1, 3), np.nan)
     positions[:, 0] = first.cpu().numpy()
     lengths = np.ones(m, dtype=np.int64)  # the start, then one point per step a run was going
-    for seg_rows, k0, seg in segments:
-        if not seg:
-            continue
-        step, col = np.nonzero(torch.stack([going for _, going in seg]).cpu().numpy())  # [steps, rows] going
-        run = seg_rows.cpu().numpy()[col]
-        positions[run, k0 + step] = torch.stack([pos for pos, _ in seg]).cpu().numpy()[step, col]
-        lengths += np.bincount(run, minlength=m)
+    for seg_rows, k0, seg in segments:  # step by step, so that no stretch is copied whole
+        runs = seg_rows.cpu().numpy()
+        for k, (pos, going) in enumerate(seg, start=k0):
+            g = going.cpu().numpy()
+            positions[runs[g], k] = pos.cpu().numpy()[g]
+            lengths[runs[g]] += 1
+        seg.clear()
     outcome, t0 = outcome.cpu().numpy(), t0.cpu().numpy()
     out = []
     for i in range(len(parts)):
