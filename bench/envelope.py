@@ -27,15 +27,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from forecast_latency import example_forecast  # noqa: E402
+
 import pipeline.predict.api as api  # noqa: E402
-from pipeline.config import load_routes  # noqa: E402
 from pipeline.forecast import forecaster  # noqa: E402
 from pipeline.geo import GEOD, haversine_m  # noqa: E402
-from pipeline.lake import DataLake  # noqa: E402
 from pipeline.predict import envelope  # noqa: E402
-from pipeline.serve.catalog import describe_route  # noqa: E402
-from pipeline.serve.schema import time_s  # noqa: E402
-from pipeline.warehouse import Warehouse  # noqa: E402
 
 
 def reference_step(here_xyz, target_xyz, prev_az_deg, dt_s, e, destination_lon_lat, floor_m, floor_radius_m, ground):
@@ -108,15 +105,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args(argv)
 
-    lake = DataLake(args.data_root)
-    name = args.route or load_routes(lake.routes_path)[0].name
-    models = api.load_route_models(args.data_root, name)
-    example = describe_route(Warehouse(lake), models)["example"]
-    if example is None:
-        raise SystemExit(f"{name}: no medoid in the warehouse to start the example on")
-    start = api.StartState(time_s(example["time"]), example["lon_deg"], example["lat_deg"], example["alt_m"],
-                           example.get("elapsed_s"))
-    weather = example.get("features") or example.get("metar")
+    name, models, start, weather, _ = example_forecast(args.data_root, args.route)
 
     calls = []
     fly = envelope.fly_within

@@ -35,6 +35,20 @@ def forecast_arrays(fc) -> list[np.ndarray]:
     return [fc.steps.select_dtypes("number").to_numpy(), fc.runs[["lon_deg", "lat_deg", "alt_m"]].to_numpy()]
 
 
+def example_forecast(data_root: Path, route: str | None = None):
+    """(route name, its loaded models, the service's example start, its weather) of a trained lake: the forecast
+    the latency benches time (``GET /routes``' ``example``)."""
+    lake = DataLake(data_root)
+    name = route or load_routes(lake.routes_path)[0].name
+    models = api.load_route_models(data_root, name)
+    example = describe_route(Warehouse(lake), models)["example"]
+    if example is None:
+        raise SystemExit(f"{name}: no medoid in the warehouse to start the example on")
+    start = api.StartState(time_s(example["time"]), example["lon_deg"], example["lat_deg"], example["alt_m"],
+                           example.get("elapsed_s"))
+    return name, models, start, example.get("features") or example.get("metar"), example
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data-root", required=True, type=Path)
@@ -45,15 +59,7 @@ def main(argv=None) -> int:
 
     import torch
 
-    lake = DataLake(args.data_root)
-    name = args.route or load_routes(lake.routes_path)[0].name
-    models = api.load_route_models(args.data_root, name)
-    example = describe_route(Warehouse(lake), models)["example"]
-    if example is None:
-        raise SystemExit(f"{name}: no medoid in the warehouse to start the example on")
-    start = api.StartState(time_s(example["time"]), example["lon_deg"], example["lat_deg"], example["alt_m"],
-                           example.get("elapsed_s"))
-    weather = example.get("features") or example.get("metar")
+    name, models, start, weather, example = example_forecast(args.data_root, args.route)
     print(f"route {name}, runs {args.runs}, {args.seeds} seeds; torch threads {torch.get_num_threads()}; start "
           f"{example['time']} ({example['lon_deg']}, {example['lat_deg']}, {example['alt_m']} m)")
     joined = forecaster._joint

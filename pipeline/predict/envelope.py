@@ -122,7 +122,8 @@ def _scatter(idx, here: list[np.ndarray], prev_az: np.ndarray, state) -> None:
 
 
 class _Stepper:
-    """``envelope_step`` with its constants (the limits per step, the zones' terms) made once for a whole flight."""
+    """One step of ``fly_within`` for many aircraft, with its constants (the limits per step, the zones' terms) made
+    once for a whole flight."""
 
     def __init__(self, envelope: KinematicEnvelope, dt_s: float, destination_lon_lat, floor_radius_m: float,
                  ground: GroundFloor | None):
@@ -143,8 +144,10 @@ class _Stepper:
             self.aerodrome_m = [elev for _, _, elev in ground.aerodromes]
 
     def __call__(self, x0, y0, z0, tx, ty, tz, prev_az, floor_m):
-        """One step from (``x0``, ``y0``, ``z0``) toward (``tx``, ``ty``, ``tz``): the new lon, lat, alt and the
-        azimuth to pass to the next step (``envelope_step``)."""
+        """One step from (``x0``, ``y0``, ``z0``) toward (``tx``, ``ty``, ``tz``), ``prev_az`` the previous step's
+        forward azimuth (NaN: no course, the turn is free), ``floor_m`` the destination's floor (per aircraft or
+        one value): the new lon, lat, alt and the azimuth to pass to the next step (NaN after a step shorter than
+        ``min_turn_step_m``)."""
         e = self.envelope
         az, _, dist = GEOD.inv(x0, y0, tx, ty)
         dist = np.minimum(dist, self.dist_max_m)
@@ -180,22 +183,6 @@ class _Stepper:
                 z1 = np.where(near, np.maximum(z1, np.minimum(floor_m, z0 + climb)), z1)
         # a short step carries no course (the turn check skips it); the next turn is then unconstrained
         return x1, y1, z1, np.where(dist >= e.min_turn_step_m, az, np.nan)
-
-
-def envelope_step(here_xyz: np.ndarray, target_xyz: np.ndarray, prev_az_deg: np.ndarray, dt_s: float,
-                  envelope: KinematicEnvelope, destination_lon_lat: tuple[float, float] | None = None, floor_m=None,
-                  floor_radius_m: float = 30_000.0, ground: GroundFloor | None = None
-                  ) -> tuple[np.ndarray, np.ndarray]:
-    """One step of ``fly_within`` for many aircraft: from ``here_xyz`` [N, 3] toward ``target_xyz`` [N, 3], the
-    previous step's forward azimuth ``prev_az_deg`` [N] (NaN: no course, the turn is free). Returns the new
-    points [N, 3] and the azimuth to pass to the next step (NaN after a step shorter than ``min_turn_step_m``).
-    The floor as in ``fly_within``: ``floor_m`` the destination's (per aircraft or one value), ``ground`` the
-    floor everywhere."""
-    here, target = np.asarray(here_xyz, dtype=float), np.asarray(target_xyz, dtype=float)
-    step = _Stepper(envelope, dt_s, destination_lon_lat, floor_radius_m, ground)
-    x1, y1, z1, az = step(here[:, 0], here[:, 1], here[:, 2], target[:, 0], target[:, 1], target[:, 2],
-                          np.asarray(prev_az_deg, dtype=float), floor_m)
-    return np.column_stack([x1, y1, z1]), az
 
 
 def smoothed(points: np.ndarray, n_points: int) -> np.ndarray:
