@@ -123,6 +123,11 @@ def main(argv=None) -> None:
                     help="start fractions M the rule scores, e.g. 0,0.2,0.5,0.7 (default: the preset's); several "
                          "sets separated by ';' are each trained and scored in A against the one fixed budget "
                          "(B starts from the first)")
+    ap.add_argument("--policy-average", default=None,
+                    help="the rule's policy_average (pipeline.gail.averaging; default: the preset's); several values "
+                         "separated by ';' are each trained in A, for every set of --fractions")
+    ap.add_argument("--fixed-average", type=float, default=0.0,
+                    help="the fixed budget's policy_average (default 0: the iterate, as the paper keeps it)")
     ap.add_argument("--parts", default="A,B",
                     help="A (the first month only), A,B (B starts from A's policy), or B (A's fixed budget skipped)")
     args = ap.parse_args(argv)
@@ -142,13 +147,15 @@ def main(argv=None) -> None:
     test = expert_from_enriched(wh.read_months(ENRICHED_TRAJECTORIES, filters=[("flight_id", "in", test_ids)]),
                                 test_ids, inputs=data.inputs.inputs)
     seed = seed_of_key(key, args.seed_replicate)
-    variants = [None] if args.fractions is None else [tuple(float(x) for x in f.split(","))
-                                                       for f in args.fractions.split(";")]
-    fractions = variants[0]
+    fraction_sets = [None] if args.fractions is None else [tuple(float(x) for x in f.split(","))
+                                                            for f in args.fractions.split(";")]
+    averages = [None] if args.policy_average is None else [float(a) for a in args.policy_average.split(";")]
+    variants = [(f, a) for f in fraction_sets for a in averages]
+    fractions, average = variants[0]
     rule = {k: v for k, v in (("eval_min_iterations", args.min_iterations), ("eval_patience", args.patience),
                               ("warm_min_iterations", args.warm_min_iterations),
                               ("warm_eval_patience", args.warm_patience), ("warm_max_kl", args.warm_max_kl),
-                              ("eval_fractions", fractions))
+                              ("eval_fractions", fractions), ("policy_average", average))
             if v is not None}
     parts = {x.strip().upper() for x in args.parts.split(",")}
     if parts not in ({"A"}, {"A", "B"}, {"B"}):
@@ -156,7 +163,8 @@ def main(argv=None) -> None:
     held = GailConfig.from_preset(args.preset, stopping="held_out", warm_start=True,
                                   bc_max_pairs_per_epoch=args.bc_max_pairs, **rule)
     # the fixed budget as the preset ran before the rule: every pair in every BC epoch, k-fold CV, every iteration
-    fixed = dataclasses.replace(held, stopping="fixed", bc_max_pairs_per_epoch=0, warm_start=False)
+    fixed = dataclasses.replace(held, stopping="fixed", bc_max_pairs_per_epoch=0, warm_start=False,
+                                policy_average=args.fixed_average)
     first = restrict(data, months[:1])
     test_first, test_second = _months_subset(test, {months[0]}), _months_subset(test, {months[1]})
     rng = np.random.default_rng(0)
@@ -172,10 +180,11 @@ def main(argv=None) -> None:
         res_fixed, t_fixed = train(first, fixed, seed)
         fixed_scores = test_scores(res_fixed.policy, test_first, first, fixed)
         print(f"\nA. {months[0]}: fixed budget {t_fixed}")
-        for i, f in enumerate(variants):
-            cfg = held if i == 0 else dataclasses.replace(held, eval_fractions=f)
+        for i, (f, a) in enumerate(variants):
+            cfg = held if i == 0 else dataclasses.replace(
+                held, **({} if f is None else {"eval_fractions": f}), **({} if a is None else {"policy_average": a}))
             res, t = (res_held, t_held) if i == 0 else train(first, cfg, seed)
-            print(f"   held-out rule, fractions {cfg.eval_fractions}: {t}")
+            print(f"   held-out rule, fractions {cfg.eval_fractions}, policy average {cfg.policy_average}: {t}")
             print(f"   training wall time, held-out / fixed: {t['wall_s'] / t_fixed['wall_s']:.3f}")
             report("fixed", fixed_scores, "held-out", test_scores(res.policy, test_first, first, cfg), rng)
     else:

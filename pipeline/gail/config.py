@@ -180,6 +180,12 @@ class GailConfig:
     warm_max_kl: float | None = None
     """``max_kl`` of a warm-started GAIL run (None: ``max_kl``)."""
 
+    # ---- the policy kept (pipeline.gail.averaging) ----
+    policy_average: float = 0.0
+    """0: the policy kept and scored is TRPO's iterate. In (0, 1): an exponential moving average of the iterates'
+    weights with this weight on the previous average (about ``1 / (1 − a)`` iterations) is scored on the held-out
+    flights and kept instead, while training goes on with the iterate (not in the paper)."""
+
     # ---- arithmetic ----
     matmul_dtype: str = "float32"
     """Precision of GAIL's matrix products (``pipeline.gail.precision``): ``float32``; ``bfloat16`` (mixed
@@ -224,6 +230,8 @@ class GailConfig:
         if not 0.0 <= self.block_reach_fraction <= self.min_reach_fraction <= 1.0:
             raise ValueError("GailConfig: 0 ≤ block_reach_fraction ≤ min_reach_fraction ≤ 1, got "
                              f"{self.block_reach_fraction}, {self.min_reach_fraction}")
+        if not 0.0 <= self.policy_average < 1.0:
+            raise ValueError(f"GailConfig.policy_average must be in [0, 1), got {self.policy_average}")
         if self.warm_max_kl is not None and not self.warm_max_kl > 0.0:
             raise ValueError(f"GailConfig.warm_max_kl must be > 0 (or None: max_kl), got {self.warm_max_kl}")
         object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))

@@ -28,6 +28,7 @@ import torch
 
 from pipeline.config import RouteConfig
 from pipeline.gail.allocator import retain_freed_memory
+from pipeline.gail.averaging import PolicyAverage
 from pipeline.gail.config import GailConfig
 from pipeline.gail.env import LEFT_BOX, REACHED, RUNNING, TRUNCATED, TrajectoryEnv
 from pipeline.gail.expert import ExpertSet
@@ -90,11 +91,19 @@ class _Learners:
     v_opt: torch.optim.Optimizer
     env: TrajectoryEnv
     gen: torch.Generator
+    average: PolicyAverage | None = None
+    """The averaged policy (``GailConfig.policy_average`` > 0), which is scored and kept."""
+
+    @property
+    def kept(self) -> GaussianPolicy:
+        """The policy the held-out rule scores and the run keeps: the average, or the iterate."""
+        return self.policy if self.average is None else self.average.policy
 
     def state_dict(self) -> dict:
         return {"policy": self.policy.state_dict(), "disc": self.disc.state_dict(),
                 "critic": self.critic.state_dict(), "d_opt": self.d_opt.state_dict(),
-                "v_opt": self.v_opt.state_dict(), "env": self.env.state_dict(), "gen": self.gen.get_state()}
+                "v_opt": self.v_opt.state_dict(), "env": self.env.state_dict(), "gen": self.gen.get_state(),
+                **({} if self.average is None else {"policy_average": self.average.state_dict()})}
 
     def load_state_dict(self, ck: dict) -> None:
         self.policy.load_state_dict(ck["policy"])
@@ -104,6 +113,8 @@ class _Learners:
         self.v_opt.load_state_dict(ck["v_opt"])
         self.env.load_state_dict(ck["env"])
         self.gen.set_state(ck["gen"].cpu())
+        if self.average is not None:
+            self.average.load_state_dict(ck["policy_average"])
 
 
 def train_gail(expert: ExpertSet, weather: TorchWeather | None, route: RouteConfig, policy: GaussianPolicy,
@@ -158,7 +169,8 @@ def train_gail(expert: ExpertSet, weather: TorchWeather | None, route: RouteConf
                         box=route.bbox.padded(cfg.box_margin_deg), device=device)
     # fused Adam: one kernel per parameter tensor instead of a dozen small operations (the same update)
     learners = _Learners(policy, disc, critic, torch.optim.Adam(disc.parameters(), lr=cfg.d_lr, fused=True),
-                         torch.optim.Adam(critic.parameters(), lr=cfg.vf_lr, fused=True), env, gen)
+                         torch.optim.Adam(critic.parameters(), lr=cfg.vf_lr, fused=True), env, gen,
+                         PolicyAverage(policy, cfg.policy_average) if cfg.policy_average > 0 else None)
     exp_obs = torch.as_tensor(expert.observations(policy.uses_metar), device=device)
     exp_act_n = policy.act_norm(torch.as_tensor(expert.actions(), device=device))
 
@@ -166,9 +178,9 @@ def train_gail(expert: ExpertSet, weather: TorchWeather | None, route: RouteConf
     stopper = Stopper(rule)
 
     def score(it: int) -> bool:
-        s = held_out_score(learners.policy, held_out, weather, route, max_steps=cfg.max_points,
+        s = held_out_score(learners.kept, held_out, weather, route, max_steps=cfg.max_points,
                            box_margin_deg=cfg.box_margin_deg, device=device)
-        stop = stopper.observe(it, s, learners.policy)
+        stop = stopper.observe(it, s, learners.kept)
         if on_progress:
             on_progress({"phase": "held_out", "iteration": it, **s, "best_iteration": stopper.best_step})
         return stop
@@ -208,6 +220,8 @@ def train_gail(expert: ExpertSet, weather: TorchWeather | None, route: RouteConf
 
         # ---- line 9: KL-constrained natural-gradient (TRPO) step on θ ----
         trpo = policy_step(policy, seg, adv, exp_obs, exp_act_n, cfg, gen, it)
+        if learners.average is not None:
+            learners.average.update(policy)
         t_end = time.perf_counter()
 
         samples += seg.obs.shape[0]
@@ -222,6 +236,8 @@ def train_gail(expert: ExpertSet, weather: TorchWeather | None, route: RouteConf
         if stopped:
             break
     wall = time.perf_counter() - t_run
+    if learners.average is not None:
+        policy.load_state_dict(learners.average.state_dict())
     if rule.enabled:
         stopper.restore_best(policy)
     return GailResult(policy, disc, critic, history, resumed_from, samples / wall if samples else float("nan"),
