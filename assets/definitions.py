@@ -39,7 +39,8 @@ defs = dg.Definitions(
                                      weather_source=env.weather_source,
                                      training_configuration=env.training_configuration,
                                      training_matmul_dtype=env.training_matmul_dtype,
-                                     training_stopping=env.training_stopping),
+                                     training_stopping=env.training_stopping,
+                                     training_policy_average=env.training_policy_average),
         "device": TorchDeviceResource(device=env.torch_device),
         # The fetch group's services; the accounts' secrets stay in the environment (dg.EnvVar).
         "fetch": FetchResource(),

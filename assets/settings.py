@@ -14,6 +14,7 @@
 | ``TRAINING_CONFIGURATION`` | ``paper`` | ``paper`` (the paper's fixed σ) or ``learned_std`` (learned σ) |
 | ``TRAINING_MATMUL_DTYPE`` | (preset) | GAIL's matrix products: ``float32``, ``bfloat16`` or ``auto`` |
 | ``TRAINING_STOPPING`` | (preset) | ``fixed`` (the paper's budget) or ``held_out`` (stop on the calibration flights) |
+| ``TRAINING_POLICY_AVERAGE`` | (preset) | 0: keep TRPO's iterate; in (0, 1): keep a moving average of its weights |
 
 Assets never read the environment; they receive resources built from :data:`ENVIRONMENT`.
 """
@@ -60,6 +61,19 @@ def _margin(env: Mapping[str, str]) -> float | None:
     return value
 
 
+def _policy_average(env: Mapping[str, str]) -> float | None:
+    raw = env.get("TRAINING_POLICY_AVERAGE", "").strip()
+    if not raw:
+        return None
+    try:
+        value = float(raw)
+    except ValueError:
+        value = float("nan")
+    if not 0.0 <= value < 1.0:
+        raise SettingsError(f"TRAINING_POLICY_AVERAGE must be a number in [0, 1), got {raw!r}")
+    return value
+
+
 @dataclass(frozen=True)
 class Environment:
     data_root: str
@@ -75,6 +89,7 @@ class Environment:
     training_configuration: str = "paper"
     training_matmul_dtype: str | None = None
     training_stopping: str | None = None
+    training_policy_average: float | None = None
 
     @classmethod
     def read(cls, env: Mapping[str, str] | None = None) -> Environment:
@@ -110,6 +125,7 @@ class Environment:
             training_configuration=configuration,
             training_matmul_dtype=matmul,
             training_stopping=stopping,
+            training_policy_average=_policy_average(env),
         )
 
 

@@ -55,6 +55,10 @@ class SettingsResource(dg.ConfigurableResource):
     """When training stops (``TRAINING_STOPPING``: ``fixed``, the paper's budget, or ``held_out``, the stopping
     rule on the calibration flights with warm starts; None = the preset's ``GailConfig.stopping``)."""
 
+    training_policy_average: float | None = None
+    """``GailConfig.policy_average`` (``TRAINING_POLICY_AVERAGE``: 0 keeps TRPO's iterate, a weight in (0, 1) a
+    moving average of its weights; None = the preset's). Each policy records it."""
+
     def checked_preset(self) -> str:
         return check_preset(self.preset)
 
@@ -65,6 +69,8 @@ class SettingsResource(dg.ConfigurableResource):
             gail["matmul_dtype"] = self.training_matmul_dtype
         if self.training_stopping is not None:
             gail["stopping"] = self.training_stopping
+        if self.training_policy_average is not None:
+            gail["policy_average"] = self.training_policy_average
         p = load_preset(self.checked_preset(), configuration=self.training_configuration, gail_overrides=gail)
         if self.weather_source is not None:
             from dataclasses import replace

@@ -81,7 +81,7 @@ def policy_metadata(data: TrainingData, cfg: GailConfig, *, key: str, seed: int,
             "months_lacking": {k: list(v) for k, v in data.inputs.lacking.items()}, "key": key, "seed": seed, "box_margin_deg": float(cfg.box_margin_deg),
             "arrival_radius_m": float(data.route.arrival_radius_m), "n_flights": int(data.expert.n_flights),
             "configuration": cfg.configuration, "policy_std": cfg.policy_std, "matmul_dtype": cfg.matmul_dtype,
-            "months": list(data.months), **extra}
+            "policy_average": float(cfg.policy_average), "months": list(data.months), **extra}
 
 
 def policy_health(policy: GaussianPolicy, data: TrainingData, cfg: GailConfig, seed: int, device="cpu") -> dict:

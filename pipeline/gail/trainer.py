@@ -136,6 +136,9 @@ def train_gail(expert: ExpertSet, weather: TorchWeather | None, route: RouteConf
     (``pipeline.gail.stopping``) and the best-scoring policy is returned; ``n_iterations`` is then a cap. The rule's
     state is in the checkpoint, so a resumed run stops where the uninterrupted one would have.
 
+    ``cfg.policy_average`` > 0: the moving average of the iterates' weights (``pipeline.gail.averaging``) is what
+    the rule scores and what is returned; training goes on with the iterate.
+
     ``warm_learners`` (``{"disc": state_dict, "critic": state_dict}``, a warm start's: ``pipeline.gail.warm``): D and the
     critic carry on from them, their normalisers and the critic's return scale included, instead of starting
     fresh.

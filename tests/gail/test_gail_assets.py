@@ -141,6 +141,7 @@ def test_matmul_precision_from_the_environment_reaches_the_policy(lake):
     assert dg.materialize([bc_one_policy, one_policy], resources=res).success
     pol = load_policy(DataLake(lake).model_dir("one_policy", "LEBL-LEMD"))
     assert pol.meta["matmul_dtype"] == "bfloat16" and pol.meta["matmul_dtype_used"] == "bfloat16"
+    assert pol.meta["policy_average"] == 0.0
     assert all(p.dtype == torch.float32 for p in pol.net.parameters())
 
 
@@ -157,6 +158,18 @@ def test_the_stopping_rule_from_the_environment():
     assert cfg.gail_rule(warm=True).patience == cfg.warm_eval_patience and cfg.bc_rule(warm=True).min_steps == 0
     with pytest.raises(ValueError, match="TRAINING_STOPPING"):
         Environment.read({"TRAINING_STOPPING": "early"})
+
+
+def test_the_policy_average_from_the_environment():
+    from assets.settings import Environment
+
+    assert Environment.read({}).training_policy_average is None
+    assert SettingsResource(preset="quick").gail_config().policy_average == 0.0
+    assert Environment.read({"TRAINING_POLICY_AVERAGE": "0.95"}).training_policy_average == 0.95
+    assert SettingsResource(preset="quick", training_policy_average=0.95).gail_config().policy_average == 0.95
+    for bad in ("1", "-0.1", "often", "nan"):
+        with pytest.raises(ValueError, match="TRAINING_POLICY_AVERAGE"):
+            Environment.read({"TRAINING_POLICY_AVERAGE": bad})
 
 
 class _DemandingSettings(SettingsResource):
