@@ -22,6 +22,7 @@ bootstrap CI over test flights. Writes nothing to the lake.
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import sys
 import time
@@ -73,19 +74,31 @@ def test_scores(policy, test: ExpertSet, data: TrainingData, cfg: GailConfig) ->
             for m in M_VALUES}
 
 
-def train(data: TrainingData, cfg: GailConfig, seed: int, warm: WarmStart | None = None):
+def train(data: TrainingData, cfg: GailConfig, seed: int, warm: WarmStart | None = None, scored: list | None = None):
     """(GAIL result, its times and stopping summary) of BC + GAIL from ``warm`` (its learners too, where it has
-    them) or from scratch."""
+    them) or from scratch. ``scored``: a list that receives (iteration, a copy of the policy, its held-out score)
+    at every held-out score."""
     t0 = time.perf_counter()
     bc, rep = train_bc_policy(data, cfg, False, seed, "cpu", warm=warm)
     t_bc = time.perf_counter() - t0
+    keep = None if scored is None else (lambda it, pol, s: scored.append((it, copy.deepcopy(pol).cpu(), s)))
     res = train_gail_policy(data, bc, cfg, seed, "cpu", warm=warm is not None and warm.warm,
-                            warm_learners=None if warm is None else warm.learners)
+                            warm_learners=None if warm is None else warm.learners, on_score=keep)
     wall = time.perf_counter() - t0
     kept = res.stopping.get("best_step") if res.stopping.get("rule") == "held_out" else len(res.history)
     curve = " ".join(f"{int(c['step'])}:{c[SCORE_KEY] / 1000:.1f}" for c in res.stopping.get("curve", ()))
     return res, {"wall_s": wall, "bc_s": t_bc, "bc_epochs": rep.epochs, "validation": rep.validation,
                  "iterations": len(res.history), "kept": kept, **({"held_out_curve_km": curve} if curve else {})}
+
+
+def test_curve(scored: list, test: ExpertSet, data: TrainingData, cfg: GailConfig) -> None:
+    """Print, for every policy the rule scored, its held-out score and its test 3-D RMSE per M: what any rule
+    stopping at that check would have kept (the scores after training, so they do not enter its wall time)."""
+    print(f"  {'iteration':>9} | held-out {SCORE_KEY} | test 3-D RMSE at M = {', '.join(map(str, M_VALUES))} | pooled")
+    for it, pol, s in scored:
+        t = test_scores(pol, test, data, cfg)
+        per_m = " / ".join(f"{t[m].mean():,.0f}" for m in M_VALUES)
+        print(f"  {it:>9} | {s[SCORE_KEY]:>12,.0f} m | {per_m} | {np.concatenate(list(t.values())).mean():,.0f} m")
 
 
 def paired(a: np.ndarray, b: np.ndarray, rng: np.random.Generator, n_boot: int = 2000) -> tuple[float, float, float]:
@@ -128,6 +141,10 @@ def main(argv=None) -> None:
                          "separated by ';' are each trained in A, for every set of --fractions")
     ap.add_argument("--fixed-average", type=float, default=0.0,
                     help="the fixed budget's policy_average (default 0: the iterate, as the paper keeps it)")
+    ap.add_argument("--test-curve", action="store_true",
+                    help="A: also score every policy the rule scored on the test flights, after training")
+    ap.add_argument("--skip-fixed", action="store_true",
+                    help="A: train the rule's variants only (no fixed budget, so no paired differences)")
     ap.add_argument("--parts", default="A,B",
                     help="A (the first month only), A,B (B starts from A's policy), or B (A's fixed budget skipped)")
     args = ap.parse_args(argv)
@@ -175,18 +192,31 @@ def main(argv=None) -> None:
           f"{held.eval_patience}, min {held.eval_min_iterations} iterations (warm: patience {held.warm_eval_patience}, "
           f"min {held.warm_min_iterations}; fractions {held.eval_fractions})")
 
-    res_held, t_held = train(first, held, seed)
+    curves: list[list] = [[] for _ in variants]
+    res_held, t_held = train(first, held, seed, scored=curves[0] if args.test_curve else None)
     if "A" in parts:
-        res_fixed, t_fixed = train(first, fixed, seed)
-        fixed_scores = test_scores(res_fixed.policy, test_first, first, fixed)
-        print(f"\nA. {months[0]}: fixed budget {t_fixed}")
+        if not args.skip_fixed:
+            res_fixed, t_fixed = train(first, fixed, seed)
+            fixed_scores = test_scores(res_fixed.policy, test_first, first, fixed)
+            print(f"\nA. {months[0]}: fixed budget {t_fixed}")
+        else:
+            print(f"\nA. {months[0]}: fixed budget not trained (--skip-fixed)")
         for i, (f, a) in enumerate(variants):
             cfg = held if i == 0 else dataclasses.replace(
                 held, **({} if f is None else {"eval_fractions": f}), **({} if a is None else {"policy_average": a}))
-            res, t = (res_held, t_held) if i == 0 else train(first, cfg, seed)
+            res, t = (res_held, t_held) if i == 0 else train(first, cfg, seed,
+                                                             scored=curves[i] if args.test_curve else None)
             print(f"   held-out rule, fractions {cfg.eval_fractions}, policy average {cfg.policy_average}: {t}")
-            print(f"   training wall time, held-out / fixed: {t['wall_s'] / t_fixed['wall_s']:.3f}")
-            report("fixed", fixed_scores, "held-out", test_scores(res.policy, test_first, first, cfg), rng)
+            scores = test_scores(res.policy, test_first, first, cfg)
+            if args.skip_fixed:
+                pooled = np.concatenate(list(scores.values())).mean()
+                print("   test 3-D RMSE at M = " + " / ".join(f"{scores[m].mean():,.0f}" for m in M_VALUES)
+                      + f" m, pooled {pooled:,.0f} m")
+            else:
+                print(f"   training wall time, held-out / fixed: {t['wall_s'] / t_fixed['wall_s']:.3f}")
+                report("fixed", fixed_scores, "held-out", scores, rng)
+            if args.test_curve:
+                test_curve(curves[i], test_first, first, cfg)
     else:
         print(f"\nA. {months[0]}: held-out rule {t_held}")
     if "B" not in parts:

@@ -42,11 +42,13 @@ def train_bc_policy(data: TrainingData, cfg: GailConfig, uses_metar: bool, seed:
 def train_gail_policy(data: TrainingData, bc_policy: GaussianPolicy, cfg: GailConfig, seed: int, device="cpu", *,
                       checkpoint_dir: str | Path | None = None, on_progress: Callable[[dict], None] | None = None,
                       progress_bar: bool = False, warm: bool = False,
-                      warm_learners: dict | None = None) -> GailResult:
+                      warm_learners: dict | None = None,
+                      on_score: Callable[[int, GaussianPolicy, dict], None] | None = None) -> GailResult:
     """GAIL (Algorithm 1) from the BC policy, resumable from ``checkpoint_dir``; without GRIB (``data.cube``
     None) no weather cube at all. With the held-out rule and at least ``cfg.eval_min_flights`` calibration flights
     it stops by ``cfg.gail_rule(warm)`` (``warm``: the BC policy is a warm start) and returns the best policy.
-    ``warm_learners``: the warm start's discriminator and critic to carry on from (``WarmStart.learners``)."""
+    ``warm_learners``: the warm start's discriminator and critic to carry on from (``WarmStart.learners``);
+    ``on_score``: ``train_gail``'s."""
     if warm and cfg.warm_max_kl is not None:
         cfg = dataclasses.replace(cfg, max_kl=float(cfg.warm_max_kl))
     held = None
@@ -54,7 +56,8 @@ def train_gail_policy(data: TrainingData, bc_policy: GaussianPolicy, cfg: GailCo
         held = held_out_starts(data.held_out, cfg.eval_fractions, cfg.eval_max_flights, seed)
     return train_gail(data.expert, _weather(data, device), data.route, bc_policy, cfg, seed,
                       checkpoint_dir=checkpoint_dir, on_progress=on_progress, progress_bar=progress_bar, device=device,
-                      held_out=held, rule=cfg.gail_rule(warm), warm_learners=warm_learners if warm else None)
+                      held_out=held, rule=cfg.gail_rule(warm), warm_learners=warm_learners if warm else None,
+                      on_score=on_score)
 
 
 def stopping_note(cfg: GailConfig, data: TrainingData) -> str:

@@ -122,7 +122,8 @@ def train_gail(expert: ExpertSet, weather: TorchWeather | None, route: RouteConf
                on_progress: Callable[[dict], None] | None = None, progress_bar: bool = False,
                n_iterations: int | None = None, device: str | torch.device | None = None,
                held_out: HeldOutStarts | None = None, rule: StoppingRule | None = None,
-               warm_learners: dict | None = None) -> GailResult:
+               warm_learners: dict | None = None,
+               on_score: Callable[[int, GaussianPolicy, dict], None] | None = None) -> GailResult:
     """Run GAIL from ``policy`` (normally the BC warm start; not modified) and return the trained networks.
 
     ``on_progress(row)`` is called every ``cfg.log_every`` iterations (and after the last) with the latest
@@ -138,6 +139,9 @@ def train_gail(expert: ExpertSet, weather: TorchWeather | None, route: RouteConf
 
     ``cfg.policy_average`` > 0: the moving average of the iterates' weights (``pipeline.gail.averaging``) is what
     the rule scores and what is returned; training goes on with the iterate.
+
+    ``on_score(iteration, policy, score)`` is called after each held-out score with the policy scored (the
+    training's own module: copy it to keep it) and its ``held_out_score`` dict.
 
     ``warm_learners`` (``{"disc": state_dict, "critic": state_dict}``, a warm start's: ``pipeline.gail.warm``): D and the
     critic carry on from them, their normalisers and the critic's return scale included, instead of starting
@@ -184,6 +188,8 @@ def train_gail(expert: ExpertSet, weather: TorchWeather | None, route: RouteConf
         s = held_out_score(learners.kept, held_out, weather, route, max_steps=cfg.max_points,
                            box_margin_deg=cfg.box_margin_deg, device=device)
         stop = stopper.observe(it, s, learners.kept)
+        if on_score:
+            on_score(it, learners.kept, s)
         if on_progress:
             on_progress({"phase": "held_out", "iteration": it, **s, "best_iteration": stopper.best_step})
         return stop

@@ -47,8 +47,15 @@ def test_the_held_out_rule_scores_and_keeps_the_average(expert, weather, route):
     start = new_policy(expert, False, cfg, seed=0)
     held = held_out_starts(expert.subset(list(range(4))), (0.0,), 4, 0)
     rule = GailConfig.from_preset("ci", eval_patience=100, eval_min_iterations=0).gail_rule()
-    res = train_gail(expert, weather, route, start, cfg, seed=4, n_iterations=3, held_out=held, rule=rule)
+    seen = []
+    res = train_gail(expert, weather, route, start, cfg, seed=4, n_iterations=3, held_out=held, rule=rule,
+                     on_score=lambda it, pol, s: seen.append((it, _state(pol), s)))
     best = res.stopping["best_step"]
+    # every score reached the caller with the policy it scored
+    assert [it for it, _, _ in seen] == [c["step"] for c in res.stopping["curve"]] == [0, 1, 2, 3]
+    assert [s["dtw_mean_m"] for _, _, s in seen] == [c["dtw_mean_m"] for c in res.stopping["curve"]]
+    for k, v in {it: st for it, st, _ in seen}[best].items():
+        assert torch.equal(v, res.policy.state_dict()[k]), k
     assert best > 0
     fixed = train_gail(expert, weather, route, start, cfg, seed=4, n_iterations=best)
     # the policy kept is the average as it was at the best-scored iteration
