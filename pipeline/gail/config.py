@@ -145,8 +145,10 @@ class GailConfig:
     """GAIL iterations between held-out scores."""
     eval_patience: int = 4
     """Held-out scores in a row without improvement that stop GAIL."""
-    eval_min_iterations: int = 100
-    """GAIL iterations before the rule may stop a run from scratch."""
+    eval_min_iterations: int = 500
+    """GAIL iterations before the rule may stop a run from scratch: GAIL's first iterations make BC's policy worse
+    on the held-out flights (at the paper's batch it is back at BC's score after about 100 iterations and still
+    improving at 1,500; ``quick``: 150 of 300), so an earlier stop keeps BC's policy."""
     eval_min_improvement: float = 0.01
     """A held-out score improves on the best when lower by more than this fraction of it."""
     eval_fractions: tuple[float, ...] = (0.0, 0.5)
@@ -301,7 +303,7 @@ PRESETS: dict[str, GailConfig] = {
         bc_epochs=30, bc_folds=5, n_envs=1000, samples_per_iteration=20_000, n_iterations=300,
         d_samples_per_epoch=10_000, d_minibatch_size=2500, vf_samples_per_epoch=10_000, vf_minibatch_size=2500,
         checkpoint_every=25, log_every=10, check_rollouts=100,
-        eval_every=10, eval_patience=4, eval_min_iterations=50, bc_eval_every=5, bc_eval_patience=2,
+        eval_every=10, eval_patience=4, eval_min_iterations=150, bc_eval_every=5, bc_eval_patience=2,
         bc_min_epochs=20,
     ),
     "ci": GailConfig(
