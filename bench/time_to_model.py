@@ -131,6 +131,8 @@ def main(argv=None) -> None:
     ap.add_argument("--warm-min-iterations", type=int, default=None,
                     help="a warm start's GAIL iterations before the rule may stop (default: the preset's)")
     ap.add_argument("--warm-patience", type=int, default=None, help="a warm start's patience (default: the preset's)")
+    ap.add_argument("--warm-bc-epochs", type=int, default=None,
+                    help="a warm start's BC epoch cap (default: the preset's; 0 = GAIL from the previous policy as it is)")
     ap.add_argument("--warm-max-kl", type=float, default=None, help="a warm start's trust region (default: max_kl)")
     ap.add_argument("--fractions", default=None,
                     help="start fractions M the rule scores, e.g. 0,0.2,0.5,0.7 (default: the preset's); several "
@@ -172,6 +174,7 @@ def main(argv=None) -> None:
     rule = {k: v for k, v in (("eval_min_iterations", args.min_iterations), ("eval_patience", args.patience),
                               ("warm_min_iterations", args.warm_min_iterations),
                               ("warm_eval_patience", args.warm_patience), ("warm_max_kl", args.warm_max_kl),
+                              ("warm_bc_epochs", args.warm_bc_epochs),
                               ("eval_fractions", fractions), ("policy_average", average))
             if v is not None}
     parts = {x.strip().upper() for x in args.parts.split(",")}
