@@ -219,7 +219,7 @@ def _held_out_fit(expert: ExpertSet, cfg: GailConfig, uses_metar: bool, seed: in
             _epoch(policy, opt, obs, act_n, epoch_pairs(pair_flight, cfg.bc_max_pairs_per_epoch, rng),
                    cfg.bc_batch_size, gen)
             done = epoch
-            if stopper.rule.due(epoch) and score(epoch):
+            if stopper.rule.due(epoch, epochs) and score(epoch):
                 break
     stopper.restore_best(policy)
     h_obs = torch.as_tensor(held_out.observations(uses_metar), device=device)

@@ -185,9 +185,11 @@ def fit_critic(critic: ValueCritic, v_opt: torch.optim.Optimizer, seg: Segment, 
 
 
 def policy_step(policy: GaussianPolicy, seg: Segment, adv: torch.Tensor, exp_obs: torch.Tensor,
-                exp_act_n: torch.Tensor, cfg: GailConfig, gen: torch.Generator, iteration: int) -> dict[str, float]:
-    """The TRPO step of line 9 on the standardised advantages; its stats (``trpo_step``)."""
-    if iteration < cfg.d_warmup_iterations:
+                exp_act_n: torch.Tensor, cfg: GailConfig, gen: torch.Generator, iteration: int,
+                warmup_iterations: int | None = None) -> dict[str, float]:
+    """The TRPO step of line 9 on the standardised advantages; its stats (``trpo_step``). No step in the first
+    ``warmup_iterations`` (default ``cfg.d_warmup_iterations``)."""
+    if iteration < (cfg.d_warmup_iterations if warmup_iterations is None else warmup_iterations):
         # Departure from the paper (D warm-up): the first iterations train only D and the critic, so the BC
         # warm start is not moved by a discriminator that has not learnt anything yet
         return {"kl": 0.0, "surrogate_gain": 0.0, "line_search_ok": float("nan")}

@@ -40,9 +40,10 @@ class StoppingRule:
     def fixed(cls) -> StoppingRule:
         return cls(every=1, patience=1, enabled=False)
 
-    def due(self, step: int) -> bool:
-        """Whether the policy is scored after ``step`` steps (0 = before the first)."""
-        return self.enabled and step % self.every == 0
+    def due(self, step: int, last: int | None = None) -> bool:
+        """Whether the policy is scored after ``step`` steps (0 = before the first): every ``every`` steps, and at
+        the step cap ``last`` too, so the steps after the last multiple of ``every`` are not trained for nothing."""
+        return self.enabled and (step % self.every == 0 or step == last)
 
 
 @dataclass

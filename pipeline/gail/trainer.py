@@ -145,7 +145,7 @@ def train_gail(expert: ExpertSet, weather: TorchWeather | None, route: RouteConf
 
     ``warm_learners`` (``{"disc": state_dict, "critic": state_dict}``, a warm start's: ``pipeline.gail.warm``): D and the
     critic carry on from them, their normalisers and the critic's return scale included, instead of starting
-    fresh.
+    fresh, and the policy takes TRPO steps from the first iteration (no D warm-up).
     """
     if policy.uses_noaa != expert.has_noaa:
         raise ValueError(f"train_gail: the policy's layout {list(policy.obs_names)} and the demonstrations "
@@ -165,6 +165,8 @@ def train_gail(expert: ExpertSet, weather: TorchWeather | None, route: RouteConf
     for norm in (disc.obs_norm, critic.obs_norm):
         norm.load_state_dict(policy.obs_norm.state_dict())
     carried = warm_learners is not None
+    # D's warm-up keeps a random D from moving the BC policy; a warm start's carried D has learnt already
+    warmup = 0 if carried else cfg.d_warmup_iterations
     if carried:  # a warm start's D and critic, in place of the fresh ones
         try:
             disc.load_state_dict(warm_learners["disc"])
@@ -228,7 +230,7 @@ def train_gail(expert: ExpertSet, weather: TorchWeather | None, route: RouteConf
         t_vf = time.perf_counter()
 
         # ---- line 9: KL-constrained natural-gradient (TRPO) step on θ ----
-        trpo = policy_step(policy, seg, adv, exp_obs, exp_act_n, cfg, gen, it)
+        trpo = policy_step(policy, seg, adv, exp_obs, exp_act_n, cfg, gen, it, warmup)
         if learners.average is not None:
             learners.average.update(policy)
         t_end = time.perf_counter()
@@ -237,7 +239,7 @@ def train_gail(expert: ExpertSet, weather: TorchWeather | None, route: RouteConf
         row = _metrics_row(it, seg, rewards, d_stats, v_loss, trpo,
                            (t0, t_roll, t_disc, t_gae, t_vf, t_end))
         history.append(row)
-        stopped = rule.due(it + 1) and score(it + 1)
+        stopped = rule.due(it + 1, total_iters) and score(it + 1)
         if (it + 1) % cfg.checkpoint_every == 0 or it + 1 == total_iters or stopped:
             _save_checkpoint(ckpt_path, fingerprint, it + 1, learners, history, stopper)
         if on_progress and ((it + 1) % cfg.log_every == 0 or it + 1 == total_iters or stopped):

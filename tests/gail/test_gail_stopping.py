@@ -66,6 +66,13 @@ def test_fixed_rule_scores_nothing():
         StoppingRule(every=0, patience=1)
 
 
+def test_the_step_cap_is_scored_when_it_is_not_a_multiple_of_every():
+    rule = StoppingRule(every=5, patience=2)
+    assert [k for k in range(13) if rule.due(k, 12)] == [0, 5, 10, 12]
+    assert [k for k in range(13) if rule.due(k)] == [0, 5, 10]
+    assert not StoppingRule.fixed().due(12, 12)
+
+
 def test_held_out_score_is_the_dtw_rmse_of_mean_action_rollouts(expert, weather, route):
     train, held = _split(expert)
     starts = held_out_starts(held, (0.0, 0.5), max_flights=10)
@@ -108,6 +115,10 @@ def test_gail_stops_by_the_rule_and_returns_the_best_policy(expert, weather, rou
     assert [r["step"] for r in res.stopping["curve"]] == [0, 2]
     for a, b in zip(res.policy.state_dict().values(), pol.state_dict().values(), strict=True):
         assert torch.equal(a, b)
+    # a cap that is not a multiple of ``every``: its last iterations are scored too, so they can be kept
+    capped = train_gail(train, weather, route, pol, cfg, seed=3, n_iterations=3, held_out=starts,
+                        rule=StoppingRule(every=2, patience=5))
+    assert [r["step"] for r in capped.stopping["curve"]] == [0, 2, 3]
     # without held-out flights: the fixed budget, the last policy
     fixed = train_gail(train, weather, route, pol, cfg, seed=3, n_iterations=3)
     assert len(fixed.history) == 3 and fixed.stopping["rule"] == "fixed" and fixed.stopping["curve"] == []
@@ -160,6 +171,10 @@ def test_bc_held_out_fit_scores_the_calibration_flights_and_keeps_its_best_epoch
     starts = held_out_starts(held, cfg.eval_fractions, cfg.eval_max_flights, 1)
     again = held_out_score(pol, starts, weather, route, max_steps=cfg.max_points, box_margin_deg=cfg.box_margin_deg)
     assert again["dtw_mean_m"] == pytest.approx(best, rel=1e-6)
+    # an epoch cap that is not a multiple of ``bc_eval_every`` is scored too
+    capped_cfg = GailConfig.from_preset("ci", bc_epochs=4, bc_eval_every=3, bc_eval_patience=10)
+    _, capped = behaviour_clone(train, capped_cfg, False, seed=1, held_out=held, weather=weather, route=route)
+    assert [r["step"] for r in capped.stopping["curve"]] == [0, 3, 4]
     # too few held-out flights: the fixed budget with its CV
     _, fixed = behaviour_clone(train, cfg, False, seed=1, held_out=held.subset(np.arange(2)), weather=weather,
                                route=route)

@@ -112,6 +112,10 @@ def test_gail_carries_on_from_the_warm_start_s_discriminator_and_critic(expert, 
         assert warm.history[0][k] != fresh.history[0][k], k
     again = train_gail(expert, weather, route, first.policy, cfg, seed=4, n_iterations=1, warm_learners=learners)
     assert again.history[0]["reward/mean"] == warm.history[0]["reward/mean"]
+    # D has learnt already, so no warm-up: the policy steps in the first iteration, as it does not from scratch
+    assert warm.history[0]["policy/kl"] > 0.0 and fresh.history[0]["policy/kl"] == 0.0
+    assert any(not torch.equal(a, b) for a, b in zip(warm.policy.state_dict().values(),
+                                                     first.policy.state_dict().values(), strict=True))
 
 
 def test_a_warm_start_trains_within_its_own_trust_region(expert, cube, route):
