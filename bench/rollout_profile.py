@@ -3,7 +3,7 @@
 Runs ``sample_segment`` on the toy world of ``bench/gail_throughput.py`` (paper preset, the same short BC fit),
 then prints: the median wall and CPU seconds of a segment; the torch operators one environment step and one
 policy step run; and the profiler's self CPU time of one segment's operators, grouped into the matrix products,
-the policy's tanh, the weather look-up's gather and interpolation, and the rest. CPU time, not wall time,
+the policy's tanh (its sigmoid on the CPU: ``pipeline.gail.networks.tanh_``), the weather look-up's gather and interpolation, and the rest. CPU time, not wall time,
 because a shared machine's load stretches wall time of every phase alike.
 
     .venv/bin/python bench/rollout_profile.py [--threads 1] [--segments 10]
@@ -25,7 +25,7 @@ from pipeline.gail.env import TrajectoryEnv
 from pipeline.gail.iteration import sample_segment
 from pipeline.gail.weather_torch import TorchWeather
 
-GROUPS = {"matrix products": ("aten::addmm", "aten::mm"), "tanh": ("aten::tanh_", "aten::tanh"),
+GROUPS = {"matrix products": ("aten::addmm", "aten::mm"), "tanh": ("aten::tanh_", "aten::tanh", "aten::sigmoid_"),
           "look-up gather": ("aten::index_select",), "look-up interpolation": ("aten::lerp",)}
 
 

@@ -53,6 +53,60 @@ BLOCK_ROWS = 4096
 activations (4096 × 100 float32 = 1.6 MB) stay in a core's cache between the layers."""
 
 
+def tanh_(z: torch.Tensor) -> torch.Tensor:
+    """tanh of ``z`` in place. On the CPU it is computed as 2·σ(2z) − 1: torch's CPU tanh takes about 3.5× its
+    sigmoid here and is the largest cost of a GAIL iteration after the matrix products, while the identity is
+    equal to it within 2e-7 (the sigmoid's rounding near ±1). Elsewhere (a CUDA card) torch's tanh."""
+    if z.device.type != "cpu":
+        return z.tanh_()
+    return _twice_minus_one_(z.mul_(2.0).sigmoid_())
+
+
+_MINUS_ONE = torch.tensor(-1.0)
+
+
+def _twice_minus_one_(s: torch.Tensor) -> torch.Tensor:
+    """2s − 1 in place, in one pass over the CPU tensor ``s`` (−1 + 2·s)."""
+    return torch.add(_MINUS_ONE, s, alpha=2.0, out=s)
+
+
+def hidden_addmm(lin: nn.Linear, h: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:
+    """tanh(``lin(h)``) of a hidden layer in float32 without autograd (``out``: where to write it). On the CPU
+    the product yields the doubled pre-activation 2z itself (``addmm`` with α = β = 2), so ``tanh_``'s identity
+    costs no extra pass for it."""
+    if h.device.type != "cpu":
+        return torch.addmm(lin.bias, h, lin.weight.T, out=out).tanh_()
+    z2 = torch.addmm(lin.bias, h, lin.weight.T, beta=2.0, alpha=2.0, out=out)
+    return _twice_minus_one_(z2.sigmoid_())
+
+
+class _SigmoidTanh(torch.autograd.Function):
+    """tanh as ``tanh_``'s identity, with tanh's own backward from the output (1 − y²)."""
+
+    @staticmethod
+    def forward(ctx, z: torch.Tensor) -> torch.Tensor:
+        y = _twice_minus_one_(torch.mul(z, 2.0).sigmoid_())
+        ctx.save_for_backward(y)
+        return y
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
+        (y,) = ctx.saved_tensors
+        return torch.ops.aten.tanh_backward(grad, y)
+
+
+def tanh(z: torch.Tensor) -> torch.Tensor:
+    """Differentiable tanh: ``tanh_``'s identity on the CPU, torch's tanh elsewhere."""
+    return _SigmoidTanh.apply(z) if z.device.type == "cpu" else torch.tanh(z)
+
+
+class Tanh(nn.Module):
+    """``nn.Tanh`` through ``tanh`` (the activation of every MLP here)."""
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        return tanh(z)
+
+
 def layer_dtype(lin: nn.Linear, dtype: torch.dtype) -> torch.dtype | None:
     """The precision of ``lin``'s products under ``dtype``: the low precision or None (the inputs' own)."""
     if dtype in LOW_PRECISION and min(lin.in_features, lin.out_features) >= LOW_PRECISION_MIN_WIDTH:
@@ -72,7 +126,7 @@ def mlp(n_in: int, hidden: tuple[int, ...], n_out: int, generator: torch.Generat
     """tanh MLP; with a generator the weights are drawn from it (U(±1/√fan_in), like torch's default)."""
     layers: list[nn.Module] = []
     for h in hidden:
-        layers += [nn.Linear(n_in, h), nn.Tanh()]
+        layers += [nn.Linear(n_in, h), Tanh()]
         n_in = h
     layers.append(nn.Linear(n_in, n_out))
     net = nn.Sequential(*layers)
@@ -101,15 +155,27 @@ def mlp_activations(net: nn.Sequential, obs_n: torch.Tensor, out: list[torch.Ten
         for i, lin in enumerate(linears):
             low = layer_dtype(lin, dtype)
             dst = None if out is None else out[i]
+            hidden = i < len(linears) - 1
             if low is not None:
                 h = linear(acts[-1], lin, low)
                 h = h if dst is None else dst.copy_(h)
+                h = tanh_(h) if hidden else h
+            elif hidden:
+                h = hidden_addmm(lin, acts[-1], dst)
             elif dst is not None:
                 h = torch.addmm(lin.bias, acts[-1], lin.weight.T, out=dst)
             else:
                 h = torch.nn.functional.linear(acts[-1], lin.weight, lin.bias)
-            acts.append(h.tanh_() if i < len(linears) - 1 else h)
+            acts.append(h)
     return acts
+
+
+def _layer_no_grad(h: torch.Tensor, lin: nn.Linear, low: torch.dtype | None, hidden: bool) -> torch.Tensor:
+    """One layer of ``mlp_output``: ``lin(h)`` in ``low`` precision (or float32), through tanh if ``hidden``."""
+    if hidden and low is None:
+        return hidden_addmm(lin, h)
+    z = linear(h, lin, low)
+    return tanh_(z) if hidden else z
 
 
 def mlp_output(net: nn.Sequential, x: torch.Tensor, dtype: torch.dtype = torch.float32,
@@ -125,15 +191,13 @@ def mlp_output(net: nn.Sequential, x: torch.Tensor, dtype: torch.dtype = torch.f
         if x.shape[0] <= block_rows:  # one block (a prediction's few rows): no output buffer to copy into
             h = x
             for i, (lin, low) in enumerate(zip(linears, lows, strict=True)):
-                z = linear(h, lin, low)
-                h = z.tanh_() if i < last else z
+                h = _layer_no_grad(h, lin, low, i < last)
             return h
         out = torch.empty(x.shape[0], linears[-1].out_features, device=x.device, dtype=x.dtype)
         for r0 in range(0, x.shape[0], block_rows):
             h = x[r0:r0 + block_rows]
             for i, (lin, low) in enumerate(zip(linears, lows, strict=True)):
-                z = linear(h, lin, low)
-                h = z.tanh_() if i < last else z
+                h = _layer_no_grad(h, lin, low, i < last)
             out[r0:r0 + block_rows] = h
     return out
 
@@ -145,7 +209,7 @@ def mixed_forward(net: nn.Sequential, x: torch.Tensor, dtype: torch.dtype) -> to
     h = x
     for i, lin in enumerate(linears):
         z = linear(h, lin, layer_dtype(lin, dtype))
-        h = torch.tanh(z) if i < len(linears) - 1 else z
+        h = tanh(z) if i < len(linears) - 1 else z
     return h
 
 
