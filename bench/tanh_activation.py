@@ -17,11 +17,11 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import time
 
 import numpy as np
 import torch
 from gail_throughput import _OURS_KEYS, PHASES, _ours_setup, world
+from trpo_passes import _median_ms
 
 import pipeline.gail.networks as networks
 from pipeline.gail.allocator import retain_freed_memory
@@ -50,26 +50,16 @@ def torch_tanh():
             setattr(networks, name, fn)
 
 
-def _median_s(fn, repeats: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
-
-
 def layer(rows: int, repeats: int) -> None:
     lin = torch.nn.Linear(100, 100)
     h = torch.randn(rows, 100)
     out = torch.empty(rows, 100)
     with torch.no_grad():
-        ref = _median_s(lambda: _torch_hidden_addmm(lin, h, out), repeats)
-        ours = _median_s(lambda: networks.hidden_addmm(lin, h, out), repeats)
+        ref = _median_ms(lambda: _torch_hidden_addmm(lin, h, out), repeats)
+        ours = _median_ms(lambda: networks.hidden_addmm(lin, h, out), repeats)
         diff = float((networks.hidden_addmm(lin, h) - _torch_hidden_addmm(lin, h)).abs().max())
-    print(f"one hidden layer on {rows:,} rows: torch addmm + tanh {ref * 1e3:.3f} ms, 2·σ(2z) − 1 "
-          f"{ours * 1e3:.3f} ms ({ours / ref:.2f}x); largest difference {diff:.1e}")
+    print(f"one hidden layer on {rows:,} rows: torch addmm + tanh {ref:.3f} ms, 2·σ(2z) − 1 "
+          f"{ours:.3f} ms ({ours / ref:.2f}x); largest difference {diff:.1e}")
 
 
 def iterations(rounds: int, n_iterations: int) -> None:
