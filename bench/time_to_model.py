@@ -117,6 +117,21 @@ def report(name_a: str, a: dict, name_b: str, b: dict, rng) -> None:
     print(f"  pooled: {pa.mean():,.0f} vs {pb.mean():,.0f} m ({100 * (pb.mean() / pa.mean() - 1):+.1f} %)")
 
 
+def _field_values(pairs: list[str]) -> dict:
+    """``FIELD=VALUE`` strings as GailConfig overrides, each VALUE read as its field's default's type."""
+    fields = {f.name: f for f in dataclasses.fields(GailConfig)}
+    out = {}
+    for pair in pairs:
+        name, sep, value = pair.partition("=")
+        if not sep or name not in fields:
+            raise SystemExit(f"--set {pair}: give FIELD=VALUE with FIELD a GailConfig field")
+        default = fields[name].default
+        kind = type(default) if default is not None and not isinstance(default, bool) else None
+        out[name] = (value.lower() in ("1", "true", "yes")) if isinstance(default, bool) else (
+            kind(value) if kind else (None if value.lower() == "none" else float(value)))
+    return out
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data-root", required=True)
@@ -141,6 +156,14 @@ def main(argv=None) -> None:
     ap.add_argument("--policy-average", default=None,
                     help="the rule's policy_average (pipeline.gail.averaging; default: the preset's); several values "
                          "separated by ';' are each trained in A, for every set of --fractions")
+    ap.add_argument("--max-kl", default=None,
+                    help="the rule's trust region (default: the preset's max_kl; the fixed budget keeps the preset's); "
+                         "several values separated by ';' are each trained in A, for every set and average")
+    ap.add_argument("--iterations", type=int, default=None,
+                    help="the rule's GAIL iteration cap (default: the preset's n_iterations)")
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="any other GailConfig field of the rule's runs, e.g. bc_anchor_weight=0.25 (repeatable; "
+                         "the fixed budget keeps the preset's)")
     ap.add_argument("--fixed-average", type=float, default=0.0,
                     help="the fixed budget's policy_average (default 0: the iterate, as the paper keeps it)")
     ap.add_argument("--test-curve", action="store_true",
@@ -169,22 +192,28 @@ def main(argv=None) -> None:
     fraction_sets = [None] if args.fractions is None else [tuple(float(x) for x in f.split(","))
                                                             for f in args.fractions.split(";")]
     averages = [None] if args.policy_average is None else [float(a) for a in args.policy_average.split(";")]
-    variants = [(f, a) for f in fraction_sets for a in averages]
-    fractions, average = variants[0]
+    kls = [None] if args.max_kl is None else [float(k) for k in args.max_kl.split(";")]
+    variants = [(f, a, k) for f in fraction_sets for a in averages for k in kls]
+    fractions, average, max_kl = variants[0]
     rule = {k: v for k, v in (("eval_min_iterations", args.min_iterations), ("eval_patience", args.patience),
                               ("warm_min_iterations", args.warm_min_iterations),
                               ("warm_eval_patience", args.warm_patience), ("warm_max_kl", args.warm_max_kl),
                               ("warm_bc_epochs", args.warm_bc_epochs),
-                              ("eval_fractions", fractions), ("policy_average", average))
+                              ("eval_fractions", fractions), ("policy_average", average), ("max_kl", max_kl),
+                              ("n_iterations", args.iterations))
             if v is not None}
+    rule.update(_field_values(args.set))
     parts = {x.strip().upper() for x in args.parts.split(",")}
     if parts not in ({"A"}, {"A", "B"}, {"B"}):
         raise SystemExit(f"--parts {args.parts}: give A, A,B or B")
     held = GailConfig.from_preset(args.preset, stopping="held_out", warm_start=True,
                                   bc_max_pairs_per_epoch=args.bc_max_pairs, **rule)
     # the fixed budget as the preset ran before the rule: every pair in every BC epoch, k-fold CV, every iteration
+    preset = GailConfig.from_preset(args.preset)
     fixed = dataclasses.replace(held, stopping="fixed", bc_max_pairs_per_epoch=0, warm_start=False,
-                                policy_average=args.fixed_average)
+                                policy_average=args.fixed_average, max_kl=preset.max_kl,
+                                n_iterations=preset.n_iterations,
+                                **{k: getattr(preset, k) for k in _field_values(args.set)})
     first = restrict(data, months[:1])
     test_first, test_second = _months_subset(test, {months[0]}), _months_subset(test, {months[1]})
     rng = np.random.default_rng(0)
@@ -204,12 +233,14 @@ def main(argv=None) -> None:
             print(f"\nA. {months[0]}: fixed budget {t_fixed}")
         else:
             print(f"\nA. {months[0]}: fixed budget not trained (--skip-fixed)")
-        for i, (f, a) in enumerate(variants):
+        for i, (f, a, k) in enumerate(variants):
             cfg = held if i == 0 else dataclasses.replace(
-                held, **({} if f is None else {"eval_fractions": f}), **({} if a is None else {"policy_average": a}))
+                held, **({} if f is None else {"eval_fractions": f}), **({} if a is None else {"policy_average": a}),
+                **({} if k is None else {"max_kl": k}))
             res, t = (res_held, t_held) if i == 0 else train(first, cfg, seed,
                                                              scored=curves[i] if args.test_curve else None)
-            print(f"   held-out rule, fractions {cfg.eval_fractions}, policy average {cfg.policy_average}: {t}")
+            print(f"   held-out rule, fractions {cfg.eval_fractions}, policy average {cfg.policy_average}, max_kl "
+                  f"{cfg.max_kl}, iteration cap {cfg.n_iterations}: {t}")
             scores = test_scores(res.policy, test_first, first, cfg)
             if args.skip_fixed:
                 pooled = np.concatenate(list(scores.values())).mean()
