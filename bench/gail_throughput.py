@@ -20,8 +20,9 @@ and against the `imitation` library.
 Prints samples/s, the median seconds of each phase of ours and of the reference (samples/s = batch / the sum
 of the medians), ours / reference, ours / imitation and the peak resident memory of the process; then, for
 each loop, the matrix products of one iteration counted from the operators it runs (GFLOP) and replayed alone
-on this machine (``products_floor``): the seconds the iteration would take if it did nothing else, and how many
-times that the iteration takes.
+on this machine (``products_floor``), in every round right after that round's iterations: the seconds the
+iteration would take if it did nothing else, and how many times that the iteration takes (per round, and their
+median).
 
     .venv/bin/python bench/gail_throughput.py [--iterations 6] [--threads 2] [--layout blocks] [--skip-imitation]
 """
@@ -202,42 +203,11 @@ def _ours_setup(expert, matmul_dtype: str) -> tuple[GailConfig, GaussianPolicy]:
     return cfg, pol
 
 
-def bench_ours_and_reference(expert, weather, route, iterations: int, matmul_dtype: str = "float32",
-                             layout: str = "blocks", rounds: int = 2
-                             ) -> tuple[dict[str, float], dict[str, float], int]:
-    """Median phase seconds of ``train_gail`` (paper preset) and of ``ReferenceGail`` in one process.
-
-    ``blocks``: ``rounds`` × (``iterations`` of ours, then ``iterations`` of the reference), the first iteration of
-    each block a warm-up: each loop is timed in its steady state, back to back as it runs when it trains, and the
-    alternation lets both see the same machine over the run. ``interleaved``: one reference iteration after each
-    of ours (from the progress callback, outside ours' timed phases); every iteration of either then starts
-    with the other's data in the caches and the allocator. Medians, because a shared machine adds spikes."""
-    if layout not in LAYOUTS:
-        raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
-    cfg, pol = _ours_setup(expert, matmul_dtype)
-    ref = ReferenceGail(seed=0)
-    ours_rows: list[dict[str, float]] = []
-    ref_rows: list[dict[str, float]] = []
-    if layout == "interleaved":
-        block: list[dict[str, float]] = []
-        res = train_gail(expert, weather, route, pol, cfg, seed=0, n_iterations=iterations,
-                         on_progress=lambda row: block.append(ref.iteration()))
-        ours_rows, ref_rows = res.history[1:], block[1:]
-    else:
-        for r in range(rounds):
-            res = train_gail(expert, weather, route, pol, cfg, seed=r, n_iterations=iterations)
-            ours_rows += res.history[1:]
-            ref_rows += [ref.iteration() for _ in range(iterations)][1:]
-    ours = {p: float(np.median([r[k] for r in ours_rows])) for p, k in _OURS_KEYS.items()}
-    theirs = {p: float(np.median([r[p] for r in ref_rows])) for p in PHASES}
-    return ours, theirs, cfg.steps_per_iteration * cfg.n_envs
-
-
-def products_floor(expert, weather, route, matmul_dtype: str = "float32") -> dict[str, tuple[float, float]]:
-    """(GFLOP, products-only seconds) of one steady iteration of ours and of the reference
-    (``products_floor``): every matrix product an iteration runs, counted from the operators themselves, then
-    replayed alone in the same order on tensors of the same layouts. Recorded in untimed runs of their own
-    (the recording slows every operator), the third iteration of ours and the second of the reference."""
+def record_floors(expert, weather, route, matmul_dtype: str = "float32") -> dict[str, list]:
+    """Every matrix product of one steady iteration of ours and of the reference (``products_floor``), counted
+    from the operators themselves, to be replayed alone in the same order on tensors of the same layouts.
+    Recorded in untimed runs of their own (the recording slows every operator): the third iteration of ours and
+    the second of the reference."""
     cfg, pol = _ours_setup(expert, matmul_dtype)
     rec, done = ProductRecording(), []
 
@@ -251,9 +221,56 @@ def products_floor(expert, weather, route, matmul_dtype: str = "float32") -> dic
     train_gail(expert, weather, route, pol, cfg, seed=0, n_iterations=3, on_progress=on_progress)
     ref = ReferenceGail(seed=0)
     ref.iteration()
-    ref_calls = record_products(ref.iteration)
-    return {name: (product_flops(calls) / 1e9, replay_seconds(calls))
-            for name, calls in (("ours", rec.calls), ("reference", ref_calls))}
+    return {"ours": rec.calls, "reference": record_products(ref.iteration)}
+
+
+def bench_ours_and_reference(expert, weather, route, iterations: int, matmul_dtype: str = "float32",
+                             layout: str = "blocks", rounds: int = 2, floors: dict[str, list] | None = None
+                             ) -> tuple[dict[str, float], dict[str, float], int, list[dict[str, float]]]:
+    """Median phase seconds of ``train_gail`` (paper preset) and of ``ReferenceGail`` in one process, the batch, and
+    per round the median seconds of each loop's iteration and of its products replayed alone (``floors``, from
+    ``record_floors``; none when it is None).
+
+    ``blocks``: ``rounds`` × (``iterations`` of ours, ours' products replayed ``iterations − 1`` times, then the
+    same for the reference), the first iteration of each block a warm-up: each loop is timed in its steady state,
+    back to back as it runs when it trains, and the alternation lets both see the same machine over the run; each
+    round's replay runs right after its iterations, so the iteration / products-alone ratio of a round compares
+    the same moment of a shared machine. ``interleaved``: one reference iteration after each of ours (from the
+    progress callback, outside ours' timed phases), then both replays; every iteration of either then starts
+    with the other's data in the caches and the allocator. Medians, because a shared machine adds spikes."""
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
+    cfg, pol = _ours_setup(expert, matmul_dtype)
+    ref = ReferenceGail(seed=0)
+    ours_rows: list[dict[str, float]] = []
+    ref_rows: list[dict[str, float]] = []
+    per_round: list[dict[str, float]] = []
+
+    def iteration_s(rows: list[dict[str, float]], keys) -> float:
+        return float(sum(np.median([r[k] for r in rows]) for k in keys))
+
+    def replay(name: str) -> float:
+        return replay_seconds(floors[name], repeats=max(1, iterations - 1)) if floors else float("nan")
+
+    if layout == "interleaved":
+        block: list[dict[str, float]] = []
+        res = train_gail(expert, weather, route, pol, cfg, seed=0, n_iterations=iterations,
+                         on_progress=lambda row: block.append(ref.iteration()))
+        ours_rows, ref_rows = res.history[1:], block[1:]
+        per_round.append({"ours": iteration_s(ours_rows, _OURS_KEYS.values()), "ours_alone": replay("ours"),
+                          "reference": iteration_s(ref_rows, PHASES), "reference_alone": replay("reference")})
+    else:
+        for r in range(rounds):
+            res = train_gail(expert, weather, route, pol, cfg, seed=r, n_iterations=iterations)
+            row = {"ours": iteration_s(res.history[1:], _OURS_KEYS.values()), "ours_alone": replay("ours")}
+            block = [ref.iteration() for _ in range(iterations)][1:]
+            row |= {"reference": iteration_s(block, PHASES), "reference_alone": replay("reference")}
+            ours_rows += res.history[1:]
+            ref_rows += block
+            per_round.append(row)
+    ours = {p: float(np.median([r[k] for r in ours_rows])) for p, k in _OURS_KEYS.items()}
+    theirs = {p: float(np.median([r[p] for r in ref_rows])) for p in PHASES}
+    return ours, theirs, cfg.steps_per_iteration * cfg.n_envs, per_round
 
 
 def _phases(parts: dict[str, float]) -> str:
@@ -367,8 +384,9 @@ def main() -> None:
     cube, expert, route = world(args.flights)
     weather = TorchWeather(cube, device=device)
     rss_start_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
-    parts, ref_parts, batch = bench_ours_and_reference(expert, weather, route, args.iterations, args.matmul_dtype,
-                                                       args.layout, args.rounds)
+    floors = record_floors(expert, weather, route, args.matmul_dtype)
+    parts, ref_parts, batch, per_round = bench_ours_and_reference(expert, weather, route, args.iterations,
+                                                                  args.matmul_dtype, args.layout, args.rounds, floors)
     peak_rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
     ours, ref = batch / sum(parts.values()), SAMPLES / sum(ref_parts.values())
     print(f"ours (matmul_dtype {args.matmul_dtype} = {matmul_dtype(args.matmul_dtype, device)}): "
@@ -376,13 +394,17 @@ def main() -> None:
     print(f"ours:      {ours:>9,.0f} samples/s; median seconds per iteration: {_phases(parts)}")
     print(f"reference: {ref:>9,.0f} samples/s; median seconds per iteration: {_phases(ref_parts)}")
     print(f"ratio ours / reference: {ours / ref:.2f}x   (target >= 4x)")
-    floor = products_floor(expert, weather, route, args.matmul_dtype)
-    for name, it_s in (("ours", sum(parts.values())), ("reference", sum(ref_parts.values()))):
-        gflop, alone_s = floor[name]
-        print(f"{name + ':':<10} matrix products {gflop:.1f} GFLOP per iteration, {alone_s:.4f} s replayed alone "
-              f"({gflop / alone_s:.0f} GFLOP/s); the iteration takes {it_s / alone_s:.2f}x its products alone")
+    for name in ("ours", "reference"):
+        gflop = product_flops(floors[name]) / 1e9
+        ratios = [r[name] / r[f"{name}_alone"] for r in per_round]
+        alone = float(np.median([r[f"{name}_alone"] for r in per_round]))
+        print(f"{name + ':':<10} matrix products {gflop:.1f} GFLOP per iteration, {alone:.4f} s replayed alone "
+              f"({gflop / alone:.0f} GFLOP/s, median of the rounds); the iteration takes "
+              f"{float(np.median(ratios)):.2f}x its products alone (each round, replayed right after its "
+              f"iterations: {', '.join(f'{x:.2f}x' for x in ratios)})")
     print(f"4x the reference is {sum(ref_parts.values()) / 4:.4f} s per iteration: "
-          f"{sum(ref_parts.values()) / 4 / floor['ours'][1]:.2f}x ours' products alone")
+          f"{sum(ref_parts.values()) / 4 / float(np.median([r['ours_alone'] for r in per_round])):.2f}x ours' "
+          "products alone")
     print(f"peak RSS of the process (ours and the reference) at the paper batch (50,000 samples/iteration): "
           f"{peak_rss_mib:,.0f} MiB ({rss_start_mib:,.0f} MiB before training: interpreter, torch, the toy world)")
     if args.skip_imitation:
