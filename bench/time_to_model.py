@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import copy
 import dataclasses
+import json
 import sys
 import time
 from pathlib import Path
@@ -118,17 +119,23 @@ def report(name_a: str, a: dict, name_b: str, b: dict, rng) -> None:
 
 
 def _field_values(pairs: list[str]) -> dict:
-    """``FIELD=VALUE`` strings as GailConfig overrides, each VALUE read as its field's default's type."""
-    fields = {f.name: f for f in dataclasses.fields(GailConfig)}
+    """``FIELD=VALUE`` strings as GailConfig overrides. VALUE is read as JSON (``0.25``, ``true``, ``null``,
+    ``[0, 0.5]`` for a tuple), else as a string; an integer given for a float field becomes a float."""
+    defaults = {f.name: f.default for f in dataclasses.fields(GailConfig)}
     out = {}
     for pair in pairs:
-        name, sep, value = pair.partition("=")
-        if not sep or name not in fields:
+        name, sep, text = pair.partition("=")
+        if not sep or name not in defaults:
             raise SystemExit(f"--set {pair}: give FIELD=VALUE with FIELD a GailConfig field")
-        default = fields[name].default
-        kind = type(default) if default is not None and not isinstance(default, bool) else None
-        out[name] = (value.lower() in ("1", "true", "yes")) if isinstance(default, bool) else (
-            kind(value) if kind else (None if value.lower() == "none" else float(value)))
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        if isinstance(value, list):
+            value = tuple(value)
+        elif isinstance(defaults[name], float) and type(value) is int:
+            value = float(value)
+        out[name] = value
     return out
 
 
@@ -162,8 +169,8 @@ def main(argv=None) -> None:
     ap.add_argument("--iterations", type=int, default=None,
                     help="the rule's GAIL iteration cap (default: the preset's n_iterations)")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                    help="any other GailConfig field of the rule's runs, e.g. bc_anchor_weight=0.25 (repeatable; "
-                         "the fixed budget keeps the preset's)")
+                    help="any other GailConfig field of the rule's runs, its value as JSON, e.g. bc_anchor_weight=0.25 "
+                         "or eval_fractions=[0,0.5] (repeatable; the fixed budget keeps the preset's)")
     ap.add_argument("--fixed-average", type=float, default=0.0,
                     help="the fixed budget's policy_average (default 0: the iterate, as the paper keeps it)")
     ap.add_argument("--test-curve", action="store_true",
@@ -202,7 +209,8 @@ def main(argv=None) -> None:
                               ("eval_fractions", fractions), ("policy_average", average), ("max_kl", max_kl),
                               ("n_iterations", args.iterations))
             if v is not None}
-    rule.update(_field_values(args.set))
+    extra = _field_values(args.set)
+    rule.update(extra)
     parts = {x.strip().upper() for x in args.parts.split(",")}
     if parts not in ({"A"}, {"A", "B"}, {"B"}):
         raise SystemExit(f"--parts {args.parts}: give A, A,B or B")
@@ -211,9 +219,8 @@ def main(argv=None) -> None:
     # the fixed budget as the preset ran before the rule: every pair in every BC epoch, k-fold CV, every iteration
     preset = GailConfig.from_preset(args.preset)
     fixed = dataclasses.replace(held, stopping="fixed", bc_max_pairs_per_epoch=0, warm_start=False,
-                                policy_average=args.fixed_average, max_kl=preset.max_kl,
-                                n_iterations=preset.n_iterations,
-                                **{k: getattr(preset, k) for k in _field_values(args.set)})
+                                policy_average=args.fixed_average,
+                                **{k: getattr(preset, k) for k in ("max_kl", "n_iterations", *extra)})
     first = restrict(data, months[:1])
     test_first, test_second = _months_subset(test, {months[0]}), _months_subset(test, {months[1]})
     rng = np.random.default_rng(0)
