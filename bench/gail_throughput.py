@@ -224,12 +224,12 @@ def record_floors(expert, weather, route, matmul_dtype: str = "float32") -> dict
     return {"ours": rec.calls, "reference": record_products(ref.iteration)}
 
 
-def bench_ours_and_reference(expert, weather, route, iterations: int, matmul_dtype: str = "float32",
-                             layout: str = "blocks", rounds: int = 2, floors: dict[str, list] | None = None
+def bench_ours_and_reference(expert, weather, route, floors: dict[str, list], iterations: int,
+                             matmul_dtype: str = "float32", layout: str = "blocks", rounds: int = 2
                              ) -> tuple[dict[str, float], dict[str, float], int, list[dict[str, float]]]:
     """Median phase seconds of ``train_gail`` (paper preset) and of ``ReferenceGail`` in one process, the batch, and
     per round the median seconds of each loop's iteration and of its products replayed alone (``floors``, from
-    ``record_floors``; none when it is None).
+    ``record_floors``).
 
     ``blocks``: ``rounds`` × (``iterations`` of ours, ours' products replayed ``iterations − 1`` times, then the
     same for the reference), the first iteration of each block a warm-up: each loop is timed in its steady state,
@@ -250,7 +250,7 @@ def bench_ours_and_reference(expert, weather, route, iterations: int, matmul_dty
         return float(sum(np.median([r[k] for r in rows]) for k in keys))
 
     def replay(name: str) -> float:
-        return replay_seconds(floors[name], repeats=max(1, iterations - 1)) if floors else float("nan")
+        return replay_seconds(floors[name], repeats=max(1, iterations - 1))
 
     if layout == "interleaved":
         block: list[dict[str, float]] = []
@@ -385,8 +385,8 @@ def main() -> None:
     weather = TorchWeather(cube, device=device)
     rss_start_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
     floors = record_floors(expert, weather, route, args.matmul_dtype)
-    parts, ref_parts, batch, per_round = bench_ours_and_reference(expert, weather, route, args.iterations,
-                                                                  args.matmul_dtype, args.layout, args.rounds, floors)
+    parts, ref_parts, batch, per_round = bench_ours_and_reference(expert, weather, route, floors, args.iterations,
+                                                                  args.matmul_dtype, args.layout, args.rounds)
     peak_rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
     ours, ref = batch / sum(parts.values()), SAMPLES / sum(ref_parts.values())
     print(f"ours (matmul_dtype {args.matmul_dtype} = {matmul_dtype(args.matmul_dtype, device)}): "
